@@ -1,0 +1,194 @@
+"""The ``demolition-console`` command line: one entry point, one sub-command per job.
+
+Degrees and millimetres appear only here, at the edge; the core works in
+radians and metres. Exit codes: 0 done, 1 the answer is "not reachable",
+2 bad arguments or config (one line on stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NoReturn
+
+from console import __version__
+from console.config import ConfigError, load_attachment, load_robot
+from console.core.docking import ArmPlanePose, DockingPlan, solve_docking_point
+from console.core.kinematics import IKSolution, inverse_kinematics
+from console.core.model import JOINT_NAMES, Attachment, RobotModel
+
+EXIT_OK, EXIT_UNREACHABLE, EXIT_USAGE = 0, 1, 2
+DEFAULT_ATTACHMENT = "breaker_hammer"
+
+
+class UsageError(Exception):
+    """Bad arguments or config: reported in one line with exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(message)
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+    return value
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="demolition-console", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    plan = commands.add_parser("plan", help="docking point of joint {4} and the joint angles for a {T} pose")
+    plan.add_argument("x_t", type=_finite, metavar="X_T", help="{T} ahead of the base, metres")
+    plan.add_argument("z_t", type=_finite, metavar="Z_T", help="{T} above the base, metres")
+    plan.add_argument("rz_t_deg", type=_finite, metavar="RZ_T_DEG", help="{T}'s rotation about its Z axis, degrees")
+    plan.add_argument("--attachment", default=DEFAULT_ATTACHMENT, help="attachment config name (default: %(default)s)")
+    plan.add_argument("--json", action="store_true", help="print one JSON object")
+    plan.set_defaults(run=_run_plan)
+
+    region = commands.add_parser("region", help="where to park the base: the paper's Figure 7 map")
+    region.add_argument("--rz", type=_finite, metavar="DEG", help="RZ_T in degrees (default: the attachment's rest pose)")
+    region.add_argument("--z", type=_finite, metavar="Z_T", help="report the X_T intervals at this height, metres")
+    region.add_argument("--png", type=Path, metavar="FILE", help="write the map as a PNG")
+    region.add_argument("--attachment", default=DEFAULT_ATTACHMENT, help="attachment config name (default: %(default)s)")
+    region.add_argument("--json", action="store_true", help="print JSON")
+    region.set_defaults(run=_run_region)
+    return parser
+
+
+def _load(attachment_name: str) -> tuple[RobotModel, Attachment]:
+    try:
+        return load_robot(), load_attachment(attachment_name)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def plan_report(plan: DockingPlan, ik: IKSolution) -> dict:
+    """The ``plan --json`` object."""
+    violations = [v.message for v in ik.violations]
+    if not plan.collision_free:
+        violations.insert(0, "no collision-free docking point: the quick-hitch edge enters the coupling region")
+    reachable = ik.reachable and plan.collision_free
+    return {
+        "joint4": {"x": plan.joint4.x_m, "z": plan.joint4.z_m},
+        "rz4_deg": math.degrees(plan.joint4.rz_rad),
+        "distance_error_m": plan.distance_error_m,
+        "joints_deg": [math.degrees(a) for a in ik.joints_rad] if reachable else None,
+        "reachable": reachable,
+        "violations": violations,
+    }
+
+
+def _run_plan(args: argparse.Namespace) -> int:
+    robot, attachment = _load(args.attachment)
+    tee = ArmPlanePose(args.x_t, args.z_t, math.radians(args.rz_t_deg))
+    plan = solve_docking_point(robot, attachment, tee)
+    ik = inverse_kinematics(robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad)
+    report = plan_report(plan, ik)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"attachment      {attachment.display_name} ({attachment.name})")
+        print(f"{{T}}             X_T {tee.x_m:.3f} m, Z_T {tee.z_m:.3f} m, RZ_T {args.rz_t_deg:.1f} deg")
+        print(
+            f"joint {{4}}       x {plan.joint4.x_m:.3f} m, z {plan.joint4.z_m:.3f} m, "
+            f"RZ4 {report['rz4_deg']:.1f} deg"
+        )
+        print(f"distance error  {plan.distance_error_m * 1000:.1f} mm ({{W}} to {{T}} during angle alignment)")
+        if report["joints_deg"] is not None:
+            angles = ", ".join(f"{n} {a:.1f}" for n, a in zip(JOINT_NAMES, report["joints_deg"]))
+            print(f"joints          {angles} deg")
+        print(f"reachable       {'yes' if report['reachable'] else 'no'}")
+        for text in report["violations"]:
+            print(f"  - {text}")
+    return EXIT_OK if report["reachable"] else EXIT_UNREACHABLE
+
+
+def _interval_text(interval: tuple[float, float] | None) -> str:
+    return "none" if interval is None else f"{interval[0]:.3f} to {interval[1]:.3f} m"
+
+
+def _run_region(args: argparse.Namespace) -> int:
+    # Imported here: matplotlib is needed only for this command.
+    from console.core.placement import placement_map, tee_x_intervals, widest
+    from console.region_plot import save_region_png
+
+    robot, attachment = _load(args.attachment)
+    rz_t = math.radians(args.rz) if args.rz is not None else attachment.rest_rz_rad
+    region = placement_map(robot, attachment, rz_t)
+
+    def intervals_at(z_t: float) -> dict:
+        feasible = tee_x_intervals(robot, attachment, rz_t, z_t, recommended=False, offset=region.docking)
+        good = tee_x_intervals(robot, attachment, rz_t, z_t, recommended=True, offset=region.docking)
+        return {
+            "z_t": z_t,
+            "feasible_x": list(widest(feasible)) if feasible else None,
+            "recommended_x": list(widest(good)) if good else None,
+            "feasible_intervals": [list(iv) for iv in feasible],
+            "recommended_intervals": [list(iv) for iv in good],
+        }
+
+    at_height = intervals_at(args.z) if args.z is not None else None
+    if args.png is not None:
+        marked = None
+        if at_height is not None:
+            good = at_height["recommended_x"]
+            marked = (args.z, tuple(good) if good else None)
+        try:
+            save_region_png(
+                region, args.png, attachment_name=attachment.display_name,
+                recommended_min_theta2_rad=robot.placement.recommended_min_theta2_rad,
+                marked_height=marked,
+            )
+        except OSError as exc:
+            raise UsageError(f"cannot write {args.png}: {exc.strerror or exc}") from None
+
+    if args.json:
+        if at_height is not None:
+            print(json.dumps(at_height))
+        else:
+            theta2 = [[None if math.isnan(v) else round(math.degrees(v), 3) for v in row] for row in region.theta2_rad]
+            print(json.dumps({
+                "rz_t_deg": math.degrees(rz_t),
+                "x_t": region.x_t_m.round(6).tolist(),
+                "z_t": region.z_t_m.round(6).tolist(),
+                "theta2_deg": theta2,
+                "recommended": region.recommended.tolist(),
+            }))
+        return EXIT_OK
+
+    print(f"{attachment.display_name}, RZ_T {math.degrees(rz_t):.1f} deg; recommended means theta2 >= "
+          f"{math.degrees(robot.placement.recommended_min_theta2_rad):.0f} deg")
+    heights = [args.z] if args.z is not None else [round(z, 3) for z in region.z_t_m[::25]]
+    for z_t in heights:
+        row = at_height if at_height is not None else intervals_at(z_t)
+        print(f"Z_T {z_t:.3f} m: feasible X_T {_interval_text(row['feasible_x'])}, "
+              f"recommended {_interval_text(row['recommended_x'])}")
+    if args.png is not None:
+        print(f"map written to {args.png}")
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = _build_parser()
+    try:
+        args = parser.parse_args(argv)
+        return args.run(args)
+    except UsageError as exc:
+        print(f"demolition-console: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The pure planning core: numpy only, no I/O, no threads, no viser (SPEC 4)."""

@@ -1,0 +1,316 @@
+"""The optimal docking point of joint {4}: the paper's Algorithm 1 as corrected in SPEC 2.5.
+
+Geometry of the arm plane (X forward, Z up, angles from X towards Z):
+
+- candidates: joint {4} on the circle of radius r_W about {T}, at angle alpha
+  in [pi/2, pi] (above and behind {T});
+- {W} turns about joint {4} on that circle while joint {4} rotates;
+- during angle alignment {T} is lifted: it turns clockwise about the support
+  point S by dtheta_T from 0 towards -max_lift, until {W}'s X axis is parallel
+  to {T}'s X axis;
+- distance error d = max over that lift of |x_T - x_W| at equal height;
+- the quick-hitch edge (radius r_b about joint {4}) sweeps a quarter turn
+  clockwise from the direction of {T}; the sweep over alpha stops at the first
+  candidate whose edge arc touches the coupling's collision ellipse;
+- the optimum is the swept candidate with the smallest d.
+
+Every extremum and crossing is refined to well below a micrometre; nothing is
+limited by a sampling step. All work is done with {T} at the origin, so the
+docking point relative to {T} depends only on RZ_T and the attachment.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from console.core.model import Attachment, RobotModel, hitch_vector
+from console.core.numerics import unit_vector, wrap_angle, zoom_extremum
+
+# Points in the drawn paths; the drawing does not need more.
+PATH_POINTS = 64
+# First, shared sampling of the lift when searching the distance error's maximum.
+LIFT_GRID_POINTS = 33
+_PATH_FRACTION = np.linspace(0.0, 1.0, PATH_POINTS)
+_PATH_FRACTION.flags.writeable = False
+
+
+@dataclass(frozen=True)
+class ArmPlanePose:
+    """A frame in the arm plane of {B}: position (x, z) in metres, rotation about the plane normal."""
+
+    x_m: float
+    z_m: float
+    rz_rad: float
+
+
+@dataclass(frozen=True)
+class DockingGeometry:
+    """Everything Algorithm 1 needs for one attachment at one resting angle, with {T} at the origin."""
+
+    hitch_radius_m: float  # r_W
+    hitch_angle_rad: float  # beta
+    edge_radius_m: float  # r_b
+    reserve_angle_rad: float
+    max_lift_rad: float
+    rz_t_rad: float
+    support_m: np.ndarray  # S, shape (2,)
+    support_radius_m: float  # A_R
+    tee_about_support_rad: float  # angle of {T} seen from S before the lift
+    ellipse_centre_m: np.ndarray  # shape (2,)
+    ellipse_semi_axes_m: tuple[float, float]
+    lift_grid_rad: np.ndarray  # dtheta_T from -max_lift to 0, LIFT_GRID_POINTS
+    lift_grid_m: np.ndarray  # {T} at those lift angles, shape (LIFT_GRID_POINTS, 2)
+
+
+def rotation_2d(angle_rad: float) -> np.ndarray:
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[c, -s], [s, c]])
+
+
+def support_point(attachment: Attachment, rz_t_rad: float) -> np.ndarray:
+    """S relative to {T}: (A_X, -A_Z) at rest, turned with the attachment by RZ_T - RZ_T0."""
+    at_rest = np.array([attachment.support_run_m, -attachment.support_drop_m])
+    return rotation_2d(rz_t_rad - attachment.rest_rz_rad) @ at_rest
+
+
+def docking_geometry(robot: RobotModel, attachment: Attachment, rz_t_rad: float) -> DockingGeometry:
+    hitch = hitch_vector(robot.arm, robot.hitch.docking_angle_rad)
+    support = support_point(attachment, rz_t_rad)
+    centre = rotation_2d(rz_t_rad) @ np.asarray(attachment.coupling_centre_m)
+    tee_about_support = math.atan2(-support[1], -support[0])
+    lift_grid = np.linspace(-robot.max_lift_rad, 0.0, LIFT_GRID_POINTS)
+    return DockingGeometry(
+        hitch_radius_m=hitch.radius_m,
+        hitch_angle_rad=hitch.angle_rad,
+        edge_radius_m=robot.hitch.edge_radius_m,
+        reserve_angle_rad=robot.hitch.reserve_angle_rad,
+        max_lift_rad=robot.max_lift_rad,
+        rz_t_rad=rz_t_rad,
+        support_m=support,
+        support_radius_m=attachment.support_radius_m,
+        tee_about_support_rad=tee_about_support,
+        ellipse_centre_m=centre,
+        ellipse_semi_axes_m=attachment.coupling_semi_axes_m,
+        lift_grid_rad=lift_grid,
+        lift_grid_m=support + attachment.support_radius_m * unit_vector(tee_about_support + lift_grid),
+    )
+
+
+def lift_path(g: DockingGeometry, lift_rad: np.ndarray) -> np.ndarray:
+    """{T} during the lift (eq. 9): S + A_R (cos, sin)(theta_T0 + dtheta_T); shape (..., 2)."""
+    return g.support_m + g.support_radius_m * unit_vector(g.tee_about_support_rad + lift_rad)
+
+
+def hitch_x_at_height(g: DockingGeometry, joint4: np.ndarray, z_m: np.ndarray) -> np.ndarray:
+    """x of {W} on its circle about joint {4} at height z, on {T}'s side (eq. 7); NaN out of reach."""
+    dz = z_m - joint4[..., 1]
+    return joint4[..., 0] + np.sqrt(g.hitch_radius_m**2 - dz * dz)
+
+
+def alignment_lift_angle(g: DockingGeometry, joint4: np.ndarray) -> np.ndarray:
+    """dtheta_T at which angle alignment is complete, in [-max_lift, 0], per joint-{4} position.
+
+    {W} at the height of {T} sits at angle phi on its circle, with
+    sin(phi) = (z_T - Z4) / r_W, and its X axis points along phi + pi/2.
+    Alignment means phi + pi/2 = RZ_T + dtheta_T, i.e.
+    A_R sin(theta_T0 + u) + r_W cos(RZ_T + u) = Z4 - S_z with sin(RZ_T + u) >= 0:
+    a sinusoid a cos u + b sin u = C, solved in closed form. The first root
+    reached from u = 0 downwards ends the lift; without one the lift runs to
+    -max_lift.
+    """
+    a_r, r_w, rz = g.support_radius_m, g.hitch_radius_m, g.rz_t_rad
+    theta0 = g.tee_about_support_rad
+    a = a_r * math.sin(theta0) + r_w * math.cos(rz)
+    b = a_r * math.cos(theta0) - r_w * math.sin(rz)
+    amplitude, phase = math.hypot(a, b), math.atan2(b, a)
+    ratio = (joint4[..., 1] - g.support_m[1]) / amplitude
+    spread = np.arccos(np.minimum(np.maximum(ratio, -1.0), 1.0))
+    solvable = np.abs(ratio) <= 1.0
+    end = np.full(ratio.shape, -g.max_lift_rad)
+    for root in (wrap_angle(phase + spread), wrap_angle(phase - spread)):
+        ok = solvable & (root <= 0.0) & (root >= -g.max_lift_rad) & (np.sin(rz + root) >= 0.0)
+        end = np.where(ok, np.maximum(end, root), end)
+    # Already aligned (or past it) before lifting: {W}'s axis leads {T}'s at u = 0.
+    phi0 = np.arcsin(np.minimum(np.maximum(-joint4[..., 1] / r_w, -1.0), 1.0))
+    return np.where(phi0 + math.pi / 2 - rz >= 0.0, 0.0, end)
+
+
+def distance_error_along_lift(g: DockingGeometry, joint4: np.ndarray, lift_rad: np.ndarray) -> np.ndarray:
+    """|x_T - x_W| at equal height for each lift angle; +inf where {W} cannot reach {T}'s height.
+
+    ``joint4`` (..., 2) broadcasts against ``lift_rad`` with the lift on a
+    last axis of its own. Written out rather than through :func:`lift_path`
+    and :func:`hitch_x_at_height` because it is the innermost loop of the solve.
+    """
+    angle = g.tee_about_support_rad + lift_rad
+    x_t = g.support_m[0] + g.support_radius_m * np.cos(angle)
+    dz = g.support_m[1] + g.support_radius_m * np.sin(angle) - joint4[..., 1:2]
+    radicand = g.hitch_radius_m**2 - dz * dz
+    x_w = joint4[..., 0:1] + np.sqrt(np.maximum(radicand, 0.0))
+    return np.where(radicand >= 0.0, np.abs(x_t - x_w), np.inf)
+
+
+def max_distance_error(g: DockingGeometry, joint4: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(d, dtheta_T at the end of the lift) for joint-{4} positions of shape (..., 2).
+
+    d is the maximum of the distance error over the lift, located precisely
+    (it usually lies inside the lift, where coarse sampling lowers it).
+    {T}'s lift path is the same for every candidate, so the first look uses
+    the lift grid of :class:`DockingGeometry`; two zoom rounds then leave the
+    argument within ~3e-4 rad, so d is within ~1e-7 m. d is +inf where {W}'s
+    circle cannot reach {T}'s height.
+    """
+    end = alignment_lift_angle(g, joint4)
+    dz = g.lift_grid_m[:, 1] - joint4[..., 1:2]
+    radicand = g.hitch_radius_m**2 - dz * dz
+    d = np.abs(g.lift_grid_m[:, 0] - joint4[..., 0:1] - np.sqrt(np.maximum(radicand, 0.0)))
+    d = np.where(radicand >= 0.0, d, np.inf)
+    d = np.where(g.lift_grid_rad >= end[..., None], d, -np.inf)
+    unreachable = np.max(d, axis=-1) == np.inf
+    step = g.max_lift_rad / (LIFT_GRID_POINTS - 1)
+    best = g.lift_grid_rad[np.argmax(d, axis=-1)]
+    _, d_max = zoom_extremum(
+        lambda u: distance_error_along_lift(g, joint4, u),
+        np.maximum(end, best - step), np.minimum(0.0, best + step), maximise=True, rounds=2,
+    )
+    return np.where(unreachable, np.inf, d_max), end
+
+
+def joint4_candidate(g: DockingGeometry, alpha_rad: np.ndarray) -> np.ndarray:
+    """Joint {4} on the circle of radius r_W about {T} (eq. 4), shape (..., 2)."""
+    return g.hitch_radius_m * unit_vector(alpha_rad)
+
+
+def ellipse_points(g: DockingGeometry, theta_e: np.ndarray) -> np.ndarray:
+    """Boundary of the collision ellipse (eq. 5 as a plain rotation), shape (..., 2)."""
+    a, b = g.ellipse_semi_axes_m
+    local = np.stack([a * np.cos(theta_e), b * np.sin(theta_e)], axis=-1)
+    return g.ellipse_centre_m + local @ rotation_2d(g.rz_t_rad).T
+
+
+def edge_arc(g: DockingGeometry, joint4: np.ndarray, turn_rad: np.ndarray) -> np.ndarray:
+    """Quick-hitch edge at turn t in [-pi/2, 0] from the direction of {T} (eq. 8)."""
+    towards_tee = np.arctan2(-joint4[..., 1], -joint4[..., 0])
+    return joint4 + g.edge_radius_m * unit_vector(towards_tee[..., None] + turn_rad)
+
+
+def ellipse_level(g: DockingGeometry, points: np.ndarray) -> np.ndarray:
+    """(u/a)^2 + (v/b)^2 in the ellipse's own axes: <1 inside, 1 on the boundary."""
+    a, b = g.ellipse_semi_axes_m
+    local = (points - g.ellipse_centre_m) @ rotation_2d(g.rz_t_rad)
+    return (local[..., 0] / a) ** 2 + (local[..., 1] / b) ** 2
+
+
+def contact_angle(g: DockingGeometry, theta_e: np.ndarray) -> np.ndarray:
+    """The candidate angle alpha at which the edge arc passes through ellipse point theta_e.
+
+    A point q = rho e(omega) lies on the edge circle of candidate alpha when
+    |q - r_W e(alpha)| = r_b, i.e. rho cos(alpha - omega) = k with
+    k = (rho^2 + r_W^2 - r_b^2) / (2 r_W). It lies on the swept quarter
+    (turn t in [-pi/2, 0] from the direction of {T}) when, with d0 = -e(alpha)
+    pointing at {T} and v = q - r_W e(alpha), d0 . v >= 0 (k <= r_W) and
+    d0 x v <= 0 (sin(omega - alpha) >= 0). That leaves the one root
+    alpha = omega - acos(k / rho), counted when it is in [pi/2, pi]; +inf
+    where there is none.
+    """
+    q = ellipse_points(g, theta_e)
+    rho_sq = q[..., 0] ** 2 + q[..., 1] ** 2
+    rho = np.sqrt(rho_sq)
+    k = (rho_sq + g.hitch_radius_m**2 - g.edge_radius_m**2) / (2.0 * g.hitch_radius_m)
+    ratio = k / rho
+    alpha = (np.arctan2(q[..., 1], q[..., 0]) - np.arccos(np.minimum(np.maximum(ratio, -1.0), 1.0))) % (
+        2 * math.pi
+    )
+    ok = (np.abs(ratio) <= 1.0) & (k <= g.hitch_radius_m) & (alpha >= math.pi / 2) & (alpha <= math.pi)
+    return np.where(ok, alpha, np.inf)
+
+
+def first_contact_angle(g: DockingGeometry) -> float | None:
+    """Smallest alpha in [pi/2, pi] at which the edge arc touches the ellipse, None if none does.
+
+    The arc first meets the ellipse on its boundary, so this is the minimum of
+    :func:`contact_angle` over the boundary: a tangency (or the arc's end
+    touching), refined to ~1e-4 rad in theta_e: alpha is stationary there, so
+    its error is ~1e-8 rad (~1e-6 rad when the arc's end touches).
+    """
+    _, alpha = zoom_extremum(
+        lambda t: contact_angle(g, t), np.array(0.0), np.array(2 * math.pi),
+        maximise=False, first_points=121, rounds=4,
+    )
+    return float(alpha) if np.isfinite(alpha) else None
+
+
+@dataclass(frozen=True)
+class DockingPlan:
+    """The optimal docking point and what the console draws for it; arrays (N, 2) are (x, z) in {B}."""
+
+    tee: ArmPlanePose
+    joint4: ArmPlanePose  # x4, z4 and RZ4
+    approach_angle_rad: float  # alpha: joint {4} seen from {T}
+    distance_error_m: float
+    lift_end_rad: float  # dtheta_T when angle alignment is complete
+    collision_limited: bool  # the sweep stopped at the collision boundary
+    collision_free: bool  # the edge arc does not enter the collision ellipse
+    hitch_path_m: np.ndarray  # {W}: from the preparation pose through {T} to the lift end
+    lift_path_m: np.ndarray  # {T} during the lift
+    edge_arc_m: np.ndarray  # quick-hitch edge sweep at the docking point
+    collision_ellipse_m: np.ndarray
+
+
+def _frozen(points: np.ndarray, tee: ArmPlanePose) -> np.ndarray:
+    out = points + np.array([tee.x_m, tee.z_m])
+    out.flags.writeable = False
+    return out
+
+
+def solve_docking_point(robot: RobotModel, attachment: Attachment, tee: ArmPlanePose) -> DockingPlan:
+    """Algorithm 1 (SPEC 2.5) for {T} at ``tee`` in the arm plane of {B}."""
+    g = docking_geometry(robot, attachment, tee.rz_rad)
+    contact = first_contact_angle(g)
+    upper = math.pi if contact is None else contact
+    alpha, d = zoom_extremum(
+        lambda a: max_distance_error(g, joint4_candidate(g, a))[0],
+        np.array(math.pi / 2), np.array(upper), maximise=False, rounds=6,
+    )
+    alpha = float(alpha)
+    joint4 = joint4_candidate(g, np.array(alpha))
+    lift_end = float(alignment_lift_angle(g, joint4))
+
+    towards_tee = math.atan2(-joint4[1], -joint4[0])
+    rz4 = wrap_angle(towards_tee - g.hitch_angle_rad - g.reserve_angle_rad)
+
+    arc = edge_arc(g, joint4, (_PATH_FRACTION - 1.0) * (math.pi / 2))
+    collision_free = bool(np.min(ellipse_level(g, arc)) >= 1.0 - 1e-6)
+
+    lift = lift_path(g, _PATH_FRACTION * lift_end)
+    end_height = lift[-1, 1] - joint4[1]
+    hitch_end = math.asin(max(-1.0, min(1.0, end_height / g.hitch_radius_m)))
+    hitch_start = towards_tee - g.reserve_angle_rad
+    hitch_path = joint4 + g.hitch_radius_m * unit_vector(hitch_start + _PATH_FRACTION * (hitch_end - hitch_start))
+
+    return DockingPlan(
+        tee=tee,
+        joint4=ArmPlanePose(float(joint4[0]) + tee.x_m, float(joint4[1]) + tee.z_m, float(rz4)),
+        approach_angle_rad=alpha,
+        distance_error_m=float(d),
+        lift_end_rad=lift_end,
+        collision_limited=contact is not None,
+        collision_free=collision_free,
+        hitch_path_m=_frozen(hitch_path, tee),
+        lift_path_m=_frozen(lift, tee),
+        edge_arc_m=_frozen(arc, tee),
+        collision_ellipse_m=_frozen(ellipse_points(g, _PATH_FRACTION * (2 * math.pi)), tee),
+    )
+
+
+def distance_error(
+    robot: RobotModel, attachment: Attachment, tee: ArmPlanePose, joint4_x_m: float, joint4_z_m: float
+) -> float:
+    """d of SPEC 2.5 step 4 for joint {4} at any given position (e.g. a printed Table 2 point)."""
+    g = docking_geometry(robot, attachment, tee.rz_rad)
+    joint4 = np.array([joint4_x_m - tee.x_m, joint4_z_m - tee.z_m])
+    d, _ = max_distance_error(g, joint4)
+    return float(d)

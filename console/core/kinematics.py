@@ -1,0 +1,207 @@
+"""Forward and inverse kinematics of the demolition robot (SPEC 2.1, 2.2).
+
+Forward kinematics composes the explicit matrices of the paper's eq. (1)-(2),
+vectorised over any number of configurations. Inverse kinematics solves the
+arm plane (theta1 = 0) for a joint-{4} position and pitch, and says what is
+wrong when the target cannot be reached.
+
+Angles are radians and lengths metres throughout.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from console.core.model import JOINT_NAMES, ArmGeometry, RobotModel
+from console.core.numerics import wrap_angle
+
+FRAME_NAMES: tuple[str, ...] = ("1", "2", "3", "4", "5", "W")
+
+
+def _rz_translate(theta: np.ndarray, x: float) -> np.ndarray:
+    """[[c, -s, 0, x], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]: the form of 2T3, 3T4, 4T5."""
+    c, s = np.cos(theta), np.sin(theta)
+    t = np.zeros(theta.shape + (4, 4))
+    t[..., 0, 0], t[..., 0, 1], t[..., 0, 3] = c, -s, x
+    t[..., 1, 0], t[..., 1, 1] = s, c
+    t[..., 2, 2] = t[..., 3, 3] = 1.0
+    return t
+
+
+def base_to_joint1(arm: ArmGeometry, theta1: np.ndarray) -> np.ndarray:
+    """B_1T: slew about {B}'s Z, raised by l1."""
+    t = _rz_translate(theta1, 0.0)
+    t[..., 2, 3] = arm.l1_m
+    return t
+
+
+def joint1_to_joint2(arm: ArmGeometry, theta2: np.ndarray) -> np.ndarray:
+    """1_2T: the arm plane is {1}'s X-Z plane; {2}'s Z axis is -Y of {1}."""
+    c, s = np.cos(theta2), np.sin(theta2)
+    t = np.zeros(theta2.shape + (4, 4))
+    t[..., 0, 0], t[..., 0, 1], t[..., 0, 3] = c, -s, arm.l2_m
+    t[..., 1, 2] = -1.0
+    t[..., 2, 0], t[..., 2, 1] = s, c
+    t[..., 3, 3] = 1.0
+    return t
+
+
+def joint5_to_hitch(arm: ArmGeometry, shape: tuple[int, ...]) -> np.ndarray:
+    """5_WT: the docking spot {W} at (wx, -wy, 0) in {5}, same orientation."""
+    t = np.broadcast_to(np.eye(4), shape + (4, 4)).copy()
+    t[..., 0, 3], t[..., 1, 3] = arm.wx_m, -arm.wy_m
+    return t
+
+
+def forward_kinematics(arm: ArmGeometry, joints_rad: np.ndarray) -> np.ndarray:
+    """Transforms B_iT of frames {1}..{5} and {W} for configurations of shape (..., 5).
+
+    Returns shape (..., 6, 4, 4), frames in ``FRAME_NAMES`` order.
+    """
+    q = np.asarray(joints_rad, dtype=float)
+    if q.shape[-1] != 5:
+        raise ValueError(f"joints must have 5 angles on the last axis, got shape {q.shape}")
+    steps = (
+        base_to_joint1(arm, q[..., 0]),
+        joint1_to_joint2(arm, q[..., 1]),
+        _rz_translate(q[..., 2], arm.l3_m),
+        _rz_translate(q[..., 3], arm.l4_m),
+        _rz_translate(q[..., 4], arm.l5_m),
+        joint5_to_hitch(arm, q.shape[:-1]),
+    )
+    frames = np.empty(q.shape[:-1] + (6, 4, 4))
+    pose = steps[0]
+    frames[..., 0, :, :] = pose
+    for i, step in enumerate(steps[1:], start=1):
+        pose = pose @ step
+        frames[..., i, :, :] = pose
+    return frames
+
+
+def joint4_in_arm_plane(arm: ArmGeometry, joints_rad: np.ndarray) -> np.ndarray:
+    """(X4, Z4, RZ4) of SPEC 2.1 for theta1 = 0, shape (..., 3); RZ4 = theta2 + theta3 + theta4."""
+    q = np.asarray(joints_rad, dtype=float)
+    t2, t23 = q[..., 1], q[..., 1] + q[..., 2]
+    x4 = arm.l2_m + arm.l3_m * np.cos(t2) + arm.l4_m * np.cos(t23)
+    z4 = arm.l1_m + arm.l3_m * np.sin(t2) + arm.l4_m * np.sin(t23)
+    return np.stack([x4, z4, t23 + q[..., 3]], axis=-1)
+
+
+@dataclass(frozen=True)
+class Violation:
+    """Why a target is not reachable: a joint out of its range, or out of the arm's reach."""
+
+    joint: str | None  # a JOINT_NAMES entry, or None for the arm's reach
+    excess: float  # radians beyond the range (signed: >0 above max), or metres beyond reach
+    message: str
+
+
+@dataclass(frozen=True)
+class IKSolution:
+    """Joint angles for a joint-{4} target, or why there are none.
+
+    ``joints_rad`` is set only when the target is reachable: an unreachable
+    target never comes with angles that someone might drive to.
+    """
+
+    joints_rad: tuple[float, float, float, float, float] | None
+    violations: tuple[Violation, ...]
+
+    @property
+    def reachable(self) -> bool:
+        return self.joints_rad is not None
+
+
+def _reach_violation(distance_m: float, arm: ArmGeometry) -> Violation:
+    far, near = arm.l3_m + arm.l4_m, abs(arm.l3_m - arm.l4_m)
+    if distance_m > far:
+        excess = distance_m - far
+        text = f"target is out of the arm's reach: {excess * 1000:.0f} mm beyond the fully stretched arm"
+    else:
+        excess = distance_m - near
+        text = f"target is out of the arm's reach: {-excess * 1000:.0f} mm too close to joint 2"
+    return Violation(joint=None, excess=excess, message=text)
+
+
+def _range_violation(name: str, angle: float, excess: float, robot: RobotModel) -> Violation:
+    joint = robot.joint_range(name)
+    side, limit = ("above its maximum", joint.upper_rad) if excess > 0 else ("below its minimum", joint.lower_rad)
+    text = (
+        f"{name} = {math.degrees(angle):.1f} deg is {side} {math.degrees(limit):.1f} deg "
+        f"by {math.degrees(abs(excess)):.1f} deg"
+    )
+    return Violation(joint=name, excess=excess, message=text)
+
+
+def inverse_kinematics(robot: RobotModel, x4_m: float, z4_m: float, rz4_rad: float) -> IKSolution:
+    """Joint angles for joint {4} at (x4, z4) with link-4 pitch rz4 in the arm plane (eq. 10-24).
+
+    Scalar twin of :func:`inverse_kinematics_batch` written with ``math``: one
+    target must cost microseconds (SPEC 7), which numpy's per-call overhead
+    does not allow. A test keeps the two in agreement.
+    """
+    arm = robot.arm
+    dx, dz = x4_m - arm.l2_m, z4_m - arm.l1_m
+    c3 = (dx * dx + dz * dz - arm.l3_m**2 - arm.l4_m**2) / (2.0 * arm.l3_m * arm.l4_m)
+    if not -1.0 <= c3 <= 1.0:
+        return IKSolution(None, (_reach_violation(math.hypot(dx, dz), arm),))
+    s3 = -math.sqrt(1.0 - c3 * c3)  # the elbow root theta3 < 0 is the one inside the range
+    theta3 = math.atan2(s3, c3)
+    theta2 = wrap_angle(math.atan2(dz, dx) - math.atan2(arm.l4_m * s3, arm.l3_m + arm.l4_m * c3))
+    theta4 = wrap_angle(rz4_rad - theta2 - theta3)
+    joints = (0.0, theta2, theta3, theta4, robot.hitch.docking_angle_rad)
+    violations = tuple(
+        _range_violation(name, angle, excess, robot)
+        for name, angle, joint in zip(JOINT_NAMES, joints, robot.joint_ranges)
+        if (excess := joint.excess_rad(angle)) != 0.0
+    )
+    return IKSolution(None if violations else joints, violations)
+
+
+@dataclass(frozen=True)
+class IKBatch:
+    """Inverse kinematics of many targets at once.
+
+    ``joints_rad`` (N, 5) is NaN where the target is out of reach;
+    ``range_excess_rad`` (N, 5) is the signed excess per joint (0 inside);
+    ``reach_excess_m`` (N,) is 0 inside the reach, else metres beyond it.
+    """
+
+    joints_rad: np.ndarray
+    range_excess_rad: np.ndarray
+    reach_excess_m: np.ndarray
+
+    @property
+    def reachable(self) -> np.ndarray:
+        return (self.reach_excess_m == 0.0) & np.all(self.range_excess_rad == 0.0, axis=-1)
+
+
+def inverse_kinematics_batch(
+    robot: RobotModel, x4_m: np.ndarray, z4_m: np.ndarray, rz4_rad: np.ndarray
+) -> IKBatch:
+    """:func:`inverse_kinematics` over arrays of targets (any broadcastable shapes)."""
+    arm = robot.arm
+    dx = np.asarray(x4_m, dtype=float) - arm.l2_m
+    dz = np.asarray(z4_m, dtype=float) - arm.l1_m
+    rz4 = np.asarray(rz4_rad, dtype=float)
+    dx, dz, rz4 = np.broadcast_arrays(dx, dz, rz4)
+    c3 = (dx * dx + dz * dz - arm.l3_m**2 - arm.l4_m**2) / (2.0 * arm.l3_m * arm.l4_m)
+    inside = np.abs(c3) <= 1.0
+    distance = np.hypot(dx, dz)
+    far, near = arm.l3_m + arm.l4_m, abs(arm.l3_m - arm.l4_m)
+    reach_excess = np.where(inside, 0.0, np.where(c3 > 1.0, distance - far, distance - near))
+    c3 = np.where(inside, c3, np.nan)
+    s3 = -np.sqrt(1.0 - c3 * c3)
+    theta3 = np.arctan2(s3, c3)
+    theta2 = wrap_angle(np.arctan2(dz, dx) - np.arctan2(arm.l4_m * s3, arm.l3_m + arm.l4_m * c3))
+    theta4 = wrap_angle(rz4 - theta2 - theta3)
+    theta1 = np.where(inside, 0.0, np.nan)
+    theta5 = np.where(inside, robot.hitch.docking_angle_rad, np.nan)
+    joints = np.stack([theta1, theta2, theta3, theta4, theta5], axis=-1)
+    lower = np.array([j.lower_rad for j in robot.joint_ranges])
+    upper = np.array([j.upper_rad for j in robot.joint_ranges])
+    excess = np.where(joints > upper, joints - upper, np.where(joints < lower, joints - lower, 0.0))
+    return IKBatch(joints_rad=joints, range_excess_rad=excess, reach_excess_m=reach_excess)

@@ -1,0 +1,116 @@
+"""The robot and attachment model of SPEC.md section 2, as plain frozen data.
+
+Everything is in SI units and radians. The numbers themselves live in the
+config files under ``assets/``; ``console.config`` reads them into these types.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+JOINT_NAMES: tuple[str, ...] = ("theta1", "theta2", "theta3", "theta4", "theta5")
+
+
+@dataclass(frozen=True)
+class ArmGeometry:
+    """Link constants of the paper's eq. (1)-(2), metres (SPEC 2.1)."""
+
+    l1_m: float
+    l2_m: float
+    l3_m: float
+    l4_m: float
+    l5_m: float
+    wx_m: float
+    wy_m: float
+
+
+@dataclass(frozen=True)
+class JointRange:
+    """Allowed interval of one joint angle, radians."""
+
+    name: str
+    lower_rad: float
+    upper_rad: float
+
+    def excess_rad(self, angle_rad: float) -> float:
+        """Signed amount by which ``angle_rad`` leaves the range: >0 above, <0 below, 0 inside."""
+        if angle_rad > self.upper_rad:
+            return angle_rad - self.upper_rad
+        if angle_rad < self.lower_rad:
+            return angle_rad - self.lower_rad
+        return 0.0
+
+
+@dataclass(frozen=True)
+class QuickHitch:
+    """Quick-hitch constants (SPEC 2.3, 2.5)."""
+
+    docking_angle_rad: float  # theta5 while docking
+    edge_radius_m: float  # r_b: quick-hitch edge from joint {4}
+    reserve_angle_rad: float  # kept for range alignment (pi/10 in the paper)
+
+
+@dataclass(frozen=True)
+class PlacementSettings:
+    """Settings of the base placement map (SPEC 2.6)."""
+
+    x_t_range_m: tuple[float, float]
+    z_t_range_m: tuple[float, float]
+    grid_points: int
+    recommended_min_theta2_rad: float
+    footprint_length_m: float
+    footprint_width_m: float
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """The whole robot model the planning core needs."""
+
+    name: str
+    arm: ArmGeometry
+    joint_ranges: tuple[JointRange, ...]  # theta1..theta5, in JOINT_NAMES order
+    hitch: QuickHitch
+    max_lift_rad: float  # SPEC 2.5 step 2: lift of {T} about its support point, at most
+    placement: PlacementSettings
+
+    def joint_range(self, name: str) -> JointRange:
+        return self.joint_ranges[JOINT_NAMES.index(name)]
+
+
+@dataclass(frozen=True)
+class Attachment:
+    """Attachment data of SPEC 2.4, given for the rest pose ``rest_rz_rad``.
+
+    Offsets are in {T}'s frame, (X, Z) of the arm plane.
+    """
+
+    name: str
+    display_name: str
+    tag_id: int
+    rest_rz_rad: float  # RZ_T0
+    support_radius_m: float  # A_R
+    support_drop_m: float  # A_Z, below {T}
+    coupling_centre_m: tuple[float, float]  # collision ellipse centre in {T}
+    coupling_semi_axes_m: tuple[float, float]  # along {T}'s X, then Z
+
+    @property
+    def support_run_m(self) -> float:
+        """A_X = sqrt(A_R^2 - A_Z^2): horizontal distance from {T} to S at rest."""
+        return math.sqrt(self.support_radius_m**2 - self.support_drop_m**2)
+
+
+@dataclass(frozen=True)
+class HitchVector:
+    """Joint {4} -> {W} with theta5 at the docking angle, in frame {4} (SPEC 2.3)."""
+
+    radius_m: float  # r_W
+    angle_rad: float  # beta
+
+
+def hitch_vector(arm: ArmGeometry, theta5_rad: float) -> HitchVector:
+    """r_W and beta from the link constants: (l5 + wx c5 + wy s5, wx s5 - wy c5) in {4}."""
+    c5, s5 = math.cos(theta5_rad), math.sin(theta5_rad)
+    x = arm.l5_m + arm.wx_m * c5 + arm.wy_m * s5
+    y = arm.wx_m * s5 - arm.wy_m * c5
+    return HitchVector(radius_m=math.hypot(x, y), angle_rad=math.atan2(y, x))
