@@ -52,6 +52,7 @@ class DockingGeometry:
 
     hitch_radius_m: float  # r_W
     hitch_angle_rad: float  # beta
+    hitch_axis_lead_rad: float  # theta5 - beta: {W}'s X axis ahead of its radius (~pi/2, SPEC 2.3)
     edge_radius_m: float  # r_b
     reserve_angle_rad: float
     max_lift_rad: float
@@ -85,6 +86,7 @@ def docking_geometry(robot: RobotModel, attachment: Attachment, rz_t_rad: float)
     return DockingGeometry(
         hitch_radius_m=hitch.radius_m,
         hitch_angle_rad=hitch.angle_rad,
+        hitch_axis_lead_rad=robot.hitch.docking_angle_rad - hitch.angle_rad,
         edge_radius_m=robot.hitch.edge_radius_m,
         reserve_angle_rad=robot.hitch.reserve_angle_rad,
         max_lift_rad=robot.max_lift_rad,
@@ -114,28 +116,29 @@ def alignment_lift_angle(g: DockingGeometry, joint4: np.ndarray) -> np.ndarray:
     """dtheta_T at which angle alignment is complete, in [-max_lift, 0], per joint-{4} position.
 
     {W} at the height of {T} sits at angle phi on its circle, with
-    sin(phi) = (z_T - Z4) / r_W, and its X axis points along phi + pi/2.
-    Alignment means phi + pi/2 = RZ_T + dtheta_T, i.e.
-    A_R sin(theta_T0 + u) + r_W cos(RZ_T + u) = Z4 - S_z with sin(RZ_T + u) >= 0:
+    sin(phi) = (z_T - Z4) / r_W, and its X axis points along phi + lead,
+    lead = theta5 - beta (pi/2 to 3e-5 rad: the tangent of SPEC 2.3).
+    Alignment means phi + lead = RZ_T + u, i.e. with mu = RZ_T - lead:
+    A_R sin(theta_T0 + u) - r_W sin(mu + u) = Z4 - S_z and cos(mu + u) >= 0,
     a sinusoid a cos u + b sin u = C, solved in closed form. The first root
     reached from u = 0 downwards ends the lift; without one the lift runs to
     -max_lift.
     """
-    a_r, r_w, rz = g.support_radius_m, g.hitch_radius_m, g.rz_t_rad
-    theta0 = g.tee_about_support_rad
-    a = a_r * math.sin(theta0) + r_w * math.cos(rz)
-    b = a_r * math.cos(theta0) - r_w * math.sin(rz)
+    a_r, r_w = g.support_radius_m, g.hitch_radius_m
+    theta0, mu = g.tee_about_support_rad, g.rz_t_rad - g.hitch_axis_lead_rad
+    a = a_r * math.sin(theta0) - r_w * math.sin(mu)
+    b = a_r * math.cos(theta0) - r_w * math.cos(mu)
     amplitude, phase = math.hypot(a, b), math.atan2(b, a)
     ratio = (joint4[..., 1] - g.support_m[1]) / amplitude
     spread = np.arccos(np.minimum(np.maximum(ratio, -1.0), 1.0))
     solvable = np.abs(ratio) <= 1.0
     end = np.full(ratio.shape, -g.max_lift_rad)
     for root in (wrap_angle(phase + spread), wrap_angle(phase - spread)):
-        ok = solvable & (root <= 0.0) & (root >= -g.max_lift_rad) & (np.sin(rz + root) >= 0.0)
+        ok = solvable & (root <= 0.0) & (root >= -g.max_lift_rad) & (np.cos(mu + root) >= 0.0)
         end = np.where(ok, np.maximum(end, root), end)
     # Already aligned (or past it) before lifting: {W}'s axis leads {T}'s at u = 0.
     phi0 = np.arcsin(np.minimum(np.maximum(-joint4[..., 1] / r_w, -1.0), 1.0))
-    return np.where(phi0 + math.pi / 2 - rz >= 0.0, 0.0, end)
+    return np.where(phi0 - mu >= 0.0, 0.0, end)
 
 
 def distance_error_along_lift(g: DockingGeometry, joint4: np.ndarray, lift_rad: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from console.core.model import JOINT_NAMES, ArmGeometry, RobotModel
+from console.core.model import JOINT_NAMES, RANGE_TOLERANCE_RAD, ArmGeometry, RobotModel
 from console.core.numerics import wrap_angle
 
 FRAME_NAMES: tuple[str, ...] = ("1", "2", "3", "4", "5", "W")
@@ -203,5 +203,6 @@ def inverse_kinematics_batch(
     joints = np.stack([theta1, theta2, theta3, theta4, theta5], axis=-1)
     lower = np.array([j.lower_rad for j in robot.joint_ranges])
     upper = np.array([j.upper_rad for j in robot.joint_ranges])
-    excess = np.where(joints > upper, joints - upper, np.where(joints < lower, joints - lower, 0.0))
+    above, below = joints > upper + RANGE_TOLERANCE_RAD, joints < lower - RANGE_TOLERANCE_RAD
+    excess = np.where(above, joints - upper, np.where(below, joints - lower, 0.0))
     return IKBatch(joints_rad=joints, range_excess_rad=excess, reach_excess_m=reach_excess)

@@ -11,6 +11,10 @@ from dataclasses import dataclass
 
 JOINT_NAMES: tuple[str, ...] = ("theta1", "theta2", "theta3", "theta4", "theta5")
 
+# An angle this close to a limit is on it: FK -> IK round trips land within
+# ~1e-15 rad of where they started, and a limit must not reject its own value.
+RANGE_TOLERANCE_RAD = 1e-9
+
 
 @dataclass(frozen=True)
 class ArmGeometry:
@@ -35,9 +39,9 @@ class JointRange:
 
     def excess_rad(self, angle_rad: float) -> float:
         """Signed amount by which ``angle_rad`` leaves the range: >0 above, <0 below, 0 inside."""
-        if angle_rad > self.upper_rad:
+        if angle_rad > self.upper_rad + RANGE_TOLERANCE_RAD:
             return angle_rad - self.upper_rad
-        if angle_rad < self.lower_rad:
+        if angle_rad < self.lower_rad - RANGE_TOLERANCE_RAD:
             return angle_rad - self.lower_rad
         return 0.0
 

@@ -1,0 +1,128 @@
+"""Benchmark of the planning core against SPEC 7; prints one JSON line.
+
+Runs pinned to one core. Each figure is a median over repeats (this 2-core
+machine is shared and noisy). The baseline, in the same run, is the paper's
+Algorithm 1 as a plain per-candidate loop at 0.05 deg steps: what the exact
+solve replaces, and how far its answer lands from the exact one.
+
+    .venv/bin/python scripts/benchmark.py
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from console.config import load_attachment, load_robot
+from console.core.docking import (
+    ArmPlanePose,
+    DockingGeometry,
+    docking_geometry,
+    ellipse_level,
+    solve_docking_point,
+)
+from console.core.kinematics import inverse_kinematics, inverse_kinematics_batch
+from console.core.placement import placement_map
+
+# SPEC 7 targets.
+TARGETS = {
+    "docking_solve_median_us": 1000.0,
+    "placement_map_201_ms": 50.0,
+    "ik_single_us": 5.0,
+    "ik_batch_10k_ms": 2.0,
+}
+BASELINE_STEP_RAD = math.radians(0.05)
+
+
+def pin_to_one_core() -> int | None:
+    try:
+        core = max(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {core})
+        return core
+    except (AttributeError, OSError):
+        return None
+
+
+def median_seconds(fn: Callable[[], object], repeats: int, inner: int = 1) -> float:
+    fn()  # warm up caches and lazy imports
+    samples = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        samples.append((time.perf_counter() - start) / inner)
+    return statistics.median(samples)
+
+
+def algorithm1_plain_loop(g: DockingGeometry) -> tuple[float, float]:
+    """Algorithm 1 as printed, one candidate at a time, every angle at 0.05 deg: (alpha, d)."""
+    lift = np.arange(0.0, -g.max_lift_rad - 1e-12, -BASELINE_STEP_RAD)
+    tee_path = g.support_m + g.support_radius_m * np.c_[
+        np.cos(g.tee_about_support_rad + lift), np.sin(g.tee_about_support_rad + lift)
+    ]
+    turn = np.arange(-math.pi / 2, 1e-12, BASELINE_STEP_RAD)
+    best_alpha, best_d = math.nan, math.inf
+    for alpha in np.arange(math.pi / 2, math.pi + 1e-12, BASELINE_STEP_RAD):
+        joint4 = g.hitch_radius_m * np.array([math.cos(alpha), math.sin(alpha)])
+        height = tee_path[:, 1] - joint4[1]
+        x_hitch = joint4[0] + np.sqrt(np.maximum(g.hitch_radius_m**2 - height**2, 0.0))
+        hitch_axis = np.arcsin(np.clip(height / g.hitch_radius_m, -1, 1)) + g.hitch_axis_lead_rad
+        aligned = np.flatnonzero(hitch_axis >= g.rz_t_rad + lift)
+        stop = aligned[0] if aligned.size else lift.size - 1
+        d = float(np.max(np.abs(tee_path[: stop + 1, 0] - x_hitch[: stop + 1])))
+        if d < best_d:
+            best_alpha, best_d = float(alpha), d
+        towards_tee = math.atan2(-joint4[1], -joint4[0])
+        edge = joint4 + g.edge_radius_m * np.c_[np.cos(towards_tee + turn), np.sin(towards_tee + turn)]
+        if np.min(ellipse_level(g, edge)) <= 1.0:
+            break
+    return best_alpha, best_d
+
+
+def main() -> None:
+    core = pin_to_one_core()
+    robot, hammer = load_robot(), load_attachment("breaker_hammer")
+    tee = ArmPlanePose(2.8, 0.485, hammer.rest_rz_rad)
+    at_origin = ArmPlanePose(0.0, 0.0, hammer.rest_rz_rad)
+
+    solve = median_seconds(lambda: solve_docking_point(robot, hammer, tee), repeats=400)
+    region = median_seconds(lambda: placement_map(robot, hammer, hammer.rest_rz_rad), repeats=30)
+    plan = solve_docking_point(robot, hammer, tee)
+    j4 = plan.joint4
+    ik_one = median_seconds(lambda: inverse_kinematics(robot, j4.x_m, j4.z_m, j4.rz_rad), repeats=50, inner=2000)
+    rng = np.random.default_rng(0)
+    x, z = j4.x_m + rng.uniform(-0.5, 0.5, 10_000), j4.z_m + rng.uniform(-0.5, 0.5, 10_000)
+    ik_batch = median_seconds(lambda: inverse_kinematics_batch(robot, x, z, j4.rz_rad), repeats=200)
+
+    g = docking_geometry(robot, hammer, hammer.rest_rz_rad)
+    baseline = median_seconds(lambda: algorithm1_plain_loop(g), repeats=7)
+    alpha, baseline_d = algorithm1_plain_loop(g)
+    exact = solve_docking_point(robot, hammer, at_origin)
+    baseline_gap_m = g.hitch_radius_m * abs(alpha - exact.approach_angle_rad)
+
+    figures = {
+        "docking_solve_median_us": round(solve * 1e6, 1),
+        "placement_map_201_ms": round(region * 1e3, 2),
+        "ik_single_us": round(ik_one * 1e6, 2),
+        "ik_batch_10k_ms": round(ik_batch * 1e3, 3),
+    }
+    print(json.dumps({
+        **figures,
+        "baseline_algorithm1_loop_0p05deg_ms": round(baseline * 1e3, 1),
+        "docking_speedup_vs_baseline": round(baseline / solve, 1),
+        "baseline_joint4_error_mm": round(baseline_gap_m * 1e3, 3),
+        "baseline_distance_error_m": round(baseline_d, 5),
+        "exact_distance_error_m": round(exact.distance_error_m, 5),
+        "meets_spec7": {k: figures[k] <= TARGETS[k] for k in TARGETS},
+        "pinned_core": core,
+    }))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,21 @@
+"""The benchmark script runs and prints its one JSON line (figures are judged by a person, not here)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+BENCHMARK = Path(__file__).resolve().parent.parent / "scripts" / "benchmark.py"
+
+
+def test_benchmark_prints_one_json_line():
+    done = subprocess.run([sys.executable, str(BENCHMARK)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.strip().splitlines()
+    assert len(lines) == 1
+    figures = json.loads(lines[0])
+    for key in ("docking_solve_median_us", "placement_map_201_ms", "ik_single_us", "ik_batch_10k_ms",
+                "baseline_algorithm1_loop_0p05deg_ms", "docking_speedup_vs_baseline"):
+        assert figures[key] > 0
+    # the baseline solves the same problem: its answer is within its 0.05 deg step of the exact one
+    assert figures["baseline_joint4_error_mm"] < 1.2

@@ -1,0 +1,115 @@
+"""The command line: plan and region, their JSON, their errors and the Figure 7 PNG."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from console.cli import main
+
+SCRIPT = Path(sys.executable).with_name("demolition-console")
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_plan_json_gives_the_papers_joint_angles(capsys):
+    code, out, err = run(capsys, "plan", "2.8", "0.485", "73.5", "--json")
+    assert code == 0 and err == ""
+    report = json.loads(out)
+    assert set(report) == {"joint4", "rz4_deg", "distance_error_m", "joints_deg", "reachable", "violations"}
+    assert report["joint4"]["x"] == pytest.approx(1.936, abs=1.5e-3)
+    assert report["joint4"]["z"] == pytest.approx(1.195, abs=1.5e-3)
+    assert report["rz4_deg"] == pytest.approx(-70.9, abs=0.05)
+    assert report["distance_error_m"] == pytest.approx(0.019, abs=5e-4)
+    np.testing.assert_allclose(report["joints_deg"], [0, 87.3, -99.6, -58.6, 103.5], atol=0.2)
+    assert report["reachable"] is True and report["violations"] == []
+
+
+def test_plan_prints_for_a_person(capsys):
+    code, out, _ = run(capsys, "plan", "2.8", "0.485", "73.5")
+    assert code == 0
+    assert "x 1.936 m, z 1.195 m, RZ4 -70.9 deg" in out
+    assert "theta2 87.2" in out and "theta3 -99.6" in out and "theta5 103.5" in out
+    assert "reachable       yes" in out
+
+
+def test_unreachable_plan_has_no_angles_and_says_why(capsys):
+    code, out, _ = run(capsys, "plan", "4.5", "0.485", "73.5", "--json")
+    report = json.loads(out)
+    assert code == 1
+    assert report["reachable"] is False and report["joints_deg"] is None
+    assert any("out of the arm's reach" in v for v in report["violations"])
+    code, out, _ = run(capsys, "plan", "2.2", "0.485", "73.5")
+    assert code == 1 and "theta3 = " in out and "below its minimum -108.0 deg" in out
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["plan", "2.8", "0.485"],
+        ["plan", "2.8", "x", "73.5"],
+        ["plan", "2.8", "nan", "73.5"],
+        ["plan", "2.8", "0.485", "73.5", "--attachment", "anvil"],
+        ["region", "--z", "high"],
+        ["region", "--png", "/no/such/folder/map.png"],
+        ["fly"],
+        [],
+    ],
+)
+def test_bad_arguments_get_one_line_and_exit_2(capsys, argv):
+    code, out, err = run(capsys, *argv)
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith("demolition-console: error: ")
+
+
+def test_region_at_a_height(capsys):
+    code, out, _ = run(capsys, "region", "--z", "0.485", "--json")
+    assert code == 0
+    report = json.loads(out)
+    assert report["z_t"] == 0.485
+    assert report["recommended_x"] == pytest.approx([2.68, 2.91], abs=5e-3)
+    assert report["feasible_x"][0] == pytest.approx(report["recommended_x"][0])
+    assert report["feasible_x"][1] > report["recommended_x"][1]
+    code, out, _ = run(capsys, "region", "--z", "3.0", "--json")
+    assert json.loads(out)["feasible_x"] is None and json.loads(out)["recommended_x"] is None
+
+
+def test_region_map_json_and_text(capsys):
+    code, out, _ = run(capsys, "region", "--json")
+    region = json.loads(out)
+    assert len(region["x_t"]) == len(region["z_t"]) == 201
+    assert len(region["theta2_deg"]) == 201 and len(region["theta2_deg"][0]) == 201
+    assert any(v is None for row in region["theta2_deg"] for v in row)
+    code, out, _ = run(capsys, "region", "--rz", "73.5")
+    assert code == 0 and "Z_T 0.500 m: feasible X_T" in out
+
+
+def test_region_png_is_figure_7(capsys, tmp_path):
+    """A real PNG with the colour map (dark red for theta2 >= 90 deg) and the white band outline."""
+    matplotlib_image = pytest.importorskip("matplotlib.image")
+    path = tmp_path / "region.png"
+    code, out, _ = run(capsys, "region", "--z", "0.485", "--png", str(path))
+    assert code == 0 and f"map written to {path}" in out
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rgb = matplotlib_image.imread(path)[..., :3]
+    assert rgb.shape[0] > 500 and rgb.shape[1] > 700
+    dark_red = (rgb[..., 0] > 0.4) & (rgb[..., 1] < 0.1) & (rgb[..., 2] < 0.1)
+    white = rgb.min(axis=-1) > 0.97
+    grey = np.all(np.abs(rgb - 0.851) < 0.01, axis=-1)  # "change not possible"
+    assert dark_red.sum() > 5000 and grey.sum() > 50000 and white.sum() > 1000
+
+
+@pytest.mark.parametrize("command", [[sys.executable, "-m", "console"], [str(SCRIPT)]])
+def test_entry_points(command):
+    if not Path(command[0]).exists():
+        pytest.fail(f"{command[0]} is not installed")
+    done = subprocess.run([*command, "plan", "2.8", "0.485", "73.5", "--json"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["reachable"] is True

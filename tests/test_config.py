@@ -1,0 +1,102 @@
+"""Config files: the values of record load, and every bad value is named by its key."""
+
+import math
+import shutil
+from pathlib import Path
+
+import pytest
+
+from console.config import ConfigError, assets_dir, attachment_names, load_attachment, load_robot
+
+
+def test_robot_config_holds_the_spec_model(robot):
+    assert (robot.arm.l1_m, robot.arm.l2_m, robot.arm.l3_m, robot.arm.l4_m, robot.arm.l5_m) == (
+        0.680, 0.515, 0.820, 1.415, 0.938,
+    )
+    assert (robot.arm.wx_m, robot.arm.wy_m) == (0.219, 0.206)
+    assert math.degrees(robot.joint_range("theta2").lower_rad) == pytest.approx(30.0)
+    assert math.degrees(robot.joint_range("theta3").upper_rad) == pytest.approx(-18.0)
+    assert math.degrees(robot.joint_range("theta4").lower_rad) == pytest.approx(-100.0)
+    assert math.degrees(robot.hitch.docking_angle_rad) == pytest.approx(103.5)
+    assert robot.hitch.edge_radius_m == 1.185
+    assert robot.hitch.reserve_angle_rad == pytest.approx(math.pi / 10)
+    assert robot.max_lift_rad == pytest.approx(math.pi / 6)
+
+
+def test_hammer_config_holds_spec_2_4(hammer):
+    assert hammer.support_radius_m == 1.120 and hammer.support_drop_m == 0.485
+    assert hammer.support_run_m == pytest.approx(1.0096, abs=1e-4)
+    assert hammer.coupling_centre_m == (-0.223, -0.040)
+    assert hammer.coupling_semi_axes_m == (0.096, 0.060)
+    assert math.degrees(hammer.rest_rz_rad) == pytest.approx(73.5)
+    assert "breaker_hammer" in attachment_names()
+
+
+@pytest.fixture()
+def assets_copy(tmp_path: Path) -> Path:
+    copy = tmp_path / "assets"
+    shutil.copytree(assets_dir(), copy)
+    return copy
+
+
+def _edit(path: Path, old: str, new: str) -> None:
+    text = path.read_text()
+    assert old in text, f"{old!r} not in {path.name}"
+    path.write_text(text.replace(old, new, 1))
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "named"),
+    [
+        ("l3_m = 0.820", "l3_m = -1", "links.l3_m: must be > 0"),
+        ("l3_m = 0.820", "l3_m = \"long\"", "links.l3_m: must be a number"),
+        ("l3_m = 0.820", "l3m = 0.820", "links.l3_m: missing"),
+        ("l5_m = 0.938", "l5_m = 0.938\nl6_m = 1.0", "links.l6_m: unknown key"),
+        ("theta2_deg = [30.0, 140.0]", "theta2_deg = [140.0, 30.0]", "joints.theta2_deg: must be [min, max]"),
+        ("theta2_deg = [30.0, 140.0]", "theta2_deg = [30.0]", "joints.theta2_deg: must be a list of two"),
+        ("docking_angle_deg = 103.5", "docking_angle_deg = 150.0", "quick_hitch.docking_angle_deg: outside"),
+        ("max_lift_deg = 30.0", "max_lift_deg = 95.0", "docking.max_lift_deg: must be < 90"),
+        ("grid_points = 201", "grid_points = 1.5", "placement.grid_points: must be an integer"),
+        ("[docking]", "[dokcing]", "docking: missing"),
+    ],
+)
+def test_bad_robot_value_is_named(assets_copy, old, new, named):
+    path = assets_copy / "robot.toml"
+    _edit(path, old, new)
+    with pytest.raises(ConfigError, match="robot.toml") as err:
+        load_robot(path)
+    assert named in str(err.value)
+
+
+def test_robot_config_that_is_not_toml(assets_copy):
+    path = assets_copy / "robot.toml"
+    path.write_text("[links\nl1_m = 0.68\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_robot(path)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "named"),
+    [
+        ("support_drop_m = 0.485", "support_drop_m = 2.0", "support_point.support_drop_m: must be smaller"),
+        ("semi_axes_m = [0.096, 0.060]", "semi_axes_m = [0.096, 0.0]", "collision_ellipse.semi_axes_m: must be > 0"),
+        ("tag_id = 1", "tag_id = -3", "attachment.tag_id: must be >= 0"),
+        ('name = "breaker_hammer"', 'name = "hammer"', "attachment.name: must match the file name"),
+    ],
+)
+def test_bad_attachment_value_is_named(assets_copy, old, new, named):
+    _edit(assets_copy / "attachments" / "breaker_hammer.toml", old, new)
+    with pytest.raises(ConfigError) as err:
+        load_attachment("breaker_hammer", assets_copy)
+    assert named in str(err.value)
+
+
+def test_unknown_attachment_lists_the_known_ones():
+    with pytest.raises(ConfigError, match="unknown attachment 'anvil'; known: .*breaker_hammer"):
+        load_attachment("anvil")
+
+
+def test_assets_folder_override(tmp_path, monkeypatch):
+    monkeypatch.setenv("DEMOLITION_CONSOLE_ASSETS", str(tmp_path))
+    with pytest.raises(ConfigError, match="no robot.toml"):
+        assets_dir()
