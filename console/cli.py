@@ -79,11 +79,13 @@ def plan_report(plan: DockingPlan, ik: IKSolution) -> dict:
     violations = [v.message for v in ik.violations]
     if not plan.collision_free:
         violations.insert(0, "no collision-free docking point: the quick-hitch edge enters the coupling region")
-    reachable = ik.reachable and plan.collision_free
+    if not math.isfinite(plan.distance_error_m):
+        violations.insert(0, "no docking point: {W} cannot follow {T} over the lift")
+    reachable = ik.reachable and plan.dockable
     return {
         "joint4": {"x": plan.joint4.x_m, "z": plan.joint4.z_m},
         "rz4_deg": math.degrees(plan.joint4.rz_rad),
-        "distance_error_m": plan.distance_error_m,
+        "distance_error_m": plan.distance_error_m if math.isfinite(plan.distance_error_m) else None,
         "joints_deg": [math.degrees(a) for a in ik.joints_rad] if reachable else None,
         "reachable": reachable,
         "violations": violations,
@@ -105,7 +107,8 @@ def _run_plan(args: argparse.Namespace) -> int:
             f"joint {{4}}       x {plan.joint4.x_m:.3f} m, z {plan.joint4.z_m:.3f} m, "
             f"RZ4 {report['rz4_deg']:.1f} deg"
         )
-        print(f"distance error  {plan.distance_error_m * 1000:.1f} mm ({{W}} to {{T}} during angle alignment)")
+        if report["distance_error_m"] is not None:
+            print(f"distance error  {plan.distance_error_m * 1000:.1f} mm ({{W}} to {{T}} during angle alignment)")
         if report["joints_deg"] is not None:
             angles = ", ".join(f"{n} {a:.1f}" for n, a in zip(JOINT_NAMES, report["joints_deg"]))
             print(f"joints          {angles} deg")

@@ -50,6 +50,23 @@ def test_unreachable_plan_has_no_angles_and_says_why(capsys):
     assert code == 1 and "theta3 = " in out and "below its minimum -108.0 deg" in out
 
 
+def _strict_json(text):
+    def refuse(constant):
+        raise ValueError(f"not JSON: {constant}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_attachment_pose_with_no_docking_point_is_reported_not_crashed(capsys):
+    """Hammer with RZ_T = 0: {W}'s circle cannot follow the lift and the edge hits the coupling."""
+    code, out, _ = run(capsys, "plan", "2.8", "0.485", "0", "--json")
+    report = _strict_json(out)
+    assert code == 1 and report["reachable"] is False and report["joints_deg"] is None
+    assert report["distance_error_m"] is None
+    assert "no docking point: {W} cannot follow {T} over the lift" in report["violations"]
+    assert any("collision-free" in v for v in report["violations"])
+
+
 @pytest.mark.parametrize(
     "argv",
     [
@@ -83,7 +100,7 @@ def test_region_at_a_height(capsys):
 
 def test_region_map_json_and_text(capsys):
     code, out, _ = run(capsys, "region", "--json")
-    region = json.loads(out)
+    region = _strict_json(out)
     assert len(region["x_t"]) == len(region["z_t"]) == 201
     assert len(region["theta2_deg"]) == 201 and len(region["theta2_deg"][0]) == 201
     assert any(v is None for row in region["theta2_deg"] for v in row)

@@ -79,6 +79,17 @@ def test_lift_stops_at_alignment_not_at_30_degrees(robot, hammer):
     assert hitch_x_angle == pytest.approx(RZ_T0 + plan.lift_end_rad, abs=1e-9)
 
 
+def test_stopping_at_alignment_is_what_reproduces_row_1(robot, hammer):
+    """SPEC 2.5 step 4: lifting the full 30 deg at row 1 would give 0.157 m and make row 2 optimal."""
+    g = docking_geometry(robot, hammer, RZ_T0)
+    (row1, _), (row2, d2) = TABLE_2[0], TABLE_2[1]
+    full_lift = np.linspace(-math.pi / 6, 0, 100_001)[None, :]
+    d1_full = float(distance_error_along_lift(g, np.array(row1)[None, :], full_lift).max())
+    assert d1_full == pytest.approx(0.157, abs=1e-3) and d1_full > d2
+    d2_full = float(distance_error_along_lift(g, np.array(row2)[None, :], full_lift).max())
+    assert d2_full == pytest.approx(d2, abs=1.5e-3)
+
+
 def test_docking_point_is_exact_at_the_collision_boundary(robot, hammer, plan):
     """The edge arc just touches the ellipse at the optimum: 1e-6 rad later it enters it."""
     g = docking_geometry(robot, hammer, RZ_T0)

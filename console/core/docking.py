@@ -106,12 +106,6 @@ def lift_path(g: DockingGeometry, lift_rad: np.ndarray) -> np.ndarray:
     return g.support_m + g.support_radius_m * unit_vector(g.tee_about_support_rad + lift_rad)
 
 
-def hitch_x_at_height(g: DockingGeometry, joint4: np.ndarray, z_m: np.ndarray) -> np.ndarray:
-    """x of {W} on its circle about joint {4} at height z, on {T}'s side (eq. 7); NaN out of reach."""
-    dz = z_m - joint4[..., 1]
-    return joint4[..., 0] + np.sqrt(g.hitch_radius_m**2 - dz * dz)
-
-
 def alignment_lift_angle(g: DockingGeometry, joint4: np.ndarray) -> np.ndarray:
     """dtheta_T at which angle alignment is complete, in [-max_lift, 0], per joint-{4} position.
 
@@ -261,6 +255,11 @@ class DockingPlan:
     lift_path_m: np.ndarray  # {T} during the lift
     edge_arc_m: np.ndarray  # quick-hitch edge sweep at the docking point
     collision_ellipse_m: np.ndarray
+
+    @property
+    def dockable(self) -> bool:
+        """The plan can be followed: no collision, and {W} can follow {T} over the whole lift."""
+        return self.collision_free and math.isfinite(self.distance_error_m)
 
 
 def _frozen(points: np.ndarray, tee: ArmPlanePose) -> np.ndarray:

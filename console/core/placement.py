@@ -53,7 +53,7 @@ def _feasibility(
     ik = inverse_kinematics_batch(
         robot, x_t + offset.joint4.x_m, z_t + offset.joint4.z_m, offset.joint4.rz_rad
     )
-    feasible = ik.reachable & offset.collision_free
+    feasible = ik.reachable & offset.dockable
     theta2 = ik.joints_rad[..., 1]
     recommended = feasible & (theta2 >= robot.placement.recommended_min_theta2_rad)
     return np.where(feasible, theta2, np.nan), feasible, recommended
