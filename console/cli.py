@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -29,7 +30,16 @@ class UsageError(Exception):
     """Bad arguments or config: reported in one line with exit code 2."""
 
 
+# Positions on a robot of this size: anything farther is a typing error.
+MAX_DISTANCE_M = 100.0
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        # argparse takes "-1e-3" for an option unless told that it is a number.
+        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
     def error(self, message: str) -> NoReturn:
         raise UsageError(message)
 
@@ -44,14 +54,21 @@ def _finite(text: str) -> float:
     return value
 
 
+def _distance(text: str) -> float:
+    value = _finite(text)
+    if abs(value) > MAX_DISTANCE_M:
+        raise argparse.ArgumentTypeError(f"{text} m is farther than {MAX_DISTANCE_M:.0f} m from the robot")
+    return value
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="demolition-console", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     plan = commands.add_parser("plan", help="docking point of joint {4} and the joint angles for a {T} pose")
-    plan.add_argument("x_t", type=_finite, metavar="X_T", help="{T} ahead of the base, metres")
-    plan.add_argument("z_t", type=_finite, metavar="Z_T", help="{T} above the base, metres")
+    plan.add_argument("x_t", type=_distance, metavar="X_T", help="{T} ahead of the base, metres")
+    plan.add_argument("z_t", type=_distance, metavar="Z_T", help="{T} above the base, metres")
     plan.add_argument("rz_t_deg", type=_finite, metavar="RZ_T_DEG", help="{T}'s rotation about its Z axis, degrees")
     plan.add_argument("--attachment", default=DEFAULT_ATTACHMENT, help="attachment config name (default: %(default)s)")
     plan.add_argument("--json", action="store_true", help="print one JSON object")
@@ -59,7 +76,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
     region = commands.add_parser("region", help="where to park the base: the paper's Figure 7 map")
     region.add_argument("--rz", type=_finite, metavar="DEG", help="RZ_T in degrees (default: the attachment's rest pose)")
-    region.add_argument("--z", type=_finite, metavar="Z_T", help="report the X_T intervals at this height, metres")
+    region.add_argument("--z", type=_distance, metavar="Z_T", help="report the X_T intervals at this height, metres")
     region.add_argument("--png", type=Path, metavar="FILE", help="write the map as a PNG")
     region.add_argument("--attachment", default=DEFAULT_ATTACHMENT, help="attachment config name (default: %(default)s)")
     region.add_argument("--json", action="store_true", help="print JSON")
@@ -157,6 +174,8 @@ def _run_region(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise UsageError(f"cannot write {args.png}: {exc.strerror or exc}") from None
 
+    # With --z the answer may be "no base position reaches it": exit 1, like plan.
+    code = EXIT_UNREACHABLE if at_height is not None and at_height["feasible_x"] is None else EXIT_OK
     if args.json:
         if at_height is not None:
             print(json.dumps(at_height))
@@ -169,7 +188,7 @@ def _run_region(args: argparse.Namespace) -> int:
                 "theta2_deg": theta2,
                 "recommended": region.recommended.tolist(),
             }))
-        return EXIT_OK
+        return code
 
     print(f"{attachment.display_name}, RZ_T {math.degrees(rz_t):.1f} deg; recommended means theta2 >= "
           f"{math.degrees(robot.placement.recommended_min_theta2_rad):.0f} deg")
@@ -180,7 +199,7 @@ def _run_region(args: argparse.Namespace) -> int:
               f"recommended {_interval_text(row['recommended_x'])}")
     if args.png is not None:
         print(f"map written to {args.png}")
-    return EXIT_OK
+    return code
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,5 +1,6 @@
 """The command line: plan and region, their JSON, their errors and the Figure 7 PNG."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -8,7 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from console.cli import main
+from console.cli import main, plan_report
+from console.config import load_attachment, load_robot
+from console.core.docking import ArmPlanePose, solve_docking_point
+from console.core.kinematics import inverse_kinematics
 
 SCRIPT = Path(sys.executable).with_name("demolition-console")
 
@@ -58,13 +62,22 @@ def _strict_json(text):
 
 
 def test_attachment_pose_with_no_docking_point_is_reported_not_crashed(capsys):
-    """Hammer with RZ_T = 0: {W}'s circle cannot follow the lift and the edge hits the coupling."""
+    """Hammer with RZ_T = 0: the quick-hitch edge is in the coupling from the first candidate on."""
     code, out, _ = run(capsys, "plan", "2.8", "0.485", "0", "--json")
     report = _strict_json(out)
     assert code == 1 and report["reachable"] is False and report["joints_deg"] is None
-    assert report["distance_error_m"] is None
-    assert "no docking point: {W} cannot follow {T} over the lift" in report["violations"]
-    assert any("collision-free" in v for v in report["violations"])
+    assert report["violations"][0].startswith("no collision-free docking point")
+
+
+def test_infinite_distance_error_is_null_in_json():
+    """A plan whose {W} cannot follow the lift has no number to print, and says so."""
+    robot = load_robot()
+    plan = solve_docking_point(robot, load_attachment("breaker_hammer"), ArmPlanePose(2.8, 0.485, 1.28))
+    lost = dataclasses.replace(plan, distance_error_m=float("inf"))
+    report = plan_report(lost, inverse_kinematics(robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad))
+    assert report["distance_error_m"] is None and report["reachable"] is False
+    assert report["violations"][0] == "no docking point: {W} cannot follow {T} over the lift"
+    json.dumps(report, allow_nan=False)
 
 
 @pytest.mark.parametrize(
@@ -75,6 +88,8 @@ def test_attachment_pose_with_no_docking_point_is_reported_not_crashed(capsys):
         ["plan", "2.8", "nan", "73.5"],
         ["plan", "2.8", "0.485", "73.5", "--attachment", "anvil"],
         ["region", "--z", "high"],
+        ["region", "--z", "1e308"],
+        ["plan", "1e300", "0.485", "73.5"],
         ["region", "--png", "/no/such/folder/map.png"],
         ["fly"],
         [],
@@ -95,7 +110,15 @@ def test_region_at_a_height(capsys):
     assert report["feasible_x"][0] == pytest.approx(report["recommended_x"][0])
     assert report["feasible_x"][1] > report["recommended_x"][1]
     code, out, _ = run(capsys, "region", "--z", "3.0", "--json")
+    assert code == 1  # no base position reaches it
     assert json.loads(out)["feasible_x"] is None and json.loads(out)["recommended_x"] is None
+
+
+def test_negative_numbers_in_any_notation(capsys):
+    code, out, _ = run(capsys, "plan", "2.8", "-1e-3", "-286.5", "--json")
+    assert code in (0, 1) and "joint4" in json.loads(out)
+    code, out, _ = run(capsys, "plan", "2.8", "0.485", "-286.5", "--json")  # = 73.5 deg
+    np.testing.assert_allclose(json.loads(out)["joints_deg"], [0, 87.3, -99.6, -58.6, 103.5], atol=0.2)
 
 
 def test_region_map_json_and_text(capsys):

@@ -168,4 +168,11 @@ def test_without_a_collision_the_whole_quarter_is_swept(robot, hammer):
     """Tilted far back, the coupling is never touched: the sweep runs to alpha = pi."""
     plan = solve_docking_point(robot, hammer, ArmPlanePose(0, 0, math.radians(130)))
     assert not plan.collision_limited and plan.collision_free
-    assert plan.approach_angle_rad <= math.pi
+    assert plan.approach_angle_rad == pytest.approx(math.pi)  # d only falls towards the end of the sweep
+
+
+def test_pose_that_is_not_finite_is_refused(robot, hammer):
+    with pytest.raises(ValueError, match="finite"):
+        solve_docking_point(robot, hammer, ArmPlanePose(math.nan, 0.0, RZ_T0))
+    with pytest.raises(ValueError, match="finite"):
+        solve_docking_point(robot, hammer, ArmPlanePose(0.0, 0.0, math.inf))

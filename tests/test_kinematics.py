@@ -191,3 +191,17 @@ def test_batch_agrees_with_single(robot):
                 flagged = {n for n, e in zip(("theta1", "theta2", "theta3", "theta4", "theta5"),
                                              batch.range_excess_rad[i]) if e != 0}
                 assert flagged == joints
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_target_that_is_not_finite_is_unreachable(robot, bad):
+    for target in ((bad, 1.2, -1.2), (1.9, bad, -1.2), (1.9, 1.2, bad)):
+        sol = inverse_kinematics(robot, *target)
+        assert not sol.reachable and "not a finite pose" in sol.violations[0].message
+    batch = inverse_kinematics_batch(robot, np.array([bad, 1.936]), np.array([1.2, 1.195]), np.array([-1.2, -1.2375]))
+    assert batch.reachable.tolist() == [False, True]
+    assert batch.reach_excess_m[0] == math.inf
+
+
+def test_nan_angle_is_outside_every_range(robot):
+    assert math.isnan(robot.joint_range("theta2").excess_rad(math.nan))

@@ -159,3 +159,10 @@ def test_tilted_attachment_reports_the_tilt(robot, hammer):
     target = base_target(robot, hammer, tee)
     assert target.reachable
     assert math.degrees(target.tilt_rad) == pytest.approx(5.0, abs=1e-9)
+
+
+def test_measured_pose_that_is_not_finite_is_refused(robot, hammer):
+    tee = _tee_lying(RZ_T0, 0.0, (3.0, 0.0, 0.485))
+    tee[0, 3] = math.nan
+    with pytest.raises(ValueError, match="finite 4x4"):
+        base_target(robot, hammer, tee)

@@ -27,12 +27,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from console.core.model import Attachment, RobotModel, hitch_vector
-from console.core.numerics import unit_vector, wrap_angle, zoom_extremum
+from console.core.numerics import unit_vector, wrap_angle, zoom_extremum, zoom_first_crossing
 
 # Points in the drawn paths; the drawing does not need more.
 PATH_POINTS = 64
-# First, shared sampling of the lift when searching the distance error's maximum.
-LIFT_GRID_POINTS = 33
+# First, shared sampling of the lift when searching the distance error's
+# maximum. |x_T - x_W| can have two humps of nearly equal height (and a peak
+# at the lift's end); at 0.12 deg steps the wrong hump can win by < 1e-6 m.
+LIFT_GRID_POINTS = 257
 _PATH_FRACTION = np.linspace(0.0, 1.0, PATH_POINTS)
 _PATH_FRACTION.flags.writeable = False
 
@@ -78,6 +80,9 @@ def support_point(attachment: Attachment, rz_t_rad: float) -> np.ndarray:
 
 
 def docking_geometry(robot: RobotModel, attachment: Attachment, rz_t_rad: float) -> DockingGeometry:
+    if not math.isfinite(rz_t_rad):
+        raise ValueError(f"RZ_T must be a finite angle, got {rz_t_rad}")
+    rz_t_rad = float(wrap_angle(rz_t_rad))  # every comparison below is between wrapped angles
     hitch = hitch_vector(robot.arm, robot.hitch.docking_angle_rad)
     support = support_point(attachment, rz_t_rad)
     centre = rotation_2d(rz_t_rad) @ np.asarray(attachment.coupling_centre_m)
@@ -132,7 +137,7 @@ def alignment_lift_angle(g: DockingGeometry, joint4: np.ndarray) -> np.ndarray:
         end = np.where(ok, np.maximum(end, root), end)
     # Already aligned (or past it) before lifting: {W}'s axis leads {T}'s at u = 0.
     phi0 = np.arcsin(np.minimum(np.maximum(-joint4[..., 1] / r_w, -1.0), 1.0))
-    return np.where(phi0 - mu >= 0.0, 0.0, end)
+    return np.where(wrap_angle(phi0 - mu) >= 0.0, 0.0, end)
 
 
 def distance_error_along_lift(g: DockingGeometry, joint4: np.ndarray, lift_rad: np.ndarray) -> np.ndarray:
@@ -150,15 +155,19 @@ def distance_error_along_lift(g: DockingGeometry, joint4: np.ndarray, lift_rad: 
     return np.where(radicand >= 0.0, np.abs(x_t - x_w), np.inf)
 
 
-def max_distance_error(g: DockingGeometry, joint4: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def max_distance_error(
+    g: DockingGeometry, joint4: np.ndarray, *, refine: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """(d, dtheta_T at the end of the lift) for joint-{4} positions of shape (..., 2).
 
     d is the maximum of the distance error over the lift, located precisely
-    (it usually lies inside the lift, where coarse sampling lowers it).
-    {T}'s lift path is the same for every candidate, so the first look uses
-    the lift grid of :class:`DockingGeometry`; two zoom rounds then leave the
-    argument within ~3e-4 rad, so d is within ~1e-7 m. d is +inf where {W}'s
-    circle cannot reach {T}'s height.
+    (it usually lies inside the lift, where coarse sampling lowers it, but
+    may be at the end of the lift). {T}'s lift path is the same for every
+    candidate, so the first look uses the lift grid of :class:`DockingGeometry`;
+    two zoom rounds about its best sample leave the argument within ~3e-5 rad,
+    and the lift's own end is a candidate of its own. Without ``refine`` the
+    grid's best stands (low by at most ~1e-6 m: enough to rank candidates).
+    d is +inf where {W}'s circle cannot reach {T}'s height.
     """
     end = alignment_lift_angle(g, joint4)
     dz = g.lift_grid_m[:, 1] - joint4[..., 1:2]
@@ -166,14 +175,17 @@ def max_distance_error(g: DockingGeometry, joint4: np.ndarray) -> tuple[np.ndarr
     d = np.abs(g.lift_grid_m[:, 0] - joint4[..., 0:1] - np.sqrt(np.maximum(radicand, 0.0)))
     d = np.where(radicand >= 0.0, d, np.inf)
     d = np.where(g.lift_grid_rad >= end[..., None], d, -np.inf)
-    unreachable = np.max(d, axis=-1) == np.inf
+    d_end = distance_error_along_lift(g, joint4, end[..., None])[..., 0]
+    unreachable = (np.max(d, axis=-1) == np.inf) | (d_end == np.inf)
+    if not refine:
+        return np.where(unreachable, np.inf, np.maximum(np.max(d, axis=-1), d_end)), end
     step = g.max_lift_rad / (LIFT_GRID_POINTS - 1)
     best = g.lift_grid_rad[np.argmax(d, axis=-1)]
     _, d_max = zoom_extremum(
         lambda u: distance_error_along_lift(g, joint4, u),
         np.maximum(end, best - step), np.minimum(0.0, best + step), maximise=True, rounds=2,
     )
-    return np.where(unreachable, np.inf, d_max), end
+    return np.where(unreachable, np.inf, np.maximum(d_max, d_end)), end
 
 
 def joint4_candidate(g: DockingGeometry, alpha_rad: np.ndarray) -> np.ndarray:
@@ -183,9 +195,22 @@ def joint4_candidate(g: DockingGeometry, alpha_rad: np.ndarray) -> np.ndarray:
 
 def ellipse_points(g: DockingGeometry, theta_e: np.ndarray) -> np.ndarray:
     """Boundary of the collision ellipse (eq. 5 as a plain rotation), shape (..., 2)."""
-    a, b = g.ellipse_semi_axes_m
-    local = np.stack([a * np.cos(theta_e), b * np.sin(theta_e)], axis=-1)
-    return g.ellipse_centre_m + local @ rotation_2d(g.rz_t_rad).T
+    return np.stack(_ellipse_xy(g, theta_e), axis=-1)
+
+
+def _ellipse_xy(g: DockingGeometry, theta_e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    (a, b), (cx, cy) = g.ellipse_semi_axes_m, g.ellipse_centre_m
+    c, s = math.cos(g.rz_t_rad), math.sin(g.rz_t_rad)
+    u, v = a * np.cos(theta_e), b * np.sin(theta_e)
+    return cx + c * u - s * v, cy + s * u + c * v
+
+
+def _ellipse_level_xy(g: DockingGeometry, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    (a, b), (cx, cy) = g.ellipse_semi_axes_m, g.ellipse_centre_m
+    c, s = math.cos(g.rz_t_rad), math.sin(g.rz_t_rad)
+    dx, dy = x - cx, y - cy
+    u, v = (c * dx + s * dy) / a, (c * dy - s * dx) / b
+    return u * u + v * v
 
 
 def edge_arc(g: DockingGeometry, joint4: np.ndarray, turn_rad: np.ndarray) -> np.ndarray:
@@ -196,9 +221,7 @@ def edge_arc(g: DockingGeometry, joint4: np.ndarray, turn_rad: np.ndarray) -> np
 
 def ellipse_level(g: DockingGeometry, points: np.ndarray) -> np.ndarray:
     """(u/a)^2 + (v/b)^2 in the ellipse's own axes: <1 inside, 1 on the boundary."""
-    a, b = g.ellipse_semi_axes_m
-    local = (points - g.ellipse_centre_m) @ rotation_2d(g.rz_t_rad)
-    return (local[..., 0] / a) ** 2 + (local[..., 1] / b) ** 2
+    return _ellipse_level_xy(g, points[..., 0], points[..., 1])
 
 
 def contact_angle(g: DockingGeometry, theta_e: np.ndarray) -> np.ndarray:
@@ -213,31 +236,82 @@ def contact_angle(g: DockingGeometry, theta_e: np.ndarray) -> np.ndarray:
     alpha = omega - acos(k / rho), counted when it is in [pi/2, pi]; +inf
     where there is none.
     """
-    q = ellipse_points(g, theta_e)
-    rho_sq = q[..., 0] ** 2 + q[..., 1] ** 2
+    qx, qy = _ellipse_xy(g, theta_e)
+    rho_sq = qx * qx + qy * qy
     rho = np.sqrt(rho_sq)
     k = (rho_sq + g.hitch_radius_m**2 - g.edge_radius_m**2) / (2.0 * g.hitch_radius_m)
     ratio = k / rho
-    alpha = (np.arctan2(q[..., 1], q[..., 0]) - np.arccos(np.minimum(np.maximum(ratio, -1.0), 1.0))) % (
-        2 * math.pi
-    )
+    alpha = (np.arctan2(qy, qx) - np.arccos(np.minimum(np.maximum(ratio, -1.0), 1.0))) % (2 * math.pi)
     ok = (np.abs(ratio) <= 1.0) & (k <= g.hitch_radius_m) & (alpha >= math.pi / 2) & (alpha <= math.pi)
     return np.where(ok, alpha, np.inf)
 
 
-def first_contact_angle(g: DockingGeometry) -> float | None:
-    """Smallest alpha in [pi/2, pi] at which the edge arc touches the ellipse, None if none does.
+def arc_end_circle(g: DockingGeometry, turn_rad: float) -> tuple[float, float]:
+    """(radius, angle lead) of the circle about {T} that one end of the edge arc follows as alpha sweeps.
 
-    The arc first meets the ellipse on its boundary, so this is the minimum of
-    :func:`contact_angle` over the boundary: a tangency (or the arc's end
-    touching), refined to ~1e-4 rad in theta_e: alpha is stationary there, so
-    its error is ~1e-8 rad (~1e-6 rad when the arc's end touches).
+    The end at turn t is r_W e(alpha) - r_b e(alpha + t) = rho e(alpha + lead).
     """
-    _, alpha = zoom_extremum(
-        lambda t: contact_angle(g, t), np.array(0.0), np.array(2 * math.pi),
-        maximise=False, first_points=121, rounds=4,
+    x, y = g.hitch_radius_m - g.edge_radius_m * math.cos(turn_rad), -g.edge_radius_m * math.sin(turn_rad)
+    return math.hypot(x, y), math.atan2(y, x)
+
+
+def arc_depth(g: DockingGeometry, alpha_rad: float) -> float:
+    """Smallest ellipse level along the whole edge arc of one candidate (< 1: the arc is inside)."""
+    joint4 = joint4_candidate(g, np.array(alpha_rad))
+    _, level = zoom_extremum(
+        lambda t: ellipse_level(g, edge_arc(g, joint4, t)), np.array(-math.pi / 2), np.array(0.0),
+        maximise=False, first_points=91, rounds=4,
     )
-    return float(alpha) if np.isfinite(alpha) else None
+    return float(level)
+
+
+@dataclass(frozen=True)
+class Contact:
+    """Where the sweep over alpha meets the collision ellipse."""
+
+    alpha_rad: float | None  # first alpha in [pi/2, pi] where the edge arc touches; None: never
+    at_start: bool  # the arc already enters the ellipse at alpha = pi/2: no collision-free candidate
+
+
+# First samples of alpha when following the arc's ends: the far end (1.63 m
+# from {T}) moves 14 mm between them, so only a graze shallower than ~0.5 mm
+# into a coupling ellipse could slip between two samples.
+_ARC_END_FIRST_POINTS = 181
+
+
+def first_contact(g: DockingGeometry) -> Contact:
+    """The first alpha at which the edge arc touches the ellipse, exact to ~1e-8 rad.
+
+    The arc first meets the ellipse either where the inside of the arc
+    becomes tangent to it, found as the minimum of :func:`contact_angle` over
+    the boundary (smooth there), or where one of the arc's two ends enters
+    it, found as the first crossing of the ellipse level along that end's
+    circle about {T} (the infinite slope of contact_angle at the arc's ends
+    makes that case unfit for the minimum search).
+    """
+    # Three rounds leave theta_e within 8e-4 rad; alpha is stationary there, so within ~1e-7 rad.
+    _, tangent = zoom_extremum(
+        lambda t: contact_angle(g, t), np.array(0.0), np.array(2 * math.pi),
+        maximise=False, first_points=121, rounds=3,
+    )
+    circles = np.array([arc_end_circle(g, 0.0), arc_end_circle(g, -math.pi / 2)])
+    radius, lead = circles[:, :1], circles[:, 1:]
+
+    def end_level(alpha: np.ndarray) -> np.ndarray:
+        angle = alpha + lead
+        return _ellipse_level_xy(g, radius * np.cos(angle), radius * np.sin(angle)) - 1.0
+
+    ends = zoom_first_crossing(
+        end_level, np.full(2, math.pi / 2), np.full(2, math.pi), points=33, first_points=_ARC_END_FIRST_POINTS, rounds=4
+    )
+    candidates = [a for a in (float(tangent), *ends.tolist()) if math.isfinite(a)]
+    if not candidates:
+        return Contact(None, False)
+    alpha = min(candidates)
+    # Only a contact near the start can mean the arc is already inside there
+    # (the minimum of contact_angle then sits just above pi/2, not on it).
+    at_start = alpha < math.pi / 2 + 0.01 and arc_depth(g, math.pi / 2) < 1.0 - 1e-9
+    return Contact(alpha, at_start)
 
 
 @dataclass(frozen=True)
@@ -262,50 +336,67 @@ class DockingPlan:
         return self.collision_free and math.isfinite(self.distance_error_m)
 
 
-def _frozen(points: np.ndarray, tee: ArmPlanePose) -> np.ndarray:
-    out = points + np.array([tee.x_m, tee.z_m])
-    out.flags.writeable = False
-    return out
-
-
 def solve_docking_point(robot: RobotModel, attachment: Attachment, tee: ArmPlanePose) -> DockingPlan:
     """Algorithm 1 (SPEC 2.5) for {T} at ``tee`` in the arm plane of {B}."""
+    if not all(math.isfinite(v) for v in (tee.x_m, tee.z_m, tee.rz_rad)):
+        raise ValueError(f"{{T}} pose must be finite, got {tee}")
     g = docking_geometry(robot, attachment, tee.rz_rad)
-    contact = first_contact_angle(g)
-    upper = math.pi if contact is None else contact
-    alpha, d = zoom_extremum(
-        lambda a: max_distance_error(g, joint4_candidate(g, a))[0],
-        np.array(math.pi / 2), np.array(upper), maximise=False, rounds=6,
+    contact = first_contact(g)
+    upper = math.pi if contact.alpha_rad is None else contact.alpha_rad
+    # Candidates are ranked on the lift grid alone; the winner's d is then refined.
+    alpha, _ = zoom_extremum(
+        lambda a: max_distance_error(g, joint4_candidate(g, a), refine=False)[0],
+        np.array(math.pi / 2), np.array(upper), maximise=False, points=9, rounds=8,
     )
     alpha = float(alpha)
-    joint4 = joint4_candidate(g, np.array(alpha))
-    lift_end = float(alignment_lift_angle(g, joint4))
-
-    towards_tee = math.atan2(-joint4[1], -joint4[0])
+    x4, z4 = g.hitch_radius_m * math.cos(alpha), g.hitch_radius_m * math.sin(alpha)
+    d, lift_end = (float(v) for v in max_distance_error(g, np.array([x4, z4])))
+    towards_tee = math.atan2(-z4, -x4)
     rz4 = wrap_angle(towards_tee - g.hitch_angle_rad - g.reserve_angle_rad)
-
-    arc = edge_arc(g, joint4, (_PATH_FRACTION - 1.0) * (math.pi / 2))
-    collision_free = bool(np.min(ellipse_level(g, arc)) >= 1.0 - 1e-6)
-
-    lift = lift_path(g, _PATH_FRACTION * lift_end)
-    end_height = lift[-1, 1] - joint4[1]
-    hitch_end = math.asin(max(-1.0, min(1.0, end_height / g.hitch_radius_m)))
-    hitch_start = towards_tee - g.reserve_angle_rad
-    hitch_path = joint4 + g.hitch_radius_m * unit_vector(hitch_start + _PATH_FRACTION * (hitch_end - hitch_start))
-
+    paths = _drawn_paths(g, x4, z4, towards_tee, lift_end)
+    offset = np.array([tee.x_m, tee.z_m])
+    for path in paths:
+        path += offset
+        path.flags.writeable = False
+    lift, hitch_path, arc, ellipse = paths
     return DockingPlan(
         tee=tee,
-        joint4=ArmPlanePose(float(joint4[0]) + tee.x_m, float(joint4[1]) + tee.z_m, float(rz4)),
+        joint4=ArmPlanePose(x4 + tee.x_m, z4 + tee.z_m, float(rz4)),
         approach_angle_rad=alpha,
         distance_error_m=float(d),
         lift_end_rad=lift_end,
-        collision_limited=contact is not None,
-        collision_free=collision_free,
-        hitch_path_m=_frozen(hitch_path, tee),
-        lift_path_m=_frozen(lift, tee),
-        edge_arc_m=_frozen(arc, tee),
-        collision_ellipse_m=_frozen(ellipse_points(g, _PATH_FRACTION * (2 * math.pi)), tee),
+        collision_limited=contact.alpha_rad is not None,
+        collision_free=not contact.at_start,
+        hitch_path_m=hitch_path,
+        lift_path_m=lift,
+        edge_arc_m=arc,
+        collision_ellipse_m=ellipse,
     )
+
+
+def _drawn_paths(
+    g: DockingGeometry, x4: float, z4: float, towards_tee: float, lift_end: float
+) -> list[np.ndarray]:
+    """{T}'s lift, {W}'s path, the edge arc and the ellipse, relative to {T}, (PATH_POINTS, 2) each.
+
+    One cosine and one sine for all four: this runs on every solve.
+    """
+    lift = g.tee_about_support_rad + _PATH_FRACTION * lift_end
+    z_end = g.support_m[1] + g.support_radius_m * math.sin(lift[-1])
+    hitch_end = math.asin(max(-1.0, min(1.0, (z_end - z4) / g.hitch_radius_m)))
+    hitch_start = towards_tee - g.reserve_angle_rad
+    hitch = hitch_start + _PATH_FRACTION * (hitch_end - hitch_start)
+    arc = towards_tee + (_PATH_FRACTION - 1.0) * (math.pi / 2)
+    angles = np.concatenate([lift, hitch, arc, _PATH_FRACTION * (2 * math.pi)])
+    cos, sin = np.cos(angles).reshape(4, -1), np.sin(angles).reshape(4, -1)
+    (a, b), (cx, cy) = g.ellipse_semi_axes_m, g.ellipse_centre_m
+    c, s = math.cos(g.rz_t_rad), math.sin(g.rz_t_rad)
+    centres = ((g.support_m[0], g.support_m[1]), (x4, z4), (x4, z4))
+    radii = (g.support_radius_m, g.hitch_radius_m, g.edge_radius_m)
+    paths = [np.stack([x0 + r * cos[i], y0 + r * sin[i]], axis=-1) for i, ((x0, y0), r) in enumerate(zip(centres, radii))]
+    u, v = a * cos[3], b * sin[3]
+    paths.append(np.stack([cx + c * u - s * v, cy + s * u + c * v], axis=-1))
+    return paths
 
 
 def distance_error(

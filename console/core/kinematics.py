@@ -144,6 +144,8 @@ def inverse_kinematics(robot: RobotModel, x4_m: float, z4_m: float, rz4_rad: flo
     does not allow. A test keeps the two in agreement.
     """
     arm = robot.arm
+    if not (math.isfinite(x4_m) and math.isfinite(z4_m) and math.isfinite(rz4_rad)):
+        return IKSolution(None, (Violation(None, math.nan, f"target is not a finite pose: ({x4_m}, {z4_m}, {rz4_rad})"),))
     dx, dz = x4_m - arm.l2_m, z4_m - arm.l1_m
     c3 = (dx * dx + dz * dz - arm.l3_m**2 - arm.l4_m**2) / (2.0 * arm.l3_m * arm.l4_m)
     if not -1.0 <= c3 <= 1.0:
@@ -167,7 +169,8 @@ class IKBatch:
 
     ``joints_rad`` (N, 5) is NaN where the target is out of reach;
     ``range_excess_rad`` (N, 5) is the signed excess per joint (0 inside);
-    ``reach_excess_m`` (N,) is 0 inside the reach, else metres beyond it.
+    ``reach_excess_m`` (N,) is 0 inside the reach, else metres beyond it
+    (+inf for a target that is not finite).
     """
 
     joints_rad: np.ndarray
@@ -188,11 +191,16 @@ def inverse_kinematics_batch(
     dz = np.asarray(z4_m, dtype=float) - arm.l1_m
     rz4 = np.asarray(rz4_rad, dtype=float)
     dx, dz, rz4 = np.broadcast_arrays(dx, dz, rz4)
+    finite = np.isfinite(dx) & np.isfinite(dz) & np.isfinite(rz4)
+    if not finite.all():  # keep NaN and inf out of the arithmetic; they are unreachable
+        dx, dz, rz4 = (np.where(finite, v, 0.0) for v in (dx, dz, rz4))
     c3 = (dx * dx + dz * dz - arm.l3_m**2 - arm.l4_m**2) / (2.0 * arm.l3_m * arm.l4_m)
     inside = np.abs(c3) <= 1.0
     distance = np.hypot(dx, dz)
     far, near = arm.l3_m + arm.l4_m, abs(arm.l3_m - arm.l4_m)
     reach_excess = np.where(inside, 0.0, np.where(c3 > 1.0, distance - far, distance - near))
+    reach_excess = np.where(finite, reach_excess, np.inf)
+    inside &= finite
     c3 = np.where(inside, c3, np.nan)
     s3 = -np.sqrt(1.0 - c3 * c3)
     theta3 = np.arctan2(s3, c3)

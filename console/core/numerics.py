@@ -72,3 +72,40 @@ def zoom_extremum(
         n = points
     y_best = np.max(y, axis=-1) if maximise else np.min(y, axis=-1)
     return x_best, y_best
+
+
+def zoom_first_crossing(
+    f: ArrayFn,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    *,
+    points: int = 17,
+    rounds: int = 5,
+    first_points: int | None = None,
+) -> np.ndarray:
+    """Smallest x in [lo, hi] with f(x) <= 0, per batch element; NaN where there is none.
+
+    ``f`` is called like in :func:`zoom_extremum`. Each round keeps the
+    bracket between the last sample above zero and the first at or below it,
+    shrinking it by (points - 1). A crossing narrower than the first round's
+    step can be missed: choose ``first_points`` for the feature size. Where
+    f(lo) <= 0 already, the answer is lo. Without any crossing in the first
+    round there is nothing to refine, and the search ends there.
+    """
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    n = first_points or points
+    found = None
+    for _ in range(rounds):
+        s = np.arange(n) / (n - 1)
+        width = hi - lo
+        below = f(lo[..., None] + width[..., None] * s) <= 0.0
+        if found is None:
+            found = below.any(axis=-1)
+            if not found.any():
+                break
+        k = np.argmax(below, axis=-1)
+        first = lo + width * s[k]
+        lo, hi = np.where(k > 0, first - width / (n - 1), first), first
+        n = points
+    return np.where(found, hi, np.nan)

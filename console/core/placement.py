@@ -170,6 +170,8 @@ def base_target(robot: RobotModel, attachment: Attachment, tee_in_base: np.ndarr
     stays on the floor ({B}'s X-Y plane), so Z_T does not change.
     """
     tee = np.asarray(tee_in_base, dtype=float)
+    if tee.shape != (4, 4) or not np.isfinite(tee).all():
+        raise ValueError(f"a measured {{T}} must be a finite 4x4 transform, got {tee.shape} {tee.tolist()}")
     position, x_axis, z_axis = tee[:3, 3], tee[:3, 0], tee[:3, 2]
     height = float(position[2])
     horizontal = math.hypot(z_axis[0], z_axis[1])
