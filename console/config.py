@@ -16,12 +16,16 @@ from typing import Any
 
 from console.core.model import (
     JOINT_NAMES,
+    LINK_NAMES,
     ArmGeometry,
     Attachment,
+    Cylinder,
     JointRange,
+    MountedFrame,
     PlacementSettings,
     QuickHitch,
     RobotModel,
+    TagPlate,
 )
 
 ASSETS_ENV = "DEMOLITION_CONSOLE_ASSETS"
@@ -40,7 +44,7 @@ def assets_dir() -> Path:
     return path
 
 
-class _Table:
+class TomlTable:
     """One TOML table being read: remembers which keys were used to reject unknown ones."""
 
     def __init__(self, data: Mapping[str, Any], path: str, source: str) -> None:
@@ -61,12 +65,12 @@ class _Table:
             raise self.fail(key, "missing")
         return self._data[key]
 
-    def table(self, key: str) -> _Table:
+    def table(self, key: str) -> TomlTable:
         value = self._raw(key)
         if not isinstance(value, Mapping):
             raise self.fail(key, "must be a table")
         path = f"{self._path}.{key}" if self._path else key
-        return _Table(value, path, self._source)
+        return TomlTable(value, path, self._source)
 
     def text(self, key: str) -> str:
         value = self._raw(key)
@@ -94,6 +98,37 @@ class _Table:
             raise self.fail(key, f"must be [min, max] with min < max, got {value!r}")
         return a, b
 
+    def triple(self, key: str) -> tuple[float, float, float]:
+        value = self._raw(key)
+        if not isinstance(value, list) or len(value) != 3:
+            raise self.fail(key, f"must be a list of three numbers, got {value!r}")
+        x, y, z = (self._check_number(key, v, False) for v in value)
+        return x, y, z
+
+    def choice(self, key: str, allowed: tuple[str, ...]) -> str:
+        value = self.text(key)
+        if value not in allowed:
+            raise self.fail(key, f"must be one of {', '.join(allowed)}, got {value!r}")
+        return value
+
+    def tables(self) -> list[tuple[str, TomlTable]]:
+        """Every sub-table, in file order (marks them all as used)."""
+        return [(key, self.table(key)) for key in list(self._data)]
+
+    def table_list(self, key: str) -> list[TomlTable]:
+        """An array of tables (``[[key]]``), each named by its index in errors."""
+        value = self._raw(key)
+        if not isinstance(value, list) or not all(isinstance(v, Mapping) for v in value):
+            raise self.fail(key, "must be an array of tables ([[...]])")
+        path = f"{self._path}.{key}" if self._path else key
+        return [TomlTable(v, f"{path}[{i}]", self._source) for i, v in enumerate(value)]
+
+    def keys(self) -> list[str]:
+        return list(self._data)
+
+    def has(self, key: str) -> bool:
+        return key in self._data
+
     def _check_number(self, key: str, value: Any, positive: bool) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(key, f"must be a number, got {value!r}")
@@ -109,7 +144,7 @@ class _Table:
             raise self.fail(unknown[0], "unknown key (misspelt?)")
 
 
-def _read_toml(path: Path) -> _Table:
+def read_config_file(path: Path) -> TomlTable:
     try:
         with path.open("rb") as f:
             data = tomllib.load(f)
@@ -117,12 +152,12 @@ def _read_toml(path: Path) -> _Table:
         raise ConfigError(f"{path}: no such config file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path.name}: not valid TOML: {exc}") from None
-    return _Table(data, "", path.name)
+    return TomlTable(data, "", path.name)
 
 
 def load_robot(path: Path | None = None) -> RobotModel:
     """Read ``assets/robot.toml`` (or ``path``) into a validated :class:`RobotModel`."""
-    root = _read_toml(path or assets_dir() / "robot.toml")
+    root = read_config_file(path or assets_dir() / "robot.toml")
 
     robot = root.table("robot")
     name = robot.text("name")
@@ -147,6 +182,7 @@ def load_robot(path: Path | None = None) -> RobotModel:
         docking_angle_rad=math.radians(hitch_table.number("docking_angle_deg")),
         edge_radius_m=hitch_table.number("edge_radius_m", positive=True),
         reserve_angle_rad=math.radians(hitch_table.number("reserve_angle_deg", positive=True)),
+        lower_seat_m=hitch_table.pair("lower_seat_m"),
     )
     theta5 = ranges[4]
     if theta5.excess_rad(hitch.docking_angle_rad) != 0.0:
@@ -169,6 +205,17 @@ def load_robot(path: Path | None = None) -> RobotModel:
         footprint_width_m=placement.number("footprint_width_m", positive=True),
     )
     placement.done()
+
+    cylinders = tuple(_cylinder(key, table) for key, table in root.table("cylinders").tables())
+    driven = sorted(c.joint for c in cylinders)
+    if driven != sorted(JOINT_NAMES[1:]):
+        raise root.fail("cylinders", f"must drive theta2..theta5 once each, got {driven}")
+    camera = root.table("camera_mount")
+    camera_mount = _mounted_frame(camera, LINK_NAMES)
+    camera.done()
+    tag_table = root.table("reference_tag")
+    reference_tag = _tag_plate(tag_table, LINK_NAMES)
+    tag_table.done()
     root.done()
 
     return RobotModel(
@@ -178,6 +225,51 @@ def load_robot(path: Path | None = None) -> RobotModel:
         hitch=hitch,
         max_lift_rad=math.radians(max_lift_deg),
         placement=settings,
+        cylinders=cylinders,
+        camera_mount=camera_mount,
+        reference_tag=reference_tag,
+    )
+
+
+def _cylinder(name: str, table: TomlTable) -> Cylinder:
+    cylinder = Cylinder(
+        name=name,
+        joint=table.choice("joint", JOINT_NAMES[1:]),
+        barrel_link=table.choice("barrel_link", LINK_NAMES),
+        barrel_pivot_m=table.triple("barrel_pivot_m"),
+        rod_link=table.choice("rod_link", LINK_NAMES),
+        rod_pivot_m=table.triple("rod_pivot_m"),
+        stroke_m=table.pair("stroke_m", positive=True, ordered=True),
+        barrel_diameter_m=table.number("barrel_diameter_m", positive=True),
+        rod_diameter_m=table.number("rod_diameter_m", positive=True),
+    )
+    # The joint turns the rod's link against the barrel's: they must be its two sides.
+    joint_link = LINK_NAMES[JOINT_NAMES.index(cylinder.joint)]
+    sides = {LINK_NAMES.index(cylinder.barrel_link), LINK_NAMES.index(cylinder.rod_link)}
+    if sides != {LINK_NAMES.index(joint_link), LINK_NAMES.index(joint_link) + 1}:
+        raise table.fail("rod_link", f"{cylinder.barrel_link} and {cylinder.rod_link} are not the two sides of {cylinder.joint}")
+    if cylinder.rod_diameter_m >= cylinder.barrel_diameter_m:
+        raise table.fail("rod_diameter_m", "must be smaller than barrel_diameter_m")
+    table.done()
+    return cylinder
+
+
+def _mounted_frame(table: TomlTable, links: tuple[str, ...] = (), fixed_link: str | None = None) -> MountedFrame:
+    rpy = table.triple("rpy_deg")
+    return MountedFrame(
+        link=fixed_link or table.choice("link", links),
+        position_m=table.triple("position_m"),
+        rpy_rad=(math.radians(rpy[0]), math.radians(rpy[1]), math.radians(rpy[2])),
+    )
+
+
+def _tag_plate(
+    table: TomlTable, links: tuple[str, ...] = (), fixed_link: str | None = None, id_key: str = "tag_id"
+) -> TagPlate:
+    return TagPlate(
+        tag_id=table.integer(id_key, minimum=0),
+        size_m=table.number("size_m", positive=True),
+        frame=_mounted_frame(table, links, fixed_link),
     )
 
 
@@ -197,14 +289,13 @@ def load_attachment(name: str, assets: Path | None = None) -> Attachment:
 
 
 def load_attachment_file(path: Path) -> Attachment:
-    root = _read_toml(path)
+    root = read_config_file(path)
 
     head = root.table("attachment")
     name = head.text("name")
     if name != path.stem:
         raise head.fail("name", f"must match the file name {path.stem!r}, got {name!r}")
     display_name = head.text("display_name")
-    tag_id = head.integer("tag_id", minimum=0)
     head.done()
 
     rest = root.table("rest_pose")
@@ -222,15 +313,28 @@ def load_attachment_file(path: Path) -> Attachment:
     centre = ellipse.pair("centre_m")
     semi_axes = ellipse.pair("semi_axes_m", positive=True)
     ellipse.done()
+
+    shafts = root.table("shafts")
+    lower_shaft = shafts.pair("lower_shaft_m")
+    shaft_diameter = shafts.number("shaft_diameter_m", positive=True)
+    shaft_length = shafts.number("shaft_length_m", positive=True)
+    shafts.done()
+
+    tag_table = root.table("tag")
+    tag = _tag_plate(tag_table, fixed_link=name, id_key="id")  # the tag sits on the attachment itself
+    tag_table.done()
     root.done()
 
     return Attachment(
         name=name,
         display_name=display_name,
-        tag_id=tag_id,
         rest_rz_rad=rest_rz_rad,
         support_radius_m=radius,
         support_drop_m=drop,
         coupling_centre_m=centre,
         coupling_semi_axes_m=semi_axes,
+        lower_shaft_m=lower_shaft,
+        shaft_diameter_m=shaft_diameter,
+        shaft_length_m=shaft_length,
+        tag=tag,
     )

@@ -80,7 +80,7 @@ def test_robot_config_that_is_not_toml(assets_copy):
     [
         ("support_drop_m = 0.485", "support_drop_m = 2.0", "support_point.support_drop_m: must be smaller"),
         ("semi_axes_m = [0.096, 0.060]", "semi_axes_m = [0.096, 0.0]", "collision_ellipse.semi_axes_m: must be > 0"),
-        ("tag_id = 1", "tag_id = -3", "attachment.tag_id: must be >= 0"),
+        ("id = 1", "id = -3", "tag.id: must be >= 0"),
         ('name = "breaker_hammer"', 'name = "hammer"', "attachment.name: must match the file name"),
     ],
 )

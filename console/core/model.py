@@ -10,6 +10,9 @@ import math
 from dataclasses import dataclass
 
 JOINT_NAMES: tuple[str, ...] = ("theta1", "theta2", "theta3", "theta4", "theta5")
+# The links of the robot, each carrying one frame of SPEC 2.1: base_link is
+# {B}, then {1}..{5}. The URDF uses these names.
+LINK_NAMES: tuple[str, ...] = ("base_link", "turret", "upper_arm", "middle_arm", "fore_arm", "quick_hitch")
 
 # An angle this close to a limit is on it: FK -> IK round trips land within
 # ~1e-15 rad of where they started, and a limit must not reject its own value.
@@ -38,12 +41,17 @@ class JointRange:
     upper_rad: float
 
     def excess_rad(self, angle_rad: float) -> float:
-        """Signed amount by which ``angle_rad`` leaves the range: >0 above, <0 below, 0 inside."""
-        if angle_rad > self.upper_rad + RANGE_TOLERANCE_RAD:
+        """Signed amount by which ``angle_rad`` leaves the range: >0 above, <0 below, 0 inside.
+
+        NaN is outside every range (and returns NaN), never "inside".
+        """
+        if self.lower_rad - RANGE_TOLERANCE_RAD <= angle_rad <= self.upper_rad + RANGE_TOLERANCE_RAD:
+            return 0.0
+        if angle_rad > self.upper_rad:
             return angle_rad - self.upper_rad
-        if angle_rad < self.lower_rad - RANGE_TOLERANCE_RAD:
+        if angle_rad < self.lower_rad:
             return angle_rad - self.lower_rad
-        return 0.0
+        return math.nan
 
 
 @dataclass(frozen=True)
@@ -53,6 +61,40 @@ class QuickHitch:
     docking_angle_rad: float  # theta5 while docking
     edge_radius_m: float  # r_b: quick-hitch edge from joint {4}
     reserve_angle_rad: float  # kept for range alignment (pi/10 in the paper)
+    lower_seat_m: tuple[float, float]  # lower shaft seat in {W}'s X-Y plane
+
+
+@dataclass(frozen=True)
+class MountedFrame:
+    """A fixed frame on a link: position (metres) and URDF rpy (radians, about fixed X, Y, Z)."""
+
+    link: str
+    position_m: tuple[float, float, float]
+    rpy_rad: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class TagPlate:
+    """A fiducial tag (AprilTag 36h11) on a part: its id, edge length and frame (Z out of its face)."""
+
+    tag_id: int
+    size_m: float
+    frame: MountedFrame
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """A hydraulic cylinder pinned between two links; pivots are 3D points in those links' frames."""
+
+    name: str
+    joint: str  # the joint it drives, a JOINT_NAMES entry
+    barrel_link: str
+    barrel_pivot_m: tuple[float, float, float]
+    rod_link: str
+    rod_pivot_m: tuple[float, float, float]
+    stroke_m: tuple[float, float]  # pin-to-pin length, retracted and extended
+    barrel_diameter_m: float
+    rod_diameter_m: float
 
 
 @dataclass(frozen=True)
@@ -77,31 +119,50 @@ class RobotModel:
     hitch: QuickHitch
     max_lift_rad: float  # SPEC 2.5 step 2: lift of {T} about its support point, at most
     placement: PlacementSettings
+    cylinders: tuple[Cylinder, ...]
+    camera_mount: MountedFrame  # {C}
+    reference_tag: TagPlate  # {R}
 
     def joint_range(self, name: str) -> JointRange:
         return self.joint_ranges[JOINT_NAMES.index(name)]
+
+    def cylinder(self, name: str) -> Cylinder:
+        for cylinder in self.cylinders:
+            if cylinder.name == name:
+                return cylinder
+        raise KeyError(name)
 
 
 @dataclass(frozen=True)
 class Attachment:
     """Attachment data of SPEC 2.4, given for the rest pose ``rest_rz_rad``.
 
-    Offsets are in {T}'s frame, (X, Z) of the arm plane.
+    Offsets are in {T}'s X-Y plane, which is the arm plane when docked.
     """
 
     name: str
     display_name: str
-    tag_id: int
     rest_rz_rad: float  # RZ_T0
     support_radius_m: float  # A_R
     support_drop_m: float  # A_Z, below {T}
     coupling_centre_m: tuple[float, float]  # collision ellipse centre in {T}
-    coupling_semi_axes_m: tuple[float, float]  # along {T}'s X, then Z
+    coupling_semi_axes_m: tuple[float, float]  # along {T}'s X, then Y
+    lower_shaft_m: tuple[float, float]  # in {T}'s X-Y plane; the upper shaft is on {T}'s Z axis
+    shaft_diameter_m: float
+    shaft_length_m: float
+    tag: TagPlate  # the positioning tag; its frame's link is the attachment's {T}
 
     @property
     def support_run_m(self) -> float:
         """A_X = sqrt(A_R^2 - A_Z^2): horizontal distance from {T} to S at rest."""
         return math.sqrt(self.support_radius_m**2 - self.support_drop_m**2)
+
+    @property
+    def support_in_tee_m(self) -> tuple[float, float]:
+        """S in {T}'s own X-Y plane: (A_X, -A_Z) of the rest pose turned back by RZ_T0."""
+        c, s = math.cos(self.rest_rz_rad), math.sin(self.rest_rz_rad)
+        x, y = self.support_run_m, -self.support_drop_m
+        return (c * x + s * y, -s * x + c * y)
 
 
 @dataclass(frozen=True)
