@@ -1,8 +1,9 @@
 """The ``demolition-console`` command line: one entry point, one sub-command per job.
 
 Degrees and millimetres appear only here, at the edge; the core works in
-radians and metres. Exit codes: 0 done, 1 the answer is "not reachable",
-2 bad arguments or config (one line on stderr).
+radians and metres. Exit codes: 0 done, 1 the answer is "not reachable" (or,
+for decode, no frame decoded), 2 bad arguments, config or port (one line on
+stderr).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import json
 import math
 import re
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
@@ -81,6 +83,14 @@ def _build_parser() -> argparse.ArgumentParser:
     region.add_argument("--attachment", default=DEFAULT_ATTACHMENT, help="attachment config name (default: %(default)s)")
     region.add_argument("--json", action="store_true", help="print JSON")
     region.set_defaults(run=_run_region)
+
+    decode = commands.add_parser("decode", help="decode the robot's sensor stream: a file of raw bytes or a serial URL")
+    decode.add_argument("source", metavar="SOURCE", help="a file, a device path, or socket://, rfc2217://, loop:// URL")
+    decode.add_argument("--json", action="store_true", help="one JSON object per line")
+    decode.add_argument("--baud", type=int, default=115200, help="serial baud rate (default: %(default)s)")
+    decode.add_argument("--count", type=int, metavar="N", help="stop after N frames (serial)")
+    decode.add_argument("--seconds", type=_finite, metavar="S", help="stop after S seconds (serial)")
+    decode.set_defaults(run=_run_decode)
     return parser
 
 
@@ -200,6 +210,55 @@ def _run_region(args: argparse.Namespace) -> int:
     if args.png is not None:
         print(f"map written to {args.png}")
     return code
+
+
+def _run_decode(args: argparse.Namespace) -> int:
+    from console.config import load_calibration
+    from console.core.sensing import JointEstimator
+    from console.sensors import report
+    from console.sensors.reader import PortError, check_url, open_port
+    from console.sensors.wire import FrameParser
+
+    robot = _load(DEFAULT_ATTACHMENT)[0]
+    try:
+        estimator = JointEstimator(robot, load_calibration(robot))
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    parser = FrameParser()
+
+    def emit(data: bytes) -> int:
+        frames = parser.feed(data)
+        for frame in frames:
+            state = estimator.estimate(frame)
+            print(json.dumps(report.frame_record(state)) if args.json else report.frame_line(state), flush=True)
+        return len(frames)
+
+    path = Path(args.source)
+    try:
+        if path.is_file():
+            with path.open("rb") as f:
+                while chunk := f.read(65536):
+                    emit(chunk)
+        else:
+            try:
+                check_url(args.source)
+                port = open_port(args.source, args.baud)
+            except (PortError, OSError, ValueError) as exc:  # SerialException is an OSError
+                raise UsageError(f"cannot open {args.source}: {exc}") from None
+            deadline = None if args.seconds is None else time.monotonic() + args.seconds
+            decoded = 0
+            with port:
+                while (args.count is None or decoded < args.count) and (deadline is None or time.monotonic() < deadline):
+                    try:
+                        data = port.read(max(1, port.in_waiting))
+                    except OSError as exc:
+                        print(f"demolition-console: link lost: {exc}", file=sys.stderr)
+                        break
+                    decoded += emit(data)
+    except KeyboardInterrupt:
+        pass
+    print(json.dumps(report.summary_record(parser.counters)) if args.json else report.summary_line(parser.counters))
+    return EXIT_OK if parser.counters.frames else EXIT_UNREACHABLE
 
 
 def main(argv: Sequence[str] | None = None) -> int:

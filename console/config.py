@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from console.core.sensing import Calibration, CylinderCalibration
 from console.core.model import (
     JOINT_NAMES,
     LINK_NAMES,
@@ -338,3 +339,23 @@ def load_attachment_file(path: Path) -> Attachment:
         shaft_length_m=shaft_length,
         tag=tag,
     )
+
+
+def load_calibration(robot: RobotModel, path: Path | None = None) -> Calibration:
+    """Read ``assets/calibration.toml`` (or ``path``): one entry per cylinder of the robot, and joint offsets."""
+    root = read_config_file(path or assets_dir() / "calibration.toml")
+    table = root.table("cylinders")
+    cylinders = {}
+    for cylinder in robot.cylinders:
+        entry = table.table(cylinder.name)
+        cylinders[cylinder.name] = CylinderCalibration(
+            length_at_zero_m=entry.number("length_at_zero_m", positive=True),
+            scale=entry.number("scale", positive=True),
+        )
+        entry.done()
+    table.done()
+    offsets_table = root.table("joint_offsets_deg")
+    offsets = tuple(math.radians(offsets_table.number(name)) for name in JOINT_NAMES)
+    offsets_table.done()
+    root.done()
+    return Calibration(cylinders, offsets)

@@ -7,12 +7,13 @@ turns a measured length back into a joint angle) all use them.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from console.core.kinematics import forward_kinematics
-from console.core.model import LINK_NAMES, ArmGeometry, Cylinder, RobotModel
+from console.core.model import JOINT_NAMES, LINK_NAMES, ArmGeometry, Cylinder, RobotModel
 
 
 def link_frames(arm: ArmGeometry, joints_rad: np.ndarray) -> np.ndarray:
@@ -69,3 +70,61 @@ def segment_frames(barrel_pin_m: np.ndarray, rod_pin_m: np.ndarray, plane_normal
     rod[:3, :3] = np.c_[-x, np.cross(z, -x), z]
     rod[:3, 3] = rod_pin_m
     return barrel, rod
+
+
+@dataclass(frozen=True)
+class CylinderTriangle:
+    """The triangle of a cylinder's two pins and its joint's axis, in the joint's own frame.
+
+    With the pin on the joint's parent link at (rho_p, psi_p) and the pin on
+    its child link at (rho_c, psi_c), polar about the axis at theta = 0, and
+    dz their offset along the axis, the pin-to-pin length is
+    L^2 = A - B cos(theta - phase), A = rho_p^2 + rho_c^2 + dz^2,
+    B = 2 rho_p rho_c, phase = psi_p - psi_c (law of cosines).
+    """
+
+    cylinder: Cylinder
+    joint_index: int  # 1..4 for theta2..theta5
+    a_m2: float
+    b_m2: float
+    phase_rad: float
+    branch: float  # +1 or -1: which side of the axis the pins keep over the joint's range
+    range_mid_rad: float
+
+
+def cylinder_triangle(robot: RobotModel, cylinder: Cylinder) -> CylinderTriangle:
+    index = JOINT_NAMES.index(cylinder.joint)
+    parent, child = LINK_NAMES[index], LINK_NAMES[index + 1]
+    zero = link_frames(robot.arm, np.zeros(5))
+    parent_to_child = np.linalg.inv(zero[index]) @ zero[index + 1]  # the joint's fixed part, theta = 0
+    pins = {cylinder.barrel_link: cylinder.barrel_pivot_m, cylinder.rod_link: cylinder.rod_pivot_m}
+    p = np.linalg.inv(parent_to_child) @ np.array([*pins[parent], 1.0])
+    c = np.array(pins[child])
+    rho_p, rho_c = float(np.hypot(p[0], p[1])), float(np.hypot(c[0], c[1]))
+    phase = math.atan2(p[1], p[0]) - math.atan2(c[1], c[0])
+    joint = robot.joint_ranges[index]
+    mid = 0.5 * (joint.lower_rad + joint.upper_rad)
+    return CylinderTriangle(
+        cylinder=cylinder,
+        joint_index=index,
+        a_m2=rho_p**2 + rho_c**2 + float(p[2] - c[2]) ** 2,
+        b_m2=2.0 * rho_p * rho_c,
+        phase_rad=phase,
+        branch=1.0 if math.sin(mid - phase) >= 0.0 else -1.0,
+        range_mid_rad=mid,
+    )
+
+
+def cylinder_length_m(triangle: CylinderTriangle, theta_rad: float) -> float:
+    """Pin-to-pin length for a joint angle (the inverse of :func:`joint_angle_rad`; the simulator's)."""
+    return math.sqrt(triangle.a_m2 - triangle.b_m2 * math.cos(theta_rad - triangle.phase_rad))
+
+
+def joint_angle_rad(triangle: CylinderTriangle, length_m: float) -> float | None:
+    """The joint angle for a pin-to-pin length, on the branch of the joint's range; None if no triangle closes."""
+    c = (triangle.a_m2 - length_m * length_m) / triangle.b_m2
+    if not -1.0 <= c <= 1.0:
+        return None
+    theta = triangle.phase_rad + triangle.branch * math.acos(c)
+    # the joint's own turn: nearest to the middle of its range
+    return triangle.range_mid_rad + math.remainder(theta - triangle.range_mid_rad, 2 * math.pi)

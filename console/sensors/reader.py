@@ -1,0 +1,178 @@
+"""The serial link to the robot: read the sensor stream off the caller's thread, reconnect, report health.
+
+Built on pyserial's ``serial_for_url``, so a device path, ``socket://``,
+``rfc2217://`` and ``loop://`` all work. The reader only ever reads: nothing
+is written to the port. The latest joint state and the link's health are
+published as immutable snapshots that any thread may take at any time.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import serial
+
+from console.core.sensing import JointEstimator, JointState
+from console.sensors.wire import FrameParser, LinkCounters
+
+log = logging.getLogger(__name__)
+
+RATE_WINDOW_S = 2.0  # the frame rate shown is over this much recent time
+BACKOFF_S = (0.1, 2.0)  # first and longest wait between reconnection attempts
+READ_TIMEOUT_S = 0.05
+
+
+class PortError(ValueError):
+    """A serial URL that can never work (unknown protocol, malformed)."""
+
+
+def check_url(url: str) -> None:
+    """Raise :class:`PortError` with a clear message for a URL pyserial cannot even parse."""
+    try:
+        serial.serial_for_url(url, do_not_open=True)
+    except (ValueError, serial.SerialException) as exc:
+        raise PortError(f"not a serial port or URL: {url!r} ({exc})") from None
+
+
+def open_port(url: str, baudrate: int) -> serial.SerialBase:
+    """Open for reading; raises serial.SerialException with the OS's reason."""
+    return serial.serial_for_url(url, baudrate=baudrate, timeout=READ_TIMEOUT_S)
+
+
+@dataclass(frozen=True)
+class LinkHealth:
+    """The sensor link as the panel shows it."""
+
+    url: str
+    connected: bool
+    state: str  # "connected", "connecting" or "disconnected: <why>"
+    rate_hz: float  # accepted frames per second over the last RATE_WINDOW_S
+    last_frame_age_s: float | None  # None before the first frame
+    counters: LinkCounters
+    reconnects: int
+
+
+@dataclass(frozen=True)
+class SensorReading:
+    """The latest joint state and how old it is at the moment it was taken."""
+
+    joints: JointState
+    received_s: float  # the reader's clock when the frame arrived
+    age_s: float
+
+
+class SerialReader:
+    """Reads frames on a thread of its own; ``latest()`` and ``health()`` are safe from any thread."""
+
+    def __init__(
+        self,
+        url: str,
+        estimator: JointEstimator,
+        *,
+        baudrate: int = 115200,
+        clock: Callable[[], float] = time.monotonic,
+        on_reading: Callable[[SensorReading], None] | None = None,
+    ) -> None:
+        check_url(url)
+        self.url = url
+        self._estimator = estimator
+        self._baudrate = baudrate
+        self._clock = clock
+        self._on_reading = on_reading
+        self._parser = FrameParser()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._latest: tuple[JointState, float] | None = None
+        self._arrivals: collections.deque[float] = collections.deque()
+        self._connected = False
+        self._state = "connecting"
+        self._reconnects = 0
+        self._counters = LinkCounters()
+
+    def start(self) -> SerialReader:
+        self._thread = threading.Thread(target=self._run, name=f"serial {self.url}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+
+    def __enter__(self) -> SerialReader:
+        return self.start()
+
+    def __exit__(self, *_exc) -> None:
+        self.stop()
+
+    def latest(self) -> SensorReading | None:
+        with self._lock:
+            if self._latest is None:
+                return None
+            joints, received = self._latest
+        return SensorReading(joints, received, self._clock() - received)
+
+    def health(self) -> LinkHealth:
+        now = self._clock()
+        with self._lock:
+            while self._arrivals and self._arrivals[0] < now - RATE_WINDOW_S:
+                self._arrivals.popleft()
+            rate = len(self._arrivals) / RATE_WINDOW_S
+            age = None if self._latest is None else now - self._latest[1]
+            return LinkHealth(self.url, self._connected, self._state, rate, age, replace(self._counters), self._reconnects)
+
+    def _set_state(self, connected: bool, state: str) -> None:
+        with self._lock:
+            changed = state != self._state
+            self._connected, self._state = connected, state
+        if changed:
+            (log.info if connected else log.warning)("sensor link %s: %s", self.url, state)
+
+    def _run(self) -> None:
+        wait = BACKOFF_S[0]
+        first = True
+        while not self._stop.is_set():
+            try:
+                port = open_port(self.url, self._baudrate)
+            except (serial.SerialException, OSError, ValueError) as exc:
+                self._set_state(False, f"disconnected: {exc}")
+                self._stop.wait(wait)
+                wait = min(2 * wait, BACKOFF_S[1])
+                continue
+            if not first:
+                with self._lock:
+                    self._reconnects += 1
+            first = False
+            wait = BACKOFF_S[0]
+            self._parser.restart_stream()
+            self._set_state(True, "connected")
+            try:
+                self._read_until_stopped(port)
+            except (serial.SerialException, OSError) as exc:
+                self._set_state(False, f"disconnected: {exc}")
+            finally:
+                port.close()
+
+    def _read_until_stopped(self, port: serial.SerialBase) -> None:
+        while not self._stop.is_set():
+            data = port.read(max(1, port.in_waiting))
+            if not data:
+                continue
+            frames = self._parser.feed(data)
+            now = self._clock()
+            latest = None
+            for frame in frames:
+                latest = self._estimator.estimate(frame)
+            with self._lock:
+                self._counters = replace(self._parser.counters)
+                if latest is not None:
+                    self._latest = (latest, now)
+                    self._arrivals.extend([now] * len(frames))
+            if latest is not None and self._on_reading is not None:
+                self._on_reading(SensorReading(latest, now, 0.0))

@@ -1,0 +1,162 @@
+"""The Jetson sensor stream (docs/wire_format.md): frames to bytes, and bytes back to frames.
+
+Binary frames, CRC-32 protected, COBS-stuffed and ended by a zero byte. The
+parser is incremental (feed it whatever the port delivered, get the frames it
+completed), resynchronises at the next zero byte after garbage, never raises
+on any input, and counts what it had to throw away.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import zlib
+from dataclasses import dataclass, field
+
+from cobs import cobs
+
+from console.core.sensing import STATUS_KNOWN, SensorFrame
+
+VERSION = 1
+TYPE_SENSOR_SAMPLE = 1
+DELIMITER = b"\x00"
+_BODY = struct.Struct("<BBHQiiiiiiiBH")  # everything the CRC covers
+_CRC = struct.Struct("<I")
+FRAME_BYTES = _BODY.size + _CRC.size  # 47 before stuffing
+ENCODED_BYTES = FRAME_BYTES + 1  # COBS adds one byte to a frame this short
+MAX_CHUNK_BYTES = 4 * ENCODED_BYTES  # longer without a delimiter: garbage, drop it
+
+# The integer fields count micro-units (um, urad, us).
+PER_UNIT = 1_000_000
+# Physically possible readings (docs/wire_format.md); anything else is a corrupt frame.
+DISPLACEMENT_RANGE_M = (-0.005, 1.000)  # the sensors measure 0..1 m; 5 mm below zero is noise
+SLEW_LIMIT_RAD = math.pi + 1e-6
+TILT_LIMIT_RAD = math.pi / 2
+SWITCH_BITS = 0x03
+
+
+def encode_frame(frame: SensorFrame) -> bytes:
+    """One frame as the board sends it, delimiter included."""
+    switches = (1 if frame.contact_closed else 0) | (2 if frame.lock_engaged else 0)
+    body = _BODY.pack(
+        VERSION, TYPE_SENSOR_SAMPLE, frame.sequence & 0xFFFF, round(frame.board_time_s * PER_UNIT),
+        *(round(d * PER_UNIT) for d in frame.cylinder_displacement_m),
+        round(frame.slew_rad * PER_UNIT), round(frame.pitch_rad * PER_UNIT), round(frame.roll_rad * PER_UNIT),
+        switches, frame.status,
+    )
+    return cobs.encode(body + _CRC.pack(zlib.crc32(body))) + DELIMITER
+
+
+@dataclass
+class LinkCounters:
+    """What the parser saw; only ever grows."""
+
+    bytes: int = 0
+    frames: int = 0  # accepted
+    corrupt: int = 0  # chunks thrown away: bad stuffing, length, CRC, version or values
+    impossible: int = 0  # of those, frames with a good CRC but physically impossible values
+    dropped: int = 0  # frames missing by sequence number
+    duplicates: int = 0  # a sequence number seen twice running (dropped)
+    restarts: int = 0  # the board's clock went back: it restarted
+    resyncs: int = 0  # times the stream was regained after bytes had to be skipped
+
+
+def _decode(chunk: bytes) -> SensorFrame | None | str:
+    """A frame, or "impossible" for a true frame with impossible values, or None for a broken chunk."""
+    if len(chunk) != ENCODED_BYTES:
+        return None
+    try:
+        raw = cobs.decode(chunk)
+    except cobs.DecodeError:
+        return None
+    if len(raw) != FRAME_BYTES or zlib.crc32(raw[: _BODY.size]) != _CRC.unpack_from(raw, _BODY.size)[0]:
+        return None
+    version, kind, sequence, time_us, d1, d2, d3, d4, slew, pitch, roll, switches, status = _BODY.unpack_from(raw)
+    if version != VERSION or kind != TYPE_SENSOR_SAMPLE:
+        return "impossible"
+    displacements = (d1 / PER_UNIT, d2 / PER_UNIT, d3 / PER_UNIT, d4 / PER_UNIT)
+    slew, pitch, roll = slew / PER_UNIT, pitch / PER_UNIT, roll / PER_UNIT
+    low, high = DISPLACEMENT_RANGE_M
+    if (
+        not all(low <= d <= high for d in displacements)
+        or abs(slew) > SLEW_LIMIT_RAD
+        or abs(pitch) > TILT_LIMIT_RAD
+        or abs(roll) > TILT_LIMIT_RAD
+        or switches & ~SWITCH_BITS
+        or status & ~STATUS_KNOWN
+    ):
+        return "impossible"
+    return SensorFrame(
+        sequence, time_us / PER_UNIT, displacements, slew, pitch, roll, bool(switches & 1), bool(switches & 2), status,
+    )
+
+
+@dataclass
+class FrameParser:
+    """Incremental: ``feed(bytes)`` returns the frames completed so far, in order."""
+
+    counters: LinkCounters = field(default_factory=LinkCounters)
+    _buffer: bytearray = field(default_factory=bytearray)
+    _started: bool = False  # the first chunk has been seen (it may be the tail of a frame)
+    _skipping: bool = False  # dropped an overlong run: the rest of it, up to the next delimiter, goes too
+    _lost: bool = False  # bytes were thrown away since the last good frame
+    _last_sequence: int | None = None
+    _last_time_s: float = -1.0
+
+    def feed(self, data: bytes) -> list[SensorFrame]:
+        counters = self.counters
+        counters.bytes += len(data)
+        buffer = self._buffer
+        buffer += data
+        frames: list[SensorFrame] = []
+        start = 0
+        while (end := buffer.find(0, start)) >= 0:
+            chunk = bytes(buffer[start:end])
+            start = end + 1
+            if self._skipping:  # the tail of garbage already dropped
+                self._skipping = False
+                continue
+            if not chunk:
+                continue  # idle: zero bytes between frames are allowed
+            frame = _decode(chunk)
+            if not isinstance(frame, SensorFrame):
+                if self._started:
+                    counters.corrupt += 1
+                    counters.impossible += frame == "impossible"
+                # else: the tail of a frame the stream was joined in the middle of
+                self._started = self._lost = True
+                continue
+            self._started = True
+            if self._accept(frame):
+                frames.append(frame)
+        del buffer[:start]
+        if len(buffer) > MAX_CHUNK_BYTES:  # no delimiter for too long: noise, or a wrong baud rate
+            buffer.clear()
+            counters.corrupt += 1
+            self._skipping = self._lost = True
+        return frames
+
+    def restart_stream(self) -> None:
+        """The port was reopened: bytes left from before are meaningless; the counts and sequence go on."""
+        if self._buffer or self._started:
+            self._lost = True
+        self._buffer.clear()
+        self._started = self._skipping = False
+
+    def _accept(self, frame: SensorFrame) -> bool:
+        counters = self.counters
+        if self._last_sequence is not None:
+            if frame.board_time_s < self._last_time_s:
+                counters.restarts += 1  # a new run of sequence numbers
+            else:
+                gap = (frame.sequence - self._last_sequence - 1) & 0xFFFF
+                if gap == 0xFFFF:
+                    counters.duplicates += 1
+                    return False
+                counters.dropped += gap
+        self._last_sequence, self._last_time_s = frame.sequence, frame.board_time_s
+        counters.frames += 1
+        if self._lost:
+            counters.resyncs += 1
+            self._lost = False
+        return True
