@@ -1,9 +1,10 @@
 """Benchmark of the planning core against SPEC 7; prints one JSON line.
 
 Runs pinned to one core. Each figure is a median over repeats (this 2-core
-machine is shared and noisy). The baseline, in the same run, is the paper's
-Algorithm 1 as a plain per-candidate loop at 0.05 deg steps: what the exact
-solve replaces, and how far its answer lands from the exact one.
+machine is shared and noisy). Baselines in the same run: the paper's
+Algorithm 1 as a plain per-candidate loop at 0.05 deg steps (what the exact
+solve replaces, and how far its answer lands from the exact one), and for the
+serial parser, splitting the stream at delimiters and checking CRCs alone.
 
     .venv/bin/python scripts/benchmark.py
 """
@@ -15,6 +16,7 @@ import math
 import os
 import statistics
 import time
+import zlib
 from collections.abc import Callable
 
 import numpy as np
@@ -29,6 +31,8 @@ from console.core.docking import (
 )
 from console.core.kinematics import inverse_kinematics, inverse_kinematics_batch
 from console.core.placement import placement_map
+from console.core.sensing import SensorFrame
+from console.sensors.wire import DELIMITER, FrameParser, encode_frame
 
 # SPEC 7 targets.
 TARGETS = {
@@ -36,7 +40,9 @@ TARGETS = {
     "placement_map_201_ms": 50.0,
     "ik_single_us": 5.0,
     "ik_batch_10k_ms": 2.0,
+    "serial_parse_fps": 100_000.0,  # at least
 }
+PARSE_FRAMES = 50_000
 BASELINE_STEP_RAD = math.radians(0.05)
 
 
@@ -85,6 +91,26 @@ def algorithm1_plain_loop(g: DockingGeometry) -> tuple[float, float]:
     return best_alpha, best_d
 
 
+def parse_rates() -> tuple[float, float]:
+    """(frames/s of the parser, frames/s of only splitting at delimiters and checking CRCs: a floor for any parser)."""
+    frames = [SensorFrame(i & 0xFFFF, i / 100, (0.1, 0.2, 0.3, 0.05), 0.1, 0.01, -0.02, False, False, 0)
+              for i in range(PARSE_FRAMES)]
+    data = b"".join(encode_frame(f) for f in frames)
+    chunks = [data[i:i + 4096] for i in range(0, len(data), 4096)]  # as a port delivers them
+
+    def parser_run() -> None:
+        parser = FrameParser()
+        for chunk in chunks:
+            parser.feed(chunk)
+        assert parser.counters.frames == PARSE_FRAMES
+
+    def split_only() -> None:
+        for piece in data.split(DELIMITER):
+            zlib.crc32(piece)
+
+    return PARSE_FRAMES / median_seconds(parser_run, repeats=5), PARSE_FRAMES / median_seconds(split_only, repeats=5)
+
+
 def main() -> None:
     core = pin_to_one_core()
     robot, hammer = load_robot(), load_attachment("breaker_hammer")
@@ -106,12 +132,16 @@ def main() -> None:
     exact = solve_docking_point(robot, hammer, at_origin)
     baseline_gap_m = g.hitch_radius_m * abs(alpha - exact.approach_angle_rad)
 
+    parse_fps, split_fps = parse_rates()
     figures = {
         "docking_solve_median_us": round(solve * 1e6, 1),
         "placement_map_201_ms": round(region * 1e3, 2),
         "ik_single_us": round(ik_one * 1e6, 2),
         "ik_batch_10k_ms": round(ik_batch * 1e3, 3),
+        "serial_parse_fps": round(parse_fps),
     }
+    meets = {k: figures[k] <= TARGETS[k] for k in TARGETS if k != "serial_parse_fps"}
+    meets["serial_parse_fps"] = figures["serial_parse_fps"] >= TARGETS["serial_parse_fps"]
     print(json.dumps({
         **figures,
         "baseline_algorithm1_loop_0p05deg_ms": round(baseline * 1e3, 1),
@@ -119,7 +149,8 @@ def main() -> None:
         "baseline_joint4_error_mm": round(baseline_gap_m * 1e3, 3),
         "baseline_distance_error_m": round(baseline_d, 5),
         "exact_distance_error_m": round(exact.distance_error_m, 5),
-        "meets_spec7": {k: figures[k] <= TARGETS[k] for k in TARGETS},
+        "baseline_split_and_crc_only_fps": round(split_fps),
+        "meets_spec7": meets,
         "pinned_core": core,
     }))
 

@@ -16,6 +16,7 @@ import random
 import socket
 import threading
 import time
+import tty
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,8 +32,10 @@ class Fault:
     """Something to go wrong at ``at_s`` (trajectory time).
 
     corrupt: flip ``count`` random bits in the next frame; gap: skip the next
-    ``count`` frames (the sequence jumps); stall: send nothing for
-    ``duration_s``, then go on; disconnect: drop the link for ``duration_s``.
+    ``count`` frames (the sequence jumps); stall: the board sends nothing for
+    ``duration_s``, then goes on where it was; disconnect: the link is gone
+    for ``duration_s`` while the board goes on sending into it (those frames
+    are lost).
     """
 
     kind: str  # "corrupt" | "gap" | "stall" | "disconnect"
@@ -138,6 +141,7 @@ class PtySink:
 
     def open(self) -> None:
         self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # a serial line, not a terminal: no echo back to the board, no line editing
         tmp = self.link.with_name(self.link.name + ".new")
         tmp.unlink(missing_ok=True)
         tmp.symlink_to(os.ttyname(self._slave))
@@ -204,21 +208,22 @@ def play(sink: PtySink | TcpSink, chunks: Iterator[Chunk], stop: threading.Event
     """Send the chunks in real time (scaled by ``speed``) until done or ``stop`` is set."""
     start = time.monotonic()
     first: float | None = None
-    shift = 0.0  # stalls and disconnects push the rest of the stream later
+    shift = 0.0  # a stall pushes the rest of the stream later
+    link_back_at = -math.inf  # while the link is down, what the board sends is lost
     for chunk in chunks:
         if stop.is_set():
             return
         first = chunk.at_s if first is None else first
-        due = start + (chunk.at_s - first) / speed + shift
+        due = start + (chunk.at_s - first + shift) / speed
         if stop.wait(max(0.0, due - time.monotonic())):
             return
         if chunk.event == "stall":
             shift += chunk.duration_s
         elif chunk.event == "disconnect":
             sink.drop()
-            if stop.wait(chunk.duration_s):
-                return
-            sink.open()
-            shift += chunk.duration_s
-        else:
+            link_back_at = chunk.at_s + chunk.duration_s
+        elif chunk.at_s >= link_back_at:
+            if link_back_at > -math.inf:
+                sink.open()
+                link_back_at = -math.inf
             sink.write(chunk.data)

@@ -1,0 +1,172 @@
+"""The serial reader end to end: a real pty and pyserial, a TCP socket, a vanishing port, bad names."""
+
+import json
+import math
+import os
+import select
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from console.config import load_calibration
+from console.core.sensing import JointEstimator
+from console.sensors.reader import PortError, SerialReader
+from console.sensors.simulator import Fault, PtySink, TcpSink, Trajectory, frames_for, play, stream
+
+RATE_HZ = 100.0
+PREPARATION = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
+
+
+@pytest.fixture(scope="module")
+def estimator(robot):
+    return JointEstimator(robot, load_calibration(robot))
+
+
+def _trajectory(seconds: float) -> Trajectory:
+    """Joint 4 turning slowly, as in range alignment."""
+    t = np.arange(0.0, seconds, 1.0 / RATE_HZ)
+    q = np.tile(PREPARATION, (t.size, 1))
+    q[:, 3] += 0.05 * t
+    return Trajectory(t, q, contact_closed=t > seconds - 0.5)
+
+
+def _wait_for(condition, timeout_s=5.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+class _Player:
+    def __init__(self, sink, chunks):
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=play, args=(sink, chunks, self.stop), daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *_):
+        self.stop.set()
+        self.thread.join(5)
+
+
+def test_pty_stream_with_a_disconnect_and_reconnect(estimator, tmp_path):
+    link = tmp_path / "ttyROBOT"
+    sink = PtySink(link)
+    frames = frames_for(estimator, _trajectory(6.0), noise_m=2e-5, seed=3)
+    faults = [Fault("corrupt", 0.8, count=2), Fault("gap", 1.2, count=5), Fault("disconnect", 2.0, duration_s=1.5)]
+    with SerialReader(str(link), estimator) as reader, _Player(sink, stream(frames, faults, seed=4)):
+        assert _wait_for(lambda: reader.latest() is not None and reader.health().connected)
+        reading = reader.latest()
+        np.testing.assert_allclose(reading.joints.joints_rad[:3], PREPARATION[:3], atol=2e-3)
+        assert reading.age_s < 0.5
+        # the port vanishes: the link says so and the reading ages
+        assert _wait_for(lambda: not reader.health().connected, timeout_s=4.0)
+        down = reader.health()
+        assert down.state.startswith("disconnected: ") and down.reconnects == 0
+        time.sleep(0.6)
+        assert reader.latest().age_s > 0.5
+        # it comes back at the same path: reconnected, frames flow again
+        assert _wait_for(lambda: reader.health().reconnects == 1 and reader.health().connected, timeout_s=5.0)
+        assert _wait_for(lambda: reader.latest().age_s < 0.2, timeout_s=3.0)
+        assert _wait_for(lambda: reader.latest().joints.contact_closed, timeout_s=6.0)
+        health = reader.health()
+    sink.close()
+    counters = health.counters
+    assert counters.corrupt >= 1  # the flipped bits
+    assert counters.dropped >= 5  # the gap
+    assert counters.resyncs >= 1
+    assert 50 < health.rate_hz <= 110 or health.last_frame_age_s < 1.0
+    # the outage: the frames sent while the port was gone are counted as dropped when it is back
+    assert counters.dropped >= 5 + 100
+
+
+def test_reader_never_writes_to_the_robot(estimator, tmp_path):
+    sink = PtySink(tmp_path / "ttyROBOT")
+    frames = frames_for(estimator, _trajectory(1.0))
+    with SerialReader(str(sink.link), estimator) as reader, _Player(sink, stream(frames)):
+        assert _wait_for(lambda: reader.latest() is not None)
+        time.sleep(0.3)
+        readable, _, _ = select.select([sink._master], [], [], 0.1)
+        assert readable == []  # nothing came back down the line
+    sink.close()
+
+
+def test_tcp_socket_url(estimator):
+    sink = TcpSink()
+    frames = frames_for(estimator, _trajectory(3.0))
+    with SerialReader(sink.url, estimator) as reader, _Player(sink, stream(frames, [Fault("disconnect", 1.0, 0.5)])):
+        assert _wait_for(lambda: reader.latest() is not None)
+        assert _wait_for(lambda: reader.health().reconnects >= 1, timeout_s=5.0)
+        assert _wait_for(lambda: reader.latest().age_s < 0.2)
+    sink.close()
+
+
+def test_wrong_port_name_is_a_clear_state_not_a_crash(estimator, tmp_path):
+    missing = tmp_path / "ttyUSB9"
+    with SerialReader(str(missing), estimator) as reader:
+        assert _wait_for(lambda: "No such file or directory" in reader.health().state)
+        health = reader.health()
+        assert not health.connected and health.last_frame_age_s is None and reader.latest() is None
+    with pytest.raises(PortError, match="not a serial port or URL: 'tcp://x'"):
+        SerialReader("tcp://x", estimator)
+
+
+def test_stall_shows_as_an_ageing_reading(estimator, tmp_path):
+    sink = PtySink(tmp_path / "ttyROBOT")
+    frames = frames_for(estimator, _trajectory(3.0))
+    with SerialReader(str(sink.link), estimator) as reader, _Player(sink, stream(frames, [Fault("stall", 0.5, 1.0)])):
+        assert _wait_for(lambda: reader.latest() is not None)
+        assert _wait_for(lambda: reader.latest().age_s > 0.7, timeout_s=3.0)  # still connected, but nothing new
+        assert reader.health().connected
+        assert _wait_for(lambda: reader.latest().age_s < 0.2, timeout_s=3.0)
+    sink.close()
+
+
+def _cli(*args, **kwargs):
+    return subprocess.run([sys.executable, "-m", "console", *args], capture_output=True, text=True, timeout=60, **kwargs)
+
+
+def test_decode_a_file(estimator, tmp_path):
+    from console.sensors.simulator import write_file
+
+    path = tmp_path / "stream.bin"
+    frames = frames_for(estimator, _trajectory(1.0))
+    write_file(path, stream(frames, [Fault("corrupt", 0.3, count=1), Fault("gap", 0.6, count=3)], seed=1))
+    done = _cli("decode", str(path), "--json")
+    assert done.returncode == 0, done.stderr
+    lines = [json.loads(line) for line in done.stdout.splitlines()]
+    summary = lines[-1]
+    assert summary["summary"] is True
+    assert {"frames", "corrupt", "dropped", "resyncs"} <= set(summary)
+    assert summary["frames"] == len(lines) - 1 == len(frames) - 4
+    assert summary["corrupt"] >= 1 and summary["dropped"] == 4 and summary["resyncs"] == 1
+    first = lines[0]
+    np.testing.assert_allclose(first["joints_deg"], np.degrees(PREPARATION), atol=1e-3)
+    assert set(first["cylinders_mm"]) == {"upper_arm", "middle_arm", "fore_arm", "quick_hitch"}
+    text = _cli("decode", str(path))
+    assert text.returncode == 0 and text.stdout.splitlines()[-1].startswith(f"frames {summary['frames']}, corrupt")
+    assert "joints deg" in text.stdout.splitlines()[0] and "cylinders mm" in text.stdout.splitlines()[0]
+
+
+def test_decode_a_serial_port(estimator, tmp_path):
+    sink = PtySink(tmp_path / "ttyROBOT")
+    frames = frames_for(estimator, _trajectory(3.0))
+    with _Player(sink, stream(frames)):
+        done = _cli("decode", str(sink.link), "--count", "20", "--json")
+    sink.close()
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout.splitlines()[-1])["frames"] >= 20
+
+
+def test_decode_a_wrong_port(tmp_path):
+    done = _cli("decode", str(tmp_path / "ttyUSB9"))
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.count("\n") == 1 and "cannot open" in done.stderr and "No such file" in done.stderr
