@@ -99,6 +99,12 @@ class TomlTable:
             raise self.fail(key, f"must be [min, max] with min < max, got {value!r}")
         return a, b
 
+    def numbers(self, key: str, lengths: tuple[int, ...]) -> tuple[float, ...]:
+        value = self._raw(key)
+        if not isinstance(value, list) or len(value) not in lengths:
+            raise self.fail(key, f"must be a list of {' or '.join(map(str, lengths))} numbers, got {value!r}")
+        return tuple(self._check_number(key, v, False) for v in value)
+
     def triple(self, key: str) -> tuple[float, float, float]:
         value = self._raw(key)
         if not isinstance(value, list) or len(value) != 3:

@@ -1,0 +1,1 @@
+"""The camera adapter: intrinsics, tag detection and pose, sources, and a synthetic camera for tests."""
