@@ -34,6 +34,60 @@ class TagObservation:
     view_angle_rad: float  # between the tag's normal and the line of sight: near pi/2 is grazing
 
 
+# Edge refinement (see refine_corners): samples per edge, half-width of the profile across it (px), step (px).
+_EDGE_SAMPLES = 16
+_PROFILE_HALF_PX = 2.5
+_PROFILE_STEP_PX = 0.25
+_MAX_CORNER_MOVE_PX = 1.5
+
+
+def refine_corners(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
+    """Corners as the intersections of lines fitted to each edge's subpixel gradient peaks.
+
+    cv2's SUBPIX refinement is made for X-corners; on a tag's L-shaped corners
+    it pulls them inwards by a few tenths of a pixel, which at 3 m is
+    centimetres of depth. Its APRILTAG refinement fits the edges properly but
+    costs ~0.2 s a frame. This fits them in one remap: profiles across each
+    edge, the gradient's peak on each (parabola through the top three), a
+    line through the peaks, and the lines' intersections. A corner that would
+    move more than 1.5 px keeps cv2's value.
+    """
+    c = corners_px.astype(np.float64)
+    starts, ends = c, np.roll(c, -1, axis=0)
+    along = ends - starts
+    length = np.linalg.norm(along, axis=1, keepdims=True)
+    tangent = along / length
+    normal = np.c_[-tangent[:, 1], tangent[:, 0]]
+    s = np.linspace(0.15, 0.85, _EDGE_SAMPLES)
+    offsets = np.arange(-_PROFILE_HALF_PX, _PROFILE_HALF_PX + 1e-9, _PROFILE_STEP_PX)
+    base = starts[:, None, :] + s[None, :, None] * along[:, None, :]  # (4, K, 2)
+    points = base[:, :, None, :] + offsets[None, None, :, None] * normal[:, None, None, :]  # (4, K, M, 2)
+    flat = points.reshape(-1, 2).astype(np.float32)
+    values = cv2.remap(gray, flat[:, 0].reshape(1, -1), flat[:, 1].reshape(1, -1), cv2.INTER_LINEAR)
+    profiles = values.reshape(points.shape[:3]).astype(np.float64)
+    gradient = np.abs(np.diff(profiles, axis=2))  # (4, K, M - 1), at mid-steps
+    k = np.clip(np.argmax(gradient, axis=2), 1, gradient.shape[2] - 2)
+    g0, g1, g2 = (np.take_along_axis(gradient, (k + d)[..., None], axis=2)[..., 0] for d in (-1, 0, 1))
+    denominator = g0 - 2 * g1 + g2
+    shift = np.where(np.abs(denominator) > 1e-9, 0.5 * (g0 - g2) / np.where(denominator == 0, 1, denominator), 0.0)
+    peak = offsets[0] + (k + 0.5 + np.clip(shift, -0.5, 0.5)) * _PROFILE_STEP_PX  # offset along the normal
+    edge_points = base + peak[..., None] * normal[:, None, :]  # (4, K, 2)
+    centroid = edge_points.mean(axis=1)
+    directions = np.array([np.linalg.svd(edge_points[i] - centroid[i])[2][0] for i in range(4)])
+    refined = c.copy()
+    for i in range(4):  # corner i joins edge i - 1 (into it) and edge i (out of it)
+        p, d = centroid[i - 1], directions[i - 1]
+        q, e = centroid[i], directions[i]
+        matrix = np.array([d, -e]).T
+        if abs(np.linalg.det(matrix)) < 1e-6:
+            continue
+        t = np.linalg.solve(matrix, q - p)
+        corner = p + t[0] * d
+        if np.linalg.norm(corner - c[i]) <= _MAX_CORNER_MOVE_PX:
+            refined[i] = corner
+    return refined
+
+
 def make_detector() -> cv2.aruco.ArucoDetector:
     parameters = cv2.aruco.DetectorParameters()
     parameters.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
@@ -68,7 +122,7 @@ def detect_tags(
     corners, ids, _ = (detector or make_detector()).detectMarkers(gray)
     observations = []
     for tag_corners, tag_id in zip(corners, [] if ids is None else ids.ravel()):
-        points = tag_corners.reshape(4, 2)
+        points = refine_corners(gray, tag_corners.reshape(4, 2))
         size = sizes_m.get(int(tag_id))
         if size is None:
             observations.append(TagObservation(int(tag_id), points, None, float("nan"), float("nan"), float("nan")))

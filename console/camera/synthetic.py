@@ -15,9 +15,11 @@ import numpy as np
 
 from console.camera.detect import DICTIONARY
 from console.camera.intrinsics import CameraIntrinsics
+from console.core.compensation import inverse_transform, mounted_transform
+from console.core.cylinders import link_frames
+from console.core.model import LINK_NAMES, Attachment, RobotModel
 
 QUIET_ZONE = 0.2  # white border on each side, as a fraction of the tag's edge (the printed plates)
-_CELLS = 10  # 36h11: 6 x 6 data cells, a black border cell and a white one around each side
 
 
 @dataclass(frozen=True)
@@ -35,7 +37,7 @@ class Lighting:
     seed: int = 0
 
 
-def plate_image(tag_id: int, cell_px: int = 24) -> np.ndarray:
+def plate_image(tag_id: int, cell_px: int = 30) -> np.ndarray:
     """The printed plate: the tag (with its black border) on a white quiet zone, grey levels."""
     marker_px = 8 * cell_px  # 6 data cells and a black border cell on each side
     marker = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(DICTIONARY), tag_id, marker_px, borderBits=1)
@@ -51,27 +53,48 @@ def _background(camera: CameraIntrinsics, rng: np.random.Generator) -> np.ndarra
     return image + blobs
 
 
+# Tags are drawn at this many samples per pixel each way and averaged down: a
+# plain warp aliases the tag's edges and biases its corners by tenths of a pixel.
+SUPERSAMPLING = 4
+
+
+def _draw_plate(image: np.ndarray, plate: np.ndarray, pixels: np.ndarray, shade: float) -> None:
+    """Composite a plate whose outer corners land at ``pixels`` (4, 2), antialiased, in place."""
+    h, w = image.shape
+    x0, y0 = np.floor(pixels.min(axis=0)).astype(int) - 2
+    x1, y1 = np.ceil(pixels.max(axis=0)).astype(int) + 3
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if x1 <= x0 or y1 <= y0:
+        return
+    s = SUPERSAMPLING
+    # image pixel u (centre at u, box [u - 0.5, u + 0.5)) -> supersampled s (u - x0 + 0.5) - 0.5
+    to_fine = np.array([[s, 0.0, s * (0.5 - x0) - 0.5], [0.0, s, s * (0.5 - y0) - 0.5], [0.0, 0.0, 1.0]])
+    fine = (to_fine @ np.c_[pixels, np.ones(4)].T).T[:, :2].astype(np.float32)
+    lo, hi = -0.5, plate.shape[0] - 0.5  # the plate's outer edges, not its corner pixels' centres
+    source = np.array([[lo, lo], [hi, lo], [hi, hi], [lo, hi]], dtype=np.float32)
+    homography = cv2.getPerspectiveTransform(source, fine)
+    size = (s * (x1 - x0), s * (y1 - y0))
+    warped = cv2.warpPerspective(plate.astype(np.float32), homography, size, flags=cv2.INTER_LINEAR)
+    mask = cv2.warpPerspective(np.ones(plate.shape, np.float32), homography, size, flags=cv2.INTER_LINEAR)
+    warped = cv2.resize(warped, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+    mask = cv2.resize(mask, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+    roi = image[y0:y1, x0:x1]
+    roi[:] = roi * (1.0 - mask) + warped * shade
+
+
 def render(camera: CameraIntrinsics, tags: list[SceneTag], lighting: Lighting = Lighting()) -> np.ndarray:
     """An 8-bit BGR image of the scene with the tags, as the camera would see it (no lens distortion)."""
     rng = np.random.default_rng(lighting.seed)
     image = _background(camera, rng)
     for tag in sorted(tags, key=lambda t: -t.camera_to_tag[2, 3]):  # far ones first
-        plate = plate_image(tag.tag_id)
         half = tag.size_m * (0.5 + QUIET_ZONE)
         corners = np.array([[-half, half, 0, 1], [half, half, 0, 1], [half, -half, 0, 1], [-half, -half, 0, 1]])
         in_camera = (tag.camera_to_tag @ corners.T).T[:, :3]
         if (in_camera[:, 2] <= 0.05).any():
             continue  # behind the camera
         projected = (camera.matrix @ in_camera.T).T
-        pixels = (projected[:, :2] / projected[:, 2:]).astype(np.float32)
-        n = plate.shape[0] - 1
-        source = np.array([[0, 0], [n, 0], [n, n], [0, n]], dtype=np.float32)
-        homography = cv2.getPerspectiveTransform(source, pixels)
-        size = (camera.width_px, camera.height_px)
-        warped = cv2.warpPerspective(plate.astype(np.float64), homography, size, flags=cv2.INTER_LINEAR)
-        mask = cv2.warpPerspective(np.ones_like(plate, dtype=np.float64), homography, size, flags=cv2.INTER_LINEAR)
         shade = 0.75 + 0.25 * abs(float(tag.camera_to_tag[2, 2]))  # a plate facing the camera is lit fully
-        image = image * (1.0 - mask) + warped * shade * mask
+        _draw_plate(image, plate_image(tag.tag_id), projected[:, :2] / projected[:, 2:], shade)
     image *= lighting.gain
     if lighting.blur_px > 0:
         image = cv2.GaussianBlur(image, (0, 0), lighting.blur_px)
@@ -79,3 +102,30 @@ def render(camera: CameraIntrinsics, tags: list[SceneTag], lighting: Lighting = 
         image = image + rng.normal(0.0, lighting.noise, image.shape)
     gray = np.clip(image, 0, 255).astype(np.uint8)
     return cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+
+
+def look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+    """A camera's pose (OpenCV optical frame: Z along the view, X right, Y down) looking at a point."""
+    z = np.asarray(target, dtype=float) - np.asarray(position, dtype=float)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    pose = np.eye(4)
+    pose[:3, :3] = np.c_[x, np.cross(z, x), z]
+    pose[:3, 3] = position
+    return pose
+
+
+def docking_scene(
+    robot: RobotModel, joints_rad: np.ndarray, attachments: list[tuple[Attachment, np.ndarray]], camera_in_base: np.ndarray
+) -> list[SceneTag]:
+    """The tags a camera at ``camera_in_base`` (B_T_C) sees: {R} on the quick-hitch, each attachment's tag."""
+    camera_from_base = inverse_transform(camera_in_base)
+    frames = link_frames(robot.arm, joints_rad)
+    reference = robot.reference_tag
+    tags = [SceneTag(reference.tag_id, reference.size_m,
+                     camera_from_base @ frames[LINK_NAMES.index(reference.frame.link)] @ mounted_transform(reference.frame))]
+    for attachment, tee_in_base in attachments:
+        tags.append(SceneTag(attachment.tag.tag_id, attachment.tag.size_m,
+                             camera_from_base @ tee_in_base @ mounted_transform(attachment.tag.frame)))
+    return tags

@@ -67,3 +67,11 @@ def tee_in_hitch(hitch_to_ref: np.ndarray, camera_to_ref: np.ndarray, camera_to_
 def tee_in_base(robot: RobotModel, joints_rad: np.ndarray, hitch_to_tee: np.ndarray) -> np.ndarray:
     """B_T_T = B_T_W(theta) . W_T_T."""
     return forward_kinematics(robot.arm, joints_rad)[FRAME_NAMES.index("W")] @ hitch_to_tee
+
+
+def rpy_from_matrix(r: np.ndarray) -> tuple[float, float, float]:
+    """The inverse of :func:`rpy_matrix` (pitch in [-pi/2, pi/2])."""
+    pitch = math.asin(max(-1.0, min(1.0, -float(r[2, 0]))))
+    if abs(math.cos(pitch)) < 1e-9:  # gimbal lock: put all the turn in yaw
+        return 0.0, pitch, math.atan2(-float(r[0, 1]), float(r[1, 1]))
+    return math.atan2(float(r[2, 1]), float(r[2, 2])), pitch, math.atan2(float(r[1, 0]), float(r[0, 0]))
