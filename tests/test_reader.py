@@ -83,7 +83,7 @@ def test_pty_stream_with_a_disconnect_and_reconnect(estimator, tmp_path):
     assert counters.corrupt >= 1  # the flipped bits
     assert counters.dropped >= 5  # the gap
     assert counters.resyncs >= 1
-    assert 50 < health.rate_hz <= 110 or health.last_frame_age_s < 1.0
+    assert 60 < health.rate_hz <= 110  # 100 Hz, over the last 2 s of a live link
     # the outage: the frames sent while the port was gone are counted as dropped when it is back
     assert counters.dropped >= 5 + 100
 
@@ -101,12 +101,65 @@ def test_reader_never_writes_to_the_robot(estimator, tmp_path):
 
 def test_tcp_socket_url(estimator):
     sink = TcpSink()
-    frames = frames_for(estimator, _trajectory(3.0))
-    with SerialReader(sink.url, estimator) as reader, _Player(sink, stream(frames, [Fault("disconnect", 1.0, 0.5)])):
+    frames = frames_for(estimator, _trajectory(4.0))
+    with SerialReader(sink.url, estimator) as reader, _Player(sink, stream(frames, [Fault("disconnect", 1.0, 1.5)])):
         assert _wait_for(lambda: reader.latest() is not None)
-        assert _wait_for(lambda: reader.health().reconnects >= 1, timeout_s=5.0)
-        assert _wait_for(lambda: reader.latest().age_s < 0.2)
+        assert _wait_for(lambda: not reader.health().connected, timeout_s=3.0)  # the board is off the network
+        time.sleep(0.5)
+        assert not reader.health().connected and reader.latest().age_s > 0.5
+        assert _wait_for(lambda: reader.health().reconnects >= 1 and reader.latest().age_s < 0.2, timeout_s=5.0)
     sink.close()
+
+
+def test_a_failing_callback_does_not_end_the_link(estimator, tmp_path):
+    sink = PtySink(tmp_path / "ttyROBOT")
+    calls = []
+
+    def broken(reading):
+        calls.append(reading)
+        raise RuntimeError("a bug downstream")
+
+    with SerialReader(str(sink.link), estimator, on_reading=broken) as reader, _Player(sink, stream(frames_for(estimator, _trajectory(2.0)))):
+        assert _wait_for(lambda: len(calls) > 20)
+        assert reader.health().connected and reader.latest().age_s < 0.2
+    sink.close()
+
+
+def test_stop_ends_the_thread_and_start_runs_again(estimator, tmp_path):
+    reader = SerialReader(str(tmp_path / "ttyNONE"), estimator).start()
+    assert reader.stop() is True
+    reader.start()
+    assert _wait_for(lambda: "No such file" in reader.health().state)
+    assert reader.stop() is True
+
+
+def test_a_port_that_opens_and_fails_is_not_reopened_in_a_tight_loop(estimator):
+    import socket
+
+    server = socket.create_server(("127.0.0.1", 0))
+    accepted = []
+
+    def refuse():
+        server.settimeout(0.1)
+        while not done.is_set():
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                continue
+            accepted.append(time.monotonic())
+            conn.close()  # opens, then fails on the first read
+
+    done = threading.Event()
+    thread = threading.Thread(target=refuse, daemon=True)
+    thread.start()
+    with SerialReader(f"socket://127.0.0.1:{server.getsockname()[1]}", estimator) as reader:
+        time.sleep(2.0)
+        health = reader.health()
+    done.set()
+    thread.join(2)
+    server.close()
+    assert not health.connected or health.last_frame_age_s is None
+    assert 1 <= len(accepted) <= 8  # backoff 0.1, 0.2, 0.4, 0.8 s ...: a handful, not thousands
 
 
 def test_wrong_port_name_is_a_clear_state_not_a_crash(estimator, tmp_path):
@@ -117,6 +170,8 @@ def test_wrong_port_name_is_a_clear_state_not_a_crash(estimator, tmp_path):
         assert not health.connected and health.last_frame_age_s is None and reader.latest() is None
     with pytest.raises(PortError, match="not a serial port or URL: 'tcp://x'"):
         SerialReader("tcp://x", estimator)
+    with pytest.raises(PortError, match="expected socket://host:port"):
+        SerialReader("socket://localhost", estimator)
 
 
 def test_stall_shows_as_an_ageing_reading(estimator, tmp_path):

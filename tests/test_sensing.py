@@ -119,3 +119,23 @@ def test_calibration_file_errors_name_the_key(robot, tmp_path):
         load_calibration(robot, path)
     shutil.copy(assets_dir() / "calibration.toml", path)
     assert load_calibration(robot, path) == load_calibration(robot)
+
+
+def test_angle_inside_the_stroke_but_outside_the_range_is_said(estimator):
+    """The stroke's ends reach a little past the joint's range: shown as measured, with a note."""
+    robot = estimator.robot
+    q = list(np.radians([0.0, 87.3, -99.6, -58.6, 103.5]))
+    low = robot.cylinder("upper_arm").stroke_m[0]
+    frame = _frame_for(estimator, q)
+    frame = dataclasses.replace(frame, cylinder_displacement_m=(low - estimator.calibration.cylinders["upper_arm"].length_at_zero_m,
+                                                                *frame.cylinder_displacement_m[1:]))
+    state = estimator.estimate(frame)
+    assert state.valid[1] and math.degrees(state.joints_rad[1]) < 30.0
+    assert any(p.startswith("theta2 = ") and "outside its range 30 to 140 deg" in p for p in state.problems)
+
+
+def test_a_cylinder_whose_triangle_folds_inside_its_range_is_refused(robot):
+    # a rod pin placed so that pins and joint line up at theta2 = 85 deg, mid-range
+    cylinder = dataclasses.replace(robot.cylinder("upper_arm"), rod_pivot_m=(-0.041, -0.297, 0.0))
+    with pytest.raises(ValueError, match="one length means two angles"):
+        cylinder_triangle(robot, cylinder)

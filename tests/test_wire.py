@@ -89,9 +89,31 @@ def test_resynchronises_after_garbage():
     # a long run with no delimiter at all (noise, wrong baud rate) is dropped as it comes
     noise = b"\x7f" * (10 * MAX_CHUNK_BYTES)
     data = encode_frame(frames[0]) + noise + b"".join(encode_frame(f) for f in frames[1:])
-    out, counters = parse(data, pieces=40)
-    assert out == [frames[0]] + frames[2:]  # the frame the noise ran into is gone with it
-    assert counters.resyncs == 1 and counters.dropped == 1 and counters.corrupt >= 1
+    for pieces in (1, 40, len(data)):  # one overlong run counts once, however the bytes arrive
+        out, counters = parse(data, pieces=pieces)
+        assert out == [frames[0]] + frames[2:]  # the frame the noise ran into is gone with it
+        assert counters.resyncs == 1 and counters.dropped == 1 and counters.corrupt == 1
+
+
+def test_replay_after_a_reconnect_is_dropped_not_a_restart():
+    frames = run(12)
+    out, counters = parse(b"".join(encode_frame(f) for f in frames[:10] + frames[6:12]))
+    assert [f.sequence for f in out] == list(range(12))  # old data is never published as new
+    assert counters.duplicates == 4 and counters.restarts == 0 and counters.dropped == 0
+
+
+def test_outage_longer_than_the_sequence_counter():
+    before, after = frame(seq=100, t=1.00), frame(seq=(101 + 70_000) & 0xFFFF, t=1.00 + 70_001 * 0.01)
+    steady = [frame(seq=90 + i, t=0.90 + i / 100) for i in range(10)]
+    out, counters = parse(b"".join(encode_frame(f) for f in steady + [before, after]))
+    assert counters.dropped == 70_000 and counters.restarts == 0
+
+
+def test_restart_with_a_later_clock_is_still_a_restart():
+    """The sequence starts again at 0 but the new uptime happens to be past the last one seen."""
+    steady = [frame(seq=60_000 + i, t=10.0 + i / 100) for i in range(10)]
+    out, counters = parse(b"".join(encode_frame(f) for f in steady + [frame(seq=0, t=20.0), frame(seq=1, t=20.01)]))
+    assert counters.restarts == 1 and counters.dropped < 1100 and len(out) == 12
 
 
 def test_joining_the_stream_halfway_is_not_corruption():
@@ -109,10 +131,12 @@ def _raw(version=1, kind=1, displacement_um=100_000, slew=0, pitch=0, roll=0, sw
 def test_physically_impossible_values_are_rejected_even_with_a_good_crc():
     good = _raw()
     for bad in (_raw(displacement_um=1_500_000), _raw(displacement_um=-10_000), _raw(slew=4_000_000),
-                _raw(pitch=1_600_000), _raw(roll=-1_600_000), _raw(switches=0x04), _raw(status=0x0100),
-                _raw(version=2), _raw(kind=9)):
+                _raw(pitch=1_600_000), _raw(roll=-1_600_000), _raw(switches=0x04), _raw(status=0x0100)):
         out, counters = parse(good + bad + good)
         assert len(out) == 1 and counters.corrupt == 1 and counters.impossible == 1  # the second good one: a duplicate
+    for unknown in (_raw(version=2), _raw(kind=9)):  # a stream this receiver does not speak
+        out, counters = parse(good + unknown)
+        assert len(out) == 1 and counters.corrupt == 1 and counters.impossible == 0
 
 
 def test_a_bad_crc_is_corrupt():

@@ -104,6 +104,13 @@ def cylinder_triangle(robot: RobotModel, cylinder: Cylinder) -> CylinderTriangle
     phase = math.atan2(p[1], p[0]) - math.atan2(c[1], c[0])
     joint = robot.joint_ranges[index]
     mid = 0.5 * (joint.lower_rad + joint.upper_rad)
+    # Length and angle map one to one only while the triangle does not fold flat inside the range.
+    sides = {math.sin(a - phase) > 0.0 for a in np.linspace(joint.lower_rad, joint.upper_rad, 721)}
+    if len(sides) > 1:
+        raise ValueError(
+            f"cylinder {cylinder.name}: its pins pass through the joint axis line within {cylinder.joint}'s range, "
+            "so one length means two angles; move a pivot"
+        )
     return CylinderTriangle(
         cylinder=cylinder,
         joint_index=index,

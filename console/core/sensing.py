@@ -133,6 +133,12 @@ class JointEstimator:
                 problems.append(f"{name} cylinder at {length * 1000:.1f} mm closes no triangle")
                 continue
             joints[index], valid[index] = angle + offsets[index], True
+            joint = self.robot.joint_ranges[index]
+            if joint.excess_rad(joints[index]) != 0.0:  # shown as measured, never clamped, but said
+                problems.append(
+                    f"{cylinder.joint} = {math.degrees(joints[index]):.1f} deg is outside its range "
+                    f"{math.degrees(joint.lower_rad):.0f} to {math.degrees(joint.upper_rad):.0f} deg"
+                )
         inclinometer_ok = not frame.status & STATUS_INCLINOMETER_FAULT
         if not inclinometer_ok:
             problems.append("inclinometer reports a fault")

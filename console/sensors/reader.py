@@ -32,11 +32,15 @@ class PortError(ValueError):
 
 
 def check_url(url: str) -> None:
-    """Raise :class:`PortError` with a clear message for a URL pyserial cannot even parse."""
+    """Raise :class:`PortError` with a clear message for a URL that can never work."""
     try:
-        serial.serial_for_url(url, do_not_open=True)
-    except (ValueError, serial.SerialException) as exc:
-        raise PortError(f"not a serial port or URL: {url!r} ({exc})") from None
+        port = serial.serial_for_url(url, do_not_open=True)
+        # do_not_open skips the protocol's own URL parsing (socket://host:port etc.): run it now
+        if "://" in url and hasattr(port, "from_url"):
+            port.from_url(url)
+    except Exception as exc:  # pyserial's URL parsers raise ValueError, TypeError, even KeyError
+        hint = " (expected socket://host:port)" if url.startswith("socket://") else f" ({exc})"
+        raise PortError(f"not a serial port or URL: {url!r}{hint}") from None
 
 
 def open_port(url: str, baudrate: int) -> serial.SerialBase:
@@ -94,16 +98,27 @@ class SerialReader:
         self._state = "connecting"
         self._reconnects = 0
         self._counters = LinkCounters()
+        self._rate_since: float | None = None  # when frames began arriving on this connection
+        self._crash: str | None = None
 
     def start(self) -> SerialReader:
+        if self._thread is not None and self._thread.is_alive():
+            return self
+        self._stop.clear()
         self._thread = threading.Thread(target=self._run, name=f"serial {self.url}", daemon=True)
         self._thread.start()
         return self
 
-    def stop(self, timeout_s: float = 2.0) -> None:
+    def stop(self, timeout_s: float = 2.0) -> bool:
+        """Stop reading; True once the thread has ended (False: it is still stuck in an open or read)."""
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
+        if self._thread is None:
+            return True
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            log.warning("sensor link %s: reader did not stop within %.1f s", self.url, timeout_s)
+            return False
+        return True
 
     def __enter__(self) -> SerialReader:
         return self.start()
@@ -121,11 +136,19 @@ class SerialReader:
     def health(self) -> LinkHealth:
         now = self._clock()
         with self._lock:
-            while self._arrivals and self._arrivals[0] < now - RATE_WINDOW_S:
-                self._arrivals.popleft()
-            rate = len(self._arrivals) / RATE_WINDOW_S
+            self._trim(now)
+            # over the window, or over the time since frames began arriving if that is shorter
+            span = min(RATE_WINDOW_S, now - self._rate_since) if self._rate_since is not None else 0.0
+            rate = len(self._arrivals) / span if span > 0.2 else 0.0
             age = None if self._latest is None else now - self._latest[1]
-            return LinkHealth(self.url, self._connected, self._state, rate, age, replace(self._counters), self._reconnects)
+            connected, state = self._connected, self._state
+            if self._thread is not None and not self._thread.is_alive() and not self._stop.is_set():
+                connected, state = False, f"reader stopped: {self._crash or 'unknown error'}"
+            return LinkHealth(self.url, connected, state, rate, age, replace(self._counters), self._reconnects)
+
+    def _trim(self, now: float) -> None:
+        while self._arrivals and self._arrivals[0] < now - RATE_WINDOW_S:
+            self._arrivals.popleft()
 
     def _set_state(self, connected: bool, state: str) -> None:
         with self._lock:
@@ -135,6 +158,14 @@ class SerialReader:
             (log.info if connected else log.warning)("sensor link %s: %s", self.url, state)
 
     def _run(self) -> None:
+        try:
+            self._connect_loop()
+        except Exception as exc:  # a bug must show as a stopped link, never as a live one going quiet
+            self._crash = f"{type(exc).__name__}: {exc}"
+            log.exception("sensor link %s: reader stopped", self.url)
+            self._set_state(False, f"reader stopped: {self._crash}")
+
+    def _connect_loop(self) -> None:
         wait = BACKOFF_S[0]
         first = True
         while not self._stop.is_set():
@@ -149,17 +180,25 @@ class SerialReader:
                 with self._lock:
                     self._reconnects += 1
             first = False
-            wait = BACKOFF_S[0]
             self._parser.restart_stream()
+            with self._lock:
+                self._rate_since = None
+                self._arrivals.clear()
             self._set_state(True, "connected")
             try:
-                self._read_until_stopped(port)
+                if self._read_until_stopped(port):
+                    wait = BACKOFF_S[0]  # frames came: the next outage starts the backoff afresh
             except (serial.SerialException, OSError) as exc:
                 self._set_state(False, f"disconnected: {exc}")
             finally:
                 port.close()
+            # a port that opens and fails at once must not be reopened in a tight loop
+            self._stop.wait(wait)
+            wait = min(2 * wait, BACKOFF_S[1])
 
-    def _read_until_stopped(self, port: serial.SerialBase) -> None:
+    def _read_until_stopped(self, port: serial.SerialBase) -> bool:
+        """Read until stopped or the port fails (raises); True if any frame was accepted."""
+        got_frames = False
         while not self._stop.is_set():
             data = port.read(max(1, port.in_waiting))
             if not data:
@@ -168,11 +207,23 @@ class SerialReader:
             now = self._clock()
             latest = None
             for frame in frames:
-                latest = self._estimator.estimate(frame)
+                try:
+                    latest = self._estimator.estimate(frame)
+                except Exception:  # one odd frame must not end the link
+                    log.exception("sensor link %s: frame %d could not be converted", self.url, frame.sequence)
             with self._lock:
                 self._counters = replace(self._parser.counters)
                 if latest is not None:
                     self._latest = (latest, now)
+                    if self._rate_since is None:
+                        self._rate_since = now
                     self._arrivals.extend([now] * len(frames))
-            if latest is not None and self._on_reading is not None:
-                self._on_reading(SensorReading(latest, now, 0.0))
+                    self._trim(now)
+            if latest is not None:
+                got_frames = True
+                if self._on_reading is not None:
+                    try:
+                        self._on_reading(SensorReading(latest, now, 0.0))
+                    except Exception:
+                        log.exception("sensor link %s: on_reading callback failed", self.url)
+        return got_frames

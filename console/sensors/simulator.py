@@ -167,12 +167,20 @@ class TcpSink:
     """A TCP server the reader reaches as ``socket://host:port``; one client at a time."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
-        self._server = socket.create_server((host, port))
-        self._server.settimeout(0.05)
-        self.url = f"socket://{host}:{self._server.getsockname()[1]}"
+        self._host = host
+        self._server: socket.socket | None = None
         self._client: socket.socket | None = None
+        self._listen(port)
+        self.url = f"socket://{host}:{self._port}"
+
+    def _listen(self, port: int) -> None:
+        self._server = socket.create_server((self._host, port))  # SO_REUSEADDR: the same port again
+        self._server.settimeout(0.05)
+        self._port = self._server.getsockname()[1]
 
     def write(self, data: bytes) -> None:
+        if self._server is None:
+            return
         if self._client is None:
             try:
                 self._client, _ = self._server.accept()
@@ -185,16 +193,18 @@ class TcpSink:
             self._client = None
 
     def open(self) -> None:
-        pass  # accepts the next client on the next write
+        if self._server is None:
+            self._listen(self._port)  # back on the same port; the next write accepts the client
 
     def drop(self) -> None:
-        if self._client is not None:
-            self._client.close()
-            self._client = None
+        """The board goes off the network: the connection and the listening port are gone."""
+        for sock in (self._client, self._server):
+            if sock is not None:
+                sock.close()
+        self._client = self._server = None
 
     def close(self) -> None:
         self.drop()
-        self._server.close()
 
 
 def write_file(path: Path, chunks: Iterator[Chunk]) -> int:

@@ -25,6 +25,9 @@ _CRC = struct.Struct("<I")
 FRAME_BYTES = _BODY.size + _CRC.size  # 47 before stuffing
 ENCODED_BYTES = FRAME_BYTES + 1  # COBS adds one byte to a frame this short
 MAX_CHUNK_BYTES = 4 * ENCODED_BYTES  # longer without a delimiter: garbage, drop it
+# A frame from up to this far back in board time is a replay (sent again after
+# a reconnect) and is dropped; from farther back, the board has restarted.
+REPLAY_WINDOW_S = 2.0
 
 # The integer fields count micro-units (um, urad, us).
 PER_UNIT = 1_000_000
@@ -73,7 +76,7 @@ def _decode(chunk: bytes) -> SensorFrame | None | str:
         return None
     version, kind, sequence, time_us, d1, d2, d3, d4, slew, pitch, roll, switches, status = _BODY.unpack_from(raw)
     if version != VERSION or kind != TYPE_SENSOR_SAMPLE:
-        return "impossible"
+        return None  # a stream this receiver does not speak: corrupt, not "impossible"
     displacements = (d1 / PER_UNIT, d2 / PER_UNIT, d3 / PER_UNIT, d4 / PER_UNIT)
     slew, pitch, roll = slew / PER_UNIT, pitch / PER_UNIT, roll / PER_UNIT
     low, high = DISPLACEMENT_RANGE_M
@@ -102,10 +105,17 @@ class FrameParser:
     _lost: bool = False  # bytes were thrown away since the last good frame
     _last_sequence: int | None = None
     _last_time_s: float = -1.0
+    _period_s: float | None = None  # the board's frame period, learnt from consecutive frames
 
     def feed(self, data: bytes) -> list[SensorFrame]:
         counters = self.counters
         counters.bytes += len(data)
+        if self._skipping:  # inside an overlong run: throw bytes away up to its end, unbuffered
+            end = data.find(0)
+            if end < 0:
+                return []
+            self._skipping = False
+            data = data[end + 1 :]
         buffer = self._buffer
         buffer += data
         frames: list[SensorFrame] = []
@@ -113,9 +123,6 @@ class FrameParser:
         while (end := buffer.find(0, start)) >= 0:
             chunk = bytes(buffer[start:end])
             start = end + 1
-            if self._skipping:  # the tail of garbage already dropped
-                self._skipping = False
-                continue
             if not chunk:
                 continue  # idle: zero bytes between frames are allowed
             frame = _decode(chunk)
@@ -132,28 +139,44 @@ class FrameParser:
         del buffer[:start]
         if len(buffer) > MAX_CHUNK_BYTES:  # no delimiter for too long: noise, or a wrong baud rate
             buffer.clear()
-            counters.corrupt += 1
+            counters.corrupt += 1  # once per run, however the bytes arrive
             self._skipping = self._lost = True
         return frames
 
     def restart_stream(self) -> None:
-        """The port was reopened: bytes left from before are meaningless; the counts and sequence go on."""
-        if self._buffer or self._started:
-            self._lost = True
+        """The port was reopened: bytes left from before are meaningless; the counts and sequence go on.
+
+        The first chunk after this may be the tail of a frame; it is dropped
+        as such (and counts a resync then), not as corruption.
+        """
         self._buffer.clear()
         self._started = self._skipping = False
 
     def _accept(self, frame: SensorFrame) -> bool:
+        """Sequence bookkeeping; False for a frame not to pass on (a duplicate or a stale replay)."""
         counters = self.counters
         if self._last_sequence is not None:
-            if frame.board_time_s < self._last_time_s:
-                counters.restarts += 1  # a new run of sequence numbers
+            elapsed = frame.board_time_s - self._last_time_s
+            behind = (self._last_sequence - frame.sequence) & 0xFFFF
+            if -REPLAY_WINDOW_S <= elapsed <= 0.0 and behind < 0x8000:
+                counters.duplicates += 1  # the same or a recent frame again (a replay after a reconnect)
+                return False
+            if elapsed < 0.0:
+                counters.restarts += 1  # the board's clock went back: a new run of sequence numbers
             else:
                 gap = (frame.sequence - self._last_sequence - 1) & 0xFFFF
-                if gap == 0xFFFF:
-                    counters.duplicates += 1
-                    return False
+                if self._period_s is not None:
+                    missing = elapsed / self._period_s - 1.0  # what the board's clock says went missing
+                    if gap > missing + max(10.0, 0.1 * missing):
+                        counters.restarts += 1  # far more numbers skipped than time passed: it restarted
+                        gap = 0
+                    else:  # an outage longer than the sequence counter: add its full turns
+                        gap += 0x10000 * max(0, round((missing - gap) / 0x10000))
+                elif gap == 0 and elapsed > 0.0:
+                    self._period_s = elapsed
                 counters.dropped += gap
+                if gap == 0 and elapsed > 0.0 and self._period_s is not None:
+                    self._period_s += 0.05 * (elapsed - self._period_s)
         self._last_sequence, self._last_time_s = frame.sequence, frame.board_time_s
         counters.frames += 1
         if self._lost:

@@ -44,6 +44,7 @@ class RobotDrawing:
 
     def __init__(self, scene_target: viser.ViserServer, robot: RobotModel, shape: RobotShape, root: str = "/robot") -> None:
         self._robot = robot
+        self._last = np.zeros(5)
         self.root = scene_target.scene.add_frame(root, show_axes=False)
         self.urdf = ViserUrdf(scene_target, load_urdf(repo_root() / ROBOT_URDF), root_node_name=root)
         folder = repo_root() / CYLINDER_MESH_DIR
@@ -60,8 +61,14 @@ class RobotDrawing:
             self._cylinders.append((barrel, rod))
 
     def update(self, joints_rad: np.ndarray) -> None:
-        """Pose the links and stretch every cylinder for joint angles theta1..theta5 (radians)."""
+        """Pose the links and stretch every cylinder for joint angles theta1..theta5 (radians).
+
+        A NaN angle (a joint the sensors cannot give now) keeps the last one
+        drawn, or 0 at first: the panel, not the drawing, says it is unknown.
+        """
         q = np.asarray(joints_rad, dtype=float)
+        q = np.where(np.isnan(q), self._last, q)
+        self._last = q
         self.urdf.update_cfg(q)
         normal = link_frames(self._robot.arm, q)[2, :3, 2]  # {2}'s Z: the arm-plane normal
         for pose, (barrel, rod) in zip(cylinder_poses(self._robot, q), self._cylinders):
