@@ -1,0 +1,210 @@
+"""The camera (SPEC 2.7, 5): tags found and posed in synthetic images of known scenes, eq. (3), tracking.
+
+Accuracy is measured, not assumed: each case renders the robot's reference
+tag and the attachment's tag from a camera placed 1 to 4 m away at several
+angles, then compares {T} in {W} with the truth. The figures are printed
+(run with -s) and bounded here.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from console.camera.detect import detect_tags, tag_corners_m
+from console.camera.intrinsics import load_intrinsics, load_tracking
+from console.camera.locator import AttachmentLocator
+from console.camera.synthetic import Lighting, SceneTag, docking_scene, look_at, render
+from console.config import load_attachment
+from console.core.compensation import inverse_transform, mounted_transform, rpy_matrix, tee_in_base
+from console.core.kinematics import forward_kinematics
+from console.core.tracking import Sighting, TeeTracker, rotation_angle_rad
+
+PREPARATION = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
+TARGET = np.array([2.7, 0.15, 0.45])  # between the quick-hitch and the hammer's tag
+
+
+@pytest.fixture(scope="module")
+def setup(robot, hammer):
+    camera, tracking = load_intrinsics(), load_tracking()
+    grabber = load_attachment("grabber")
+    return camera, tracking, AttachmentLocator(robot, [hammer, grabber], camera, tracking), grabber
+
+
+def tee_pose(attachment, x=2.8, y=0.0, z=None):
+    rz = attachment.rest_rz_rad
+    pose = np.eye(4)
+    pose[:3, :3] = [[math.cos(rz), -math.sin(rz), 0], [0, 0, -1], [math.sin(rz), math.cos(rz), 0]]
+    pose[:3, 3] = (x, y, attachment.support_drop_m if z is None else z)
+    return pose
+
+
+def camera_at(distance_m, azimuth_deg, elevation=0.25):
+    a = math.radians(azimuth_deg)
+    return look_at(TARGET + distance_m * np.array([math.sin(a), math.cos(a), elevation]), TARGET)
+
+
+def truth(robot, tee):
+    return inverse_transform(forward_kinematics(robot.arm, PREPARATION)[5]) @ tee
+
+
+def error_m(robot, setup, hammer, distance, azimuth, lighting=Lighting()):
+    camera, _, locator, _ = setup
+    tee = tee_pose(hammer)
+    image = render(camera, docking_scene(robot, PREPARATION, [(hammer, tee)], camera_at(distance, azimuth)), lighting)
+    sighting = locator.look(image).sighting
+    if sighting.hitch_to_tee is None:
+        return math.inf, sighting
+    return float(np.linalg.norm(sighting.hitch_to_tee[:3, 3] - truth(robot, tee)[:3, 3])), sighting
+
+
+@pytest.mark.parametrize(
+    ("lighting", "bounds_mm"),
+    [
+        (Lighting(), {1.5: 8, 2.0: 10, 2.5: 10, 3.0: 25}),
+        (Lighting(noise=3.0, blur_px=0.8, gain=0.8), {1.5: 10, 2.0: 15, 2.5: 25, 3.0: 50}),
+    ],
+    ids=["clean", "blur-noise-dim"],
+)
+def test_tee_in_hitch_accuracy(robot, hammer, setup, lighting, bounds_mm):
+    """{T} in {W} after compensation, over distances and angles: the figures, and their bounds."""
+    rows = []
+    for distance, bound in bounds_mm.items():
+        errors = [error_m(robot, setup, hammer, distance, az, dataclasses.replace(lighting, seed=i))[0]
+                  for i, az in enumerate((-20, 0, 20))]
+        rows.append(f"{distance} m: " + ", ".join(f"{e * 1000:.1f}" for e in errors) + " mm")
+        assert max(errors) * 1000 <= bound, rows[-1]
+    print("\n{T} position error at azimuth -20/0/20 deg:", "; ".join(rows))
+
+
+def test_single_tag_pose_over_1_to_4_m(setup):
+    """The building block: one 0.15 m tag's position, median and worst over random attitudes."""
+    camera = setup[0]
+    rng = np.random.default_rng(0)
+    figures = {}
+    for distance, bound_median_mm in ((1.0, 2), (2.0, 4), (3.0, 8), (4.0, 15)):
+        errors = []
+        for k in range(12):
+            pose = np.eye(4)
+            pose[:3, :3] = rpy_matrix(math.pi + rng.uniform(-0.9, 0.9), rng.uniform(-0.6, 0.6), rng.uniform(-3, 3))
+            pose[:3, 3] = (rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), distance)
+            (seen,) = detect_tags(render(camera, [SceneTag(1, 0.15, pose)], Lighting(seed=k)), camera, {1: 0.15})
+            errors.append(np.linalg.norm(seen.camera_to_tag[:3, 3] - pose[:3, 3]) * 1000)
+        figures[distance] = (float(np.median(errors)), float(np.max(errors)))
+        assert figures[distance][0] <= bound_median_mm
+    print("\nsingle tag median/worst mm:", {d: f"{m:.1f}/{w:.1f}" for d, (m, w) in figures.items()})
+
+
+def test_compensation_cancels_a_wrong_camera_mounting(robot, hammer, setup):
+    """Knocked 3 deg and 5 cm off where it is thought to be, the camera still gives {T} to the centimetre."""
+    camera, _, locator, _ = setup
+    tee = tee_pose(hammer)
+    mount = camera_at(2.5, -10)  # where the camera is believed to be
+    knock = np.eye(4)
+    knock[:3, :3] = rpy_matrix(math.radians(3.0), math.radians(-2.0), math.radians(2.0))
+    knock[:3, 3] = (0.05, -0.03, 0.02)
+    real_camera = mount @ knock
+    image = render(camera, docking_scene(robot, PREPARATION, [(hammer, tee)], real_camera))
+    report = locator.look(image)
+    compensated = tee_in_base(robot, PREPARATION, report.sighting.hitch_to_tee)
+    (tag,) = [o for o in report.observations if o.tag_id == hammer.tag.tag_id]
+    naive = mount @ tag.camera_to_tag @ inverse_transform(mounted_transform(hammer.tag.frame))  # trusting the mount
+    error_compensated = np.linalg.norm(compensated[:3, 3] - tee[:3, 3])
+    error_naive = np.linalg.norm(naive[:3, 3] - tee[:3, 3])
+    assert error_compensated < 0.01 and error_naive > 0.08
+    assert rotation_angle_rad(compensated[:3, :3].T @ tee[:3, :3]) < math.radians(1.0)
+
+
+def test_what_the_camera_sees_decides_what_it_says(robot, hammer, setup):
+    camera, _, locator, grabber = setup
+    tee = tee_pose(hammer)
+    view = camera_at(2.0, 0)
+    scene = docking_scene(robot, PREPARATION, [(hammer, tee)], view)
+    reference, hammer_tag = scene
+
+    def look(tags):
+        return locator.look(render(camera, tags)).sighting
+
+    nothing = look([])
+    assert nothing.hitch_to_tee is None and nothing.problem == "no tag in view"
+    only_reference = look([reference])
+    assert only_reference.hitch_to_tee is None and only_reference.problem == "no attachment tag in view"
+    only_hammer = look([hammer_tag])
+    assert only_hammer.attachment == "breaker_hammer" and only_hammer.hitch_to_tee is None
+    assert only_hammer.problem == "the reference tag on the quick-hitch is not in view"
+    stranger = SceneTag(17, 0.15, hammer_tag.camera_to_tag @ _shift(0.0, 0.35))
+    with_stranger = look([reference, hammer_tag, stranger])
+    assert with_stranger.unknown_ids == (17,) and with_stranger.attachment == "breaker_hammer"
+    assert with_stranger.hitch_to_tee is not None
+    # two attachments: the one nearer the quick-hitch is the one to dock
+    far_grabber = tee_pose(grabber, x=3.5, y=-0.6)
+    both = docking_scene(robot, PREPARATION, [(hammer, tee), (grabber, far_grabber)], view)
+    two = look(both)
+    assert two.attachment == "breaker_hammer" and [name for name, _ in two.others] == ["grabber"]
+    assert two.problem == "2 attachments in view: guiding to the nearest, breaker_hammer"
+    assert np.linalg.norm(two.hitch_to_tee[:3, 3] - truth(robot, tee)[:3, 3]) < 0.01
+
+
+def _shift(x, y):
+    t = np.eye(4)
+    t[:3, 3] = (x, y, 0.0)
+    return t
+
+
+def test_grazing_tags_are_not_used(robot, hammer, setup):
+    camera, tracking, locator, _ = setup
+    tee = tee_pose(hammer)
+    # the camera almost in the plane of the tags: they face +Y, it looks along X from behind the robot
+    view = look_at(np.array([0.2, 0.6, 0.9]), TARGET)
+    sighting = locator.look(render(camera, docking_scene(robot, PREPARATION, [(hammer, tee)], view))).sighting
+    assert sighting.hitch_to_tee is None
+    assert any("too obliquely" in reason for reason in sighting.rejected) or sighting.problem == "no tag in view"
+
+
+def _tracker(tracking):
+    return TeeTracker(jump_m=tracking.jump_m, jump_rad=tracking.jump_rad, confirm_frames=tracking.confirm_frames,
+                      smoothing=tracking.smoothing, lost_after_s=tracking.lost_after_s)
+
+
+def _sighting(pose, name="breaker_hammer"):
+    return Sighting(name, pose, (), (), (), None)
+
+
+def test_tracker_refuses_a_jump_until_it_is_confirmed(setup):
+    tracking = setup[1]
+    tracker = _tracker(tracking)
+    assert tracker.update(0.0, None).state == "waiting"
+    base = _shift(0.3, -0.2)
+    for i in range(10):
+        state = tracker.update(0.05 * i, _sighting(base @ _shift(0.001 * (-1) ** i, 0.0)))
+    assert state.state == "tracking" and np.linalg.norm(state.hitch_to_tee[:3, 3] - base[:3, 3]) < 0.001
+    flipped = base.copy()
+    flipped[:3, :3] = rpy_matrix(0.0, math.radians(40.0), 0.0)  # the mirror IPPE solution, one frame
+    state = tracker.update(0.55, _sighting(flipped))
+    assert rotation_angle_rad(state.hitch_to_tee[:3, :3]) < math.radians(0.5) and state.outliers == 1
+    moved = base @ _shift(0.2, 0.0)  # the attachment really moved: after confirm_frames agreeing sightings
+    for i in range(tracking.confirm_frames):
+        state = tracker.update(0.6 + 0.05 * i, _sighting(moved))
+    assert np.linalg.norm(state.hitch_to_tee[:3, 3] - moved[:3, 3]) < 1e-9
+
+
+def test_tracker_ages_and_loses_the_attachment(setup):
+    tracking = setup[1]
+    tracker = _tracker(tracking)
+    tracker.update(1.0, _sighting(_shift(0.3, 0.0)))
+    aged = tracker.update(1.5, None)
+    assert aged.state == "tracking" and aged.age_s == pytest.approx(0.5)
+    lost = tracker.update(1.0 + tracking.lost_after_s + 0.01, None)
+    assert lost.state == "lost" and lost.hitch_to_tee is None and lost.attachment == "breaker_hammer"
+
+
+def test_tag_corner_order_matches_opencv(setup):
+    """The corners we give solvePnP are in cv2.aruco's order: a tag rendered face on comes back face on."""
+    camera = setup[0]
+    pose = np.eye(4)
+    pose[:3, :3] = rpy_matrix(math.pi, 0.0, 0.0)
+    pose[:3, 3] = (0.0, 0.0, 1.5)
+    (seen,) = detect_tags(render(camera, [SceneTag(0, 0.15, pose)]), camera, {0: 0.15})
+    assert rotation_angle_rad(seen.camera_to_tag[:3, :3].T @ pose[:3, :3]) < math.radians(1.0)
+    assert tag_corners_m(0.15).shape == (4, 3)
