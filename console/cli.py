@@ -91,6 +91,16 @@ def _build_parser() -> argparse.ArgumentParser:
     decode.add_argument("--count", type=int, metavar="N", help="stop after N frames (serial)")
     decode.add_argument("--seconds", type=_finite, metavar="S", help="stop after S seconds (serial)")
     decode.set_defaults(run=_run_decode)
+
+    locate = commands.add_parser("locate", help="the tags in camera images, and the attachment's {T} in {W}")
+    locate.add_argument("images", nargs="+", metavar="IMAGE", help="image files (png, jpg, ...)")
+    locate.add_argument("--json", action="store_true", help="one JSON object per image")
+    locate.set_defaults(run=_run_locate)
+
+    calibrate = commands.add_parser("calibrate", help="camera intrinsics from images of the printed ChArUco board")
+    calibrate.add_argument("images", nargs="+", metavar="IMAGE", help="4 or more images of assets/print/charuco_board.png")
+    calibrate.add_argument("--out", type=Path, metavar="FILE", help="where to write (default: assets/camera.toml)")
+    calibrate.set_defaults(run=_run_calibrate)
     return parser
 
 
@@ -259,6 +269,73 @@ def _run_decode(args: argparse.Namespace) -> int:
         pass
     print(json.dumps(report.summary_record(parser.counters)) if args.json else report.summary_line(parser.counters))
     return EXIT_OK if parser.counters.frames else EXIT_UNREACHABLE
+
+
+def _run_locate(args: argparse.Namespace) -> int:
+    from console.camera import report
+    from console.camera.intrinsics import load_intrinsics, load_tracking
+    from console.camera.locator import AttachmentLocator
+    from console.config import attachment_names
+
+    robot = _load(DEFAULT_ATTACHMENT)[0]
+    try:
+        attachments = [load_attachment(name) for name in attachment_names()]
+        locator = AttachmentLocator(robot, attachments, load_intrinsics(), load_tracking())
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    located = 0
+    for path in args.images:
+        image = _read_image(path)
+        if image is None:
+            record = report.image_record(path, None, locator.registry, error="cannot read this file as an image")
+        else:
+            record = report.image_record(path, locator.look(image), locator.registry)
+            located += record["tee_in_hitch"] is not None
+        print(json.dumps(record) if args.json else "\n".join(report.image_lines(record)))
+    return EXIT_OK if located == len(args.images) else EXIT_UNREACHABLE
+
+
+def _read_image(path: str):
+    import cv2
+    import numpy as np
+
+    try:  # imdecode: no OpenCV warning on stderr for a file that is not an image
+        return cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_COLOR)
+    except OSError:
+        return None
+
+
+def _run_calibrate(args: argparse.Namespace) -> int:
+    from console.camera.calibration import CalibrationError, calibrate
+    from console.camera.intrinsics import intrinsics_toml
+    from console.config import assets_dir
+
+    images = []
+    for path in args.images:
+        image = _read_image(path)
+        if image is None:
+            raise UsageError(f"cannot read {path} as an image")
+        images.append(image)
+    try:
+        result = calibrate(images)
+    except CalibrationError as exc:
+        raise UsageError(str(exc)) from None
+    camera = result.intrinsics
+    out = args.out or assets_dir() / "camera.toml"
+    text = intrinsics_toml(camera, f"`demolition-console calibrate` from {result.views_used} views")
+    if out.exists() and out.resolve() == (assets_dir() / "camera.toml").resolve():
+        tracking = out.read_text().split("[tracking]", 1)
+        if len(tracking) == 2:  # keep the tracking settings that share the file
+            text += "\n[tracking]" + tracking[1]
+    try:
+        out.write_text(text)
+    except OSError as exc:
+        raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
+    print(f"{result.views_used} of {len(images)} views used (corners: {list(result.corners_per_view)})")
+    print(f"fx {camera.fx_px:.2f} fy {camera.fy_px:.2f} cx {camera.cx_px:.2f} cy {camera.cy_px:.2f} px, "
+          f"distortion {[round(v, 5) for v in camera.distortion_coefficients]}")
+    print(f"RMS reprojection error {camera.rms_reprojection_px:.3f} px; written to {out}")
+    return EXIT_OK
 
 
 def main(argv: Sequence[str] | None = None) -> int:

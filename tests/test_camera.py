@@ -208,3 +208,69 @@ def test_tag_corner_order_matches_opencv(setup):
     (seen,) = detect_tags(render(camera, [SceneTag(0, 0.15, pose)]), camera, {0: 0.15})
     assert rotation_angle_rad(seen.camera_to_tag[:3, :3].T @ pose[:3, :3]) < math.radians(1.0)
     assert tag_corners_m(0.15).shape == (4, 3)
+
+
+def test_calibration_recovers_the_intrinsics(tmp_path):
+    """Ten synthetic views of the printed board: the camera that took them, to a fraction of a percent."""
+    import cv2
+
+    from console.camera.calibration import CalibrationError, calibrate
+    from console.camera.intrinsics import CameraIntrinsics, load_intrinsics
+    from console.camera.synthetic import render_board
+    from console.cli import main
+
+    truth = CameraIntrinsics(1280, 720, 1050.0, 1040.0, 650.0, 355.0, (0.0,) * 5)
+    rng = np.random.default_rng(1)
+    paths = []
+    for k in range(10):
+        pose = np.eye(4)
+        pose[:3, :3] = rpy_matrix(rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3))
+        pose[:3, 3] = (rng.uniform(-0.15, 0.0), rng.uniform(-0.1, 0.0), rng.uniform(0.35, 0.6))
+        path = tmp_path / f"view{k}.png"
+        cv2.imwrite(str(path), render_board(truth, pose, Lighting(noise=1.0, seed=k)))
+        paths.append(str(path))
+    out = tmp_path / "camera.toml"
+    assert main(["calibrate", *paths, "--out", str(out)]) == 0
+    found = load_intrinsics(out)
+    assert found.fx_px == pytest.approx(1050.0, rel=0.005) and found.fy_px == pytest.approx(1040.0, rel=0.005)
+    assert found.cx_px == pytest.approx(650.0, abs=4.0) and found.cy_px == pytest.approx(355.0, abs=4.0)
+    assert abs(found.distortion_coefficients[0]) < 0.05 and found.rms_reprojection_px < 0.5
+    with pytest.raises(CalibrationError, match="only 0 of 2 images show the board"):
+        calibrate([np.zeros((720, 1280, 3), np.uint8)] * 2)
+
+
+def test_locate_command(robot, hammer, setup, tmp_path, capsys):
+    import json
+
+    import cv2
+
+    from console.cli import main
+
+    camera = setup[0]
+    path = tmp_path / "scene.png"
+    cv2.imwrite(str(path), render(camera, docking_scene(robot, PREPARATION, [(hammer, tee_pose(hammer))], camera_at(2.5, 0))))
+    assert main(["locate", str(path), "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert {t["id"]: t["part"] for t in record["tags"]} == {0: "reference", 1: "breaker_hammer"}
+    tee = record["tee_in_hitch"]
+    assert tee["attachment"] == "breaker_hammer"
+    np.testing.assert_allclose(tee["xyz_m"], truth(robot, tee_pose(hammer))[:3, 3], atol=0.01)
+    assert len(tee["rpy_deg"]) == 3
+    assert main(["locate", str(path), str(tmp_path / "missing.png")]) == 1
+    text = capsys.readouterr().out
+    assert "{T} of breaker_hammer in {W}: x" in text and "cannot read this file as an image" in text
+
+
+def test_printed_sheets_are_current_and_true_to_size():
+    from PIL import Image
+
+    from console.camera.printables import DPI, pixels, printable_files
+    from console.config import assets_dir
+
+    for path, content in printable_files().items():
+        assert (assets_dir() / path).read_bytes() == content, f"run python -m console.camera.printables ({path})"
+    sheet = Image.open(assets_dir() / "print/tag_00.png")
+    assert round(sheet.info["dpi"][0]) == DPI
+    plate = np.asarray(sheet.convert("L"))[2:-2]
+    black_rows = np.flatnonzero((plate[:, plate.shape[1] // 2] < 128))
+    assert abs((black_rows.max() - black_rows.min() + 1) - pixels(0.15)) <= 3  # the black square is 150 mm

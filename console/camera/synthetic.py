@@ -58,8 +58,8 @@ def _background(camera: CameraIntrinsics, rng: np.random.Generator) -> np.ndarra
 SUPERSAMPLING = 4
 
 
-def _draw_plate(image: np.ndarray, plate: np.ndarray, pixels: np.ndarray, shade: float) -> None:
-    """Composite a plate whose outer corners land at ``pixels`` (4, 2), antialiased, in place."""
+def _draw_quad(image: np.ndarray, plate: np.ndarray, pixels: np.ndarray, shade: float) -> None:
+    """Composite a picture whose outer corners land at ``pixels`` (4, 2), antialiased, in place."""
     h, w = image.shape
     x0, y0 = np.floor(pixels.min(axis=0)).astype(int) - 2
     x1, y1 = np.ceil(pixels.max(axis=0)).astype(int) + 3
@@ -70,8 +70,9 @@ def _draw_plate(image: np.ndarray, plate: np.ndarray, pixels: np.ndarray, shade:
     # image pixel u (centre at u, box [u - 0.5, u + 0.5)) -> supersampled s (u - x0 + 0.5) - 0.5
     to_fine = np.array([[s, 0.0, s * (0.5 - x0) - 0.5], [0.0, s, s * (0.5 - y0) - 0.5], [0.0, 0.0, 1.0]])
     fine = (to_fine @ np.c_[pixels, np.ones(4)].T).T[:, :2].astype(np.float32)
-    lo, hi = -0.5, plate.shape[0] - 0.5  # the plate's outer edges, not its corner pixels' centres
-    source = np.array([[lo, lo], [hi, lo], [hi, hi], [lo, hi]], dtype=np.float32)
+    # the picture's outer edges, not its corner pixels' centres
+    right, bottom = plate.shape[1] - 0.5, plate.shape[0] - 0.5
+    source = np.array([[-0.5, -0.5], [right, -0.5], [right, bottom], [-0.5, bottom]], dtype=np.float32)
     homography = cv2.getPerspectiveTransform(source, fine)
     size = (s * (x1 - x0), s * (y1 - y0))
     warped = cv2.warpPerspective(plate.astype(np.float32), homography, size, flags=cv2.INTER_LINEAR)
@@ -94,7 +95,7 @@ def render(camera: CameraIntrinsics, tags: list[SceneTag], lighting: Lighting = 
             continue  # behind the camera
         projected = (camera.matrix @ in_camera.T).T
         shade = 0.75 + 0.25 * abs(float(tag.camera_to_tag[2, 2]))  # a plate facing the camera is lit fully
-        _draw_plate(image, plate_image(tag.tag_id), projected[:, :2] / projected[:, 2:], shade)
+        _draw_quad(image, plate_image(tag.tag_id), projected[:, :2] / projected[:, 2:], shade)
     image *= lighting.gain
     if lighting.blur_px > 0:
         image = cv2.GaussianBlur(image, (0, 0), lighting.blur_px)
@@ -129,3 +130,26 @@ def docking_scene(
         tags.append(SceneTag(attachment.tag.tag_id, attachment.tag.size_m,
                              camera_from_base @ tee_in_base @ mounted_transform(attachment.tag.frame)))
     return tags
+
+
+def render_board(camera: CameraIntrinsics, camera_to_board: np.ndarray, lighting: Lighting = Lighting()) -> np.ndarray:
+    """The ChArUco board (its corner 0 at the board frame's origin, X along its columns) as the camera sees it."""
+    from console.camera.printables import CHARUCO_SQUARE_M, CHARUCO_SQUARES, charuco_board
+
+    columns, rows = CHARUCO_SQUARES
+    px_per_square = 80
+    board = charuco_board().generateImage((columns * px_per_square, rows * px_per_square), marginSize=0, borderBits=1)
+    w, h = columns * CHARUCO_SQUARE_M, rows * CHARUCO_SQUARE_M
+    # cv2's board frame: origin at the top-left corner, X right, Y down the image of the board
+    corners = np.array([[0, 0, 0, 1], [w, 0, 0, 1], [w, h, 0, 1], [0, h, 0, 1]])
+    in_camera = (camera_to_board @ corners.T).T[:, :3]
+    projected = (camera.matrix @ in_camera.T).T
+    rng = np.random.default_rng(lighting.seed)
+    image = _background(camera, rng)
+    _draw_quad(image, board, projected[:, :2] / projected[:, 2:], 1.0)
+    image *= lighting.gain
+    if lighting.blur_px > 0:
+        image = cv2.GaussianBlur(image, (0, 0), lighting.blur_px)
+    if lighting.noise > 0:
+        image = image + rng.normal(0.0, lighting.noise, image.shape)
+    return cv2.cvtColor(np.clip(image, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
