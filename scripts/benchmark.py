@@ -4,7 +4,8 @@ Runs pinned to one core. Each figure is a median over repeats (this 2-core
 machine is shared and noisy). Baselines in the same run: the paper's
 Algorithm 1 as a plain per-candidate loop at 0.05 deg steps (what the exact
 solve replaces, and how far its answer lands from the exact one), and for the
-serial parser, splitting the stream at delimiters and checking CRCs alone.
+serial parser, splitting the stream at delimiters and checking CRCs alone,
+and for the tags, cv2's own APRILTAG corner refinement (as accurate as ours).
 
     .venv/bin/python scripts/benchmark.py
 """
@@ -41,6 +42,7 @@ TARGETS = {
     "ik_single_us": 5.0,
     "ik_batch_10k_ms": 2.0,
     "serial_parse_fps": 100_000.0,  # at least
+    "tag_detect_pnp_1280x720_ms": 15.0,
 }
 PARSE_FRAMES = 50_000
 BASELINE_STEP_RAD = math.radians(0.05)
@@ -111,6 +113,34 @@ def parse_rates() -> tuple[float, float]:
     return PARSE_FRAMES / median_seconds(parser_run, repeats=5), PARSE_FRAMES / median_seconds(split_only, repeats=5)
 
 
+def detection_times() -> tuple[float, float]:
+    """(ms for tag detection + PnP of one 1280 x 720 frame with both tags, ms with cv2's APRILTAG refinement)."""
+    import cv2
+
+    from console.camera.detect import DICTIONARY, detect_tags, make_detector
+    from console.camera.intrinsics import load_intrinsics
+    from console.camera.synthetic import Lighting, docking_scene, look_at, render
+
+    robot, hammer = load_robot(), load_attachment("breaker_hammer")
+    camera = load_intrinsics()
+    rz = hammer.rest_rz_rad
+    tee = np.eye(4)
+    tee[:3, :3] = [[math.cos(rz), -math.sin(rz), 0], [0, 0, -1], [math.sin(rz), math.cos(rz), 0]]
+    tee[:3, 3] = (2.8, 0.0, 0.485)
+    target = np.array([2.7, 0.15, 0.45])
+    view = look_at(target + 2.5 * np.array([0.0, 1.0, 0.25]), target)
+    q = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
+    image = render(camera, docking_scene(robot, q, [(hammer, tee)], view), Lighting(noise=2.0, blur_px=0.6))
+    sizes = {robot.reference_tag.tag_id: robot.reference_tag.size_m, hammer.tag.tag_id: hammer.tag.size_m}
+    detector = make_detector()
+    ours = median_seconds(lambda: detect_tags(image, camera, sizes, detector), repeats=40)
+    parameters = cv2.aruco.DetectorParameters()
+    parameters.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG
+    apriltag = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(DICTIONARY), parameters)
+    baseline = median_seconds(lambda: apriltag.detectMarkers(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)), repeats=5)
+    return ours * 1e3, baseline * 1e3
+
+
 def main() -> None:
     core = pin_to_one_core()
     robot, hammer = load_robot(), load_attachment("breaker_hammer")
@@ -133,12 +163,14 @@ def main() -> None:
     baseline_gap_m = g.hitch_radius_m * abs(alpha - exact.approach_angle_rad)
 
     parse_fps, split_fps = parse_rates()
+    detect_ms, apriltag_ms = detection_times()
     figures = {
         "docking_solve_median_us": round(solve * 1e6, 1),
         "placement_map_201_ms": round(region * 1e3, 2),
         "ik_single_us": round(ik_one * 1e6, 2),
         "ik_batch_10k_ms": round(ik_batch * 1e3, 3),
         "serial_parse_fps": round(parse_fps),
+        "tag_detect_pnp_1280x720_ms": round(detect_ms, 2),
     }
     meets = {k: figures[k] <= TARGETS[k] for k in TARGETS if k != "serial_parse_fps"}
     meets["serial_parse_fps"] = figures["serial_parse_fps"] >= TARGETS["serial_parse_fps"]
@@ -150,6 +182,7 @@ def main() -> None:
         "baseline_distance_error_m": round(baseline_d, 5),
         "exact_distance_error_m": round(exact.distance_error_m, 5),
         "baseline_split_and_crc_only_fps": round(split_fps),
+        "baseline_cv2_apriltag_refinement_ms": round(apriltag_ms, 1),
         "meets_spec7": meets,
         "pinned_core": core,
     }))

@@ -16,7 +16,7 @@ def test_benchmark_prints_one_json_line():
     figures = json.loads(lines[0])
     for key in ("docking_solve_median_us", "placement_map_201_ms", "ik_single_us", "ik_batch_10k_ms",
                 "baseline_algorithm1_loop_0p05deg_ms", "docking_speedup_vs_baseline", "serial_parse_fps",
-                "baseline_split_and_crc_only_fps"):
+                "baseline_split_and_crc_only_fps", "tag_detect_pnp_1280x720_ms"):
         assert figures[key] > 0
     # the baseline solves the same problem: its answer is within its 0.05 deg step of the exact one
     assert figures["baseline_joint4_error_mm"] < 1.2

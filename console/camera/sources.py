@@ -1,0 +1,187 @@
+"""Camera sources behind one interface: OpenCV capture (device, video file, RTSP URL) and recorded frames.
+
+Each runs on a thread of its own, so a camera that takes seconds to open or
+stops delivering never blocks the caller; ``latest()`` and ``health()`` are
+snapshots any thread may take. A source says what is wrong in ``health()``:
+opening, streaming, stalled (no new frame for a while), failed (with the
+reason; live sources retry with backoff) or ended (a file played out).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+STALL_AFTER_S = 1.0  # no new frame for this long: stalled
+BACKOFF_S = (0.5, 5.0)
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    image: np.ndarray  # BGR
+    received_s: float  # the source's clock (time.monotonic) when it arrived
+    index: int  # 0, 1, 2, ... per source
+
+
+@dataclass(frozen=True)
+class SourceHealth:
+    name: str
+    state: str  # "opening" | "streaming" | "stalled" | "failed: <why>" | "ended"
+    frames: int
+    last_frame_age_s: float | None
+
+
+class CameraSource(Protocol):
+    name: str
+
+    def start(self) -> CameraSource: ...
+    def stop(self) -> None: ...
+    def latest(self) -> CameraFrame | None: ...
+    def health(self) -> SourceHealth: ...
+
+
+class _Threaded:
+    """What both sources share: the thread, the latest frame and the state."""
+
+    def __init__(self, name: str, clock: Callable[[], float]) -> None:
+        self.name = name
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._latest: CameraFrame | None = None
+        self._frames = 0
+        self._state = "opening"
+
+    def start(self):
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._guarded, name=f"camera {self.name}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *_exc) -> None:
+        self.stop()
+
+    def latest(self) -> CameraFrame | None:
+        with self._lock:
+            return self._latest
+
+    def health(self) -> SourceHealth:
+        now = self._clock()
+        with self._lock:
+            age = None if self._latest is None else now - self._latest.received_s
+            state = self._state
+        if state == "streaming" and age is not None and age > STALL_AFTER_S:
+            state = "stalled"
+        return SourceHealth(self.name, state, self._frames, age)
+
+    def _publish(self, image: np.ndarray) -> None:
+        with self._lock:
+            self._latest = CameraFrame(image, self._clock(), self._frames)
+            self._frames += 1
+            self._state = "streaming"
+
+    def _set_state(self, state: str) -> None:
+        with self._lock:
+            changed, self._state = state != self._state, state
+        if changed:
+            (log.info if state in ("streaming", "ended") else log.warning)("camera %s: %s", self.name, state)
+
+    def _guarded(self) -> None:
+        try:
+            self._run()
+        except Exception as exc:  # a bug shows as a failed camera, never as a frozen one
+            log.exception("camera %s stopped", self.name)
+            self._set_state(f"failed: {type(exc).__name__}: {exc}")
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+
+class CaptureSource(_Threaded):
+    """cv2.VideoCapture on a device index (int), a video file, or a stream URL (rtsp://, http://).
+
+    A file plays at its own frame rate and ends; a device or URL that fails
+    or stops delivering is reopened with backoff.
+    """
+
+    def __init__(self, spec: int | str, clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__(str(spec), clock)
+        self._spec = spec
+        self._is_file = isinstance(spec, str) and "://" not in spec
+
+    def _run(self) -> None:
+        wait = BACKOFF_S[0]
+        while not self._stop.is_set():
+            if self._is_file and not Path(self._spec).is_file():
+                self._set_state(f"failed: no such video file {self._spec}")
+                return
+            capture = cv2.VideoCapture(self._spec)
+            if not capture.isOpened():
+                capture.release()
+                self._set_state(f"failed: cannot open camera {self._spec}")
+                if self._is_file:
+                    return
+                self._stop.wait(wait)
+                wait = min(2 * wait, BACKOFF_S[1])
+                continue
+            period = 1.0 / capture.get(cv2.CAP_PROP_FPS) if self._is_file and capture.get(cv2.CAP_PROP_FPS) > 0 else 0.0
+            got_any = False
+            while not self._stop.is_set():
+                started = self._clock()
+                ok, image = capture.read()
+                if not ok or image is None:
+                    break
+                got_any = True
+                self._publish(image)
+                if period:
+                    self._stop.wait(max(0.0, period - (self._clock() - started)))
+            capture.release()
+            if self._is_file:
+                if not self._stop.is_set():
+                    self._set_state("ended" if got_any else f"failed: {self._spec} holds no readable frame")
+                return
+            self._set_state(f"failed: camera {self._spec} stopped delivering frames")
+            if got_any:
+                wait = BACKOFF_S[0]
+            self._stop.wait(wait)
+            wait = min(2 * wait, BACKOFF_S[1])
+
+
+class RecordedFrames(_Threaded):
+    """Frames recorded earlier, played at their recorded times (a gap in them is a stall, as it was then)."""
+
+    def __init__(self, frames: Sequence[tuple[float, np.ndarray]], name: str = "recording",
+                 clock: Callable[[], float] = time.monotonic, speed: float = 1.0) -> None:
+        super().__init__(name, clock)
+        self._recorded = list(frames)
+        self._speed = speed
+
+    def _run(self) -> None:
+        if not self._recorded:
+            self._set_state("failed: the recording holds no camera frame")
+            return
+        start, first = self._clock(), self._recorded[0][0]
+        for at_s, image in self._recorded:
+            if self._stop.wait(max(0.0, start + (at_s - first) / self._speed - self._clock())):
+                return
+            self._publish(image)
+        self._set_state("ended")
