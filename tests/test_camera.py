@@ -78,6 +78,27 @@ def test_tee_in_hitch_accuracy(robot, hammer, setup, lighting, bounds_mm):
     print("\n{T} position error at azimuth -20/0/20 deg:", "; ".join(rows))
 
 
+def test_from_1_to_4_m_a_pose_given_is_never_far_off(robot, hammer, setup):
+    """Across 1-4 m, five angles, clean and degraded: either {T} within bounds, or no pose and a reason.
+
+    At 1 m the camera's field holds both tags only from some angles; at 4 m a
+    0.15 m tag is 37 px and its pose may be ambiguous: then it is refused
+    rather than shown wrong.
+    """
+    table = {}
+    for distance, bound_mm in ((1.0, 5), (2.0, 25), (3.0, 35), (4.0, 40)):
+        for az in (-20, -10, 0, 10, 20):
+            for name, light in (("clean", Lighting()), ("degraded", Lighting(noise=3.0, blur_px=0.8, gain=0.8))):
+                error, sighting = error_m(robot, setup, hammer, distance, az, light)
+                if math.isinf(error):
+                    assert sighting.problem  # said why
+                    table.setdefault((distance, name), []).append("n/a")
+                else:
+                    assert error * 1000 <= bound_mm, (distance, az, name, error)
+                    table.setdefault((distance, name), []).append(f"{error * 1000:.0f}")
+    print("\n{T} error mm, azimuth -20..20 deg:", {f"{d} m {n}": v for (d, n), v in table.items()})
+
+
 def test_single_tag_pose_over_1_to_4_m(setup):
     """The building block: one 0.15 m tag's position, median and worst over random attitudes."""
     camera = setup[0]
