@@ -5,17 +5,10 @@ import time
 import cv2
 import numpy as np
 import pytest
+from waiting import wait_for
 
 from console.camera.sources import STALL_AFTER_S, CaptureSource, RecordedFrames
 
-
-def _wait_for(condition, timeout_s=5.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 @pytest.fixture()
@@ -31,20 +24,20 @@ def video(tmp_path):
 
 def test_video_file_plays_at_its_rate_then_ends(video):
     with CaptureSource(str(video)) as source:
-        assert _wait_for(lambda: source.health().state == "streaming")
+        assert wait_for(lambda: source.health().state == "streaming")
         frame = source.latest()
         assert frame.image.shape == (240, 320, 3) and frame.index >= 0
         time.sleep(0.2)
         assert 2 <= source.health().frames < 20  # 25 frames/s, not as fast as it can decode
-        assert _wait_for(lambda: source.health().state == "ended", timeout_s=3.0)
+        assert wait_for(lambda: source.health().state == "ended", timeout_s=3.0)
         assert source.health().frames == 20
 
 
 def test_a_camera_that_cannot_open_says_so_and_does_not_hang():
     started = time.monotonic()
     with CaptureSource("/no/such/video.avi") as missing, CaptureSource(99) as device:
-        assert _wait_for(lambda: missing.health().state == "failed: no such video file /no/such/video.avi")
-        assert _wait_for(lambda: device.health().state == "failed: cannot open camera 99")
+        assert wait_for(lambda: missing.health().state == "failed: no such video file /no/such/video.avi")
+        assert wait_for(lambda: device.health().state == "failed: cannot open camera 99")
         assert missing.latest() is None and device.health().last_frame_age_s is None
     assert time.monotonic() - started < 5.0
 
@@ -53,10 +46,10 @@ def test_recorded_frames_and_a_stall():
     frames = [(0.0, np.zeros((10, 10, 3), np.uint8)), (0.05, np.ones((10, 10, 3), np.uint8)),
               (0.05 + STALL_AFTER_S + 0.5, np.full((10, 10, 3), 2, np.uint8))]
     with RecordedFrames(frames) as source:
-        assert _wait_for(lambda: source.health().frames == 2)
-        assert _wait_for(lambda: source.health().state == "stalled", timeout_s=3.0)
+        assert wait_for(lambda: source.health().frames == 2)
+        assert wait_for(lambda: source.health().state == "stalled", timeout_s=3.0)
         assert source.latest().image[0, 0, 0] == 1  # the old frame is still the latest: its age says how old
-        assert _wait_for(lambda: source.health().state == "ended", timeout_s=3.0)
+        assert wait_for(lambda: source.health().state == "ended", timeout_s=3.0)
         assert source.latest().image[0, 0, 0] == 2
     with RecordedFrames([]) as empty:
-        assert _wait_for(lambda: empty.health().state.startswith("failed: "))
+        assert wait_for(lambda: empty.health().state.startswith("failed: "))

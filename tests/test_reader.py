@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from waiting import wait_for
 
 from console.config import load_calibration
 from console.core.sensing import JointEstimator
@@ -34,14 +35,6 @@ def _trajectory(seconds: float) -> Trajectory:
     return Trajectory(t, q, contact_closed=t > seconds - 0.5)
 
 
-def _wait_for(condition, timeout_s=5.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return False
-
 
 class _Player:
     def __init__(self, sink, chunks):
@@ -63,20 +56,20 @@ def test_pty_stream_with_a_disconnect_and_reconnect(estimator, tmp_path):
     frames = frames_for(estimator, _trajectory(6.0), noise_m=2e-5, seed=3)
     faults = [Fault("corrupt", 0.8, count=2), Fault("gap", 1.2, count=5), Fault("disconnect", 2.0, duration_s=1.5)]
     with SerialReader(str(link), estimator) as reader, _Player(sink, stream(frames, faults, seed=4)):
-        assert _wait_for(lambda: reader.latest() is not None and reader.health().connected)
+        assert wait_for(lambda: reader.latest() is not None and reader.health().connected)
         reading = reader.latest()
         np.testing.assert_allclose(reading.joints.joints_rad[:3], PREPARATION[:3], atol=2e-3)
         assert reading.age_s < 0.5
         # the port vanishes: the link says so and the reading ages
-        assert _wait_for(lambda: not reader.health().connected, timeout_s=4.0)
+        assert wait_for(lambda: not reader.health().connected, timeout_s=4.0)
         down = reader.health()
         assert down.state.startswith("disconnected: ") and down.reconnects == 0
         time.sleep(0.6)
         assert reader.latest().age_s > 0.5
         # it comes back at the same path: reconnected, frames flow again
-        assert _wait_for(lambda: reader.health().reconnects == 1 and reader.health().connected, timeout_s=5.0)
-        assert _wait_for(lambda: reader.latest().age_s < 0.2, timeout_s=3.0)
-        assert _wait_for(lambda: reader.latest().joints.contact_closed, timeout_s=6.0)
+        assert wait_for(lambda: reader.health().reconnects == 1 and reader.health().connected, timeout_s=5.0)
+        assert wait_for(lambda: reader.latest().age_s < 0.2, timeout_s=3.0)
+        assert wait_for(lambda: reader.latest().joints.contact_closed, timeout_s=6.0)
         health = reader.health()
     sink.close()
     counters = health.counters
@@ -92,7 +85,7 @@ def test_reader_never_writes_to_the_robot(estimator, tmp_path):
     sink = PtySink(tmp_path / "ttyROBOT")
     frames = frames_for(estimator, _trajectory(1.0))
     with SerialReader(str(sink.link), estimator) as reader, _Player(sink, stream(frames)):
-        assert _wait_for(lambda: reader.latest() is not None)
+        assert wait_for(lambda: reader.latest() is not None)
         time.sleep(0.3)
         readable, _, _ = select.select([sink._master], [], [], 0.1)
         assert readable == []  # nothing came back down the line
@@ -103,11 +96,11 @@ def test_tcp_socket_url(estimator):
     sink = TcpSink()
     frames = frames_for(estimator, _trajectory(4.0))
     with SerialReader(sink.url, estimator) as reader, _Player(sink, stream(frames, [Fault("disconnect", 1.0, 1.5)])):
-        assert _wait_for(lambda: reader.latest() is not None)
-        assert _wait_for(lambda: not reader.health().connected, timeout_s=3.0)  # the board is off the network
+        assert wait_for(lambda: reader.latest() is not None)
+        assert wait_for(lambda: not reader.health().connected, timeout_s=3.0)  # the board is off the network
         time.sleep(0.5)
         assert not reader.health().connected and reader.latest().age_s > 0.5
-        assert _wait_for(lambda: reader.health().reconnects >= 1 and reader.latest().age_s < 0.2, timeout_s=5.0)
+        assert wait_for(lambda: reader.health().reconnects >= 1 and reader.latest().age_s < 0.2, timeout_s=5.0)
     sink.close()
 
 
@@ -120,7 +113,7 @@ def test_a_failing_callback_does_not_end_the_link(estimator, tmp_path):
         raise RuntimeError("a bug downstream")
 
     with SerialReader(str(sink.link), estimator, on_reading=broken) as reader, _Player(sink, stream(frames_for(estimator, _trajectory(2.0)))):
-        assert _wait_for(lambda: len(calls) > 20)
+        assert wait_for(lambda: len(calls) > 20)
         assert reader.health().connected and reader.latest().age_s < 0.2
     sink.close()
 
@@ -129,7 +122,7 @@ def test_stop_ends_the_thread_and_start_runs_again(estimator, tmp_path):
     reader = SerialReader(str(tmp_path / "ttyNONE"), estimator).start()
     assert reader.stop() is True
     reader.start()
-    assert _wait_for(lambda: "No such file" in reader.health().state)
+    assert wait_for(lambda: "No such file" in reader.health().state)
     assert reader.stop() is True
 
 
@@ -165,7 +158,7 @@ def test_a_port_that_opens_and_fails_is_not_reopened_in_a_tight_loop(estimator):
 def test_wrong_port_name_is_a_clear_state_not_a_crash(estimator, tmp_path):
     missing = tmp_path / "ttyUSB9"
     with SerialReader(str(missing), estimator) as reader:
-        assert _wait_for(lambda: "No such file or directory" in reader.health().state)
+        assert wait_for(lambda: "No such file or directory" in reader.health().state)
         health = reader.health()
         assert not health.connected and health.last_frame_age_s is None and reader.latest() is None
     with pytest.raises(PortError, match="not a serial port or URL: 'tcp://x'"):
@@ -178,10 +171,10 @@ def test_stall_shows_as_an_ageing_reading(estimator, tmp_path):
     sink = PtySink(tmp_path / "ttyROBOT")
     frames = frames_for(estimator, _trajectory(3.0))
     with SerialReader(str(sink.link), estimator) as reader, _Player(sink, stream(frames, [Fault("stall", 0.5, 1.0)])):
-        assert _wait_for(lambda: reader.latest() is not None)
-        assert _wait_for(lambda: reader.latest().age_s > 0.7, timeout_s=3.0)  # still connected, but nothing new
+        assert wait_for(lambda: reader.latest() is not None)
+        assert wait_for(lambda: reader.latest().age_s > 0.7, timeout_s=3.0)  # still connected, but nothing new
         assert reader.health().connected
-        assert _wait_for(lambda: reader.latest().age_s < 0.2, timeout_s=3.0)
+        assert wait_for(lambda: reader.latest().age_s < 0.2, timeout_s=3.0)
     sink.close()
 
 
