@@ -218,3 +218,16 @@ def test_decode_a_wrong_port(tmp_path):
     done = _cli("decode", str(tmp_path / "ttyUSB9"))
     assert done.returncode == 2 and done.stdout == ""
     assert done.stderr.count("\n") == 1 and "cannot open" in done.stderr and "No such file" in done.stderr
+
+
+def test_trajectory_at_a_chosen_rate(estimator):
+    coarse = Trajectory(np.array([0.0, 1.0]), np.array([PREPARATION, PREPARATION + [0, 0, 0, 0.1, 0]]),
+                        contact_closed=np.array([False, True]))
+    fine = coarse.resampled(50.0)
+    assert len(fine.times_s) == 51 and fine.times_s[1] == pytest.approx(0.02)
+    assert fine.joints_rad[25, 3] == pytest.approx(PREPARATION[3] + 0.05)
+    assert not fine.contact_closed[:-1].any() and fine.contact_closed[-1]
+    frames = frames_for(estimator, fine)
+    assert [f.sequence for f in frames] == list(range(51))
+    state = estimator.estimate(frames[25])
+    assert state.joints_rad[3] == pytest.approx(PREPARATION[3] + 0.05, abs=1e-9)

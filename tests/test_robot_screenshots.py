@@ -25,6 +25,22 @@ TEE_M, RZ_T_DEG = (2.8, 0.0, 0.485), 73.5
 CAMERA = ViewCamera(position=(1.7, -6.0, 2.0), look_at=(1.7, 0.0, 0.8), fov_rad=0.75)
 WIDTH, HEIGHT = 1200, 800
 
+def _lying(rz_t_deg, yaw_deg, position):
+    """An attachment lying at rest (its {T} X at RZ_T0 in its vertical plane), turned by yaw about the vertical."""
+    rz, yaw = math.radians(rz_t_deg), math.radians(yaw_deg)
+    along = np.array([math.cos(yaw), math.sin(yaw), 0.0])  # the floor direction of its rest frame's X
+    up = np.array([0.0, 0.0, 1.0])
+    pose = np.eye(4)
+    pose[:3, :3] = np.c_[math.cos(rz) * along + math.sin(rz) * up, -math.sin(rz) * along + math.cos(rz) * up,
+                         np.cross(along, up)]
+    pose[:3, 3] = position
+    return pose
+
+
+GRABBER_POSE = _lying(80.0, 25.0, (3.9, 1.1, 0.47))  # the grabber lies beside, turned 25 deg
+GRABBER_JAWS = np.array([3.9, 1.1, 0.47]) + 0.36 * np.array([math.cos(math.radians(25)), math.sin(math.radians(25)), 0]) \
+    + np.array([0.0, 0.0, -0.27])  # the jaw body's centre (assets/shapes/grabber.toml), in {B}
+
 
 def _free_port() -> int:
     with socket.socket() as s:
@@ -89,6 +105,8 @@ def renders():
         drawing = RobotDrawing(server, robot, shape)
         attachment = AttachmentDrawing(server, hammer)
         attachment.set_pose(_tee_pose())
+        grabber = AttachmentDrawing(server, load_attachment("grabber"), root="/grabber")
+        grabber.set_pose(GRABBER_POSE)  # any attachment, at any pose: this one turned and further off
         images = {}
         with browser_on(server, width=WIDTH, height=HEIGHT) as page:
             page.set_camera(CAMERA)
@@ -131,6 +149,20 @@ def test_the_two_poses_differ_where_the_arm_moved(renders):
     assert share(images["stowed"], docking["quick_hitch"], orange) < 0.1
     assert share(images["docking"], stowed["quick_hitch"], orange) < 0.1
     assert share(images["stowed"], docking["fore_arm"], blue) < 0.1
+
+
+def red(rgb):
+    r, g, b = (rgb[..., i].astype(int) for i in range(3))
+    return (r > 90) & (g < r * 0.45) & (b < r * 0.45)
+
+
+def test_grabber_is_drawn_at_its_own_pose(renders):
+    _, images = renders
+    side = GRABBER_JAWS + 0.171 * np.array([math.sin(math.radians(25)), -math.cos(math.radians(25)), 0.0])
+    pixel = CAMERA.project(side[None, :], WIDTH, HEIGHT)[0]  # the jaw body's face towards the camera
+    for image in images.values():
+        assert share(image, pixel, red, half=3) > 0.5
+        assert red(image).sum() > 2000
 
 
 def test_hammer_lies_at_its_pose(renders):

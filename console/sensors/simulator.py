@@ -55,6 +55,25 @@ class Trajectory:
     pitch_rad: np.ndarray | None = None
     roll_rad: np.ndarray | None = None
 
+    def resampled(self, rate_hz: float) -> Trajectory:
+        """The same motion sampled at ``rate_hz`` (joints and tilt interpolated, switches held)."""
+        if not rate_hz > 0:
+            raise ValueError(f"rate must be positive, got {rate_hz}")
+        times = np.arange(self.times_s[0], self.times_s[-1] + 1e-9, 1.0 / rate_hz)
+
+        def held(values):
+            if values is None:
+                return None
+            index = np.clip(np.searchsorted(self.times_s, times, side="right") - 1, 0, len(self.times_s) - 1)
+            return np.asarray(values)[index]
+
+        def linear(values):
+            return None if values is None else np.interp(times, self.times_s, values)
+
+        joints = np.stack([np.interp(times, self.times_s, self.joints_rad[:, j]) for j in range(5)], axis=1)
+        return Trajectory(times, joints, held(self.contact_closed), held(self.lock_engaged),
+                          linear(self.pitch_rad), linear(self.roll_rad))
+
 
 def frames_for(
     estimator: JointEstimator, trajectory: Trajectory, *, noise_m: float = 0.0, noise_rad: float = 0.0,
