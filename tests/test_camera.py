@@ -78,16 +78,16 @@ def test_tee_in_hitch_accuracy(robot, hammer, setup, lighting, bounds_mm):
     print("\n{T} position error at azimuth -20/0/20 deg:", "; ".join(rows))
 
 
-def test_from_1_to_4_m_a_pose_given_is_never_far_off(robot, hammer, setup):
-    """Across 1-4 m, five angles, clean and degraded: either {T} within bounds, or no pose and a reason.
+def test_from_1_to_3_m_one_image_is_never_far_off(robot, hammer, setup):
+    """Up to 3 m, seven angles, clean and degraded: either {T} within bounds, or no pose and a reason.
 
-    At 1 m the camera's field holds both tags only from some angles; at 4 m a
-    0.15 m tag is 37 px and its pose may be ambiguous: then it is refused
-    rather than shown wrong.
+    At 1 m the camera's field holds both tags only from some angles. Farther
+    out a 0.15 m tag's mirror pose can win in one image: at 4 m see the
+    tracker test below.
     """
     table = {}
-    for distance, bound_mm in ((1.0, 5), (2.0, 25), (3.0, 35), (4.0, 40)):
-        for az in (-20, -10, 0, 10, 20):
+    for distance, bound_mm in ((1.0, 5), (2.0, 10), (3.0, 12)):
+        for az in (-30, -20, -10, 0, 10, 20, 30):
             for name, light in (("clean", Lighting()), ("degraded", Lighting(noise=3.0, blur_px=0.8, gain=0.8))):
                 error, sighting = error_m(robot, setup, hammer, distance, az, light)
                 if math.isinf(error):
@@ -104,7 +104,7 @@ def test_single_tag_pose_over_1_to_4_m(setup):
     camera = setup[0]
     rng = np.random.default_rng(0)
     figures = {}
-    for distance, bound_median_mm in ((1.0, 2), (2.0, 4), (3.0, 8), (4.0, 15)):
+    for distance, bound_median_mm, bound_worst_mm in ((1.0, 1, 2), (2.0, 2, 6), (3.0, 2, 8), (4.0, 4, 15)):
         errors = []
         for k in range(12):
             pose = np.eye(4)
@@ -113,7 +113,7 @@ def test_single_tag_pose_over_1_to_4_m(setup):
             (seen,) = detect_tags(render(camera, [SceneTag(1, 0.15, pose)], Lighting(seed=k)), camera, {1: 0.15})
             errors.append(np.linalg.norm(seen.camera_to_tag[:3, 3] - pose[:3, 3]) * 1000)
         figures[distance] = (float(np.median(errors)), float(np.max(errors)))
-        assert figures[distance][0] <= bound_median_mm
+        assert figures[distance][0] <= bound_median_mm and figures[distance][1] <= bound_worst_mm
     print("\nsingle tag median/worst mm:", {d: f"{m:.1f}/{w:.1f}" for d, (m, w) in figures.items()})
 
 
@@ -213,11 +213,61 @@ def test_tracker_refuses_a_jump_until_it_is_confirmed(setup):
 def test_tracker_ages_and_loses_the_attachment(setup):
     tracking = setup[1]
     tracker = _tracker(tracking)
-    tracker.update(1.0, _sighting(_shift(0.3, 0.0)))
-    aged = tracker.update(1.5, None)
+    for i in range(tracking.confirm_frames):
+        state = tracker.update(0.8 + 0.05 * i, _sighting(_shift(0.3, 0.0)))
+    assert state.state == "tracking"
+    aged = tracker.update(state_time := 0.8 + 0.05 * (tracking.confirm_frames - 1) + 0.5, None)
     assert aged.state == "tracking" and aged.age_s == pytest.approx(0.5)
-    lost = tracker.update(1.0 + tracking.lost_after_s + 0.01, None)
+    lost = tracker.update(state_time + tracking.lost_after_s, None)
     assert lost.state == "lost" and lost.hitch_to_tee is None and lost.attachment == "breaker_hammer"
+    # seen again: a fresh track, not a blend with the stale pose
+    later = _shift(0.34, 0.0)
+    for i in range(tracking.confirm_frames):
+        state = tracker.update(10.0 + 0.05 * i, _sighting(later))
+    assert np.linalg.norm(state.hitch_to_tee[:3, 3] - later[:3, 3]) < 1e-9
+
+
+def test_tracker_never_shows_a_pose_one_frame_vouches_for(setup):
+    tracking = setup[1]
+    tracker = _tracker(tracking)
+    true = _shift(0.3, -0.2)
+    mirror = true.copy()
+    mirror[:3, :3] = rpy_matrix(0.0, math.radians(50.0), 0.0)
+    mirror[:3, 3] += (0.2, 0.1, 0.0)
+    # a far tag: IPPE's best solution flips from frame to frame, the true pose always among the candidates
+    for i in range(tracking.confirm_frames - 1):
+        best, other = (mirror, true) if i % 2 else (true, mirror)
+        state = tracker.update(0.05 * i, Sighting("breaker_hammer", best, (), (), (), None, (other,)))
+        assert state.state == "waiting"  # not yet: no single frame is believed
+    state = tracker.update(1.0, Sighting("breaker_hammer", mirror, (), (), (), None, (true,)))
+    assert state.state == "tracking" and np.linalg.norm(state.hitch_to_tee[:3, 3] - true[:3, 3]) < 1e-9
+    state = tracker.update(1.05, Sighting("breaker_hammer", mirror, (), (), (), None, (true,)))
+    assert np.linalg.norm(state.hitch_to_tee[:3, 3] - true[:3, 3]) < 1e-9  # the mirror is never taken
+    # another attachment, one frame: the track stays
+    state = tracker.update(1.1, _sighting(_shift(1.0, 1.0), name="grabber"))
+    assert state.attachment == "breaker_hammer"
+
+
+def test_at_4_m_frames_resolve_what_one_image_cannot(robot, hammer, setup):
+    """Where a single far image may flip, the tracker over a second of frames holds the true pose."""
+    camera, tracking, locator, _ = setup
+    tee = tee_pose(hammer)
+    tracker = _tracker(tracking)
+    worst_single, state = 0.0, None
+    for i in range(30):
+        jitter = np.radians([0.0, 0.0, 0.05 * math.sin(i)])
+        view = camera_at(4.0, 10 + 3 * math.sin(i / 3)) @ np.block([[rpy_matrix(*jitter), np.zeros((3, 1))],
+                                                                   [np.zeros((1, 3)), np.ones((1, 1))]])
+        image = render(camera, docking_scene(robot, PREPARATION, [(hammer, tee)], view),
+                       Lighting(noise=3.0, blur_px=0.8, gain=0.8, seed=i))
+        sighting = locator.look(image).sighting
+        if sighting.hitch_to_tee is not None:
+            worst_single = max(worst_single, float(np.linalg.norm(sighting.hitch_to_tee[:3, 3] - truth(robot, tee)[:3, 3])))
+        state = tracker.update(i / 30, sighting)
+    assert state.state == "tracking"
+    error = np.linalg.norm(state.hitch_to_tee[:3, 3] - truth(robot, tee)[:3, 3])
+    print(f"\n4 m, 30 frames: tracked error {error * 1000:.1f} mm, worst single image {worst_single * 1000:.1f} mm")
+    assert error < 0.03
 
 
 def test_tag_corner_order_matches_opencv(setup):

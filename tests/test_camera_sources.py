@@ -53,3 +53,21 @@ def test_recorded_frames_and_a_stall():
         assert source.latest().image[0, 0, 0] == 2
     with RecordedFrames([]) as empty:
         assert wait_for(lambda: empty.health().state.startswith("failed: "))
+
+
+def test_a_device_path_is_retried_and_a_silent_source_fails(monkeypatch):
+    from console.camera import sources
+
+    with CaptureSource("/dev/video9") as device:  # a device node, not a file: it may be plugged in later
+        assert wait_for(lambda: device.health().state == "failed: cannot open camera /dev/video9")
+        with pytest.raises(RuntimeError, match="still running"):
+            device.start()
+
+    class Silent(sources._Threaded):
+        def _run(self, stop):
+            stop.wait(10.0)  # opened, but never a frame (a stream that does not start)
+
+    monkeypatch.setattr(sources, "FIRST_FRAME_S", 0.2)
+    with Silent("rtsp://nowhere", time.monotonic) as silent:
+        assert silent.health().state == "opening"
+        assert wait_for(lambda: silent.health().state.startswith("failed: no frame within"))

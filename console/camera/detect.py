@@ -30,60 +30,84 @@ class TagObservation:
     corners_px: np.ndarray  # (4, 2), subpixel
     camera_to_tag: np.ndarray | None  # 4x4, C_T_tag
     reprojection_px: float  # RMS of the chosen pose
-    ambiguity: float  # second-best / best reprojection error: near 1 means the pose may be flipped
+    ambiguity: float  # best / second-best reprojection error: near 1 means the pose may be the mirror one
     view_angle_rad: float  # between the tag's normal and the line of sight: near pi/2 is grazing
+    mirror: np.ndarray | None = None  # IPPE's other solution: a small tag far away may be this one
 
 
-# Edge refinement (see refine_corners): samples per edge, half-width of the profile across it (px), step (px).
+# Edge refinement (see refine_corners): samples per edge; the profile across an
+# edge reaches this far each side, but never past 40 % of a tag cell (where the
+# next, inner edge begins); its step; the most a corner may move, and the
+# largest RMS distance of an edge's points from its fitted line (px).
 _EDGE_SAMPLES = 16
 _PROFILE_HALF_PX = 2.5
-_PROFILE_STEP_PX = 0.25
-_MAX_CORNER_MOVE_PX = 1.5
+_PROFILE_STEP_PX = 0.125
+_MAX_CORNER_MOVE_PX = 3.0
+_MAX_EDGE_RESIDUAL_PX = 0.25
 
 
 def refine_corners(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
-    """Corners as the intersections of lines fitted to each edge's subpixel gradient peaks.
+    """Corners as the intersections of lines fitted to each edge's subpixel crossings.
 
     cv2's SUBPIX refinement is made for X-corners; on a tag's L-shaped corners
     it pulls them inwards by a few tenths of a pixel, which at 3 m is
     centimetres of depth. Its APRILTAG refinement fits the edges properly but
-    costs ~0.2 s a frame. This fits them in one remap: profiles across each
-    edge, the gradient's peak on each (parabola through the top three), a
-    line through the peaks, and the lines' intersections. A corner that would
-    move more than 1.5 px keeps cv2's value.
+    costs ~0.15 s a frame. This fits them in one remap: profiles across each
+    edge, on each the point where the intensity crosses halfway between the
+    dark tag and the light quiet zone (exact for a symmetric blur, and under
+    bilinear sampling, unlike a gradient peak, which a pixel-wide flat top
+    leaves undecided), a line through those points, and the lines'
+    intersections. A corner keeps cv2's value unless both of its edges fit
+    their lines closely.
     """
     c = corners_px.astype(np.float64)
     starts, ends = c, np.roll(c, -1, axis=0)
     along = ends - starts
     length = np.linalg.norm(along, axis=1, keepdims=True)
+    if not np.isfinite(length).all() or length.min() < 8.0:
+        return c
     tangent = along / length
     normal = np.c_[-tangent[:, 1], tangent[:, 0]]
+    half = min(_PROFILE_HALF_PX, 0.4 * float(length.min()) / 8.0)  # 8 cells across the black square
     s = np.linspace(0.15, 0.85, _EDGE_SAMPLES)
-    offsets = np.arange(-_PROFILE_HALF_PX, _PROFILE_HALF_PX + 1e-9, _PROFILE_STEP_PX)
+    offsets = np.arange(-half, half + 1e-9, _PROFILE_STEP_PX)
     base = starts[:, None, :] + s[None, :, None] * along[:, None, :]  # (4, K, 2)
     points = base[:, :, None, :] + offsets[None, None, :, None] * normal[:, None, None, :]  # (4, K, M, 2)
     flat = points.reshape(-1, 2).astype(np.float32)
-    values = cv2.remap(gray, flat[:, 0].reshape(1, -1), flat[:, 1].reshape(1, -1), cv2.INTER_LINEAR)
+    values = cv2.remap(gray, flat[:, 0].reshape(1, -1), flat[:, 1].reshape(1, -1), cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_REPLICATE)
     profiles = values.reshape(points.shape[:3]).astype(np.float64)
-    gradient = np.abs(np.diff(profiles, axis=2))  # (4, K, M - 1), at mid-steps
-    k = np.clip(np.argmax(gradient, axis=2), 1, gradient.shape[2] - 2)
-    g0, g1, g2 = (np.take_along_axis(gradient, (k + d)[..., None], axis=2)[..., 0] for d in (-1, 0, 1))
-    denominator = g0 - 2 * g1 + g2
-    shift = np.where(np.abs(denominator) > 1e-9, 0.5 * (g0 - g2) / np.where(denominator == 0, 1, denominator), 0.0)
-    peak = offsets[0] + (k + 0.5 + np.clip(shift, -0.5, 0.5)) * _PROFILE_STEP_PX  # offset along the normal
-    edge_points = base + peak[..., None] * normal[:, None, :]  # (4, K, 2)
-    centroid = edge_points.mean(axis=1)
-    directions = np.array([np.linalg.svd(edge_points[i] - centroid[i])[2][0] for i in range(4)])
+    m = profiles.shape[2]
+    levels = 0.5 * (profiles.min(axis=2) + profiles.max(axis=2))  # (4, K)
+    above = profiles > levels[..., None]
+    crossing = np.argmax(above != above[..., :1], axis=2)  # first sample past the halfway level
+    ok = (crossing > 0) & (profiles.max(axis=2) - profiles.min(axis=2) > 20.0)
+    k = np.clip(crossing, 1, m - 1)
+    v0 = np.take_along_axis(profiles, (k - 1)[..., None], axis=2)[..., 0]
+    v1 = np.take_along_axis(profiles, k[..., None], axis=2)[..., 0]
+    fraction = np.where(np.abs(v1 - v0) > 1e-9, (levels - v0) / np.where(v1 == v0, 1.0, v1 - v0), 0.5)
+    offset = offsets[0] + (k - 1 + np.clip(fraction, 0.0, 1.0)) * _PROFILE_STEP_PX
+    edge_points = base + offset[..., None] * normal[:, None, :]  # (4, K, 2)
     refined = c.copy()
+    fits = []
+    for i in range(4):
+        pts = edge_points[i][ok[i]]
+        if len(pts) < _EDGE_SAMPLES // 2:
+            fits.append(None)
+            continue
+        centre = pts.mean(axis=0)
+        _, sv, vt = np.linalg.svd(pts - centre)
+        residual = sv[1] / np.sqrt(len(pts))  # RMS distance from the line
+        fits.append((centre, vt[0]) if residual <= _MAX_EDGE_RESIDUAL_PX else None)
     for i in range(4):  # corner i joins edge i - 1 (into it) and edge i (out of it)
-        p, d = centroid[i - 1], directions[i - 1]
-        q, e = centroid[i], directions[i]
+        if fits[i - 1] is None or fits[i] is None:
+            continue
+        (p, d), (q, e) = fits[i - 1], fits[i]
         matrix = np.array([d, -e]).T
         if abs(np.linalg.det(matrix)) < 1e-6:
             continue
-        t = np.linalg.solve(matrix, q - p)
-        corner = p + t[0] * d
-        if np.linalg.norm(corner - c[i]) <= _MAX_CORNER_MOVE_PX:
+        corner = p + np.linalg.solve(matrix, q - p)[0] * d
+        if np.isfinite(corner).all() and np.linalg.norm(corner - c[i]) <= _MAX_CORNER_MOVE_PX:
             refined[i] = corner
     return refined
 
@@ -101,17 +125,35 @@ def _transform(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     return t
 
 
-def tag_pose(corners_px: np.ndarray, size_m: float, camera: CameraIntrinsics) -> tuple[np.ndarray, float, float]:
-    """(C_T_tag, RMS reprojection px, ambiguity) from IPPE_SQUARE's two solutions, the better one."""
-    found, rvecs, tvecs, errors = cv2.solvePnPGeneric(
-        tag_corners_m(size_m), corners_px.astype(np.float64), camera.matrix, camera.distortion,
-        flags=cv2.SOLVEPNP_IPPE_SQUARE,
-    )
+def tag_pose(
+    corners_px: np.ndarray, size_m: float, camera: CameraIntrinsics
+) -> tuple[np.ndarray, float, float, np.ndarray | None] | None:
+    """(C_T_tag, RMS reprojection px, ambiguity, the mirror solution) from IPPE_SQUARE, or None if it fails.
+
+    Ambiguity is 1 (fully ambiguous) when the second solution cannot be
+    compared; a pose that is not finite is no pose.
+    """
+    try:
+        found, rvecs, tvecs, errors = cv2.solvePnPGeneric(
+            tag_corners_m(size_m), corners_px.astype(np.float64), camera.matrix, camera.distortion,
+            flags=cv2.SOLVEPNP_IPPE_SQUARE,
+        )
+    except cv2.error:
+        return None
     errors = np.asarray(errors, dtype=float).ravel()
-    order = np.argsort(errors)
+    if not found or len(errors) == 0:
+        return None
+    poses = [_transform(r, t) for r, t in zip(rvecs, tvecs)]
+    order = np.argsort(np.where(np.isfinite(errors), errors, np.inf))
     best = int(order[0])
-    ambiguity = float(errors[best] / errors[order[1]]) if len(errors) > 1 and errors[order[1]] > 0 else 0.0
-    return _transform(rvecs[best], tvecs[best]), float(errors[best]), ambiguity
+    if not (np.isfinite(errors[best]) and np.isfinite(poses[best]).all()):
+        return None
+    mirror, ambiguity = None, 1.0
+    if len(poses) > 1:
+        second = int(order[1])
+        if np.isfinite(errors[second]) and errors[second] > 0 and np.isfinite(poses[second]).all():
+            mirror, ambiguity = poses[second], float(errors[best] / errors[second])
+    return poses[best], float(errors[best]), ambiguity, mirror
 
 
 def detect_tags(
@@ -127,8 +169,12 @@ def detect_tags(
         if size is None:
             observations.append(TagObservation(int(tag_id), points, None, float("nan"), float("nan"), float("nan")))
             continue
-        pose, error, ambiguity = tag_pose(points, size, camera)
+        solved = tag_pose(points, size, camera)
+        if solved is None:
+            observations.append(TagObservation(int(tag_id), points, None, float("nan"), 1.0, float("nan")))
+            continue
+        pose, error, ambiguity, mirror = solved
         to_tag = pose[:3, 3] / np.linalg.norm(pose[:3, 3])
         view = float(np.arccos(np.clip(-(pose[:3, 2] @ to_tag), -1.0, 1.0)))
-        observations.append(TagObservation(int(tag_id), points, pose, error, ambiguity, view))
+        observations.append(TagObservation(int(tag_id), points, pose, error, ambiguity, view, mirror))
     return observations

@@ -29,7 +29,7 @@ class AttachmentLocator:
 
     def look(self, image: np.ndarray) -> ImageReport:
         observations = detect_tags(image, self.camera, self.registry.sizes_m, self._detector)
-        poses = [TagPose(o.tag_id, o.camera_to_tag, o.view_angle_rad, o.ambiguity)
+        poses = [TagPose(o.tag_id, o.camera_to_tag, o.view_angle_rad, o.ambiguity, o.mirror)
                  for o in observations if o.camera_to_tag is not None]
         unknown = [TagPose(o.tag_id, None, float("nan"), float("nan")) for o in observations if o.camera_to_tag is None]
         sighting = locate(self.robot, self.registry, poses + unknown,

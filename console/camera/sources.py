@@ -23,6 +23,7 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 STALL_AFTER_S = 1.0  # no new frame for this long: stalled
+FIRST_FRAME_S = 10.0  # opened, but no first frame for this long: failed
 BACKOFF_S = (0.5, 5.0)
 
 
@@ -62,10 +63,14 @@ class _Threaded:
         self._latest: CameraFrame | None = None
         self._frames = 0
         self._state = "opening"
+        self._started_s = clock()
 
     def start(self):
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._guarded, name=f"camera {self.name}", daemon=True)
+        if self._thread is not None and self._thread.is_alive():
+            raise RuntimeError(f"camera {self.name} is still running (a read that does not return?)")
+        self._stop = threading.Event()  # each run its own: a thread left blocked cannot be revived by a restart
+        self._started_s = self._clock()
+        self._thread = threading.Thread(target=self._guarded, args=(self._stop,), name=f"camera {self.name}", daemon=True)
         self._thread.start()
         return self
 
@@ -91,6 +96,8 @@ class _Threaded:
             state = self._state
         if state == "streaming" and age is not None and age > STALL_AFTER_S:
             state = "stalled"
+        elif state == "opening" and now - self._started_s > FIRST_FRAME_S:
+            state = f"failed: no frame within {FIRST_FRAME_S:.0f} s of opening"
         return SourceHealth(self.name, state, self._frames, age)
 
     def _publish(self, image: np.ndarray) -> None:
@@ -105,14 +112,14 @@ class _Threaded:
         if changed:
             (log.info if state in ("streaming", "ended") else log.warning)("camera %s: %s", self.name, state)
 
-    def _guarded(self) -> None:
+    def _guarded(self, stop: threading.Event) -> None:
         try:
-            self._run()
+            self._run(stop)
         except Exception as exc:  # a bug shows as a failed camera, never as a frozen one
             log.exception("camera %s stopped", self.name)
             self._set_state(f"failed: {type(exc).__name__}: {exc}")
 
-    def _run(self) -> None:
+    def _run(self, stop: threading.Event) -> None:
         raise NotImplementedError
 
 
@@ -126,11 +133,12 @@ class CaptureSource(_Threaded):
     def __init__(self, spec: int | str, clock: Callable[[], float] = time.monotonic) -> None:
         super().__init__(str(spec), clock)
         self._spec = spec
-        self._is_file = isinstance(spec, str) and "://" not in spec
+        # a path, but not a device node (/dev/video0 is a camera that may come back)
+        self._is_file = isinstance(spec, str) and "://" not in spec and not spec.startswith("/dev/")
 
-    def _run(self) -> None:
+    def _run(self, stop: threading.Event) -> None:
         wait = BACKOFF_S[0]
-        while not self._stop.is_set():
+        while not stop.is_set():
             if self._is_file and not Path(self._spec).is_file():
                 self._set_state(f"failed: no such video file {self._spec}")
                 return
@@ -140,12 +148,12 @@ class CaptureSource(_Threaded):
                 self._set_state(f"failed: cannot open camera {self._spec}")
                 if self._is_file:
                     return
-                self._stop.wait(wait)
+                stop.wait(wait)
                 wait = min(2 * wait, BACKOFF_S[1])
                 continue
             period = 1.0 / capture.get(cv2.CAP_PROP_FPS) if self._is_file and capture.get(cv2.CAP_PROP_FPS) > 0 else 0.0
             got_any = False
-            while not self._stop.is_set():
+            while not stop.is_set():
                 started = self._clock()
                 ok, image = capture.read()
                 if not ok or image is None:
@@ -153,16 +161,16 @@ class CaptureSource(_Threaded):
                 got_any = True
                 self._publish(image)
                 if period:
-                    self._stop.wait(max(0.0, period - (self._clock() - started)))
+                    stop.wait(max(0.0, period - (self._clock() - started)))
             capture.release()
             if self._is_file:
-                if not self._stop.is_set():
+                if not stop.is_set():
                     self._set_state("ended" if got_any else f"failed: {self._spec} holds no readable frame")
                 return
             self._set_state(f"failed: camera {self._spec} stopped delivering frames")
             if got_any:
                 wait = BACKOFF_S[0]
-            self._stop.wait(wait)
+            stop.wait(wait)
             wait = min(2 * wait, BACKOFF_S[1])
 
 
@@ -175,13 +183,13 @@ class RecordedFrames(_Threaded):
         self._recorded = list(frames)
         self._speed = speed
 
-    def _run(self) -> None:
+    def _run(self, stop: threading.Event) -> None:
         if not self._recorded:
             self._set_state("failed: the recording holds no camera frame")
             return
         start, first = self._clock(), self._recorded[0][0]
         for at_s, image in self._recorded:
-            if self._stop.wait(max(0.0, start + (at_s - first) / self._speed - self._clock())):
+            if stop.wait(max(0.0, start + (at_s - first) / self._speed - self._clock())):
                 return
             self._publish(image)
         self._set_state("ended")

@@ -27,6 +27,7 @@ class TagPose:
     camera_to_tag: np.ndarray | None  # C_T_tag; None for an id of unknown size
     view_angle_rad: float  # 0 face on, pi/2 grazing
     ambiguity: float  # IPPE's best/second-best reprojection error: near 1, the pose may be the mirror one
+    mirror: np.ndarray | None = None  # IPPE's other solution, C_T_tag
 
 
 @dataclass(frozen=True)
@@ -63,12 +64,17 @@ class Sighting:
     unknown_ids: tuple[int, ...]
     rejected: tuple[str, ...]  # tags seen but not used, and why
     problem: str | None
+    # W_T_T had either tag's pose been IPPE's mirror solution: one image cannot always tell, frames can
+    alternatives: tuple[np.ndarray, ...] = ()
 
 
 def _usable(pose: TagPose, max_view_angle_rad: float, max_ambiguity: float) -> str | None:
-    if pose.view_angle_rad > max_view_angle_rad:
+    # written as "not <= limit" so that NaN is refused too
+    if pose.camera_to_tag is None or not np.isfinite(pose.camera_to_tag).all():
+        return f"tag {pose.tag_id} has no pose"
+    if not pose.view_angle_rad <= max_view_angle_rad:
         return f"tag {pose.tag_id} is seen at {math.degrees(pose.view_angle_rad):.0f} deg, too obliquely"
-    if pose.ambiguity > max_ambiguity:
+    if not pose.ambiguity <= max_ambiguity:
         return f"tag {pose.tag_id}'s pose is ambiguous (mirror solution almost as good)"
     return None
 
@@ -90,7 +96,8 @@ def locate(
         if part == REFERENCE:
             reference = pose
         else:
-            seen.append((part, part_from_tag(pose.camera_to_tag, plate)))
+            mirrored = None if pose.mirror is None else part_from_tag(pose.mirror, plate)
+            seen.append((part, part_from_tag(pose.camera_to_tag, plate), mirrored))
     if not seen:
         attachment_tags = [t for t in tags if registry.plates.get(t.tag_id, (REFERENCE,))[0] != REFERENCE]
         if attachment_tags:
@@ -101,13 +108,19 @@ def locate(
     if reference is None:
         return Sighting(seen[0][0], None, (), unknown, tuple(rejected), "the reference tag on the quick-hitch is not in view")
     hitch_to_ref = hitch_to_reference(robot)
-    located = [(name, tee_in_hitch(hitch_to_ref, reference.camera_to_tag, camera_to_tee)) for name, camera_to_tee in seen]
-    located.sort(key=lambda item: float(np.linalg.norm(item[1][:3, 3])))  # the nearest to the quick-hitch first
-    name, pose = located[0]
+    references = [reference.camera_to_tag] + ([] if reference.mirror is None else [reference.mirror])
+    located = []
+    for name, camera_to_tee, mirrored in seen:
+        tees = [camera_to_tee] + ([] if mirrored is None else [mirrored])
+        poses = [tee_in_hitch(hitch_to_ref, r, t) for r in references for t in tees]  # the first: both best
+        located.append((name, poses))
+    located.sort(key=lambda item: float(np.linalg.norm(item[1][0][:3, 3])))  # the nearest to the quick-hitch first
+    name, poses = located[0]
     problem = None
     if len(located) > 1:
         problem = f"{len(located)} attachments in view: guiding to the nearest, {name}"
-    return Sighting(name, pose, tuple(located[1:]), unknown, tuple(rejected), problem)
+    others = tuple((other, other_poses[0]) for other, other_poses in located[1:])
+    return Sighting(name, poses[0], others, unknown, tuple(rejected), problem, tuple(poses[1:]))
 
 
 def rotation_angle_rad(r: np.ndarray) -> float:
@@ -132,11 +145,18 @@ class TrackedPose:
 
 
 class TeeTracker:
-    """Smooths W_T_T over frames and refuses single-frame jumps (a flipped pose, a misread).
+    """Smooths W_T_T over frames and never shows a pose one frame alone vouches for.
 
-    A sighting far from the tracked pose is held back until ``confirm_frames``
-    in a row agree with each other: then the attachment really moved, and the
-    track restarts there. Time is passed in, so this stays pure and testable.
+    A track starts only once ``confirm_frames`` sightings in a row agree (with
+    the first of them, so a slow drift cannot creep in); each sighting offers
+    its best pose and the ones it would have with either tag's mirror IPPE
+    solution, and agreement may come through any of them, which is what
+    resolves a far tag's flip. While tracking, the candidate nearest the
+    track is blended in; a sighting with none near is an outlier, and the
+    track moves only once ``confirm_frames`` such sightings agree (the
+    attachment really moved). Seeing a different attachment is treated the
+    same way. A lost track starts afresh. Time is passed in, so this stays
+    pure and testable.
     """
 
     def __init__(self, *, jump_m: float, jump_rad: float, confirm_frames: int, smoothing: float, lost_after_s: float) -> None:
@@ -145,7 +165,7 @@ class TeeTracker:
         self._pose: np.ndarray | None = None
         self._attachment: str | None = None
         self._last_good_s: float | None = None
-        self._candidates: list[np.ndarray] = []
+        self._pending: list[tuple[str, list[np.ndarray]]] = []  # sightings waiting to agree
         self._outliers = 0
 
     def _near(self, a: np.ndarray, b: np.ndarray) -> bool:
@@ -153,25 +173,37 @@ class TeeTracker:
                 and rotation_angle_rad(a[:3, :3].T @ b[:3, :3]) <= self._jump_rad)
 
     def update(self, now_s: float, sighting: Sighting | None) -> TrackedPose:
+        if self._pose is not None and now_s - self._last_good_s > self._lost_after:
+            self._pose = None  # lost: the next track starts afresh
         if sighting is not None and sighting.hitch_to_tee is not None:
-            measured = sighting.hitch_to_tee
-            if self._pose is None or sighting.attachment != self._attachment or self._near(measured, self._pose):
-                if self._pose is None or sighting.attachment != self._attachment:
-                    self._pose, self._attachment = measured.copy(), sighting.attachment
-                else:
-                    self._blend(measured)
-                self._candidates.clear()
-                self._last_good_s = now_s
-            else:
-                self._outliers += 1
-                if self._candidates and not self._near(measured, self._candidates[-1]):
-                    self._candidates.clear()
-                self._candidates.append(measured)
-                if len(self._candidates) >= self._confirm:
-                    self._pose = self._candidates[-1].copy()
-                    self._candidates.clear()
+            candidates = [sighting.hitch_to_tee, *sighting.alternatives]
+            if self._pose is not None and sighting.attachment == self._attachment:
+                nearest = min(candidates, key=lambda c: float(np.linalg.norm(c[:3, 3] - self._pose[:3, 3])))
+                if self._near(nearest, self._pose):
+                    self._blend(nearest)
+                    self._pending.clear()
                     self._last_good_s = now_s
+                    return self.current(now_s)
+                self._outliers += 1
+            self._confirm_pending(now_s, sighting.attachment, candidates)
         return self.current(now_s)
+
+    def _confirm_pending(self, now_s: float, attachment: str, candidates: list[np.ndarray]) -> None:
+        if self._pending and self._pending[0][0] != attachment:
+            self._pending.clear()
+        self._pending.append((attachment, candidates))
+        # hypotheses: the first sighting's candidates that every later sighting has one near to
+        first = self._pending[0][1]
+        alive = [h for h in first if all(any(self._near(h, c) for c in later) for _, later in self._pending[1:])]
+        if not alive:
+            self._pending = [(attachment, candidates)]
+            return
+        if len(self._pending) >= self._confirm:
+            hypothesis = alive[0]
+            latest = min(candidates, key=lambda c: float(np.linalg.norm(c[:3, 3] - hypothesis[:3, 3])))
+            self._pose, self._attachment = latest.copy(), attachment
+            self._pending.clear()
+            self._last_good_s = now_s
 
     def _blend(self, measured: np.ndarray) -> None:
         a = self._alpha
@@ -184,7 +216,7 @@ class TeeTracker:
         if self._last_good_s is None:
             return TrackedPose("waiting", None, None, None, self._outliers)
         age = now_s - self._last_good_s
-        if age > self._lost_after:
+        if self._pose is None or age > self._lost_after:
             return TrackedPose("lost", self._attachment, None, age, self._outliers)
         return TrackedPose("tracking", self._attachment, self._pose.copy(), age, self._outliers)
 
