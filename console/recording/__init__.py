@@ -1,0 +1,1 @@
+"""Recordings (MCAP): what the robot link and the camera delivered, written down and played back."""
