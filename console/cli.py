@@ -101,6 +101,19 @@ def _build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("images", nargs="+", metavar="IMAGE", help="4 or more images of assets/print/charuco_board.png")
     calibrate.add_argument("--out", type=Path, metavar="FILE", help="where to write (default: assets/camera.toml)")
     calibrate.set_defaults(run=_run_calibrate)
+
+    simulate = commands.add_parser("simulate", help="make a recording of a simulated guided attachment change")
+    simulate.add_argument("--out", type=Path, required=True, metavar="FILE", help="the MCAP file to write")
+    simulate.add_argument("--seed", type=int, default=1, help="the same seed makes the same file (default: %(default)s)")
+    simulate.set_defaults(run=_run_simulate)
+
+    record = commands.add_parser("record", help="record the robot's serial stream and the camera, until Ctrl-C")
+    record.add_argument("--serial", required=True, metavar="URL", help="a device path or pyserial URL")
+    record.add_argument("--camera", required=True, metavar="SOURCE", help="a camera index, a video file or a stream URL")
+    record.add_argument("--out", type=Path, required=True, metavar="FILE", help="the MCAP file to write")
+    record.add_argument("--seconds", type=_finite, metavar="S", help="stop after S seconds")
+    record.add_argument("--baud", type=int, default=115200, help="serial baud rate (default: %(default)s)")
+    record.set_defaults(run=_run_record)
     return parser
 
 
@@ -335,6 +348,62 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     print(f"fx {camera.fx_px:.2f} fy {camera.fy_px:.2f} cx {camera.cx_px:.2f} cy {camera.cy_px:.2f} px, "
           f"distortion {[round(v, 5) for v in camera.distortion_coefficients]}")
     print(f"RMS reprojection error {camera.rms_reprojection_px:.3f} px; written to {out}")
+    return EXIT_OK
+
+
+def _run_simulate(args: argparse.Namespace) -> int:
+    from console.recording.simulate import simulate
+
+    try:
+        summary = simulate(args.out, seed=args.seed)
+    except OSError as exc:
+        raise UsageError(f"cannot write {args.out}: {exc.strerror or exc}") from None
+    counters = summary["counters"]
+    print(f"wrote {args.out}: {summary['seconds']:.0f} s, {summary['serial_frames']} sensor frames "
+          f"({counters.corrupt} corrupt, {counters.dropped} dropped), {summary['images']} camera images, "
+          f"{summary['attachment_poses']} attachment poses, {summary['bytes'] / 1e6:.1f} MB")
+    return EXIT_OK
+
+
+def _run_record(args: argparse.Namespace) -> int:
+    from console import __version__
+    from console.camera.intrinsics import load_intrinsics, load_tracking
+    from console.camera.sources import CaptureSource
+    from console.config import attachment_names, load_calibration
+    from console.core.sensing import JointEstimator
+    from console.description.build import ROBOT_URDF, repo_root
+    from console.recording.recorder import Recorder
+    from console.recording.session import SessionWriter
+    from console.sensors.reader import PortError, check_url
+
+    robot = _load(DEFAULT_ATTACHMENT)[0]
+    try:
+        check_url(args.serial)
+        attachments = [load_attachment(name) for name in attachment_names()]
+        estimator = JointEstimator(robot, load_calibration(robot))
+        intrinsics, tracking = load_intrinsics(), load_tracking()
+        writer = SessionWriter(args.out, robot=robot.name, attachment="", urdf=(repo_root() / ROBOT_URDF).read_bytes(),
+                               extra_metadata={"software": f"demolition-console {__version__}", "simulated": "false"})
+    except (ConfigError, PortError) as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        raise UsageError(f"cannot write {args.out}: {exc.strerror or exc}") from None
+    camera = CaptureSource(int(args.camera) if args.camera.isdigit() else args.camera).start()
+    recorder = Recorder(writer, args.serial, camera, robot=robot, estimator=estimator, attachments=attachments,
+                        intrinsics=intrinsics, tracking=tracking, baudrate=args.baud).start()
+    print(f"recording to {args.out}; Ctrl-C to stop", flush=True)
+    deadline = None if args.seconds is None else time.monotonic() + args.seconds
+    try:
+        while deadline is None or time.monotonic() < deadline:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        recorder.stop()  # writes the summary and index: the file is complete
+        camera.stop()
+    health = recorder.reader.health()
+    print(f"stopped: {health.counters.frames} sensor frames, {recorder.images} camera images; link {health.state}; "
+          f"camera {camera.health().state}")
     return EXIT_OK
 
 

@@ -32,6 +32,7 @@ class CameraFrame:
     image: np.ndarray  # BGR
     received_s: float  # the source's clock (time.monotonic) when it arrived
     index: int  # 0, 1, 2, ... per source
+    jpeg: bytes | None = None  # the compressed image as it came, where it came compressed (a recording)
 
 
 @dataclass(frozen=True)
@@ -100,9 +101,9 @@ class _Threaded:
             state = f"failed: no frame within {FIRST_FRAME_S:.0f} s of opening"
         return SourceHealth(self.name, state, self._frames, age)
 
-    def _publish(self, image: np.ndarray) -> None:
+    def _publish(self, image: np.ndarray, jpeg: bytes | None = None) -> None:
         with self._lock:
-            self._latest = CameraFrame(image, self._clock(), self._frames)
+            self._latest = CameraFrame(image, self._clock(), self._frames, jpeg)
             self._frames += 1
             self._state = "streaming"
 

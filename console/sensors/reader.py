@@ -81,6 +81,7 @@ class SerialReader:
         baudrate: int = 115200,
         clock: Callable[[], float] = time.monotonic,
         on_reading: Callable[[SensorReading], None] | None = None,
+        on_bytes: Callable[[float, bytes], None] | None = None,
     ) -> None:
         check_url(url)
         self.url = url
@@ -88,6 +89,7 @@ class SerialReader:
         self._baudrate = baudrate
         self._clock = clock
         self._on_reading = on_reading
+        self._on_bytes = on_bytes  # every chunk as the port delivered it, with its arrival time (the recorder's)
         self._parser = FrameParser()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -203,8 +205,13 @@ class SerialReader:
             data = port.read(max(1, port.in_waiting))
             if not data:
                 continue
-            frames = self._parser.feed(data)
             now = self._clock()
+            if self._on_bytes is not None:
+                try:
+                    self._on_bytes(now, data)
+                except Exception:
+                    log.exception("sensor link %s: on_bytes callback failed", self.url)
+            frames = self._parser.feed(data)
             latest = None
             for frame in frames:
                 try:

@@ -1,0 +1,166 @@
+"""Play a recording back through the path live data takes: serial bytes into a pseudo-terminal that a
+:class:`SerialReader` reads like the robot's port, camera frames through a camera source.
+
+Nothing downstream can tell it from the robot. Speed, pause, seek and loop
+act on one clock shared by both; a seek restarts the serial stream where it
+lands, as a port reopened mid-stream would.
+"""
+
+from __future__ import annotations
+
+import bisect
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from console.camera.sources import _Threaded
+from console.recording.session import Session, read_session
+from console.sensors.simulator import PtySink
+
+
+class ReplayCamera(_Threaded):
+    """The camera side of a replay: a camera source whose frames the replay publishes."""
+
+    def _run(self, stop: threading.Event) -> None:
+        stop.wait()  # frames come from the replay's thread
+
+    def show(self, jpeg: bytes) -> None:
+        image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+        if image is not None:
+            self._publish(image, jpeg)
+
+    def ended(self) -> None:
+        self._set_state("ended")
+
+
+class Replay:
+    """A recording playing in real time (times ``speed``): ``serial_url`` for a SerialReader, ``camera`` a source."""
+
+    def __init__(self, path_or_session: Path | Session, link: Path, *, speed: float = 1.0, loop: bool = False,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.session = path_or_session if isinstance(path_or_session, Session) else read_session(path_or_session)
+        start = self.session.start_ns
+        self._serial = [((t - start) / 1e9, data) for t, data in self.session.serial]
+        self._images = [((t - start) / 1e9, jpeg) for t, jpeg in self.session.images]
+        self.duration_s = max([0.0] + [t for t, _ in self._serial[-1:]] + [t for t, _ in self._images[-1:]])
+        self._sink = PtySink(link)
+        self.serial_url = str(link)
+        self.camera = ReplayCamera("replay", clock)
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._speed, self._loop, self._paused = speed, loop, False
+        self._origin_wall, self._origin_s = clock(), 0.0  # session time = origin_s + (wall - origin_wall) * speed
+        self._next_serial = self._next_image = 0
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # the controls
+    def position_s(self) -> float:
+        with self._lock:
+            return self._position_locked()
+
+    def _position_locked(self) -> float:
+        if self._paused:
+            return self._origin_s
+        return self._origin_s + (self._clock() - self._origin_wall) * self._speed
+
+    def _rebase(self, position_s: float) -> None:
+        self._origin_s, self._origin_wall = position_s, self._clock()
+
+    def pause(self) -> None:
+        with self._lock:
+            self._rebase(self._position_locked())
+            self._paused = True
+
+    def resume(self) -> None:
+        with self._lock:
+            self._rebase(self._origin_s)
+            self._paused = False
+        self._wake.set()
+
+    @property
+    def paused(self) -> bool:
+        return self._paused
+
+    def set_speed(self, speed: float) -> None:
+        if not speed > 0:
+            raise ValueError(f"speed must be positive, got {speed}")
+        with self._lock:
+            self._rebase(self._position_locked())
+            self._speed = speed
+        self._wake.set()
+
+    @property
+    def speed(self) -> float:
+        return self._speed
+
+    def seek(self, position_s: float) -> None:
+        position_s = min(max(0.0, position_s), self.duration_s)
+        with self._lock:
+            self._rebase(position_s)
+            self._next_serial = bisect.bisect_left([t for t, _ in self._serial], position_s)
+            self._next_image = max(0, bisect.bisect_right([t for t, _ in self._images], position_s) - 1)
+        self._wake.set()
+
+    # the thread
+    def start(self) -> Replay:
+        self.camera.start()
+        with self._lock:
+            self._rebase(self._origin_s)
+        self._thread = threading.Thread(target=self._run, name="replay", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+        self.camera.stop()
+        self._sink.close()
+
+    def __enter__(self) -> Replay:
+        return self.start()
+
+    def __exit__(self, *_exc) -> None:
+        self.stop()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with self._lock:
+                now = self._position_locked()
+                serial, image = self._next_serial, self._next_image
+                due = []
+                while serial < len(self._serial) and self._serial[serial][0] <= now:
+                    due.append(self._serial[serial][1])
+                    serial += 1
+                shown = None
+                while image < len(self._images) and self._images[image][0] <= now:
+                    shown = self._images[image][1]
+                    image += 1
+                self._next_serial, self._next_image = serial, image
+                at_end = serial >= len(self._serial) and image >= len(self._images)
+                upcoming = [self._serial[serial][0]] if serial < len(self._serial) else []
+                upcoming += [self._images[image][0]] if image < len(self._images) else []
+                paused, speed = self._paused, self._speed
+            if due:
+                self._sink.write(b"".join(due))
+            if shown is not None:
+                self.camera.show(shown)
+            if at_end:
+                if self._loop:
+                    self.seek(0.0)
+                    continue
+                self.camera.ended()
+                self._wake.wait(0.1)
+                self._wake.clear()
+                continue
+            wait = 0.05 if paused or not upcoming else min(0.05, max(0.0, (min(upcoming) - now) / speed))
+            self._wake.wait(wait)
+            self._wake.clear()
+
