@@ -1,8 +1,9 @@
 """Write and read session recordings: MCAP through the ``mcap`` package, JSON messages, zstd chunks.
 
-Chunks are small and flushed to the file as they are written, so a crash
-loses at most the last ~0.5 s; the reader reads record by record and stops
-at a cut-off end, so such a file still plays up to the cut.
+Chunks are small (32 KiB before compression: a few seconds of serial bytes,
+or one camera image) and flushed to the file as they complete, so a crash
+loses little; the reader reads record by record and stops at a cut-off end,
+so such a file still plays up to the cut.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from console.core.model import JOINT_NAMES
 from console.core.sensing import JointState
 from console.recording import schemas
 
-CHUNK_BYTES = 256 * 1024
+CHUNK_BYTES = 32 * 1024  # small chunks: each reaches the file soon (crash safety)
 FLUSH_EVERY_NS = 500_000_000  # write what is buffered to the file at least this often (log time)
 
 
@@ -74,7 +75,7 @@ class SessionWriter:
                                  self._sequence[topic])
         self._sequence[topic] += 1
         if time_ns - self._flushed_ns >= FLUSH_EVERY_NS:
-            self._file.flush()
+            self._file.flush()  # the chunks completed so far reach the OS
             self._flushed_ns = time_ns
 
     def add_serial(self, time_ns: int, data: bytes) -> None:

@@ -132,8 +132,9 @@ def simulate(out: Path, seed: int = 1, timeline: Timeline = Timeline(), camera_f
 
     # The sensor stream, with faults, as the port would deliver it.
     frames = frames_for(estimator, Trajectory(t, joints, contact, lock, pitch, roll), noise_m=2e-4, seed=seed)
-    faults = [Fault("corrupt", float(rng.uniform(5, timeline.total_s - 5)), count=3) for _ in range(3)]
-    faults.append(Fault("gap", float(rng.uniform(10, 30)), count=4))
+    total = timeline.total_s
+    faults = [Fault("corrupt", float(rng.uniform(0.05, 0.95) * total), count=3) for _ in range(3)]
+    faults.append(Fault("gap", float(rng.uniform(0.1, 0.4) * total), count=4))
     chunks = [c for c in stream(frames, faults, seed=seed) if c.data]
 
     # The hammer's pose in the world as it is lifted about its support point.

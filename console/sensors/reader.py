@@ -213,9 +213,11 @@ class SerialReader:
                     log.exception("sensor link %s: on_bytes callback failed", self.url)
             frames = self._parser.feed(data)
             latest = None
+            states = []
             for frame in frames:
                 try:
                     latest = self._estimator.estimate(frame)
+                    states.append(latest)
                 except Exception:  # one odd frame must not end the link
                     log.exception("sensor link %s: frame %d could not be converted", self.url, frame.sequence)
             with self._lock:
@@ -228,9 +230,9 @@ class SerialReader:
                     self._trim(now)
             if latest is not None:
                 got_frames = True
-                if self._on_reading is not None:
+                for state in states if self._on_reading is not None else ():  # every frame: a recorder wants them all
                     try:
-                        self._on_reading(SensorReading(latest, now, 0.0))
+                        self._on_reading(SensorReading(state, now, 0.0))
                     except Exception:
                         log.exception("sensor link %s: on_reading callback failed", self.url)
         return got_frames

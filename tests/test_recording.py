@@ -1,0 +1,163 @@
+"""Recordings (MCAP): the simulated session, reading it with the mcap package, replay timing, record and
+replay round trips, and a file cut off as after a crash."""
+
+import os
+import select
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from waiting import wait_for
+
+from console.camera.intrinsics import load_tracking
+from console.config import attachment_names, load_attachment, load_calibration
+from console.core.sensing import JointEstimator
+from console.recording import schemas
+from console.recording.recorder import Recorder
+from console.recording.replay import Replay
+from console.recording.session import SessionWriter, read_session
+from console.recording.simulate import CAMERA, Timeline, simulate
+from console.sensors.reader import SerialReader
+from console.sensors.wire import FrameParser
+
+SHORT = Timeline(drive_s=4.0, prepare_s=3.0, range_s=1.0, angle_s=1.0, settle_s=1.0, tag_hidden_s=(6.0, 6.5))
+
+
+@pytest.fixture(scope="module")
+def short_session(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rec") / "short.mcap"
+    summary = simulate(path, seed=7, timeline=SHORT, camera_fps=4.0)
+    return path, summary
+
+
+@pytest.fixture(scope="module")
+def estimator(robot):
+    return JointEstimator(robot, load_calibration(robot))
+
+
+def test_simulation_is_deterministic_and_realistic(short_session, tmp_path):
+    path, summary = short_session
+    again = tmp_path / "again.mcap"
+    simulate(again, seed=7, timeline=SHORT, camera_fps=4.0)
+    assert again.read_bytes() == path.read_bytes()
+    session = read_session(path)
+    counters = summary["counters"]
+    assert counters.corrupt >= 1 and counters.dropped >= 4  # the injected faults, seen by the real parser
+    assert summary["images"] == 40 and 0 < summary["attachment_poses"] < summary["images"]
+    states = [m for _, m in session.messages[schemas.JOINTS]]
+    assert states[0]["contact_closed"] is False and states[-1]["contact_closed"] is True  # the hitch closes at the end
+    times = [t for t, _ in session.messages[schemas.ATTACHMENT_POSE]]
+    hidden = [t for t in times if 6.0 <= (t - session.start_ns) / 1e9 <= 6.5]
+    assert hidden == []  # the tag's short loss: no attachment pose then
+
+
+def test_the_file_opens_with_the_mcap_reader(short_session):
+    path, _ = short_session
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        assert topics == {topic: name for topic, (name, _) in schemas.SCHEMAS.items()}
+        assert all(c.message_encoding == "json" for c in summary.channels.values())
+        counts = summary.statistics.channel_message_counts
+        by_topic = {summary.channels[i].topic: n for i, n in counts.items()}
+        assert by_topic[schemas.IMAGE] == 40 and by_topic[schemas.SERIAL] > 0 and by_topic[schemas.CALIBRATION] == 1
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert metadata["session"]["robot"] and metadata["session"]["attachment"] == "breaker_hammer"
+        assert metadata["session"]["software"].startswith("demolition-console ")
+        (urdf,) = list(reader.iter_attachments())
+        assert urdf.name == "demolition_robot.urdf" and urdf.data.startswith(b"<?xml")
+    calibration = read_session(path).messages[schemas.CALIBRATION][0][1]
+    assert (calibration["width"], calibration["K"][0]) == (CAMERA.width_px, CAMERA.fx_px)
+
+
+@pytest.mark.parametrize("speed", [1.0, 4.0])
+def test_replay_timing(short_session, tmp_path, speed):
+    """Serial chunks arrive when the recording says, at 1x and at 4x (within 40 ms on this shared machine)."""
+    path, _ = short_session
+    session = read_session(path)
+    start = session.start_ns
+    expected = [(t - start) / 1e9 / speed for t, _ in session.serial][: int(40 * speed)]
+    arrivals: list[float] = []
+    with Replay(session, tmp_path / "tty", speed=speed) as replay:
+        began = time.monotonic()
+        fd = os.open(replay.serial_url, os.O_RDONLY | os.O_NOCTTY)
+        try:
+            received = 0
+            needed = sum(len(d) for _, d in session.serial[: len(expected)])
+            while received < needed and time.monotonic() - began < 10:
+                if select.select([fd], [], [], 0.5)[0]:
+                    chunk = os.read(fd, 65536)
+                    arrivals.extend([time.monotonic() - began] * max(1, len(chunk) // 49))
+                    received += len(chunk)
+        finally:
+            os.close(fd)
+    # compare the arrival of the last expected chunk, and a chunk in the middle
+    total = time.monotonic() - began
+    assert total < 10
+    assert abs(arrivals[len(arrivals) // 2] - expected[len(expected) // 2]) < 0.04 + 0.02 * speed
+    assert abs(arrivals[-1] - expected[-1]) < 0.04 + 0.02 * speed
+
+
+def test_record_then_replay_gives_back_the_same_bytes_and_frames(robot, short_session, estimator, tmp_path):
+    path, _ = short_session
+    original = read_session(path)
+    out = tmp_path / "recorded.mcap"
+    attachments = [load_attachment(n) for n in attachment_names()]
+    with Replay(original, tmp_path / "tty", speed=4.0) as replay:
+        writer = SessionWriter(out, robot=robot.name, attachment="breaker_hammer")
+        recorder = Recorder(writer, replay.serial_url, replay.camera, robot=robot, estimator=estimator,
+                            attachments=attachments, intrinsics=CAMERA, tracking=load_tracking()).start()
+        total = len(original.messages[schemas.JOINTS])
+        assert wait_for(lambda: replay.camera.health().state == "ended", timeout_s=10.0)
+        assert wait_for(lambda: recorder.reader.health().counters.frames >= total, timeout_s=5.0)
+        recorder.stop()
+    recorded = read_session(out)
+    assert recorded.complete
+    assert b"".join(d for _, d in recorded.serial) == b"".join(d for _, d in original.serial)
+    assert [j for _, j in recorded.images] == [j for _, j in original.images]
+    decoded = [m["sequence"] for _, m in recorded.messages[schemas.JOINTS]]
+    assert decoded == [m["sequence"] for _, m in original.messages[schemas.JOINTS]]
+
+
+def test_a_cut_off_file_replays_up_to_the_cut(short_session, estimator, tmp_path):
+    path, _ = short_session
+    data = path.read_bytes()
+    cut = tmp_path / "crashed.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    whole, partial = read_session(path), read_session(cut)
+    assert whole.complete and not partial.complete
+    assert 0 < len(partial.images) < len(whole.images)
+    assert partial.images == whole.images[: len(partial.images)]  # what is there is right
+    serial = b"".join(d for _, d in partial.serial)
+    frames = FrameParser().feed(serial)
+    assert frames and frames[0].sequence == 0
+    with Replay(partial, tmp_path / "tty", speed=8.0) as replay, SerialReader(replay.serial_url, estimator) as reader:
+        assert wait_for(lambda: replay.camera.health().state == "ended", timeout_s=10.0)
+        assert wait_for(lambda: reader.latest() is not None)
+        assert replay.camera.latest().jpeg == partial.images[-1][1]
+
+
+def test_writer_survives_a_crash_mid_session(tmp_path, robot):
+    """Messages written before the writer dies are on disk: the chunks reach the file as the session runs."""
+    path = tmp_path / "live.mcap"
+    writer = SessionWriter(path, robot=robot.name, attachment="breaker_hammer")
+    for i in range(4000):
+        writer.add_serial(1_000_000_000 + i * 10_000_000, bytes(range(49)))
+    # no finish(): as if the process were killed here
+    partial = read_session(path)
+    assert not partial.complete and len(partial.serial) > 3000
+    writer.finish()
+    assert read_session(path).complete
+
+
+def test_the_shipped_demo_recording(robot):
+    from console.recording.simulate import demo_path
+
+    path = demo_path()
+    assert path.is_file() and path.stat().st_size <= 10 * 1024 * 1024
+    session = read_session(path)
+    assert session.complete and session.metadata["session"]["simulated"] == "true"
+    assert len(session.images) > 200 and len(session.messages[schemas.JOINTS]) > 5000
+    np.testing.assert_equal(session.messages[schemas.JOINTS][-1][1]["contact_closed"], True)
