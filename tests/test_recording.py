@@ -3,7 +3,13 @@ replay round trips, and a file cut off as after a crash."""
 
 import os
 import select
+import signal
+import subprocess
+import sys
+import threading
 import time
+
+import cv2
 
 import numpy as np
 import pytest
@@ -19,6 +25,7 @@ from console.recording.replay import Replay
 from console.recording.session import SessionWriter, read_session
 from console.recording.simulate import CAMERA, Timeline, simulate
 from console.sensors.reader import SerialReader
+from console.sensors.simulator import PtySink, Trajectory, frames_for, play, stream
 from console.sensors.wire import FrameParser
 
 SHORT = Timeline(drive_s=4.0, prepare_s=3.0, range_s=1.0, angle_s=1.0, settle_s=1.0, tag_hidden_s=(6.0, 6.5))
@@ -161,3 +168,48 @@ def test_the_shipped_demo_recording(robot):
     assert session.complete and session.metadata["session"]["simulated"] == "true"
     assert len(session.images) > 200 and len(session.messages[schemas.JOINTS]) > 5000
     np.testing.assert_equal(session.messages[schemas.JOINTS][-1][1]["contact_closed"], True)
+
+
+def test_replay_loops_and_seeks(short_session, tmp_path):
+    path, _ = short_session
+    with Replay(path, tmp_path / "tty", speed=8.0, loop=True) as replay:
+        assert wait_for(lambda: replay.position_s() > replay.duration_s + 0.5, timeout_s=5.0)
+        assert replay.camera.health().state == "streaming"  # looping, not ended
+        replay.pause()
+        replay.seek(2.0)
+        assert replay.position_s() == pytest.approx(2.0) and replay.paused
+        replay.resume()
+        replay.set_speed(1.0)
+        assert 2.0 <= replay.position_s() < 2.5
+
+
+def test_record_command_ends_cleanly_on_ctrl_c(estimator, tmp_path):
+    """A subprocess records a simulated board and a video camera; SIGINT leaves an indexed file."""
+    video = tmp_path / "camera.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (320, 240))
+    for i in range(60):
+        writer.write(np.full((240, 320, 3), 4 * i, np.uint8))
+    writer.release()
+    sink = PtySink(tmp_path / "ttyROBOT")
+    t = np.arange(0.0, 8.0, 0.01)
+    frames = frames_for(estimator, Trajectory(t, np.tile(np.radians([0, 87.3, -99.6, -58.6, 103.5]), (t.size, 1))))
+    stop = threading.Event()
+    board = threading.Thread(target=play, args=(sink, stream(frames), stop), daemon=True)
+    board.start()
+    out = tmp_path / "live.mcap"
+    process = subprocess.Popen([sys.executable, "-m", "console", "record", "--serial", str(sink.link),
+                                "--camera", str(video), "--out", str(out)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert process.stdout.readline().startswith("recording to")
+        time.sleep(2.5)
+        process.send_signal(signal.SIGINT)
+        stdout, _ = process.communicate(timeout=20)
+    finally:
+        stop.set()
+        board.join(5)
+        sink.close()
+    assert process.returncode == 0 and stdout.startswith("stopped: ")
+    session = read_session(out)
+    assert session.complete  # summary and index written on Ctrl-C
+    assert len(session.serial) > 10 and len(session.images) > 5
+    assert FrameParser().feed(b"".join(d for _, d in session.serial))
