@@ -1,0 +1,90 @@
+"""The stage machine (SPEC 3): forwards through the four stages, back when a goal is lost, no flicker."""
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import RZ_T0
+from console.core.compensation import inverse_transform
+from console.core.docking import ArmPlanePose, solve_docking_point
+from console.core.kinematics import forward_kinematics, inverse_kinematics
+from console.core.placement import base_target
+from console.core.stages import STAGES, Snapshot, StageMachine, Tolerances
+
+
+def _tee(x, y, yaw):
+    """{T} in the present {B}: the hammer lying at (x, y) seen from a base turned by -yaw."""
+    c, s = math.cos(RZ_T0), math.sin(RZ_T0)
+    lying = np.array([[c, -s, 0, 0], [0, 0, -1, 0], [s, c, 0, 0.485], [0, 0, 0, 1]], dtype=float)
+    turn = np.eye(4)
+    turn[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    lying[:2, 3] = (x, y)
+    return turn @ lying
+
+
+class Scene:
+    def __init__(self, robot, hammer):
+        self.robot, self.hammer = robot, hammer
+        self.parked = base_target(robot, hammer, _tee(3.0, 0.0, 0.0))
+        self.mid = self.parked.tee_target.x_m
+        plan = solve_docking_point(robot, hammer, ArmPlanePose(self.mid, 0.485, RZ_T0))
+        self.plan = plan
+        self.target = np.array(inverse_kinematics(robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad).joints_rad)
+
+    def snapshot(self, t, tee_in_base, joints, lock=False, stale=False, lost=False):
+        hitch = forward_kinematics(self.robot.arm, joints)[5]
+        return Snapshot(t, None if stale else joints, base_target(self.robot, self.hammer, tee_in_base), self.plan,
+                        self.target, None if lost else inverse_transform(hitch) @ tee_in_base, lock)
+
+
+@pytest.fixture()
+def scene(robot, hammer):
+    return Scene(robot, hammer)
+
+
+STOWED = np.radians([0.0, 130.0, -105.0, -95.0, 50.0])
+
+
+def test_a_whole_change_goes_through_the_four_stages(robot, scene):
+    machine = StageMachine(robot)
+    far = _tee(scene.mid + 0.6, 0.4, math.radians(10))
+    g = machine.update(scene.snapshot(0.0, far, STOWED))
+    assert g.stage == "initialization" and g.live and g.base_offsets[0] > 0.3
+    parked = _tee(scene.mid + 0.01, -0.01, math.radians(0.5))
+    assert machine.update(scene.snapshot(60.0, parked, STOWED)).stage == "preparation"
+    g = machine.update(scene.snapshot(62.0, parked, STOWED))
+    assert g.joint_deltas_rad[1] == pytest.approx(scene.target[1] - STOWED[1], abs=1e-9)
+    assert machine.update(scene.snapshot(125.0, parked, scene.target)).stage == "range alignment"
+    docked = scene.target.copy()
+    docked[3] += robot.hitch.reserve_angle_rad  # joint 4 turned by the reserve: {W} on {T}
+    g = machine.update(scene.snapshot(130.0, parked, docked))
+    assert g.stage == "angle alignment" and g.hitch_to_tee_m < 0.02
+    # {T}'s X axis still 22.9 deg ahead of {W}'s (73.5 - 50.6): the lift and joint 4 close it together
+    assert math.degrees(g.angle_left_rad) == pytest.approx(22.9, abs=0.2)
+    g = machine.update(scene.snapshot(135.0, parked, docked, lock=True))
+    assert g.stage == "done"
+    assert g.stage_times_s == pytest.approx({"initialization": 60.0, "preparation": 65.0, "range alignment": 5.0,
+                                             "angle alignment": 5.0})  # the paper's Table 3 with guidance
+
+
+def test_hysteresis_and_going_back(robot, scene):
+    tol = Tolerances()
+    machine = StageMachine(robot, tol)
+    machine.update(scene.snapshot(0.0, _tee(scene.mid, 0.0, 0.0), STOWED))
+    assert machine.stage == "preparation"
+    wobble = _tee(scene.mid + 1.2 * tol.base_m, 0.0, 0.0)  # outside the tolerance, inside the hysteresis
+    assert machine.update(scene.snapshot(1.0, wobble, STOWED)).stage == "preparation"
+    away = _tee(scene.mid + 2.0 * tol.base_m, 0.0, 0.0)  # the operator drives away again
+    assert machine.update(scene.snapshot(2.0, away, STOWED)).stage == "initialization"
+
+
+def test_stale_or_lost_data_freezes_the_stage_and_shows_no_numbers(robot, scene):
+    machine = StageMachine(robot)
+    machine.update(scene.snapshot(0.0, _tee(scene.mid, 0.0, 0.0), STOWED))
+    stale = machine.update(scene.snapshot(1.0, _tee(scene.mid + 1.0, 0.0, 0.0), STOWED, stale=True))
+    assert stale.stage == "preparation" and not stale.live and stale.why_not_live == "sensor data is stale"
+    assert stale.base_offsets is None and stale.joint_deltas_rad is None and stale.hitch_to_tee_m is None
+    lost = machine.update(scene.snapshot(2.0, _tee(scene.mid, 0.0, 0.0), STOWED, lost=True))
+    assert not lost.live and lost.why_not_live == "the attachment is not in view"
+    assert STAGES[0] == "initialization" and len(STAGES) == 5
