@@ -365,3 +365,27 @@ def load_calibration(robot: RobotModel, path: Path | None = None) -> Calibration
     offsets_table.done()
     root.done()
     return Calibration(cylinders, offsets)
+
+
+def load_tolerances(path: Path | None = None):
+    """Read ``assets/console.toml`` [stages] into the stage machine's :class:`Tolerances`."""
+    from console.core.stages import Tolerances
+
+    root = read_config_file(path or assets_dir() / "console.toml")
+    table = root.table("stages")
+    hysteresis = table.number("hysteresis", positive=True)
+    if hysteresis < 1.0:
+        raise table.fail("hysteresis", f"must be at least 1, got {hysteresis}")
+    tolerances = Tolerances(
+        base_m=table.number("base_m", positive=True),
+        base_yaw_rad=math.radians(table.number("base_yaw_deg", positive=True)),
+        sphere_m=table.number("sphere_m", positive=True),
+        hitch_angle_rad=math.radians(table.number("hitch_angle_deg", positive=True)),
+        dock_m=table.number("dock_m", positive=True),
+        aligned_rad=math.radians(table.number("aligned_deg", positive=True)),
+        hysteresis=hysteresis,
+        stale_after_s=table.number("stale_after_s", positive=True),
+    )
+    table.done()
+    root.done()
+    return tolerances

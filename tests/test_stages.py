@@ -88,3 +88,14 @@ def test_stale_or_lost_data_freezes_the_stage_and_shows_no_numbers(robot, scene)
     lost = machine.update(scene.snapshot(2.0, _tee(scene.mid, 0.0, 0.0), STOWED, lost=True))
     assert not lost.live and lost.why_not_live == "the attachment is not in view"
     assert STAGES[0] == "initialization" and len(STAGES) == 5
+
+
+def test_tolerances_come_from_the_config(tmp_path):
+    from console.config import ConfigError, assets_dir, load_tolerances
+
+    tol = load_tolerances()
+    assert tol == Tolerances()  # the file holds the defaults of SPEC 3
+    path = tmp_path / "console.toml"
+    path.write_text((assets_dir() / "console.toml").read_text().replace("hysteresis = 1.5", "hysteresis = 0.5"))
+    with pytest.raises(ConfigError, match="stages.hysteresis: must be at least 1"):
+        load_tolerances(path)
