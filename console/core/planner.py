@@ -1,0 +1,67 @@
+"""One planning tick (SPEC 4): the latest joints and attachment pose in, one immutable console state out.
+
+sources -> estimator (joint angles, the attachment in {W}) -> this planner
+(the attachment in {B}, where to park, the docking plan and its joint
+angles, the stage) -> the view, which only draws what this returns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from console.core.compensation import tee_in_base
+from console.core.docking import ArmPlanePose, DockingPlan, solve_docking_point
+from console.core.kinematics import IKSolution, inverse_kinematics
+from console.core.model import Attachment, RobotModel
+from console.core.placement import BaseTarget, base_target
+from console.core.stages import Guidance, Snapshot, StageMachine
+
+
+@dataclass(frozen=True)
+class ConsoleState:
+    """Everything the view draws for one tick; None wherever the data for it is missing or stale."""
+
+    time_s: float
+    joints_rad: np.ndarray | None  # as measured (None: stale)
+    attachment: str | None
+    tee_in_base: np.ndarray | None  # B_T_T (None: the attachment is not tracked)
+    base_target: BaseTarget | None  # the assistance wireframe
+    plan: DockingPlan | None  # for {T} as seen from the parked base
+    target: IKSolution | None  # joint angles for that plan
+    guidance: Guidance
+
+
+class Planner:
+    """Keeps the stage machine; everything else is worked out afresh from each tick's data."""
+
+    def __init__(self, robot: RobotModel, attachments: dict[str, Attachment], machine: StageMachine) -> None:
+        self.robot, self.attachments, self.machine = robot, attachments, machine
+
+    def tick(self, time_s: float, joints_rad: np.ndarray | None, joints_age_s: float | None,
+             attachment: str | None, hitch_to_tee: np.ndarray | None, lock_engaged: bool | None) -> ConsoleState:
+        stale = joints_rad is None or joints_age_s is None or joints_age_s > self.machine.tolerances.stale_after_s
+        if stale or not np.isfinite(np.asarray(joints_rad, dtype=float)).all():
+            joints_rad = None
+        tee = target = plan = ik = None
+        if joints_rad is not None and hitch_to_tee is not None and attachment in self.attachments:
+            tee = tee_in_base(self.robot, np.asarray(joints_rad, dtype=float), hitch_to_tee)
+            target = base_target(self.robot, self.attachments[attachment], tee)
+            if target.reachable:
+                goal = target.tee_target
+                plan = solve_docking_point(self.robot, self.attachments[attachment],
+                                           ArmPlanePose(goal.x_m, goal.z_m, goal.rz_rad))
+                ik = inverse_kinematics(self.robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad)
+        usable = target if target is not None and target.reachable and ik is not None and ik.reachable else None
+        guidance = self.machine.update(Snapshot(
+            time_s, joints_rad, usable, plan if usable else None,
+            np.array(ik.joints_rad) if usable else None,
+            hitch_to_tee if usable else None, lock_engaged,
+        ))
+        # when the plan, not the data, is what fails, say what fails
+        if not guidance.live and target is not None and not target.reachable:
+            guidance = replace(guidance, why_not_live=target.reason)
+        elif not guidance.live and ik is not None and not ik.reachable:
+            guidance = replace(guidance, why_not_live="; ".join(v.message for v in ik.violations))
+        return ConsoleState(time_s, joints_rad, attachment, tee, target, plan, ik, guidance)
