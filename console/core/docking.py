@@ -130,14 +130,15 @@ def alignment_lift_angle(g: DockingGeometry, joint4: np.ndarray) -> np.ndarray:
     amplitude, phase = math.hypot(a, b), math.atan2(b, a)
     ratio = (joint4[..., 1] - g.support_m[1]) / amplitude
     spread = np.arccos(np.minimum(np.maximum(ratio, -1.0), 1.0))
-    solvable = np.abs(ratio) <= 1.0
-    end = np.full(ratio.shape, -g.max_lift_rad)
-    for root in (wrap_angle(phase + spread), wrap_angle(phase - spread)):
-        ok = solvable & (root <= 0.0) & (root >= -g.max_lift_rad) & (np.cos(mu + root) >= 0.0)
-        end = np.where(ok, np.maximum(end, root), end)
+    roots = wrap_angle(phase + _BOTH_ROOTS.reshape((2,) + (1,) * spread.ndim) * spread)  # (2, ...)
+    ok = (np.abs(ratio) <= 1.0) & (roots <= 0.0) & (roots >= -g.max_lift_rad) & (np.cos(mu + roots) >= 0.0)
+    end = np.max(np.where(ok, roots, -g.max_lift_rad), axis=0)
     # Already aligned (or past it) before lifting: {W}'s axis leads {T}'s at u = 0.
     phi0 = np.arcsin(np.minimum(np.maximum(-joint4[..., 1] / r_w, -1.0), 1.0))
     return np.where(wrap_angle(phi0 - mu) >= 0.0, 0.0, end)
+
+
+_BOTH_ROOTS = np.array([1.0, -1.0])
 
 
 def distance_error_along_lift(g: DockingGeometry, joint4: np.ndarray, lift_rad: np.ndarray) -> np.ndarray:

@@ -56,6 +56,8 @@ def zoom_extremum(
     hi = domain_hi = np.asarray(hi, dtype=float)
     pick = np.argmax if maximise else np.argmin
     n = first_points or points
+    if lo.ndim == 0:
+        return _zoom_scalar(f, float(lo), float(hi), pick, n, points, rounds)
     pinned_before = False
     for _ in range(rounds):
         s = np.arange(n) / (n - 1)
@@ -72,6 +74,34 @@ def zoom_extremum(
         n = points
     y_best = np.max(y, axis=-1) if maximise else np.min(y, axis=-1)
     return x_best, y_best
+
+
+def _zoom_scalar(f: ArrayFn, lo: float, hi: float, pick, n: int, points: int, rounds: int):
+    """:func:`zoom_extremum` for one bracket, with its bookkeeping in Python floats (0-d numpy is slow)."""
+    domain_lo, domain_hi = lo, hi
+    pinned_before = False
+    for _ in range(rounds):
+        s = _FRACTIONS.get(n)
+        if s is None:
+            s = np.arange(n) / (n - 1)
+        width = hi - lo
+        y = f(lo + width * s)
+        k = int(pick(y))
+        x_best, y_best = lo + width * float(s[k]), y[k]
+        pinned = x_best in (domain_lo, domain_hi)
+        if pinned and pinned_before:
+            break
+        pinned_before = pinned
+        step = width / (n - 1)
+        lo, hi = max(lo, x_best - step), min(hi, x_best + step)
+        n = points
+    return np.asarray(x_best), np.asarray(y_best)
+
+
+# The sample fractions of the usual grid sizes, made once (read-only constants, not state).
+_FRACTIONS = {n: np.arange(n) / (n - 1) for n in (9, 17, 33, 91, 121, 181)}
+for _fractions in _FRACTIONS.values():
+    _fractions.flags.writeable = False
 
 
 def zoom_first_crossing(
