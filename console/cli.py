@@ -114,6 +114,14 @@ def _build_parser() -> argparse.ArgumentParser:
     record.add_argument("--seconds", type=_finite, metavar="S", help="stop after S seconds")
     record.add_argument("--baud", type=int, default=115200, help="serial baud rate (default: %(default)s)")
     record.set_defaults(run=_run_record)
+
+    demo = commands.add_parser("demo", help="the console on a recorded session (no robot needed)")
+    demo.add_argument("--recording", type=Path, metavar="FILE", help="an MCAP session (default: the shipped demo)")
+    demo.add_argument("--speed", type=_finite, default=1.0, metavar="S", help="replay speed (default: %(default)s)")
+    demo.add_argument("--port", type=int, default=8080, metavar="P", help="HTTP port (default: %(default)s)")
+    demo.add_argument("--host", default="127.0.0.1", metavar="H", help="address to listen on (default: %(default)s)")
+    demo.add_argument("--seconds", type=_finite, metavar="S", help="stop after S seconds (default: run until Ctrl-C)")
+    demo.set_defaults(run=_run_demo)
     return parser
 
 
@@ -405,6 +413,94 @@ def _run_record(args: argparse.Namespace) -> int:
     print(f"stopped: {health.counters.frames} sensor frames, {recorder.images} camera images; link {health.state}; "
           f"camera {camera.health().state}")
     return EXIT_OK
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    import tempfile
+
+    import viser
+
+    from console.app import ConsoleApp
+    from console.camera.intrinsics import CameraIntrinsics, load_tracking
+    from console.config import attachment_names, load_calibration, load_tolerances
+    from console.core.sensing import JointEstimator
+    from console.description.shapes import load_robot_shape
+    from console.recording import schemas
+    from console.recording.replay import Replay
+    from console.recording.session import read_session
+    from console.recording.simulate import demo_path
+    from console.sensors.reader import SerialReader
+
+    path = args.recording or demo_path()
+    if not path.is_file():
+        raise UsageError(f"no recording at {path}")
+    if not args.speed > 0:
+        raise UsageError("--speed must be positive")
+    session = read_session(path)
+    calibrations = session.messages[schemas.CALIBRATION]
+    if not calibrations:
+        raise UsageError(f"{path} holds no camera calibration")
+    c = calibrations[0][1]
+    intrinsics = CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5], tuple(c["D"]))
+    robot = _load(DEFAULT_ATTACHMENT)[0]
+    try:
+        attachments = {name: load_attachment(name) for name in attachment_names()}
+        estimator = JointEstimator(robot, load_calibration(robot))
+        shape, tracking, tolerances = load_robot_shape(), load_tracking(), load_tolerances()
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    with tempfile.TemporaryDirectory() as folder:
+        replay = Replay(session, Path(folder) / "ttyREPLAY", speed=args.speed, loop=True).start()
+        reader = SerialReader(replay.serial_url, estimator).start()
+        try:
+            server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+        except OSError as exc:
+            replay.stop()
+            reader.stop()
+            raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}") from None
+        app = ConsoleApp(server, robot, shape, attachments, reader, replay.camera, intrinsics, tracking, tolerances,
+                         session_clock=replay.position_s)
+        _replay_controls(server, replay)
+        app.start()
+        print(f"demolition console (demo of {path.name}): open http://{args.host}:{server.get_port()}/", flush=True)
+        deadline = None if args.seconds is None else time.monotonic() + args.seconds
+        try:
+            while deadline is None or time.monotonic() < deadline:
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            app.stop()
+            reader.stop()
+            replay.stop()
+            server.stop()
+    return EXIT_OK
+
+
+def _replay_controls(server, replay) -> None:
+    """Play/pause, speed and seek for a replay, in the panel."""
+    folder = server.gui.add_folder("Replay")
+    with folder:
+        pause = server.gui.add_button("Pause")
+        speed = server.gui.add_slider("Speed", min=0.25, max=8.0, step=0.25, initial_value=float(replay.speed))
+        seek = server.gui.add_slider("Seek (s)", min=0.0, max=float(round(replay.duration_s)), step=1.0, initial_value=0.0)
+
+    @pause.on_click
+    def _(_event) -> None:
+        if replay.paused:
+            replay.resume()
+            pause.label = "Pause"
+        else:
+            replay.pause()
+            pause.label = "Play"
+
+    @speed.on_update
+    def _(_event) -> None:
+        replay.set_speed(float(speed.value))
+
+    @seek.on_update
+    def _(_event) -> None:
+        replay.seek(float(seek.value))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

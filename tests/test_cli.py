@@ -153,3 +153,20 @@ def test_entry_points(command):
     done = subprocess.run([*command, "plan", "2.8", "0.485", "73.5", "--json"], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["reachable"] is True
+
+
+def test_demo_command_serves_the_shipped_recording(tmp_path):
+    """`demo` starts the console on the demo recording, says where to open it, and stops cleanly."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    done = subprocess.run([sys.executable, "-m", "console", "demo", "--port", str(port), "--seconds", "4", "--speed", "4"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert f"open http://127.0.0.1:{port}/" in done.stdout
+    assert "Traceback" not in done.stderr and "console tick failed" not in done.stderr
+    bad = subprocess.run([sys.executable, "-m", "console", "demo", "--recording", str(tmp_path / "none.mcap")],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "no recording at" in bad.stderr

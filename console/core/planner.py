@@ -33,11 +33,17 @@ class ConsoleState:
     guidance: Guidance
 
 
+# Once the quick-hitch meets the attachment, the attachment moves with it (it is lifted): from then
+# on the wireframe, the plan and the joint targets are those it had at rest.
+_ALIGNING = ("range alignment", "angle alignment", "done")
+
+
 class Planner:
-    """Keeps the stage machine; everything else is worked out afresh from each tick's data."""
+    """Keeps the stage machine; the rest is worked out afresh each tick, frozen once alignment starts."""
 
     def __init__(self, robot: RobotModel, attachments: dict[str, Attachment], machine: StageMachine) -> None:
         self.robot, self.attachments, self.machine = robot, attachments, machine
+        self._frozen: tuple[BaseTarget, DockingPlan, IKSolution] | None = None
 
     def tick(self, time_s: float, joints_rad: np.ndarray | None, joints_age_s: float | None,
              attachment: str | None, hitch_to_tee: np.ndarray | None, lock_engaged: bool | None) -> ConsoleState:
@@ -47,6 +53,9 @@ class Planner:
         tee = target = plan = ik = None
         if joints_rad is not None and hitch_to_tee is not None and attachment in self.attachments:
             tee = tee_in_base(self.robot, np.asarray(joints_rad, dtype=float), hitch_to_tee)
+        if self.machine.stage in _ALIGNING and self._frozen is not None:
+            target, plan, ik = self._frozen
+        elif tee is not None:
             target = base_target(self.robot, self.attachments[attachment], tee)
             if target.reachable:
                 goal = target.tee_target
@@ -59,6 +68,11 @@ class Planner:
             np.array(ik.joints_rad) if usable else None,
             hitch_to_tee if usable else None, lock_engaged,
         ))
+        if self.machine.stage in _ALIGNING:
+            if self._frozen is None and usable is not None:
+                self._frozen = (target, plan, ik)
+        else:
+            self._frozen = None
         # when the plan, not the data, is what fails, say what fails
         if not guidance.live and target is not None and not target.reachable:
             guidance = replace(guidance, why_not_live=target.reason)
