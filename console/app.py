@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import viser
@@ -17,6 +18,7 @@ import viser
 from console.camera.intrinsics import CameraIntrinsics, TrackingSettings
 from console.camera.locator import AttachmentLocator
 from console.camera.sources import CameraSource
+from console.core.compensation import tee_in_base
 from console.core.model import Attachment, RobotModel
 from console.core.planner import ConsoleState, Planner
 from console.core.stages import StageMachine, Tolerances
@@ -39,9 +41,12 @@ class ConsoleApp:
         self._session_clock = session_clock or time.monotonic
         self.view = ConsoleView(server, robot, shape, attachments)
         self.locator = AttachmentLocator(robot, list(attachments.values()), intrinsics, tracking)
+        # tracked in {B}, where the attachment stands still while the arm moves (in {W} it moves with the arm)
         self.tracker = TeeTracker(jump_m=tracking.jump_m, jump_rad=tracking.jump_rad,
                                   confirm_frames=tracking.confirm_frames, smoothing=tracking.smoothing,
-                                  lost_after_s=tracking.lost_after_s)
+                                  lost_after_s=tracking.lost_after_s, max_speed_m_s=tracking.max_speed_m_s,
+                                  max_turn_rad_s=tracking.max_turn_rad_s)
+        self.robot = robot
         self.planner = Planner(robot, attachments, StageMachine(robot, tolerances))
         self.state: ConsoleState | None = None
         self._last_frame = -1
@@ -51,12 +56,17 @@ class ConsoleApp:
     def tick(self, now_s: float) -> ConsoleState:
         reading = self.reader.latest()
         frame = self.camera.latest()
+        joints = None if reading is None else np.array(reading.joints.joints_rad)
+        sighting = None
         if frame is not None and frame.index != self._last_frame:
             self._last_frame = frame.index
-            tracked = self.tracker.update(now_s, self.locator.look(frame.image).sighting)
-        else:
-            tracked = self.tracker.update(now_s, None)
-        joints = None if reading is None else np.array(reading.joints.joints_rad)
+            sighting = self.locator.look(frame.image).sighting
+            if sighting.hitch_to_tee is not None and joints is not None and np.isfinite(joints).all():
+                sighting = replace(sighting, hitch_to_tee=tee_in_base(self.robot, joints, sighting.hitch_to_tee),
+                                   alternatives=tuple(tee_in_base(self.robot, joints, a) for a in sighting.alternatives))
+            else:
+                sighting = replace(sighting, hitch_to_tee=None)  # without the joints, {T} cannot be put in {B}
+        tracked = self.tracker.update(now_s, sighting)
         age = None if reading is None else reading.age_s
         lock = None if reading is None else reading.joints.lock_engaged
         state = self.planner.tick(self._session_clock(), joints, age, tracked.attachment, tracked.hitch_to_tee, lock)

@@ -102,23 +102,22 @@ def test_tolerances_come_from_the_config(tmp_path):
 
 
 def test_planner_ticks_from_measurements_to_guidance(robot, hammer):
-    """Joints and the attachment in {W} in, the wireframe, plan, joint targets and stage out."""
+    """Joints and the tracked attachment in {B} in, the wireframe, plan, joint targets and stage out."""
     from console.core.planner import Planner
 
     scene = Scene(robot, hammer)
     planner = Planner(robot, {"breaker_hammer": hammer}, StageMachine(robot))
     tee = _tee(scene.mid + 0.5, 0.3, math.radians(8))
-    hitch = forward_kinematics(robot.arm, STOWED)[5]
-    state = planner.tick(0.0, STOWED, 0.01, "breaker_hammer", inverse_transform(hitch) @ tee, False)
+    state = planner.tick(0.0, STOWED, 0.01, "breaker_hammer", tee, False)
     np.testing.assert_allclose(state.tee_in_base, tee, atol=1e-9)
     assert state.guidance.stage == "initialization" and state.guidance.live
     assert state.base_target.reachable and state.target.reachable and state.plan is not None
     assert state.guidance.base_offsets[0] == pytest.approx(state.base_target.forward_m)
     # stale joints: no numbers, the reason said, the stage kept
-    stale = planner.tick(1.0, STOWED, 2.0, "breaker_hammer", inverse_transform(hitch) @ tee, False)
+    stale = planner.tick(1.0, STOWED, 2.0, "breaker_hammer", tee, False)
     assert stale.joints_rad is None and not stale.guidance.live and stale.guidance.why_not_live == "sensor data is stale"
     # an attachment out of reach: the reason is the planner's
     high = _tee(3.0, 0.0, 0.0)
     high[2, 3] = 2.6
-    out = planner.tick(2.0, STOWED, 0.01, "breaker_hammer", inverse_transform(hitch) @ high, False)
+    out = planner.tick(2.0, STOWED, 0.01, "breaker_hammer", high, False)
     assert not out.guidance.live and "no base position can dock" in out.guidance.why_not_live

@@ -58,6 +58,8 @@ class TrackingSettings:
     confirm_frames: int
     smoothing: float
     lost_after_s: float
+    max_speed_m_s: float = 0.5
+    max_turn_rad_s: float = 0.35
 
 
 def load_tracking(path: Path | None = None) -> TrackingSettings:
@@ -76,6 +78,8 @@ def load_tracking(path: Path | None = None) -> TrackingSettings:
         confirm_frames=table.integer("confirm_frames", minimum=1),
         smoothing=smoothing,
         lost_after_s=table.number("lost_after_s", positive=True),
+        max_speed_m_s=table.number("max_speed_m_s", positive=True),
+        max_turn_rad_s=math.radians(table.number("max_turn_deg_s", positive=True)),
     )
     table.done()
     root.table("camera")  # read by load_intrinsics

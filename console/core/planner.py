@@ -11,9 +11,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from console.core.compensation import tee_in_base
+from console.core.compensation import inverse_transform
 from console.core.docking import ArmPlanePose, DockingPlan, solve_docking_point
-from console.core.kinematics import IKSolution, inverse_kinematics
+from console.core.kinematics import IKSolution, forward_kinematics, inverse_kinematics
 from console.core.model import Attachment, RobotModel
 from console.core.placement import BaseTarget, base_target
 from console.core.stages import Guidance, Snapshot, StageMachine
@@ -46,13 +46,15 @@ class Planner:
         self._frozen: tuple[BaseTarget, DockingPlan, IKSolution] | None = None
 
     def tick(self, time_s: float, joints_rad: np.ndarray | None, joints_age_s: float | None,
-             attachment: str | None, hitch_to_tee: np.ndarray | None, lock_engaged: bool | None) -> ConsoleState:
+             attachment: str | None, tee_in_base_now: np.ndarray | None, lock_engaged: bool | None) -> ConsoleState:
+        """``tee_in_base_now`` is B_T_T as tracked (the camera's W_T_T through the joints, eq. 3)."""
         stale = joints_rad is None or joints_age_s is None or joints_age_s > self.machine.tolerances.stale_after_s
         if stale or not np.isfinite(np.asarray(joints_rad, dtype=float)).all():
             joints_rad = None
-        tee = target = plan = ik = None
-        if joints_rad is not None and hitch_to_tee is not None and attachment in self.attachments:
-            tee = tee_in_base(self.robot, np.asarray(joints_rad, dtype=float), hitch_to_tee)
+        tee = target = plan = ik = hitch_to_tee = None
+        if joints_rad is not None and tee_in_base_now is not None and attachment in self.attachments:
+            tee = tee_in_base_now
+            hitch_to_tee = inverse_transform(forward_kinematics(self.robot.arm, joints_rad)[5]) @ tee
         if self.machine.stage in _ALIGNING and self._frozen is not None:
             target, plan, ik = self._frozen
         elif tee is not None:

@@ -125,6 +125,8 @@ class StageMachine:
             index = STAGES.index(self.stage)
             # backwards: the first earlier goal lost by more than the hysteresis
             for earlier in STAGES[:index] if self.stage != "done" else ():  # done stays done
+                if earlier == "range alignment":
+                    continue  # lifting parts {W} and {T} by the distance error (SPEC 2.5): that is no step back
                 if not self._met(earlier, m, self.tolerances.hysteresis):
                     self._enter(earlier, s.time_s)
                     break

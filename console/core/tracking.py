@@ -159,18 +159,22 @@ class TeeTracker:
     pure and testable.
     """
 
-    def __init__(self, *, jump_m: float, jump_rad: float, confirm_frames: int, smoothing: float, lost_after_s: float) -> None:
+    def __init__(self, *, jump_m: float, jump_rad: float, confirm_frames: int, smoothing: float, lost_after_s: float,
+                 max_speed_m_s: float = 0.0, max_turn_rad_s: float = 0.0) -> None:
         self._jump_m, self._jump_rad = jump_m, jump_rad
+        # how fast the tracked frame may truly move (the robot driving): a sighting dt later may be this much further
+        self._speed, self._turn = max_speed_m_s, max_turn_rad_s
         self._confirm, self._alpha, self._lost_after = confirm_frames, smoothing, lost_after_s
         self._pose: np.ndarray | None = None
         self._attachment: str | None = None
         self._last_good_s: float | None = None
-        self._pending: list[tuple[str, list[np.ndarray]]] = []  # sightings waiting to agree
+        self._pending: list[tuple[float, str, list[np.ndarray]]] = []  # sightings waiting to agree
+        self._hypotheses: list[np.ndarray] = []  # for each first candidate, its latest agreeing one
         self._outliers = 0
 
-    def _near(self, a: np.ndarray, b: np.ndarray) -> bool:
-        return (np.linalg.norm(a[:3, 3] - b[:3, 3]) <= self._jump_m
-                and rotation_angle_rad(a[:3, :3].T @ b[:3, :3]) <= self._jump_rad)
+    def _near(self, a: np.ndarray, b: np.ndarray, dt_s: float = 0.0) -> bool:
+        return (np.linalg.norm(a[:3, 3] - b[:3, 3]) <= self._jump_m + self._speed * dt_s
+                and rotation_angle_rad(a[:3, :3].T @ b[:3, :3]) <= self._jump_rad + self._turn * dt_s)
 
     def update(self, now_s: float, sighting: Sighting | None) -> TrackedPose:
         if self._pose is not None and now_s - self._last_good_s > self._lost_after:
@@ -179,7 +183,7 @@ class TeeTracker:
             candidates = [sighting.hitch_to_tee, *sighting.alternatives]
             if self._pose is not None and sighting.attachment == self._attachment:
                 nearest = min(candidates, key=lambda c: float(np.linalg.norm(c[:3, 3] - self._pose[:3, 3])))
-                if self._near(nearest, self._pose):
+                if self._near(nearest, self._pose, now_s - self._last_good_s):
                     self._blend(nearest)
                     self._pending.clear()
                     self._last_good_s = now_s
@@ -189,20 +193,25 @@ class TeeTracker:
         return self.current(now_s)
 
     def _confirm_pending(self, now_s: float, attachment: str, candidates: list[np.ndarray]) -> None:
-        if self._pending and self._pending[0][0] != attachment:
-            self._pending.clear()
-        self._pending.append((attachment, candidates))
-        # hypotheses: the first sighting's candidates that every later sighting has one near to
-        first = self._pending[0][1]
-        alive = [h for h in first if all(any(self._near(h, c) for c in later) for _, later in self._pending[1:])]
-        if not alive:
-            self._pending = [(attachment, candidates)]
+        if not self._pending or self._pending[0][1] != attachment:
+            self._pending, self._hypotheses = [(now_s, attachment, candidates)], list(candidates)
             return
+        # each hypothesis follows, sighting by sighting, a candidate near its last one (allowing the time between)
+        dt = now_s - self._pending[-1][0]
+        followed = []
+        for hypothesis in self._hypotheses:
+            near = [c for c in candidates if self._near(hypothesis, c, dt)]
+            if near:
+                followed.append(min(near, key=lambda c: float(np.linalg.norm(c[:3, 3] - hypothesis[:3, 3]))))
+        if not followed:
+            self._pending, self._hypotheses = [(now_s, attachment, candidates)], list(candidates)
+            return
+        self._pending.append((now_s, attachment, candidates))
+        self._hypotheses = followed
         if len(self._pending) >= self._confirm:
-            hypothesis = alive[0]
-            latest = min(candidates, key=lambda c: float(np.linalg.norm(c[:3, 3] - hypothesis[:3, 3])))
-            self._pose, self._attachment = latest.copy(), attachment
-            self._pending.clear()
+            # several ways through agree: the primary's way first (IPPE's best solutions), else the first left
+            self._pose, self._attachment = followed[0].copy(), attachment
+            self._pending, self._hypotheses = [], []
             self._last_good_s = now_s
 
     def _blend(self, measured: np.ndarray) -> None:

@@ -71,7 +71,7 @@ class ConsoleView:
         self.frame_nodes = {name: frames.add_frame(f"/world/frames/{name}", axes_length=0.25, axes_radius=0.01)
                             for name in ("B", "W", "T", "R", "C")}
         empty = np.zeros((1, 2, 3), np.float32)
-        self.wireframe = frames.add_line_segments("/world/guidance/wireframe", empty, WIREFRAME_RGB, thickness=0.02)
+        self.wireframe = frames.add_line_segments("/world/guidance/wireframe", empty, WIREFRAME_RGB, thickness=0.04)
         self.spheres = [frames.add_icosphere(f"/world/guidance/joint{j}", radius=SPHERE_RADIUS_M, color=SPHERE_RGB,
                                              opacity=0.8) for j in (3, 4)]
         self.paths = {name: frames.add_line_segments(f"/world/guidance/{name}", empty, rgb, thickness=0.012)
