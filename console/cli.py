@@ -359,6 +359,16 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _run_until(seconds: float | None) -> None:
+    """Wait for Ctrl-C, or for ``seconds`` if given."""
+    deadline = None if seconds is None else time.monotonic() + seconds
+    try:
+        while deadline is None or time.monotonic() < deadline:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+
+
 def _run_simulate(args: argparse.Namespace) -> int:
     from console.recording.simulate import simulate
 
@@ -400,12 +410,8 @@ def _run_record(args: argparse.Namespace) -> int:
     recorder = Recorder(writer, args.serial, camera, robot=robot, estimator=estimator, attachments=attachments,
                         intrinsics=intrinsics, tracking=tracking, baudrate=args.baud).start()
     print(f"recording to {args.out}; Ctrl-C to stop", flush=True)
-    deadline = None if args.seconds is None else time.monotonic() + args.seconds
     try:
-        while deadline is None or time.monotonic() < deadline:
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
+        _run_until(args.seconds)
     finally:
         recorder.stop()  # writes the summary and index: the file is complete
         camera.stop()
@@ -463,12 +469,8 @@ def _run_demo(args: argparse.Namespace) -> int:
         _replay_controls(server, replay)
         app.start()
         print(f"demolition console (demo of {path.name}): open http://{args.host}:{server.get_port()}/", flush=True)
-        deadline = None if args.seconds is None else time.monotonic() + args.seconds
         try:
-            while deadline is None or time.monotonic() < deadline:
-                time.sleep(0.2)
-        except KeyboardInterrupt:
-            pass
+            _run_until(args.seconds)
         finally:
             app.stop()
             reader.stop()
