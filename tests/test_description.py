@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-import yourdfpy
 
 from console.config import ConfigError, attachment_names, load_attachment
 from console.core.cylinders import cylinder_poses, link_frames

@@ -1,8 +1,6 @@
 """The serial reader end to end: a real pty and pyserial, a TCP socket, a vanishing port, bad names."""
 
 import json
-import math
-import os
 import select
 import subprocess
 import sys

@@ -44,8 +44,23 @@ def _arm_plane(points_xz: np.ndarray) -> np.ndarray:
     return np.c_[points_xz[:, 0], np.zeros(len(points_xz)), points_xz[:, 1]]
 
 
-def _colours(segments: np.ndarray, rgb: tuple[int, int, int]) -> np.ndarray:
-    return np.broadcast_to(np.array(rgb, np.uint8), segments.shape).copy()
+class _Polyline:
+    """A guidance line drawn twice, in its colour and greyed: a tick switches which shows, and sends the
+    points only when they change (per-tick traffic: changed transforms and texts, SPEC 7)."""
+
+    def __init__(self, scene, name: str, rgb: tuple[int, int, int], thickness: float) -> None:
+        empty = np.zeros((1, 2, 3), np.float32)
+        self._live = scene.add_line_segments(f"{name}/live", empty, rgb, thickness=thickness, visible=False)
+        self._grey = scene.add_line_segments(f"{name}/grey", empty, GREY_RGB, thickness=thickness, visible=False)
+        self._points: np.ndarray | None = None
+
+    def draw(self, segments: np.ndarray | None, live: bool) -> None:
+        if segments is not None and (self._points is None or not np.array_equal(segments, self._points)):
+            self._points = segments
+            self._live.points = segments
+            self._grey.points = segments
+        shown = segments is not None
+        self._live.visible, self._grey.visible = shown and live, shown and not live
 
 
 def _transform(t: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -70,11 +85,10 @@ class ConsoleView:
         frames = server.scene
         self.frame_nodes = {name: frames.add_frame(f"/world/frames/{name}", axes_length=0.25, axes_radius=0.01)
                             for name in ("B", "W", "T", "R", "C")}
-        empty = np.zeros((1, 2, 3), np.float32)
-        self.wireframe = frames.add_line_segments("/world/guidance/wireframe", empty, WIREFRAME_RGB, thickness=0.04)
+        self.wireframe = _Polyline(frames, "/world/guidance/wireframe", WIREFRAME_RGB, thickness=0.04)
         self.spheres = [frames.add_icosphere(f"/world/guidance/joint{j}", radius=SPHERE_RADIUS_M, color=SPHERE_RGB,
                                              opacity=0.8) for j in (3, 4)]
-        self.paths = {name: frames.add_line_segments(f"/world/guidance/{name}", empty, rgb, thickness=0.012)
+        self.paths = {name: _Polyline(frames, f"/world/guidance/{name}", rgb, thickness=0.012)
                       for name, rgb in PATH_RGB.items()}
         gui = server.gui
         self.stage_list = gui.add_markdown("")
@@ -118,26 +132,23 @@ class ConsoleView:
         if state.tee_in_base is not None:
             _set_pose(self.frame_nodes["T"], base @ state.tee_in_base)
         target = state.base_target
-        if target is not None and target.reachable:
-            footprint = _transform(base, target.footprint_m)
-            segments = _segments(footprint, closed=True)
-            self.wireframe.points = segments
-            self.wireframe.colors = _colours(segments, WIREFRAME_RGB if live else GREY_RGB)
+        show = target is not None and target.reachable
+        aligning = state.guidance.stage in ("range alignment", "angle alignment")
+        self.wireframe.draw(_segments(_transform(base, target.footprint_m), closed=True) if show else None, live)
+        paths = {name: None for name in self.paths}
+        if show:
             target_base = base @ target.target_in_base
             if state.target is not None and state.target.reachable:
                 goal = forward_kinematics(self.robot.arm, np.array(state.target.joints_rad))
                 for sphere, frame_name in zip(self.spheres, ("3", "4")):
                     sphere.position = _transform(target_base, goal[FRAME_NAMES.index(frame_name), :3, 3][None, :])[0]
                     sphere.visible = True
-            if state.plan is not None:
+            if state.plan is not None and aligning:
                 for name, xz in (("hitch", state.plan.hitch_path_m), ("lift", state.plan.lift_path_m),
                                  ("edge", state.plan.edge_arc_m), ("ellipse", state.plan.collision_ellipse_m)):
-                    segments = _segments(_transform(target_base, _arm_plane(xz)), closed=name == "ellipse")
-                    self.paths[name].points = segments
-                    self.paths[name].colors = _colours(segments, PATH_RGB[name] if live else GREY_RGB)
-                    self.paths[name].visible = state.guidance.stage in ("range alignment", "angle alignment") or not live
-        show = target is not None and target.reachable
-        self.wireframe.visible = show
+                    paths[name] = _segments(_transform(target_base, _arm_plane(xz)), closed=name == "ellipse")
+        for name, segments in paths.items():
+            self.paths[name].draw(segments, live)
         for sphere in self.spheres:
             sphere.visible = show and state.guidance.stage == "preparation"
 
