@@ -118,11 +118,28 @@ def _build_parser() -> argparse.ArgumentParser:
     demo = commands.add_parser("demo", help="the console on a recorded session (no robot needed)")
     demo.add_argument("--recording", type=Path, metavar="FILE", help="an MCAP session (default: the shipped demo)")
     demo.add_argument("--speed", type=_finite, default=1.0, metavar="S", help="replay speed (default: %(default)s)")
-    demo.add_argument("--port", type=int, default=8080, metavar="P", help="HTTP port (default: %(default)s)")
-    demo.add_argument("--host", default="127.0.0.1", metavar="H", help="address to listen on (default: %(default)s)")
-    demo.add_argument("--seconds", type=_finite, metavar="S", help="stop after S seconds (default: run until Ctrl-C)")
+    _console_options(demo)
     demo.set_defaults(run=_run_demo)
+
+    serve = commands.add_parser("serve", help="the console on the live robot: its serial stream and the camera")
+    serve.add_argument("--serial", required=True, metavar="URL", help="a device path or pyserial URL (socket://, rfc2217://)")
+    serve.add_argument("--camera", required=True, metavar="SOURCE", help="a camera index, a video file or a stream URL")
+    serve.add_argument("--baud", type=int, default=115200, help="serial baud rate (default: %(default)s)")
+    serve.add_argument("--intrinsics", type=Path, metavar="FILE",
+                       help="camera intrinsics TOML from `calibrate` (default: assets/camera.toml)")
+    _console_options(serve)
+    serve.set_defaults(run=_run_serve)
     return parser
+
+
+def _console_options(command: argparse.ArgumentParser) -> None:
+    """What ``demo`` and ``serve`` share: where to listen, where reports go, how long to run."""
+    command.add_argument("--port", type=int, default=8080, metavar="P", help="HTTP port (default: %(default)s)")
+    command.add_argument("--host", default="127.0.0.1", metavar="H",
+                         help="address to listen on (default: %(default)s, this machine only)")
+    command.add_argument("--report-dir", type=Path, default=Path("reports"), metavar="DIR",
+                         help="where each completed change's timing report goes (default: %(default)s)")
+    command.add_argument("--seconds", type=_finite, metavar="S", help="stop after S seconds (default: run until Ctrl-C)")
 
 
 def _load(attachment_name: str) -> tuple[RobotModel, Attachment]:
@@ -421,16 +438,62 @@ def _run_record(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _run_demo(args: argparse.Namespace) -> int:
-    import tempfile
+def _console_configs():
+    """Robot, attachments, joint estimator, shape, tracking, tolerances and the paper's Table 3, or UsageError."""
+    from console.camera.intrinsics import load_tracking
+    from console.config import attachment_names, load_calibration, load_paper_times, load_tolerances
+    from console.core.sensing import JointEstimator
+    from console.description.shapes import load_robot_shape
 
+    robot = _load(DEFAULT_ATTACHMENT)[0]
+    try:
+        attachments = {name: load_attachment(name) for name in attachment_names()}
+        estimator = JointEstimator(robot, load_calibration(robot))
+        return (robot, attachments, estimator, load_robot_shape(), load_tracking(), load_tolerances(),
+                load_paper_times())
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _log_to_stderr() -> None:
+    """Link, camera and report events as log lines (the panel shows the same as states)."""
+    import logging
+
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("websockets").setLevel(logging.WARNING)
+
+
+def _run_console(args: argparse.Namespace, what: str, reader, camera, intrinsics, configs, session_clock=None,
+                 controls=None) -> None:
+    """Serve the console on a reader and a camera until Ctrl-C or ``--seconds``; stops them on the way out."""
     import viser
 
     from console.app import ConsoleApp
-    from console.camera.intrinsics import CameraIntrinsics, load_tracking
-    from console.config import attachment_names, load_calibration, load_tolerances
-    from console.core.sensing import JointEstimator
-    from console.description.shapes import load_robot_shape
+
+    robot, attachments, _, shape, tracking, tolerances, paper = configs
+    try:
+        server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+    except OSError as exc:
+        raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}") from None
+    try:
+        app = ConsoleApp(server, robot, shape, attachments, reader, camera, intrinsics, tracking, tolerances,
+                         session_clock=session_clock, report_dir=args.report_dir, paper_times_s=paper)
+        if controls is not None:
+            controls(server)
+        app.start()
+        print(f"demolition console ({what}): open http://{args.host}:{server.get_port()}/", flush=True)
+        try:
+            _run_until(args.seconds)
+        finally:
+            app.stop()
+    finally:
+        server.stop()
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from console.camera.intrinsics import CameraIntrinsics
     from console.recording import schemas
     from console.recording.replay import Replay
     from console.recording.session import read_session
@@ -448,34 +511,42 @@ def _run_demo(args: argparse.Namespace) -> int:
         raise UsageError(f"{path} holds no camera calibration")
     c = calibrations[0][1]
     intrinsics = CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5], tuple(c["D"]))
-    robot = _load(DEFAULT_ATTACHMENT)[0]
-    try:
-        attachments = {name: load_attachment(name) for name in attachment_names()}
-        estimator = JointEstimator(robot, load_calibration(robot))
-        shape, tracking, tolerances = load_robot_shape(), load_tracking(), load_tolerances()
-    except ConfigError as exc:
-        raise UsageError(str(exc)) from None
+    configs = _console_configs()
+    _log_to_stderr()
     with tempfile.TemporaryDirectory() as folder:
         replay = Replay(session, Path(folder) / "ttyREPLAY", speed=args.speed, loop=True).start()
-        reader = SerialReader(replay.serial_url, estimator).start()
+        reader = SerialReader(replay.serial_url, configs[2]).start()
         try:
-            server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
-        except OSError as exc:
-            replay.stop()
-            reader.stop()
-            raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}") from None
-        app = ConsoleApp(server, robot, shape, attachments, reader, replay.camera, intrinsics, tracking, tolerances,
-                         session_clock=replay.position_s)
-        _replay_controls(server, replay)
-        app.start()
-        print(f"demolition console (demo of {path.name}): open http://{args.host}:{server.get_port()}/", flush=True)
-        try:
-            _run_until(args.seconds)
+            _run_console(args, f"demo of {path.name}", reader, replay.camera, intrinsics, configs,
+                         session_clock=replay.position_s, controls=lambda server: _replay_controls(server, replay))
         finally:
-            app.stop()
             reader.stop()
             replay.stop()
-            server.stop()
+    return EXIT_OK
+
+
+def _run_serve(args: argparse.Namespace) -> int:
+    from console.camera.intrinsics import load_intrinsics
+    from console.camera.sources import CaptureSource
+    from console.sensors.reader import PortError, SerialReader
+
+    configs = _console_configs()
+    try:
+        intrinsics = load_intrinsics(args.intrinsics)
+        reader = SerialReader(args.serial, configs[2], baudrate=args.baud)
+    except (ConfigError, PortError) as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        raise UsageError(f"cannot read {args.intrinsics}: {exc.strerror or exc}") from None
+    _log_to_stderr()
+    # the console only reads: the reader never writes to the port, the camera is only captured
+    reader.start()
+    camera = CaptureSource(int(args.camera) if args.camera.isdigit() else args.camera).start()
+    try:
+        _run_console(args, f"live: {args.serial}, camera {args.camera}", reader, camera, intrinsics, configs)
+    finally:
+        reader.stop()
+        camera.stop()
     return EXIT_OK
 
 

@@ -369,7 +369,16 @@ def load_calibration(robot: RobotModel, path: Path | None = None) -> Calibration
 
 def load_tolerances(path: Path | None = None):
     """Read ``assets/console.toml`` [stages] into the stage machine's :class:`Tolerances`."""
-    from console.core.stages import Tolerances
+    return _read_console(path)[0]
+
+
+def load_paper_times(path: Path | None = None) -> dict[str, dict[str, float]]:
+    """The paper's Table 3 from ``assets/console.toml``: column -> stage -> seconds."""
+    return _read_console(path)[1]
+
+
+def _read_console(path: Path | None):
+    from console.core.stages import STAGES, Tolerances
 
     root = read_config_file(path or assets_dir() / "console.toml")
     table = root.table("stages")
@@ -387,5 +396,12 @@ def load_tolerances(path: Path | None = None):
         stale_after_s=table.number("stale_after_s", positive=True),
     )
     table.done()
+    paper = {}
+    if root.has("paper_table3"):
+        columns = root.table("paper_table3")
+        for column, times in columns.tables():
+            paper[column] = {stage: times.number(stage, positive=True) for stage in STAGES[:-1]}
+            times.done()
+        columns.done()
     root.done()
-    return tolerances
+    return tolerances, paper

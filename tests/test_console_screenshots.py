@@ -3,11 +3,17 @@
 Deterministic: instead of a real-time replay, the test steps the console's
 tick through the recording's camera frames in order, with the joint state
 that was latest at each frame's time, through the same ConsoleApp the demo
-runs. At chosen moments the page is captured and checked: the highlighted
-stage, the white wireframe, the purple spheres, and N/A during the tag loss.
+runs. The browser's camera is the console's own: it follows the stage
+through the per-stage presets. At chosen moments the page is captured and
+checked: the highlighted stage, the Figure 7 band, the white wireframe, the
+purple spheres where the planner put them (projected through the browser's
+camera), the alignment paths, N/A during the tag loss, and at the end the
+Table 3 comparison in the panel and in the report file.
 """
 
 import io
+import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -18,7 +24,8 @@ from PIL import Image
 from console.app import ConsoleApp
 from console.camera.intrinsics import CameraIntrinsics, load_tracking
 from console.camera.sources import CameraFrame, SourceHealth
-from console.config import attachment_names, load_attachment, load_calibration, load_robot, load_tolerances
+from console.config import (attachment_names, load_attachment, load_calibration, load_paper_times, load_robot,
+                            load_tolerances)
 from console.core.sensing import JointEstimator
 from console.description.shapes import load_robot_shape
 from console.recording import schemas
@@ -28,9 +35,42 @@ from console.sensors.reader import LinkHealth, SensorReading
 from console.sensors.wire import FrameParser, LinkCounters
 from viser_browser import SCREENSHOT_DIR, ViewCamera, browser_on
 
-VIEW = ViewCamera(position=(-2.5, -4.5, 2.6), look_at=(-1.3, 0.0, 0.6), fov_rad=0.8)
+WIDTH, HEIGHT = 1400, 850
+PANEL_LEFT_PX = 1050  # the GUI panel covers the view right of this
 MOMENTS = {"initialization": 28.0, "preparation": 45.0, "tag_lost": 53.5, "range_alignment": 70.0,
            "angle_alignment": 81.0, "done": 87.0}
+
+
+@dataclass
+class Shot:
+    state: object
+    png: bytes
+    text: str
+    camera: ViewCamera  # the browser's camera at the moment
+    spheres_m: list  # where the view put the purple spheres (world frame)
+    frames_shown: dict
+    lines: dict  # guidance lines as drawn, (N, 2, 3) world segments each (None: not shown)
+    sphere_labels_shown: list
+    turn_label: str | None  # the joint-4 turn still to go, as labelled in the scene
+
+
+def _drawn_lines(view) -> dict:
+    def shown(line):
+        return line._points if (line._live.visible or line._grey.visible) else None
+
+    lines = {"wireframe": shown(view.wireframe), "band": shown(view.band.middle)}
+    lines.update({name: shown(path) for name, path in view.paths.items()})
+    return lines
+
+
+def _fraction_on(mask: np.ndarray, camera: ViewCamera, line_segments: np.ndarray, per_segment: int = 12) -> float:
+    """Of points spread along drawn segments, the fraction with a mask pixel within 3 px of their projection."""
+    t = np.linspace(0.0, 1.0, per_segment)[None, :, None]
+    points = (line_segments[:, :1] * (1 - t) + line_segments[:, 1:] * t).reshape(-1, 3)
+    uv = np.round(camera.project(points, WIDTH, HEIGHT)).astype(int)
+    inside = (uv[:, 0] >= 3) & (uv[:, 0] < mask.shape[1] - 3) & (uv[:, 1] >= 3) & (uv[:, 1] < mask.shape[0] - 3)
+    hits = [mask[v - 3:v + 4, u - 3:u + 4].any() for u, v in uv[inside]]
+    return float(np.mean(hits)) if hits else 0.0
 
 
 class SteppedLink:
@@ -82,8 +122,18 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _browser_camera(page) -> ViewCamera:
+    camera = page.client.camera
+    return ViewCamera(tuple(camera.position), tuple(camera.look_at), tuple(camera.up_direction), float(camera.fov))
+
+
 @pytest.fixture(scope="module")
-def shots():
+def report_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("reports")
+
+
+@pytest.fixture(scope="module")
+def shots(report_dir):
     session = read_session(demo_path())
     c = session.messages[schemas.CALIBRATION][0][1]
     intrinsics = CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5], tuple(c["D"]))
@@ -92,20 +142,25 @@ def shots():
     link, camera = SteppedLink(session, JointEstimator(robot, load_calibration(robot))), SteppedCamera(session)
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     app = ConsoleApp(server, robot, load_robot_shape(), attachments, link, camera, intrinsics, load_tracking(),
-                     load_tolerances(), session_clock=lambda: link.now)
+                     load_tolerances(), session_clock=lambda: link.now, report_dir=report_dir,
+                     paper_times_s=load_paper_times())
     results = {}
     try:
-        with browser_on(server, width=1400, height=850) as page:
-            page.set_camera(VIEW)
+        with browser_on(server, width=WIDTH, height=HEIGHT) as page:
             moments = sorted(MOMENTS.items(), key=lambda item: item[1])
             for index, (at_s, _) in enumerate(camera.frames):
                 camera.index, link.now = index, at_s
-                state = app.tick(at_s)
+                state = app.tick(at_s).state
                 while moments and at_s >= moments[0][1]:
                     name, _ = moments.pop(0)
                     image = page.settled_screenshot()
                     (SCREENSHOT_DIR / f"console_{name}.png").write_bytes(image)
-                    results[name] = (state, image, page.page.inner_text("body"))
+                    view = app.view
+                    results[name] = Shot(state, image, page.page.inner_text("body"), _browser_camera(page),
+                                         [sphere.position.copy() for sphere in view.spheres],
+                                         dict(view._frames_shown), _drawn_lines(view),
+                                         [label.visible for label in view.sphere_labels],
+                                         view.turn_label.text if view.turn_label.visible else None)
                 if not moments:
                     break
     finally:
@@ -114,31 +169,85 @@ def shots():
 
 
 def _view_pixels(png: bytes) -> np.ndarray:
-    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)[:, :1050]  # left of the panel
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)[:, :PANEL_LEFT_PX]
+
+
+def _purple(view: np.ndarray) -> np.ndarray:
+    r, g, b = view[..., 0], view[..., 1], view[..., 2]
+    return (b > 120) & (r > 80) & (g < 0.6 * b) & (r < b + 30)
 
 
 def test_each_stage_is_highlighted_in_turn(shots):
     for name in ("initialization", "preparation", "range_alignment", "angle_alignment"):
-        state, _, text = shots[name]
+        shot = shots[name]
         stage = name.replace("_", " ")
-        assert state.guidance.stage == stage, (name, state.guidance.stage, state.guidance.why_not_live)
-        assert f"▶ {stage}" in text
-    state, _, text = shots["done"]
-    assert state.guidance.stage == "done" and "attachment change complete" in text
-    times = state.guidance.stage_times_s
+        assert shot.state.guidance.stage == stage, (name, shot.state.guidance.stage, shot.state.guidance.why_not_live)
+        assert f"▶ {stage}" in shot.text
+    times = shots["done"].state.guidance.stage_times_s
+    assert shots["done"].state.guidance.stage == "done" and "attachment change complete" in shots["done"].text
     assert all(times[s] > 0 for s in times) and sum(times.values()) == pytest.approx(87.0, abs=15.0)
 
 
-def test_wireframe_and_spheres_are_drawn(shots):
-    white = (_view_pixels(shots["initialization"][1]).min(axis=-1) > 220).sum()
-    assert white > 2000  # the assistance wireframe (unlit white lines render at 226 through the tone mapping)
-    view = _view_pixels(shots["preparation"][1])
+def test_initialization_draws_the_wireframe_and_the_figure_7_band(shots):
+    shot = shots["initialization"]
+    view = _view_pixels(shot.png)
+    white = view.min(axis=-1) > 220  # unlit white lines render at 226 through the tone mapping
+    # the assistance wireframe is white where it was drawn (the robot's tracks may hide a little of it)
+    assert _fraction_on(white, shot.camera, shot.lines["wireframe"]) > 0.4  # 0.52 here: the tracks hide the rest
     r, g, b = view[..., 0], view[..., 1], view[..., 2]
-    purple = (b > 120) & (r > 80) & (g < 0.6 * b) & (r < b + 30)
-    assert purple.sum() > 150  # the spheres at the joint 3 and 4 targets
+    band = (g > r + 25) & (g > b + 5) & (g > 60)  # the translucent green band over the dark floor
+    assert band.sum() > 1200  # 2.4k px here: the recommended band is only 23 cm deep
+    assert _fraction_on(band, shot.camera, shot.lines["band"]) > 0.5  # where drawn (0.67: the attachment lies on it)
+
+
+def test_preparation_spheres_are_where_the_planner_put_them(shots):
+    shot = shots["preparation"]
+    view = _view_pixels(shot.png)
+    purple = _purple(view)
+    assert purple.sum() > 150
+    patches = []
+    for centre in shot.spheres_m:
+        u, v = shot.camera.project(np.asarray(centre)[None, :], WIDTH, HEIGHT)[0]
+        assert 0 <= u < PANEL_LEFT_PX and 0 <= v < HEIGHT, (u, v)  # both in the stage's view
+        patches.append(purple[max(0, int(v) - 12):int(v) + 13, max(0, int(u) - 12):int(u) + 13].mean())
+    # joint 4's sphere shows at its projected centre; joint 3's may be behind the boom as it swings
+    # up to it (seen here), which is why each sphere has a label drawn over everything
+    assert patches[1] > 0.3, patches
+    assert all(shot.sphere_labels_shown)
+
+
+def test_alignment_draws_the_paths_and_the_turn_still_to_go(shots):
+    for name in ("range_alignment", "angle_alignment"):
+        shot = shots[name]
+        view = _view_pixels(shot.png)
+        r, g, b = view[..., 0], view[..., 1], view[..., 2]
+        cyan = (g > 185) & (b > 205) & (r < 150)  # {W}'s path (60, 200, 255) renders as (122, 205, 225)
+        red = (r > 200) & (g < 90) & (b < 90)  # the collision ellipse
+        assert _fraction_on(cyan, shot.camera, shot.lines["hitch"]) > 0.6, name
+        assert _fraction_on(red, shot.camera, shot.lines["ellipse"]) > 0.6, name
+        assert shot.lines["lift"] is not None and shot.lines["edge"] is not None
+        angle = math.degrees(shot.state.guidance.angle_left_rad)
+        assert shot.turn_label == f"turn joint 4: {angle:.1f}°"
+        assert "collision margin N/A" not in shots[name].text
+
+
+def test_frames_include_the_reference_tag_and_the_camera(shots):
+    shown = shots["preparation"].frames_shown
+    assert all(shown[name] for name in ("B", "W", "T", "R", "C")), shown
 
 
 def test_tag_loss_shows_na(shots):
-    state, _, text = shots["tag_lost"]
-    assert not state.guidance.live and "not in view" in state.guidance.why_not_live
-    assert "N/A" in text and "guidance paused" in text
+    shot = shots["tag_lost"]
+    assert not shot.state.guidance.live and "not in view" in shot.state.guidance.why_not_live
+    assert "N/A" in shot.text and "guidance paused" in shot.text
+
+
+def test_the_end_shows_and_saves_the_table_3_comparison(shots, report_dir):
+    text = shots["done"].text
+    assert "paper, without planning" in text and "250 s" in text and "135 s" in text  # the paper's totals
+    reports = list(report_dir.glob("attachment_change_*.md"))
+    assert len(reports) == 1
+    report = reports[0].read_text()
+    times = shots["done"].state.guidance.stage_times_s
+    assert f"| total | {sum(times.values()):.0f} s | 250 s | 135 s |" in report
+    assert reports[0].with_suffix(".json").is_file()

@@ -408,3 +408,23 @@ def distance_error(
     joint4 = np.array([joint4_x_m - tee.x_m, joint4_z_m - tee.z_m])
     d, _ = max_distance_error(g, joint4)
     return float(d)
+
+
+# Boundary samples for the collision margin: 0.5 deg apart, so on a coupling
+# ellipse of ~0.3 m the nearest sample is within ~1 mm of the true nearest point.
+_MARGIN_POINTS = 720
+
+
+def collision_margin(attachment: Attachment, edge_in_tee_m: np.ndarray) -> float:
+    """Signed distance (m) from the quick-hitch edge to the collision ellipse, in {T}'s X-Y plane.
+
+    Positive outside the ellipse (the clearance left), negative inside it (the
+    edge is in the attachment's coupling). In {T}'s own axes the ellipse sits
+    at the coupling centre with its semi-axes along X and Y.
+    """
+    (a, b), (cx, cy) = attachment.coupling_semi_axes_m, attachment.coupling_centre_m
+    t = np.linspace(0.0, 2 * math.pi, _MARGIN_POINTS, endpoint=False)
+    x, y = float(edge_in_tee_m[0]), float(edge_in_tee_m[1])
+    distance = float(np.min(np.hypot(cx + a * np.cos(t) - x, cy + b * np.sin(t) - y)))
+    inside = ((x - cx) / a) ** 2 + ((y - cy) / b) ** 2 < 1.0
+    return -distance if inside else distance

@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from console.core.compensation import inverse_transform
-from console.core.docking import ArmPlanePose, DockingPlan, solve_docking_point
+from console.core.docking import ArmPlanePose, DockingPlan, collision_margin, solve_docking_point
 from console.core.kinematics import IKSolution, forward_kinematics, inverse_kinematics
 from console.core.model import Attachment, RobotModel
 from console.core.placement import BaseTarget, base_target
@@ -31,6 +31,7 @@ class ConsoleState:
     plan: DockingPlan | None  # for {T} as seen from the parked base
     target: IKSolution | None  # joint angles for that plan
     guidance: Guidance
+    collision_margin_m: float | None = None  # quick-hitch edge to the collision ellipse (<0: inside); None: not live
 
 
 # Once the quick-hitch meets the attachment, the attachment moves with it (it is lifted): from then
@@ -44,6 +45,9 @@ class Planner:
     def __init__(self, robot: RobotModel, attachments: dict[str, Attachment], machine: StageMachine) -> None:
         self.robot, self.attachments, self.machine = robot, attachments, machine
         self._frozen: tuple[BaseTarget, DockingPlan, IKSolution] | None = None
+        # The plan depends on {T} in {B} alone, which stands still between camera frames while the
+        # sensor ticks at 100 Hz: solve once per new {T}.
+        self._solved: tuple[str, bytes, tuple] | None = None
 
     def tick(self, time_s: float, joints_rad: np.ndarray | None, joints_age_s: float | None,
              attachment: str | None, tee_in_base_now: np.ndarray | None, lock_engaged: bool | None) -> ConsoleState:
@@ -58,12 +62,7 @@ class Planner:
         if self.machine.stage in _ALIGNING and self._frozen is not None:
             target, plan, ik = self._frozen
         elif tee is not None:
-            target = base_target(self.robot, self.attachments[attachment], tee)
-            if target.reachable:
-                goal = target.tee_target
-                plan = solve_docking_point(self.robot, self.attachments[attachment],
-                                           ArmPlanePose(goal.x_m, goal.z_m, goal.rz_rad))
-                ik = inverse_kinematics(self.robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad)
+            target, plan, ik = self._solve(attachment, tee)
         usable = target if target is not None and target.reachable and ik is not None and ik.reachable else None
         guidance = self.machine.update(Snapshot(
             time_s, joints_rad, usable, plan if usable else None,
@@ -80,4 +79,21 @@ class Planner:
             guidance = replace(guidance, why_not_live=target.reason)
         elif not guidance.live and ik is not None and not ik.reachable:
             guidance = replace(guidance, why_not_live="; ".join(v.message for v in ik.violations))
-        return ConsoleState(time_s, joints_rad, attachment, tee, target, plan, ik, guidance)
+        margin = None
+        if guidance.live and hitch_to_tee is not None:
+            seat = np.array([*self.robot.hitch.lower_seat_m, 0.0, 1.0])  # the quick-hitch edge, in {W}
+            margin = collision_margin(self.attachments[attachment], (inverse_transform(hitch_to_tee) @ seat)[:2])
+        return ConsoleState(time_s, joints_rad, attachment, tee, target, plan, ik, guidance, margin)
+
+    def _solve(self, attachment: str, tee: np.ndarray) -> tuple:
+        key = (attachment, np.ascontiguousarray(tee).tobytes())
+        if self._solved is not None and self._solved[:2] == key:
+            return self._solved[2]
+        plan = ik = None
+        target = base_target(self.robot, self.attachments[attachment], tee)
+        if target.reachable:
+            goal = target.tee_target
+            plan = solve_docking_point(self.robot, self.attachments[attachment], ArmPlanePose(goal.x_m, goal.z_m, goal.rz_rad))
+            ik = inverse_kinematics(self.robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad)
+        self._solved = (*key, (target, plan, ik))
+        return target, plan, ik

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from console.core.compensation import hitch_to_reference, part_from_tag, tee_in_hitch
+from console.core.compensation import hitch_to_reference, inverse_transform, part_from_tag, tee_in_hitch
 from console.core.model import Attachment, RobotModel, TagPlate
 
 REFERENCE = "reference"  # the part name of {R}
@@ -66,6 +66,8 @@ class Sighting:
     problem: str | None
     # W_T_T had either tag's pose been IPPE's mirror solution: one image cannot always tell, frames can
     alternatives: tuple[np.ndarray, ...] = ()
+    used_ids: tuple[int, ...] = ()  # the tags this sighting rests on (the panel draws them apart from the rest)
+    hitch_to_camera: np.ndarray | None = None  # W_T_C through the reference tag: where the camera is, {C}
 
 
 def _usable(pose: TagPose, max_view_angle_rad: float, max_ambiguity: float) -> str | None:
@@ -98,15 +100,18 @@ def locate(
         else:
             mirrored = None if pose.mirror is None else part_from_tag(pose.mirror, plate)
             seen.append((part, part_from_tag(pose.camera_to_tag, plate), mirrored))
+    camera = None if reference is None else hitch_to_reference(robot) @ inverse_transform(reference.camera_to_tag)
     if not seen:
         attachment_tags = [t for t in tags if registry.plates.get(t.tag_id, (REFERENCE,))[0] != REFERENCE]
         if attachment_tags:
             problem = "the attachment tag is not usable"
         else:
             problem = "no tag in view" if not tags else "no attachment tag in view"
-        return Sighting(None, None, (), unknown, tuple(rejected), problem)
+        used = () if reference is None else (reference.tag_id,)
+        return Sighting(None, None, (), unknown, tuple(rejected), problem, used_ids=used, hitch_to_camera=camera)
     if reference is None:
-        return Sighting(seen[0][0], None, (), unknown, tuple(rejected), "the reference tag on the quick-hitch is not in view")
+        return Sighting(seen[0][0], None, (), unknown, tuple(rejected), "the reference tag on the quick-hitch is not in view",
+                        used_ids=tuple(tag_id_of(registry, name) for name, _, _ in seen))
     hitch_to_ref = hitch_to_reference(robot)
     references = [reference.camera_to_tag] + ([] if reference.mirror is None else [reference.mirror])
     located = []
@@ -120,7 +125,13 @@ def locate(
     if len(located) > 1:
         problem = f"{len(located)} attachments in view: guiding to the nearest, {name}"
     others = tuple((other, other_poses[0]) for other, other_poses in located[1:])
-    return Sighting(name, poses[0], others, unknown, tuple(rejected), problem, tuple(poses[1:]))
+    used = (reference.tag_id,) + tuple(tag_id_of(registry, n) for n, _ in located)
+    return Sighting(name, poses[0], others, unknown, tuple(rejected), problem, tuple(poses[1:]), used, camera)
+
+
+def tag_id_of(registry: TagRegistry, part: str) -> int:
+    """The tag id of a part."""
+    return next(tag_id for tag_id, (name, _) in registry.plates.items() if name == part)
 
 
 def rotation_angle_rad(r: np.ndarray) -> float:

@@ -92,6 +92,8 @@ class SerialReader:
         self._on_bytes = on_bytes  # every chunk as the port delivered it, with its arrival time (the recorder's)
         self._parser = FrameParser()
         self._lock = threading.Lock()
+        self._new_reading = threading.Condition(self._lock)  # a consumer can tick on each frame, not poll
+        self._published = 0  # readings published so far
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._latest: tuple[JointState, float] | None = None
@@ -134,6 +136,16 @@ class SerialReader:
                 return None
             joints, received = self._latest
         return SensorReading(joints, received, self._clock() - received)
+
+    def wait_for_reading(self, after: int, timeout_s: float) -> int:
+        """Block until more than ``after`` readings have been published, or ``timeout_s`` passes.
+
+        Returns the count now: pass it back as ``after`` to wait for the next.
+        A consumer slower than the link skips to the latest reading (no backlog).
+        """
+        with self._new_reading:
+            self._new_reading.wait_for(lambda: self._published > after, timeout_s)
+            return self._published
 
     def health(self) -> LinkHealth:
         now = self._clock()
@@ -224,6 +236,8 @@ class SerialReader:
                 self._counters = replace(self._parser.counters)
                 if latest is not None:
                     self._latest = (latest, now)
+                    self._published += 1
+                    self._new_reading.notify_all()
                     if self._rate_since is None:
                         self._rate_since = now
                     self._arrivals.extend([now] * len(frames))

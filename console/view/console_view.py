@@ -1,42 +1,47 @@
 """The operator's page: the robot live, the attachment where the camera sees it, and the guidance.
 
-A thin view: ``draw`` takes one immutable ConsoleState (and the link and
-camera health) per tick and sets scene nodes and panel texts from it; it
-computes nothing the planner does not. The world frame is the floor under
-the attachment, so the attachment stays still while the robot drives up.
+A thin view: ``draw`` takes one immutable ConsoleSnapshot per tick and sets
+scene nodes and panel texts from it; it computes nothing the planner does
+not, beyond placing the planner's numbers in the world. The world frame is
+the floor under the attachment, so the attachment stays still while the
+robot drives up.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 import viser
 
-from console.camera.sources import CameraFrame, SourceHealth
-from console.core.compensation import inverse_transform
+from console.core.compensation import hitch_to_reference, inverse_transform
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import Attachment, RobotModel
-from console.core.planner import ConsoleState
 from console.core.stages import STAGES
 from console.description.shapes import RobotShape
-from console.sensors.reader import LinkHealth
+from console.reports import markdown_table, timing_table
+from console.snapshot import ConsoleSnapshot
+from console.view.camera_presets import FOLLOW, FOV_RAD, PRESETS, UP, viewpoint
+from console.view.guidance_drawing import FloorBand, GhostRobot, Polyline, TeeMarker, circle, segments
 from console.view.robot_drawing import AttachmentDrawing, RobotDrawing, _set_pose
 from console.view.scene import configure_scene
 
 WIREFRAME_RGB = (255, 255, 255)  # the paper's white assistance wireframe
 SPHERE_RGB = (160, 60, 220)  # the paper's purple spheres
-SPHERE_RADIUS_M = 0.07
+SPHERE_RADIUS_M = 0.09  # wider than the arm at joints 3 and 4, so a sphere shows around the joint it waits for
 PATH_RGB = {"hitch": (60, 200, 255), "lift": (255, 220, 60), "edge": (255, 140, 40), "ellipse": (255, 60, 60)}
-GREY_RGB = (110, 110, 110)  # guidance drawn greyed out when the data is not live
+TURN_RGB = (255, 255, 120)
+TURN_RADIUS_M = 0.35
+# The alignment paths lie in the arm plane, inside the quick-hitch and the attachment (whose side faces
+# are within 0.2 m of it, assets/shapes), which would hide them. They are drawn on a plane this far to
+# the robot's right instead, the side the alignment view looks from: seen from there, square to the
+# arm plane, each line falls where it is in the plane, and nothing is in front of it.
+PATH_SIDE_OFFSET_M = 0.3
+FRAMES = ("B", "W", "T", "R", "C")
+REFRAME_M = 0.3  # the parking place moving this far re-frames a following view (not every tracker wobble)
 NA = "N/A"
-
-
-def _segments(points: np.ndarray, closed: bool = False) -> np.ndarray:
-    """A polyline (N, 3) as line segments (N - 1 or N, 2, 3)."""
-    ends = np.roll(points, -1, axis=0) if closed else points[1:]
-    starts = points if closed else points[:-1]
-    return np.stack([starts, ends], axis=1).astype(np.float32)
+_ALIGNING = ("range alignment", "angle alignment")
 
 
 def _arm_plane(points_xz: np.ndarray) -> np.ndarray:
@@ -44,27 +49,15 @@ def _arm_plane(points_xz: np.ndarray) -> np.ndarray:
     return np.c_[points_xz[:, 0], np.zeros(len(points_xz)), points_xz[:, 1]]
 
 
-class _Polyline:
-    """A guidance line drawn twice, in its colour and greyed: a tick switches which shows, and sends the
-    points only when they change (per-tick traffic: changed transforms and texts, SPEC 7)."""
-
-    def __init__(self, scene, name: str, rgb: tuple[int, int, int], thickness: float) -> None:
-        empty = np.zeros((1, 2, 3), np.float32)
-        self._live = scene.add_line_segments(f"{name}/live", empty, rgb, thickness=thickness, visible=False)
-        self._grey = scene.add_line_segments(f"{name}/grey", empty, GREY_RGB, thickness=thickness, visible=False)
-        self._points: np.ndarray | None = None
-
-    def draw(self, segments: np.ndarray | None, live: bool) -> None:
-        if segments is not None and (self._points is None or not np.array_equal(segments, self._points)):
-            self._points = segments
-            self._live.points = segments
-            self._grey.points = segments
-        shown = segments is not None
-        self._live.visible, self._grey.visible = shown and live, shown and not live
-
-
 def _transform(t: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ t[:3, :3].T + t[:3, 3]
+
+
+def _yaw(angle_rad: float) -> np.ndarray:
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    t = np.eye(4)
+    t[:2, :2] = [[c, -s], [s, c]]
+    return t
 
 
 def _fmt(value: float | None, unit: str, scale: float = 1.0, digits: int = 1) -> str:
@@ -73,46 +66,128 @@ def _fmt(value: float | None, unit: str, scale: float = 1.0, digits: int = 1) ->
 
 class ConsoleView:
     def __init__(self, server: viser.ViserServer, robot: RobotModel, shape: RobotShape,
-                 attachments: dict[str, Attachment]) -> None:
-        self.server, self.robot = server, robot
+                 attachments: dict[str, Attachment], paper_times_s: dict[str, dict[str, float]]) -> None:
+        self.server, self.robot, self.paper_times_s = server, robot, paper_times_s
+        self.hitch_to_reference = hitch_to_reference(robot)
         configure_scene(server)
         self.world_from_base = np.eye(4)
         self.robot_drawing = RobotDrawing(server, robot, shape, root="/world/robot")
+        self.ghost = GhostRobot(server, "/world/guidance/ghost")
         self.attachments = {name: AttachmentDrawing(server, a, root=f"/world/attachment_{name}")
                             for name, a in attachments.items()}
         for drawing in self.attachments.values():
             drawing.visible = False
-        frames = server.scene
-        self.frame_nodes = {name: frames.add_frame(f"/world/frames/{name}", axes_length=0.25, axes_radius=0.01)
-                            for name in ("B", "W", "T", "R", "C")}
-        self.wireframe = _Polyline(frames, "/world/guidance/wireframe", WIREFRAME_RGB, thickness=0.04)
-        self.spheres = [frames.add_icosphere(f"/world/guidance/joint{j}", radius=SPHERE_RADIUS_M, color=SPHERE_RGB,
-                                             opacity=0.8) for j in (3, 4)]
-        self.paths = {name: _Polyline(frames, f"/world/guidance/{name}", rgb, thickness=0.012)
+        scene = server.scene
+        self.frame_nodes = {name: scene.add_frame(f"/world/frames/{name}", axes_length=0.25, axes_radius=0.01)
+                            for name in FRAMES}
+        self.frame_labels = {name: scene.add_label(f"/world/frames/{name}/label", f"{{{name}}}", font_screen_scale=0.8)
+                             for name in FRAMES}
+        self.wireframe = Polyline(scene, "/world/guidance/wireframe", WIREFRAME_RGB, thickness=0.04)
+        self.band = FloorBand(scene, "/world/guidance/band")
+        self.tee_marker = TeeMarker(scene, "/world/guidance/tee_marker")
+        # opaque: the translucent ghost arm encloses them, and three.js draws opaque before translucent
+        self.spheres = [scene.add_icosphere(f"/world/guidance/joint{j}", radius=SPHERE_RADIUS_M, color=SPHERE_RGB,
+                                            visible=False) for j in (3, 4)]
+        # a label (a child of its sphere) is drawn over everything: a sphere the arm hides is still found
+        self.sphere_labels = [scene.add_label(f"/world/guidance/joint{j}/label", f"joint {j} target",
+                                              position=(0.0, 0.0, SPHERE_RADIUS_M), font_screen_scale=0.8,
+                                              anchor="bottom-center") for j in (3, 4)]
+        self.paths = {name: Polyline(scene, f"/world/guidance/{name}", rgb, thickness=0.02)
                       for name, rgb in PATH_RGB.items()}
+        self.turn = Polyline(scene, "/world/guidance/turn", TURN_RGB, thickness=0.015)
+        self.turn_label = scene.add_label("/world/guidance/turn_label", "", font_screen_scale=0.9, visible=False)
+
         gui = server.gui
         self.stage_list = gui.add_markdown("")
         self.instruction = gui.add_markdown("")
         self.numbers = gui.add_markdown("")
         self.link = gui.add_markdown("")
+        self.preset = gui.add_dropdown("View", PRESETS, initial_value=FOLLOW)
         self.show_frames = gui.add_checkbox("Show frames {B} {W} {T} {R} {C}", initial_value=True)
-        self.camera_image = gui.add_image(np.zeros((90, 160, 3), np.uint8), label="camera")
+        self.camera_image = gui.add_image(np.zeros((90, 160, 3), np.uint8), label="camera", format="jpeg",
+                                          jpeg_quality=80)
+        self._image_index = -1
+        self._frames_shown = {name: True for name in FRAMES}
+        self._stage: str | None = None
+        self._tee_world: np.ndarray | None = None
+        self._anchor: np.ndarray | None = None  # {B*} in the world: what the views are framed on
+        self._framed_on: tuple[str, np.ndarray | None] | None = None  # (stage, anchor) the browsers were last framed for
+        self._clients_ready: set[int] = set()  # clients whose own camera has arrived: theirs can be set
+        self._lock = threading.Lock()
 
         @self.show_frames.on_update
         def _(_event) -> None:
             for node in self.frame_nodes.values():
                 node.visible = self.show_frames.value
 
-    def draw(self, state: ConsoleState, link: LinkHealth | None, camera: SourceHealth | None,
-             frame: CameraFrame | None, camera_pose_age_s: float | None) -> None:
-        with self.server.atomic():
-            self._draw_scene(state)
-            self._draw_panel(state, link, camera, camera_pose_age_s)
-            if frame is not None:
-                small = frame.image[::2, ::2, ::-1]  # BGR -> RGB, half size: enough for a panel
-                self.camera_image.image = np.ascontiguousarray(small)
+        @self.preset.on_update
+        def _(_event) -> None:
+            self.apply_viewpoint()
 
-    def _draw_scene(self, state: ConsoleState) -> None:
+        @server.on_client_connect
+        def _(client: viser.ClientHandle) -> None:
+            @client.camera.on_update
+            def _(_camera) -> None:
+                with self._lock:
+                    first = client.client_id not in self._clients_ready
+                    self._clients_ready.add(client.client_id)
+                if first:  # a browser that joins (or reconnects) starts from the view of the moment
+                    self.apply_viewpoint(only=client)
+
+        @server.on_client_disconnect
+        def _(client: viser.ClientHandle) -> None:
+            with self._lock:
+                self._clients_ready.discard(client.client_id)
+
+    def apply_viewpoint(self, only: viser.ClientHandle | None = None) -> None:
+        """Point the browsers' cameras at the chosen preset (or the stage's, when following)."""
+        anchor = self._anchor if self._anchor is not None else self.world_from_base
+        view = viewpoint(str(self.preset.value), self._stage or STAGES[0], anchor, self._tee_world)
+        initial = self.server.initial_camera
+        initial.position, initial.look_at, initial.up, initial.fov = view.position, view.look_at, UP, FOV_RAD
+        clients = [only] if only is not None else list(self.server.get_clients().values())
+        for client in clients:
+            with self._lock:
+                if client.client_id not in self._clients_ready:
+                    continue
+            with client.atomic():
+                client.camera.fov = FOV_RAD
+                client.camera.up_direction = UP
+                client.camera.position = view.position
+                client.camera.look_at = view.look_at
+
+    def draw(self, snapshot: ConsoleSnapshot) -> None:
+        state = snapshot.state
+        with self.server.atomic():
+            self._draw_scene(snapshot)
+            self._draw_panel(snapshot)
+            if snapshot.image_rgb is not None and snapshot.image_index != self._image_index:
+                self._image_index = snapshot.image_index  # an image goes out once, not every tick
+                self.camera_image.image = snapshot.image_rgb
+        self._stage = state.guidance.stage
+        if self.preset.value == FOLLOW and self._needs_framing():
+            self._framed_on = (self._stage, None if self._anchor is None else self._anchor[:3, 3].copy())
+            self.apply_viewpoint()
+
+    def _needs_framing(self) -> bool:
+        """A new stage, or the parking place first known or moved (the attachment was moved or re-found)."""
+        if self._framed_on is None or self._framed_on[0] != self._stage:
+            return True
+        before, now = self._framed_on[1], None if self._anchor is None else self._anchor[:3, 3]
+        if now is None:
+            return False  # keep the view while the attachment is out of sight
+        return before is None or float(np.linalg.norm(now - before)) > REFRAME_M
+
+    def _show_frame(self, name: str, pose: np.ndarray | None) -> None:
+        shown = pose is not None and self.show_frames.value
+        if pose is not None:
+            _set_pose(self.frame_nodes[name], pose)
+        if shown != self._frames_shown[name]:
+            self.frame_nodes[name].visible = shown
+            self._frames_shown[name] = shown
+
+    def _draw_scene(self, snapshot: ConsoleSnapshot) -> None:
+        state = snapshot.state
         if state.joints_rad is not None:
             self.robot_drawing.update(state.joints_rad)
         if state.tee_in_base is not None and state.attachment in self.attachments:
@@ -123,45 +198,75 @@ class ConsoleView:
                 other.visible = name == state.attachment
             drawing.set_pose(world_tee)
         self.robot_drawing.set_base_pose(self.world_from_base)
-        live = state.guidance.live
+        live, stage = state.guidance.live, state.guidance.stage
         base = self.world_from_base
-        joints = state.joints_rad if state.joints_rad is not None else np.zeros(5)
+        joints = state.joints_rad if state.joints_rad is not None else self.robot_drawing.last_joints_rad
         fk = forward_kinematics(self.robot.arm, joints)
-        _set_pose(self.frame_nodes["B"], base)
-        _set_pose(self.frame_nodes["W"], base @ fk[FRAME_NAMES.index("W")])
-        if state.tee_in_base is not None:
-            _set_pose(self.frame_nodes["T"], base @ state.tee_in_base)
+        world_hitch = base @ fk[FRAME_NAMES.index("W")]
+        tee_world = None if state.tee_in_base is None else base @ state.tee_in_base
+        self._tee_world = None if tee_world is None else tee_world[:3, 3]
+        self._show_frame("B", base)
+        self._show_frame("W", world_hitch)
+        self._show_frame("T", tee_world)
+        self._show_frame("R", world_hitch @ self.hitch_to_reference)
+        self._show_frame("C", None if snapshot.camera_in_base is None else base @ snapshot.camera_in_base)
+
         target = state.base_target
         show = target is not None and target.reachable
-        aligning = state.guidance.stage in ("range alignment", "angle alignment")
-        self.wireframe.draw(_segments(_transform(base, target.footprint_m), closed=True) if show else None, live)
-        paths = {name: None for name in self.paths}
         if show:
-            target_base = base @ target.target_in_base
-            if state.target is not None and state.target.reachable:
-                goal = forward_kinematics(self.robot.arm, np.array(state.target.joints_rad))
-                for sphere, frame_name in zip(self.spheres, ("3", "4")):
-                    sphere.position = _transform(target_base, goal[FRAME_NAMES.index(frame_name), :3, 3][None, :])[0]
-                    sphere.visible = True
-            if state.plan is not None and aligning:
-                for name, xz in (("hitch", state.plan.hitch_path_m), ("lift", state.plan.lift_path_m),
-                                 ("edge", state.plan.edge_arc_m), ("ellipse", state.plan.collision_ellipse_m)):
-                    paths[name] = _segments(_transform(target_base, _arm_plane(xz)), closed=name == "ellipse")
-        for name, segments in paths.items():
-            self.paths[name].draw(segments, live)
-        for sphere in self.spheres:
-            sphere.visible = show and state.guidance.stage == "preparation"
+            self._anchor = base @ target.target_in_base
+        self.wireframe.draw(segments(_transform(base, target.footprint_m), closed=True) if show else None, live)
+        initializing = show and stage == "initialization"
+        self.band.draw(base @ _yaw(target.yaw_rad) if initializing else None,
+                       target.band_x_m if initializing else None, live)
+        self.tee_marker.draw(self._tee_world if stage == "initialization" else None, live)
 
-    def _draw_panel(self, state: ConsoleState, link: LinkHealth | None, camera: SourceHealth | None,
-                    camera_pose_age_s: float | None) -> None:
+        preparing = show and stage == "preparation" and state.target is not None and state.target.reachable
+        target_base = base @ target.target_in_base if show else None
+        goal_joints = np.array(state.target.joints_rad) if preparing else None
+        if preparing:
+            goal = forward_kinematics(self.robot.arm, goal_joints)
+            for sphere, label, frame_name in zip(self.spheres, self.sphere_labels, ("3", "4")):
+                centre = _transform(target_base, goal[FRAME_NAMES.index(frame_name), :3, 3][None, :])[0]
+                sphere.position = centre
+        for sphere, label in zip(self.spheres, self.sphere_labels):
+            sphere.visible = label.visible = preparing
+            sphere.color = SPHERE_RGB if live else (110, 110, 110)
+        self.ghost.draw(target_base if preparing else None, goal_joints)
+
+        paths = {name: None for name in self.paths}
+        aligning = show and stage in _ALIGNING and state.plan is not None
+        aside = None if target_base is None else -PATH_SIDE_OFFSET_M * target_base[:3, 1]  # to {B*}'s right
+        if aligning:
+            for name, xz in (("hitch", state.plan.hitch_path_m), ("lift", state.plan.lift_path_m),
+                             ("edge", state.plan.edge_arc_m), ("ellipse", state.plan.collision_ellipse_m)):
+                paths[name] = segments(_transform(target_base, _arm_plane(xz)) + aside, closed=name == "ellipse")
+        for name, line_segments in paths.items():
+            self.paths[name].draw(line_segments, live)
+        angle_left = state.guidance.angle_left_rad
+        turning = aligning and live and angle_left is not None
+        if turning:  # the joint-4 turn still to go: {W}'s X axis round to {T}'s
+            arc = circle(world_hitch[:3, 3] + aside, TURN_RADIUS_M, world_hitch[:3, 2], world_hitch[:3, 0], angle_left, 32)
+            self.turn.draw(segments(arc), live)
+            self.turn_label.position = arc[-1]
+            self.turn_label.text = f"turn joint 4: {math.degrees(angle_left):.1f}°"
+        else:
+            self.turn.draw(None, live)
+        self.turn_label.visible = turning
+
+    def _draw_panel(self, snapshot: ConsoleSnapshot) -> None:
+        state, link, camera = snapshot.state, snapshot.link, snapshot.camera
         g = state.guidance
-        rows = []
-        for stage in STAGES[:-1]:
-            seconds = g.stage_times_s.get(stage, 0.0)
-            mark = "**▶ " + stage + "**" if stage == g.stage else stage
-            rows.append(f"| {mark} | {seconds:.0f} s |")
-        done = "**✔ attachment change complete**" if g.stage == "done" else ""
-        self.stage_list.content = "| stage | time |\n|---|---|\n" + "\n".join(rows) + f"\n\n{done}"
+        if g.stage == "done":
+            table = markdown_table(timing_table(g.stage_times_s, self.paper_times_s))
+            self.stage_list.content = f"**✔ attachment change complete**\n\n{table}"
+        else:
+            rows = []
+            for stage in STAGES[:-1]:
+                seconds = g.stage_times_s.get(stage, 0.0)
+                mark = "**▶ " + stage + "**" if stage == g.stage else stage
+                rows.append(f"| {mark} | {seconds:.0f} s |")
+            self.stage_list.content = "| stage | time |\n|---|---|\n" + "\n".join(rows)
         status = "" if g.live else f"\n\n⚠ **guidance paused: {g.why_not_live}**"
         self.instruction.content = f"### {g.instruction}{status}"
         forward, sideways, yaw = g.base_offsets if g.base_offsets else (None, None, None)
@@ -172,7 +277,8 @@ class ConsoleView:
             f"yaw {_fmt(yaw, '°', 180 / math.pi)}",
             "**Joints to go** " + ", ".join(f"θ{i + 1} {_fmt(d, '°', 180 / math.pi)}" for i, d in enumerate(deltas)),
             f"**Spheres** joint 3 {_fmt(spheres[0], 'mm', 1000, 0)}, joint 4 {_fmt(spheres[1], 'mm', 1000, 0)}",
-            f"**{{W}}–{{T}}** {_fmt(g.hitch_to_tee_m, 'mm', 1000, 0)}, angle {_fmt(g.angle_left_rad, '°', 180 / math.pi)}",
+            f"**{{W}}–{{T}}** {_fmt(g.hitch_to_tee_m, 'mm', 1000, 0)}, angle left {_fmt(g.angle_left_rad, '°', 180 / math.pi)}, "
+            f"collision margin {_fmt(state.collision_margin_m, 'mm', 1000, 0)}",
         ])
         if link is None:
             link_text = f"**Sensor link** {NA}"
@@ -181,7 +287,7 @@ class ConsoleView:
             link_text = (f"**Sensor link** {link.state}: {link.rate_hz:.0f} Hz, age {age}, "
                          f"corrupt {link.counters.corrupt}, dropped {link.counters.dropped}")
         camera_text = f"**Camera** {NA}" if camera is None else f"**Camera** {camera.state}"
-        tag_text = f"tag age {_fmt(camera_pose_age_s, 's', 1.0, 2)}"
+        tag_text = f"tag age {_fmt(snapshot.tag_age_s, 's', 1.0, 2)}"
         self.link.content = f"{link_text}\n\n{camera_text}, {tag_text}"
 
 

@@ -79,6 +79,11 @@ class RobotDrawing:
     def set_base_pose(self, world_from_base: np.ndarray) -> None:
         _set_pose(self.root, world_from_base)
 
+    @property
+    def last_joints_rad(self) -> np.ndarray:
+        """The angles drawn last (the pose still on screen while the sensor data is stale)."""
+        return self._last.copy()
+
 
 class AttachmentDrawing:
     """An attachment under scene node ``root``, placed by its {T} frame."""

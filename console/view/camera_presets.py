@@ -1,0 +1,58 @@
+"""Viewpoints for each stage (issue 7): where the operator's 3D camera goes, from where the robot must be.
+
+Pure geometry on world-frame poses; the view applies the result to the
+browsers. Each view is framed on the target base pose {B*} and {T}, which
+stand still while the robot drives up, so a view does not chase the robot.
+Initialization wants the parking place and the attachment together from
+above; preparation the whole arm from its side; the two alignment stages a
+side view square to the arm plane, close to {T}, where the quick-hitch's
+turn about joint 4 is seen without foreshortening. All are seen from the
+robot's right (-Y of {B*}), where the screen's right is the robot's forward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+FOLLOW = "Follow the stage"
+OVERVIEW, ARM, SIDE, TOP = "Overview", "Arm from the side", "Side of the arm plane", "Top"
+PRESETS = (FOLLOW, OVERVIEW, ARM, SIDE, TOP)
+STAGE_PRESET = {"initialization": OVERVIEW, "preparation": ARM, "range alignment": SIDE,
+                "angle alignment": SIDE, "done": ARM}
+UP = np.array([0.0, 0.0, 1.0])
+FOV_RAD = 0.9  # vertical; narrower than viser's 75 degrees, which bends a 4 m robot at the page's edges
+FLOOR = np.array([1.0, 1.0, 0.0])
+
+
+@dataclass(frozen=True)
+class Viewpoint:
+    position: np.ndarray  # metres, world frame
+    look_at: np.ndarray
+
+
+def viewpoint(preset: str, stage: str, world_from_base: np.ndarray, tee_world_m: np.ndarray | None) -> Viewpoint:
+    """The camera for ``preset`` (FOLLOW: the stage's own), for a base pose (best {B*}) and {T}."""
+    if preset == FOLLOW:
+        preset = STAGE_PRESET[stage]
+    base, forward, left = world_from_base[:3, 3], world_from_base[:3, 0], world_from_base[:3, 1]
+    tee = base + 2.8 * forward + 0.5 * UP if tee_world_m is None else np.asarray(tee_world_m, dtype=float)
+    right = -left
+    # the panel covers the right of the page: each view looks a little ahead of its subject's middle,
+    # which moves the subject left, into the part of the page that shows
+    middle = 0.5 * (base + tee) * FLOOR + (base @ UP) * UP
+    if preset == OVERVIEW:
+        centre = middle + 0.9 * forward + 0.5 * UP
+        return Viewpoint(centre - 1.0 * forward + 5.2 * right + 3.6 * UP, centre)
+    if preset == ARM:
+        centre = middle + 0.9 * forward + 1.1 * UP
+        return Viewpoint(centre - 0.5 * forward + 5.8 * right + 1.6 * UP, centre)
+    if preset == SIDE:
+        # square to the arm plane ({B*}'s X-Z plane), on {T} and the quick-hitch coming down on it
+        focus = tee + 0.35 * UP + 0.55 * forward
+        return Viewpoint(focus + 3.0 * right + 0.4 * UP, focus)
+    if preset == TOP:
+        centre = middle + 0.8 * right  # the screen's right is the robot's right from above
+        return Viewpoint(centre + 8.0 * UP - 1.5 * forward, centre)
+    raise ValueError(f"unknown camera preset {preset!r}; one of {', '.join(PRESETS)}")
