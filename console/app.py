@@ -41,7 +41,7 @@ from console.view.console_view import ConsoleView
 log = logging.getLogger(__name__)
 TICK_S = 0.05  # at least 20 Hz without sensor frames: ages and "stale" stay current
 CAMERA_POLL_S = 0.005  # how often the detection thread looks for a new camera frame
-LATENCY_WINDOW = 4096  # sensor frame in -> scene update sent, the last this many ticks (the benchmark reads them)
+TICK_LOG_LENGTH = 4096  # (sensor frame in, scene update sent) of the last this many ticks, for the benchmark
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,8 @@ class ConsoleApp:
         self.report_dir, self.paper_times_s = report_dir, paper_times_s or {}
         self.report_path: Path | None = None
         self.state: ConsoleState | None = None
-        self.latencies_s: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
+        # (when the sensor frame arrived, when its scene update went out), time.monotonic seconds
+        self.tick_log: collections.deque[tuple[float, float]] = collections.deque(maxlen=TICK_LOG_LENGTH)
         self._last_frame = -1
         self._pending: _Seen | None = None  # from the detection thread, not yet given to the tracker
         self._shown: _Seen | None = None  # the image on the panel
@@ -151,7 +152,7 @@ class ConsoleApp:
                 reading = self.reader.latest() if newer > count else None
                 self.tick(time.monotonic())
                 if reading is not None:
-                    self.latencies_s.append(time.monotonic() - reading.received_s)
+                    self.tick_log.append((reading.received_s, time.monotonic()))
             except Exception:  # the page must keep running and say so, not freeze
                 log.exception("console tick failed")
             count = newer

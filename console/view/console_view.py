@@ -164,6 +164,9 @@ class ConsoleView:
             if snapshot.image_rgb is not None and snapshot.image_index != self._image_index:
                 self._image_index = snapshot.image_index  # an image goes out once, not every tick
                 self.camera_image.image = snapshot.image_rgb
+        # out now, not at the end of viser's 1/60 s message window: the scene follows the sensor frame
+        # within milliseconds (SPEC 7)
+        self.server.flush()
         self._stage = state.guidance.stage
         if self.preset.value == FOLLOW and self._needs_framing():
             self._framed_on = (self._stage, None if self._anchor is None else self._anchor[:3, 3].copy())

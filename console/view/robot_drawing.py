@@ -7,6 +7,7 @@ length is a sensor reading.
 
 from __future__ import annotations
 
+import math
 from functools import partial
 from pathlib import Path
 
@@ -28,9 +29,74 @@ def load_urdf(path: Path) -> yourdfpy.URDF:
     return yourdfpy.URDF.load(path, filename_handler=partial(yourdfpy.filename_handler_magic, dir=path.parent))
 
 
+def quaternion_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
+    """The unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (Shepperd's method).
+
+    Written out because viser.transforms.SO3.from_matrix costs ~80 us a call,
+    and the console poses a dozen nodes on every 100 Hz sensor tick.
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (tuple(map(float, row)) for row in r[:3, :3])
+    trace = m00 + m11 + m22
+    if trace > 0.0:
+        s = 2.0 * math.sqrt(trace + 1.0)
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    norm = math.sqrt(sum(v * v for v in q)) * (1.0 if q[0] >= 0.0 else -1.0)
+    return q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm
+
+
 def _set_pose(handle: viser.SceneNodeHandle, transform: np.ndarray) -> None:
-    handle.wxyz = vtf.SO3.from_matrix(transform[:3, :3]).wxyz
+    handle.wxyz = quaternion_wxyz(transform)
     handle.position = transform[:3, 3]
+
+
+class _JointPoser:
+    """Poses a ViserUrdf's movable joints only, from each joint's origin and axis.
+
+    ViserUrdf.update_cfg runs yourdfpy's scene-graph update and re-sets every
+    joint frame, fixed ones included: ~2 ms a call, too slow for 100 Hz. The
+    fixed joints never move, so they keep the pose ViserUrdf gave them. This
+    reads ViserUrdf's joint frames (not public API): where they are missing
+    (another viser version), it falls back to update_cfg, and a test holds
+    both to the same poses.
+    """
+
+    def __init__(self, urdf: ViserUrdf) -> None:
+        self._urdf = urdf
+        joints = getattr(urdf, "_joint_map_values", None)
+        frames = getattr(urdf, "_joint_frames", None)
+        names = list(urdf.get_actuated_joint_names())
+        urdf.update_cfg(np.zeros(len(names)))  # every joint frame once, the fixed ones for good
+        self._movable = None
+        if joints is not None and frames is not None and len(joints) == len(frames):
+            self._movable = [(names.index(j.name), j, f) for j, f in zip(joints, frames)
+                             if j.type in ("revolute", "continuous") and j.name in names]
+
+    def update(self, joints_rad: np.ndarray) -> None:
+        if self._movable is None:
+            self._urdf.update_cfg(joints_rad)
+            return
+        for index, joint, frame in self._movable:
+            origin = np.eye(4) if joint.origin is None else joint.origin
+            turn = np.eye(4)
+            turn[:3, :3] = _axis_rotation(np.asarray(joint.axis, float), float(joints_rad[index]))
+            _set_pose(frame, origin @ turn)
+
+
+def _axis_rotation(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """Rodrigues' rotation matrix about a unit axis."""
+    x, y, z = axis / np.linalg.norm(axis)
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
 def _coloured(path: Path, rgba: tuple[float, ...]) -> trimesh.Trimesh:
@@ -45,8 +111,10 @@ class RobotDrawing:
     def __init__(self, scene_target: viser.ViserServer, robot: RobotModel, shape: RobotShape, root: str = "/robot") -> None:
         self._robot = robot
         self._last = np.zeros(5)
+        self._drawn = False
         self.root = scene_target.scene.add_frame(root, show_axes=False)
         self.urdf = ViserUrdf(scene_target, load_urdf(repo_root() / ROBOT_URDF), root_node_name=root)
+        self._poser = _JointPoser(self.urdf)
         folder = repo_root() / CYLINDER_MESH_DIR
         self._cylinders = []
         for cylinder in robot.cylinders:
@@ -68,8 +136,10 @@ class RobotDrawing:
         """
         q = np.asarray(joints_rad, dtype=float)
         q = np.where(np.isnan(q), self._last, q)
-        self._last = q
-        self.urdf.update_cfg(q)
+        if self._drawn and np.array_equal(q, self._last):
+            return  # the robot stands still: nothing to send
+        self._last, self._drawn = q, True
+        self._poser.update(q)
         normal = link_frames(self._robot.arm, q)[2, :3, 2]  # {2}'s Z: the arm-plane normal
         for pose, (barrel, rod) in zip(cylinder_poses(self._robot, q), self._cylinders):
             barrel_frame, rod_frame = segment_frames(pose.barrel_pin_m, pose.rod_pin_m, normal)

@@ -1,0 +1,277 @@
+"""The console running as it does live, on its threads: links that drop and return, and the serve command.
+
+The demo recording is replayed at 1x and its serial bytes relayed through a
+TCP port the test can take away and give back (a serial server going off
+the network), so the reader sees a real outage; the camera goes through a
+gate that can stop its frames (a camera that stalls). The panel must say
+what is wrong, show N/A instead of the last numbers, keep ticking, and be
+live again once the data returns. Nothing may ever come back from the
+console on the link.
+"""
+
+import os
+import re
+import select
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+import viser
+
+from console.app import ConsoleApp
+from console.camera.intrinsics import CameraIntrinsics, load_tracking
+from console.camera.sources import SourceHealth
+from console.config import attachment_names, load_attachment, load_calibration, load_tolerances
+from console.core.sensing import JointEstimator
+from console.description.shapes import load_robot_shape
+from console.recording import schemas
+from console.recording.replay import Replay
+from console.recording.session import read_session
+from console.recording.simulate import demo_path
+from console.sensors.reader import SerialReader
+from waiting import wait_for
+
+LIVE_FROM_S = 40.0  # into the demo: preparation, the attachment in view and every number live
+
+
+class Relay:
+    """Replay's pty -> a TCP port, which can vanish and return; records anything the console sends back."""
+
+    def __init__(self, tty: str) -> None:
+        self.port = _free_port()
+        self.back_from_console = b""
+        self._fd = os.open(tty, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+        self._server: socket.socket | None = None
+        self._client: socket.socket | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.up()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"socket://127.0.0.1:{self.port}"
+
+    def up(self) -> None:
+        with self._lock:
+            self._server = socket.create_server(("127.0.0.1", self.port))
+            self._server.setblocking(False)
+
+    def down(self) -> None:
+        with self._lock:
+            for sock in (self._client, self._server):
+                if sock is not None:
+                    sock.close()
+            self._client = self._server = None
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            readable, _, _ = select.select([self._fd], [], [], 0.05)
+            data = os.read(self._fd, 65536) if readable else b""
+            with self._lock:
+                if self._server is not None and self._client is None:
+                    try:
+                        self._client, _ = self._server.accept()
+                        self._client.setblocking(False)
+                    except BlockingIOError:
+                        pass
+                if self._client is not None:
+                    try:
+                        self.back_from_console += self._client.recv(4096)
+                    except BlockingIOError:
+                        pass
+                    except OSError:
+                        pass
+                    try:
+                        if data:
+                            self._client.sendall(data)
+                    except OSError:
+                        self._client.close()
+                        self._client = None
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.down()
+        os.close(self._fd)
+
+
+class GatedCamera:
+    """A camera source whose frames can be stopped, as a camera that stalls: health says so by the age."""
+
+    def __init__(self, source) -> None:
+        self.source, self.name = source, "gated"
+        self.open = True
+        self._held = None
+
+    def start(self):
+        return self
+
+    def stop(self) -> None:
+        pass
+
+    def latest(self):
+        if self.open:
+            self._held = self.source.latest()
+        return self._held
+
+    def health(self) -> SourceHealth:
+        if self._held is None:
+            return SourceHealth(self.name, "opening", 0, None)
+        age = time.monotonic() - self._held.received_s
+        return SourceHealth(self.name, "streaming" if age < 1.0 else "stalled", self._held.index + 1, age)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _intrinsics(session) -> CameraIntrinsics:
+    c = session.messages[schemas.CALIBRATION][0][1]
+    return CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5], tuple(c["D"]))
+
+
+@pytest.fixture()
+def live(robot, tmp_path):
+    session = read_session(demo_path())
+    replay = Replay(session, tmp_path / "tty", speed=1.0, loop=True).start()
+    replay.seek(LIVE_FROM_S)
+    relay = Relay(replay.serial_url)
+    reader = SerialReader(relay.url, JointEstimator(robot, load_calibration(robot))).start()
+    camera = GatedCamera(replay.camera)
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    attachments = {name: load_attachment(name) for name in attachment_names()}
+    app = ConsoleApp(server, robot, load_robot_shape(), attachments, reader, camera, _intrinsics(session),
+                     load_tracking(), load_tolerances(), session_clock=replay.position_s).start()
+    try:
+        yield app, relay, camera, reader
+    finally:
+        app.stop()
+        reader.stop()
+        relay.close()
+        replay.stop()
+        server.stop()
+
+
+def _panel(app) -> str:
+    view = app.view
+    return "\n".join([view.instruction.content, view.numbers.content, view.link.content])
+
+
+def _ticks_on(app, seconds: float) -> bool:
+    before = app.state.time_s if app.state is not None else None
+    time.sleep(seconds)
+    return app.state is not None and app.state.time_s != before
+
+
+def test_serial_link_drops_and_returns(live):
+    app, relay, _, reader = live
+    assert wait_for(lambda: app.state is not None and app.state.guidance.live, timeout_s=20.0), _panel(app)
+    assert "Sensor link** connected" in app.view.link.content
+    assert re.search(r"θ2 -?\d+\.\d °", app.view.numbers.content)
+
+    relay.down()
+    assert wait_for(lambda: "disconnected" in app.view.link.content, timeout_s=10.0), app.view.link.content
+    assert wait_for(lambda: not app.state.guidance.live, timeout_s=5.0)
+    assert app.state.guidance.why_not_live == "sensor data is stale"
+    panel = _panel(app)
+    assert "guidance paused: sensor data is stale" in panel
+    assert "θ2 N/A" in panel and "forward N/A" in panel  # not the last numbers, shown as if live
+    assert _ticks_on(app, 0.5)  # the page keeps updating (ages, states) while the link is down
+
+    relay.up()
+    assert wait_for(lambda: app.state.guidance.live, timeout_s=20.0), _panel(app)
+    assert "Sensor link** connected" in app.view.link.content and reader.health().reconnects >= 1
+    assert relay.back_from_console == b""  # nothing is ever sent to the robot
+
+
+def test_camera_stalls_and_returns(live):
+    app, _, camera, _ = live
+    assert wait_for(lambda: app.state is not None and app.state.guidance.live, timeout_s=20.0), _panel(app)
+    camera.open = False
+    assert wait_for(lambda: "Camera** stalled" in app.view.link.content, timeout_s=5.0), app.view.link.content
+    assert wait_for(lambda: not app.state.guidance.live, timeout_s=5.0)
+    assert "not in view" in app.state.guidance.why_not_live
+    assert "{W}–{T}** N/A" in app.view.numbers.content
+    assert _ticks_on(app, 0.5)
+    camera.open = True
+    assert wait_for(lambda: app.state.guidance.live, timeout_s=10.0), _panel(app)
+    assert "Camera** streaming" in app.view.link.content
+
+
+def test_ticks_follow_the_100_hz_link_without_backlog(live):
+    """A tick per sensor frame (or the latest, if one was slower), never a queue of old ones."""
+    app, _, _, reader = live
+    assert wait_for(lambda: len(app.tick_log) > 50, timeout_s=20.0)
+    time.sleep(2.0)
+    log = list(app.tick_log)[-150:]
+    arrivals = np.array([a for a, _ in log])
+    delays = np.array([s - a for a, s in log])
+    assert np.all(np.diff(arrivals) >= 0)  # each tick takes a newer frame than the last
+    assert (arrivals[-1] - arrivals[0]) / len(log) < 0.03  # ~100 Hz: most frames get their own tick
+    assert np.median(delays) < 0.05  # no growing queue (a backlog would reach seconds here)
+
+
+def _write_video(path, session, seconds: float = 6.0) -> None:
+    start = session.start_ns
+    frames = [(t - start) / 1e9 for t, _ in session.images]
+    first = int(np.searchsorted(frames, LIVE_FROM_S))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (1280, 720))
+    for _, jpeg in session.images[first:first + int(10 * seconds)]:
+        writer.write(cv2.resize(cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR), (1280, 720)))
+    writer.release()
+
+
+def test_serve_runs_live_and_reports_link_events(tmp_path):
+    """`serve` on a TCP serial server and a video file: URL printed, link events logged, clean stop."""
+    session = read_session(demo_path())
+    video = tmp_path / "camera.avi"
+    _write_video(video, session)
+    replay = Replay(session, tmp_path / "tty", speed=1.0, loop=True).start()
+    replay.seek(LIVE_FROM_S)
+    relay = Relay(replay.serial_url)
+    port = _free_port()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "console", "serve", "--serial", relay.url, "--camera", str(video), "--port", str(port),
+         "--seconds", "12", "--report-dir", str(tmp_path / "reports")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = []
+        while not lines or "open http" not in lines[-1]:  # viser's banner comes first
+            lines.append(process.stdout.readline())
+            assert lines[-1], lines  # not the end of the output
+        assert f"open http://127.0.0.1:{port}/" in lines[-1]
+        time.sleep(3.0)
+        relay.down()
+        time.sleep(2.0)
+        relay.up()
+        out, err = process.communicate(timeout=30)
+    finally:
+        process.kill()
+        relay.close()
+        replay.stop()
+    assert process.returncode == 0, err
+    events = [line for line in err.splitlines() if "sensor link" in line]
+    assert any("connected" in e and "disconnected" not in e for e in events)
+    assert any("disconnected" in e for e in events), err
+    assert "connected" in events[-1] and "disconnected" not in events[-1]  # back at the end
+    assert any("camera" in line and "ended" in line for line in err.splitlines())  # the file ran out: said so
+    assert "Traceback" not in err
+    assert relay.back_from_console == b""
+
+
+def test_serve_refuses_a_bad_port_or_intrinsics(tmp_path):
+    bad = subprocess.run([sys.executable, "-m", "console", "serve", "--serial", "socket://nohost", "--camera", "0"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "socket://host:port" in bad.stderr and bad.stderr.count("\n") == 1
+    missing = subprocess.run([sys.executable, "-m", "console", "serve", "--serial", "loop://", "--camera", "0",
+                              "--intrinsics", str(tmp_path / "none.toml")], capture_output=True, text=True, timeout=60)
+    assert missing.returncode == 2 and "none.toml" in missing.stderr

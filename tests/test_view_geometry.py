@@ -1,0 +1,117 @@
+"""The view's own geometry: quaternions, the fast joint poser, the camera presets, the timing table."""
+
+import math
+
+import numpy as np
+import pytest
+import viser
+import viser.transforms as vtf
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from console.config import load_paper_times, load_robot
+from console.core.stages import STAGES
+from console.description.shapes import load_robot_shape
+from console.reports import timing_table, write_timing_report
+from console.view.camera_presets import ARM, FOLLOW, OVERVIEW, PRESETS, SIDE, STAGE_PRESET, TOP, viewpoint
+from console.view.robot_drawing import RobotDrawing, quaternion_wxyz
+
+
+def _same_rotation(q1, q2) -> bool:
+    return abs(abs(float(np.dot(q1, q2))) - 1.0) < 1e-9  # q and -q are the same rotation
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(lambda v: np.linalg.norm(v) > 1e-3))
+def test_quaternion_matches_viser_for_any_rotation(v):
+    q = np.asarray(v) / np.linalg.norm(v)
+    matrix = vtf.SO3(q).as_matrix()
+    ours = quaternion_wxyz(matrix)
+    assert ours[0] >= 0.0 and math.isclose(np.linalg.norm(ours), 1.0, abs_tol=1e-12)
+    assert _same_rotation(ours, vtf.SO3.from_matrix(matrix).wxyz)
+
+
+@pytest.mark.parametrize("angle", [0.0, math.pi, -math.pi / 2, math.pi - 1e-9])
+@pytest.mark.parametrize("axis", [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1)])
+def test_quaternion_at_half_turns_and_identity(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    matrix = vtf.SO3.exp(axis * angle).as_matrix()
+    assert _same_rotation(quaternion_wxyz(matrix), vtf.SO3.exp(axis * angle).wxyz)
+
+
+def test_fast_joint_poses_equal_viser_urdf_update_cfg():
+    """The poser sets the movable joints only; ViserUrdf.update_cfg sets all: the scene must be the same."""
+    robot = load_robot()
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        drawing = RobotDrawing(server, robot, load_robot_shape())
+        frames = drawing.urdf._joint_frames
+        assert drawing._poser._movable is not None and len(drawing._poser._movable) == 5
+        rng = np.random.default_rng(3)
+        for _ in range(5):
+            q = rng.uniform(-1.5, 1.5, size=5)
+            drawing.update(q)
+            ours = [(np.array(f.wxyz), np.array(f.position)) for f in frames]
+            drawing.urdf.update_cfg(q)
+            for (wxyz, position), frame in zip(ours, frames):
+                assert _same_rotation(wxyz, frame.wxyz)
+                np.testing.assert_allclose(position, frame.position, atol=1e-12)
+    finally:
+        server.stop()
+
+
+def _base(x, y, yaw):
+    t = np.eye(4)
+    t[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    t[:2, 3] = (x, y)
+    return t
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7, -2.5])
+def test_presets_look_at_the_change_from_the_robots_right(yaw):
+    base = _base(-2.8, 0.4, yaw)
+    tee = base[:3, 3] + 2.8 * base[:3, 0] + (0.0, 0.0, 0.485)
+    right = -base[:3, 1]
+    for preset in (OVERVIEW, ARM, SIDE, TOP):
+        view = viewpoint(preset, "initialization", base, tee)
+        looking = view.look_at - view.position
+        assert np.linalg.norm(looking) > 2.0  # far enough to see a robot
+        # the subject is between the base and {T}, at most 1.5 m off that segment
+        along = np.clip((view.look_at - base[:3, 3]) @ (tee - base[:3, 3]) / np.sum((tee - base[:3, 3]) ** 2), 0, 1)
+        assert np.linalg.norm(view.look_at - (base[:3, 3] + along * (tee - base[:3, 3]))) < 1.5
+        if preset != TOP:
+            assert (view.position - view.look_at) @ right > 2.0  # from the right side
+    side = viewpoint(SIDE, "range alignment", base, tee)
+    direction = (side.look_at - side.position) / np.linalg.norm(side.look_at - side.position)
+    assert abs(direction @ base[:3, 0]) < 1e-9  # square to the arm plane: no component along it
+    assert direction @ -right > 0.98
+    followed = viewpoint(FOLLOW, "range alignment", base, tee)
+    assert np.array_equal(followed.position, side.position) and np.array_equal(followed.look_at, side.look_at)
+    first = viewpoint(FOLLOW, "initialization", base, tee)
+    assert np.array_equal(first.position, viewpoint(STAGE_PRESET["initialization"], "done", base, tee).position)
+
+
+def test_every_stage_has_a_preset_and_an_unknown_one_is_refused():
+    assert set(STAGE_PRESET) == set(STAGES) and set(STAGE_PRESET.values()) <= set(PRESETS)
+    with pytest.raises(ValueError, match="unknown camera preset"):
+        viewpoint("Fish eye", "initialization", np.eye(4), None)
+    assert viewpoint(ARM, "preparation", np.eye(4), None).look_at[0] > 0.0  # without {T}: ahead of the robot
+
+
+def test_timing_table_adds_up_to_the_papers_totals():
+    paper = load_paper_times()
+    ours = {"initialization": 61.2, "preparation": 64.6, "range alignment": 5.4, "angle alignment": 4.9}
+    rows = timing_table(ours, paper)
+    assert rows[0] == ["stage", "this change", "paper, without planning", "paper, with planning"]
+    assert [row[0] for row in rows[1:]] == list(STAGES[:-1]) + ["total"]
+    assert rows[-1] == ["total", "136 s", "250 s", "135 s"]  # 250 s and 135 s: the paper's Table 3 totals
+    saving = 1 - sum(paper["with_planning_s"].values()) / sum(paper["without_planning_s"].values())
+    assert round(100 * saving) == 46  # "reduced by 46%" (paper, section 5)
+
+
+def test_timing_report_files(tmp_path):
+    ours = {s: 10.0 for s in STAGES[:-1]}
+    path = write_timing_report(tmp_path / "new", ours, load_paper_times(), "breaker_hammer", finished_at=0.0)
+    assert path.name == "attachment_change_19700101T000000Z.md"
+    assert "| total | 40 s | 250 s | 135 s |" in path.read_text()
+    assert '"angle alignment": 10.0' in path.with_suffix(".json").read_text()
