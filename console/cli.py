@@ -468,7 +468,7 @@ def _run_console(args: argparse.Namespace, what: str, reader, camera, intrinsics
     """Serve the console on a reader and a camera until Ctrl-C or ``--seconds``; stops them on the way out."""
     import viser
 
-    from console.app import ConsoleApp
+    from console.app import ConsoleApp, tune_process_for_ticks
 
     robot, attachments, _, shape, tracking, tolerances, paper = configs
     try:
@@ -480,6 +480,7 @@ def _run_console(args: argparse.Namespace, what: str, reader, camera, intrinsics
                          session_clock=session_clock, report_dir=args.report_dir, paper_times_s=paper)
         if controls is not None:
             controls(server)
+        tune_process_for_ticks()
         app.start()
         print(f"demolition console ({what}): open http://{args.host}:{server.get_port()}/", flush=True)
         try:

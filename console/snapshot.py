@@ -16,7 +16,5 @@ class ConsoleSnapshot:
     state: ConsoleState
     link: LinkHealth | None  # None: no sensor link at all
     camera: SourceHealth | None
-    image_rgb: np.ndarray | None  # the latest camera image with its detections drawn
-    image_index: int  # that image's frame index (-1: none yet); the view sends an image only when this changes
     tag_age_s: float | None  # since the attachment was last seen; None: never
     camera_in_base: np.ndarray | None  # B_T_C through the reference tag; None when it is not recently seen

@@ -2,9 +2,11 @@
 
 Runs the demo's pipeline in this process: the shipped recording replayed
 through a pty at its 100 Hz (with its camera frames and their tag
-detection), the SerialReader, the ConsoleApp and a viser server, with one
-websocket client (a bare one, as a browser would connect) that records when
-each message window arrives and how big it is. Per tick it reports the time
+detection), the SerialReader, the ConsoleApp and a viser server. One
+websocket client (a bare one, as a browser would connect) runs in a process
+of its own on the other core, as a browser would, and records when each
+message window arrives (time.monotonic is the same clock in both processes)
+and how big it is. Per tick it reports the time
 from the frame's arrival at the reader to the update leaving the view, and
 to the first window the client receives after it; bytes per tick over the
 steady state (after the first scene, which carries the meshes); and the
@@ -16,9 +18,12 @@ of the console's flush per tick.
 from __future__ import annotations
 
 import bisect
+import json
+import os
 import struct
+import subprocess
+import sys
 import tempfile
-import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -29,7 +34,7 @@ import viser
 import zstandard
 from websockets.sync.client import connect
 
-from console.app import ConsoleApp
+from console.app import ConsoleApp, tune_process_for_ticks
 from console.camera.intrinsics import CameraIntrinsics, load_tracking
 from console.config import attachment_names, load_attachment, load_calibration, load_robot, load_tolerances
 from console.core.sensing import JointEstimator
@@ -45,35 +50,32 @@ WARMUP_S = 3.0  # the first scene (meshes) arrives and settles
 MEASURE_S = 10.0
 
 
-class _Client:
-    """A bare viser websocket client on a thread: arrival time, size and message types of each window."""
-
-    def __init__(self, port: int) -> None:
-        self.windows: list[tuple[float, int, tuple[str, ...]]] = []
-        self._socket = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
-                               max_size=None, compression=None)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        decompress = zstandard.ZstdDecompressor()
-        while not self._stop.is_set():
+def client_main(port: int, seconds: float, out: str) -> None:
+    """The client process: every window's arrival time, size and message types, for ``seconds``, to ``out``."""
+    others = os.sched_getaffinity(0) - {int(os.environ.get("CONSOLE_CORE", "-1"))}
+    if others:
+        os.sched_setaffinity(0, others)  # off the console's core, as a browser would be
+    decompress = zstandard.ZstdDecompressor()
+    windows = []
+    end = time.monotonic() + seconds
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
+                 compression=None) as socket:
+        while time.monotonic() < end:
             try:
-                data = self._socket.recv(timeout=0.5)
+                data = socket.recv(timeout=0.5)
             except TimeoutError:
                 continue
-            except Exception:
-                return
             at = time.monotonic()
             size, compressed = struct.unpack_from("<QQ", data, 0)
             inner = msgspec.msgpack.decode(decompress.decompress(data[16:16 + compressed], max_output_size=size))
-            self.windows.append((at, len(data), tuple(m["type"] for m in inner["messages"])))
+            windows.append((at, len(data), [m["type"] for m in inner["messages"]], inner["timestampSec"]))
+    Path(out).write_text(json.dumps(windows))
 
-    def close(self) -> None:
-        self._stop.set()
-        self._socket.close()
-        self._thread.join(2.0)
+
+def _start_client(port: int, seconds: float, out: Path) -> subprocess.Popen:
+    core = max(os.sched_getaffinity(0)) if len(os.sched_getaffinity(0)) == 1 else -1
+    return subprocess.Popen([sys.executable, __file__, "--client", str(port), str(seconds), str(out)],
+                            env={**os.environ, "CONSOLE_CORE": str(core)})
 
 
 def _percentiles_ms(values: list[float]) -> tuple[float, float]:
@@ -97,38 +99,43 @@ def run(flush_each_tick: bool = True) -> dict:
             server.flush = lambda: None  # the baseline: viser's own message window
         app = ConsoleApp(server, robot, load_robot_shape(), attachments, reader, replay.camera, intrinsics,
                          load_tracking(), load_tolerances(), session_clock=replay.position_s)
-        client = _Client(server.get_port())
+        windows_file = Path(folder) / "windows.json"
+        client = _start_client(server.get_port(), WARMUP_S + MEASURE_S + 1.0, windows_file)
         try:
+            tune_process_for_ticks()  # as the demo and serve commands do
             app.start()
             time.sleep(WARMUP_S)
-            first_window = len(client.windows)
             begin = time.monotonic()
             frames_before = reader.health().counters.frames
             time.sleep(MEASURE_S)
             end = time.monotonic()
             frames = reader.health().counters.frames - frames_before
+            client.wait(timeout=30)
+            all_windows = [tuple(w) for w in json.loads(windows_file.read_text())]
         finally:
+            client.kill()
             app.stop()
-            client.close()
             reader.stop()
             replay.stop()
             server.stop()
-    ticks = [(arrived, sent) for arrived, sent in app.tick_log if begin <= arrived and sent <= end]
-    windows = [w for w in client.windows[first_window:] if begin <= w[0] <= end]
-    arrivals = [w[0] for w in windows]
-    to_sent = [sent - arrived for arrived, sent in ticks]
+    ticks = [t for t in app.tick_log if begin <= t[0] and t[2] <= end]
+    windows = [w for w in all_windows if begin <= w[0] <= end]
+    to_sent = [flushed - arrived for arrived, _, flushed in ticks]
+    # Each window the client receives shows the newest tick complete before the server serialised it
+    # (its timestampSec, on the same monotonic clock): frame in -> that window at the client.
+    drawn = [d for _, d, _ in ticks]
     to_client = []
-    for arrived, sent in ticks:
-        i = bisect.bisect_left(arrivals, sent)
-        if i < len(arrivals):
-            to_client.append(arrivals[i] - arrived)
-    types = Counter(t for w in windows for t in w[2])
-    first_scene = sum(w[1] for w in client.windows[:first_window])
+    for at, _, kinds, serialised in windows:
+        i = bisect.bisect_right(drawn, serialised) - 1
+        if i >= 0 and any(k.startswith("Set") for k in kinds):
+            to_client.append(at - ticks[i][0])
+    types = Counter(t for w in windows for t in w[2])  # message types sent in the steady state
+    first_scene = sum(w[1] for w in all_windows if w[0] < begin)
     return {
         "ticks_per_s": round(len(ticks) / (end - begin), 1),
         "sensor_frames_per_s": round(frames / (end - begin), 1),
-        "sent_ms": _percentiles_ms(to_sent),
-        "received_ms": _percentiles_ms(to_client),
+        "sent_ms": _percentiles_ms(to_sent),  # frame in -> update complete and flushed to the server's socket
+        "received_ms": _percentiles_ms(to_client),  # frame in -> the window with it at the client process
         "bytes_per_tick": round(sum(w[1] for w in windows) / max(1, len(ticks)), 0),
         "first_scene_bytes": first_scene,
         "message_types": sorted(types),
@@ -136,6 +143,7 @@ def run(flush_each_tick: bool = True) -> dict:
 
 
 if __name__ == "__main__":
-    import json
-
-    print(json.dumps({"console": run(), "baseline_viser_window": run(flush_each_tick=False)}))
+    if sys.argv[1:2] == ["--client"]:
+        client_main(int(sys.argv[2]), float(sys.argv[3]), sys.argv[4])
+    else:
+        print(json.dumps({"console": run(), "baseline_viser_window": run(flush_each_tick=False)}))

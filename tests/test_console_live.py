@@ -213,8 +213,8 @@ def test_ticks_follow_the_100_hz_link_without_backlog(live):
     assert wait_for(lambda: len(app.tick_log) > 50, timeout_s=20.0)
     time.sleep(2.0)
     log = list(app.tick_log)[-150:]
-    arrivals = np.array([a for a, _ in log])
-    delays = np.array([s - a for a, s in log])
+    arrivals = np.array([a for a, _, _ in log])
+    delays = np.array([s - a for a, _, s in log])
     assert np.all(np.diff(arrivals) >= 0)  # each tick takes a newer frame than the last
     assert (arrivals[-1] - arrivals[0]) / len(log) < 0.03  # ~100 Hz: most frames get their own tick
     assert np.median(delays) < 0.05  # no growing queue (a backlog would reach seconds here)
@@ -275,3 +275,35 @@ def test_serve_refuses_a_bad_port_or_intrinsics(tmp_path):
     missing = subprocess.run([sys.executable, "-m", "console", "serve", "--serial", "loop://", "--camera", "0",
                               "--intrinsics", str(tmp_path / "none.toml")], capture_output=True, text=True, timeout=60)
     assert missing.returncode == 2 and "none.toml" in missing.stderr
+
+
+def test_a_new_change_starts_afresh_on_request_and_when_a_replay_goes_back(robot):
+    """Stepped through the demo (as the screenshot tests do): into preparation, then back to the start."""
+    from test_console_screenshots import SteppedCamera, SteppedLink
+
+    session = read_session(demo_path())
+    link, camera = SteppedLink(session, JointEstimator(robot, load_calibration(robot))), SteppedCamera(session)
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    attachments = {name: load_attachment(name) for name in attachment_names()}
+    app = ConsoleApp(server, robot, load_robot_shape(), attachments, link, camera, _intrinsics(session),
+                     load_tracking(), load_tolerances(), session_clock=lambda: link.now)
+    try:
+        for index, (at_s, _) in enumerate(camera.frames):
+            camera.index, link.now = index, at_s
+            state = app.tick(at_s).state
+            if state.guidance.stage == "preparation":
+                break
+        assert state.guidance.stage == "preparation" and state.guidance.stage_times_s["initialization"] > 20.0
+        app.request_new_change()
+        state = app.tick(link.now + 0.1).state
+        assert state.guidance.stage == "initialization"
+        assert state.guidance.stage_times_s["initialization"] == pytest.approx(0.0, abs=0.2)
+        for index, (at_s, _) in enumerate(camera.frames[index:index + 40], start=index):
+            camera.index, link.now = index, at_s
+            state = app.tick(at_s).state
+        assert state.guidance.stage == "preparation"  # the parked robot passes initialization again at once
+        camera.index, link.now = 0, 0.0  # the replay loops
+        state = app.tick(0.0).state
+        assert state.guidance.stage == "initialization" and sum(state.guidance.stage_times_s.values()) < 0.2
+    finally:
+        server.stop()

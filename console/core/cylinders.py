@@ -60,14 +60,17 @@ def segment_frames(barrel_pin_m: np.ndarray, rod_pin_m: np.ndarray, plane_normal
     (made orthogonal to X), which keeps the pair from spinning about its axis.
     """
     axis = np.asarray(rod_pin_m, dtype=float) - np.asarray(barrel_pin_m, dtype=float)
-    x = axis / np.linalg.norm(axis)
-    z = np.asarray(plane_normal, dtype=float) - (np.asarray(plane_normal) @ x) * x
-    z /= np.linalg.norm(z)
+    x = axis / math.sqrt(float(axis @ axis))
+    normal = np.asarray(plane_normal, dtype=float)
+    z = normal - float(normal @ x) * x
+    z /= math.sqrt(float(z @ z))
+    # z x x written out: np.cross on 3-vectors costs ~20 us, and this runs for every cylinder every tick
+    y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
     barrel = np.eye(4)
-    barrel[:3, :3] = np.c_[x, np.cross(z, x), z]
+    barrel[:3, 0], barrel[:3, 1], barrel[:3, 2] = x, y, z
     barrel[:3, 3] = barrel_pin_m
     rod = np.eye(4)
-    rod[:3, :3] = np.c_[-x, np.cross(z, -x), z]
+    rod[:3, 0], rod[:3, 1], rod[:3, 2] = -x, -y, z  # z x (-x) = -y
     rod[:3, 3] = rod_pin_m
     return barrel, rod
 

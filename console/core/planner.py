@@ -46,7 +46,7 @@ class Planner:
         self.robot, self.attachments, self.machine = robot, attachments, machine
         self._frozen: tuple[BaseTarget, DockingPlan, IKSolution] | None = None
         # The plan depends on {T} in {B} alone, which stands still between camera frames while the
-        # sensor ticks at 100 Hz: solve once per new {T}.
+        # sensor ticks at 100 Hz: solved once per new {T}.
         self._solved: tuple[str, bytes, tuple] | None = None
 
     def tick(self, time_s: float, joints_rad: np.ndarray | None, joints_age_s: float | None,
@@ -62,7 +62,7 @@ class Planner:
         if self.machine.stage in _ALIGNING and self._frozen is not None:
             target, plan, ik = self._frozen
         elif tee is not None:
-            target, plan, ik = self._solve(attachment, tee)
+            target, plan, ik = self.solve(attachment, tee)
         usable = target if target is not None and target.reachable and ik is not None and ik.reachable else None
         guidance = self.machine.update(Snapshot(
             time_s, joints_rad, usable, plan if usable else None,
@@ -85,7 +85,13 @@ class Planner:
             margin = collision_margin(self.attachments[attachment], (inverse_transform(hitch_to_tee) @ seat)[:2])
         return ConsoleState(time_s, joints_rad, attachment, tee, target, plan, ik, guidance, margin)
 
-    def _solve(self, attachment: str, tee: np.ndarray) -> tuple:
+    def solve(self, attachment: str, tee: np.ndarray) -> tuple[BaseTarget, DockingPlan | None, IKSolution | None]:
+        """Where to park, the docking plan and its joint angles for {T} in {B}; kept for the next tick.
+
+        Safe to call from another thread than ``tick`` (the camera's, which
+        solves each new {T} so that the tick finds it done): the kept result
+        is replaced in one assignment.
+        """
         key = (attachment, np.ascontiguousarray(tee).tobytes())
         if self._solved is not None and self._solved[:2] == key:
             return self._solved[2]

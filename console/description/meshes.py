@@ -100,6 +100,20 @@ def rod_length_m(cylinder: Cylinder) -> float:
     return min(cylinder.stroke_m[1] - barrel_length_m(cylinder) + 0.05, cylinder.stroke_m[0] - 0.01)
 
 
+def unit_cylinder_x(sections: int) -> trimesh.Trimesh:
+    """A cylinder of diameter 1 along +X from 0 to 1: scaled by (length, diameter, diameter), any barrel or rod."""
+    return trimesh.creation.cylinder(0.5, 1.0, sections=sections, transform=_placed((0.5, 0, 0), _AXIS_ROTATION["x"]))
+
+
+def barrel_scale(cylinder: Cylinder) -> tuple[float, float, float]:
+    """The unit cylinder's scale that makes it this cylinder's barrel."""
+    return barrel_length_m(cylinder), cylinder.barrel_diameter_m, cylinder.barrel_diameter_m
+
+
+def rod_scale(cylinder: Cylinder) -> tuple[float, float, float]:
+    return rod_length_m(cylinder), cylinder.rod_diameter_m, cylinder.rod_diameter_m
+
+
 def barrel(cylinder: Cylinder, sections: int) -> trimesh.Trimesh:
     """The barrel along +X from its pin at the origin."""
     length = barrel_length_m(cylinder)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 
 import numpy as np
 import viser
@@ -20,6 +21,7 @@ from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import Attachment, RobotModel
 from console.core.stages import STAGES
 from console.description.shapes import RobotShape
+from console.description.urdf import HITCH_LINK, REFERENCE_TAG_LINK
 from console.reports import markdown_table, timing_table
 from console.snapshot import ConsoleSnapshot
 from console.view.camera_presets import FOLLOW, FOV_RAD, PRESETS, UP, viewpoint
@@ -78,10 +80,14 @@ class ConsoleView:
         for drawing in self.attachments.values():
             drawing.visible = False
         scene = server.scene
-        self.frame_nodes = {name: scene.add_frame(f"/world/frames/{name}", axes_length=0.25, axes_radius=0.01)
-                            for name in FRAMES}
-        self.frame_labels = {name: scene.add_label(f"/world/frames/{name}/label", f"{{{name}}}", font_screen_scale=0.8)
-                             for name in FRAMES}
+        # {B}, {W} and {R} hang on the robot's own nodes and move with them at no cost per tick;
+        # {T} and {C} are posed where the camera puts them
+        self._carried = {"B": "/world/robot", "W": self.robot_drawing.link_node(HITCH_LINK),
+                         "R": self.robot_drawing.link_node(REFERENCE_TAG_LINK)}
+        self.frame_nodes = {name: scene.add_frame(f"{self._carried.get(name) or '/world/frames'}/frame_{name}",
+                                                  axes_length=0.25, axes_radius=0.01) for name in FRAMES}
+        self.frame_labels = {name: scene.add_label(f"{node.name}/label", f"{{{name}}}", font_screen_scale=0.8)
+                             for name, node in self.frame_nodes.items()}
         self.wireframe = Polyline(scene, "/world/guidance/wireframe", WIREFRAME_RGB, thickness=0.04)
         self.band = FloorBand(scene, "/world/guidance/band")
         self.tee_marker = TeeMarker(scene, "/world/guidance/tee_marker")
@@ -99,6 +105,7 @@ class ConsoleView:
 
         gui = server.gui
         self.stage_list = gui.add_markdown("")
+        self.new_change = gui.add_button("Start a new change", hint="Stage times from zero, from initialization")
         self.instruction = gui.add_markdown("")
         self.numbers = gui.add_markdown("")
         self.link = gui.add_markdown("")
@@ -107,6 +114,7 @@ class ConsoleView:
         self.camera_image = gui.add_image(np.zeros((90, 160, 3), np.uint8), label="camera", format="jpeg",
                                           jpeg_quality=80)
         self._image_index = -1
+        self.drawn_s: float | None = None  # time.monotonic when the last tick's update was complete
         self._frames_shown = {name: True for name in FRAMES}
         self._stage: str | None = None
         self._tee_world: np.ndarray | None = None
@@ -161,9 +169,8 @@ class ConsoleView:
         with self.server.atomic():
             self._draw_scene(snapshot)
             self._draw_panel(snapshot)
-            if snapshot.image_rgb is not None and snapshot.image_index != self._image_index:
-                self._image_index = snapshot.image_index  # an image goes out once, not every tick
-                self.camera_image.image = snapshot.image_rgb
+            # the update is complete once the block closes: any window sent after this time holds it
+            self.drawn_s = time.monotonic()
         # out now, not at the end of viser's 1/60 s message window: the scene follows the sensor frame
         # within milliseconds (SPEC 7)
         self.server.flush()
@@ -181,8 +188,17 @@ class ConsoleView:
             return False  # keep the view while the attachment is out of sight
         return before is None or float(np.linalg.norm(now - before)) > REFRAME_M
 
+    def show_camera_image(self, index: int, image_rgb: np.ndarray) -> None:
+        """The camera image with its detections, once per camera frame (from the camera's thread: encoding
+        it takes milliseconds the sensor tick must not wait for)."""
+        if index != self._image_index:
+            self._image_index = index
+            self.camera_image.image = image_rgb
+
     def _show_frame(self, name: str, pose: np.ndarray | None) -> None:
-        shown = pose is not None and self.show_frames.value
+        """Pose a frame (None: it moves with its node, or is unknown now) and show it if it is known."""
+        known = pose is not None or self._carried.get(name) is not None
+        shown = known and self.show_frames.value
         if pose is not None:
             _set_pose(self.frame_nodes[name], pose)
         if shown != self._frames_shown[name]:
@@ -208,10 +224,10 @@ class ConsoleView:
         world_hitch = base @ fk[FRAME_NAMES.index("W")]
         tee_world = None if state.tee_in_base is None else base @ state.tee_in_base
         self._tee_world = None if tee_world is None else tee_world[:3, 3]
-        self._show_frame("B", base)
-        self._show_frame("W", world_hitch)
+        self._show_frame("B", None if self._carried["B"] else base)
+        self._show_frame("W", None if self._carried["W"] else world_hitch)
         self._show_frame("T", tee_world)
-        self._show_frame("R", world_hitch @ self.hitch_to_reference)
+        self._show_frame("R", None if self._carried["R"] else world_hitch @ self.hitch_to_reference)
         self._show_frame("C", None if snapshot.camera_in_base is None else base @ snapshot.camera_in_base)
 
         target = state.base_target

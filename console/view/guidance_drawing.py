@@ -13,7 +13,7 @@ import numpy as np
 import viser
 
 from console.description.build import ROBOT_URDF, repo_root
-from console.view.robot_drawing import _set_pose, load_urdf
+from console.view.robot_drawing import JointPoser, _set_pose, load_urdf
 
 GREY_RGB = (110, 110, 110)  # guidance drawn greyed out when the data is not live
 BAND_RGB = (80, 235, 140)  # the Figure 7 band: where {T} must lie ahead of the base
@@ -125,6 +125,7 @@ class GhostRobot:
         self.root = server.scene.add_frame(root, show_axes=False, visible=False)
         self.urdf = ViserUrdf(server, load_urdf(repo_root() / ROBOT_URDF), root_node_name=root,
                               mesh_color_override=GHOST_RGBA)
+        self._poser = JointPoser(self.urdf)
         self._joints: np.ndarray | None = None
 
     def draw(self, world_from_base: np.ndarray | None, joints_rad: np.ndarray | None) -> None:
@@ -133,6 +134,6 @@ class GhostRobot:
             return
         _set_pose(self.root, world_from_base)
         if self._joints is None or not np.array_equal(joints_rad, self._joints):
-            self.urdf.update_cfg(np.asarray(joints_rad, dtype=float))
+            self._poser.update(np.asarray(joints_rad, dtype=float))
             self._joints = np.array(joints_rad)
         self.root.visible = True

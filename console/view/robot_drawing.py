@@ -12,7 +12,6 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
-import trimesh
 import viser
 import viser.transforms as vtf
 import yourdfpy
@@ -20,7 +19,8 @@ from viser.extras import ViserUrdf
 
 from console.core.cylinders import cylinder_poses, link_frames, segment_frames
 from console.core.model import Attachment, RobotModel
-from console.description.build import CYLINDER_MESH_DIR, ROBOT_URDF, attachment_urdf_path, repo_root
+from console.description import meshes
+from console.description.build import ROBOT_URDF, attachment_urdf_path, repo_root
 from console.description.shapes import RobotShape
 
 
@@ -54,11 +54,16 @@ def quaternion_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def _set_pose(handle: viser.SceneNodeHandle, transform: np.ndarray) -> None:
-    handle.wxyz = quaternion_wxyz(transform)
-    handle.position = transform[:3, 3]
+    """Pose a node, setting only what changed (viser's own check, np.allclose, costs ~15 us a call)."""
+    wxyz = quaternion_wxyz(transform)
+    if wxyz != tuple(handle.wxyz):
+        handle.wxyz = wxyz
+    position = transform[:3, 3]
+    if not np.array_equal(position, handle.position):
+        handle.position = position
 
 
-class _JointPoser:
+class JointPoser:
     """Poses a ViserUrdf's movable joints only, from each joint's origin and axis.
 
     ViserUrdf.update_cfg runs yourdfpy's scene-graph update and re-sets every
@@ -99,12 +104,6 @@ def _axis_rotation(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     return np.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
-def _coloured(path: Path, rgba: tuple[float, ...]) -> trimesh.Trimesh:
-    mesh = trimesh.load(path, file_type="stl", force="mesh")
-    mesh.visual.face_colors = np.array([round(255 * c) for c in rgba], dtype=np.uint8)
-    return mesh
-
-
 class RobotDrawing:
     """The robot under scene node ``root``: links from the URDF, cylinders between their pins."""
 
@@ -114,19 +113,29 @@ class RobotDrawing:
         self._drawn = False
         self.root = scene_target.scene.add_frame(root, show_axes=False)
         self.urdf = ViserUrdf(scene_target, load_urdf(repo_root() / ROBOT_URDF), root_node_name=root)
-        self._poser = _JointPoser(self.urdf)
-        folder = repo_root() / CYLINDER_MESH_DIR
-        self._cylinders = []
-        for cylinder in robot.cylinders:
-            barrel = scene_target.scene.add_mesh_trimesh(
-                f"{root}/cylinders/{cylinder.name}/barrel",
-                _coloured(folder / f"{cylinder.name}_barrel.stl", shape.materials[shape.barrel_material]),
+        self._poser = JointPoser(self.urdf)
+        # The four cylinders as two batched meshes (barrels, rods) of one unit cylinder scaled to each:
+        # a tick then sends two arrays per batch, not a pose per part.
+        unit = meshes.unit_cylinder_x(shape.cylinder_sections)
+        n = len(robot.cylinders)
+
+        def batch(name: str, material: str, scales: list[tuple[float, float, float]]):
+            rgba = shape.materials[material]
+            return scene_target.scene.add_batched_meshes_simple(
+                f"{root}/cylinders/{name}", unit.vertices, unit.faces,
+                batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), batched_positions=np.zeros((n, 3)),
+                batched_scales=np.array(scales), batched_colors=tuple(round(255 * c) for c in rgba[:3]), lod="off",
             )
-            rod = scene_target.scene.add_mesh_trimesh(
-                f"{root}/cylinders/{cylinder.name}/rod",
-                _coloured(folder / f"{cylinder.name}_rod.stl", shape.materials[shape.rod_material]),
-            )
-            self._cylinders.append((barrel, rod))
+
+        self._barrels = batch("barrels", shape.barrel_material, [meshes.barrel_scale(c) for c in robot.cylinders])
+        self._rods = batch("rods", shape.rod_material, [meshes.rod_scale(c) for c in robot.cylinders])
+
+    def link_node(self, link: str) -> str | None:
+        """The scene node name of a URDF link's frame (to hang things on it that move with it), or None."""
+        for joint, frame in zip(getattr(self.urdf, "_joint_map_values", ()), getattr(self.urdf, "_joint_frames", ())):
+            if joint.child == link:
+                return frame.name
+        return None
 
     def update(self, joints_rad: np.ndarray) -> None:
         """Pose the links and stretch every cylinder for joint angles theta1..theta5 (radians).
@@ -141,10 +150,11 @@ class RobotDrawing:
         self._last, self._drawn = q, True
         self._poser.update(q)
         normal = link_frames(self._robot.arm, q)[2, :3, 2]  # {2}'s Z: the arm-plane normal
-        for pose, (barrel, rod) in zip(cylinder_poses(self._robot, q), self._cylinders):
-            barrel_frame, rod_frame = segment_frames(pose.barrel_pin_m, pose.rod_pin_m, normal)
-            _set_pose(barrel, barrel_frame)
-            _set_pose(rod, rod_frame)
+        frames = [segment_frames(p.barrel_pin_m, p.rod_pin_m, normal) for p in cylinder_poses(self._robot, q)]
+        self._barrels.batched_wxyzs = np.array([quaternion_wxyz(b) for b, _ in frames])
+        self._barrels.batched_positions = np.array([b[:3, 3] for b, _ in frames])
+        self._rods.batched_wxyzs = np.array([quaternion_wxyz(r) for _, r in frames])
+        self._rods.batched_positions = np.array([r[:3, 3] for _, r in frames])
 
     def set_base_pose(self, world_from_base: np.ndarray) -> None:
         _set_pose(self.root, world_from_base)
