@@ -4,9 +4,11 @@ The same loop serves the live robot (``serve``) and a recording (``demo``):
 it reads a SerialReader and a camera source and cannot tell which is behind
 them. A tick runs on each new sensor reading (the scene follows a 100 Hz
 link with no backlog: a slow tick skips to the latest reading) and at least
-every TICK_S, so stale data is shown as stale. Tag detection runs on a
-thread of its own, so a camera frame never delays a sensor frame. Nothing
-is ever sent to the robot.
+every TICK_S, so stale data is shown as stale. The camera's side (tags, the
+track, the plan, the panel image) runs in a process of its own
+(console.camera.side, run by console.camera.worker), so a camera frame never
+holds up a sensor frame.
+Nothing is ever sent to the robot.
 """
 
 from __future__ import annotations
@@ -14,27 +16,24 @@ from __future__ import annotations
 import collections
 import gc
 import logging
-import os
 import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import viser
 
-from console.camera.annotate import annotated_image
 from console.camera.intrinsics import CameraIntrinsics, TrackingSettings
-from console.camera.locator import AttachmentLocator
-from console.camera.sources import CameraFrame, CameraSource
-from console.core.compensation import tee_in_base
-from console.core.kinematics import FRAME_NAMES, forward_kinematics
+from console.camera.sources import CameraSource
+from console.camera.side import CameraJob, CameraResult, CameraSide
+from console.camera.worker import CameraWorker
 from console.core.model import Attachment, RobotModel
 from console.core.planner import ConsoleState, Planner
 from console.core.stages import StageMachine, Tolerances
-from console.core.tracking import Sighting, TeeTracker, TrackedPose
+from console.core.tracking import TrackedPose
 from console.description.shapes import RobotShape
 from console.reports import write_timing_report
 from console.sensors.reader import SerialReader
@@ -45,34 +44,22 @@ log = logging.getLogger(__name__)
 TICK_S = 0.05  # at least 20 Hz without sensor frames: ages and "stale" stay current
 MIN_TICK_S = 0.008  # at most 125 Hz: every frame of a 100 Hz link, not every frame of a 4x replay
 SESSION_BACK_S = 0.5  # a session clock this far back is a replay's loop or seek: a new change
-CAMERA_POLL_S = 0.005  # how often the detection thread looks for a new camera frame
-CAMERA_NICE = 10  # the detection thread's niceness: it yields the core to the sensor tick
+CAMERA_POLL_S = 0.005  # how often the camera thread looks for a new camera frame
 TICK_LOG_LENGTH = 4096  # (sensor frame in, update complete, flushed) of the last this many ticks, for the benchmark
 
 
 def tune_process_for_ticks() -> None:
-    """Process settings for a 100 Hz tick sharing the interpreter with tag detection (SPEC 7 latency).
+    """Process settings for a 100 Hz tick (SPEC 7 latency).
 
     A thread waiting for the GIL waits up to the switch interval (5 ms by
-    default) while the camera thread runs Python code: 1 ms keeps a sensor
-    frame's update within the budget. What was built at start-up (meshes,
-    the scene) is moved out of the garbage collector's sight, so its
-    collections stay short while the console runs.
+    default) while another runs Python code (the web server's, the serial
+    reader's): 1 ms keeps a sensor frame's update within the budget. What
+    was built at start-up (meshes, the scene) is moved out of the garbage
+    collector's sight, so its collections stay short while the console runs.
     """
     sys.setswitchinterval(0.001)
     gc.collect()
     gc.freeze()
-
-
-@dataclass(frozen=True)
-class _Seen:
-    """One camera image worked out: the sighting with {T} put in {B} (eq. 3 through the joints)."""
-
-    index: int
-    sighting: Sighting
-    image_rgb: np.ndarray
-    camera_in_base: np.ndarray | None
-    at_s: float
 
 
 class ConsoleApp:
@@ -80,35 +67,41 @@ class ConsoleApp:
                  attachments: dict[str, Attachment], reader: SerialReader, camera: CameraSource,
                  intrinsics: CameraIntrinsics, tracking: TrackingSettings, tolerances: Tolerances,
                  session_clock: Callable[[], float] | None = None, report_dir: Path | None = None,
-                 paper_times_s: dict[str, dict[str, float]] | None = None) -> None:
+                 paper_times_s: dict[str, dict[str, float]] | None = None,
+                 camera_worker: CameraWorker | None = None) -> None:
+        """``camera_worker``: the camera side's process, best started early (its imports then overlap the
+        console's); without one the camera side runs on a thread of this process."""
         self.server, self.reader, self.camera = server, reader, camera
         # stage times run on the session's clock: the robot's time live, the recording's in a replay
         self._session_clock = session_clock or time.monotonic
         self.view = ConsoleView(server, robot, shape, attachments, paper_times_s or {})
-        self.intrinsics = intrinsics
-        self.locator = AttachmentLocator(robot, list(attachments.values()), intrinsics, tracking)
-        self.robot, self.attachments, self.tracking, self.tolerances = robot, attachments, tracking, tolerances
+        self.robot, self.attachments, self.tolerances = robot, attachments, tolerances
         self.lost_after_s = tracking.lost_after_s
-        self._lock = threading.Lock()
-        self._generation = 0
-        self._shown: _Seen | None = None  # the latest camera image worked out
-        self._new_change()
-        self._reset_requested = threading.Event()
-        self._last_session_s: float | None = None
-
-        @self.view.new_change.on_click
-        def _(_event) -> None:
-            self.request_new_change()
-
+        # in-process for stepped ticks (tests), a child process once the threads start
+        self._camera_side = CameraSide(robot, attachments, intrinsics, tracking)
+        self._worker = camera_worker
+        self._worker_args = (robot, attachments, intrinsics, tracking)
+        self._started = False
         self.report_dir, self.paper_times_s = report_dir, paper_times_s or {}
         self.report_path: Path | None = None
         # (when the sensor frame arrived, when its scene update was complete, when it was flushed to the
         # browsers), time.monotonic seconds
         self.tick_log: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=TICK_LOG_LENGTH)
+        self._lock = threading.Lock()
+        self._change = 0  # the attachment change under way; camera results of an earlier one are dropped
+        self._track: tuple[TrackedPose, float] | None = None
+        self._shown: CameraResult | None = None  # the latest camera frame worked out
         self._last_frame = -1
+        self._new_change()
+        self._reset_requested = threading.Event()
+        self._last_session_s: float | None = None
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=self._tick_loop, name="console tick", daemon=True),
                          threading.Thread(target=self._camera_loop, name="console camera", daemon=True)]
+
+        @self.view.new_change.on_click
+        def _(_event) -> None:
+            self.request_new_change()
 
     def request_new_change(self) -> None:
         """Start the stages afresh at the next tick (the tick thread resets, between two ticks)."""
@@ -116,52 +109,30 @@ class ConsoleApp:
 
     def _new_change(self) -> None:
         """A fresh stage machine, plan and track: the start of an attachment change."""
-        t = self.tracking
         with self._lock:
-            # tracked in {B}, where the attachment stands still while the arm moves (in {W} it moves with the arm)
-            self.tracker = TeeTracker(jump_m=t.jump_m, jump_rad=t.jump_rad, confirm_frames=t.confirm_frames,
-                                      smoothing=t.smoothing, lost_after_s=t.lost_after_s,
-                                      max_speed_m_s=t.max_speed_m_s, max_turn_rad_s=t.max_turn_rad_s)
             self.planner = Planner(self.robot, self.attachments, StageMachine(self.robot, self.tolerances))
-            self._generation += 1  # a camera frame worked out for the change before is dropped
-            self._track: tuple[TrackedPose, float] | None = None
+            self._change += 1  # the camera side starts a fresh track with the next frame
+            self._track = None
         self.state = None
 
-    def see(self, frame: CameraFrame, now_s: float) -> _Seen:
-        """Detect and locate in one camera image, with the joints as they are now."""
-        report = self.locator.look(frame.image)
-        sighting = report.sighting
+    def _job(self, frame) -> CameraJob:
         reading = self.reader.latest()
         joints = None if reading is None else np.array(reading.joints.joints_rad)
-        camera_in_base = None
-        if joints is not None and np.isfinite(joints).all():
-            if sighting.hitch_to_tee is not None:
-                sighting = replace(sighting, hitch_to_tee=tee_in_base(self.robot, joints, sighting.hitch_to_tee),
-                                   alternatives=tuple(tee_in_base(self.robot, joints, a) for a in sighting.alternatives))
-            if sighting.hitch_to_camera is not None:
-                camera_in_base = forward_kinematics(self.robot.arm, joints)[FRAME_NAMES.index("W")] @ sighting.hitch_to_camera
-        else:
-            sighting = replace(sighting, hitch_to_tee=None)  # without the joints, {T} cannot be put in {B}
-        image = annotated_image(frame.image, report.observations, sighting, self.locator.registry, self.intrinsics)
-        return _Seen(frame.index, sighting, image, camera_in_base, now_s)
-
-    def _follow(self, seen: _Seen) -> None:
-        """Track the attachment through one worked-out image, and solve the plan for where it now is.
-
-        The plan depends on {T} alone and takes ~6 ms (where to park, then
-        the docking point): solving it here, once per camera frame, keeps it
-        off the sensor tick, which then finds it solved.
-        """
         with self._lock:
-            tracker, planner, generation = self.tracker, self.planner, self._generation
-        tracked = tracker.update(seen.at_s, seen.sighting)
-        if tracked.hitch_to_tee is not None and tracked.attachment in self.attachments:
-            planner.solve(tracked.attachment, tracked.hitch_to_tee)
+            change = self._change
+        # a recording's frame goes as its JPEG (30x smaller to send to the worker); a camera's as pixels
+        image = None if frame.jpeg is not None and self._started else frame.image  # JPEG: to another process
+        return CameraJob(frame.index, time.monotonic(), image, frame.jpeg if image is None else None, joints, change)
+
+    def _publish(self, result: CameraResult) -> None:
+        """A worked-out camera frame: its track and plan for the ticks, its image for the panel."""
         with self._lock:
-            if generation == self._generation:
-                self._track = (tracked, seen.at_s)
-            self._shown = seen
-        self.view.show_camera_image(seen.index, seen.image_rgb)
+            if result.change == self._change:
+                self._track = (result.tracked, result.at_s)
+                if result.solution is not None:
+                    self.planner.accept(result.tracked.attachment, result.tracked.hitch_to_tee, result.solution)
+            self._shown = result
+        self.view.show_camera_image(result.index, result.image_rgb)
 
     def _tracked(self, now_s: float) -> TrackedPose:
         """The track as last left by a camera frame, aged to now (lost once too old, as the tracker would say)."""
@@ -191,7 +162,8 @@ class ConsoleApp:
             frame = self.camera.latest()
             if frame is not None and frame.index != self._last_frame:
                 self._last_frame = frame.index
-                self._follow(self.see(frame, now_s))
+                job = self._job(frame)
+                self._publish(self._camera_side.process(replace(job, at_s=now_s)))
         reading = self.reader.latest()
         joints = None if reading is None else np.array(reading.joints.joints_rad)
         tracked = self._tracked(now_s)
@@ -237,10 +209,6 @@ class ConsoleApp:
             count = newer
 
     def _camera_loop(self) -> None:
-        try:  # below the sensor tick: when both want the core, the tick goes first (Linux: per-thread nice)
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), CAMERA_NICE)
-        except (AttributeError, OSError):
-            pass
         last = -1
         while not self._stop.wait(CAMERA_POLL_S):
             frame = self.camera.latest()
@@ -248,11 +216,14 @@ class ConsoleApp:
                 continue
             last = frame.index
             try:
-                self._follow(self.see(frame, time.monotonic()))
-            except Exception:  # one bad frame must not stop the camera side
+                self._publish(self._worker.process(self._job(frame)))
+            except Exception:  # one bad frame (or a restarted worker) must not stop the camera side
                 log.exception("camera frame %d could not be worked out", frame.index)
 
     def start(self) -> ConsoleApp:
+        # with a worker, the camera side runs in its process; without, on the camera thread here
+        self._worker = self._worker.setup(*self._worker_args) if self._worker is not None else self._camera_side
+        self._started = self._worker is not self._camera_side
         for thread in self._threads:
             thread.start()
         return self
@@ -262,3 +233,5 @@ class ConsoleApp:
         for thread in self._threads:
             if thread.is_alive():
                 thread.join(2.0)
+        if isinstance(self._worker, CameraWorker):
+            self._worker.stop()

@@ -463,32 +463,46 @@ def _log_to_stderr() -> None:
     logging.getLogger("websockets").setLevel(logging.WARNING)
 
 
-def _run_console(args: argparse.Namespace, what: str, reader, camera, intrinsics, configs, session_clock=None,
-                 controls=None) -> None:
-    """Serve the console on a reader and a camera until Ctrl-C or ``--seconds``; stops them on the way out."""
+def _open_server(args: argparse.Namespace, what: str):
+    """The web server first, and its URL printed: the browser loads the page while the console starts."""
     import viser
 
-    from console.app import ConsoleApp, tune_process_for_ticks
-
-    robot, attachments, _, shape, tracking, tolerances, paper = configs
     try:
         server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     except OSError as exc:
         raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}") from None
+    print(f"demolition console ({what}): open http://{args.host}:{server.get_port()}/", flush=True)
+    return server
+
+
+def _run_console(args: argparse.Namespace, server, worker, reader, camera, intrinsics, configs, session_clock=None,
+                 controls=None) -> None:
+    """Serve the console on a reader and a camera until Ctrl-C or ``--seconds``; stops the server on the way out."""
+    from console.app import ConsoleApp, tune_process_for_ticks
+
+    robot, attachments, _, shape, tracking, tolerances, paper = configs
     try:
         app = ConsoleApp(server, robot, shape, attachments, reader, camera, intrinsics, tracking, tolerances,
-                         session_clock=session_clock, report_dir=args.report_dir, paper_times_s=paper)
+                         session_clock=session_clock, report_dir=args.report_dir, paper_times_s=paper,
+                         camera_worker=worker)
         if controls is not None:
             controls(server)
         tune_process_for_ticks()
         app.start()
-        print(f"demolition console ({what}): open http://{args.host}:{server.get_port()}/", flush=True)
         try:
             _run_until(args.seconds)
         finally:
             app.stop()
     finally:
         server.stop()
+        worker.stop()
+
+
+def _camera_worker():
+    """The camera side's process, spawned first: its imports run while the console starts."""
+    from console.camera.worker import CameraWorker
+
+    return CameraWorker().start()
 
 
 def _run_demo(args: argparse.Namespace) -> int:
@@ -506,20 +520,31 @@ def _run_demo(args: argparse.Namespace) -> int:
         raise UsageError(f"no recording at {path}")
     if not args.speed > 0:
         raise UsageError("--speed must be positive")
-    session = read_session(path)
-    calibrations = session.messages[schemas.CALIBRATION]
-    if not calibrations:
-        raise UsageError(f"{path} holds no camera calibration")
+    worker = _camera_worker()
+    try:
+        configs = _console_configs()
+        server = _open_server(args, f"demo of {path.name}")
+    except BaseException:
+        worker.stop()
+        raise
+    try:
+        session = read_session(path)
+        calibrations = session.messages[schemas.CALIBRATION]
+        if not calibrations:
+            raise UsageError(f"{path} holds no camera calibration")
+    except BaseException:
+        server.stop()
+        worker.stop()
+        raise
     c = calibrations[0][1]
     intrinsics = CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5], tuple(c["D"]))
-    configs = _console_configs()
     _log_to_stderr()
     with tempfile.TemporaryDirectory() as folder:
         replay = Replay(session, Path(folder) / "ttyREPLAY", speed=args.speed, loop=True).start()
         reader = SerialReader(replay.serial_url, configs[2]).start()
         try:
-            _run_console(args, f"demo of {path.name}", reader, replay.camera, intrinsics, configs,
-                         session_clock=replay.position_s, controls=lambda server: _replay_controls(server, replay))
+            _run_console(args, server, worker, reader, replay.camera, intrinsics, configs,
+                         session_clock=replay.position_s, controls=lambda s: _replay_controls(s, replay))
         finally:
             reader.stop()
             replay.stop()
@@ -539,12 +564,18 @@ def _run_serve(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     except OSError as exc:
         raise UsageError(f"cannot read {args.intrinsics}: {exc.strerror or exc}") from None
+    worker = _camera_worker()
+    try:
+        server = _open_server(args, f"live: {args.serial}, camera {args.camera}")
+    except BaseException:
+        worker.stop()
+        raise
     _log_to_stderr()
     # the console only reads: the reader never writes to the port, the camera is only captured
     reader.start()
     camera = CaptureSource(int(args.camera) if args.camera.isdigit() else args.camera).start()
     try:
-        _run_console(args, f"live: {args.serial}, camera {args.camera}", reader, camera, intrinsics, configs)
+        _run_console(args, server, worker, reader, camera, intrinsics, configs)
     finally:
         reader.stop()
         camera.stop()

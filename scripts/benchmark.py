@@ -6,16 +6,24 @@ Algorithm 1 as a plain per-candidate loop at 0.05 deg steps (what the exact
 solve replaces, and how far its answer lands from the exact one), and for the
 serial parser, splitting the stream at delimiters and checking CRCs alone,
 and for the tags, cv2's own APRILTAG corner refinement (as accurate as ours).
+The console's rows come from scripts/console_latency.py (the demo pipeline at
+100 Hz with a websocket client in a process of its own; baseline: viser's
+default 1/60 s message window instead of a flush per tick) and
+scripts/console_startup.py (demo start to the first frame with the robot in
+headless Chromium, run first and unpinned: the demo and the browser are two
+programs).
 
     .venv/bin/python scripts/benchmark.py
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import statistics
+import sys
 import time
 import zlib
 from collections.abc import Callable
@@ -43,6 +51,8 @@ TARGETS = {
     "ik_batch_10k_ms": 2.0,
     "serial_parse_fps": 100_000.0,  # at least
     "tag_detect_pnp_1280x720_ms": 15.0,
+    "sensor_to_update_sent_p99_ms": 5.0,
+    "demo_start_to_first_frame_s": 5.0,
 }
 PARSE_FRAMES = 50_000
 BASELINE_STEP_RAD = math.radians(0.05)
@@ -141,7 +151,40 @@ def detection_times() -> tuple[float, float]:
     return ours * 1e3, baseline * 1e3
 
 
+def console_figures() -> dict:
+    """The console's rows (SPEC 7): sensor frame in -> update sent at 100 Hz, traffic per tick."""
+    import console_latency
+
+    ours, windowed = console_latency.run(), console_latency.run(flush_each_tick=False)
+    no_mesh = not any("Mesh" in t or "Glb" in t for t in ours["message_types"])
+    return {
+        "sensor_to_update_sent_p50_ms": ours["sent_ms"][0],
+        "sensor_to_update_sent_p99_ms": ours["sent_ms"][1],
+        "sensor_to_client_p50_ms": ours["received_ms"][0],
+        "sensor_to_client_p99_ms": ours["received_ms"][1],
+        "ticks_per_s": ours["ticks_per_s"],
+        "sensor_frames_per_s": ours["sensor_frames_per_s"],
+        "bytes_per_tick": ours["bytes_per_tick"],
+        "first_scene_bytes": ours["first_scene_bytes"],
+        "per_tick_message_types": ours["message_types"],
+        "per_tick_sends_no_mesh": no_mesh,
+        "baseline_viser_window_client_p50_ms": windowed["received_ms"][0],
+        "baseline_viser_window_client_p99_ms": windowed["received_ms"][1],
+    }
+
+
 def main() -> None:
+    # stdout is for the one JSON line: whatever the servers and subprocesses print goes to stderr
+    with contextlib.redirect_stdout(sys.stderr):
+        line = measure()
+    print(json.dumps(line))
+
+
+def measure() -> dict:
+    import console_startup
+
+    # Start-up first and unpinned: the demo and the browser are two programs, each with a core.
+    startup = console_startup.demo_start_to_first_frame_s()
     core = pin_to_one_core()
     robot, hammer = load_robot(), load_attachment("breaker_hammer")
     tee = ArmPlanePose(2.8, 0.485, hammer.rest_rz_rad)
@@ -172,10 +215,19 @@ def main() -> None:
         "serial_parse_fps": round(parse_fps),
         "tag_detect_pnp_1280x720_ms": round(detect_ms, 2),
     }
+    console = console_figures()
+    figures["sensor_to_update_sent_p99_ms"] = console["sensor_to_update_sent_p99_ms"]
+    figures["demo_start_to_first_frame_s"] = startup["demo_start_to_first_frame_s"]
     meets = {k: figures[k] <= TARGETS[k] for k in TARGETS if k != "serial_parse_fps"}
     meets["serial_parse_fps"] = figures["serial_parse_fps"] >= TARGETS["serial_parse_fps"]
-    print(json.dumps({
+    # no backlog: a tick for (nearly) every frame of the 100 Hz link; per tick no mesh goes out
+    meets["no_backlog_at_100_hz"] = console["ticks_per_s"] >= 0.95 * console["sensor_frames_per_s"]
+    meets["per_tick_only_transforms_and_texts"] = console["per_tick_sends_no_mesh"]
+    return {
         **figures,
+        **{k: v for k, v in console.items() if k not in figures},
+        "demo_start_to_url_s": startup["demo_start_to_url_s"],
+        "demo_start_to_connected_s": startup["demo_start_to_connected_s"],
         "baseline_algorithm1_loop_0p05deg_ms": round(baseline * 1e3, 1),
         "docking_speedup_vs_baseline": round(baseline / solve, 1),
         "baseline_joint4_error_mm": round(baseline_gap_m * 1e3, 3),
@@ -185,7 +237,7 @@ def main() -> None:
         "baseline_cv2_apriltag_refinement_ms": round(apriltag_ms, 1),
         "meets_spec7": meets,
         "pinned_core": core,
-    }))
+    }
 
 
 if __name__ == "__main__":

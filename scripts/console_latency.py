@@ -18,6 +18,7 @@ of the console's flush per tick.
 from __future__ import annotations
 
 import bisect
+import contextlib
 import json
 import os
 import struct
@@ -35,6 +36,7 @@ import zstandard
 from websockets.sync.client import connect
 
 from console.app import ConsoleApp, tune_process_for_ticks
+from console.camera.worker import CameraWorker
 from console.camera.intrinsics import CameraIntrinsics, load_tracking
 from console.config import attachment_names, load_attachment, load_calibration, load_robot, load_tolerances
 from console.core.sensing import JointEstimator
@@ -60,6 +62,11 @@ def client_main(port: int, seconds: float, out: str) -> None:
     end = time.monotonic() + seconds
     with connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
                  compression=None) as socket:
+        # viser counts a client as connected (one that is drawn for) once its camera arrives, as a browser's does
+        socket.send(msgspec.msgpack.encode({
+            "type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0), "position": (-3.0, -6.0, 3.0), "fov": 0.9,
+            "near": 0.01, "far": 1000.0, "image_height": 850, "image_width": 1400, "look_at": (-1.0, 0.0, 0.8),
+            "up_direction": (0.0, 0.0, 1.0)}))
         while time.monotonic() < end:
             try:
                 data = socket.recv(timeout=0.5)
@@ -83,7 +90,7 @@ def _percentiles_ms(values: list[float]) -> tuple[float, float]:
         if values else (float("nan"), float("nan"))
 
 
-def run(flush_each_tick: bool = True) -> dict:
+def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
     session = read_session(demo_path())
     c = session.messages[schemas.CALIBRATION][0][1]
     intrinsics = CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5], tuple(c["D"]))
@@ -94,11 +101,13 @@ def run(flush_each_tick: bool = True) -> dict:
         replay = Replay(session, Path(folder) / "tty", speed=1.0, loop=True).start()
         replay.seek(START_AT_S)
         reader = SerialReader(replay.serial_url, estimator).start()
-        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        with contextlib.redirect_stdout(sys.stderr):  # viser's banner: stdout is the benchmark's JSON line
+            server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         if not flush_each_tick:
             server.flush = lambda: None  # the baseline: viser's own message window
         app = ConsoleApp(server, robot, load_robot_shape(), attachments, reader, replay.camera, intrinsics,
-                         load_tracking(), load_tolerances(), session_clock=replay.position_s)
+                         load_tracking(), load_tolerances(), session_clock=replay.position_s,
+                         camera_worker=CameraWorker().start() if camera_process else None)
         windows_file = Path(folder) / "windows.json"
         client = _start_client(server.get_port(), WARMUP_S + MEASURE_S + 1.0, windows_file)
         try:

@@ -85,21 +85,32 @@ class Planner:
             margin = collision_margin(self.attachments[attachment], (inverse_transform(hitch_to_tee) @ seat)[:2])
         return ConsoleState(time_s, joints_rad, attachment, tee, target, plan, ik, guidance, margin)
 
-    def solve(self, attachment: str, tee: np.ndarray) -> tuple[BaseTarget, DockingPlan | None, IKSolution | None]:
-        """Where to park, the docking plan and its joint angles for {T} in {B}; kept for the next tick.
-
-        Safe to call from another thread than ``tick`` (the camera's, which
-        solves each new {T} so that the tick finds it done): the kept result
-        is replaced in one assignment.
-        """
+    def solve(self, attachment: str, tee: np.ndarray) -> Solution:
+        """Where to park, the docking plan and its joint angles for {T} in {B}; kept for the next tick."""
         key = (attachment, np.ascontiguousarray(tee).tobytes())
         if self._solved is not None and self._solved[:2] == key:
             return self._solved[2]
-        plan = ik = None
-        target = base_target(self.robot, self.attachments[attachment], tee)
-        if target.reachable:
-            goal = target.tee_target
-            plan = solve_docking_point(self.robot, self.attachments[attachment], ArmPlanePose(goal.x_m, goal.z_m, goal.rz_rad))
-            ik = inverse_kinematics(self.robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad)
-        self._solved = (*key, (target, plan, ik))
-        return target, plan, ik
+        solution = solve_for_tee(self.robot, self.attachments[attachment], tee)
+        self._solved = (*key, solution)
+        return solution
+
+    def accept(self, attachment: str, tee: np.ndarray, solution: Solution) -> None:
+        """A solution worked out elsewhere (the camera side solves each new {T} so that the tick finds it done).
+
+        Safe from another thread than ``tick``: the kept result is replaced in one assignment.
+        """
+        self._solved = (attachment, np.ascontiguousarray(tee).tobytes(), solution)
+
+
+Solution = tuple[BaseTarget, DockingPlan | None, IKSolution | None]
+
+
+def solve_for_tee(robot: RobotModel, attachment: Attachment, tee: np.ndarray) -> Solution:
+    """For {T} in {B}: the base target (where to park), the docking plan from there, and its joint angles."""
+    plan = ik = None
+    target = base_target(robot, attachment, tee)
+    if target.reachable:
+        goal = target.tee_target
+        plan = solve_docking_point(robot, attachment, ArmPlanePose(goal.x_m, goal.z_m, goal.rz_rad))
+        ik = inverse_kinematics(robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad)
+    return target, plan, ik

@@ -167,7 +167,10 @@ class ConsoleView:
     def draw(self, snapshot: ConsoleSnapshot) -> None:
         state = snapshot.state
         with self.server.atomic():
-            self._draw_scene(snapshot)
+            # Nobody watching, no scene to move: the core goes to the rest (a browser starting up, say).
+            # The first tick after a browser connects draws the whole scene afresh from the snapshot.
+            if self.server.get_clients():
+                self._draw_scene(snapshot)
             self._draw_panel(snapshot)
             # the update is complete once the block closes: any window sent after this time holds it
             self.drawn_s = time.monotonic()

@@ -1,0 +1,148 @@
+"""How long the console takes from `demo` starting to a browser showing the robot; prints one JSON line.
+
+What an operator waits for: the console is started (`python -m console demo
+--seconds 60`) at t0 while a browser is already open at the operator
+station, and the figure is t0 to the first screenshot of the page in which
+the robot is drawn (robot-blue pixels left of the panel, the condition of
+tests/test_console_browsers.py). Along the way: when the demo prints its URL
+(the browser navigates then), when the port first accepts connections, when
+the three.js canvas exists and when the page says "Connected". The browser's
+own launch is timed apart, before t0, since the station's browser is already
+running; a cold start of both would add it. Headless Chromium with software
+WebGL (the executable and flags of tests/viser_browser.py) is slower than a
+station's GPU, so the first frame here is an upper bound. Screenshots take a
+while in software rendering: each time is taken when a screenshot returns,
+and `screenshot_s` says how long the last one took (the resolution).
+
+    .venv/bin/python scripts/console_startup.py
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))  # one place for the Chromium executable and its flags
+from viser_browser import CHROMIUM, CHROMIUM_FLAGS
+
+WIDTH, HEIGHT = 1280, 800
+PANEL_PX = 350  # the GUI panel on the right
+ROBOT_MIN_PX = 1000  # the arm far away is ~3000 px; the axes gizmo's blue Z alone ~110 (masked anyway)
+POLL_S = 0.1
+TIMEOUT_S = 120.0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _accepts(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.05)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def robot_px(png: bytes) -> int:
+    """Robot-blue pixels in the 3D view of a page screenshot: left of the panel, without the axes gizmo."""
+    view = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)[:, :-PANEL_PX].copy()
+    view[-100:, :120] = 0
+    r, b = view[..., 0], view[..., 2]
+    return int(((b > r + 40) & (b > 120)).sum())
+
+
+def _drain(stream, lines: list[str], marker: str = "", seen: threading.Event | None = None) -> None:
+    for line in stream:  # read to the end, so the pipe never fills
+        lines.append(line)
+        if seen is not None and marker in line:
+            seen.set()
+
+
+def _stop(process: subprocess.Popen) -> None:
+    """Ctrl-C (the demo stops its app, reader, replay and server), a kill if that hangs."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(10)
+
+
+def _wait(condition, what: str, process: subprocess.Popen, deadline: float, errors: list[str]) -> None:
+    while not condition():
+        if process.poll() is not None:
+            time.sleep(0.2)  # the rest of its stderr
+            raise RuntimeError(f"the demo exited (code {process.returncode}) before {what}:\n{''.join(errors)[-3000:]}")
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"no {what} in {TIMEOUT_S:.0f} s")
+        time.sleep(0.01)
+
+
+def demo_start_to_first_frame_s(port: int | None = None) -> dict:
+    """Seconds from starting `demo` to the first page screenshot with the robot drawn, and the steps between."""
+    from playwright.sync_api import sync_playwright
+
+    port = port or _free_port()
+    url = f"http://127.0.0.1:{port}/"
+    figures: dict[str, float] = {}
+    with sync_playwright() as playwright:
+        launched = time.monotonic()
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS)
+        page = browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})
+        figures["browser_launch_s"] = time.monotonic() - launched
+        reports = tempfile.TemporaryDirectory()  # the demo's timing report: not into the repository
+        t0 = time.monotonic()
+        process = subprocess.Popen([sys.executable, "-m", "console", "demo", "--port", str(port), "--seconds", "60",
+                                    "--report-dir", reports.name],
+                                   cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            since = lambda: time.monotonic() - t0
+            deadline = t0 + TIMEOUT_S
+            printed, output, errors = threading.Event(), [], []
+            threading.Thread(target=_drain, args=(process.stdout, output, f"open {url}", printed), daemon=True).start()
+            threading.Thread(target=_drain, args=(process.stderr, errors), daemon=True).start()
+            # the port opens before the URL line (the scene is built in between): both are worth knowing
+            _wait(lambda: _accepts(port), "open port", process, deadline, errors)
+            figures["demo_start_to_port_s"] = since()
+            _wait(printed.is_set, "URL line", process, deadline, errors)
+            figures["demo_start_to_url_s"] = since()
+            page.goto(url, wait_until="commit", timeout=TIMEOUT_S * 1000)
+            page.wait_for_selector("canvas[data-engine^='three.js']", timeout=TIMEOUT_S * 1000)
+            figures["demo_start_to_canvas_s"] = since()
+            while True:
+                started = time.monotonic()
+                png = page.screenshot()
+                figures["screenshot_s"] = time.monotonic() - started
+                if "demo_start_to_connected_s" not in figures and page.evaluate(
+                        "document.body.innerText.includes('Connected')"):
+                    figures["demo_start_to_connected_s"] = since()
+                if robot_px(png) > ROBOT_MIN_PX:
+                    figures["demo_start_to_first_frame_s"] = since()
+                    break
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"the robot was not drawn in {TIMEOUT_S:.0f} s")
+                time.sleep(POLL_S)
+        finally:
+            browser.close()
+            _stop(process)
+            reports.cleanup()
+    first = ("demo_start_to_first_frame_s", "demo_start_to_url_s")  # the headline figures first
+    return {key: round(figures[key], 3) for key in (*first, *(k for k in figures if k not in first))}
+
+
+if __name__ == "__main__":
+    print(json.dumps(demo_start_to_first_frame_s()))

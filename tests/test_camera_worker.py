@@ -1,0 +1,79 @@
+"""The camera side in its own process gives what it gives in-process, and a dead worker is replaced."""
+
+import numpy as np
+import pytest
+
+from console.camera.intrinsics import CameraIntrinsics, load_tracking
+from console.camera.side import CameraJob, CameraSide
+from console.camera.worker import CameraWorker
+from console.config import attachment_names, load_attachment
+from console.recording import schemas
+from console.recording.session import read_session
+from console.recording.simulate import demo_path
+
+
+@pytest.fixture(scope="module")
+def demo():
+    session = read_session(demo_path())
+    c = session.messages[schemas.CALIBRATION][0][1]
+    intrinsics = CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5], tuple(c["D"]))
+    return session, intrinsics, session.messages[schemas.JOINTS], None
+
+
+def _jobs(demo, first_s: float, count: int):
+    session, _, joints, _ = demo
+    start = session.start_ns
+    frames = [(i, (t - start) / 1e9, jpeg) for i, (t, jpeg) in enumerate(session.images) if (t - start) / 1e9 >= first_s]
+    joint_times = np.array([(t - start) / 1e9 for t, _ in joints])
+    for index, at_s, jpeg in frames[:count]:
+        state = joints[int(np.searchsorted(joint_times, at_s)) - 1][1]
+        q = np.array([np.nan if v is None else v for v in state["position_rad"]], dtype=float)
+        yield CameraJob(index, at_s, None, jpeg, q, change=1)
+
+
+def test_worker_results_equal_in_process_results(robot, demo):
+    _, intrinsics, _, _ = demo
+    attachments = {name: load_attachment(name) for name in attachment_names()}
+    args = (robot, attachments, intrinsics, load_tracking())
+    side = CameraSide(*args)
+    worker = CameraWorker().start().setup(*args)
+    try:
+        for job in _jobs(demo, 45.0, 6):
+            ours, theirs = side.process(job), worker.process(job)
+            assert theirs.index == job.index and theirs.tracked.state == ours.tracked.state
+            if ours.tracked.hitch_to_tee is not None:
+                np.testing.assert_allclose(theirs.tracked.hitch_to_tee, ours.tracked.hitch_to_tee, atol=1e-12)
+                assert theirs.solution[0].reachable == ours.solution[0].reachable
+            np.testing.assert_array_equal(theirs.image_rgb, ours.image_rgb)
+        assert ours.tracked.state == "tracking"  # the demo at 45 s: the hammer in view, tracked after a few frames
+    finally:
+        worker.stop()
+
+
+def test_a_dead_worker_is_restarted(robot, demo):
+    _, intrinsics, _, _ = demo
+    attachments = {name: load_attachment(name) for name in attachment_names()}
+    worker = CameraWorker().start().setup(robot, attachments, intrinsics, load_tracking())
+    try:
+        jobs = list(_jobs(demo, 45.0, 2))
+        assert worker.process(jobs[0]).index == jobs[0].index
+        worker._process.kill()
+        worker._process.join()
+        with pytest.raises(RuntimeError, match="restarted"):
+            worker.process(jobs[1])
+        assert worker.process(jobs[1]).index == jobs[1].index  # the new one works
+    finally:
+        worker.stop()
+
+
+def test_a_bad_frame_is_an_error_not_the_end(robot, demo):
+    _, intrinsics, _, _ = demo
+    attachments = {name: load_attachment(name) for name in attachment_names()}
+    worker = CameraWorker().start().setup(robot, attachments, intrinsics, load_tracking())
+    try:
+        with pytest.raises(RuntimeError):
+            worker.process(CameraJob(0, 0.0, None, b"not a jpeg", None, change=1))
+        good = next(_jobs(demo, 45.0, 1))
+        assert worker.process(good).index == good.index
+    finally:
+        worker.stop()
