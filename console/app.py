@@ -27,7 +27,7 @@ import numpy as np
 import viser
 
 from console.camera.intrinsics import CameraIntrinsics, TrackingSettings
-from console.camera.sources import CameraSource
+from console.camera.sources import CameraFrame, CameraSource
 from console.camera.side import CameraJob, CameraResult, CameraSide
 from console.camera.worker import CameraWorker
 from console.core.model import Attachment, RobotModel
@@ -79,9 +79,10 @@ class ConsoleApp:
         self.lost_after_s = tracking.lost_after_s
         # in-process for stepped ticks (tests), a child process once the threads start
         self._camera_side = CameraSide(robot, attachments, intrinsics, tracking)
-        self._worker = camera_worker
+        self._worker: CameraWorker | CameraSide | None = camera_worker
         self._worker_args = (robot, attachments, intrinsics, tracking)
-        self._started = False
+        self._threaded = False  # the threads run: the camera thread, not the tick, works out camera frames
+        self._out_of_process = False
         self.report_dir, self.paper_times_s = report_dir, paper_times_s or {}
         self.report_path: Path | None = None
         # (when the sensor frame arrived, when its scene update was complete, when it was flushed to the
@@ -115,14 +116,16 @@ class ConsoleApp:
             self._track = None
         self.state = None
 
-    def _job(self, frame) -> CameraJob:
+    def _job(self, frame: CameraFrame) -> CameraJob:
         reading = self.reader.latest()
-        joints = None if reading is None else np.array(reading.joints.joints_rad)
+        # only fresh joints put {T} in {B}: with the link down, a sighting through frozen angles is no sighting
+        fresh = reading is not None and reading.age_s <= self.tolerances.stale_after_s
+        joints = np.array(reading.joints.joints_rad) if fresh else None
         with self._lock:
             change = self._change
-        # a recording's frame goes as its JPEG (30x smaller to send to the worker); a camera's as pixels
-        image = None if frame.jpeg is not None and self._started else frame.image  # JPEG: to another process
-        return CameraJob(frame.index, time.monotonic(), image, frame.jpeg if image is None else None, joints, change)
+        # to another process, a recording's frame goes as its JPEG (30x smaller); a camera's as pixels
+        image = None if frame.jpeg is not None and self._out_of_process else frame.image
+        return CameraJob(frame.index, frame.received_s, image, frame.jpeg if image is None else None, joints, change)
 
     def _publish(self, result: CameraResult) -> None:
         """A worked-out camera frame: its track and plan for the ticks, its image for the panel."""
@@ -158,12 +161,11 @@ class ConsoleApp:
             self._new_change()
             log.info("new attachment change%s", " (the recording went back)" if went_back else "")
         self._last_session_s = session_s
-        if not self._threads[1].is_alive():
+        if not self._threaded:
             frame = self.camera.latest()
             if frame is not None and frame.index != self._last_frame:
                 self._last_frame = frame.index
-                job = self._job(frame)
-                self._publish(self._camera_side.process(replace(job, at_s=now_s)))
+                self._publish(self._camera_side.process(replace(self._job(frame), at_s=now_s)))
         reading = self.reader.latest()
         joints = None if reading is None else np.array(reading.joints.joints_rad)
         tracked = self._tracked(now_s)
@@ -217,21 +219,25 @@ class ConsoleApp:
             last = frame.index
             try:
                 self._publish(self._worker.process(self._job(frame)))
-            except Exception:  # one bad frame (or a restarted worker) must not stop the camera side
+            except RuntimeError as exc:  # a bad frame, a worker being replaced: the tag goes stale, and says so
+                if not self._stop.is_set():
+                    log.warning("camera frame %d could not be worked out: %s", frame.index, exc)
+            except Exception:  # a bug must not stop the camera side
                 log.exception("camera frame %d could not be worked out", frame.index)
 
     def start(self) -> ConsoleApp:
         # with a worker, the camera side runs in its process; without, on the camera thread here
-        self._worker = self._worker.setup(*self._worker_args) if self._worker is not None else self._camera_side
-        self._started = self._worker is not self._camera_side
+        self._out_of_process = isinstance(self._worker, CameraWorker)
+        self._worker = self._worker.setup(*self._worker_args) if self._out_of_process else self._camera_side
+        self._threaded = True
         for thread in self._threads:
             thread.start()
         return self
 
     def stop(self) -> None:
         self._stop.set()
+        if self._out_of_process:
+            self._worker.stop()  # first: a camera thread waiting on it is let go at once
         for thread in self._threads:
             if thread.is_alive():
                 thread.join(2.0)
-        if isinstance(self._worker, CameraWorker):
-            self._worker.stop()

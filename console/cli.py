@@ -9,20 +9,32 @@ stderr).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import re
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import TYPE_CHECKING, NamedTuple, NoReturn
 
 from console import __version__
 from console.config import ConfigError, load_attachment, load_robot
 from console.core.docking import ArmPlanePose, DockingPlan, solve_docking_point
 from console.core.kinematics import IKSolution, inverse_kinematics
 from console.core.model import JOINT_NAMES, Attachment, RobotModel
+
+if TYPE_CHECKING:  # the heavy modules load only for the commands that need them
+    import viser
+
+    from console.camera.intrinsics import CameraIntrinsics, TrackingSettings
+    from console.camera.sources import CameraSource
+    from console.camera.worker import CameraWorker
+    from console.core.sensing import JointEstimator
+    from console.core.stages import Tolerances
+    from console.description.shapes import RobotShape
+    from console.sensors.reader import SerialReader
 
 EXIT_OK, EXIT_UNREACHABLE, EXIT_USAGE = 0, 1, 2
 DEFAULT_ATTACHMENT = "breaker_hammer"
@@ -438,8 +450,18 @@ def _run_record(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _console_configs():
-    """Robot, attachments, joint estimator, shape, tracking, tolerances and the paper's Table 3, or UsageError."""
+class ConsoleConfigs(NamedTuple):
+    robot: RobotModel
+    attachments: dict[str, Attachment]
+    estimator: JointEstimator
+    shape: RobotShape
+    tracking: TrackingSettings
+    tolerances: Tolerances
+    paper_times_s: dict[str, dict[str, float]]
+
+
+def _console_configs() -> ConsoleConfigs:
+    """What demo and serve read from assets/, or a UsageError naming the bad value."""
     from console.camera.intrinsics import load_tracking
     from console.config import attachment_names, load_calibration, load_paper_times, load_tolerances
     from console.core.sensing import JointEstimator
@@ -449,8 +471,8 @@ def _console_configs():
     try:
         attachments = {name: load_attachment(name) for name in attachment_names()}
         estimator = JointEstimator(robot, load_calibration(robot))
-        return (robot, attachments, estimator, load_robot_shape(), load_tracking(), load_tolerances(),
-                load_paper_times())
+        return ConsoleConfigs(robot, attachments, estimator, load_robot_shape(), load_tracking(), load_tolerances(),
+                              load_paper_times())
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
 
@@ -463,7 +485,7 @@ def _log_to_stderr() -> None:
     logging.getLogger("websockets").setLevel(logging.WARNING)
 
 
-def _open_server(args: argparse.Namespace, what: str):
+def _open_server(args: argparse.Namespace, what: str, stack: contextlib.ExitStack) -> viser.ViserServer:
     """The web server first, and its URL printed: the browser loads the page while the console starts."""
     import viser
 
@@ -471,38 +493,36 @@ def _open_server(args: argparse.Namespace, what: str):
         server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     except OSError as exc:
         raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}") from None
+    stack.callback(server.stop)
     print(f"demolition console ({what}): open http://{args.host}:{server.get_port()}/", flush=True)
     return server
 
 
-def _run_console(args: argparse.Namespace, server, worker, reader, camera, intrinsics, configs, session_clock=None,
-                 controls=None) -> None:
-    """Serve the console on a reader and a camera until Ctrl-C or ``--seconds``; stops the server on the way out."""
-    from console.app import ConsoleApp, tune_process_for_ticks
-
-    robot, attachments, _, shape, tracking, tolerances, paper = configs
-    try:
-        app = ConsoleApp(server, robot, shape, attachments, reader, camera, intrinsics, tracking, tolerances,
-                         session_clock=session_clock, report_dir=args.report_dir, paper_times_s=paper,
-                         camera_worker=worker)
-        if controls is not None:
-            controls(server)
-        tune_process_for_ticks()
-        app.start()
-        try:
-            _run_until(args.seconds)
-        finally:
-            app.stop()
-    finally:
-        server.stop()
-        worker.stop()
-
-
-def _camera_worker():
+def _camera_worker(stack: contextlib.ExitStack) -> CameraWorker:
     """The camera side's process, spawned first: its imports run while the console starts."""
     from console.camera.worker import CameraWorker
 
-    return CameraWorker().start()
+    worker = CameraWorker().start()
+    stack.callback(worker.stop)
+    return worker
+
+
+def _run_console(args: argparse.Namespace, stack: contextlib.ExitStack, server: viser.ViserServer,
+                 worker: CameraWorker, reader: SerialReader, camera: CameraSource, intrinsics: CameraIntrinsics,
+                 configs: ConsoleConfigs, session_clock: Callable[[], float] | None = None,
+                 controls: Callable[[viser.ViserServer], None] | None = None) -> None:
+    """Serve the console on a reader and a camera until Ctrl-C or ``--seconds``."""
+    from console.app import ConsoleApp, tune_process_for_ticks
+
+    app = ConsoleApp(server, configs.robot, configs.shape, configs.attachments, reader, camera, intrinsics,
+                     configs.tracking, configs.tolerances, session_clock=session_clock, report_dir=args.report_dir,
+                     paper_times_s=configs.paper_times_s, camera_worker=worker)
+    if controls is not None:
+        controls(server)
+    tune_process_for_ticks()
+    app.start()
+    stack.callback(app.stop)  # the last in, the first out: before the worker, the reader and the server
+    _run_until(args.seconds)
 
 
 def _run_demo(args: argparse.Namespace) -> int:
@@ -520,34 +540,26 @@ def _run_demo(args: argparse.Namespace) -> int:
         raise UsageError(f"no recording at {path}")
     if not args.speed > 0:
         raise UsageError("--speed must be positive")
-    worker = _camera_worker()
-    try:
+    with contextlib.ExitStack() as stack:  # whatever was started is stopped, on every way out
+        worker = _camera_worker(stack)
         configs = _console_configs()
-        server = _open_server(args, f"demo of {path.name}")
-    except BaseException:
-        worker.stop()
-        raise
-    try:
+        server = _open_server(args, f"demo of {path.name}", stack)
         session = read_session(path)
         calibrations = session.messages[schemas.CALIBRATION]
-        if not calibrations:
-            raise UsageError(f"{path} holds no camera calibration")
-    except BaseException:
-        server.stop()
-        worker.stop()
-        raise
-    c = calibrations[0][1]
-    intrinsics = CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5], tuple(c["D"]))
-    _log_to_stderr()
-    with tempfile.TemporaryDirectory() as folder:
-        replay = Replay(session, Path(folder) / "ttyREPLAY", speed=args.speed, loop=True).start()
-        reader = SerialReader(replay.serial_url, configs[2]).start()
         try:
-            _run_console(args, server, worker, reader, replay.camera, intrinsics, configs,
-                         session_clock=replay.position_s, controls=lambda s: _replay_controls(s, replay))
-        finally:
-            reader.stop()
-            replay.stop()
+            c = calibrations[0][1]
+            intrinsics = CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5],
+                                          tuple(c["D"]))
+        except (IndexError, KeyError, TypeError) as exc:
+            raise UsageError(f"{path} holds no usable camera calibration ({exc!r})") from None
+        _log_to_stderr()
+        folder = stack.enter_context(tempfile.TemporaryDirectory())
+        replay = Replay(session, Path(folder) / "ttyREPLAY", speed=args.speed, loop=True).start()
+        stack.callback(replay.stop)
+        reader = SerialReader(replay.serial_url, configs.estimator).start()
+        stack.callback(reader.stop)
+        _run_console(args, stack, server, worker, reader, replay.camera, intrinsics, configs,
+                     session_clock=replay.position_s, controls=lambda s: _replay_controls(s, replay))
     return EXIT_OK
 
 
@@ -559,26 +571,21 @@ def _run_serve(args: argparse.Namespace) -> int:
     configs = _console_configs()
     try:
         intrinsics = load_intrinsics(args.intrinsics)
-        reader = SerialReader(args.serial, configs[2], baudrate=args.baud)
+        reader = SerialReader(args.serial, configs.estimator, baudrate=args.baud)
     except (ConfigError, PortError) as exc:
         raise UsageError(str(exc)) from None
     except OSError as exc:
         raise UsageError(f"cannot read {args.intrinsics}: {exc.strerror or exc}") from None
-    worker = _camera_worker()
-    try:
-        server = _open_server(args, f"live: {args.serial}, camera {args.camera}")
-    except BaseException:
-        worker.stop()
-        raise
-    _log_to_stderr()
-    # the console only reads: the reader never writes to the port, the camera is only captured
-    reader.start()
-    camera = CaptureSource(int(args.camera) if args.camera.isdigit() else args.camera).start()
-    try:
-        _run_console(args, server, worker, reader, camera, intrinsics, configs)
-    finally:
-        reader.stop()
-        camera.stop()
+    with contextlib.ExitStack() as stack:  # whatever was started is stopped, on every way out
+        worker = _camera_worker(stack)
+        server = _open_server(args, f"live: {args.serial}, camera {args.camera}", stack)
+        _log_to_stderr()
+        # the console only reads: the reader never writes to the port, the camera is only captured
+        reader.start()
+        stack.callback(reader.stop)
+        camera = CaptureSource(int(args.camera) if args.camera.isdigit() else args.camera).start()
+        stack.callback(camera.stop)
+        _run_console(args, stack, server, worker, reader, camera, intrinsics, configs)
     return EXIT_OK
 
 

@@ -41,6 +41,10 @@ def write_timing_report(folder: Path, stage_times_s: dict[str, float], paper_tim
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(finished_at))
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"attachment_change_{stamp}.md"
+    n = 1
+    while path.exists() or path.with_suffix(".json").exists():  # two changes in one second: both kept
+        n += 1
+        path = folder / f"attachment_change_{stamp}_{n}.md"
     title = f"# Attachment change, {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime(finished_at))}\n\n"
     body = f"Attachment: {attachment or 'unknown'}\n\n" + markdown_table(timing_table(stage_times_s, paper_times_s))
     path.write_text(title + body + "\n", encoding="utf-8")

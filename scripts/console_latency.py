@@ -105,12 +105,14 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
             server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         if not flush_each_tick:
             server.flush = lambda: None  # the baseline: viser's own message window
-        app = ConsoleApp(server, robot, load_robot_shape(), attachments, reader, replay.camera, intrinsics,
-                         load_tracking(), load_tolerances(), session_clock=replay.position_s,
-                         camera_worker=CameraWorker().start() if camera_process else None)
-        windows_file = Path(folder) / "windows.json"
-        client = _start_client(server.get_port(), WARMUP_S + MEASURE_S + 1.0, windows_file)
+        worker = CameraWorker().start() if camera_process else None
+        app = client = None
         try:
+            app = ConsoleApp(server, robot, load_robot_shape(), attachments, reader, replay.camera, intrinsics,
+                             load_tracking(), load_tolerances(), session_clock=replay.position_s,
+                             camera_worker=worker)
+            windows_file = Path(folder) / "windows.json"
+            client = _start_client(server.get_port(), WARMUP_S + MEASURE_S + 1.0, windows_file)
             tune_process_for_ticks()  # as the demo and serve commands do
             app.start()
             time.sleep(WARMUP_S)
@@ -122,8 +124,12 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
             client.wait(timeout=30)
             all_windows = [tuple(w) for w in json.loads(windows_file.read_text())]
         finally:
-            client.kill()
-            app.stop()
+            if client is not None:
+                client.kill()
+            if app is not None:
+                app.stop()
+            if worker is not None:
+                worker.stop()
             reader.stop()
             replay.stop()
             server.stop()

@@ -1,11 +1,13 @@
 """The camera side in its own process gives what it gives in-process, and a dead worker is replaced."""
 
+import time
+
 import numpy as np
 import pytest
 
 from console.camera.intrinsics import CameraIntrinsics, load_tracking
 from console.camera.side import CameraJob, CameraSide
-from console.camera.worker import CameraWorker
+from console.camera.worker import RESTART_BACKOFF_S, CameraWorker
 from console.config import attachment_names, load_attachment
 from console.recording import schemas
 from console.recording.session import read_session
@@ -61,6 +63,9 @@ def test_a_dead_worker_is_restarted(robot, demo):
         worker._process.join()
         with pytest.raises(RuntimeError, match="restarted"):
             worker.process(jobs[1])
+        with pytest.raises(RuntimeError, match="restarting"):  # not replaced in a tight loop
+            worker.process(jobs[1])
+        time.sleep(RESTART_BACKOFF_S[0] + 0.1)
         assert worker.process(jobs[1]).index == jobs[1].index  # the new one works
     finally:
         worker.stop()
@@ -77,3 +82,15 @@ def test_a_bad_frame_is_an_error_not_the_end(robot, demo):
         assert worker.process(good).index == good.index
     finally:
         worker.stop()
+
+
+def test_stop_ends_a_busy_or_idle_worker_and_never_restarts_it(robot, demo):
+    _, intrinsics, _, _ = demo
+    attachments = {name: load_attachment(name) for name in attachment_names()}
+    worker = CameraWorker().start().setup(robot, attachments, intrinsics, load_tracking())
+    process = worker._process
+    worker.stop()
+    assert not process.is_alive()
+    with pytest.raises(RuntimeError, match="stopping"):
+        worker.process(next(_jobs(demo, 45.0, 1)))
+    assert worker._process is None  # nothing was started again

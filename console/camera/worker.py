@@ -15,23 +15,39 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
+import signal
+import time
+from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from console.camera.intrinsics import CameraIntrinsics, TrackingSettings
     from console.camera.side import CameraJob, CameraResult
+    from console.core.model import Attachment, RobotModel
 
 log = logging.getLogger(__name__)
 WORKER_NICE = 10  # the camera side yields the core to the sensor tick
-RESULT_TIMEOUT_S = 5.0  # a frame not worked out by then: the worker is stuck, and is restarted
+READY_TIMEOUT_S = 60.0  # spawning and importing OpenCV at low priority on a busy machine can take a while
+RESULT_TIMEOUT_S = 5.0  # a frame not worked out by then: the worker is stuck, and is replaced
+RESTART_BACKOFF_S = (1.0, 30.0)  # between replacements of a worker that keeps failing
+READY = "ready"
 
 
-def _serve(connection) -> None:
-    """The worker process: its setup first, then jobs in and results out, until the pipe closes or None comes."""
+def _serve(connection: Connection) -> None:
+    """The worker process: setup, "ready", then jobs in and results out, until the pipe closes or None comes."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the console's to handle: it stops this worker
     from console.camera.side import CameraSide  # here: the heavy imports at the lower priority (see start)
 
     try:
-        side = CameraSide(*connection.recv())
-    except (EOFError, OSError, TypeError):
+        args = connection.recv()
+        if args is None:
+            return
+        side = CameraSide(*args)
+        connection.send(READY)
+    except (EOFError, OSError):
+        return
+    except Exception as exc:  # a setup that cannot work: say why, once
+        connection.send(f"setup failed: {type(exc).__name__}: {exc}")
         return
     while True:
         try:
@@ -41,9 +57,13 @@ def _serve(connection) -> None:
         if job is None:
             return
         try:
-            connection.send(side.process(job))
+            result = side.process(job)
         except Exception as exc:  # one bad frame must not end the camera side: say what failed instead
-            connection.send(f"{type(exc).__name__}: {exc}")
+            result = f"{type(exc).__name__}: {exc}"
+        try:
+            connection.send(result)
+        except (EOFError, OSError):
+            return
 
 
 class CameraWorker:
@@ -51,14 +71,20 @@ class CameraWorker:
 
     ``start`` spawns the process at once, so that its imports overlap the
     console's own start-up; ``setup`` then hands it the robot, attachments,
-    intrinsics and tracking settings.
+    intrinsics and tracking settings. A worker that dies or hangs is
+    replaced, with a growing pause between replacements; once ``stop`` has
+    begun, none is.
     """
 
     def __init__(self) -> None:
         self._context = multiprocessing.get_context("spawn")
-        self._connection = None
+        self._connection: Connection | None = None
         self._process = None
         self._args: tuple | None = None
+        self._ready = False
+        self._stopping = False
+        self._backoff_s = RESTART_BACKOFF_S[0]
+        self._next_start_s = 0.0
 
     def start(self) -> CameraWorker:
         ours, theirs = self._context.Pipe()
@@ -69,12 +95,13 @@ class CameraWorker:
         except (AttributeError, OSError):
             pass
         theirs.close()
-        self._connection = ours
+        self._connection, self._ready = ours, False
         if self._args is not None:
             self._connection.send(self._args)
         return self
 
-    def setup(self, robot, attachments, intrinsics, tracking) -> CameraWorker:
+    def setup(self, robot: RobotModel, attachments: dict[str, Attachment], intrinsics: CameraIntrinsics,
+              tracking: TrackingSettings) -> CameraWorker:
         """The camera side's arguments (console.camera.side.CameraSide's)."""
         self._args = (robot, attachments, intrinsics, tracking)
         if self._connection is None:
@@ -82,33 +109,61 @@ class CameraWorker:
         self._connection.send(self._args)
         return self
 
+    def _await_ready(self) -> None:
+        if not self._connection.poll(READY_TIMEOUT_S):
+            raise TimeoutError(f"not ready within {READY_TIMEOUT_S:.0f} s")
+        answer = self._connection.recv()
+        if answer != READY:
+            raise RuntimeError(str(answer))
+        self._ready = True
+
     def process(self, job: CameraJob) -> CameraResult:
-        """Work out one frame; raises RuntimeError (after restarting the worker) when it cannot."""
+        """Work out one frame; raises RuntimeError when it cannot (a dead worker is then replaced)."""
+        if self._stopping:
+            raise RuntimeError("the camera side is stopping")
+        if self._connection is None:  # replaced after a failure: not before the pause is over
+            if time.monotonic() < self._next_start_s:
+                raise RuntimeError("the camera side is restarting")
+            self.start()
         try:
+            if not self._ready:
+                self._await_ready()
             self._connection.send(job)
             if not self._connection.poll(RESULT_TIMEOUT_S):
                 raise TimeoutError(f"no result within {RESULT_TIMEOUT_S:.0f} s")
             result = self._connection.recv()
-        except (EOFError, OSError, TimeoutError) as exc:
-            log.error("camera side stopped (%s): restarting it", exc)
-            self.stop()
-            self.start()
+        except (EOFError, OSError, TimeoutError, RuntimeError) as exc:
+            if self._stopping:
+                raise RuntimeError("the camera side is stopping") from None
+            log.error("camera side failed (%s): replacing it in %.0f s", exc, self._backoff_s)
+            self._kill()
+            self._next_start_s = time.monotonic() + self._backoff_s
+            self._backoff_s = min(2 * self._backoff_s, RESTART_BACKOFF_S[1])
             raise RuntimeError(f"camera side restarted: {exc}") from None
+        self._backoff_s = RESTART_BACKOFF_S[0]
         if isinstance(result, str):
             raise RuntimeError(result)
         return result
 
-    def stop(self) -> None:
+    def _kill(self) -> None:
         if self._connection is not None:
-            try:
-                self._connection.send(None)
-            except (OSError, ValueError):
-                pass
             self._connection.close()
             self._connection = None
         if self._process is not None:
-            self._process.join(2.0)
+            self._process.join(0.5)
             if self._process.is_alive():
                 self._process.kill()
                 self._process.join(1.0)
             self._process = None
+
+    def stop(self) -> None:
+        """End the worker: asked to, then killed if it does not go (never blocks on a full pipe)."""
+        self._stopping = True
+        if self._connection is not None and self._process is not None and self._process.is_alive():
+            try:
+                self._connection.send(None)
+            except (OSError, ValueError):
+                pass
+        if self._process is not None:
+            self._process.join(2.0)
+        self._kill()

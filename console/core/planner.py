@@ -88,8 +88,9 @@ class Planner:
     def solve(self, attachment: str, tee: np.ndarray) -> Solution:
         """Where to park, the docking plan and its joint angles for {T} in {B}; kept for the next tick."""
         key = (attachment, np.ascontiguousarray(tee).tobytes())
-        if self._solved is not None and self._solved[:2] == key:
-            return self._solved[2]
+        solved = self._solved  # once: the camera side may replace it meanwhile
+        if solved is not None and solved[:2] == key:
+            return solved[2]
         solution = solve_for_tee(self.robot, self.attachments[attachment], tee)
         self._solved = (*key, solution)
         return solution

@@ -150,7 +150,7 @@ class TrackedPose:
 
     state: str  # "tracking", "lost" (had one, too old now) or "waiting" (never had one)
     attachment: str | None
-    hitch_to_tee: np.ndarray | None  # the filtered W_T_T, None unless tracking
+    hitch_to_tee: np.ndarray | None  # the filtered pose as sighted (the console tracks B_T_T), None unless tracking
     age_s: float | None  # since the last good sighting
     outliers: int  # sightings rejected as jumps, in all
 

@@ -6,8 +6,10 @@ stand still while the robot drives up, so a view does not chase the robot.
 Initialization wants the parking place and the attachment together from
 above; preparation the whole arm from its side; the two alignment stages a
 side view square to the arm plane, close to {T}, where the quick-hitch's
-turn about joint 4 is seen without foreshortening. All are seen from the
-robot's right (-Y of {B*}), where the screen's right is the robot's forward.
+turn about joint 4 is seen without foreshortening. All but the top view look
+from the robot's right (-Y of {B*}), where the screen's right is the robot's
+forward. The distances are chosen to frame this robot (about 4 m long, arm
+up to 3 m high) on a 1400 x 850 page at FOV_RAD, left of the panel.
 """
 
 from __future__ import annotations

@@ -24,6 +24,7 @@ from console.description.shapes import RobotShape
 from console.description.urdf import HITCH_LINK, REFERENCE_TAG_LINK
 from console.reports import markdown_table, timing_table
 from console.snapshot import ConsoleSnapshot
+from console.camera.annotate import JPEG_QUALITY
 from console.view.camera_presets import FOLLOW, FOV_RAD, PRESETS, UP, viewpoint
 from console.view.guidance_drawing import FloorBand, GhostRobot, Polyline, TeeMarker, circle, segments
 from console.view.robot_drawing import AttachmentDrawing, RobotDrawing, _set_pose
@@ -112,10 +113,10 @@ class ConsoleView:
         self.preset = gui.add_dropdown("View", PRESETS, initial_value=FOLLOW)
         self.show_frames = gui.add_checkbox("Show frames {B} {W} {T} {R} {C}", initial_value=True)
         self.camera_image = gui.add_image(np.zeros((90, 160, 3), np.uint8), label="camera", format="jpeg",
-                                          jpeg_quality=80)
+                                          jpeg_quality=JPEG_QUALITY)
         self._image_index = -1
         self.drawn_s: float | None = None  # time.monotonic when the last tick's update was complete
-        self._frames_shown = {name: True for name in FRAMES}
+        self._frames_shown: dict[str, bool | None] = {name: True for name in FRAMES}
         self._stage: str | None = None
         self._tee_world: np.ndarray | None = None
         self._anchor: np.ndarray | None = None  # {B*} in the world: what the views are framed on
@@ -125,8 +126,8 @@ class ConsoleView:
 
         @self.show_frames.on_update
         def _(_event) -> None:
-            for node in self.frame_nodes.values():
-                node.visible = self.show_frames.value
+            # the next tick sets each frame's visibility: only it knows which are known now
+            self._frames_shown = dict.fromkeys(FRAMES)
 
         @self.preset.on_update
         def _(_event) -> None:
@@ -168,7 +169,7 @@ class ConsoleView:
         state = snapshot.state
         with self.server.atomic():
             # Nobody watching, no scene to move: the core goes to the rest (a browser starting up, say).
-            # The first tick after a browser connects draws the whole scene afresh from the snapshot.
+            # The first tick after a browser connects brings the scene up to date (what changed meanwhile).
             if self.server.get_clients():
                 self._draw_scene(snapshot)
             self._draw_panel(snapshot)

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import viser
-import viser.transforms as vtf
 import yourdfpy
 from viser.extras import ViserUrdf
 
