@@ -238,8 +238,9 @@ def test_a_browser_that_reconnects_gets_the_whole_state(demo, browser):
         _save(png, WATCHERS + 1)
         # the meshes were sent once, before this page existed: drawn only if a new client gets the scene too
         assert count > ROBOT_MIN_PX, f"the reconnected page shows no robot ({count} px)"
-    # the stage times it shows are the console's, not counted from its connection
-    assert _stage_seconds(text) >= _stage_seconds(first_text) > 0, (first_text, text)
+    # (its stage times cannot be compared with the first page's: at 4x the replay loops every 22 s,
+    # and a loop starts the change, and its times, afresh)
+    _stage_seconds(text)  # but they are there, one per stage
 
 
 def _stage_seconds(text: str) -> int:

@@ -112,10 +112,14 @@ def test_record_then_replay_gives_back_the_same_bytes_and_frames(robot, short_se
     original = read_session(path)
     out = tmp_path / "recorded.mcap"
     attachments = [load_attachment(n) for n in attachment_names()]
-    with Replay(original, tmp_path / "tty", speed=4.0) as replay:
-        writer = SessionWriter(out, robot=robot.name, attachment="breaker_hammer")
-        recorder = Recorder(writer, replay.serial_url, replay.camera, robot=robot, estimator=estimator,
-                            attachments=attachments, intrinsics=CAMERA, tracking=load_tracking()).start()
+    # the pty exists from here, but the replay plays only once the recorder listens: pyserial drops
+    # whatever was waiting in a port when it opens it
+    replay = Replay(original, tmp_path / "tty", speed=4.0)
+    writer = SessionWriter(out, robot=robot.name, attachment="breaker_hammer")
+    recorder = Recorder(writer, replay.serial_url, replay.camera, robot=robot, estimator=estimator,
+                        attachments=attachments, intrinsics=CAMERA, tracking=load_tracking()).start()
+    assert wait_for(lambda: recorder.reader.health().connected, timeout_s=5.0)
+    with replay:
         total = len(original.messages[schemas.JOINTS])
         assert wait_for(lambda: replay.camera.health().state == "ended", timeout_s=10.0)
         assert wait_for(lambda: recorder.reader.health().counters.frames >= total, timeout_s=5.0)

@@ -9,6 +9,7 @@ reason; live sources retry with backoff) or ended (a file played out).
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -29,10 +30,20 @@ BACKOFF_S = (0.5, 5.0)
 
 @dataclass(frozen=True)
 class CameraFrame:
-    image: np.ndarray  # BGR
+    pixels: np.ndarray | None  # BGR; None when only ``jpeg`` holds it (decoded on first use of ``image``)
     received_s: float  # the source's clock (time.monotonic) when it arrived
     index: int  # 0, 1, 2, ... per source
     jpeg: bytes | None = None  # the compressed image as it came, where it came compressed (a recording)
+
+    @functools.cached_property
+    def image(self) -> np.ndarray:
+        """BGR. A recording's frame is decoded only here: the console's camera side takes the JPEG as it is."""
+        if self.pixels is not None:
+            return self.pixels
+        image = cv2.imdecode(np.frombuffer(self.jpeg, np.uint8), cv2.IMREAD_COLOR)
+        if image is None:
+            raise ValueError(f"frame {self.index} is not a readable JPEG")
+        return image
 
 
 @dataclass(frozen=True)
@@ -101,7 +112,7 @@ class _Threaded:
             state = f"failed: no frame within {FIRST_FRAME_S:.0f} s of opening"
         return SourceHealth(self.name, state, self._frames, age)
 
-    def _publish(self, image: np.ndarray, jpeg: bytes | None = None) -> None:
+    def _publish(self, image: np.ndarray | None, jpeg: bytes | None = None) -> None:
         with self._lock:
             self._latest = CameraFrame(image, self._clock(), self._frames, jpeg)
             self._frames += 1

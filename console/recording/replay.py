@@ -14,9 +14,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import cv2
-import numpy as np
-
 from console.camera.sources import _Threaded
 from console.recording.session import Session, read_session
 from console.sensors.simulator import PtySink
@@ -29,9 +26,9 @@ class ReplayCamera(_Threaded):
         stop.wait()  # frames come from the replay's thread
 
     def show(self, jpeg: bytes) -> None:
-        image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
-        if image is not None:
-            self._publish(image, jpeg)
+        # decoded by whoever needs the pixels (CameraFrame.image): the console's camera side decodes in
+        # its own process, so the replay's thread does not take that time from the sensor tick
+        self._publish(None, jpeg)
 
     def ended(self) -> None:
         self._set_state("ended")
