@@ -19,9 +19,7 @@ and `screenshot_s` says how long the last one took (the resolution).
 
 from __future__ import annotations
 
-import io
 import json
-import signal
 import socket
 import subprocess
 import sys
@@ -30,15 +28,12 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
-from PIL import Image
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # one place for the Chromium executable and its flags
-from viser_browser import CHROMIUM, CHROMIUM_FLAGS
+from viser_browser import CHROMIUM, CHROMIUM_FLAGS, drain_lines, robot_blue_px, stop_demo
 
 WIDTH, HEIGHT = 1280, 800
-PANEL_PX = 350  # the GUI panel on the right
 ROBOT_MIN_PX = 1000  # the arm far away is ~3000 px; the axes gizmo's blue Z alone ~110 (masked anyway)
 POLL_S = 0.1
 TIMEOUT_S = 120.0
@@ -54,32 +49,6 @@ def _accepts(port: int) -> bool:
     with socket.socket() as s:
         s.settimeout(0.05)
         return s.connect_ex(("127.0.0.1", port)) == 0
-
-
-def robot_px(png: bytes) -> int:
-    """Robot-blue pixels in the 3D view of a page screenshot: left of the panel, without the axes gizmo."""
-    view = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)[:, :-PANEL_PX].copy()
-    view[-100:, :120] = 0
-    r, b = view[..., 0], view[..., 2]
-    return int(((b > r + 40) & (b > 120)).sum())
-
-
-def _drain(stream, lines: list[str], marker: str = "", seen: threading.Event | None = None) -> None:
-    for line in stream:  # read to the end, so the pipe never fills
-        lines.append(line)
-        if seen is not None and marker in line:
-            seen.set()
-
-
-def _stop(process: subprocess.Popen) -> None:
-    """Ctrl-C (the demo stops its app, reader, replay and server), a kill if that hangs."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(10)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(10)
 
 
 def _wait(condition, what: str, process: subprocess.Popen, deadline: float, errors: list[str]) -> None:
@@ -113,8 +82,8 @@ def demo_start_to_first_frame_s(port: int | None = None) -> dict:
             since = lambda: time.monotonic() - t0
             deadline = t0 + TIMEOUT_S
             printed, output, errors = threading.Event(), [], []
-            threading.Thread(target=_drain, args=(process.stdout, output, f"open {url}", printed), daemon=True).start()
-            threading.Thread(target=_drain, args=(process.stderr, errors), daemon=True).start()
+            threading.Thread(target=drain_lines, args=(process.stdout, output, printed, f"open {url}"), daemon=True).start()
+            threading.Thread(target=drain_lines, args=(process.stderr, errors), daemon=True).start()
             # the port opens before the URL line (the scene is built in between): both are worth knowing
             _wait(lambda: _accepts(port), "open port", process, deadline, errors)
             figures["demo_start_to_port_s"] = since()
@@ -130,7 +99,7 @@ def demo_start_to_first_frame_s(port: int | None = None) -> dict:
                 if "demo_start_to_connected_s" not in figures and page.evaluate(
                         "document.body.innerText.includes('Connected')"):
                     figures["demo_start_to_connected_s"] = since()
-                if robot_px(png) > ROBOT_MIN_PX:
+                if robot_blue_px(png) > ROBOT_MIN_PX:
                     figures["demo_start_to_first_frame_s"] = since()
                     break
                 if time.monotonic() > deadline:
@@ -138,7 +107,7 @@ def demo_start_to_first_frame_s(port: int | None = None) -> dict:
                 time.sleep(POLL_S)
         finally:
             browser.close()
-            _stop(process)
+            stop_demo(process)
             reports.cleanup()
     first = ("demo_start_to_first_frame_s", "demo_start_to_url_s")  # the headline figures first
     return {key: round(figures[key], 3) for key in (*first, *(k for k in figures if k not in first))}

@@ -33,12 +33,13 @@ def _jobs(demo, first_s: float, count: int):
         yield CameraJob(index, at_s, None, jpeg, q, change=1)
 
 
+def _side_args(robot, demo) -> tuple:
+    return robot, {name: load_attachment(name) for name in attachment_names()}, demo[1], load_tracking()
+
+
 def test_worker_results_equal_in_process_results(robot, demo):
-    _, intrinsics, _, _ = demo
-    attachments = {name: load_attachment(name) for name in attachment_names()}
-    args = (robot, attachments, intrinsics, load_tracking())
-    side = CameraSide(*args)
-    worker = CameraWorker().start().setup(*args)
+    side = CameraSide(*_side_args(robot, demo))
+    worker = CameraWorker().start().setup(*_side_args(robot, demo))
     try:
         for job in _jobs(demo, 45.0, 6):
             ours, theirs = side.process(job), worker.process(job)
@@ -53,9 +54,7 @@ def test_worker_results_equal_in_process_results(robot, demo):
 
 
 def test_a_dead_worker_is_restarted(robot, demo):
-    _, intrinsics, _, _ = demo
-    attachments = {name: load_attachment(name) for name in attachment_names()}
-    worker = CameraWorker().start().setup(robot, attachments, intrinsics, load_tracking())
+    worker = CameraWorker().start().setup(*_side_args(robot, demo))
     try:
         jobs = list(_jobs(demo, 45.0, 2))
         assert worker.process(jobs[0]).index == jobs[0].index
@@ -72,9 +71,7 @@ def test_a_dead_worker_is_restarted(robot, demo):
 
 
 def test_a_bad_frame_is_an_error_not_the_end(robot, demo):
-    _, intrinsics, _, _ = demo
-    attachments = {name: load_attachment(name) for name in attachment_names()}
-    worker = CameraWorker().start().setup(robot, attachments, intrinsics, load_tracking())
+    worker = CameraWorker().start().setup(*_side_args(robot, demo))
     try:
         with pytest.raises(RuntimeError):
             worker.process(CameraJob(0, 0.0, None, b"not a jpeg", None, change=1))
@@ -84,10 +81,8 @@ def test_a_bad_frame_is_an_error_not_the_end(robot, demo):
         worker.stop()
 
 
-def test_stop_ends_a_busy_or_idle_worker_and_never_restarts_it(robot, demo):
-    _, intrinsics, _, _ = demo
-    attachments = {name: load_attachment(name) for name in attachment_names()}
-    worker = CameraWorker().start().setup(robot, attachments, intrinsics, load_tracking())
+def test_stop_ends_an_idle_worker_and_never_restarts_it(robot, demo):
+    worker = CameraWorker().start().setup(*_side_args(robot, demo))
     process = worker._process
     worker.stop()
     assert not process.is_alive()

@@ -18,10 +18,8 @@ a 2-core machine, so either mark is accepted; a blank panel has neither.
 
 from __future__ import annotations
 
-import io
 import os
 import re
-import signal
 import socket
 import subprocess
 import sys
@@ -34,14 +32,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
-from viser_browser import CHROMIUM, CHROMIUM_FLAGS, SCREENSHOT_DIR
+from viser_browser import (CHROMIUM, CHROMIUM_FLAGS, SCREENSHOT_DIR, drain_lines, robot_blue_px, stop_demo,
+                            view_pixels)
 from waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 1280, 800
-PANEL_PX = 350  # the GUI panel on the right: not the 3D view
-GIZMO = (slice(HEIGHT - 100, HEIGHT), slice(0, 120))  # the axes gizmo, bottom left: its blue Z axis is no robot
 ROBOT_MIN_PX = 1000  # the arm far away is ~3000 px; the gizmo alone ~110
 STAGE_NAMES = ("initialization", "preparation", "range alignment", "angle alignment")
 LIVE_LINES = ("Sensor link", "Camera ", "Base forward", "Joints to go", "Spheres", "{W}–{T}", "▶ ", *STAGE_NAMES)
@@ -68,24 +64,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _drain(stream, lines: list[str], seen: threading.Event | None = None, marker: str = "") -> None:
-    for line in stream:
-        lines.append(line)
-        if seen is not None and marker in line:
-            seen.set()
-
-
-def _stop(process: subprocess.Popen) -> None:
-    """Ctrl-C first (the demo then stops its app, reader, replay and server), a kill if that hangs."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(10)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(10)
-
-
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory) -> Iterator[Demo]:
     port = _free_port()
@@ -98,8 +76,8 @@ def demo(tmp_path_factory) -> Iterator[Demo]:
                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
     running = Demo(process, url)
     serving = threading.Event()
-    threading.Thread(target=_drain, args=(process.stdout, running.stdout, serving, f"open {url}"), daemon=True).start()
-    threading.Thread(target=_drain, args=(process.stderr, running.stderr), daemon=True).start()
+    threading.Thread(target=drain_lines, args=(process.stdout, running.stdout, serving, f"open {url}"), daemon=True).start()
+    threading.Thread(target=drain_lines, args=(process.stderr, running.stderr), daemon=True).start()
     try:
         deadline = time.monotonic() + TIMEOUT_S
         while not serving.wait(0.1):  # and fail at once, not at the deadline, if it dies first
@@ -108,7 +86,7 @@ def demo(tmp_path_factory) -> Iterator[Demo]:
                 raise RuntimeError(f"the demo never said where to open it:\n{''.join(running.stderr)[-3000:]}")
         yield running
     finally:
-        _stop(process)
+        stop_demo(process)
 
 
 @pytest.fixture(scope="module")
@@ -150,28 +128,13 @@ def console_page(browser, url: str) -> Iterator[tuple[object, str]]:
         page.context.close()
 
 
-def _view_pixels(png: bytes) -> np.ndarray:
-    """The 3D view of a page screenshot: left of the panel, without the gizmo."""
-    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
-    view = rgb[:, : rgb.shape[1] - PANEL_PX].copy()
-    view[GIZMO] = 0
-    return view
-
-
-def _robot_px(png: bytes) -> int:
-    """Robot-blue pixels in the 3D view (the arm and the base are blue; the floor grid and the panel are not)."""
-    view = _view_pixels(png)
-    r, b = view[..., 0], view[..., 2]
-    return int(((b > r + 40) & (b > 120)).sum())
-
-
 def _robot_screenshot(page, timeout_s: float = TIMEOUT_S) -> tuple[bytes, int]:
     """Screenshots until the robot is drawn (meshes arrive asynchronously, and the replay keeps moving,
     so consecutive screenshots never settle); the last one and its robot pixel count."""
     deadline = time.monotonic() + timeout_s
     while True:
         png = page.screenshot()
-        count = _robot_px(png)
+        count = robot_blue_px(png)
         if count > ROBOT_MIN_PX or time.monotonic() > deadline:
             return png, count
         time.sleep(0.1)
@@ -256,9 +219,9 @@ def test_the_page_keeps_updating(demo, browser):
         assert _live_lines(before)
         assert wait_for(lambda: _live_lines(page.inner_text("body")) != _live_lines(before), 10.0), before
         # and the 3D view moves: the robot drives and turns in the replay
-        first = _view_pixels(_robot_screenshot(page)[0])
+        first = view_pixels(_robot_screenshot(page)[0])
         deadline = time.monotonic() + 10.0
-        while np.array_equal(_view_pixels(page.screenshot()), first):
+        while np.array_equal(view_pixels(page.screenshot()), first):
             assert time.monotonic() < deadline, "the 3D view did not change in 10 s"
 
 

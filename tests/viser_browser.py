@@ -119,3 +119,47 @@ def save_png(pixels: np.ndarray, name: str) -> Path:
     Image.fromarray(pixels).save(buffer, format="PNG")
     path.write_bytes(buffer.getvalue())
     return path
+
+
+# For the demo run as a subprocess (tests/test_console_browsers.py, scripts/console_startup.py).
+PANEL_PX = 350  # the GUI panel on the right of a 1280-wide page: not the 3D view
+GIZMO = (slice(-100, None), slice(0, 120))  # the axes widget, bottom left (its blue Z is not the robot)
+
+
+def view_pixels(png: bytes) -> np.ndarray:
+    """The 3D view of a page screenshot as (H, W, 3) ints: left of the panel, the axes widget blanked."""
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    view = rgb[:, : rgb.shape[1] - PANEL_PX].copy()
+    view[GIZMO] = 0
+    return view
+
+
+def robot_blue_px(png: bytes) -> int:
+    """Robot-blue pixels in the 3D view of a page screenshot (the arm and the base are blue; floor and panel not)."""
+    view = view_pixels(png)
+    r, b = view[..., 0], view[..., 2]
+    return int(((b > r + 40) & (b > 120)).sum())
+
+
+def drain_lines(stream, lines: list[str], seen: threading.Event | None = None, marker: str = "") -> None:
+    """Read a subprocess's output to the end (so its pipe never fills), setting ``seen`` at ``marker``."""
+    for line in stream:
+        lines.append(line)
+        if seen is not None and marker in line:
+            seen.set()
+
+
+def stop_demo(process) -> None:
+    """Ctrl-C first (the demo then stops what it started), a kill if that hangs."""
+    import signal
+    import subprocess
+
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(10)
