@@ -236,10 +236,19 @@ def test_frames_include_the_reference_tag_and_the_camera(shots):
     assert all(shown[name] for name in ("B", "W", "T", "R", "C")), shown
 
 
-def test_tag_loss_shows_na(shots):
+def test_tag_loss_shows_na_and_the_last_guidance_greyed(shots):
     shot = shots["tag_lost"]
     assert not shot.state.guidance.live and "not in view" in shot.state.guidance.why_not_live
     assert "N/A" in shot.text and "guidance paused" in shot.text
+    assert shot.state.base_target is None  # nothing live to draw from ...
+    view = _view_pixels(shot.png)
+    white = view.min(axis=-1) > 220
+    spread = view.max(axis=-1) - view.min(axis=-1)
+    grey = (spread < 25) & (view.min(axis=-1) > 85) & (view.max(axis=-1) < 190)
+    # ... so the wireframe is the last one, where it was, in grey: not white, not gone
+    assert _fraction_on(grey, shot.camera, shot.lines["wireframe"]) > 0.4
+    assert _fraction_on(white, shot.camera, shot.lines["wireframe"]) < 0.15
+    assert _purple(view).sum() < 20 and all(shot.sphere_labels_shown)  # the spheres greyed, still labelled
 
 
 def test_the_end_shows_and_saves_the_table_3_comparison(shots, report_dir):

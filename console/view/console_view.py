@@ -120,6 +120,7 @@ class ConsoleView:
         self._stage: str | None = None
         self._tee_world: np.ndarray | None = None
         self._anchor: np.ndarray | None = None  # {B*} in the world: what the views are framed on
+        self._held: tuple | None = None  # (stage, target, plan, IK, {T} in {B}) of the last live tick
         self._framed_on: tuple[str, np.ndarray | None] | None = None  # (stage, anchor) the browsers were last framed for
         self._clients_ready: set[int] = set()  # clients whose own camera has arrived: theirs can be set
         self._lock = threading.Lock()
@@ -234,7 +235,15 @@ class ConsoleView:
         self._show_frame("R", None if self._carried["R"] else world_hitch @ self.hitch_to_reference)
         self._show_frame("C", None if snapshot.camera_in_base is None else base @ snapshot.camera_in_base)
 
-        target = state.base_target
+        target, plan, goal_ik, tee_in_base = state.base_target, state.plan, state.target, state.tee_in_base
+        if live:
+            self._held = (stage, target, plan, goal_ik, tee_in_base)
+        elif target is None and self._held is not None and self._held[0] == stage:
+            # The tag lost or the link stale: the last live guidance stays where it was, greyed (the world is
+            # anchored at the attachment, which has not moved), until the stage changes or the data returns.
+            _, target, plan, goal_ik, tee_in_base = self._held
+            held_tee = None if tee_in_base is None else base @ tee_in_base
+            self._tee_world = None if held_tee is None else held_tee[:3, 3]
         show = target is not None and target.reachable
         if show:
             self._anchor = base @ target.target_in_base
@@ -244,9 +253,9 @@ class ConsoleView:
                        target.band_x_m if initializing else None, live)
         self.tee_marker.draw(self._tee_world if stage == "initialization" else None, live)
 
-        preparing = show and stage == "preparation" and state.target is not None and state.target.reachable
+        preparing = show and stage == "preparation" and goal_ik is not None and goal_ik.reachable
         target_base = base @ target.target_in_base if show else None
-        goal_joints = np.array(state.target.joints_rad) if preparing else None
+        goal_joints = np.array(goal_ik.joints_rad) if preparing else None
         if preparing:
             goal = forward_kinematics(self.robot.arm, goal_joints)
             for sphere, label, frame_name in zip(self.spheres, self.sphere_labels, ("3", "4")):
@@ -255,14 +264,14 @@ class ConsoleView:
         for sphere, label in zip(self.spheres, self.sphere_labels):
             sphere.visible = label.visible = preparing
             sphere.color = SPHERE_RGB if live else (110, 110, 110)
-        self.ghost.draw(target_base if preparing else None, goal_joints)
+        self.ghost.draw(target_base if preparing and live else None, goal_joints)  # a target, not a fact: live only
 
         paths = {name: None for name in self.paths}
-        aligning = show and stage in _ALIGNING and state.plan is not None
+        aligning = show and stage in _ALIGNING and plan is not None
         aside = None if target_base is None else -PATH_SIDE_OFFSET_M * target_base[:3, 1]  # to {B*}'s right
         if aligning:
-            for name, xz in (("hitch", state.plan.hitch_path_m), ("lift", state.plan.lift_path_m),
-                             ("edge", state.plan.edge_arc_m), ("ellipse", state.plan.collision_ellipse_m)):
+            for name, xz in (("hitch", plan.hitch_path_m), ("lift", plan.lift_path_m),
+                             ("edge", plan.edge_arc_m), ("ellipse", plan.collision_ellipse_m)):
                 paths[name] = segments(_transform(target_base, _arm_plane(xz)) + aside, closed=name == "ellipse")
         for name, line_segments in paths.items():
             self.paths[name].draw(line_segments, live)
