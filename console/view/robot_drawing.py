@@ -81,26 +81,28 @@ class JointPoser:
         urdf.update_cfg(np.zeros(len(names)))  # every joint frame once, the fixed ones for good
         self._movable = None
         if joints is not None and frames is not None and len(joints) == len(frames):
-            self._movable = [(names.index(j.name), j, f) for j, f in zip(joints, frames)
-                             if j.type in ("revolute", "continuous") and j.name in names]
+            # a revolute joint's child frame sits at its origin's translation whatever the angle (set once,
+            # above); only its rotation, origin x axis(angle), changes: one quaternion product per joint
+            self._movable = []
+            for joint, frame in zip(joints, frames):
+                if joint.type in ("revolute", "continuous") and joint.name in names:
+                    origin = np.eye(4) if joint.origin is None else joint.origin
+                    axis = np.asarray(joint.axis, float) / np.linalg.norm(joint.axis)
+                    self._movable.append((names.index(joint.name), quaternion_wxyz(origin),
+                                          tuple(map(float, axis)), frame))
 
     def update(self, joints_rad: np.ndarray) -> None:
         if self._movable is None:
             self._urdf.update_cfg(joints_rad)
             return
-        for index, joint, frame in self._movable:
-            origin = np.eye(4) if joint.origin is None else joint.origin
-            turn = np.eye(4)
-            turn[:3, :3] = _axis_rotation(np.asarray(joint.axis, float), float(joints_rad[index]))
-            _set_pose(frame, origin @ turn)
-
-
-def _axis_rotation(axis: np.ndarray, angle_rad: float) -> np.ndarray:
-    """Rodrigues' rotation matrix about a unit axis."""
-    x, y, z = axis / np.linalg.norm(axis)
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
+        for index, (w1, x1, y1, z1), (ax, ay, az), frame in self._movable:
+            half = 0.5 * float(joints_rad[index])
+            c, s = math.cos(half), math.sin(half)
+            w2, x2, y2, z2 = c, s * ax, s * ay, s * az
+            wxyz = (w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                    w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2)
+            if wxyz != tuple(frame.wxyz):
+                frame.wxyz = wxyz
 
 
 class RobotDrawing:
