@@ -27,7 +27,7 @@ import numpy as np
 import viser
 
 from console.camera.intrinsics import CameraIntrinsics, TrackingSettings
-from console.camera.sources import CameraFrame, CameraSource
+from console.camera.sources import CameraFrame, CameraSource, new_frames
 from console.camera.side import CameraJob, CameraResult, CameraSide
 from console.camera.worker import CameraWorker
 from console.core.model import Attachment, RobotModel
@@ -211,12 +211,7 @@ class ConsoleApp:
             count = newer
 
     def _camera_loop(self) -> None:
-        last = -1
-        while not self._stop.wait(CAMERA_POLL_S):
-            frame = self.camera.latest()
-            if frame is None or frame.index == last:
-                continue
-            last = frame.index
+        for frame in new_frames(self.camera, self._stop, CAMERA_POLL_S):
             try:
                 self._publish(self._worker.process(self._job(frame)))
             except RuntimeError as exc:  # a bad frame, a worker being replaced: the tag goes stale, and says so

@@ -13,7 +13,7 @@ import functools
 import logging
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -61,6 +61,17 @@ class CameraSource(Protocol):
     def stop(self) -> None: ...
     def latest(self) -> CameraFrame | None: ...
     def health(self) -> SourceHealth: ...
+
+
+def new_frames(source: CameraSource, stop: threading.Event, poll_s: float) -> Iterator[CameraFrame]:
+    """Each frame the source publishes, once, until ``stop`` is set (a consumer slower than the camera
+    gets the newest frame when it comes back, never a queue of old ones)."""
+    last = -1
+    while not stop.wait(poll_s):
+        frame = source.latest()
+        if frame is not None and frame.index != last:
+            last = frame.index
+            yield frame
 
 
 class _Threaded:

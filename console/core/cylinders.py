@@ -43,9 +43,9 @@ def _point_on(frames: np.ndarray, link: str, point_m: tuple[float, float, float]
     return frame[..., :3, :3] @ np.asarray(point_m) + frame[..., :3, 3]
 
 
-def cylinder_poses(robot: RobotModel, joints_rad: np.ndarray) -> tuple[CylinderPose, ...]:
-    """Every cylinder's pins in {B} for configurations of shape (..., 5)."""
-    frames = link_frames(robot.arm, joints_rad)
+def cylinder_poses(robot: RobotModel, joints_rad: np.ndarray, frames: np.ndarray | None = None) -> tuple[CylinderPose, ...]:
+    """Every cylinder's pins in {B} for configurations of shape (..., 5) (``frames``: their link_frames, if known)."""
+    frames = link_frames(robot.arm, joints_rad) if frames is None else frames
     return tuple(
         CylinderPose(c, _point_on(frames, c.barrel_link, c.barrel_pivot_m), _point_on(frames, c.rod_link, c.rod_pivot_m))
         for c in robot.cylinders

@@ -9,7 +9,7 @@ import cv2
 
 from console.camera.intrinsics import CameraIntrinsics, TrackingSettings
 from console.camera.locator import AttachmentLocator
-from console.camera.sources import CameraSource
+from console.camera.sources import CameraSource, new_frames
 from console.core.model import Attachment, RobotModel
 from console.core.sensing import JointEstimator
 from console.recording.session import SessionWriter
@@ -50,12 +50,7 @@ class Recorder:
             self._writer.add_joint_state(self._time_ns(reading.received_s), reading.joints)
 
     def _watch_camera(self) -> None:
-        last = -1
-        while not self._stop.wait(CAMERA_POLL_S):
-            frame = self.camera.latest()
-            if frame is None or frame.index == last:
-                continue
-            last = frame.index
+        for frame in new_frames(self.camera, self._stop, CAMERA_POLL_S):
             jpeg = frame.jpeg
             if jpeg is None:
                 ok, encoded = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])

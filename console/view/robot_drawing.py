@@ -150,8 +150,9 @@ class RobotDrawing:
             return  # the robot stands still: nothing to send
         self._last, self._drawn = q, True
         self._poser.update(q)
-        normal = link_frames(self._robot.arm, q)[2, :3, 2]  # {2}'s Z: the arm-plane normal
-        frames = [segment_frames(p.barrel_pin_m, p.rod_pin_m, normal) for p in cylinder_poses(self._robot, q)]
+        links = link_frames(self._robot.arm, q)
+        normal = links[2, :3, 2]  # {2}'s Z: the arm-plane normal
+        frames = [segment_frames(p.barrel_pin_m, p.rod_pin_m, normal) for p in cylinder_poses(self._robot, q, links)]
         self._barrels.batched_wxyzs = np.array([quaternion_wxyz(b) for b, _ in frames])
         self._barrels.batched_positions = np.array([b[:3, 3] for b, _ in frames])
         self._rods.batched_wxyzs = np.array([quaternion_wxyz(r) for _, r in frames])
