@@ -45,6 +45,7 @@ TICK_S = 0.05  # at least 20 Hz without sensor frames: ages and "stale" stay cur
 MIN_TICK_S = 0.008  # at most 125 Hz: every frame of a 100 Hz link, not every frame of a 4x replay
 SESSION_BACK_S = 0.5  # a session clock this far back is a replay's loop or seek: a new change
 CAMERA_POLL_S = 0.005  # how often the camera thread looks for a new camera frame
+DRAW_TIMEOUT_S = 1.0  # a draw the web server's loop has not run by then is given up (the loop is stuck or stopping)
 TICK_LOG_LENGTH = 4096  # (sensor frame in, update complete, flushed) of the last this many ticks, for the benchmark
 
 
@@ -135,7 +136,7 @@ class ConsoleApp:
                 if result.solution is not None:
                     self.planner.accept(result.tracked.attachment, result.tracked.hitch_to_tee, result.solution)
             self._shown = result
-        self.view.show_camera_image(result.index, result.image_rgb)
+        self.view.show_camera_image(result.index, result.panel_jpeg)
 
     def _tracked(self, now_s: float) -> TrackedPose:
         """The track as last left by a camera frame, aged to now (lost once too old, as the tracker would say)."""
@@ -177,11 +178,40 @@ class ConsoleApp:
         camera_fresh = shown is not None and shown.camera_in_base is not None and now_s - shown.at_s <= self.lost_after_s
         snapshot = ConsoleSnapshot(state, self.reader.health(), self.camera.health(), tracked.age_s,
                                    shown.camera_in_base if camera_fresh else None)
-        self.view.draw(snapshot)
+        self._draw(snapshot)
         if state.guidance.stage == "done" and (self.state is None or self.state.guidance.stage != "done"):
             self._report(state)
         self.state = state
         return snapshot
+
+    def _draw(self, snapshot: ConsoleSnapshot) -> None:
+        """Draw the snapshot: on the web server's event-loop thread once the threads run, here in a stepped tick.
+
+        Every viser setter queues a message, and closing the update block and flushing it wake the event
+        loop. From the tick's thread each wake-up is a thread switch, and the loop then takes the
+        interpreter lock in the middle of the tick (~0.6 ms a tick on one core, and more in the p99). Drawn
+        on the loop's own thread, the update is built and sent in one go, with no switch in between (SPEC 7).
+        The tick waits for it, so there is one snapshot in flight at most.
+        """
+        if not self._threaded:
+            self.view.draw(snapshot)
+            return
+        done = threading.Event()
+
+        def draw() -> None:
+            try:
+                self.view.draw(snapshot)
+            except Exception:  # logged here: the loop would only log it without the tick's name on it
+                log.exception("console draw failed")
+            finally:
+                done.set()
+
+        try:
+            self.server.get_event_loop().call_soon_threadsafe(draw)
+        except RuntimeError:  # the server has stopped: nothing to draw on
+            return
+        if not done.wait(DRAW_TIMEOUT_S) and not self._stop.is_set():
+            log.warning("the web server did not draw a tick within %.1f s", DRAW_TIMEOUT_S)
 
     def _report(self, state: ConsoleState) -> None:
         if self.report_dir is None:

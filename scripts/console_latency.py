@@ -54,9 +54,10 @@ MEASURE_S = 10.0
 
 def client_main(port: int, seconds: float, out: str) -> None:
     """The client process: every window's arrival time, size and message types, for ``seconds``, to ``out``."""
-    others = os.sched_getaffinity(0) - {int(os.environ.get("CONSOLE_CORE", "-1"))}
+    # off the console's core, as a browser would be (the mask inherited from a pinned console is that core)
+    others = set(range(os.cpu_count() or 1)) - {int(os.environ.get("CONSOLE_CORE", "-1"))}
     if others:
-        os.sched_setaffinity(0, others)  # off the console's core, as a browser would be
+        os.sched_setaffinity(0, others)
     decompress = zstandard.ZstdDecompressor()
     windows = []
     end = time.monotonic() + seconds

@@ -1,5 +1,6 @@
 """The camera side in its own process gives what it gives in-process, and a dead worker is replaced."""
 
+import os
 import time
 
 import numpy as np
@@ -7,7 +8,8 @@ import pytest
 
 from console.camera.intrinsics import CameraIntrinsics, load_tracking
 from console.camera.side import CameraJob, CameraSide
-from console.camera.worker import RESTART_BACKOFF_S, CameraWorker
+from console.camera import worker as worker_module
+from console.camera.worker import RESTART_BACKOFF_S, WORKER_NICE, CameraWorker
 from console.config import attachment_names, load_attachment
 from console.recording import schemas
 from console.recording.session import read_session
@@ -47,7 +49,7 @@ def test_worker_results_equal_in_process_results(robot, demo):
             if ours.tracked.hitch_to_tee is not None:
                 np.testing.assert_allclose(theirs.tracked.hitch_to_tee, ours.tracked.hitch_to_tee, atol=1e-12)
                 assert theirs.solution[0].reachable == ours.solution[0].reachable
-            np.testing.assert_array_equal(theirs.image_rgb, ours.image_rgb)
+            assert theirs.panel_jpeg == ours.panel_jpeg
         assert ours.tracked.state == "tracking"  # the demo at 45 s: the hammer in view, tracked after a few frames
     finally:
         worker.stop()
@@ -89,3 +91,45 @@ def test_stop_ends_an_idle_worker_and_never_restarts_it(robot, demo):
     with pytest.raises(RuntimeError, match="stopping"):
         worker.process(next(_jobs(demo, 45.0, 1)))
     assert worker._process is None  # nothing was started again
+
+
+needs_idle_policy = pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux's")
+
+
+@needs_idle_policy
+def test_a_ready_worker_runs_at_idle_priority(robot, demo):
+    worker = CameraWorker().start().setup(*_side_args(robot, demo))
+    try:
+        assert os.getpriority(os.PRIO_PROCESS, worker._process.pid) == WORKER_NICE  # while it imports
+        job = next(_jobs(demo, 45.0, 1))
+        assert worker.process(job).index == job.index
+        assert os.sched_getscheduler(worker._process.pid) == os.SCHED_IDLE
+    finally:
+        worker.stop()
+
+
+@needs_idle_policy
+@pytest.mark.parametrize("may_leave_idle", [True, False])
+def test_a_starved_worker_goes_back_to_its_nice_level(robot, demo, monkeypatch, caplog, may_leave_idle):
+    monkeypatch.setattr(worker_module, "STARVED_S", 0.0)  # every frame counts as starved
+    if not may_leave_idle:  # as for an unprivileged user: SCHED_IDLE is for good (RLIMIT_NICE 0)
+        setscheduler = os.sched_setscheduler
+
+        def refuse_to_leave_idle(pid, policy, param):
+            if policy != os.SCHED_IDLE:
+                raise PermissionError(1, "Operation not permitted")
+            setscheduler(pid, policy, param)
+        monkeypatch.setattr(worker_module.os, "sched_setscheduler", refuse_to_leave_idle)
+    worker = CameraWorker().start().setup(*_side_args(robot, demo))
+    try:
+        jobs = list(_jobs(demo, 45.0, 2))
+        first = worker._process.pid
+        assert worker.process(jobs[0]).index == jobs[0].index  # the result still counts
+        assert "idle priority" in caplog.text
+        assert worker.process(jobs[1]).index == jobs[1].index
+        pid = worker._process.pid
+        assert (pid == first) == may_leave_idle  # a worker that could not leave idle priority was replaced
+        assert os.sched_getscheduler(pid) == os.SCHED_OTHER
+        assert os.getpriority(os.PRIO_PROCESS, pid) == WORKER_NICE
+    finally:
+        worker.stop()

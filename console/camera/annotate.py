@@ -55,3 +55,12 @@ def annotated_image(image_bgr: np.ndarray, observations: tuple[TagObservation, .
         scale = PANEL_WIDTH_PX / out.shape[1]
         out = cv2.resize(out, (PANEL_WIDTH_PX, round(out.shape[0] * scale)), interpolation=cv2.INTER_AREA)
     return np.ascontiguousarray(out[..., ::-1])
+
+
+def panel_jpeg(image_rgb: np.ndarray) -> bytes:
+    """The panel image as the browsers get it: JPEG at JPEG_QUALITY (encoded where the camera side runs, so
+    the console process moves ~40 kB per camera frame rather than the 0.7 MB of pixels, and never encodes)."""
+    ok, encoded = cv2.imencode(".jpg", np.ascontiguousarray(image_rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    if not ok:
+        raise RuntimeError("the panel image could not be encoded as JPEG")
+    return encoded.tobytes()

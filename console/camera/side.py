@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from console.camera.annotate import annotated_image
+from console.camera.annotate import annotated_image, panel_jpeg
 from console.camera.intrinsics import CameraIntrinsics, TrackingSettings
 from console.camera.locator import AttachmentLocator
 from console.core.compensation import tee_in_base
@@ -40,7 +40,7 @@ class CameraResult:
     change: int
     tracked: TrackedPose  # B_T_T tracked, at ``at_s``
     camera_in_base: np.ndarray | None  # B_T_C through the reference tag
-    image_rgb: np.ndarray  # the panel's image, detections drawn
+    panel_jpeg: bytes  # the panel's image, detections drawn, as JPEG
     solution: Solution | None  # for tracked.hitch_to_tee, None when not tracking
 
 
@@ -82,7 +82,7 @@ class CameraSide:
         solution = None
         if tracked.hitch_to_tee is not None and tracked.attachment in self.attachments:
             solution = solve_for_tee(self.robot, self.attachments[tracked.attachment], tracked.hitch_to_tee)
-        panel = annotated_image(image, report.observations, sighting, self.locator.registry, self.intrinsics)
+        panel = panel_jpeg(annotated_image(image, report.observations, sighting, self.locator.registry, self.intrinsics))
         return CameraResult(job.index, job.at_s, job.change, tracked, camera_in_base, panel, solution)
 
 

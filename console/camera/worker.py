@@ -8,6 +8,14 @@ one frame at a time. Its priority is lowered as soon as it is spawned, and
 this module imports nothing heavy, so OpenCV and the planning core load at
 that priority too: at start-up it leaves the cores to the browser loading
 the page.
+
+Once ready it runs at idle priority (SCHED_IDLE): on a shared core a niced
+process still keeps the core for its time slice when the tick's thread
+wakes (about 2 ms more in the tick's p99), an idle one gives it up at once.
+An idle process gets no time while every core is busy, though, so a frame
+that takes STARVED_S puts the camera side back to its nice level (a new
+worker, where the system does not let a process leave idle priority): the
+tag is never starved for long.
 """
 
 from __future__ import annotations
@@ -26,7 +34,8 @@ if TYPE_CHECKING:
     from console.core.model import Attachment, RobotModel
 
 log = logging.getLogger(__name__)
-WORKER_NICE = 10  # the camera side yields the core to the sensor tick
+WORKER_NICE = 10  # the camera side yields the core to the sensor tick (start-up, and where idle priority is not had)
+STARVED_S = 0.5  # a frame this slow at idle priority (~25 ms of work): the cores are busy, idle priority starves it
 READY_TIMEOUT_S = 60.0  # spawning and importing OpenCV at low priority on a busy machine can take a while
 RESULT_TIMEOUT_S = 5.0  # a frame not worked out by then: the worker is stuck, and is replaced
 RESTART_BACKOFF_S = (1.0, 30.0)  # between replacements of a worker that keeps failing
@@ -66,6 +75,15 @@ def _serve(connection: Connection) -> None:
             return
 
 
+def _set_idle_priority(pid: int) -> bool:
+    """Put the process at SCHED_IDLE; False where the system has no such policy or refuses."""
+    try:
+        os.sched_setscheduler(pid, os.SCHED_IDLE, os.sched_param(0))
+        return True
+    except (AttributeError, OSError):  # not Linux, or not allowed: it stays at its nice level
+        return False
+
+
 class CameraWorker:
     """A CameraSide in a child process (spawned: the console's threads are not copied into it).
 
@@ -82,6 +100,8 @@ class CameraWorker:
         self._process = None
         self._args: tuple | None = None
         self._ready = False
+        self._idle = False  # the process runs at idle priority now
+        self._idle_allowed = True  # until idle priority starved it once
         self._stopping = False
         self._backoff_s = RESTART_BACKOFF_S[0]
         self._next_start_s = 0.0
@@ -95,7 +115,7 @@ class CameraWorker:
         except (AttributeError, OSError):
             pass
         theirs.close()
-        self._connection, self._ready = ours, False
+        self._connection, self._ready, self._idle = ours, False, False
         if self._args is not None:
             self._connection.send(self._args)
         return self
@@ -116,6 +136,21 @@ class CameraWorker:
         if answer != READY:
             raise RuntimeError(str(answer))
         self._ready = True
+        if self._idle_allowed:
+            self._idle = _set_idle_priority(self._process.pid)
+
+    def _leave_idle_priority(self, took_s: float) -> None:
+        """Idle priority starved a frame: nice from now on (a new worker, where the process may not leave it)."""
+        self._idle_allowed = self._idle = False
+        try:
+            os.sched_setscheduler(self._process.pid, os.SCHED_OTHER, os.sched_param(0))
+            log.warning("camera side: a frame took %.1f s at idle priority; it runs at nice %d from now on",
+                        took_s, WORKER_NICE)
+        except OSError as exc:  # unprivileged: leaving SCHED_IDLE needs a nice limit most systems do not give
+            log.warning("camera side: a frame took %.1f s at idle priority, which it cannot leave (%s); "
+                        "replacing it with a worker at nice %d", took_s, exc, WORKER_NICE)
+            self._kill()
+            self._next_start_s = 0.0
 
     def process(self, job: CameraJob) -> CameraResult:
         """Work out one frame; raises RuntimeError when it cannot (a dead worker is then replaced)."""
@@ -128,6 +163,7 @@ class CameraWorker:
         try:
             if not self._ready:
                 self._await_ready()
+            sent_s = time.monotonic()
             self._connection.send(job)
             if not self._connection.poll(RESULT_TIMEOUT_S):
                 raise TimeoutError(f"no result within {RESULT_TIMEOUT_S:.0f} s")
@@ -141,6 +177,9 @@ class CameraWorker:
             self._backoff_s = min(2 * self._backoff_s, RESTART_BACKOFF_S[1])
             raise RuntimeError(f"camera side restarted: {exc}") from None
         self._backoff_s = RESTART_BACKOFF_S[0]
+        took_s = time.monotonic() - sent_s
+        if self._idle and took_s > STARVED_S:
+            self._leave_idle_priority(took_s)
         if isinstance(result, str):
             raise RuntimeError(result)
         return result

@@ -193,12 +193,16 @@ class ConsoleView:
             return False  # keep the view while the attachment is out of sight
         return before is None or float(np.linalg.norm(now - before)) > REFRAME_M
 
-    def show_camera_image(self, index: int, image_rgb: np.ndarray) -> None:
-        """The camera image with its detections, once per camera frame (from the camera's thread: encoding
-        it takes milliseconds the sensor tick must not wait for)."""
+    def show_camera_image(self, index: int, jpeg: bytes) -> None:
+        """The camera image with its detections, once per camera frame, as the camera side encoded it.
+
+        viser's ``image`` setter takes pixels and encodes them here, in the console's process, on the GIL
+        the sensor tick needs; the image props' ``_data`` takes the encoded bytes as they are (what the
+        setter itself stores), so the JPEG made beside the detection goes out untouched.
+        """
         if index != self._image_index:
             self._image_index = index
-            self.camera_image.image = image_rgb
+            self.camera_image._data = jpeg
 
     def _show_frame(self, name: str, pose: np.ndarray | None) -> None:
         """Pose a frame (None: it moves with its node, or is unknown now) and show it if it is known."""
