@@ -9,6 +9,7 @@ live again once the data returns. Nothing may ever come back from the
 console on the link.
 """
 
+import math
 import os
 import re
 import select
@@ -305,5 +306,53 @@ def test_a_new_change_starts_afresh_on_request_and_when_a_replay_goes_back(robot
         camera.index, link.now = 0, 0.0  # the replay loops
         state = app.tick(0.0).state
         assert state.guidance.stage == "initialization" and sum(state.guidance.stage_times_s.values()) < 0.2
+    finally:
+        server.stop()
+
+
+def test_panel_numbers_refresh_at_a_readable_rate_and_changes_of_state_at_once(robot, monkeypatch):
+    """The scene follows every tick; the panel's numbers every PANEL_REFRESH_S; a new stage on its tick."""
+    from types import SimpleNamespace
+
+    from test_console_screenshots import SteppedCamera, SteppedLink
+
+    from console.view import console_view
+
+    wall = SimpleNamespace(now=1000.0)
+    monkeypatch.setattr(console_view, "time", SimpleNamespace(monotonic=lambda: wall.now))
+    session = read_session(demo_path())
+    link, camera = SteppedLink(session, JointEstimator(robot, load_calibration(robot))), SteppedCamera(session)
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    attachments = {name: load_attachment(name) for name in attachment_names()}
+    app = ConsoleApp(server, robot, load_robot_shape(), attachments, link, camera, _intrinsics(session),
+                     load_tracking(), load_tolerances(), session_clock=lambda: link.now)
+    step_s = 0.3 * console_view.PANEL_REFRESH_S
+    try:
+        for index, (at_s, _) in enumerate(camera.frames):
+            camera.index, link.now = index, at_s
+            state = app.tick(at_s).state
+            if state.guidance.stage == "preparation" and at_s > LIVE_FROM_S:
+                break
+        assert state.guidance.live
+        shown = app.view.numbers.content
+        states = []
+        for _ in range(3):  # three ticks within the refresh time, on both clocks: the arm moves, the text waits
+            link.now += step_s
+            wall.now += step_s
+            states.append(app.tick(link.now).state)
+        assert states[-1].guidance.joint_deltas_rad != state.guidance.joint_deltas_rad
+        assert app.view.numbers.content == shown
+        link.now += step_s
+        wall.now += step_s  # past the refresh time: the numbers are this tick's
+        state = app.tick(link.now).state
+        theta2 = math.degrees(state.guidance.joint_deltas_rad[1])
+        assert f"θ2 {theta2:.1f} °" in app.view.numbers.content != shown
+        app.request_new_change()  # a new stage shows on its tick, inside the refresh time
+        link.now += 0.01
+        wall.now += 0.01
+        state = app.tick(link.now).state
+        assert state.guidance.stage == "initialization"
+        assert state.guidance.instruction in app.view.instruction.content
+        assert "**▶ initialization**" in app.view.stage_list.content
     finally:
         server.stop()

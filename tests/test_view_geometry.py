@@ -14,6 +14,7 @@ from console.core.stages import STAGES
 from console.description.shapes import load_robot_shape
 from console.reports import timing_table, write_timing_report
 from console.view.camera_presets import ARM, FOLLOW, OVERVIEW, PRESETS, SIDE, STAGE_PRESET, TOP, viewpoint
+from console.core.cylinders import cylinder_poses
 from console.view.robot_drawing import RobotDrawing, quaternion_wxyz
 
 
@@ -37,6 +38,27 @@ def test_quaternion_at_half_turns_and_identity(axis, angle):
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
     matrix = vtf.SO3.exp(axis * angle).as_matrix()
     assert _same_rotation(quaternion_wxyz(matrix), vtf.SO3.exp(axis * angle).wxyz)
+
+
+def test_each_cylinder_is_stretched_from_its_barrel_pin_to_its_rod_pin():
+    """One batched mesh: barrel i at its barrel pin with X to the rod pin, rod i (after the barrels) the other way."""
+    robot = load_robot()
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        drawing = RobotDrawing(server, robot, load_robot_shape())
+        n = len(robot.cylinders)
+        for q in (np.zeros(5), np.array([0.3, 0.9, -1.2, -0.6, 0.8])):
+            drawing.update(q)
+            wxyzs, positions = drawing._cylinders.batched_wxyzs, drawing._cylinders.batched_positions
+            assert wxyzs.shape == (2 * n, 4) and positions.shape == (2 * n, 3)
+            for i, pose in enumerate(cylinder_poses(robot, q)):
+                along = (pose.rod_pin_m - pose.barrel_pin_m) / np.linalg.norm(pose.rod_pin_m - pose.barrel_pin_m)
+                np.testing.assert_allclose(positions[i], pose.barrel_pin_m, atol=1e-5)
+                np.testing.assert_allclose(positions[n + i], pose.rod_pin_m, atol=1e-5)
+                np.testing.assert_allclose(vtf.SO3(wxyzs[i]).as_matrix()[:, 0], along, atol=1e-5)
+                np.testing.assert_allclose(vtf.SO3(wxyzs[n + i]).as_matrix()[:, 0], -along, atol=1e-5)
+    finally:
+        server.stop()
 
 
 def test_fast_joint_poses_equal_viser_urdf_update_cfg():

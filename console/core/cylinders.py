@@ -53,25 +53,26 @@ def cylinder_poses(robot: RobotModel, joints_rad: np.ndarray, frames: np.ndarray
 
 
 def segment_frames(barrel_pin_m: np.ndarray, rod_pin_m: np.ndarray, plane_normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """4x4 frames of a barrel and its rod, each at its own pin with X towards the other pin.
+    """4x4 frames of barrels and their rods (pins of shape (..., 3)), each at its own pin with X towards the other.
 
     The barrel and rod meshes lie along +X from their pin, so these frames
     stretch a cylinder to its measured length. Z is the arm-plane normal
     (made orthogonal to X), which keeps the pair from spinning about its axis.
+    Every cylinder in one go: the view poses them all on every sensor tick.
     """
-    axis = np.asarray(rod_pin_m, dtype=float) - np.asarray(barrel_pin_m, dtype=float)
-    x = axis / math.sqrt(float(axis @ axis))
+    barrel_pin_m, rod_pin_m = np.asarray(barrel_pin_m, dtype=float), np.asarray(rod_pin_m, dtype=float)
+    axis = rod_pin_m - barrel_pin_m
+    x = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
     normal = np.asarray(plane_normal, dtype=float)
-    z = normal - float(normal @ x) * x
-    z /= math.sqrt(float(z @ z))
-    # z x x written out: np.cross on 3-vectors costs ~20 us, and this runs for every cylinder every tick
-    y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
-    barrel = np.eye(4)
-    barrel[:3, 0], barrel[:3, 1], barrel[:3, 2] = x, y, z
-    barrel[:3, 3] = barrel_pin_m
-    rod = np.eye(4)
-    rod[:3, 0], rod[:3, 1], rod[:3, 2] = -x, -y, z  # z x (-x) = -y
-    rod[:3, 3] = rod_pin_m
+    z = normal - np.sum(normal * x, axis=-1, keepdims=True) * x
+    z /= np.linalg.norm(z, axis=-1, keepdims=True)
+    y = np.cross(z, x)
+    barrel = np.zeros(x.shape[:-1] + (4, 4))
+    barrel[..., :3, 0], barrel[..., :3, 1], barrel[..., :3, 2] = x, y, z
+    barrel[..., :3, 3], barrel[..., 3, 3] = barrel_pin_m, 1.0
+    rod = barrel.copy()
+    rod[..., :3, 0], rod[..., :3, 1] = -x, -y  # z x (-x) = -y
+    rod[..., :3, 3] = rod_pin_m
     return barrel, rod
 
 

@@ -26,7 +26,7 @@ from console.reports import markdown_table, timing_table
 from console.snapshot import ConsoleSnapshot
 from console.camera.annotate import JPEG_QUALITY
 from console.view.camera_presets import FOLLOW, FOV_RAD, PRESETS, UP, viewpoint
-from console.view.guidance_drawing import FloorBand, GhostRobot, Polyline, TeeMarker, circle, segments
+from console.view.guidance_drawing import GREY_RGB, FloorBand, GhostRobot, Polyline, TeeMarker, circle, segments
 from console.view.robot_drawing import AttachmentDrawing, RobotDrawing, _set_pose
 from console.view.scene import configure_scene
 
@@ -44,6 +44,10 @@ PATH_SIDE_OFFSET_M = 0.3
 FRAMES = ("B", "W", "T", "R", "C")
 REFRAME_M = 0.3  # the parking place moving this far re-frames a following view (not every tracker wobble)
 NA = "N/A"
+# The panel's numbers refresh 10 times a second: digits changing at the sensor's 100 Hz cannot be read, and
+# each text set costs the sensor tick. Whatever changes what the operator must do or trust (the stage, live
+# or stale, the instruction, the link's state and counts, a number becoming N/A) shows on the tick it happens.
+PANEL_REFRESH_S = 0.1
 _ALIGNING = ("range alignment", "angle alignment")
 
 
@@ -123,6 +127,8 @@ class ConsoleView:
         self._held: tuple | None = None  # (stage, target, plan, IK, {T} in {B}) of the last live tick
         self._framed_on: tuple[str, np.ndarray | None] | None = None  # (stage, anchor) the browsers were last framed for
         self._clients_ready: set[int] = set()  # clients whose own camera has arrived: theirs can be set
+        self._sphere_rgb: tuple[int, int, int] | None = None  # the spheres' colour as last set
+        self._panel_drawn: tuple[tuple, float, float] | None = None  # (shape, session s, monotonic s) last drawn
         self._lock = threading.Lock()
 
         @self.show_frames.on_update
@@ -173,7 +179,8 @@ class ConsoleView:
             # The first tick after a browser connects brings the scene up to date (what changed meanwhile).
             if self.server.get_clients():
                 self._draw_scene(snapshot)
-            self._draw_panel(snapshot)
+            if self._panel_due(snapshot):
+                self._draw_panel(snapshot)
             # the update is complete once the block closes: any window sent after this time holds it
             self.drawn_s = time.monotonic()
         # out now, not at the end of viser's 1/60 s message window: the scene follows the sensor frame
@@ -183,6 +190,17 @@ class ConsoleView:
         if self.preset.value == FOLLOW and self._needs_framing():
             self._framed_on = (self._stage, None if self._anchor is None else self._anchor[:3, 3].copy())
             self.apply_viewpoint()
+
+    def _panel_due(self, snapshot: ConsoleSnapshot) -> bool:
+        """Redraw the panel: its shape changed, or PANEL_REFRESH_S passed on the session's clock (a stepped or
+        fast replay) or on the wall clock (a paused replay, whose link ages on)."""
+        now_s, session_s, shape = time.monotonic(), snapshot.state.time_s, _panel_shape(snapshot)
+        drawn = self._panel_drawn
+        if (drawn is not None and shape == drawn[0] and abs(session_s - drawn[1]) < PANEL_REFRESH_S
+                and now_s - drawn[2] < PANEL_REFRESH_S):
+            return False
+        self._panel_drawn = (shape, session_s, now_s)
+        return True
 
     def _needs_framing(self) -> bool:
         """A new stage, or the parking place first known or moved (the attachment was moved or re-found)."""
@@ -264,10 +282,14 @@ class ConsoleView:
             goal = forward_kinematics(self.robot.arm, goal_joints)
             for sphere, label, frame_name in zip(self.spheres, self.sphere_labels, ("3", "4")):
                 centre = _transform(target_base, goal[FRAME_NAMES.index(frame_name), :3, 3][None, :])[0]
-                sphere.position = centre
+                if not np.array_equal(centre, sphere.position):  # viser's own check costs the tick ~20 us
+                    sphere.position = centre
+        colour = SPHERE_RGB if live else GREY_RGB
         for sphere, label in zip(self.spheres, self.sphere_labels):
             sphere.visible = label.visible = preparing
-            sphere.color = SPHERE_RGB if live else (110, 110, 110)
+            if colour != self._sphere_rgb:
+                sphere.color = colour
+        self._sphere_rgb = colour
         self.ghost.draw(target_base if preparing and live else None, goal_joints)  # a target, not a fact: live only
 
         paths = {name: None for name in self.paths}
@@ -325,6 +347,19 @@ class ConsoleView:
         camera_text = f"**Camera** {NA}" if camera is None else f"**Camera** {camera.state}"
         tag_text = f"tag age {_fmt(snapshot.tag_age_s, 's', 1.0, 2)}"
         self.link.content = f"{link_text}\n\n{camera_text}, {tag_text}"
+
+
+def _panel_shape(snapshot: ConsoleSnapshot) -> tuple:
+    """What the panel must show on the tick it changes: stage, live or not and why, the instruction, the
+    link's state and counts, the camera's state, and which numbers are known (the rest read N/A)."""
+    state, link, camera = snapshot.state, snapshot.link, snapshot.camera
+    g = state.guidance
+    known = tuple(v is not None for v in (g.base_offsets, g.joint_deltas_rad, g.sphere_errors_m, g.hitch_to_tee_m,
+                                          g.angle_left_rad, state.collision_margin_m, snapshot.tag_age_s))
+    link_shape = None if link is None else (link.state, link.counters.corrupt, link.counters.dropped,
+                                            link.last_frame_age_s is not None)
+    return (g.stage, g.live, g.why_not_live, g.instruction, known, link_shape,
+            None if camera is None else camera.state)
 
 
 def _rest_pose(attachment: Attachment) -> np.ndarray:

@@ -115,21 +115,19 @@ class RobotDrawing:
         self.root = scene_target.scene.add_frame(root, show_axes=False)
         self.urdf = ViserUrdf(scene_target, load_urdf(repo_root() / ROBOT_URDF), root_node_name=root)
         self._poser = JointPoser(self.urdf)
-        # The four cylinders as two batched meshes (barrels, rods) of one unit cylinder scaled to each:
-        # a tick then sends two arrays per batch, not a pose per part.
+        # Every barrel and rod as one batched mesh of a unit cylinder scaled to each: a tick sends two arrays
+        # (the instances' orientations and positions), not a pose per part.
         unit = meshes.unit_cylinder_x(shape.cylinder_sections)
         n = len(robot.cylinders)
-
-        def batch(name: str, material: str, scales: list[tuple[float, float, float]]):
-            rgba = shape.materials[material]
-            return scene_target.scene.add_batched_meshes_simple(
-                f"{root}/cylinders/{name}", unit.vertices, unit.faces,
-                batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), batched_positions=np.zeros((n, 3)),
-                batched_scales=np.array(scales), batched_colors=tuple(round(255 * c) for c in rgba[:3]), lod="off",
-            )
-
-        self._barrels = batch("barrels", shape.barrel_material, [meshes.barrel_scale(c) for c in robot.cylinders])
-        self._rods = batch("rods", shape.rod_material, [meshes.rod_scale(c) for c in robot.cylinders])
+        colours = [tuple(round(255 * c) for c in shape.materials[material][:3])
+                   for material in (shape.barrel_material, shape.rod_material)]
+        self._cylinders = scene_target.scene.add_batched_meshes_simple(
+            f"{root}/cylinders", unit.vertices, unit.faces,
+            batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (2 * n, 1)), batched_positions=np.zeros((2 * n, 3)),
+            batched_scales=np.array([meshes.barrel_scale(c) for c in robot.cylinders]
+                                    + [meshes.rod_scale(c) for c in robot.cylinders]),
+            batched_colors=np.array([colours[0]] * n + [colours[1]] * n, np.uint8), lod="off",
+        )
 
     def link_node(self, link: str) -> str | None:
         """The scene node name of a URDF link's frame (to hang things on it that move with it), or None."""
@@ -152,11 +150,12 @@ class RobotDrawing:
         self._poser.update(q)
         links = link_frames(self._robot.arm, q)
         normal = links[2, :3, 2]  # {2}'s Z: the arm-plane normal
-        frames = [segment_frames(p.barrel_pin_m, p.rod_pin_m, normal) for p in cylinder_poses(self._robot, q, links)]
-        self._barrels.batched_wxyzs = np.array([quaternion_wxyz(b) for b, _ in frames])
-        self._barrels.batched_positions = np.array([b[:3, 3] for b, _ in frames])
-        self._rods.batched_wxyzs = np.array([quaternion_wxyz(r) for _, r in frames])
-        self._rods.batched_positions = np.array([r[:3, 3] for _, r in frames])
+        poses = cylinder_poses(self._robot, q, links)
+        barrels, rods = segment_frames(np.array([p.barrel_pin_m for p in poses]), np.array([p.rod_pin_m for p in poses]),
+                                       normal)
+        frames = np.concatenate([barrels, rods])  # the instances' order: barrels, then rods
+        self._cylinders.batched_wxyzs = np.array([quaternion_wxyz(frame) for frame in frames])
+        self._cylinders.batched_positions = frames[:, :3, 3]
 
     def set_base_pose(self, world_from_base: np.ndarray) -> None:
         _set_pose(self.root, world_from_base)
