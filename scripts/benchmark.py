@@ -7,8 +7,10 @@ solve replaces, and how far its answer lands from the exact one), and for the
 serial parser, splitting the stream at delimiters and checking CRCs alone,
 and for the tags, cv2's own APRILTAG corner refinement (as accurate as ours).
 The console's rows come from scripts/console_latency.py (the demo pipeline at
-100 Hz with a websocket client in a process of its own; baseline: viser's
-default 1/60 s message window instead of a flush per tick) and
+100 Hz with a websocket client in a process of its own; its latencies are the
+median over BENCHMARK_LATENCY_RUNS runs, default 3, each run's p99 and the
+host's steal time beside them; baseline: viser's default 1/60 s message
+window instead of a flush per tick) and
 scripts/console_startup.py (demo start to the first frame with the robot in
 headless Chromium, run first and unpinned: the demo and the browser are two
 programs).
@@ -55,6 +57,7 @@ TARGETS = {
     "demo_start_to_first_frame_s": 5.0,
 }
 PARSE_FRAMES = 50_000
+LATENCY_RUNS = int(os.environ.get("BENCHMARK_LATENCY_RUNS", "3"))  # runs of the console's 100 Hz pipeline
 BASELINE_STEP_RAD = math.radians(0.05)
 
 
@@ -155,15 +158,26 @@ def console_figures() -> dict:
     """The console's rows (SPEC 7): sensor frame in -> update sent at 100 Hz, traffic per tick."""
     import console_latency
 
-    ours, windowed = console_latency.run(), console_latency.run(flush_each_tick=False)
-    no_mesh = not any("Mesh" in t or "Glb" in t for t in ours["message_types"])
+    # the p99 of a 10 s run rests on its worst ~10 ticks, so one burst of the host's steal moves it: the
+    # median over runs, each run's figure and its steal beside it
+    runs = [console_latency.run() for _ in range(LATENCY_RUNS)]
+    windowed = console_latency.run(flush_each_tick=False)
+    ours = runs[0]
+    no_mesh = not any("Mesh" in t or "Glb" in t for run in runs for t in run["message_types"])
+
+    def median_of(key: str, which: int) -> float:
+        return round(statistics.median(run[key][which] for run in runs), 2)
+
     return {
-        "sensor_to_update_sent_p50_ms": ours["sent_ms"][0],
-        "sensor_to_update_sent_p99_ms": ours["sent_ms"][1],
-        "sensor_to_client_p50_ms": ours["received_ms"][0],
-        "sensor_to_client_p99_ms": ours["received_ms"][1],
+        "sensor_to_update_sent_p50_ms": median_of("sent_ms", 0),
+        "sensor_to_update_sent_p99_ms": median_of("sent_ms", 1),
+        "sensor_to_update_sent_p99_each_run_ms": [run["sent_ms"][1] for run in runs],
+        "steal_ms_each_run": [run["steal_ms"] for run in runs],
+        "sensor_to_client_p50_ms": median_of("received_ms", 0),
+        "sensor_to_client_p99_ms": median_of("received_ms", 1),
         "ticks_per_s": ours["ticks_per_s"],
         "sensor_frames_per_s": ours["sensor_frames_per_s"],
+        "no_backlog_every_run": all(run["ticks_per_s"] >= 0.95 * run["sensor_frames_per_s"] for run in runs),
         "bytes_per_tick": ours["bytes_per_tick"],
         "first_scene_bytes": ours["first_scene_bytes"],
         "per_tick_message_types": ours["message_types"],
@@ -221,7 +235,7 @@ def measure() -> dict:
     meets = {k: figures[k] <= TARGETS[k] for k in TARGETS if k != "serial_parse_fps"}
     meets["serial_parse_fps"] = figures["serial_parse_fps"] >= TARGETS["serial_parse_fps"]
     # no backlog: a tick for (nearly) every frame of the 100 Hz link; per tick no mesh goes out
-    meets["no_backlog_at_100_hz"] = console["ticks_per_s"] >= 0.95 * console["sensor_frames_per_s"]
+    meets["no_backlog_at_100_hz"] = console["no_backlog_every_run"]
     meets["per_tick_only_transforms_and_texts"] = console["per_tick_sends_no_mesh"]
     return {
         **figures,

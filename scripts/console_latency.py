@@ -7,8 +7,10 @@ websocket client (a bare one, as a browser would connect) runs in a process
 of its own on the other core, as a browser would, and records when each
 message window arrives (time.monotonic is the same clock in both processes)
 and how big it is. Per tick it reports the time
-from the frame's arrival at the reader to the update leaving the view, and
-to the first window the client receives after it; bytes per tick over the
+from the frame's arrival at the reader to the end of the server's websocket
+send of the first window after the tick's update was complete (timed by
+wrapping the websockets library's send for the run), and to the first
+window the client receives after it; bytes per tick over the
 steady state (after the first scene, which carries the meshes); and the
 message types seen then, to show that no mesh goes out per tick. The
 baseline is the same run with viser's default 1/60 s message window instead
@@ -33,6 +35,7 @@ import msgspec
 import numpy as np
 import viser
 import zstandard
+from websockets.asyncio.server import ServerConnection
 from websockets.sync.client import connect
 
 from console.app import ConsoleApp, tune_process_for_ticks
@@ -86,9 +89,47 @@ def _start_client(port: int, seconds: float, out: Path) -> subprocess.Popen:
                             env={**os.environ, "CONSOLE_CORE": str(core)})
 
 
+def _steal_ticks(core: int | None) -> int | None:
+    """The hypervisor's steal time so far (USER_HZ ticks), on ``core`` or all cores; None where unknown.
+
+    On a shared VM the host takes a core away now and then for milliseconds: over a run it is what the
+    p99 cannot be blamed on the console for, and it is reported beside it.
+    """
+    label = "cpu" if core is None else f"cpu{core}"
+    try:
+        with open("/proc/stat") as stat:
+            for line in stat:
+                fields = line.split()
+                if fields and fields[0] == label:
+                    return int(fields[8])
+    except (OSError, IndexError, ValueError):
+        pass
+    return None
+
+
 def _percentiles_ms(values: list[float]) -> tuple[float, float]:
     return (round(float(np.percentile(values, 50)) * 1e3, 2), round(float(np.percentile(values, 99)) * 1e3, 2)) \
         if values else (float("nan"), float("nan"))
+
+
+@contextlib.contextmanager
+def _websocket_sends():
+    """(start, end) time.monotonic of every websocket message the server sends while the block runs."""
+    sends: list[tuple[float, float]] = []
+    original = ServerConnection.send
+
+    async def timed_send(self, message, *args, **kwargs):
+        start = time.monotonic()
+        try:
+            return await original(self, message, *args, **kwargs)
+        finally:
+            sends.append((start, time.monotonic()))
+
+    ServerConnection.send = timed_send
+    try:
+        yield sends
+    finally:
+        ServerConnection.send = original
 
 
 def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
@@ -98,7 +139,7 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
     robot = load_robot()
     attachments = {name: load_attachment(name) for name in attachment_names()}
     estimator = JointEstimator(robot, load_calibration(robot))
-    with tempfile.TemporaryDirectory() as folder:
+    with tempfile.TemporaryDirectory() as folder, _websocket_sends() as sends:
         replay = Replay(session, Path(folder) / "tty", speed=1.0, loop=True).start()
         replay.seek(START_AT_S)
         reader = SerialReader(replay.serial_url, estimator).start()
@@ -117,10 +158,13 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
             tune_process_for_ticks()  # as the demo and serve commands do
             app.start()
             time.sleep(WARMUP_S)
+            core = max(os.sched_getaffinity(0)) if len(os.sched_getaffinity(0)) == 1 else None
+            steal_before = _steal_ticks(core)
             begin = time.monotonic()
             frames_before = reader.health().counters.frames
             time.sleep(MEASURE_S)
             end = time.monotonic()
+            steal_after = _steal_ticks(core)
             frames = reader.health().counters.frames - frames_before
             client.wait(timeout=30)
             all_windows = [tuple(w) for w in json.loads(windows_file.read_text())]
@@ -136,7 +180,13 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
             server.stop()
     ticks = [t for t in app.tick_log if begin <= t[0] and t[2] <= end]
     windows = [w for w in all_windows if begin <= w[0] <= end]
-    to_sent = [flushed - arrived for arrived, _, flushed in ticks]
+    # frame in -> the end of the send of the first window that left after the update was complete
+    send_starts = [start for start, _ in sends]
+    to_sent = []
+    for arrived, drawn, _ in ticks:
+        i = bisect.bisect_left(send_starts, drawn)
+        if i < len(sends):
+            to_sent.append(sends[i][1] - arrived)
     # Each window the client receives shows the newest tick complete before the server serialised it
     # (its timestampSec, on the same monotonic clock): frame in -> that window at the client.
     drawn = [d for _, d, _ in ticks]
@@ -150,11 +200,14 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
     return {
         "ticks_per_s": round(len(ticks) / (end - begin), 1),
         "sensor_frames_per_s": round(frames / (end - begin), 1),
-        "sent_ms": _percentiles_ms(to_sent),  # frame in -> update complete and flushed to the server's socket
+        "sent_ms": _percentiles_ms(to_sent),  # frame in -> the update's window sent on the server's websocket
         "received_ms": _percentiles_ms(to_client),  # frame in -> the window with it at the client process
         "bytes_per_tick": round(sum(w[1] for w in windows) / max(1, len(ticks)), 0),
         "first_scene_bytes": first_scene,
         "message_types": sorted(types),
+        # what the hypervisor took from the console's core (or the machine) while measuring, ms
+        "steal_ms": None if steal_before is None or steal_after is None
+        else round((steal_after - steal_before) * 1000 / os.sysconf("SC_CLK_TCK")),
     }
 
 
