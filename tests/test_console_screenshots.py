@@ -33,12 +33,13 @@ from console.recording.session import read_session
 from console.recording.simulate import demo_path
 from console.sensors.reader import LinkHealth, SensorReading
 from console.sensors.wire import FrameParser, LinkCounters
-from viser_browser import SCREENSHOT_DIR, ViewCamera, browser_on
+from viser_browser import SCREENSHOT_DIR, ViewCamera, browser_on, robot_blue_px
 
 WIDTH, HEIGHT = 1400, 850
 PANEL_LEFT_PX = 1050  # the GUI panel covers the view right of this
-MOMENTS = {"initialization": 28.0, "preparation": 45.0, "tag_lost": 53.5, "range_alignment": 70.0,
-           "angle_alignment": 81.0, "done": 87.0}
+MOMENTS = {"initialization": 28.0, "preparation": 45.0, "link_stale": 48.0, "tag_lost": 53.5,
+           "range_alignment": 70.0, "angle_alignment": 81.0, "done": 87.0}
+LINK_SILENT_S = (46.8, 48.1)  # the robot's link sends nothing for this while (it stays connected): stale data
 
 
 @dataclass
@@ -84,9 +85,11 @@ class SteppedLink:
                 self.states.append(((t - start) / 1e9, estimator.estimate(frame)))
         self.times = np.array([t for t, _ in self.states])
         self.now = 0.0
+        self.silent_from: float | None = None  # no frame arrives after this session time (None: they all do)
 
     def latest(self):
-        i = int(np.searchsorted(self.times, self.now, side="right")) - 1
+        last = self.now if self.silent_from is None else min(self.now, self.silent_from)
+        i = int(np.searchsorted(self.times, last, side="right")) - 1
         if i < 0:
             return None
         at, state = self.states[i]
@@ -150,6 +153,7 @@ def shots(report_dir):
             moments = sorted(MOMENTS.items(), key=lambda item: item[1])
             for index, (at_s, _) in enumerate(camera.frames):
                 camera.index, link.now = index, at_s
+                link.silent_from = LINK_SILENT_S[0] if LINK_SILENT_S[0] <= at_s < LINK_SILENT_S[1] else None
                 state = app.tick(at_s).state
                 while moments and at_s >= moments[0][1]:
                     name, _ = moments.pop(0)
@@ -249,6 +253,18 @@ def test_tag_loss_shows_na_and_the_last_guidance_greyed(shots):
     assert _fraction_on(grey, shot.camera, shot.lines["wireframe"]) > 0.4
     assert _fraction_on(white, shot.camera, shot.lines["wireframe"]) < 0.15
     assert _purple(view).sum() < 20 and all(shot.sphere_labels_shown)  # the spheres greyed, still labelled
+
+
+def test_a_silent_link_greys_the_robot_at_its_last_pose(shots):
+    shot, live = shots["link_stale"], shots["preparation"]
+    assert not shot.state.guidance.live and shot.state.guidance.why_not_live == "sensor data is stale"
+    assert shot.state.joints_rad is None and "θ2 N/A" in shot.text and "guidance paused" in shot.text
+    # the robot is still drawn where it last was, but grey: none of its blue shows, as it does when live
+    assert robot_blue_px(live.png) > 3000 and robot_blue_px(shot.png) < 0.05 * robot_blue_px(live.png)
+    grey = _view_pixels(shot.png)
+    spread = grey.max(axis=-1) - grey.min(axis=-1)
+    assert ((spread < 20) & (grey.min(axis=-1) > 60)).sum() > 3000  # the grey robot
+    assert shot.frames_shown["W"] and shot.frames_shown["R"]  # its quick-hitch and reference tag, where they were
 
 
 def test_the_end_shows_and_saves_the_table_3_comparison(shots, report_dir):

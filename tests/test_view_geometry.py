@@ -137,3 +137,24 @@ def test_timing_report_files(tmp_path):
     assert path.name == "attachment_change_19700101T000000Z.md"
     assert "| total | 40 s | 250 s | 135 s |" in path.read_text()
     assert '"angle alignment": 10.0' in path.with_suffix(".json").read_text()
+
+
+def test_a_stale_robot_is_the_grey_copy_at_the_last_pose():
+    robot = load_robot()
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        drawing = RobotDrawing(server, robot, load_robot_shape())
+        q = np.array([0.2, 0.8, -1.0, -0.5, 0.6])
+        drawing.update(q)
+        assert not drawing.stale and not drawing._stale_root.visible
+        drawing.stale = True
+        assert drawing._stale_root.visible and not any(mesh.visible for mesh in drawing.urdf._meshes)
+        for ours, stale in zip(drawing.urdf._joint_frames, drawing._stale_urdf._joint_frames):
+            assert _same_rotation(ours.wxyz, stale.wxyz)  # the grey copy at the last pose measured
+            np.testing.assert_allclose(ours.position, stale.position, atol=1e-12)
+        assert (drawing._cylinders.batched_colors == drawing._cylinders.batched_colors[0]).all()  # all grey
+        drawing.stale = False
+        assert not drawing._stale_root.visible and all(mesh.visible for mesh in drawing.urdf._meshes)
+        assert (drawing._cylinders.batched_colors == drawing._cylinder_colours).all()
+    finally:
+        server.stop()

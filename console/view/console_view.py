@@ -236,6 +236,7 @@ class ConsoleView:
         state = snapshot.state
         if state.joints_rad is not None:
             self.robot_drawing.update(state.joints_rad)
+        self.robot_drawing.stale = state.joints_rad is None  # no data yet, or stale: grey at the last pose
         if state.tee_in_base is not None and state.attachment in self.attachments:
             drawing = self.attachments[state.attachment]
             world_tee = _rest_pose(drawing.attachment)

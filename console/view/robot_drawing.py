@@ -105,8 +105,16 @@ class JointPoser:
                 frame.wxyz = wxyz
 
 
+STALE_RGBA = (0.43, 0.43, 0.43, 0.55)  # the robot at its last known pose while the sensor data is stale
+STALE_CYLINDER_RGB = (110, 110, 110)
+
+
 class RobotDrawing:
-    """The robot under scene node ``root``: links from the URDF, cylinders between their pins."""
+    """The robot under scene node ``root``: links from the URDF, cylinders between their pins.
+
+    While the sensor data is stale (``stale``) the robot stays at the last pose measured, drawn grey and
+    translucent: a frozen pose in the robot's own colours would look live.
+    """
 
     def __init__(self, scene_target: viser.ViserServer, robot: RobotModel, shape: RobotShape, root: str = "/robot") -> None:
         self._robot = robot
@@ -115,6 +123,11 @@ class RobotDrawing:
         self.root = scene_target.scene.add_frame(root, show_axes=False)
         self.urdf = ViserUrdf(scene_target, load_urdf(repo_root() / ROBOT_URDF), root_node_name=root)
         self._poser = JointPoser(self.urdf)
+        self._stale_root = scene_target.scene.add_frame(f"{root}/stale", show_axes=False, visible=False)
+        self._stale_urdf = ViserUrdf(scene_target, load_urdf(repo_root() / ROBOT_URDF), root_node_name=f"{root}/stale",
+                                     mesh_color_override=STALE_RGBA)
+        self._stale_poser = JointPoser(self._stale_urdf)
+        self._stale = False
         # Every barrel and rod as one batched mesh of a unit cylinder scaled to each: a tick sends two arrays
         # (the instances' orientations and positions), not a pose per part.
         unit = meshes.unit_cylinder_x(shape.cylinder_sections)
@@ -128,6 +141,7 @@ class RobotDrawing:
                                     + [meshes.rod_scale(c) for c in robot.cylinders]),
             batched_colors=np.array([colours[0]] * n + [colours[1]] * n, np.uint8), lod="off",
         )
+        self._cylinder_colours = self._cylinders.batched_colors.copy()
 
     def link_node(self, link: str) -> str | None:
         """The scene node name of a URDF link's frame (to hang things on it that move with it), or None."""
@@ -159,6 +173,30 @@ class RobotDrawing:
 
     def set_base_pose(self, world_from_base: np.ndarray) -> None:
         _set_pose(self.root, world_from_base)
+
+    @property
+    def stale(self) -> bool:
+        return self._stale
+
+    @stale.setter
+    def stale(self, stale: bool) -> None:
+        """Grey the robot at its last pose (True) or show it live (False); sends only on a change."""
+        if stale == self._stale:
+            return
+        self._stale = stale
+        if stale:
+            self._stale_poser.update(self._last)
+        self._stale_root.visible = stale
+        # the live meshes one by one (ViserUrdf's list of them, not public API), not its visual root: the
+        # frames {W} and {R} hang on the live links and stay, at the last pose; show_visual where it is missing
+        live_meshes = getattr(self.urdf, "_meshes", None)
+        if live_meshes:
+            for mesh in live_meshes:
+                mesh.visible = not stale
+        else:
+            self.urdf.show_visual = not stale
+        self._cylinders.batched_colors = (np.tile(np.array(STALE_CYLINDER_RGB, np.uint8), (len(self._cylinder_colours), 1))
+                                          if stale else self._cylinder_colours)
 
     @property
     def last_joints_rad(self) -> np.ndarray:
