@@ -12,8 +12,9 @@ median over BENCHMARK_LATENCY_RUNS runs, default 3, each run's p99 and the
 host's steal time beside them; baseline: viser's default 1/60 s message
 window instead of a flush per tick) and
 scripts/console_startup.py (demo start to the first frame with the robot in
-headless Chromium, run first and unpinned: the demo and the browser are two
-programs).
+headless Chromium) and scripts/console_pixels.py (a sensor frame written to
+the link to the page's pixels changing, in headless Chromium), both run
+first and unpinned: the console and the browser are two programs.
 
     .venv/bin/python scripts/benchmark.py
 """
@@ -54,6 +55,7 @@ TARGETS = {
     "serial_parse_fps": 100_000.0,  # at least
     "tag_detect_pnp_1280x720_ms": 15.0,
     "sensor_to_update_sent_p99_ms": 5.0,
+    "sensor_to_pixels_p50_ms": 100.0,
     "demo_start_to_first_frame_s": 5.0,
 }
 PARSE_FRAMES = 50_000
@@ -197,8 +199,11 @@ def main() -> None:
 def measure() -> dict:
     import console_startup
 
-    # Start-up first and unpinned: the demo and the browser are two programs, each with a core.
+    import console_pixels
+
+    # Start-up and pixels first and unpinned: the console and the browser are two programs, each with a core.
     startup = console_startup.demo_start_to_first_frame_s()
+    pixels = console_pixels.measure()
     core = pin_to_one_core()
     robot, hammer = load_robot(), load_attachment("breaker_hammer")
     tee = ArmPlanePose(2.8, 0.485, hammer.rest_rz_rad)
@@ -231,8 +236,9 @@ def measure() -> dict:
     }
     console = console_figures()
     figures["sensor_to_update_sent_p99_ms"] = console["sensor_to_update_sent_p99_ms"]
+    figures["sensor_to_pixels_p50_ms"] = pixels["sensor_to_pixels_p50_ms"]
     figures["demo_start_to_first_frame_s"] = startup["demo_start_to_first_frame_s"]
-    meets = {k: figures[k] <= TARGETS[k] for k in TARGETS if k != "serial_parse_fps"}
+    meets = {k: figures[k] is not None and figures[k] <= TARGETS[k] for k in TARGETS if k != "serial_parse_fps"}
     meets["serial_parse_fps"] = figures["serial_parse_fps"] >= TARGETS["serial_parse_fps"]
     # no backlog: a tick for (nearly) every frame of the 100 Hz link; per tick no mesh goes out
     meets["no_backlog_at_100_hz"] = console["no_backlog_every_run"]
@@ -240,6 +246,7 @@ def measure() -> dict:
     return {
         **figures,
         **{k: v for k, v in console.items() if k not in figures},
+        **{k: v for k, v in pixels.items() if k not in figures},
         "demo_start_to_url_s": startup["demo_start_to_url_s"],
         "demo_start_to_connected_s": startup["demo_start_to_connected_s"],
         "baseline_algorithm1_loop_0p05deg_ms": round(baseline * 1e3, 1),
