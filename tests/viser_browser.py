@@ -104,9 +104,23 @@ def browser_on(server: viser.ViserServer, width: int = 1280, height: int = 800, 
             page.wait_for_function("document.body.innerText.includes('Connected')", timeout=timeout_s * 1000)
             if not camera_seen.wait(timeout_s):
                 raise TimeoutError("the browser never sent a camera: no WebGL?")
+            _close_software_webgl_notice(page)
             yield Page(page, clients[-1])
         finally:
             browser.close()
+
+
+def _close_software_webgl_notice(page) -> None:
+    """Close viser's "Software WebGL rendering detected" notice, as an operator would: it is about this
+    machine's software rendering (SPEC 6), not the console, and it covers the view's corner in every shot."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    notice = page.locator(".mantine-Notification-root", has_text="Software WebGL rendering detected")
+    try:
+        notice.locator("button").first.click(timeout=3000)
+        notice.wait_for(state="detached", timeout=3000)
+    except PlaywrightTimeout:  # not shown (a GPU), or already gone
+        pass
 
 
 def save_png(pixels: np.ndarray, name: str) -> Path:

@@ -106,7 +106,7 @@ class JointPoser:
 
 
 STALE_RGBA = (0.43, 0.43, 0.43, 0.55)  # the robot at its last known pose while the sensor data is stale
-STALE_CYLINDER_RGB = (110, 110, 110)
+STALE_CYLINDER_RGB = tuple(round(255 * c) for c in STALE_RGBA[:3])
 
 
 class RobotDrawing:
