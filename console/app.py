@@ -46,7 +46,7 @@ MIN_TICK_S = 0.008  # at most 125 Hz: every frame of a 100 Hz link, not every fr
 SESSION_BACK_S = 0.5  # a session clock this far back is a replay's loop or seek: a new change
 CAMERA_POLL_S = 0.005  # how often the camera thread looks for a new camera frame
 DRAW_TIMEOUT_S = 1.0  # a draw the web server's loop has not run by then is given up (the loop is stuck or stopping)
-TICK_LOG_LENGTH = 4096  # (sensor frame in, update complete, flushed) of the last this many ticks, for the benchmark
+TICK_LOG_LENGTH = 4096  # (sensor frame in, update complete, tick ended) of the last this many frames, for the benchmark
 
 
 def tune_process_for_ticks() -> None:
@@ -86,9 +86,10 @@ class ConsoleApp:
         self._out_of_process = False
         self.report_dir, self.paper_times_s = report_dir, paper_times_s or {}
         self.report_path: Path | None = None
-        # (when the sensor frame arrived, when its scene update was complete, when it was flushed to the
-        # browsers), time.monotonic seconds
-        self.tick_log: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=TICK_LOG_LENGTH)
+        # (when a sensor frame arrived, when the update that first showed it was complete (None: the draw
+        # failed or timed out), when the tick ended), time.monotonic seconds: every frame, skipped ones too
+        self.tick_log: collections.deque[tuple[float, float | None, float]] = collections.deque(maxlen=TICK_LOG_LENGTH)
+        self.drawn_s: float | None = None  # the last tick's update complete (time.monotonic); None: not drawn
         self._lock = threading.Lock()
         self._change = 0  # the attachment change under way; camera results of an earlier one are dropped
         self._track: tuple[TrackedPose, float] | None = None
@@ -193,8 +194,10 @@ class ConsoleApp:
         on the loop's own thread, the update is built and sent in one go, with no switch in between (SPEC 7).
         The tick waits for it, so there is one snapshot in flight at most.
         """
+        self.drawn_s = None
         if not self._threaded:
             self.view.draw(snapshot)
+            self.drawn_s = self.view.drawn_s
             return
         done = threading.Event()
 
@@ -206,11 +209,16 @@ class ConsoleApp:
             finally:
                 done.set()
 
-        try:
-            self.server.get_event_loop().call_soon_threadsafe(draw)
-        except RuntimeError:  # the server has stopped: nothing to draw on
+        loop = self.server.get_event_loop()
+        if not loop.is_running():  # the server has stopped: nothing to draw on
             return
-        if not done.wait(DRAW_TIMEOUT_S) and not self._stop.is_set():
+        try:
+            loop.call_soon_threadsafe(draw)
+        except RuntimeError:  # closed meanwhile
+            return
+        if done.wait(DRAW_TIMEOUT_S):
+            self.drawn_s = self.view.drawn_s
+        elif not self._stop.is_set():
             log.warning("the web server did not draw a tick within %.1f s", DRAW_TIMEOUT_S)
 
     def _report(self, state: ConsoleState) -> None:
@@ -231,13 +239,15 @@ class ConsoleApp:
                 return
             newer = self.reader.wait_for_reading(count, TICK_S)
             last = time.monotonic()
+            self.drawn_s = None
             try:
-                reading = self.reader.latest() if newer > count else None
                 self.tick(time.monotonic())
-                if reading is not None:
-                    self.tick_log.append((reading.received_s, self.view.drawn_s, time.monotonic()))
             except Exception:  # the page must keep running and say so, not freeze
                 log.exception("console tick failed")
+            ended = time.monotonic()
+            # every frame since the last tick, the ones a slow tick skipped too (they waited longest)
+            for arrived in self.reader.arrivals_after(count) if newer > count else ():
+                self.tick_log.append((arrived, self.drawn_s, ended))
             count = newer
 
     def _camera_loop(self) -> None:

@@ -7,9 +7,9 @@ solve replaces, and how far its answer lands from the exact one), and for the
 serial parser, splitting the stream at delimiters and checking CRCs alone,
 and for the tags, cv2's own APRILTAG corner refinement (as accurate as ours).
 The console's rows come from scripts/console_latency.py (the demo pipeline at
-100 Hz with a websocket client in a process of its own; its latencies are the
-median over BENCHMARK_LATENCY_RUNS runs, default 3, each run's p99 and the
-host's steal time beside them; baseline: viser's default 1/60 s message
+100 Hz with a websocket client in a process of its own; its latencies are
+percentiles over every frame of BENCHMARK_LATENCY_RUNS runs, default 3, with
+each run's p99 and the host's steal time beside them; baseline: viser's default 1/60 s message
 window instead of a flush per tick) and
 scripts/console_startup.py (demo start to the first frame with the robot in
 headless Chromium) and scripts/console_pixels.py (a sensor frame written to
@@ -55,7 +55,7 @@ TARGETS = {
     "serial_parse_fps": 100_000.0,  # at least
     "tag_detect_pnp_1280x720_ms": 15.0,
     "sensor_to_update_sent_p99_ms": 5.0,
-    "sensor_to_pixels_p50_ms": 100.0,
+    "sensor_to_pixels_p90_ms": 100.0,
     "demo_start_to_first_frame_s": 5.0,
 }
 PARSE_FRAMES = 50_000
@@ -160,23 +160,24 @@ def console_figures() -> dict:
     """The console's rows (SPEC 7): sensor frame in -> update sent at 100 Hz, traffic per tick."""
     import console_latency
 
-    # the p99 of a 10 s run rests on its worst ~10 ticks, so one burst of the host's steal moves it: the
-    # median over runs, each run's figure and its steal beside it
+    # the p99 of one 10 s run rests on its worst ~10 frames, so one burst of the host's steal moves it:
+    # the percentiles are over every frame of all the runs, each run's p99 and its steal beside them
     runs = [console_latency.run() for _ in range(LATENCY_RUNS)]
     windowed = console_latency.run(flush_each_tick=False)
     ours = runs[0]
     no_mesh = not any("Mesh" in t or "Glb" in t for run in runs for t in run["message_types"])
 
-    def median_of(key: str, which: int) -> float:
-        return round(statistics.median(run[key][which] for run in runs), 2)
+    def pooled_ms(key: str, percentile: float) -> float:
+        return round(float(np.percentile([v for run in runs for v in run[key]], percentile)) * 1e3, 2)
 
     return {
-        "sensor_to_update_sent_p50_ms": median_of("sent_ms", 0),
-        "sensor_to_update_sent_p99_ms": median_of("sent_ms", 1),
+        "sensor_to_update_sent_p50_ms": pooled_ms("sent_s", 50),
+        "sensor_to_update_sent_p99_ms": pooled_ms("sent_s", 99),
         "sensor_to_update_sent_p99_each_run_ms": [run["sent_ms"][1] for run in runs],
+        "sensor_to_update_sent_max_ms": pooled_ms("sent_s", 100),
         "steal_ms_each_run": [run["steal_ms"] for run in runs],
-        "sensor_to_client_p50_ms": median_of("received_ms", 0),
-        "sensor_to_client_p99_ms": median_of("received_ms", 1),
+        "sensor_to_client_p50_ms": pooled_ms("received_s", 50),
+        "sensor_to_client_p99_ms": pooled_ms("received_s", 99),
         "ticks_per_s": ours["ticks_per_s"],
         "sensor_frames_per_s": ours["sensor_frames_per_s"],
         "no_backlog_every_run": all(run["ticks_per_s"] >= 0.95 * run["sensor_frames_per_s"] for run in runs),
@@ -236,7 +237,7 @@ def measure() -> dict:
     }
     console = console_figures()
     figures["sensor_to_update_sent_p99_ms"] = console["sensor_to_update_sent_p99_ms"]
-    figures["sensor_to_pixels_p50_ms"] = pixels["sensor_to_pixels_p50_ms"]
+    figures["sensor_to_pixels_p90_ms"] = pixels["sensor_to_pixels_p90_ms"]
     figures["demo_start_to_first_frame_s"] = startup["demo_start_to_first_frame_s"]
     meets = {k: figures[k] is not None and figures[k] <= TARGETS[k] for k in TARGETS if k != "serial_parse_fps"}
     meets["serial_parse_fps"] = figures["serial_parse_fps"] >= TARGETS["serial_parse_fps"]

@@ -178,31 +178,34 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
             reader.stop()
             replay.stop()
             server.stop()
-    ticks = [t for t in app.tick_log if begin <= t[0] and t[2] <= end]
+    frame_log = [t for t in app.tick_log if begin <= t[0] and t[2] <= end]  # every frame, skipped ones too
     windows = [w for w in all_windows if begin <= w[0] <= end]
-    # frame in -> the end of the send of the first window that left after the update was complete
+    # frame in -> the end of the send of the first window that left after the update showing it was complete;
+    # a frame whose update never completed (a failed or timed-out draw) counts until its tick gave up
     send_starts = [start for start, _ in sends]
     to_sent = []
-    for arrived, drawn, _ in ticks:
-        i = bisect.bisect_left(send_starts, drawn)
-        if i < len(sends):
-            to_sent.append(sends[i][1] - arrived)
-    # Each window the client receives shows the newest tick complete before the server serialised it
-    # (its timestampSec, on the same monotonic clock): frame in -> that window at the client.
-    drawn = [d for _, d, _ in ticks]
+    for arrived, drawn, ended in frame_log:
+        i = len(sends) if drawn is None else bisect.bisect_left(send_starts, drawn)
+        to_sent.append(sends[i][1] - arrived if i < len(sends) else ended - arrived)
+    # frame in -> the first window at the client that the server serialised (its timestampSec, the same
+    # monotonic clock) after the update showing the frame was complete
+    moving = sorted((serialised, at) for at, _, kinds, serialised in windows if any(k.startswith("Set") for k in kinds))
+    serialised_at = [m[0] for m in moving]
     to_client = []
-    for at, _, kinds, serialised in windows:
-        i = bisect.bisect_right(drawn, serialised) - 1
-        if i >= 0 and any(k.startswith("Set") for k in kinds):
-            to_client.append(at - ticks[i][0])
+    for arrived, drawn, _ in frame_log:
+        i = bisect.bisect_left(serialised_at, drawn) if drawn is not None else len(moving)
+        if i < len(moving):
+            to_client.append(moving[i][1] - arrived)
     types = Counter(t for w in windows for t in w[2])  # message types sent in the steady state
     first_scene = sum(w[1] for w in all_windows if w[0] < begin)
     return {
-        "ticks_per_s": round(len(ticks) / (end - begin), 1),
+        "ticks_per_s": round(len({d for _, d, _ in frame_log}) / (end - begin), 1),
         "sensor_frames_per_s": round(frames / (end - begin), 1),
         "sent_ms": _percentiles_ms(to_sent),  # frame in -> the update's window sent on the server's websocket
+        "sent_s": to_sent,  # each frame's, for pooling runs
+        "received_s": to_client,
         "received_ms": _percentiles_ms(to_client),  # frame in -> the window with it at the client process
-        "bytes_per_tick": round(sum(w[1] for w in windows) / max(1, len(ticks)), 0),
+        "bytes_per_tick": round(sum(w[1] for w in windows) / max(1, len({d for _, d, _ in frame_log})), 0),
         "first_scene_bytes": first_scene,
         "message_types": sorted(types),
         # what the hypervisor took from the console's core (or the machine) while measuring, ms
@@ -215,4 +218,6 @@ if __name__ == "__main__":
     if sys.argv[1:2] == ["--client"]:
         client_main(int(sys.argv[2]), float(sys.argv[3]), sys.argv[4])
     else:
-        print(json.dumps({"console": run(), "baseline_viser_window": run(flush_each_tick=False)}))
+        runs = {"console": run(), "baseline_viser_window": run(flush_each_tick=False)}
+        print(json.dumps({name: {k: v for k, v in figures.items() if k not in ("sent_s", "received_s")}
+                          for name, figures in runs.items()}))

@@ -8,7 +8,8 @@ executable and flags of tests/viser_browser.py) shows the page, and a
 script in the page samples the three.js canvas on every animation frame and
 notes when its pixels change. Per switch the figure is the time from
 writing the first frame of the new pose to the link to the first animation
-frame whose pixels differ (time.time and the page's performance.timeOrigin
+frame whose pixels differ (a switch never seen counts as the time to the
+next one; the p90 is what is held to the target, the max beside it) (time.time and the page's performance.timeOrigin
 + now are both the machine's clock). Changes while the arm is held are
 counted too: they should be none, or the sampler sees something else move.
 Software WebGL here: the frame that draws the moved arm takes ~80-100 ms to
@@ -197,24 +198,28 @@ def measure(switches: int = SWITCHES) -> dict:
         if "--debug" in sys.argv:
             page.page.screenshot(path=str(Path(tempfile.gettempdir()) / "console_pixels_last.png"))
             print(json.dumps([[round(t - sampled[0][0]), h] for t, h in sampled[:80]]), file=sys.stderr)
-    latencies, renders, unprompted = [], [], 0
+    latencies, renders, seen = [], [], 0
     switched = board.switched_at
     for i, at in enumerate(switched):
         until = switched[i + 1] if i + 1 < len(switched) else end
         after = [c for c in changes if at <= c < until]
-        if after:
-            latencies.append(after[0] - at)
-            # the page's frame before the one that shows the change: the rest is that frame's rendering
-            before = [f for f in frames if f < after[0]]
-            if before:
-                renders.append(after[0] - before[-1])
+        if not after:  # never seen before the next switch: at least that long (the slowest, not left out)
+            latencies.append(until - at)
+            continue
+        seen += 1
+        latencies.append(after[0] - at)
+        # the page's frame before the one that shows the change: the rest is that frame's rendering
+        before = [f for f in frames if f < after[0]]
+        if before:
+            renders.append(after[0] - before[-1])
     # while held: the changes before the first switch (the page had settled), the arm still
     unprompted = sum(1 for c in changes if held_since[0] <= c < switched[0]) if switched else len(changes)
     ms = np.array(latencies) * 1e3
     return {
         "sensor_to_pixels_p50_ms": round(float(np.median(ms)), 1) if len(ms) else None,
+        "sensor_to_pixels_p90_ms": round(float(np.percentile(ms, 90)), 1) if len(ms) else None,
         "sensor_to_pixels_max_ms": round(float(ms.max()), 1) if len(ms) else None,
-        "sensor_to_pixels_switches_seen": f"{len(latencies)}/{len(switched)}",
+        "sensor_to_pixels_switches_seen": f"{seen}/{len(switched)}",
         "pixel_changes_while_held": unprompted,
         # how long the browser took over the frame that showed the new pose: software WebGL's share
         "browser_frame_render_p50_ms": round(float(np.median(renders)) * 1e3, 1) if renders else None,

@@ -96,6 +96,18 @@ def test_stop_ends_an_idle_worker_and_never_restarts_it(robot, demo):
 needs_idle_policy = pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux's")
 
 
+def _policies(pid: int) -> set[int]:
+    """The scheduling policy of every thread of the process (OpenCV runs threads of its own)."""
+    return {os.sched_getscheduler(int(tid)) for tid in os.listdir(f"/proc/{pid}/task")}
+
+
+def _may_leave_idle() -> bool:
+    """Leaving SCHED_IDLE at nice WORKER_NICE takes root or an RLIMIT_NICE of 20 - WORKER_NICE."""
+    import resource
+
+    return os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_NICE)[0] >= 20 - WORKER_NICE
+
+
 @needs_idle_policy
 def test_a_ready_worker_runs_at_idle_priority(robot, demo):
     worker = CameraWorker().start().setup(*_side_args(robot, demo))
@@ -103,7 +115,7 @@ def test_a_ready_worker_runs_at_idle_priority(robot, demo):
         assert os.getpriority(os.PRIO_PROCESS, worker._process.pid) == WORKER_NICE  # while it imports
         job = next(_jobs(demo, 45.0, 1))
         assert worker.process(job).index == job.index
-        assert os.sched_getscheduler(worker._process.pid) == os.SCHED_IDLE
+        assert _policies(worker._process.pid) == {os.SCHED_IDLE}  # every thread, OpenCV's too
     finally:
         worker.stop()
 
@@ -111,6 +123,8 @@ def test_a_ready_worker_runs_at_idle_priority(robot, demo):
 @needs_idle_policy
 @pytest.mark.parametrize("may_leave_idle", [True, False])
 def test_a_starved_worker_goes_back_to_its_nice_level(robot, demo, monkeypatch, caplog, may_leave_idle):
+    if may_leave_idle and not _may_leave_idle():
+        pytest.skip("this user may not leave SCHED_IDLE (the other case is the replacement)")
     monkeypatch.setattr(worker_module, "STARVED_S", 0.0)  # every frame counts as starved
     if not may_leave_idle:  # as for an unprivileged user: SCHED_IDLE is for good (RLIMIT_NICE 0)
         setscheduler = os.sched_setscheduler
@@ -129,7 +143,28 @@ def test_a_starved_worker_goes_back_to_its_nice_level(robot, demo, monkeypatch, 
         assert worker.process(jobs[1]).index == jobs[1].index
         pid = worker._process.pid
         assert (pid == first) == may_leave_idle  # a worker that could not leave idle priority was replaced
-        assert os.sched_getscheduler(pid) == os.SCHED_OTHER
+        assert _policies(pid) == {os.SCHED_OTHER}
         assert os.getpriority(os.PRIO_PROCESS, pid) == WORKER_NICE
+    finally:
+        worker.stop()
+
+
+@needs_idle_policy
+def test_a_worker_starved_outright_is_replaced_by_a_niced_one(robot, demo, monkeypatch, caplog):
+    """No result at all at idle priority (a machine busy on every core): the next worker is not idle."""
+    worker = CameraWorker().start().setup(*_side_args(robot, demo))
+    try:
+        jobs = list(_jobs(demo, 45.0, 2))
+        worker._await_ready()
+        assert worker._idle
+        monkeypatch.setattr(worker_module, "RESULT_TIMEOUT_S", 0.0)  # the result is never in time
+        with pytest.raises(RuntimeError, match="restarted"):
+            worker.process(jobs[0])
+        assert "no result at idle priority" in caplog.text
+        monkeypatch.setattr(worker_module, "RESULT_TIMEOUT_S", 5.0)
+        time.sleep(RESTART_BACKOFF_S[0] + 0.1)
+        assert worker.process(jobs[1]).index == jobs[1].index
+        assert _policies(worker._process.pid) == {os.SCHED_OTHER}
+        assert os.getpriority(os.PRIO_PROCESS, worker._process.pid) == WORKER_NICE
     finally:
         worker.stop()

@@ -229,3 +229,32 @@ def test_trajectory_at_a_chosen_rate(estimator):
     assert [f.sequence for f in frames] == list(range(51))
     state = estimator.estimate(frames[25])
     assert state.joints_rad[3] == pytest.approx(PREPARATION[3] + 0.05, abs=1e-9)
+
+
+def test_a_consumer_that_skipped_readings_learns_when_each_arrived(estimator, tmp_path):
+    """wait_for_reading skips to the newest; arrivals_after still says when every skipped one came."""
+    from console.sensors.wire import encode_frame
+
+    sink = PtySink(tmp_path / "tty")
+    reader = SerialReader(str(sink.link), estimator).start()
+    try:
+        frames = frames_for(estimator, _trajectory(0.2))
+        assert wait_for(lambda: reader.health().connected, timeout_s=5.0)  # pyserial drops what came before
+        sink.write(encode_frame(frames[0]))
+        assert wait_for(lambda: reader.latest() is not None, timeout_s=5.0)
+        seen = reader.wait_for_reading(0, 1.0)
+        written = []
+        for frame in frames[1:6]:  # five frames while the consumer is busy, each in its own read
+            written.append(time.monotonic())
+            sink.write(encode_frame(frame))
+            time.sleep(0.05)
+        assert wait_for(lambda: reader.health().counters.frames >= 6, timeout_s=5.0)
+        newest = reader.wait_for_reading(seen, 1.0)
+        arrivals = reader.arrivals_after(seen)
+        assert len(arrivals) == newest - seen == 5 and arrivals == sorted(arrivals)
+        # each when it came (after it was written, before the next was), not all at the newest one's time
+        assert all(w <= a for a, w in zip(arrivals, written)) and all(a < w for a, w in zip(arrivals, written[1:]))
+        assert reader.arrivals_after(newest) == []
+    finally:
+        reader.stop()
+        sink.close()

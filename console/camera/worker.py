@@ -75,10 +75,27 @@ def _serve(connection: Connection) -> None:
             return
 
 
-def _set_idle_priority(pid: int) -> bool:
-    """Put the process at SCHED_IDLE; False where the system has no such policy or refuses."""
+def _threads_of(pid: int) -> list[int]:
+    """The process's thread ids: a scheduling policy is a thread's (OpenCV's own threads run beside the main one)."""
     try:
-        os.sched_setscheduler(pid, os.SCHED_IDLE, os.sched_param(0))
+        return [int(tid) for tid in os.listdir(f"/proc/{pid}/task")]
+    except (OSError, ValueError):
+        return [pid]
+
+
+def _set_policy(pid: int, policy: int) -> None:
+    """``policy`` (os.SCHED_*) for every thread of the process; raises OSError where refused."""
+    for tid in _threads_of(pid):
+        try:
+            os.sched_setscheduler(tid, policy, os.sched_param(0))
+        except ProcessLookupError:  # a thread that ended meanwhile
+            pass
+
+
+def _set_idle_priority(pid: int) -> bool:
+    """Put the process at SCHED_IDLE (threads it starts later inherit it); False where not had."""
+    try:
+        _set_policy(pid, os.SCHED_IDLE)
         return True
     except (AttributeError, OSError):  # not Linux, or not allowed: it stays at its nice level
         return False
@@ -143,7 +160,7 @@ class CameraWorker:
         """Idle priority starved a frame: nice from now on (a new worker, where the process may not leave it)."""
         self._idle_allowed = self._idle = False
         try:
-            os.sched_setscheduler(self._process.pid, os.SCHED_OTHER, os.sched_param(0))
+            _set_policy(self._process.pid, os.SCHED_OTHER)
             log.warning("camera side: a frame took %.1f s at idle priority; it runs at nice %d from now on",
                         took_s, WORKER_NICE)
         except OSError as exc:  # unprivileged: leaving SCHED_IDLE needs a nice limit most systems do not give
@@ -171,6 +188,10 @@ class CameraWorker:
         except (EOFError, OSError, TimeoutError, RuntimeError) as exc:
             if self._stopping:
                 raise RuntimeError("the camera side is stopping") from None
+            if self._idle and isinstance(exc, TimeoutError):  # starved outright: the next one runs niced
+                self._idle_allowed = False
+                log.warning("camera side: no result at idle priority in %.0f s; the next worker runs at nice %d",
+                            RESULT_TIMEOUT_S, WORKER_NICE)
             log.error("camera side failed (%s): replacing it in %.0f s", exc, self._backoff_s)
             self._kill()
             self._next_start_s = time.monotonic() + self._backoff_s

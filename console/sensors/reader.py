@@ -25,6 +25,7 @@ log = logging.getLogger(__name__)
 RATE_WINDOW_S = 2.0  # the frame rate shown is over this much recent time
 BACKOFF_S = (0.1, 2.0)  # first and longest wait between reconnection attempts
 READ_TIMEOUT_S = 0.05
+PUBLISHED_KEPT = 64  # arrivals kept for arrivals_after: well over the readings of one slow tick at 100 Hz
 
 
 class PortError(ValueError):
@@ -94,6 +95,8 @@ class SerialReader:
         self._lock = threading.Lock()
         self._new_reading = threading.Condition(self._lock)  # a consumer can tick on each frame, not poll
         self._published = 0  # readings published so far
+        # (count, arrival) of the latest publishes: a consumer that skipped some can tell when each came
+        self._published_at: collections.deque[tuple[int, float]] = collections.deque(maxlen=PUBLISHED_KEPT)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._latest: tuple[JointState, float] | None = None
@@ -146,6 +149,12 @@ class SerialReader:
         with self._new_reading:
             self._new_reading.wait_for(lambda: self._published > after, timeout_s)
             return self._published
+
+    def arrivals_after(self, after: int) -> list[float]:
+        """When each reading published after the first ``after`` arrived (the reader's clock), oldest first;
+        the latest PUBLISHED_KEPT at most. A consumer that skipped to the newest reading learns what it skipped."""
+        with self._lock:
+            return [at for count, at in self._published_at if count > after]
 
     def health(self) -> LinkHealth:
         now = self._clock()
@@ -237,6 +246,7 @@ class SerialReader:
                 if latest is not None:
                     self._latest = (latest, now)
                     self._published += 1
+                    self._published_at.append((self._published, now))
                     self._new_reading.notify_all()
                     if self._rate_since is None:
                         self._rate_since = now
