@@ -267,6 +267,16 @@ def test_a_silent_link_greys_the_robot_at_its_last_pose(shots):
     assert shot.frames_shown["W"] and shot.frames_shown["R"]  # its quick-hitch and reference tag, where they were
 
 
+def test_the_numbers_are_those_of_the_stage(shots):
+    """The joints' and spheres' lines while they are the goal; from alignment on, {W}-{T} and the turn."""
+    for name in ("initialization", "preparation"):
+        assert "Joints to go" in shots[name].text and "Spheres" in shots[name].text
+    for name in ("range_alignment", "angle_alignment", "done"):
+        text = shots[name].text
+        assert "Joints to go" not in text and "Spheres" not in text, name
+        assert "angle left" in text and "collision margin" in text and "Base forward" in text
+
+
 def test_the_end_shows_and_saves_the_table_3_comparison(shots, report_dir):
     text = shots["done"].text
     assert "paper, without planning" in text and "250 s" in text and "135 s" in text  # the paper's totals

@@ -331,14 +331,19 @@ class ConsoleView:
         forward, sideways, yaw = g.base_offsets if g.base_offsets else (None, None, None)
         deltas = g.joint_deltas_rad or (None,) * 5
         spheres = g.sphere_errors_m or (None, None)
-        self.numbers.content = "\n\n".join([
-            f"**Base** forward {_fmt(forward, 'mm', 1000, 0)}, sideways {_fmt(sideways, 'mm', 1000, 0)}, "
-            f"yaw {_fmt(yaw, '°', 180 / math.pi)}",
+        base_line = (f"**Base** forward {_fmt(forward, 'mm', 1000, 0)}, sideways {_fmt(sideways, 'mm', 1000, 0)}, "
+                     f"yaw {_fmt(yaw, '°', 180 / math.pi)}")
+        joint_lines = [
             "**Joints to go** " + ", ".join(f"θ{i + 1} {_fmt(d, '°', 180 / math.pi)}" for i, d in enumerate(deltas)),
             f"**Spheres** joint 3 {_fmt(spheres[0], 'mm', 1000, 0)}, joint 4 {_fmt(spheres[1], 'mm', 1000, 0)}",
-            f"**{{W}}–{{T}}** {_fmt(g.hitch_to_tee_m, 'mm', 1000, 0)}, angle left {_fmt(g.angle_left_rad, '°', 180 / math.pi)}, "
-            f"collision margin {_fmt(state.collision_margin_m, 'mm', 1000, 0)}",
-        ])
+        ]
+        hitch_line = (f"**{{W}}–{{T}}** {_fmt(g.hitch_to_tee_m, 'mm', 1000, 0)}, "
+                      f"angle left {_fmt(g.angle_left_rad, '°', 180 / math.pi)}, "
+                      f"collision margin {_fmt(state.collision_margin_m, 'mm', 1000, 0)}")
+        # From range alignment on, joint 4 turns away from the preparation target by design: its "to go"
+        # would grow as the operator does right, so the joints' and spheres' lines go once it is reached.
+        aligning = g.stage in (*_ALIGNING, "done")
+        self.numbers.content = "\n\n".join([base_line, *([] if aligning else joint_lines), hitch_line])
         if link is None:
             link_text = f"**Sensor link** {NA}"
         else:
