@@ -356,3 +356,27 @@ def test_panel_numbers_refresh_at_a_readable_rate_and_changes_of_state_at_once(r
         assert "**▶ initialization**" in app.view.stage_list.content
     finally:
         server.stop()
+
+
+def test_ticks_draw_on_the_servers_loop_and_do_not_hang_once_it_stops(live):
+    """Drawn on viser's event-loop thread: each tick's update is complete when the tick ends; with the server
+    gone the ticks go on (the panel's state is kept) without waiting for a loop that will not run."""
+    app, _, _, _ = live
+    assert wait_for(lambda: len(app.tick_log) > 20, timeout_s=20.0)
+    arrived, drawn, ended = app.tick_log[-1]
+    assert drawn is not None and arrived <= drawn <= ended
+    loop_threads = []
+    original = app.view.draw
+
+    def recording_draw(snapshot):
+        loop_threads.append(threading.current_thread().name)
+        original(snapshot)
+    app.view.draw = recording_draw
+    assert wait_for(lambda: len(loop_threads) > 5, timeout_s=5.0)
+    assert "console tick" not in loop_threads  # never on the tick's own thread
+    app.server.stop()
+    before = len(app.tick_log)
+    started = time.monotonic()
+    assert wait_for(lambda: len(app.tick_log) > before + 20, timeout_s=5.0)  # ~100 Hz still, no 1 s waits
+    assert time.monotonic() - started < 2.0
+    assert all(d is None for _, d, _ in list(app.tick_log)[-10:])  # and none counted as drawn
