@@ -358,6 +358,7 @@ def test_panel_numbers_refresh_at_a_readable_rate_and_changes_of_state_at_once(r
         server.stop()
 
 
+@pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")  # the panel, after the server went
 def test_ticks_draw_on_the_servers_loop_and_do_not_hang_once_it_stops(live):
     """Drawn on viser's event-loop thread: each tick's update is complete when the tick ends; with the server
     gone the ticks go on (the panel's state is kept) without waiting for a loop that will not run."""
