@@ -194,7 +194,6 @@ class ConsoleApp:
         on the loop's own thread, the update is built and sent in one go, with no switch in between (SPEC 7).
         The tick waits for it, so there is one snapshot in flight at most.
         """
-        self.drawn_s = None
         if not self._threaded:
             self.view.draw(snapshot)
             self.drawn_s = self.view.drawn_s

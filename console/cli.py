@@ -528,8 +528,6 @@ def _run_console(args: argparse.Namespace, stack: contextlib.ExitStack, server: 
 def _run_demo(args: argparse.Namespace) -> int:
     import tempfile
 
-    from console.camera.intrinsics import CameraIntrinsics
-    from console.recording import schemas
     from console.recording.replay import Replay
     from console.recording.session import read_session
     from console.recording.simulate import demo_path
@@ -545,13 +543,12 @@ def _run_demo(args: argparse.Namespace) -> int:
         configs = _console_configs()
         server = _open_server(args, f"demo of {path.name}", stack)
         session = read_session(path)
-        calibrations = session.messages[schemas.CALIBRATION]
         try:
-            c = calibrations[0][1]
-            intrinsics = CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5],
-                                          tuple(c["D"]))
+            intrinsics = session.intrinsics
         except (IndexError, KeyError, TypeError) as exc:
             raise UsageError(f"{path} holds no usable camera calibration ({exc!r})") from None
+        if intrinsics is None:
+            raise UsageError(f"{path} holds no camera calibration")
         _log_to_stderr()
         folder = stack.enter_context(tempfile.TemporaryDirectory())
         replay = Replay(session, Path(folder) / "ttyREPLAY", speed=args.speed, loop=True).start()

@@ -40,11 +40,10 @@ from websockets.sync.client import connect
 
 from console.app import ConsoleApp, tune_process_for_ticks
 from console.camera.worker import CameraWorker
-from console.camera.intrinsics import CameraIntrinsics, load_tracking
+from console.camera.intrinsics import load_tracking
 from console.config import attachment_names, load_attachment, load_calibration, load_robot, load_tolerances
 from console.core.sensing import JointEstimator
 from console.description.shapes import load_robot_shape
-from console.recording import schemas
 from console.recording.replay import Replay
 from console.recording.session import read_session
 from console.recording.simulate import demo_path
@@ -134,8 +133,7 @@ def _websocket_sends():
 
 def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
     session = read_session(demo_path())
-    c = session.messages[schemas.CALIBRATION][0][1]
-    intrinsics = CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5], tuple(c["D"]))
+    intrinsics = session.intrinsics
     robot = load_robot()
     attachments = {name: load_attachment(name) for name in attachment_names()}
     estimator = JointEstimator(robot, load_calibration(robot))

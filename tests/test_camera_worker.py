@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from console.camera.intrinsics import CameraIntrinsics, load_tracking
+from console.camera.intrinsics import load_tracking
 from console.camera.side import CameraJob, CameraSide
 from console.camera import worker as worker_module
 from console.camera.worker import RESTART_BACKOFF_S, WORKER_NICE, CameraWorker
@@ -19,9 +19,7 @@ from console.recording.simulate import demo_path
 @pytest.fixture(scope="module")
 def demo():
     session = read_session(demo_path())
-    c = session.messages[schemas.CALIBRATION][0][1]
-    intrinsics = CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5], tuple(c["D"]))
-    return session, intrinsics, session.messages[schemas.JOINTS], None
+    return session, session.intrinsics, session.messages[schemas.JOINTS], None
 
 
 def _jobs(demo, first_s: float, count: int):

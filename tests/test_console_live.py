@@ -25,12 +25,11 @@ import pytest
 import viser
 
 from console.app import ConsoleApp
-from console.camera.intrinsics import CameraIntrinsics, load_tracking
+from console.camera.intrinsics import load_tracking
 from console.camera.sources import SourceHealth
 from console.config import attachment_names, load_attachment, load_calibration, load_tolerances
 from console.core.sensing import JointEstimator
 from console.description.shapes import load_robot_shape
-from console.recording import schemas
 from console.recording.replay import Replay
 from console.recording.session import read_session
 from console.recording.simulate import demo_path
@@ -135,11 +134,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _intrinsics(session) -> CameraIntrinsics:
-    c = session.messages[schemas.CALIBRATION][0][1]
-    return CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5], tuple(c["D"]))
-
-
 @pytest.fixture()
 def live(robot, tmp_path):
     session = read_session(demo_path())
@@ -150,7 +144,7 @@ def live(robot, tmp_path):
     camera = GatedCamera(replay.camera)
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     attachments = {name: load_attachment(name) for name in attachment_names()}
-    app = ConsoleApp(server, robot, load_robot_shape(), attachments, reader, camera, _intrinsics(session),
+    app = ConsoleApp(server, robot, load_robot_shape(), attachments, reader, camera, session.intrinsics,
                      load_tracking(), load_tolerances(), session_clock=replay.position_s).start()
     try:
         yield app, relay, camera, reader
@@ -280,15 +274,9 @@ def test_serve_refuses_a_bad_port_or_intrinsics(tmp_path):
 
 def test_a_new_change_starts_afresh_on_request_and_when_a_replay_goes_back(robot):
     """Stepped through the demo (as the screenshot tests do): into preparation, then back to the start."""
-    from test_console_screenshots import SteppedCamera, SteppedLink
+    from test_console_screenshots import stepped_console
 
-    session = read_session(demo_path())
-    link, camera = SteppedLink(session, JointEstimator(robot, load_calibration(robot))), SteppedCamera(session)
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
-    attachments = {name: load_attachment(name) for name in attachment_names()}
-    app = ConsoleApp(server, robot, load_robot_shape(), attachments, link, camera, _intrinsics(session),
-                     load_tracking(), load_tolerances(), session_clock=lambda: link.now)
-    try:
+    with stepped_console(robot) as (app, link, camera):
         for index, (at_s, _) in enumerate(camera.frames):
             camera.index, link.now = index, at_s
             state = app.tick(at_s).state
@@ -306,28 +294,20 @@ def test_a_new_change_starts_afresh_on_request_and_when_a_replay_goes_back(robot
         camera.index, link.now = 0, 0.0  # the replay loops
         state = app.tick(0.0).state
         assert state.guidance.stage == "initialization" and sum(state.guidance.stage_times_s.values()) < 0.2
-    finally:
-        server.stop()
 
 
 def test_panel_numbers_refresh_at_a_readable_rate_and_changes_of_state_at_once(robot, monkeypatch):
     """The scene follows every tick; the panel's numbers every PANEL_REFRESH_S; a new stage on its tick."""
     from types import SimpleNamespace
 
-    from test_console_screenshots import SteppedCamera, SteppedLink
+    from test_console_screenshots import stepped_console
 
     from console.view import console_view
 
     wall = SimpleNamespace(now=1000.0)
     monkeypatch.setattr(console_view, "time", SimpleNamespace(monotonic=lambda: wall.now))
-    session = read_session(demo_path())
-    link, camera = SteppedLink(session, JointEstimator(robot, load_calibration(robot))), SteppedCamera(session)
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
-    attachments = {name: load_attachment(name) for name in attachment_names()}
-    app = ConsoleApp(server, robot, load_robot_shape(), attachments, link, camera, _intrinsics(session),
-                     load_tracking(), load_tolerances(), session_clock=lambda: link.now)
     step_s = 0.3 * console_view.PANEL_REFRESH_S
-    try:
+    with stepped_console(robot) as (app, link, camera):
         for index, (at_s, _) in enumerate(camera.frames):
             camera.index, link.now = index, at_s
             state = app.tick(at_s).state
@@ -354,8 +334,6 @@ def test_panel_numbers_refresh_at_a_readable_rate_and_changes_of_state_at_once(r
         assert state.guidance.stage == "initialization"
         assert state.guidance.instruction in app.view.instruction.content
         assert "**▶ initialization**" in app.view.stage_list.content
-    finally:
-        server.stop()
 
 
 @pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")  # the panel, after the server went

@@ -13,6 +13,7 @@ Table 3 comparison in the panel and in the report file.
 
 import io
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import cv2
@@ -22,13 +23,12 @@ import viser
 from PIL import Image
 
 from console.app import ConsoleApp
-from console.camera.intrinsics import CameraIntrinsics, load_tracking
+from console.camera.intrinsics import load_tracking
 from console.camera.sources import CameraFrame, SourceHealth
 from console.config import (attachment_names, load_attachment, load_calibration, load_paper_times, load_robot,
                             load_tolerances)
 from console.core.sensing import JointEstimator
 from console.description.shapes import load_robot_shape
-from console.recording import schemas
 from console.recording.session import read_session
 from console.recording.simulate import demo_path
 from console.sensors.reader import LinkHealth, SensorReading
@@ -135,21 +135,26 @@ def report_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("reports")
 
 
-@pytest.fixture(scope="module")
-def shots(report_dir):
+@contextmanager
+def stepped_console(robot, **app_options):
+    """The demo's ConsoleApp, stepped by hand: set ``camera.index`` and ``link.now``, then ``app.tick``."""
     session = read_session(demo_path())
-    c = session.messages[schemas.CALIBRATION][0][1]
-    intrinsics = CameraIntrinsics(c["width"], c["height"], c["K"][0], c["K"][4], c["K"][2], c["K"][5], tuple(c["D"]))
-    robot = load_robot()
-    attachments = {n: load_attachment(n) for n in attachment_names()}
     link, camera = SteppedLink(session, JointEstimator(robot, load_calibration(robot))), SteppedCamera(session)
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
-    app = ConsoleApp(server, robot, load_robot_shape(), attachments, link, camera, intrinsics, load_tracking(),
-                     load_tolerances(), session_clock=lambda: link.now, report_dir=report_dir,
-                     paper_times_s=load_paper_times())
-    results = {}
+    attachments = {n: load_attachment(n) for n in attachment_names()}
+    app = ConsoleApp(server, robot, load_robot_shape(), attachments, link, camera, session.intrinsics, load_tracking(),
+                     load_tolerances(), session_clock=lambda: link.now, **app_options)
     try:
-        with browser_on(server, width=WIDTH, height=HEIGHT) as page:
+        yield app, link, camera
+    finally:
+        server.stop()
+
+
+@pytest.fixture(scope="module")
+def shots(report_dir):
+    results = {}
+    with stepped_console(load_robot(), report_dir=report_dir, paper_times_s=load_paper_times()) as (app, link, camera):
+        with browser_on(app.server, width=WIDTH, height=HEIGHT) as page:
             moments = sorted(MOMENTS.items(), key=lambda item: item[1])
             for index, (at_s, _) in enumerate(camera.frames):
                 camera.index, link.now = index, at_s
@@ -167,8 +172,6 @@ def shots(report_dir):
                                          view.turn_label.text if view.turn_label.visible else None)
                 if not moments:
                     break
-    finally:
-        server.stop()
     return results
 
 

@@ -1,6 +1,7 @@
 """Recordings (MCAP): the simulated session, reading it with the mcap package, replay timing, record and
 replay round trips, and a file cut off as after a crash."""
 
+import dataclasses
 import os
 import select
 import signal
@@ -77,6 +78,8 @@ def test_the_file_opens_with_the_mcap_reader(short_session):
         assert urdf.name == "demolition_robot.urdf" and urdf.data.startswith(b"<?xml")
     calibration = read_session(path).messages[schemas.CALIBRATION][0][1]
     assert (calibration["width"], calibration["K"][0]) == (CAMERA.width_px, CAMERA.fx_px)
+    # read back as it was written (the fit's RMS error is no part of the message)
+    assert read_session(path).intrinsics == dataclasses.replace(CAMERA, rms_reprojection_px=0.0)
 
 
 @pytest.mark.parametrize("speed", [1.0, 4.0])

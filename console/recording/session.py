@@ -20,6 +20,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from console import __version__
+from console.camera.intrinsics import CameraIntrinsics
 from console.core.model import JOINT_NAMES
 from console.core.sensing import JointState
 from console.recording import schemas
@@ -85,7 +86,7 @@ class SessionWriter:
         self._add(schemas.IMAGE, time_ns, {"timestamp": schemas.stamp(time_ns), "frame_id": frame_id,
                                            "data": base64.b64encode(jpeg).decode(), "format": "jpeg"})
 
-    def add_calibration(self, time_ns: int, camera, frame_id: str = "camera") -> None:
+    def add_calibration(self, time_ns: int, camera: CameraIntrinsics, frame_id: str = "camera") -> None:
         k = camera.matrix
         self._add(schemas.CALIBRATION, time_ns, {
             "timestamp": schemas.stamp(time_ns), "frame_id": frame_id, "width": camera.width_px,
@@ -145,6 +146,17 @@ class Session:
     @property
     def images(self) -> list[tuple[int, bytes]]:
         return [(t, base64.b64decode(m["data"])) for t, m in self.messages[schemas.IMAGE]]
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics | None:
+        """The camera's intrinsics as the recording's first calibration message holds them (None: it has none);
+        KeyError, IndexError or TypeError where that message is malformed."""
+        calibrations = self.messages[schemas.CALIBRATION]
+        if not calibrations:
+            return None
+        c = calibrations[0][1]
+        k = c["K"]
+        return CameraIntrinsics(c["width"], c["height"], k[0], k[4], k[2], k[5], tuple(c["D"]))
 
     @property
     def start_ns(self) -> int:

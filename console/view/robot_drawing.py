@@ -121,11 +121,11 @@ class RobotDrawing:
         self._last = np.zeros(5)
         self._drawn = False
         self.root = scene_target.scene.add_frame(root, show_axes=False)
-        self.urdf = ViserUrdf(scene_target, load_urdf(repo_root() / ROBOT_URDF), root_node_name=root)
+        urdf = load_urdf(repo_root() / ROBOT_URDF)  # one description for the live robot and its stale copy
+        self.urdf = ViserUrdf(scene_target, urdf, root_node_name=root)
         self._poser = JointPoser(self.urdf)
         self._stale_root = scene_target.scene.add_frame(f"{root}/stale", show_axes=False, visible=False)
-        self._stale_urdf = ViserUrdf(scene_target, load_urdf(repo_root() / ROBOT_URDF), root_node_name=f"{root}/stale",
-                                     mesh_color_override=STALE_RGBA)
+        self._stale_urdf = ViserUrdf(scene_target, urdf, root_node_name=f"{root}/stale", mesh_color_override=STALE_RGBA)
         self._stale_poser = JointPoser(self._stale_urdf)
         self._stale = False
         # Every barrel and rod as one batched mesh of a unit cylinder scaled to each: a tick sends two arrays
