@@ -71,7 +71,9 @@ def _finite(text: str) -> float:
 def _distance(text: str) -> float:
     value = _finite(text)
     if abs(value) > MAX_DISTANCE_M:
-        raise argparse.ArgumentTypeError(f"{text} m is farther than {MAX_DISTANCE_M:.0f} m from the robot")
+        raise argparse.ArgumentTypeError(
+            f"{text} m is farther than {MAX_DISTANCE_M:.0f} m from the robot"
+        )
     return value
 
 
@@ -80,65 +82,156 @@ def _build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    plan = commands.add_parser("plan", help="docking point of joint {4} and the joint angles for a {T} pose")
+    plan = commands.add_parser(
+        "plan", help="docking point of joint {4} and the joint angles for a {T} pose"
+    )
     plan.add_argument("x_t", type=_distance, metavar="X_T", help="{T} ahead of the base, metres")
     plan.add_argument("z_t", type=_distance, metavar="Z_T", help="{T} above the base, metres")
-    plan.add_argument("rz_t_deg", type=_finite, metavar="RZ_T_DEG", help="{T}'s rotation about its Z axis, degrees")
-    plan.add_argument("--attachment", default=DEFAULT_ATTACHMENT, help="attachment config name (default: %(default)s)")
+    plan.add_argument(
+        "rz_t_deg",
+        type=_finite,
+        metavar="RZ_T_DEG",
+        help="{T}'s rotation about its Z axis, degrees",
+    )
+    plan.add_argument(
+        "--attachment",
+        default=DEFAULT_ATTACHMENT,
+        help="attachment config name (default: %(default)s)",
+    )
     plan.add_argument("--json", action="store_true", help="print one JSON object")
     plan.set_defaults(run=_run_plan)
 
     region = commands.add_parser("region", help="where to park the base: the paper's Figure 7 map")
-    region.add_argument("--rz", type=_finite, metavar="DEG", help="RZ_T in degrees (default: the attachment's rest pose)")
-    region.add_argument("--z", type=_distance, metavar="Z_T", help="report the X_T intervals at this height, metres")
+    region.add_argument(
+        "--rz",
+        type=_finite,
+        metavar="DEG",
+        help="RZ_T in degrees (default: the attachment's rest pose)",
+    )
+    region.add_argument(
+        "--z", type=_distance, metavar="Z_T", help="report the X_T intervals at this height, metres"
+    )
     region.add_argument("--png", type=Path, metavar="FILE", help="write the map as a PNG")
-    region.add_argument("--attachment", default=DEFAULT_ATTACHMENT, help="attachment config name (default: %(default)s)")
+    region.add_argument(
+        "--attachment",
+        default=DEFAULT_ATTACHMENT,
+        help="attachment config name (default: %(default)s)",
+    )
     region.add_argument("--json", action="store_true", help="print JSON")
     region.set_defaults(run=_run_region)
 
-    decode = commands.add_parser("decode", help="decode the robot's sensor stream: a file of raw bytes or a serial URL")
-    decode.add_argument("source", metavar="SOURCE", help="a file, a device path, or socket://, rfc2217://, loop:// URL")
+    decode = commands.add_parser(
+        "decode", help="decode the robot's sensor stream: a file of raw bytes or a serial URL"
+    )
+    decode.add_argument(
+        "source",
+        metavar="SOURCE",
+        help="a file, a device path, or socket://, rfc2217://, loop:// URL",
+    )
     decode.add_argument("--json", action="store_true", help="one JSON object per line")
-    decode.add_argument("--baud", type=int, default=115200, help="serial baud rate (default: %(default)s)")
+    decode.add_argument(
+        "--baud", type=int, default=115200, help="serial baud rate (default: %(default)s)"
+    )
     decode.add_argument("--count", type=int, metavar="N", help="stop after N frames (serial)")
-    decode.add_argument("--seconds", type=_finite, metavar="S", help="stop after S seconds (serial)")
+    decode.add_argument(
+        "--seconds", type=_finite, metavar="S", help="stop after S seconds (serial)"
+    )
     decode.set_defaults(run=_run_decode)
 
-    locate = commands.add_parser("locate", help="the tags in camera images, and the attachment's {T} in {W}")
+    locate = commands.add_parser(
+        "locate", help="the tags in camera images, and the attachment's {T} in {W}"
+    )
     locate.add_argument("images", nargs="+", metavar="IMAGE", help="image files (png, jpg, ...)")
     locate.add_argument("--json", action="store_true", help="one JSON object per image")
     locate.set_defaults(run=_run_locate)
 
-    calibrate = commands.add_parser("calibrate", help="camera intrinsics from images of the printed ChArUco board")
-    calibrate.add_argument("images", nargs="+", metavar="IMAGE", help="4 or more images of assets/print/charuco_board.png")
-    calibrate.add_argument("--out", type=Path, metavar="FILE", help="where to write (default: assets/camera.toml)")
+    calibrate = commands.add_parser(
+        "calibrate", help="camera intrinsics from images of the printed ChArUco board"
+    )
+    calibrate.add_argument(
+        "images",
+        nargs="+",
+        metavar="IMAGE",
+        help="4 or more images of assets/print/charuco_board.png",
+    )
+    calibrate.add_argument(
+        "--out", type=Path, metavar="FILE", help="where to write (default: assets/camera.toml)"
+    )
     calibrate.set_defaults(run=_run_calibrate)
 
-    simulate = commands.add_parser("simulate", help="make a recording of a simulated guided attachment change")
-    simulate.add_argument("--out", type=Path, required=True, metavar="FILE", help="the MCAP file to write")
-    simulate.add_argument("--seed", type=int, default=1, help="the same seed makes the same file (default: %(default)s)")
+    simulate = commands.add_parser(
+        "simulate", help="make a recording of a simulated guided attachment change"
+    )
+    simulate.add_argument(
+        "--out", type=Path, required=True, metavar="FILE", help="the MCAP file to write"
+    )
+    simulate.add_argument(
+        "--seed",
+        type=int,
+        default=1,
+        help="the same seed makes the same file (default: %(default)s)",
+    )
     simulate.set_defaults(run=_run_simulate)
 
-    record = commands.add_parser("record", help="record the robot's serial stream and the camera, until Ctrl-C")
-    record.add_argument("--serial", required=True, metavar="URL", help="a device path or pyserial URL")
-    record.add_argument("--camera", required=True, metavar="SOURCE", help="a camera index, a video file or a stream URL")
-    record.add_argument("--out", type=Path, required=True, metavar="FILE", help="the MCAP file to write")
+    record = commands.add_parser(
+        "record", help="record the robot's serial stream and the camera, until Ctrl-C"
+    )
+    record.add_argument(
+        "--serial", required=True, metavar="URL", help="a device path or pyserial URL"
+    )
+    record.add_argument(
+        "--camera",
+        required=True,
+        metavar="SOURCE",
+        help="a camera index, a video file or a stream URL",
+    )
+    record.add_argument(
+        "--out", type=Path, required=True, metavar="FILE", help="the MCAP file to write"
+    )
     record.add_argument("--seconds", type=_finite, metavar="S", help="stop after S seconds")
-    record.add_argument("--baud", type=int, default=115200, help="serial baud rate (default: %(default)s)")
+    record.add_argument(
+        "--baud", type=int, default=115200, help="serial baud rate (default: %(default)s)"
+    )
     record.set_defaults(run=_run_record)
 
     demo = commands.add_parser("demo", help="the console on a recorded session (no robot needed)")
-    demo.add_argument("--recording", type=Path, metavar="FILE", help="an MCAP session (default: the shipped demo)")
-    demo.add_argument("--speed", type=_finite, default=1.0, metavar="S", help="replay speed (default: %(default)s)")
+    demo.add_argument(
+        "--recording", type=Path, metavar="FILE", help="an MCAP session (default: the shipped demo)"
+    )
+    demo.add_argument(
+        "--speed",
+        type=_finite,
+        default=1.0,
+        metavar="S",
+        help="replay speed (default: %(default)s)",
+    )
     _console_options(demo)
     demo.set_defaults(run=_run_demo)
 
-    serve = commands.add_parser("serve", help="the console on the live robot: its serial stream and the camera")
-    serve.add_argument("--serial", required=True, metavar="URL", help="a device path or pyserial URL (socket://, rfc2217://)")
-    serve.add_argument("--camera", required=True, metavar="SOURCE", help="a camera index, a video file or a stream URL")
-    serve.add_argument("--baud", type=int, default=115200, help="serial baud rate (default: %(default)s)")
-    serve.add_argument("--intrinsics", type=Path, metavar="FILE",
-                       help="camera intrinsics TOML from `calibrate` (default: assets/camera.toml)")
+    serve = commands.add_parser(
+        "serve", help="the console on the live robot: its serial stream and the camera"
+    )
+    serve.add_argument(
+        "--serial",
+        required=True,
+        metavar="URL",
+        help="a device path or pyserial URL (socket://, rfc2217://)",
+    )
+    serve.add_argument(
+        "--camera",
+        required=True,
+        metavar="SOURCE",
+        help="a camera index, a video file or a stream URL",
+    )
+    serve.add_argument(
+        "--baud", type=int, default=115200, help="serial baud rate (default: %(default)s)"
+    )
+    serve.add_argument(
+        "--intrinsics",
+        type=Path,
+        metavar="FILE",
+        help="camera intrinsics TOML from `calibrate` (default: assets/camera.toml)",
+    )
     _console_options(serve)
     serve.set_defaults(run=_run_serve)
     return parser
@@ -146,12 +239,28 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def _console_options(command: argparse.ArgumentParser) -> None:
     """What ``demo`` and ``serve`` share: where to listen, where reports go, how long to run."""
-    command.add_argument("--port", type=int, default=8080, metavar="P", help="HTTP port (default: %(default)s)")
-    command.add_argument("--host", default="127.0.0.1", metavar="H",
-                         help="address to listen on (default: %(default)s, this machine only)")
-    command.add_argument("--report-dir", type=Path, default=Path("reports"), metavar="DIR",
-                         help="where each completed change's timing report goes (default: %(default)s)")
-    command.add_argument("--seconds", type=_finite, metavar="S", help="stop after S seconds (default: run until Ctrl-C)")
+    command.add_argument(
+        "--port", type=int, default=8080, metavar="P", help="HTTP port (default: %(default)s)"
+    )
+    command.add_argument(
+        "--host",
+        default="127.0.0.1",
+        metavar="H",
+        help="address to listen on (default: %(default)s, this machine only)",
+    )
+    command.add_argument(
+        "--report-dir",
+        type=Path,
+        default=Path("reports"),
+        metavar="DIR",
+        help="where each completed change's timing report goes (default: %(default)s)",
+    )
+    command.add_argument(
+        "--seconds",
+        type=_finite,
+        metavar="S",
+        help="stop after S seconds (default: run until Ctrl-C)",
+    )
 
 
 def _load(attachment_name: str) -> tuple[RobotModel, Attachment]:
@@ -165,7 +274,9 @@ def plan_report(plan: DockingPlan, ik: IKSolution) -> dict:
     """The ``plan --json`` object."""
     violations = [v.message for v in ik.violations]
     if not plan.collision_free:
-        violations.insert(0, "no collision-free docking point: the quick-hitch edge enters the coupling region")
+        violations.insert(
+            0, "no collision-free docking point: the quick-hitch edge enters the coupling region"
+        )
     if not math.isfinite(plan.distance_error_m):
         violations.insert(0, "no docking point: {W} cannot follow {T} over the lift")
     reachable = ik.reachable and plan.dockable
@@ -189,13 +300,17 @@ def _run_plan(args: argparse.Namespace) -> int:
         print(json.dumps(report))
     else:
         print(f"attachment      {attachment.display_name} ({attachment.name})")
-        print(f"{{T}}             X_T {tee.x_m:.3f} m, Z_T {tee.z_m:.3f} m, RZ_T {args.rz_t_deg:.1f} deg")
+        print(
+            f"{{T}}             X_T {tee.x_m:.3f} m, Z_T {tee.z_m:.3f} m, RZ_T {args.rz_t_deg:.1f} deg"
+        )
         print(
             f"joint {{4}}       x {plan.joint4.x_m:.3f} m, z {plan.joint4.z_m:.3f} m, "
             f"RZ4 {report['rz4_deg']:.1f} deg"
         )
         if report["distance_error_m"] is not None:
-            print(f"distance error  {plan.distance_error_m * 1000:.1f} mm ({{W}} to {{T}} during angle alignment)")
+            print(
+                f"distance error  {plan.distance_error_m * 1000:.1f} mm ({{W}} to {{T}} during angle alignment)"
+            )
         if report["joints_deg"] is not None:
             angles = ", ".join(f"{n} {a:.1f}" for n, a in zip(JOINT_NAMES, report["joints_deg"]))
             print(f"joints          {angles} deg")
@@ -219,8 +334,12 @@ def _run_region(args: argparse.Namespace) -> int:
     region = placement_map(robot, attachment, rz_t)
 
     def intervals_at(z_t: float) -> dict:
-        feasible = tee_x_intervals(robot, attachment, rz_t, z_t, recommended=False, offset=region.docking)
-        good = tee_x_intervals(robot, attachment, rz_t, z_t, recommended=True, offset=region.docking)
+        feasible = tee_x_intervals(
+            robot, attachment, rz_t, z_t, recommended=False, offset=region.docking
+        )
+        good = tee_x_intervals(
+            robot, attachment, rz_t, z_t, recommended=True, offset=region.docking
+        )
         return {
             "z_t": z_t,
             "feasible_x": list(widest(feasible)) if feasible else None,
@@ -237,7 +356,9 @@ def _run_region(args: argparse.Namespace) -> int:
             marked = (args.z, tuple(good) if good else None)
         try:
             save_region_png(
-                region, args.png, attachment_name=attachment.display_name,
+                region,
+                args.png,
+                attachment_name=attachment.display_name,
                 recommended_min_theta2_rad=robot.placement.recommended_min_theta2_rad,
                 marked_height=marked,
             )
@@ -245,28 +366,41 @@ def _run_region(args: argparse.Namespace) -> int:
             raise UsageError(f"cannot write {args.png}: {exc.strerror or exc}") from None
 
     # With --z the answer may be "no base position reaches it": exit 1, like plan.
-    code = EXIT_UNREACHABLE if at_height is not None and at_height["feasible_x"] is None else EXIT_OK
+    code = (
+        EXIT_UNREACHABLE if at_height is not None and at_height["feasible_x"] is None else EXIT_OK
+    )
     if args.json:
         if at_height is not None:
             print(json.dumps(at_height))
         else:
-            theta2 = [[None if math.isnan(v) else round(math.degrees(v), 3) for v in row] for row in region.theta2_rad]
-            print(json.dumps({
-                "rz_t_deg": math.degrees(rz_t),
-                "x_t": region.x_t_m.round(6).tolist(),
-                "z_t": region.z_t_m.round(6).tolist(),
-                "theta2_deg": theta2,
-                "recommended": region.recommended.tolist(),
-            }))
+            theta2 = [
+                [None if math.isnan(v) else round(math.degrees(v), 3) for v in row]
+                for row in region.theta2_rad
+            ]
+            print(
+                json.dumps(
+                    {
+                        "rz_t_deg": math.degrees(rz_t),
+                        "x_t": region.x_t_m.round(6).tolist(),
+                        "z_t": region.z_t_m.round(6).tolist(),
+                        "theta2_deg": theta2,
+                        "recommended": region.recommended.tolist(),
+                    }
+                )
+            )
         return code
 
-    print(f"{attachment.display_name}, RZ_T {math.degrees(rz_t):.1f} deg; recommended means theta2 >= "
-          f"{math.degrees(robot.placement.recommended_min_theta2_rad):.0f} deg")
+    print(
+        f"{attachment.display_name}, RZ_T {math.degrees(rz_t):.1f} deg; recommended means theta2 >= "
+        f"{math.degrees(robot.placement.recommended_min_theta2_rad):.0f} deg"
+    )
     heights = [args.z] if args.z is not None else [round(z, 3) for z in region.z_t_m[::25]]
     for z_t in heights:
         row = at_height if at_height is not None else intervals_at(z_t)
-        print(f"Z_T {z_t:.3f} m: feasible X_T {_interval_text(row['feasible_x'])}, "
-              f"recommended {_interval_text(row['recommended_x'])}")
+        print(
+            f"Z_T {z_t:.3f} m: feasible X_T {_interval_text(row['feasible_x'])}, "
+            f"recommended {_interval_text(row['recommended_x'])}"
+        )
     if args.png is not None:
         print(f"map written to {args.png}")
     return code
@@ -290,7 +424,10 @@ def _run_decode(args: argparse.Namespace) -> int:
         frames = parser.feed(data)
         for frame in frames:
             state = estimator.estimate(frame)
-            print(json.dumps(report.frame_record(state)) if args.json else report.frame_line(state), flush=True)
+            print(
+                json.dumps(report.frame_record(state)) if args.json else report.frame_line(state),
+                flush=True,
+            )
         return len(frames)
 
     path = Path(args.source)
@@ -308,7 +445,9 @@ def _run_decode(args: argparse.Namespace) -> int:
             deadline = None if args.seconds is None else time.monotonic() + args.seconds
             decoded = 0
             with port:
-                while (args.count is None or decoded < args.count) and (deadline is None or time.monotonic() < deadline):
+                while (args.count is None or decoded < args.count) and (
+                    deadline is None or time.monotonic() < deadline
+                ):
                     try:
                         data = port.read(max(1, port.in_waiting))
                     except OSError as exc:
@@ -317,7 +456,11 @@ def _run_decode(args: argparse.Namespace) -> int:
                     decoded += emit(data)
     except KeyboardInterrupt:
         pass
-    print(json.dumps(report.summary_record(parser.counters)) if args.json else report.summary_line(parser.counters))
+    print(
+        json.dumps(report.summary_record(parser.counters))
+        if args.json
+        else report.summary_line(parser.counters)
+    )
     return EXIT_OK if parser.counters.frames else EXIT_UNREACHABLE
 
 
@@ -337,7 +480,9 @@ def _run_locate(args: argparse.Namespace) -> int:
     for path in args.images:
         image = _read_image(path)
         if image is None:
-            record = report.image_record(path, None, locator.registry, error="cannot read this file as an image")
+            record = report.image_record(
+                path, None, locator.registry, error="cannot read this file as an image"
+            )
         else:
             record = report.image_record(path, locator.look(image), locator.registry)
             located += record["tee_in_hitch"] is not None
@@ -381,9 +526,13 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         out.write_text(text)
     except OSError as exc:
         raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
-    print(f"{result.views_used} of {len(images)} views used (corners: {list(result.corners_per_view)})")
-    print(f"fx {camera.fx_px:.2f} fy {camera.fy_px:.2f} cx {camera.cx_px:.2f} cy {camera.cy_px:.2f} px, "
-          f"distortion {[round(v, 5) for v in camera.distortion_coefficients]}")
+    print(
+        f"{result.views_used} of {len(images)} views used (corners: {list(result.corners_per_view)})"
+    )
+    print(
+        f"fx {camera.fx_px:.2f} fy {camera.fy_px:.2f} cx {camera.cx_px:.2f} cy {camera.cy_px:.2f} px, "
+        f"distortion {[round(v, 5) for v in camera.distortion_coefficients]}"
+    )
     print(f"RMS reprojection error {camera.rms_reprojection_px:.3f} px; written to {out}")
     return EXIT_OK
 
@@ -406,9 +555,11 @@ def _run_simulate(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UsageError(f"cannot write {args.out}: {exc.strerror or exc}") from None
     counters = summary["counters"]
-    print(f"wrote {args.out}: {summary['seconds']:.0f} s, {summary['serial_frames']} sensor frames "
-          f"({counters.corrupt} corrupt, {counters.dropped} dropped), {summary['images']} camera images, "
-          f"{summary['attachment_poses']} attachment poses, {summary['bytes'] / 1e6:.1f} MB")
+    print(
+        f"wrote {args.out}: {summary['seconds']:.0f} s, {summary['serial_frames']} sensor frames "
+        f"({counters.corrupt} corrupt, {counters.dropped} dropped), {summary['images']} camera images, "
+        f"{summary['attachment_poses']} attachment poses, {summary['bytes'] / 1e6:.1f} MB"
+    )
     return EXIT_OK
 
 
@@ -429,15 +580,29 @@ def _run_record(args: argparse.Namespace) -> int:
         attachments = [load_attachment(name) for name in attachment_names()]
         estimator = JointEstimator(robot, load_calibration(robot))
         intrinsics, tracking = load_intrinsics(), load_tracking()
-        writer = SessionWriter(args.out, robot=robot.name, attachment="", urdf=(repo_root() / ROBOT_URDF).read_bytes(),
-                               extra_metadata={"software": f"demolition-console {__version__}", "simulated": "false"})
+        writer = SessionWriter(
+            args.out,
+            robot=robot.name,
+            attachment="",
+            urdf=(repo_root() / ROBOT_URDF).read_bytes(),
+            extra_metadata={"software": f"demolition-console {__version__}", "simulated": "false"},
+        )
     except (ConfigError, PortError) as exc:
         raise UsageError(str(exc)) from None
     except OSError as exc:
         raise UsageError(f"cannot write {args.out}: {exc.strerror or exc}") from None
     camera = CaptureSource(int(args.camera) if args.camera.isdigit() else args.camera).start()
-    recorder = Recorder(writer, args.serial, camera, robot=robot, estimator=estimator, attachments=attachments,
-                        intrinsics=intrinsics, tracking=tracking, baudrate=args.baud).start()
+    recorder = Recorder(
+        writer,
+        args.serial,
+        camera,
+        robot=robot,
+        estimator=estimator,
+        attachments=attachments,
+        intrinsics=intrinsics,
+        tracking=tracking,
+        baudrate=args.baud,
+    ).start()
     print(f"recording to {args.out}; Ctrl-C to stop", flush=True)
     try:
         _run_until(args.seconds)
@@ -445,8 +610,10 @@ def _run_record(args: argparse.Namespace) -> int:
         recorder.stop()  # writes the summary and index: the file is complete
         camera.stop()
     health = recorder.reader.health()
-    print(f"stopped: {health.counters.frames} sensor frames, {recorder.images} camera images; link {health.state}; "
-          f"camera {camera.health().state}")
+    print(
+        f"stopped: {health.counters.frames} sensor frames, {recorder.images} camera images; link {health.state}; "
+        f"camera {camera.health().state}"
+    )
     return EXIT_OK
 
 
@@ -471,8 +638,15 @@ def _console_configs() -> ConsoleConfigs:
     try:
         attachments = {name: load_attachment(name) for name in attachment_names()}
         estimator = JointEstimator(robot, load_calibration(robot))
-        return ConsoleConfigs(robot, attachments, estimator, load_robot_shape(), load_tracking(), load_tolerances(),
-                              load_paper_times())
+        return ConsoleConfigs(
+            robot,
+            attachments,
+            estimator,
+            load_robot_shape(),
+            load_tracking(),
+            load_tolerances(),
+            load_paper_times(),
+        )
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
 
@@ -481,18 +655,27 @@ def _log_to_stderr() -> None:
     """Link, camera and report events as log lines (the panel shows the same as states)."""
     import logging
 
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO,
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
     logging.getLogger("websockets").setLevel(logging.WARNING)
 
 
-def _open_server(args: argparse.Namespace, what: str, stack: contextlib.ExitStack) -> viser.ViserServer:
-    """The web server first, and its URL printed: the browser loads the page while the console starts."""
+def _open_server(
+    args: argparse.Namespace, what: str, stack: contextlib.ExitStack
+) -> viser.ViserServer:
+    """The web server first, and its URL printed: the browser loads the page while the console
+    starts."""
     import viser
 
     try:
         server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     except OSError as exc:
-        raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}") from None
+        raise UsageError(
+            f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}"
+        ) from None
     stack.callback(server.stop)
     print(f"demolition console ({what}): open http://{args.host}:{server.get_port()}/", flush=True)
     return server
@@ -507,21 +690,43 @@ def _camera_worker(stack: contextlib.ExitStack) -> CameraWorker:
     return worker
 
 
-def _run_console(args: argparse.Namespace, stack: contextlib.ExitStack, server: viser.ViserServer,
-                 worker: CameraWorker, reader: SerialReader, camera: CameraSource, intrinsics: CameraIntrinsics,
-                 configs: ConsoleConfigs, session_clock: Callable[[], float] | None = None,
-                 controls: Callable[[viser.ViserServer], None] | None = None) -> None:
+def _run_console(
+    args: argparse.Namespace,
+    stack: contextlib.ExitStack,
+    server: viser.ViserServer,
+    worker: CameraWorker,
+    reader: SerialReader,
+    camera: CameraSource,
+    intrinsics: CameraIntrinsics,
+    configs: ConsoleConfigs,
+    session_clock: Callable[[], float] | None = None,
+    controls: Callable[[viser.ViserServer], None] | None = None,
+) -> None:
     """Serve the console on a reader and a camera until Ctrl-C or ``--seconds``."""
     from console.app import ConsoleApp, tune_process_for_ticks
 
-    app = ConsoleApp(server, configs.robot, configs.shape, configs.attachments, reader, camera, intrinsics,
-                     configs.tracking, configs.tolerances, session_clock=session_clock, report_dir=args.report_dir,
-                     paper_times_s=configs.paper_times_s, camera_worker=worker)
+    app = ConsoleApp(
+        server,
+        configs.robot,
+        configs.shape,
+        configs.attachments,
+        reader,
+        camera,
+        intrinsics,
+        configs.tracking,
+        configs.tolerances,
+        session_clock=session_clock,
+        report_dir=args.report_dir,
+        paper_times_s=configs.paper_times_s,
+        camera_worker=worker,
+    )
     if controls is not None:
         controls(server)
     tune_process_for_ticks()
     app.start()
-    stack.callback(app.stop)  # the last in, the first out: before the worker, the reader and the server
+    stack.callback(
+        app.stop
+    )  # the last in, the first out: before the worker, the reader and the server
     _run_until(args.seconds)
 
 
@@ -555,8 +760,18 @@ def _run_demo(args: argparse.Namespace) -> int:
         stack.callback(replay.stop)
         reader = SerialReader(replay.serial_url, configs.estimator).start()
         stack.callback(reader.stop)
-        _run_console(args, stack, server, worker, reader, replay.camera, intrinsics, configs,
-                     session_clock=replay.position_s, controls=lambda s: _replay_controls(s, replay))
+        _run_console(
+            args,
+            stack,
+            server,
+            worker,
+            reader,
+            replay.camera,
+            intrinsics,
+            configs,
+            session_clock=replay.position_s,
+            controls=lambda s: _replay_controls(s, replay),
+        )
     return EXIT_OK
 
 
@@ -591,8 +806,12 @@ def _replay_controls(server, replay) -> None:
     folder = server.gui.add_folder("Replay")
     with folder:
         pause = server.gui.add_button("Pause")
-        speed = server.gui.add_slider("Speed", min=0.25, max=8.0, step=0.25, initial_value=float(replay.speed))
-        seek = server.gui.add_slider("Seek (s)", min=0.0, max=float(round(replay.duration_s)), step=1.0, initial_value=0.0)
+        speed = server.gui.add_slider(
+            "Speed", min=0.25, max=8.0, step=0.25, initial_value=float(replay.speed)
+        )
+        seek = server.gui.add_slider(
+            "Seek (s)", min=0.0, max=float(round(replay.duration_s)), step=1.0, initial_value=0.0
+        )
 
     @pause.on_click
     def _(_event) -> None:

@@ -14,7 +14,6 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from console.core.sensing import Calibration, CylinderCalibration
 from console.core.model import (
     JOINT_NAMES,
     LINK_NAMES,
@@ -28,6 +27,7 @@ from console.core.model import (
     RobotModel,
     TagPlate,
 )
+from console.core.sensing import Calibration, CylinderCalibration
 
 ASSETS_ENV = "DEMOLITION_CONSOLE_ASSETS"
 
@@ -90,7 +90,9 @@ class TomlTable:
     def number(self, key: str, *, positive: bool = False) -> float:
         return self._check_number(key, self._raw(key), positive)
 
-    def pair(self, key: str, *, positive: bool = False, ordered: bool = False) -> tuple[float, float]:
+    def pair(
+        self, key: str, *, positive: bool = False, ordered: bool = False
+    ) -> tuple[float, float]:
         value = self._raw(key)
         if not isinstance(value, list) or len(value) != 2:
             raise self.fail(key, f"must be a list of two numbers, got {value!r}")
@@ -102,7 +104,9 @@ class TomlTable:
     def numbers(self, key: str, lengths: tuple[int, ...]) -> tuple[float, ...]:
         value = self._raw(key)
         if not isinstance(value, list) or len(value) not in lengths:
-            raise self.fail(key, f"must be a list of {' or '.join(map(str, lengths))} numbers, got {value!r}")
+            raise self.fail(
+                key, f"must be a list of {' or '.join(map(str, lengths))} numbers, got {value!r}"
+            )
         return tuple(self._check_number(key, v, False) for v in value)
 
     def triple(self, key: str) -> tuple[float, float, float]:
@@ -254,14 +258,19 @@ def _cylinder(name: str, table: TomlTable) -> Cylinder:
     joint_link = LINK_NAMES[JOINT_NAMES.index(cylinder.joint)]
     sides = {LINK_NAMES.index(cylinder.barrel_link), LINK_NAMES.index(cylinder.rod_link)}
     if sides != {LINK_NAMES.index(joint_link), LINK_NAMES.index(joint_link) + 1}:
-        raise table.fail("rod_link", f"{cylinder.barrel_link} and {cylinder.rod_link} are not the two sides of {cylinder.joint}")
+        raise table.fail(
+            "rod_link",
+            f"{cylinder.barrel_link} and {cylinder.rod_link} are not the two sides of {cylinder.joint}",
+        )
     if cylinder.rod_diameter_m >= cylinder.barrel_diameter_m:
         raise table.fail("rod_diameter_m", "must be smaller than barrel_diameter_m")
     table.done()
     return cylinder
 
 
-def _mounted_frame(table: TomlTable, links: tuple[str, ...] = (), fixed_link: str | None = None) -> MountedFrame:
+def _mounted_frame(
+    table: TomlTable, links: tuple[str, ...] = (), fixed_link: str | None = None
+) -> MountedFrame:
     rpy = table.triple("rpy_deg")
     return MountedFrame(
         link=fixed_link or table.choice("link", links),
@@ -271,7 +280,10 @@ def _mounted_frame(table: TomlTable, links: tuple[str, ...] = (), fixed_link: st
 
 
 def _tag_plate(
-    table: TomlTable, links: tuple[str, ...] = (), fixed_link: str | None = None, id_key: str = "tag_id"
+    table: TomlTable,
+    links: tuple[str, ...] = (),
+    fixed_link: str | None = None,
+    id_key: str = "tag_id",
 ) -> TagPlate:
     return TagPlate(
         tag_id=table.integer(id_key, minimum=0),
@@ -328,7 +340,9 @@ def load_attachment_file(path: Path) -> Attachment:
     shafts.done()
 
     tag_table = root.table("tag")
-    tag = _tag_plate(tag_table, fixed_link=name, id_key="id")  # the tag sits on the attachment itself
+    tag = _tag_plate(
+        tag_table, fixed_link=name, id_key="id"
+    )  # the tag sits on the attachment itself
     tag_table.done()
     root.done()
 
@@ -348,7 +362,8 @@ def load_attachment_file(path: Path) -> Attachment:
 
 
 def load_calibration(robot: RobotModel, path: Path | None = None) -> Calibration:
-    """Read ``assets/calibration.toml`` (or ``path``): one entry per cylinder of the robot, and joint offsets."""
+    """Read ``assets/calibration.toml`` (or ``path``): one entry per cylinder of the robot, and
+    joint offsets."""
     root = read_config_file(path or assets_dir() / "calibration.toml")
     table = root.table("cylinders")
     cylinders = {}

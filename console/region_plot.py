@@ -33,8 +33,13 @@ def save_region_png(
     fig, ax = plt.subplots(figsize=(8.0, 6.4), dpi=120, layout="constrained")
     ax.set_facecolor("#d9d9d9")
     image = ax.imshow(
-        np.degrees(region.theta2_rad), origin="lower", extent=extent, aspect="equal",
-        cmap="turbo", vmin=THETA2_COLOUR_RANGE_DEG[0], vmax=THETA2_COLOUR_RANGE_DEG[1],
+        np.degrees(region.theta2_rad),
+        origin="lower",
+        extent=extent,
+        aspect="equal",
+        cmap="turbo",
+        vmin=THETA2_COLOUR_RANGE_DEG[0],
+        vmax=THETA2_COLOUR_RANGE_DEG[1],
         interpolation="nearest",
     )
     bar = fig.colorbar(image, ax=ax, extend="both", shrink=0.85)
@@ -43,10 +48,19 @@ def save_region_png(
     # White with a dark rim, so the outline reads on dark red and on the pale legend alike.
     outline = [patheffects.withStroke(linewidth=3.5, foreground="black")]
     if region.recommended.any():
-        contour = ax.contour(x, z, region.recommended.astype(float), levels=[0.5], colors="white", linewidths=2.0)
+        contour = ax.contour(
+            x, z, region.recommended.astype(float), levels=[0.5], colors="white", linewidths=2.0
+        )
         contour.set(path_effects=outline)
     handles = [
-        plt.Line2D([], [], color="white", lw=2.0, path_effects=outline, label=f"recommended band (θ2 ≥ {min_deg:.0f}°)")
+        plt.Line2D(
+            [],
+            [],
+            color="white",
+            lw=2.0,
+            path_effects=outline,
+            label=f"recommended band (θ2 ≥ {min_deg:.0f}°)",
+        )
     ]
     if marked_height is not None:
         height, interval = marked_height

@@ -13,18 +13,27 @@ from pathlib import Path
 from console.core.stages import STAGES
 
 # Column titles for the paper's Table 3, keyed as in assets/console.toml [paper_table3].
-PAPER_COLUMNS = {"without_planning_s": "paper, without planning", "with_planning_s": "paper, with planning"}
+PAPER_COLUMNS = {
+    "without_planning_s": "paper, without planning",
+    "with_planning_s": "paper, with planning",
+}
 
 
-def timing_table(stage_times_s: dict[str, float], paper_times_s: dict[str, dict[str, float]]) -> list[list[str]]:
+def timing_table(
+    stage_times_s: dict[str, float], paper_times_s: dict[str, dict[str, float]]
+) -> list[list[str]]:
     """Rows: a header, one row per stage, the total; this change's seconds, then each paper column."""
     columns = list(paper_times_s)
     rows = [["stage", "this change"] + [PAPER_COLUMNS.get(c, c) for c in columns]]
     for stage in STAGES[:-1]:
-        rows.append([stage, f"{stage_times_s.get(stage, 0.0):.0f} s"]
-                    + [f"{paper_times_s[c][stage]:.0f} s" for c in columns])
-    rows.append(["total", f"{sum(stage_times_s.get(s, 0.0) for s in STAGES[:-1]):.0f} s"]
-                + [f"{sum(paper_times_s[c].values()):.0f} s" for c in columns])
+        rows.append(
+            [stage, f"{stage_times_s.get(stage, 0.0):.0f} s"]
+            + [f"{paper_times_s[c][stage]:.0f} s" for c in columns]
+        )
+    rows.append(
+        ["total", f"{sum(stage_times_s.get(s, 0.0) for s in STAGES[:-1]):.0f} s"]
+        + [f"{sum(paper_times_s[c].values()):.0f} s" for c in columns]
+    )
     return rows
 
 
@@ -34,22 +43,35 @@ def markdown_table(rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def write_timing_report(folder: Path, stage_times_s: dict[str, float], paper_times_s: dict[str, dict[str, float]],
-                        attachment: str | None, finished_at: float | None = None) -> Path:
-    """Write ``attachment_change_<UTC time>.md`` and ``.json`` into ``folder``; the Markdown file's path."""
+def write_timing_report(
+    folder: Path,
+    stage_times_s: dict[str, float],
+    paper_times_s: dict[str, dict[str, float]],
+    attachment: str | None,
+    finished_at: float | None = None,
+) -> Path:
+    """Write ``attachment_change_<UTC time>.md`` and ``.json`` into ``folder``; the Markdown file's
+    path."""
     finished_at = time.time() if finished_at is None else finished_at
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(finished_at))
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"attachment_change_{stamp}.md"
     n = 1
-    while path.exists() or path.with_suffix(".json").exists():  # two changes in one second: both kept
+    while (
+        path.exists() or path.with_suffix(".json").exists()
+    ):  # two changes in one second: both kept
         n += 1
         path = folder / f"attachment_change_{stamp}_{n}.md"
     title = f"# Attachment change, {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime(finished_at))}\n\n"
-    body = f"Attachment: {attachment or 'unknown'}\n\n" + markdown_table(timing_table(stage_times_s, paper_times_s))
+    body = f"Attachment: {attachment or 'unknown'}\n\n" + markdown_table(
+        timing_table(stage_times_s, paper_times_s)
+    )
     path.write_text(title + body + "\n", encoding="utf-8")
-    data = {"finished_utc": stamp, "attachment": attachment,
-            "stage_times_s": {s: round(stage_times_s.get(s, 0.0), 3) for s in STAGES[:-1]},
-            "paper_table3_s": paper_times_s}
+    data = {
+        "finished_utc": stamp,
+        "attachment": attachment,
+        "stage_times_s": {s: round(stage_times_s.get(s, 0.0), 3) for s in STAGES[:-1]},
+        "paper_table3_s": paper_times_s,
+    }
     path.with_suffix(".json").write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     return path

@@ -1,4 +1,5 @@
-"""What the view draws in one tick: the planner's state and the health of the sources, immutable (SPEC 4)."""
+"""What the view draws in one tick: the planner's state and the health of the sources, immutable
+(SPEC 4)."""
 
 from __future__ import annotations
 
@@ -17,4 +18,6 @@ class ConsoleSnapshot:
     link: LinkHealth | None  # None: no sensor link at all
     camera: SourceHealth | None
     tag_age_s: float | None  # since the attachment was last seen; None: never
-    camera_in_base: np.ndarray | None  # B_T_C through the reference tag; None when it is not recently seen
+    camera_in_base: (
+        np.ndarray | None
+    )  # B_T_C through the reference tag; None when it is not recently seen

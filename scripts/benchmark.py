@@ -59,7 +59,9 @@ TARGETS = {
     "demo_start_to_first_frame_s": 5.0,
 }
 PARSE_FRAMES = 50_000
-LATENCY_RUNS = int(os.environ.get("BENCHMARK_LATENCY_RUNS", "3"))  # runs of the console's 100 Hz pipeline
+LATENCY_RUNS = int(
+    os.environ.get("BENCHMARK_LATENCY_RUNS", "3")
+)  # runs of the console's 100 Hz pipeline
 BASELINE_STEP_RAD = math.radians(0.05)
 
 
@@ -86,9 +88,11 @@ def median_seconds(fn: Callable[[], object], repeats: int, inner: int = 1) -> fl
 def algorithm1_plain_loop(g: DockingGeometry) -> tuple[float, float]:
     """Algorithm 1 as printed, one candidate at a time, every angle at 0.05 deg: (alpha, d)."""
     lift = np.arange(0.0, -g.max_lift_rad - 1e-12, -BASELINE_STEP_RAD)
-    tee_path = g.support_m + g.support_radius_m * np.c_[
-        np.cos(g.tee_about_support_rad + lift), np.sin(g.tee_about_support_rad + lift)
-    ]
+    tee_path = (
+        g.support_m
+        + g.support_radius_m
+        * np.c_[np.cos(g.tee_about_support_rad + lift), np.sin(g.tee_about_support_rad + lift)]
+    )
     turn = np.arange(-math.pi / 2, 1e-12, BASELINE_STEP_RAD)
     best_alpha, best_d = math.nan, math.inf
     for alpha in np.arange(math.pi / 2, math.pi + 1e-12, BASELINE_STEP_RAD):
@@ -102,18 +106,23 @@ def algorithm1_plain_loop(g: DockingGeometry) -> tuple[float, float]:
         if d < best_d:
             best_alpha, best_d = float(alpha), d
         towards_tee = math.atan2(-joint4[1], -joint4[0])
-        edge = joint4 + g.edge_radius_m * np.c_[np.cos(towards_tee + turn), np.sin(towards_tee + turn)]
+        edge = (
+            joint4 + g.edge_radius_m * np.c_[np.cos(towards_tee + turn), np.sin(towards_tee + turn)]
+        )
         if np.min(ellipse_level(g, edge)) <= 1.0:
             break
     return best_alpha, best_d
 
 
 def parse_rates() -> tuple[float, float]:
-    """(frames/s of the parser, frames/s of only splitting at delimiters and checking CRCs: a floor for any parser)."""
-    frames = [SensorFrame(i & 0xFFFF, i / 100, (0.1, 0.2, 0.3, 0.05), 0.1, 0.01, -0.02, False, False, 0)
-              for i in range(PARSE_FRAMES)]
+    """(frames/s of the parser, frames/s of only splitting at delimiters and checking CRCs: a floor
+    for any parser)."""
+    frames = [
+        SensorFrame(i & 0xFFFF, i / 100, (0.1, 0.2, 0.3, 0.05), 0.1, 0.01, -0.02, False, False, 0)
+        for i in range(PARSE_FRAMES)
+    ]
     data = b"".join(encode_frame(f) for f in frames)
-    chunks = [data[i:i + 4096] for i in range(0, len(data), 4096)]  # as a port delivers them
+    chunks = [data[i : i + 4096] for i in range(0, len(data), 4096)]  # as a port delivers them
 
     def parser_run() -> None:
         parser = FrameParser()
@@ -125,11 +134,14 @@ def parse_rates() -> tuple[float, float]:
         for piece in data.split(DELIMITER):
             zlib.crc32(piece)
 
-    return PARSE_FRAMES / median_seconds(parser_run, repeats=5), PARSE_FRAMES / median_seconds(split_only, repeats=5)
+    return PARSE_FRAMES / median_seconds(parser_run, repeats=5), PARSE_FRAMES / median_seconds(
+        split_only, repeats=5
+    )
 
 
 def detection_times() -> tuple[float, float]:
-    """(ms for tag detection + PnP of one 1280 x 720 frame with both tags, ms with cv2's APRILTAG refinement)."""
+    """(ms for tag detection + PnP of one 1280 x 720 frame with both tags, ms with cv2's APRILTAG
+    refinement)."""
     import cv2
 
     from console.camera.detect import DICTIONARY, detect_tags, make_detector
@@ -145,14 +157,21 @@ def detection_times() -> tuple[float, float]:
     target = np.array([2.7, 0.15, 0.45])
     view = look_at(target + 2.5 * np.array([0.0, 1.0, 0.25]), target)
     q = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
-    image = render(camera, docking_scene(robot, q, [(hammer, tee)], view), Lighting(noise=2.0, blur_px=0.6))
-    sizes = {robot.reference_tag.tag_id: robot.reference_tag.size_m, hammer.tag.tag_id: hammer.tag.size_m}
+    image = render(
+        camera, docking_scene(robot, q, [(hammer, tee)], view), Lighting(noise=2.0, blur_px=0.6)
+    )
+    sizes = {
+        robot.reference_tag.tag_id: robot.reference_tag.size_m,
+        hammer.tag.tag_id: hammer.tag.size_m,
+    }
     detector = make_detector()
     ours = median_seconds(lambda: detect_tags(image, camera, sizes, detector), repeats=40)
     parameters = cv2.aruco.DetectorParameters()
     parameters.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG
     apriltag = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(DICTIONARY), parameters)
-    baseline = median_seconds(lambda: apriltag.detectMarkers(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)), repeats=5)
+    baseline = median_seconds(
+        lambda: apriltag.detectMarkers(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)), repeats=5
+    )
     return ours * 1e3, baseline * 1e3
 
 
@@ -160,15 +179,18 @@ def console_figures() -> dict:
     """The console's rows (SPEC 7): sensor frame in -> update sent at 100 Hz, traffic per tick."""
     import console_latency
 
-    # the p99 of one 10 s run rests on its worst ~10 frames, so one burst of the host's steal moves it:
-    # the percentiles are over every frame of all the runs, each run's p99 and its steal beside them
+    # the p99 of one 10 s run rests on its worst ~10 frames, so one burst of the host's steal moves
+    # it: the percentiles are over every frame of all the runs, each run's p99 and its steal beside
+    # them
     runs = [console_latency.run() for _ in range(LATENCY_RUNS)]
     windowed = console_latency.run(flush_each_tick=False)
     ours = runs[0]
     no_mesh = not any("Mesh" in t or "Glb" in t for run in runs for t in run["message_types"])
 
     def pooled_ms(key: str, percentile: float) -> float:
-        return round(float(np.percentile([v for run in runs for v in run[key]], percentile)) * 1e3, 2)
+        return round(
+            float(np.percentile([v for run in runs for v in run[key]], percentile)) * 1e3, 2
+        )
 
     return {
         "sensor_to_update_sent_p50_ms": pooled_ms("sent_s", 50),
@@ -180,7 +202,9 @@ def console_figures() -> dict:
         "sensor_to_client_p99_ms": pooled_ms("received_s", 99),
         "ticks_per_s": ours["ticks_per_s"],
         "sensor_frames_per_s": ours["sensor_frames_per_s"],
-        "no_backlog_every_run": all(run["ticks_per_s"] >= 0.95 * run["sensor_frames_per_s"] for run in runs),
+        "no_backlog_every_run": all(
+            run["ticks_per_s"] >= 0.95 * run["sensor_frames_per_s"] for run in runs
+        ),
         "bytes_per_tick": ours["bytes_per_tick"],
         "first_scene_bytes": ours["first_scene_bytes"],
         "per_tick_message_types": ours["message_types"],
@@ -198,11 +222,11 @@ def main() -> None:
 
 
 def measure() -> dict:
+    import console_pixels
     import console_startup
 
-    import console_pixels
-
-    # Start-up and pixels first and unpinned: the console and the browser are two programs, each with a core.
+    # Start-up and pixels first and unpinned: the console and the browser are two programs, each
+    # with a core.
     startup = console_startup.demo_start_to_first_frame_s()
     pixels = console_pixels.measure()
     core = pin_to_one_core()
@@ -214,7 +238,9 @@ def measure() -> dict:
     region = median_seconds(lambda: placement_map(robot, hammer, hammer.rest_rz_rad), repeats=30)
     plan = solve_docking_point(robot, hammer, tee)
     j4 = plan.joint4
-    ik_one = median_seconds(lambda: inverse_kinematics(robot, j4.x_m, j4.z_m, j4.rz_rad), repeats=50, inner=2000)
+    ik_one = median_seconds(
+        lambda: inverse_kinematics(robot, j4.x_m, j4.z_m, j4.rz_rad), repeats=50, inner=2000
+    )
     rng = np.random.default_rng(0)
     x, z = j4.x_m + rng.uniform(-0.5, 0.5, 10_000), j4.z_m + rng.uniform(-0.5, 0.5, 10_000)
     ik_batch = median_seconds(lambda: inverse_kinematics_batch(robot, x, z, j4.rz_rad), repeats=200)
@@ -239,7 +265,11 @@ def measure() -> dict:
     figures["sensor_to_update_sent_p99_ms"] = console["sensor_to_update_sent_p99_ms"]
     figures["sensor_to_pixels_p90_ms"] = pixels["sensor_to_pixels_p90_ms"]
     figures["demo_start_to_first_frame_s"] = startup["demo_start_to_first_frame_s"]
-    meets = {k: figures[k] is not None and figures[k] <= TARGETS[k] for k in TARGETS if k != "serial_parse_fps"}
+    meets = {
+        k: figures[k] is not None and figures[k] <= TARGETS[k]
+        for k in TARGETS
+        if k != "serial_parse_fps"
+    }
     meets["serial_parse_fps"] = figures["serial_parse_fps"] >= TARGETS["serial_parse_fps"]
     # no backlog: a tick for (nearly) every frame of the 100 Hz link; per tick no mesh goes out
     meets["no_backlog_at_100_hz"] = console["no_backlog_every_run"]

@@ -1,4 +1,5 @@
-"""The console's own figures for the benchmark (SPEC 7): sensor frame in -> scene update sent, and traffic.
+"""The console's own figures for the benchmark (SPEC 7): sensor frame in -> scene update sent, and
+traffic.
 
 Runs the demo's pipeline in this process: the shipped recording replayed
 through a pty at its 100 Hz (with its camera frames and their tag
@@ -39,9 +40,15 @@ from websockets.asyncio.server import ServerConnection
 from websockets.sync.client import connect
 
 from console.app import ConsoleApp, tune_process_for_ticks
-from console.camera.worker import CameraWorker
 from console.camera.intrinsics import load_tracking
-from console.config import attachment_names, load_attachment, load_calibration, load_robot, load_tolerances
+from console.camera.worker import CameraWorker
+from console.config import (
+    attachment_names,
+    load_attachment,
+    load_calibration,
+    load_robot,
+    load_tolerances,
+)
 from console.core.sensing import JointEstimator
 from console.description.shapes import load_robot_shape
 from console.recording.replay import Replay
@@ -55,21 +62,40 @@ MEASURE_S = 10.0
 
 
 def client_main(port: int, seconds: float, out: str) -> None:
-    """The client process: every window's arrival time, size and message types, for ``seconds``, to ``out``."""
-    # off the console's core, as a browser would be (the mask inherited from a pinned console is that core)
+    """The client process: every window's arrival time, size and message types, for ``seconds``, to
+    ``out``."""
+    # off the console's core, as a browser would be (the mask inherited from a pinned console is
+    # that core)
     others = set(range(os.cpu_count() or 1)) - {int(os.environ.get("CONSOLE_CORE", "-1"))}
     if others:
         os.sched_setaffinity(0, others)
     decompress = zstandard.ZstdDecompressor()
     windows = []
     end = time.monotonic() + seconds
-    with connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
-                 compression=None) as socket:
-        # viser counts a client as connected (one that is drawn for) once its camera arrives, as a browser's does
-        socket.send(msgspec.msgpack.encode({
-            "type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0), "position": (-3.0, -6.0, 3.0), "fov": 0.9,
-            "near": 0.01, "far": 1000.0, "image_height": 850, "image_width": 1400, "look_at": (-1.0, 0.0, 0.8),
-            "up_direction": (0.0, 0.0, 1.0)}))
+    with connect(
+        f"ws://127.0.0.1:{port}",
+        subprotocols=[f"viser-v{viser.__version__}"],
+        max_size=None,
+        compression=None,
+    ) as socket:
+        # viser counts a client as connected (one that is drawn for) once its camera arrives, as a
+        # browser's does
+        socket.send(
+            msgspec.msgpack.encode(
+                {
+                    "type": "ViewerCameraMessage",
+                    "wxyz": (1.0, 0.0, 0.0, 0.0),
+                    "position": (-3.0, -6.0, 3.0),
+                    "fov": 0.9,
+                    "near": 0.01,
+                    "far": 1000.0,
+                    "image_height": 850,
+                    "image_width": 1400,
+                    "look_at": (-1.0, 0.0, 0.8),
+                    "up_direction": (0.0, 0.0, 1.0),
+                }
+            )
+        )
         while time.monotonic() < end:
             try:
                 data = socket.recv(timeout=0.5)
@@ -77,22 +103,29 @@ def client_main(port: int, seconds: float, out: str) -> None:
                 continue
             at = time.monotonic()
             size, compressed = struct.unpack_from("<QQ", data, 0)
-            inner = msgspec.msgpack.decode(decompress.decompress(data[16:16 + compressed], max_output_size=size))
-            windows.append((at, len(data), [m["type"] for m in inner["messages"]], inner["timestampSec"]))
+            inner = msgspec.msgpack.decode(
+                decompress.decompress(data[16 : 16 + compressed], max_output_size=size)
+            )
+            windows.append(
+                (at, len(data), [m["type"] for m in inner["messages"]], inner["timestampSec"])
+            )
     Path(out).write_text(json.dumps(windows))
 
 
 def _start_client(port: int, seconds: float, out: Path) -> subprocess.Popen:
     core = max(os.sched_getaffinity(0)) if len(os.sched_getaffinity(0)) == 1 else -1
-    return subprocess.Popen([sys.executable, __file__, "--client", str(port), str(seconds), str(out)],
-                            env={**os.environ, "CONSOLE_CORE": str(core)})
+    return subprocess.Popen(
+        [sys.executable, __file__, "--client", str(port), str(seconds), str(out)],
+        env={**os.environ, "CONSOLE_CORE": str(core)},
+    )
 
 
 def _steal_ticks(core: int | None) -> int | None:
-    """The hypervisor's steal time so far (USER_HZ ticks), on ``core`` or all cores; None where unknown.
+    """The hypervisor's steal time so far (USER_HZ ticks), on ``core`` or all cores; None where
+    unknown.
 
-    On a shared VM the host takes a core away now and then for milliseconds: over a run it is what the
-    p99 cannot be blamed on the console for, and it is reported beside it.
+    On a shared VM the host takes a core away now and then for milliseconds: over a run it is what
+    the p99 cannot be blamed on the console for, and it is reported beside it.
     """
     label = "cpu" if core is None else f"cpu{core}"
     try:
@@ -107,8 +140,14 @@ def _steal_ticks(core: int | None) -> int | None:
 
 
 def _percentiles_ms(values: list[float]) -> tuple[float, float]:
-    return (round(float(np.percentile(values, 50)) * 1e3, 2), round(float(np.percentile(values, 99)) * 1e3, 2)) \
-        if values else (float("nan"), float("nan"))
+    return (
+        (
+            round(float(np.percentile(values, 50)) * 1e3, 2),
+            round(float(np.percentile(values, 99)) * 1e3, 2),
+        )
+        if values
+        else (float("nan"), float("nan"))
+    )
 
 
 @contextlib.contextmanager
@@ -141,16 +180,28 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
         replay = Replay(session, Path(folder) / "tty", speed=1.0, loop=True).start()
         replay.seek(START_AT_S)
         reader = SerialReader(replay.serial_url, estimator).start()
-        with contextlib.redirect_stdout(sys.stderr):  # viser's banner: stdout is the benchmark's JSON line
+        with contextlib.redirect_stdout(
+            sys.stderr
+        ):  # viser's banner: stdout is the benchmark's JSON line
             server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         if not flush_each_tick:
             server.flush = lambda: None  # the baseline: viser's own message window
         worker = CameraWorker().start() if camera_process else None
         app = client = None
         try:
-            app = ConsoleApp(server, robot, load_robot_shape(), attachments, reader, replay.camera, intrinsics,
-                             load_tracking(), load_tolerances(), session_clock=replay.position_s,
-                             camera_worker=worker)
+            app = ConsoleApp(
+                server,
+                robot,
+                load_robot_shape(),
+                attachments,
+                reader,
+                replay.camera,
+                intrinsics,
+                load_tracking(),
+                load_tolerances(),
+                session_clock=replay.position_s,
+                camera_worker=worker,
+            )
             windows_file = Path(folder) / "windows.json"
             client = _start_client(server.get_port(), WARMUP_S + MEASURE_S + 1.0, windows_file)
             tune_process_for_ticks()  # as the demo and serve commands do
@@ -176,18 +227,25 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
             reader.stop()
             replay.stop()
             server.stop()
-    frame_log = [t for t in app.tick_log if begin <= t[0] and t[2] <= end]  # every frame, skipped ones too
+    frame_log = [
+        t for t in app.tick_log if begin <= t[0] and t[2] <= end
+    ]  # every frame, skipped ones too
     windows = [w for w in all_windows if begin <= w[0] <= end]
-    # frame in -> the end of the send of the first window that left after the update showing it was complete;
-    # a frame whose update never completed (a failed or timed-out draw) counts until its tick gave up
+    # frame in -> the end of the send of the first window that left after the update showing it was
+    # complete; a frame whose update never completed (a failed or timed-out draw) counts until its
+    # tick gave up
     send_starts = [start for start, _ in sends]
     to_sent = []
     for arrived, drawn, ended in frame_log:
         i = len(sends) if drawn is None else bisect.bisect_left(send_starts, drawn)
         to_sent.append(sends[i][1] - arrived if i < len(sends) else ended - arrived)
-    # frame in -> the first window at the client that the server serialised (its timestampSec, the same
-    # monotonic clock) after the update showing the frame was complete
-    moving = sorted((serialised, at) for at, _, kinds, serialised in windows if any(k.startswith("Set") for k in kinds))
+    # frame in -> the first window at the client that the server serialised (its timestampSec, the
+    # same monotonic clock) after the update showing the frame was complete
+    moving = sorted(
+        (serialised, at)
+        for at, _, kinds, serialised in windows
+        if any(k.startswith("Set") for k in kinds)
+    )
     serialised_at = [m[0] for m in moving]
     to_client = []
     for arrived, drawn, _ in frame_log:
@@ -199,15 +257,22 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
     return {
         "ticks_per_s": round(len({d for _, d, _ in frame_log}) / (end - begin), 1),
         "sensor_frames_per_s": round(frames / (end - begin), 1),
-        "sent_ms": _percentiles_ms(to_sent),  # frame in -> the update's window sent on the server's websocket
+        "sent_ms": _percentiles_ms(
+            to_sent
+        ),  # frame in -> the update's window sent on the server's websocket
         "sent_s": to_sent,  # each frame's, for pooling runs
         "received_s": to_client,
-        "received_ms": _percentiles_ms(to_client),  # frame in -> the window with it at the client process
-        "bytes_per_tick": round(sum(w[1] for w in windows) / max(1, len({d for _, d, _ in frame_log})), 0),
+        "received_ms": _percentiles_ms(
+            to_client
+        ),  # frame in -> the window with it at the client process
+        "bytes_per_tick": round(
+            sum(w[1] for w in windows) / max(1, len({d for _, d, _ in frame_log})), 0
+        ),
         "first_scene_bytes": first_scene,
         "message_types": sorted(types),
         # what the hypervisor took from the console's core (or the machine) while measuring, ms
-        "steal_ms": None if steal_before is None or steal_after is None
+        "steal_ms": None
+        if steal_before is None or steal_after is None
         else round((steal_after - steal_before) * 1000 / os.sysconf("SC_CLK_TCK")),
     }
 
@@ -217,5 +282,11 @@ if __name__ == "__main__":
         client_main(int(sys.argv[2]), float(sys.argv[3]), sys.argv[4])
     else:
         runs = {"console": run(), "baseline_viser_window": run(flush_each_tick=False)}
-        print(json.dumps({name: {k: v for k, v in figures.items() if k not in ("sent_s", "received_s")}
-                          for name, figures in runs.items()}))
+        print(
+            json.dumps(
+                {
+                    name: {k: v for k, v in figures.items() if k not in ("sent_s", "received_s")}
+                    for name, figures in runs.items()
+                }
+            )
+        )

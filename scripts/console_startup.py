@@ -1,4 +1,5 @@
-"""How long the console takes from `demo` starting to a browser showing the robot; prints one JSON line.
+"""How long the console takes from `demo` starting to a browser showing the robot; prints one JSON
+line.
 
 What an operator waits for: the console is started (`python -m console demo
 --seconds 60`) at t0 while a browser is already open at the operator
@@ -28,13 +29,14 @@ import threading
 import time
 from pathlib import Path
 
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # one place for the Chromium executable and its flags
 from viser_browser import CHROMIUM, CHROMIUM_FLAGS, drain_lines, robot_blue_px, stop_demo
 
 WIDTH, HEIGHT = 1280, 800
-ROBOT_MIN_PX = 1000  # the arm far away is ~3000 px; the axes gizmo's blue Z alone ~110 (masked anyway)
+ROBOT_MIN_PX = (
+    1000  # the arm far away is ~3000 px; the axes gizmo's blue Z alone ~110 (masked anyway)
+)
 POLL_S = 0.1
 TIMEOUT_S = 120.0
 
@@ -51,18 +53,23 @@ def _accepts(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-def _wait(condition, what: str, process: subprocess.Popen, deadline: float, errors: list[str]) -> None:
+def _wait(
+    condition, what: str, process: subprocess.Popen, deadline: float, errors: list[str]
+) -> None:
     while not condition():
         if process.poll() is not None:
             time.sleep(0.2)  # the rest of its stderr
-            raise RuntimeError(f"the demo exited (code {process.returncode}) before {what}:\n{''.join(errors)[-3000:]}")
+            raise RuntimeError(
+                f"the demo exited (code {process.returncode}) before {what}:\n{''.join(errors)[-3000:]}"
+            )
         if time.monotonic() > deadline:
             raise TimeoutError(f"no {what} in {TIMEOUT_S:.0f} s")
         time.sleep(0.01)
 
 
 def demo_start_to_first_frame_s(port: int | None = None) -> dict:
-    """Seconds from starting `demo` to the first page screenshot with the robot drawn, and the steps between."""
+    """Seconds from starting `demo` to the first page screenshot with the robot drawn, and the steps
+    between."""
     from playwright.sync_api import sync_playwright
 
     port = port or _free_port()
@@ -70,21 +77,43 @@ def demo_start_to_first_frame_s(port: int | None = None) -> dict:
     figures: dict[str, float] = {}
     with sync_playwright() as playwright:
         launched = time.monotonic()
-        browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS)
+        browser = playwright.chromium.launch(
+            executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS
+        )
         page = browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})
         figures["browser_launch_s"] = time.monotonic() - launched
         reports = tempfile.TemporaryDirectory()  # the demo's timing report: not into the repository
         t0 = time.monotonic()
-        process = subprocess.Popen([sys.executable, "-m", "console", "demo", "--port", str(port), "--seconds", "60",
-                                    "--report-dir", reports.name],
-                                   cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        process = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "console",
+                "demo",
+                "--port",
+                str(port),
+                "--seconds",
+                "60",
+                "--report-dir",
+                reports.name,
+            ],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         try:
             since = lambda: time.monotonic() - t0
             deadline = t0 + TIMEOUT_S
             printed, output, errors = threading.Event(), [], []
-            threading.Thread(target=drain_lines, args=(process.stdout, output, printed, f"open {url}"), daemon=True).start()
+            threading.Thread(
+                target=drain_lines,
+                args=(process.stdout, output, printed, f"open {url}"),
+                daemon=True,
+            ).start()
             threading.Thread(target=drain_lines, args=(process.stderr, errors), daemon=True).start()
-            # the port opens before the URL line (the scene is built in between): both are worth knowing
+            # the port opens before the URL line (the scene is built in between): both are worth
+            # knowing
             _wait(lambda: _accepts(port), "open port", process, deadline, errors)
             figures["demo_start_to_port_s"] = since()
             _wait(printed.is_set, "URL line", process, deadline, errors)
@@ -97,7 +126,8 @@ def demo_start_to_first_frame_s(port: int | None = None) -> dict:
                 png = page.screenshot()
                 figures["screenshot_s"] = time.monotonic() - started
                 if "demo_start_to_connected_s" not in figures and page.evaluate(
-                        "document.body.innerText.includes('Connected')"):
+                    "document.body.innerText.includes('Connected')"
+                ):
                     figures["demo_start_to_connected_s"] = since()
                 if robot_blue_px(png) > ROBOT_MIN_PX:
                     figures["demo_start_to_first_frame_s"] = since()
@@ -110,7 +140,9 @@ def demo_start_to_first_frame_s(port: int | None = None) -> dict:
             stop_demo(process)
             reports.cleanup()
     first = ("demo_start_to_first_frame_s", "demo_start_to_url_s")  # the headline figures first
-    return {key: round(figures[key], 3) for key in (*first, *(k for k in figures if k not in first))}
+    return {
+        key: round(figures[key], 3) for key in (*first, *(k for k in figures if k not in first))
+    }
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""The camera (SPEC 2.7, 5): tags found and posed in synthetic images of known scenes, eq. (3), tracking.
+"""The camera (SPEC 2.7, 5): tags found and posed in synthetic images of known scenes, eq. (3),
+tracking.
 
 Accuracy is measured, not assumed: each case renders the robot's reference
 tag and the attachment's tag from a camera placed 1 to 4 m away at several
@@ -52,7 +53,11 @@ def truth(robot, tee):
 def error_m(robot, setup, hammer, distance, azimuth, lighting=Lighting()):
     camera, _, locator, _ = setup
     tee = tee_pose(hammer)
-    image = render(camera, docking_scene(robot, PREPARATION, [(hammer, tee)], camera_at(distance, azimuth)), lighting)
+    image = render(
+        camera,
+        docking_scene(robot, PREPARATION, [(hammer, tee)], camera_at(distance, azimuth)),
+        lighting,
+    )
     sighting = locator.look(image).sighting
     if sighting.hitch_to_tee is None:
         return math.inf, sighting
@@ -71,15 +76,18 @@ def test_tee_in_hitch_accuracy(robot, hammer, setup, lighting, bounds_mm):
     """{T} in {W} after compensation, over distances and angles: the figures, and their bounds."""
     rows = []
     for distance, bound in bounds_mm.items():
-        errors = [error_m(robot, setup, hammer, distance, az, dataclasses.replace(lighting, seed=i))[0]
-                  for i, az in enumerate((-20, 0, 20))]
+        errors = [
+            error_m(robot, setup, hammer, distance, az, dataclasses.replace(lighting, seed=i))[0]
+            for i, az in enumerate((-20, 0, 20))
+        ]
         rows.append(f"{distance} m: " + ", ".join(f"{e * 1000:.1f}" for e in errors) + " mm")
         assert max(errors) * 1000 <= bound, rows[-1]
     print("\n{T} position error at azimuth -20/0/20 deg:", "; ".join(rows))
 
 
 def test_from_1_to_3_m_one_image_is_never_far_off(robot, hammer, setup):
-    """Up to 3 m, seven angles, clean and degraded: either {T} within bounds, or no pose and a reason.
+    """Up to 3 m, seven angles, clean and degraded: either {T} within bounds, or no pose and a
+    reason.
 
     At 1 m the camera's field holds both tags only from some angles. Farther
     out a 0.15 m tag's mirror pose can win in one image: at 4 m see the
@@ -88,7 +96,10 @@ def test_from_1_to_3_m_one_image_is_never_far_off(robot, hammer, setup):
     table = {}
     for distance, bound_mm in ((1.0, 5), (2.0, 10), (3.0, 12)):
         for az in (-30, -20, -10, 0, 10, 20, 30):
-            for name, light in (("clean", Lighting()), ("degraded", Lighting(noise=3.0, blur_px=0.8, gain=0.8))):
+            for name, light in (
+                ("clean", Lighting()),
+                ("degraded", Lighting(noise=3.0, blur_px=0.8, gain=0.8)),
+            ):
                 error, sighting = error_m(robot, setup, hammer, distance, az, light)
                 if math.isinf(error):
                     assert sighting.problem  # said why
@@ -104,13 +115,22 @@ def test_single_tag_pose_over_1_to_4_m(setup):
     camera = setup[0]
     rng = np.random.default_rng(0)
     figures = {}
-    for distance, bound_median_mm, bound_worst_mm in ((1.0, 1, 2), (2.0, 2, 6), (3.0, 2, 8), (4.0, 4, 15)):
+    for distance, bound_median_mm, bound_worst_mm in (
+        (1.0, 1, 2),
+        (2.0, 2, 6),
+        (3.0, 2, 8),
+        (4.0, 4, 15),
+    ):
         errors = []
         for k in range(12):
             pose = np.eye(4)
-            pose[:3, :3] = rpy_matrix(math.pi + rng.uniform(-0.9, 0.9), rng.uniform(-0.6, 0.6), rng.uniform(-3, 3))
+            pose[:3, :3] = rpy_matrix(
+                math.pi + rng.uniform(-0.9, 0.9), rng.uniform(-0.6, 0.6), rng.uniform(-3, 3)
+            )
             pose[:3, 3] = (rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), distance)
-            (seen,) = detect_tags(render(camera, [SceneTag(1, 0.15, pose)], Lighting(seed=k)), camera, {1: 0.15})
+            (seen,) = detect_tags(
+                render(camera, [SceneTag(1, 0.15, pose)], Lighting(seed=k)), camera, {1: 0.15}
+            )
             errors.append(np.linalg.norm(seen.camera_to_tag[:3, 3] - pose[:3, 3]) * 1000)
         figures[distance] = (float(np.median(errors)), float(np.max(errors)))
         assert figures[distance][0] <= bound_median_mm and figures[distance][1] <= bound_worst_mm
@@ -118,7 +138,8 @@ def test_single_tag_pose_over_1_to_4_m(setup):
 
 
 def test_compensation_cancels_a_wrong_camera_mounting(robot, hammer, setup):
-    """Knocked 3 deg and 5 cm off where it is thought to be, the camera still gives {T} to the centimetre."""
+    """Knocked 3 deg and 5 cm off where it is thought to be, the camera still gives {T} to the
+    centimetre."""
     camera, _, locator, _ = setup
     tee = tee_pose(hammer)
     mount = camera_at(2.5, -10)  # where the camera is believed to be
@@ -130,7 +151,9 @@ def test_compensation_cancels_a_wrong_camera_mounting(robot, hammer, setup):
     report = locator.look(image)
     compensated = tee_in_base(robot, PREPARATION, report.sighting.hitch_to_tee)
     (tag,) = [o for o in report.observations if o.tag_id == hammer.tag.tag_id]
-    naive = mount @ tag.camera_to_tag @ inverse_transform(mounted_transform(hammer.tag.frame))  # trusting the mount
+    naive = (
+        mount @ tag.camera_to_tag @ inverse_transform(mounted_transform(hammer.tag.frame))
+    )  # trusting the mount
     error_compensated = np.linalg.norm(compensated[:3, 3] - tee[:3, 3])
     error_naive = np.linalg.norm(naive[:3, 3] - tee[:3, 3])
     assert error_compensated < 0.01 and error_naive > 0.08
@@ -150,7 +173,10 @@ def test_what_the_camera_sees_decides_what_it_says(robot, hammer, setup):
     nothing = look([])
     assert nothing.hitch_to_tee is None and nothing.problem == "no tag in view"
     only_reference = look([reference])
-    assert only_reference.hitch_to_tee is None and only_reference.problem == "no attachment tag in view"
+    assert (
+        only_reference.hitch_to_tee is None
+        and only_reference.problem == "no attachment tag in view"
+    )
     only_hammer = look([hammer_tag])
     assert only_hammer.attachment == "breaker_hammer" and only_hammer.hitch_to_tee is None
     assert only_hammer.problem == "the reference tag on the quick-hitch is not in view"
@@ -176,16 +202,27 @@ def _shift(x, y):
 def test_grazing_tags_are_not_used(robot, hammer, setup):
     camera, tracking, locator, _ = setup
     tee = tee_pose(hammer)
-    # the camera almost in the plane of the tags: they face +Y, it looks along X from behind the robot
+    # the camera almost in the plane of the tags: they face +Y, it looks along X from behind the
+    # robot
     view = look_at(np.array([0.2, 0.6, 0.9]), TARGET)
-    sighting = locator.look(render(camera, docking_scene(robot, PREPARATION, [(hammer, tee)], view))).sighting
+    sighting = locator.look(
+        render(camera, docking_scene(robot, PREPARATION, [(hammer, tee)], view))
+    ).sighting
     assert sighting.hitch_to_tee is None
-    assert any("too obliquely" in reason for reason in sighting.rejected) or sighting.problem == "no tag in view"
+    assert (
+        any("too obliquely" in reason for reason in sighting.rejected)
+        or sighting.problem == "no tag in view"
+    )
 
 
 def _tracker(tracking):
-    return TeeTracker(jump_m=tracking.jump_m, jump_rad=tracking.jump_rad, confirm_frames=tracking.confirm_frames,
-                      smoothing=tracking.smoothing, lost_after_s=tracking.lost_after_s)
+    return TeeTracker(
+        jump_m=tracking.jump_m,
+        jump_rad=tracking.jump_rad,
+        confirm_frames=tracking.confirm_frames,
+        smoothing=tracking.smoothing,
+        lost_after_s=tracking.lost_after_s,
+    )
 
 
 def _sighting(pose, name="breaker_hammer"):
@@ -199,12 +236,21 @@ def test_tracker_refuses_a_jump_until_it_is_confirmed(setup):
     base = _shift(0.3, -0.2)
     for i in range(10):
         state = tracker.update(0.05 * i, _sighting(base @ _shift(0.001 * (-1) ** i, 0.0)))
-    assert state.state == "tracking" and np.linalg.norm(state.hitch_to_tee[:3, 3] - base[:3, 3]) < 0.001
+    assert (
+        state.state == "tracking"
+        and np.linalg.norm(state.hitch_to_tee[:3, 3] - base[:3, 3]) < 0.001
+    )
     flipped = base.copy()
-    flipped[:3, :3] = rpy_matrix(0.0, math.radians(40.0), 0.0)  # the mirror IPPE solution, one frame
+    flipped[:3, :3] = rpy_matrix(
+        0.0, math.radians(40.0), 0.0
+    )  # the mirror IPPE solution, one frame
     state = tracker.update(0.55, _sighting(flipped))
-    assert rotation_angle_rad(state.hitch_to_tee[:3, :3]) < math.radians(0.5) and state.outliers == 1
-    moved = base @ _shift(0.2, 0.0)  # the attachment really moved: after confirm_frames agreeing sightings
+    assert (
+        rotation_angle_rad(state.hitch_to_tee[:3, :3]) < math.radians(0.5) and state.outliers == 1
+    )
+    moved = base @ _shift(
+        0.2, 0.0
+    )  # the attachment really moved: after confirm_frames agreeing sightings
     for i in range(tracking.confirm_frames):
         state = tracker.update(0.6 + 0.05 * i, _sighting(moved))
     assert np.linalg.norm(state.hitch_to_tee[:3, 3] - moved[:3, 3]) < 1e-9
@@ -219,7 +265,9 @@ def test_tracker_ages_and_loses_the_attachment(setup):
     aged = tracker.update(state_time := 0.8 + 0.05 * (tracking.confirm_frames - 1) + 0.5, None)
     assert aged.state == "tracking" and aged.age_s == pytest.approx(0.5)
     lost = tracker.update(state_time + tracking.lost_after_s, None)
-    assert lost.state == "lost" and lost.hitch_to_tee is None and lost.attachment == "breaker_hammer"
+    assert (
+        lost.state == "lost" and lost.hitch_to_tee is None and lost.attachment == "breaker_hammer"
+    )
     # seen again: a fresh track, not a blend with the stale pose
     later = _shift(0.34, 0.0)
     for i in range(tracking.confirm_frames):
@@ -234,15 +282,22 @@ def test_tracker_never_shows_a_pose_one_frame_vouches_for(setup):
     mirror = true.copy()
     mirror[:3, :3] = rpy_matrix(0.0, math.radians(50.0), 0.0)
     mirror[:3, 3] += (0.2, 0.1, 0.0)
-    # a far tag: IPPE's best solution flips from frame to frame, the true pose always among the candidates
+    # a far tag: IPPE's best solution flips from frame to frame, the true pose always among the
+    # candidates
     for i in range(tracking.confirm_frames - 1):
         best, other = (mirror, true) if i % 2 else (true, mirror)
-        state = tracker.update(0.05 * i, Sighting("breaker_hammer", best, (), (), (), None, (other,)))
+        state = tracker.update(
+            0.05 * i, Sighting("breaker_hammer", best, (), (), (), None, (other,))
+        )
         assert state.state == "waiting"  # not yet: no single frame is believed
     state = tracker.update(1.0, Sighting("breaker_hammer", mirror, (), (), (), None, (true,)))
-    assert state.state == "tracking" and np.linalg.norm(state.hitch_to_tee[:3, 3] - true[:3, 3]) < 1e-9
+    assert (
+        state.state == "tracking" and np.linalg.norm(state.hitch_to_tee[:3, 3] - true[:3, 3]) < 1e-9
+    )
     state = tracker.update(1.05, Sighting("breaker_hammer", mirror, (), (), (), None, (true,)))
-    assert np.linalg.norm(state.hitch_to_tee[:3, 3] - true[:3, 3]) < 1e-9  # the mirror is never taken
+    assert (
+        np.linalg.norm(state.hitch_to_tee[:3, 3] - true[:3, 3]) < 1e-9
+    )  # the mirror is never taken
     # another attachment, one frame: the track stays
     state = tracker.update(1.1, _sighting(_shift(1.0, 1.0), name="grabber"))
     assert state.attachment == "breaker_hammer"
@@ -256,22 +311,32 @@ def test_at_4_m_frames_resolve_what_one_image_cannot(robot, hammer, setup):
     worst_single, state = 0.0, None
     for i in range(30):
         jitter = np.radians([0.0, 0.0, 0.05 * math.sin(i)])
-        view = camera_at(4.0, 10 + 3 * math.sin(i / 3)) @ np.block([[rpy_matrix(*jitter), np.zeros((3, 1))],
-                                                                   [np.zeros((1, 3)), np.ones((1, 1))]])
-        image = render(camera, docking_scene(robot, PREPARATION, [(hammer, tee)], view),
-                       Lighting(noise=3.0, blur_px=0.8, gain=0.8, seed=i))
+        view = camera_at(4.0, 10 + 3 * math.sin(i / 3)) @ np.block(
+            [[rpy_matrix(*jitter), np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]]
+        )
+        image = render(
+            camera,
+            docking_scene(robot, PREPARATION, [(hammer, tee)], view),
+            Lighting(noise=3.0, blur_px=0.8, gain=0.8, seed=i),
+        )
         sighting = locator.look(image).sighting
         if sighting.hitch_to_tee is not None:
-            worst_single = max(worst_single, float(np.linalg.norm(sighting.hitch_to_tee[:3, 3] - truth(robot, tee)[:3, 3])))
+            worst_single = max(
+                worst_single,
+                float(np.linalg.norm(sighting.hitch_to_tee[:3, 3] - truth(robot, tee)[:3, 3])),
+            )
         state = tracker.update(i / 30, sighting)
     assert state.state == "tracking"
     error = np.linalg.norm(state.hitch_to_tee[:3, 3] - truth(robot, tee)[:3, 3])
-    print(f"\n4 m, 30 frames: tracked error {error * 1000:.1f} mm, worst single image {worst_single * 1000:.1f} mm")
+    print(
+        f"\n4 m, 30 frames: tracked error {error * 1000:.1f} mm, worst single image {worst_single * 1000:.1f} mm"
+    )
     assert error < 0.03
 
 
 def test_tag_corner_order_matches_opencv(setup):
-    """The corners we give solvePnP are in cv2.aruco's order: a tag rendered face on comes back face on."""
+    """The corners we give solvePnP are in cv2.aruco's order: a tag rendered face on comes back face
+    on."""
     camera = setup[0]
     pose = np.eye(4)
     pose[:3, :3] = rpy_matrix(math.pi, 0.0, 0.0)
@@ -282,7 +347,8 @@ def test_tag_corner_order_matches_opencv(setup):
 
 
 def test_calibration_recovers_the_intrinsics(tmp_path):
-    """Ten synthetic views of the printed board: the camera that took them, to a fraction of a percent."""
+    """Ten synthetic views of the printed board: the camera that took them, to a fraction of a
+    percent."""
     import cv2
 
     from console.camera.calibration import CalibrationError, calibrate
@@ -295,7 +361,9 @@ def test_calibration_recovers_the_intrinsics(tmp_path):
     paths = []
     for k in range(10):
         pose = np.eye(4)
-        pose[:3, :3] = rpy_matrix(rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3))
+        pose[:3, :3] = rpy_matrix(
+            rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3)
+        )
         pose[:3, 3] = (rng.uniform(-0.15, 0.0), rng.uniform(-0.1, 0.0), rng.uniform(0.35, 0.6))
         path = tmp_path / f"view{k}.png"
         cv2.imwrite(str(path), render_board(truth, pose, Lighting(noise=1.0, seed=k)))
@@ -303,8 +371,12 @@ def test_calibration_recovers_the_intrinsics(tmp_path):
     out = tmp_path / "camera.toml"
     assert main(["calibrate", *paths, "--out", str(out)]) == 0
     found = load_intrinsics(out)
-    assert found.fx_px == pytest.approx(1050.0, rel=0.005) and found.fy_px == pytest.approx(1040.0, rel=0.005)
-    assert found.cx_px == pytest.approx(650.0, abs=4.0) and found.cy_px == pytest.approx(355.0, abs=4.0)
+    assert found.fx_px == pytest.approx(1050.0, rel=0.005) and found.fy_px == pytest.approx(
+        1040.0, rel=0.005
+    )
+    assert found.cx_px == pytest.approx(650.0, abs=4.0) and found.cy_px == pytest.approx(
+        355.0, abs=4.0
+    )
     assert abs(found.distortion_coefficients[0]) < 0.05 and found.rms_reprojection_px < 0.5
     with pytest.raises(CalibrationError, match="only 0 of 2 images show the board"):
         calibrate([np.zeros((720, 1280, 3), np.uint8)] * 2)
@@ -319,7 +391,13 @@ def test_locate_command(robot, hammer, setup, tmp_path, capsys):
 
     camera = setup[0]
     path = tmp_path / "scene.png"
-    cv2.imwrite(str(path), render(camera, docking_scene(robot, PREPARATION, [(hammer, tee_pose(hammer))], camera_at(2.5, 0))))
+    cv2.imwrite(
+        str(path),
+        render(
+            camera,
+            docking_scene(robot, PREPARATION, [(hammer, tee_pose(hammer))], camera_at(2.5, 0)),
+        ),
+    )
     assert main(["locate", str(path), "--json"]) == 0
     record = json.loads(capsys.readouterr().out)
     assert {t["id"]: t["part"] for t in record["tags"]} == {0: "reference", 1: "breaker_hammer"}
@@ -339,9 +417,13 @@ def test_printed_sheets_are_current_and_true_to_size():
     from console.config import assets_dir
 
     for path, content in printable_files().items():
-        assert (assets_dir() / path).read_bytes() == content, f"run python -m console.camera.printables ({path})"
+        assert (assets_dir() / path).read_bytes() == content, (
+            f"run python -m console.camera.printables ({path})"
+        )
     sheet = Image.open(assets_dir() / "print/tag_00.png")
     assert round(sheet.info["dpi"][0]) == DPI
     plate = np.asarray(sheet.convert("L"))[2:-2]
-    black_rows = np.flatnonzero((plate[:, plate.shape[1] // 2] < 128))
-    assert abs((black_rows.max() - black_rows.min() + 1) - pixels(0.15)) <= 3  # the black square is 150 mm
+    black_rows = np.flatnonzero(plate[:, plate.shape[1] // 2] < 128)
+    assert (
+        abs((black_rows.max() - black_rows.min() + 1) - pixels(0.15)) <= 3
+    )  # the black square is 150 mm

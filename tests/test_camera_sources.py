@@ -1,4 +1,5 @@
-"""Camera sources: a video file through OpenCV's capture, recorded frames, and the states when they fail."""
+"""Camera sources: a video file through OpenCV's capture, recorded frames, and the states when they
+fail."""
 
 import time
 
@@ -8,7 +9,6 @@ import pytest
 from waiting import wait_for
 
 from console.camera.sources import STALL_AFTER_S, CaptureSource, RecordedFrames
-
 
 
 @pytest.fixture()
@@ -36,19 +36,26 @@ def test_video_file_plays_at_its_rate_then_ends(video):
 def test_a_camera_that_cannot_open_says_so_and_does_not_hang():
     started = time.monotonic()
     with CaptureSource("/no/such/video.avi") as missing, CaptureSource(99) as device:
-        assert wait_for(lambda: missing.health().state == "failed: no such video file /no/such/video.avi")
+        assert wait_for(
+            lambda: missing.health().state == "failed: no such video file /no/such/video.avi"
+        )
         assert wait_for(lambda: device.health().state == "failed: cannot open camera 99")
         assert missing.latest() is None and device.health().last_frame_age_s is None
     assert time.monotonic() - started < 5.0
 
 
 def test_recorded_frames_and_a_stall():
-    frames = [(0.0, np.zeros((10, 10, 3), np.uint8)), (0.05, np.ones((10, 10, 3), np.uint8)),
-              (0.05 + STALL_AFTER_S + 0.5, np.full((10, 10, 3), 2, np.uint8))]
+    frames = [
+        (0.0, np.zeros((10, 10, 3), np.uint8)),
+        (0.05, np.ones((10, 10, 3), np.uint8)),
+        (0.05 + STALL_AFTER_S + 0.5, np.full((10, 10, 3), 2, np.uint8)),
+    ]
     with RecordedFrames(frames) as source:
         assert wait_for(lambda: source.health().frames == 2)
         assert wait_for(lambda: source.health().state == "stalled", timeout_s=3.0)
-        assert source.latest().image[0, 0, 0] == 1  # the old frame is still the latest: its age says how old
+        assert (
+            source.latest().image[0, 0, 0] == 1
+        )  # the old frame is still the latest: its age says how old
         assert wait_for(lambda: source.health().state == "ended", timeout_s=3.0)
         assert source.latest().image[0, 0, 0] == 2
     with RecordedFrames([]) as empty:
@@ -58,7 +65,9 @@ def test_recorded_frames_and_a_stall():
 def test_a_device_path_is_retried_and_a_silent_source_fails(monkeypatch):
     from console.camera import sources
 
-    with CaptureSource("/dev/video9") as device:  # a device node, not a file: it may be plugged in later
+    with CaptureSource(
+        "/dev/video9"
+    ) as device:  # a device node, not a file: it may be plugged in later
         assert wait_for(lambda: device.health().state == "failed: cannot open camera /dev/video9")
         with pytest.raises(RuntimeError, match="still running"):
             device.start()

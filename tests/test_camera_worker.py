@@ -6,9 +6,9 @@ import time
 import numpy as np
 import pytest
 
+from console.camera import worker as worker_module
 from console.camera.intrinsics import load_tracking
 from console.camera.side import CameraJob, CameraSide
-from console.camera import worker as worker_module
 from console.camera.worker import RESTART_BACKOFF_S, WORKER_NICE, CameraWorker
 from console.config import attachment_names, load_attachment
 from console.recording import schemas
@@ -25,7 +25,11 @@ def demo():
 def _jobs(demo, first_s: float, count: int):
     session, _, joints, _ = demo
     start = session.start_ns
-    frames = [(i, (t - start) / 1e9, jpeg) for i, (t, jpeg) in enumerate(session.images) if (t - start) / 1e9 >= first_s]
+    frames = [
+        (i, (t - start) / 1e9, jpeg)
+        for i, (t, jpeg) in enumerate(session.images)
+        if (t - start) / 1e9 >= first_s
+    ]
     joint_times = np.array([(t - start) / 1e9 for t, _ in joints])
     for index, at_s, jpeg in frames[:count]:
         state = joints[int(np.searchsorted(joint_times, at_s)) - 1][1]
@@ -34,7 +38,12 @@ def _jobs(demo, first_s: float, count: int):
 
 
 def _side_args(robot, demo) -> tuple:
-    return robot, {name: load_attachment(name) for name in attachment_names()}, demo[1], load_tracking()
+    return (
+        robot,
+        {name: load_attachment(name) for name in attachment_names()},
+        demo[1],
+        load_tracking(),
+    )
 
 
 def test_worker_results_equal_in_process_results(robot, demo):
@@ -45,10 +54,14 @@ def test_worker_results_equal_in_process_results(robot, demo):
             ours, theirs = side.process(job), worker.process(job)
             assert theirs.index == job.index and theirs.tracked.state == ours.tracked.state
             if ours.tracked.hitch_to_tee is not None:
-                np.testing.assert_allclose(theirs.tracked.hitch_to_tee, ours.tracked.hitch_to_tee, atol=1e-12)
+                np.testing.assert_allclose(
+                    theirs.tracked.hitch_to_tee, ours.tracked.hitch_to_tee, atol=1e-12
+                )
                 assert theirs.solution[0].reachable == ours.solution[0].reachable
             assert theirs.panel_jpeg == ours.panel_jpeg
-        assert ours.tracked.state == "tracking"  # the demo at 45 s: the hammer in view, tracked after a few frames
+        assert (
+            ours.tracked.state == "tracking"
+        )  # the demo at 45 s: the hammer in view, tracked after a few frames
     finally:
         worker.stop()
 
@@ -91,7 +104,9 @@ def test_stop_ends_an_idle_worker_and_never_restarts_it(robot, demo):
     assert worker._process is None  # nothing was started again
 
 
-needs_idle_policy = pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux's")
+needs_idle_policy = pytest.mark.skipif(
+    not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux's"
+)
 
 
 def _policies(pid: int) -> set[int]:
@@ -110,7 +125,9 @@ def _may_leave_idle() -> bool:
 def test_a_ready_worker_runs_at_idle_priority(robot, demo):
     worker = CameraWorker().start().setup(*_side_args(robot, demo))
     try:
-        assert os.getpriority(os.PRIO_PROCESS, worker._process.pid) == WORKER_NICE  # while it imports
+        assert (
+            os.getpriority(os.PRIO_PROCESS, worker._process.pid) == WORKER_NICE
+        )  # while it imports
         job = next(_jobs(demo, 45.0, 1))
         assert worker.process(job).index == job.index
         assert _policies(worker._process.pid) == {os.SCHED_IDLE}  # every thread, OpenCV's too
@@ -120,7 +137,9 @@ def test_a_ready_worker_runs_at_idle_priority(robot, demo):
 
 @needs_idle_policy
 @pytest.mark.parametrize("may_leave_idle", [True, False])
-def test_a_starved_worker_goes_back_to_its_nice_level(robot, demo, monkeypatch, caplog, may_leave_idle):
+def test_a_starved_worker_goes_back_to_its_nice_level(
+    robot, demo, monkeypatch, caplog, may_leave_idle
+):
     if may_leave_idle and not _may_leave_idle():
         pytest.skip("this user may not leave SCHED_IDLE (the other case is the replacement)")
     monkeypatch.setattr(worker_module, "STARVED_S", 0.0)  # every frame counts as starved
@@ -131,6 +150,7 @@ def test_a_starved_worker_goes_back_to_its_nice_level(robot, demo, monkeypatch, 
             if policy != os.SCHED_IDLE:
                 raise PermissionError(1, "Operation not permitted")
             setscheduler(pid, policy, param)
+
         monkeypatch.setattr(worker_module.os, "sched_setscheduler", refuse_to_leave_idle)
     worker = CameraWorker().start().setup(*_side_args(robot, demo))
     try:
@@ -140,7 +160,9 @@ def test_a_starved_worker_goes_back_to_its_nice_level(robot, demo, monkeypatch, 
         assert "idle priority" in caplog.text
         assert worker.process(jobs[1]).index == jobs[1].index
         pid = worker._process.pid
-        assert (pid == first) == may_leave_idle  # a worker that could not leave idle priority was replaced
+        assert (
+            pid == first
+        ) == may_leave_idle  # a worker that could not leave idle priority was replaced
         assert _policies(pid) == {os.SCHED_OTHER}
         assert os.getpriority(os.PRIO_PROCESS, pid) == WORKER_NICE
     finally:
@@ -149,7 +171,8 @@ def test_a_starved_worker_goes_back_to_its_nice_level(robot, demo, monkeypatch, 
 
 @needs_idle_policy
 def test_a_worker_starved_outright_is_replaced_by_a_niced_one(robot, demo, monkeypatch, caplog):
-    """No result at all at idle priority (a machine busy on every core): the next worker is not idle."""
+    """No result at all at idle priority (a machine busy on every core): the next worker is not
+    idle."""
     worker = CameraWorker().start().setup(*_side_args(robot, demo))
     try:
         jobs = list(_jobs(demo, 45.0, 2))

@@ -27,7 +27,14 @@ def test_plan_json_gives_the_papers_joint_angles(capsys):
     code, out, err = run(capsys, "plan", "2.8", "0.485", "73.5", "--json")
     assert code == 0 and err == ""
     report = json.loads(out)
-    assert set(report) == {"joint4", "rz4_deg", "distance_error_m", "joints_deg", "reachable", "violations"}
+    assert set(report) == {
+        "joint4",
+        "rz4_deg",
+        "distance_error_m",
+        "joints_deg",
+        "reachable",
+        "violations",
+    }
     assert report["joint4"]["x"] == pytest.approx(1.936, abs=1.5e-3)
     assert report["joint4"]["z"] == pytest.approx(1.195, abs=1.5e-3)
     assert report["rz4_deg"] == pytest.approx(-70.9, abs=0.05)
@@ -72,9 +79,13 @@ def test_attachment_pose_with_no_docking_point_is_reported_not_crashed(capsys):
 def test_infinite_distance_error_is_null_in_json():
     """A plan whose {W} cannot follow the lift has no number to print, and says so."""
     robot = load_robot()
-    plan = solve_docking_point(robot, load_attachment("breaker_hammer"), ArmPlanePose(2.8, 0.485, 1.28))
+    plan = solve_docking_point(
+        robot, load_attachment("breaker_hammer"), ArmPlanePose(2.8, 0.485, 1.28)
+    )
     lost = dataclasses.replace(plan, distance_error_m=float("inf"))
-    report = plan_report(lost, inverse_kinematics(robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad))
+    report = plan_report(
+        lost, inverse_kinematics(robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad)
+    )
     assert report["distance_error_m"] is None and report["reachable"] is False
     assert report["violations"][0] == "no docking point: {W} cannot follow {T} over the lift"
     json.dumps(report, allow_nan=False)
@@ -118,7 +129,9 @@ def test_negative_numbers_in_any_notation(capsys):
     code, out, _ = run(capsys, "plan", "2.8", "-1e-3", "-286.5", "--json")
     assert code in (0, 1) and "joint4" in json.loads(out)
     code, out, _ = run(capsys, "plan", "2.8", "0.485", "-286.5", "--json")  # = 73.5 deg
-    np.testing.assert_allclose(json.loads(out)["joints_deg"], [0, 87.3, -99.6, -58.6, 103.5], atol=0.2)
+    np.testing.assert_allclose(
+        json.loads(out)["joints_deg"], [0, 87.3, -99.6, -58.6, 103.5], atol=0.2
+    )
 
 
 def test_region_map_json_and_text(capsys):
@@ -150,7 +163,9 @@ def test_region_png_is_figure_7(capsys, tmp_path):
 def test_entry_points(command):
     if not Path(command[0]).exists():
         pytest.fail(f"{command[0]} is not installed")
-    done = subprocess.run([*command, "plan", "2.8", "0.485", "73.5", "--json"], capture_output=True, text=True)
+    done = subprocess.run(
+        [*command, "plan", "2.8", "0.485", "73.5", "--json"], capture_output=True, text=True
+    )
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["reachable"] is True
 
@@ -162,11 +177,30 @@ def test_demo_command_serves_the_shipped_recording(tmp_path):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    done = subprocess.run([sys.executable, "-m", "console", "demo", "--port", str(port), "--seconds", "4", "--speed", "4"],
-                          capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "console",
+            "demo",
+            "--port",
+            str(port),
+            "--seconds",
+            "4",
+            "--speed",
+            "4",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
     assert f"open http://127.0.0.1:{port}/" in done.stdout
     assert "Traceback" not in done.stderr and "console tick failed" not in done.stderr
-    bad = subprocess.run([sys.executable, "-m", "console", "demo", "--recording", str(tmp_path / "none.mcap")],
-                         capture_output=True, text=True, timeout=60)
+    bad = subprocess.run(
+        [sys.executable, "-m", "console", "demo", "--recording", str(tmp_path / "none.mcap")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert bad.returncode == 2 and "no recording at" in bad.stderr

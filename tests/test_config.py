@@ -11,7 +11,11 @@ from console.config import ConfigError, assets_dir, attachment_names, load_attac
 
 def test_robot_config_holds_the_spec_model(robot):
     assert (robot.arm.l1_m, robot.arm.l2_m, robot.arm.l3_m, robot.arm.l4_m, robot.arm.l5_m) == (
-        0.680, 0.515, 0.820, 1.415, 0.938,
+        0.680,
+        0.515,
+        0.820,
+        1.415,
+        0.938,
     )
     assert (robot.arm.wx_m, robot.arm.wy_m) == (0.219, 0.206)
     assert math.degrees(robot.joint_range("theta2").lower_rad) == pytest.approx(30.0)
@@ -49,12 +53,24 @@ def _edit(path: Path, old: str, new: str) -> None:
     ("old", "new", "named"),
     [
         ("l3_m = 0.820", "l3_m = -1", "links.l3_m: must be > 0"),
-        ("l3_m = 0.820", "l3_m = \"long\"", "links.l3_m: must be a number"),
+        ("l3_m = 0.820", 'l3_m = "long"', "links.l3_m: must be a number"),
         ("l3_m = 0.820", "l3m = 0.820", "links.l3_m: missing"),
         ("l5_m = 0.938", "l5_m = 0.938\nl6_m = 1.0", "links.l6_m: unknown key"),
-        ("theta2_deg = [30.0, 140.0]", "theta2_deg = [140.0, 30.0]", "joints.theta2_deg: must be [min, max]"),
-        ("theta2_deg = [30.0, 140.0]", "theta2_deg = [30.0]", "joints.theta2_deg: must be a list of two"),
-        ("docking_angle_deg = 103.5", "docking_angle_deg = 150.0", "quick_hitch.docking_angle_deg: outside"),
+        (
+            "theta2_deg = [30.0, 140.0]",
+            "theta2_deg = [140.0, 30.0]",
+            "joints.theta2_deg: must be [min, max]",
+        ),
+        (
+            "theta2_deg = [30.0, 140.0]",
+            "theta2_deg = [30.0]",
+            "joints.theta2_deg: must be a list of two",
+        ),
+        (
+            "docking_angle_deg = 103.5",
+            "docking_angle_deg = 150.0",
+            "quick_hitch.docking_angle_deg: outside",
+        ),
         ("max_lift_deg = 30.0", "max_lift_deg = 95.0", "docking.max_lift_deg: must be < 90"),
         ("grid_points = 201", "grid_points = 1.5", "placement.grid_points: must be an integer"),
         ("[docking]", "[dokcing]", "docking: missing"),
@@ -78,8 +94,16 @@ def test_robot_config_that_is_not_toml(assets_copy):
 @pytest.mark.parametrize(
     ("old", "new", "named"),
     [
-        ("support_drop_m = 0.485", "support_drop_m = 2.0", "support_point.support_drop_m: must be smaller"),
-        ("semi_axes_m = [0.096, 0.060]", "semi_axes_m = [0.096, 0.0]", "collision_ellipse.semi_axes_m: must be > 0"),
+        (
+            "support_drop_m = 0.485",
+            "support_drop_m = 2.0",
+            "support_point.support_drop_m: must be smaller",
+        ),
+        (
+            "semi_axes_m = [0.096, 0.060]",
+            "semi_axes_m = [0.096, 0.0]",
+            "collision_ellipse.semi_axes_m: must be > 0",
+        ),
         ("id = 1", "id = -3", "tag.id: must be >= 0"),
         ('name = "breaker_hammer"', 'name = "hammer"', "attachment.name: must match the file name"),
     ],

@@ -1,4 +1,5 @@
-"""The console page from the real `demo` command, in headless Chromium: several watchers, reconnects, liveness.
+"""The console page from the real `demo` command, in headless Chromium: several watchers,
+reconnects, liveness.
 
 One `demo` subprocess (4x speed) serves every test in this module, so what is
 checked is what an operator's browser gets: several browsers (separate
@@ -32,19 +33,36 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from viser_browser import (CHROMIUM, CHROMIUM_FLAGS, SCREENSHOT_DIR, drain_lines, robot_blue_px, stop_demo,
-                            view_pixels)
+from viser_browser import (
+    CHROMIUM,
+    CHROMIUM_FLAGS,
+    SCREENSHOT_DIR,
+    drain_lines,
+    robot_blue_px,
+    stop_demo,
+    view_pixels,
+)
 from waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 1280, 800
 ROBOT_MIN_PX = 1000  # the arm far away is ~3000 px; the gizmo alone ~110
 STAGE_NAMES = ("initialization", "preparation", "range alignment", "angle alignment")
-LIVE_LINES = ("Sensor link", "Camera ", "Base forward", "Joints to go", "Spheres", "{W}–{T}", "▶ ", *STAGE_NAMES)
+LIVE_LINES = (
+    "Sensor link",
+    "Camera ",
+    "Base forward",
+    "Joints to go",
+    "Spheres",
+    "{W}–{T}",
+    "▶ ",
+    *STAGE_NAMES,
+)
 PANEL_PARTS = ("angle alignment", "Base forward", "Sensor link", "Camera ")
 TIMEOUT_S = 60.0
-# Two watchers, not three: at 4x the demo alone keeps one of this machine's two cores busy, and each browser
-# renders in software and handles every tick's update; three took ~30 s just to connect, two take ~17 s.
+# Two watchers, not three: at 4x the demo alone keeps one of this machine's two cores busy, and each
+# browser renders in software and handles every tick's update; three took ~30 s just to connect, two
+# take ~17 s.
 WATCHERS = 2
 
 
@@ -68,22 +86,46 @@ def _free_port() -> int:
 def demo(tmp_path_factory) -> Iterator[Demo]:
     port = _free_port()
     url = f"http://127.0.0.1:{port}/"
-    # sys.executable is .venv/bin/python when the suite runs as the README says; the timing report the demo
-    # writes when the change completes goes to a temporary folder, not the repository's reports/
-    process = subprocess.Popen([sys.executable, "-m", "console", "demo", "--port", str(port), "--speed", "4",
-                                "--seconds", "120", "--report-dir", str(tmp_path_factory.mktemp("reports"))],
-                               cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    # sys.executable is .venv/bin/python when the suite runs as the README says; the timing report
+    # the demo writes when the change completes goes to a temporary folder, not the repository's
+    # reports/
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "console",
+            "demo",
+            "--port",
+            str(port),
+            "--speed",
+            "4",
+            "--seconds",
+            "120",
+            "--report-dir",
+            str(tmp_path_factory.mktemp("reports")),
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     running = Demo(process, url)
     serving = threading.Event()
-    threading.Thread(target=drain_lines, args=(process.stdout, running.stdout, serving, f"open {url}"), daemon=True).start()
+    threading.Thread(
+        target=drain_lines,
+        args=(process.stdout, running.stdout, serving, f"open {url}"),
+        daemon=True,
+    ).start()
     threading.Thread(target=drain_lines, args=(process.stderr, running.stderr), daemon=True).start()
     try:
         deadline = time.monotonic() + TIMEOUT_S
         while not serving.wait(0.1):  # and fail at once, not at the deadline, if it dies first
             if process.poll() is not None or time.monotonic() > deadline:
                 time.sleep(0.2)  # the rest of its stderr
-                raise RuntimeError(f"the demo never said where to open it:\n{''.join(running.stderr)[-3000:]}")
+                raise RuntimeError(
+                    f"the demo never said where to open it:\n{''.join(running.stderr)[-3000:]}"
+                )
         yield running
     finally:
         stop_demo(process)
@@ -94,7 +136,9 @@ def browser():
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as playwright:
-        chromium = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS)
+        chromium = playwright.chromium.launch(
+            executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS
+        )
         try:
             yield chromium
         finally:
@@ -112,9 +156,11 @@ def _goto(browser, url: str):
 def _ready(page) -> str:
     """Wait for the three.js canvas, "Connected" and the panel's parts; the panel's text then."""
     page.wait_for_selector("canvas[data-engine^='three.js']", timeout=TIMEOUT_S * 1000)
-    page.wait_for_function("document.body.innerText.includes('Connected')", timeout=TIMEOUT_S * 1000)
-    # the markdown blocks arrive with the GUI state just after the connection, each rendered on its own;
-    # a part that never comes is left to the caller's assertions, which show the text
+    page.wait_for_function(
+        "document.body.innerText.includes('Connected')", timeout=TIMEOUT_S * 1000
+    )
+    # the markdown blocks arrive with the GUI state just after the connection, each rendered on its
+    # own; a part that never comes is left to the caller's assertions, which show the text
     wait_for(lambda: all(part in page.inner_text("body") for part in PANEL_PARTS), 10.0)
     return page.inner_text("body")
 
@@ -129,8 +175,8 @@ def console_page(browser, url: str) -> Iterator[tuple[object, str]]:
 
 
 def _robot_screenshot(page, timeout_s: float = TIMEOUT_S) -> tuple[bytes, int]:
-    """Screenshots until the robot is drawn (meshes arrive asynchronously, and the replay keeps moving,
-    so consecutive screenshots never settle); the last one and its robot pixel count."""
+    """Screenshots until the robot is drawn (meshes arrive asynchronously, and the replay keeps
+    moving, so consecutive screenshots never settle); the last one and its robot pixel count."""
     deadline = time.monotonic() + timeout_s
     while True:
         png = page.screenshot()
@@ -158,7 +204,9 @@ def _assert_full_panel(text: str) -> None:
     for name in STAGE_NAMES:
         assert name in text, text
     assert _active_stage(text) is not None, text
-    assert re.match(r"Sensor link .+: \d+ Hz, age ", _line(text, "Sensor link")), text  # any state: it is shown
+    assert re.match(r"Sensor link .+: \d+ Hz, age ", _line(text, "Sensor link")), (
+        text
+    )  # any state: it is shown
     assert re.match(r"Camera .+, tag age ", _line(text, "Camera")), text
     assert _line(text, "Base forward"), text
 
@@ -178,8 +226,11 @@ def test_several_browsers_watch_at_once(demo, browser):
     try:
         for text in [_ready(page) for page in pages]:
             _assert_full_panel(text)
-        # they watch one console: all show the same stage (read again if one moved on between the reads)
-        assert wait_for(lambda: len({_active_stage(page.inner_text("body")) for page in pages}) == 1, 20.0)
+        # they watch one console: all show the same stage (read again if one moved on between the
+        # reads)
+        assert wait_for(
+            lambda: len({_active_stage(page.inner_text("body")) for page in pages}) == 1, 20.0
+        )
         for n, page in enumerate(pages, start=1):
             png, count = _robot_screenshot(page)
             _save(png, n)
@@ -199,7 +250,8 @@ def test_a_browser_that_reconnects_gets_the_whole_state(demo, browser):
         _assert_full_panel(text)
         png, count = _robot_screenshot(page)
         _save(png, WATCHERS + 1)
-        # the meshes were sent once, before this page existed: drawn only if a new client gets the scene too
+        # the meshes were sent once, before this page existed: drawn only if a new client gets the
+        # scene too
         assert count > ROBOT_MIN_PX, f"the reconnected page shows no robot ({count} px)"
     # (its stage times cannot be compared with the first page's: at 4x the replay loops every 22 s,
     # and a loop starts the change, and its times, afresh)
@@ -214,10 +266,13 @@ def _stage_seconds(text: str) -> int:
 
 def test_the_page_keeps_updating(demo, browser):
     with console_page(browser, demo.url) as (page, before):
-        # the numbers, the stage times, the link's rate and the tag's age move with the replay, though not all
-        # at every moment (during the tag loss the numbers are N/A, once done the times stop); a frozen page's never
+        # the numbers, the stage times, the link's rate and the tag's age move with the replay,
+        # though not all at every moment (during the tag loss the numbers are N/A, once done the
+        # times stop); a frozen page's never
         assert _live_lines(before)
-        assert wait_for(lambda: _live_lines(page.inner_text("body")) != _live_lines(before), 10.0), before
+        assert wait_for(
+            lambda: _live_lines(page.inner_text("body")) != _live_lines(before), 10.0
+        ), before
         # and the 3D view moves: the robot drives and turns in the replay
         first = view_pixels(_robot_screenshot(page)[0])
         deadline = time.monotonic() + 10.0

@@ -1,4 +1,5 @@
-"""The console running as it does live, on its threads: links that drop and return, and the serve command.
+"""The console running as it does live, on its threads: links that drop and return, and the serve
+command.
 
 The demo recording is replayed at 1x and its serial bytes relayed through a
 TCP port the test can take away and give back (a serial server going off
@@ -23,6 +24,7 @@ import cv2
 import numpy as np
 import pytest
 import viser
+from waiting import wait_for
 
 from console.app import ConsoleApp
 from console.camera.intrinsics import load_tracking
@@ -34,13 +36,13 @@ from console.recording.replay import Replay
 from console.recording.session import read_session
 from console.recording.simulate import demo_path
 from console.sensors.reader import SerialReader
-from waiting import wait_for
 
 LIVE_FROM_S = 40.0  # into the demo: preparation, the attachment in view and every number live
 
 
 class Relay:
-    """Replay's pty -> a TCP port, which can vanish and return; records anything the console sends back."""
+    """Replay's pty -> a TCP port, which can vanish and return; records anything the console sends
+    back."""
 
     def __init__(self, tty: str) -> None:
         self.port = _free_port()
@@ -103,7 +105,8 @@ class Relay:
 
 
 class GatedCamera:
-    """A camera source whose frames can be stopped, as a camera that stalls: health says so by the age."""
+    """A camera source whose frames can be stopped, as a camera that stalls: health says so by the
+    age."""
 
     def __init__(self, source) -> None:
         self.source, self.name = source, "gated"
@@ -125,7 +128,9 @@ class GatedCamera:
         if self._held is None:
             return SourceHealth(self.name, "opening", 0, None)
         age = time.monotonic() - self._held.received_s
-        return SourceHealth(self.name, "streaming" if age < 1.0 else "stalled", self._held.index + 1, age)
+        return SourceHealth(
+            self.name, "streaming" if age < 1.0 else "stalled", self._held.index + 1, age
+        )
 
 
 def _free_port() -> int:
@@ -144,8 +149,18 @@ def live(robot, tmp_path):
     camera = GatedCamera(replay.camera)
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     attachments = {name: load_attachment(name) for name in attachment_names()}
-    app = ConsoleApp(server, robot, load_robot_shape(), attachments, reader, camera, session.intrinsics,
-                     load_tracking(), load_tolerances(), session_clock=replay.position_s).start()
+    app = ConsoleApp(
+        server,
+        robot,
+        load_robot_shape(),
+        attachments,
+        reader,
+        camera,
+        session.intrinsics,
+        load_tracking(),
+        load_tolerances(),
+        session_clock=replay.position_s,
+    ).start()
     try:
         yield app, relay, camera, reader
     finally:
@@ -169,12 +184,16 @@ def _ticks_on(app, seconds: float) -> bool:
 
 def test_serial_link_drops_and_returns(live):
     app, relay, _, reader = live
-    assert wait_for(lambda: app.state is not None and app.state.guidance.live, timeout_s=20.0), _panel(app)
+    assert wait_for(lambda: app.state is not None and app.state.guidance.live, timeout_s=20.0), (
+        _panel(app)
+    )
     assert "Sensor link** connected" in app.view.link.content
     assert re.search(r"θ2 -?\d+\.\d °", app.view.numbers.content)
 
     relay.down()
-    assert wait_for(lambda: "disconnected" in app.view.link.content, timeout_s=10.0), app.view.link.content
+    assert wait_for(lambda: "disconnected" in app.view.link.content, timeout_s=10.0), (
+        app.view.link.content
+    )
     assert wait_for(lambda: not app.state.guidance.live, timeout_s=5.0)
     assert app.state.guidance.why_not_live == "sensor data is stale"
     panel = _panel(app)
@@ -190,9 +209,13 @@ def test_serial_link_drops_and_returns(live):
 
 def test_camera_stalls_and_returns(live):
     app, _, camera, _ = live
-    assert wait_for(lambda: app.state is not None and app.state.guidance.live, timeout_s=20.0), _panel(app)
+    assert wait_for(lambda: app.state is not None and app.state.guidance.live, timeout_s=20.0), (
+        _panel(app)
+    )
     camera.open = False
-    assert wait_for(lambda: "Camera** stalled" in app.view.link.content, timeout_s=5.0), app.view.link.content
+    assert wait_for(lambda: "Camera** stalled" in app.view.link.content, timeout_s=5.0), (
+        app.view.link.content
+    )
     assert wait_for(lambda: not app.state.guidance.live, timeout_s=5.0)
     assert "not in view" in app.state.guidance.why_not_live
     assert "{W}–{T}** N/A" in app.view.numbers.content
@@ -220,8 +243,10 @@ def _write_video(path, session, seconds: float = 6.0) -> None:
     frames = [(t - start) / 1e9 for t, _ in session.images]
     first = int(np.searchsorted(frames, LIVE_FROM_S))
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (1280, 720))
-    for _, jpeg in session.images[first:first + int(10 * seconds)]:
-        writer.write(cv2.resize(cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR), (1280, 720)))
+    for _, jpeg in session.images[first : first + int(10 * seconds)]:
+        writer.write(
+            cv2.resize(cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR), (1280, 720))
+        )
     writer.release()
 
 
@@ -235,9 +260,26 @@ def test_serve_runs_live_and_reports_link_events(tmp_path):
     relay = Relay(replay.serial_url)
     port = _free_port()
     process = subprocess.Popen(
-        [sys.executable, "-m", "console", "serve", "--serial", relay.url, "--camera", str(video), "--port", str(port),
-         "--seconds", "12", "--report-dir", str(tmp_path / "reports")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "console",
+            "serve",
+            "--serial",
+            relay.url,
+            "--camera",
+            str(video),
+            "--port",
+            str(port),
+            "--seconds",
+            "12",
+            "--report-dir",
+            str(tmp_path / "reports"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         lines = []
         while not lines or "open http" not in lines[-1]:  # viser's banner comes first
@@ -258,22 +300,46 @@ def test_serve_runs_live_and_reports_link_events(tmp_path):
     assert any("connected" in e and "disconnected" not in e for e in events)
     assert any("disconnected" in e for e in events), err
     assert "connected" in events[-1] and "disconnected" not in events[-1]  # back at the end
-    assert any("camera" in line and "ended" in line for line in err.splitlines())  # the file ran out: said so
+    assert any(
+        "camera" in line and "ended" in line for line in err.splitlines()
+    )  # the file ran out: said so
     assert "Traceback" not in err
     assert relay.back_from_console == b""
 
 
 def test_serve_refuses_a_bad_port_or_intrinsics(tmp_path):
-    bad = subprocess.run([sys.executable, "-m", "console", "serve", "--serial", "socket://nohost", "--camera", "0"],
-                         capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "socket://host:port" in bad.stderr and bad.stderr.count("\n") == 1
-    missing = subprocess.run([sys.executable, "-m", "console", "serve", "--serial", "loop://", "--camera", "0",
-                              "--intrinsics", str(tmp_path / "none.toml")], capture_output=True, text=True, timeout=60)
+    bad = subprocess.run(
+        [sys.executable, "-m", "console", "serve", "--serial", "socket://nohost", "--camera", "0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert (
+        bad.returncode == 2 and "socket://host:port" in bad.stderr and bad.stderr.count("\n") == 1
+    )
+    missing = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "console",
+            "serve",
+            "--serial",
+            "loop://",
+            "--camera",
+            "0",
+            "--intrinsics",
+            str(tmp_path / "none.toml"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert missing.returncode == 2 and "none.toml" in missing.stderr
 
 
 def test_a_new_change_starts_afresh_on_request_and_when_a_replay_goes_back(robot):
-    """Stepped through the demo (as the screenshot tests do): into preparation, then back to the start."""
+    """Stepped through the demo (as the screenshot tests do): into preparation, then back to the
+    start."""
     from test_console_screenshots import stepped_console
 
     with stepped_console(robot) as (app, link, camera):
@@ -282,22 +348,31 @@ def test_a_new_change_starts_afresh_on_request_and_when_a_replay_goes_back(robot
             state = app.tick(at_s).state
             if state.guidance.stage == "preparation":
                 break
-        assert state.guidance.stage == "preparation" and state.guidance.stage_times_s["initialization"] > 20.0
+        assert (
+            state.guidance.stage == "preparation"
+            and state.guidance.stage_times_s["initialization"] > 20.0
+        )
         app.request_new_change()
         state = app.tick(link.now + 0.1).state
         assert state.guidance.stage == "initialization"
         assert state.guidance.stage_times_s["initialization"] == pytest.approx(0.0, abs=0.2)
-        for index, (at_s, _) in enumerate(camera.frames[index:index + 40], start=index):
+        for index, (at_s, _) in enumerate(camera.frames[index : index + 40], start=index):
             camera.index, link.now = index, at_s
             state = app.tick(at_s).state
-        assert state.guidance.stage == "preparation"  # the parked robot passes initialization again at once
+        assert (
+            state.guidance.stage == "preparation"
+        )  # the parked robot passes initialization again at once
         camera.index, link.now = 0, 0.0  # the replay loops
         state = app.tick(0.0).state
-        assert state.guidance.stage == "initialization" and sum(state.guidance.stage_times_s.values()) < 0.2
+        assert (
+            state.guidance.stage == "initialization"
+            and sum(state.guidance.stage_times_s.values()) < 0.2
+        )
 
 
 def test_panel_numbers_refresh_at_a_readable_rate_and_changes_of_state_at_once(robot, monkeypatch):
-    """The scene follows every tick; the panel's numbers every PANEL_REFRESH_S; a new stage on its tick."""
+    """The scene follows every tick; the panel's numbers every PANEL_REFRESH_S; a new stage on its
+    tick."""
     from types import SimpleNamespace
 
     from test_console_screenshots import stepped_console
@@ -316,7 +391,9 @@ def test_panel_numbers_refresh_at_a_readable_rate_and_changes_of_state_at_once(r
         assert state.guidance.live
         shown = app.view.numbers.content
         states = []
-        for _ in range(3):  # three ticks within the refresh time, on both clocks: the arm moves, the text waits
+        for _ in range(
+            3
+        ):  # three ticks within the refresh time, on both clocks: the arm moves, the text waits
             link.now += step_s
             wall.now += step_s
             states.append(app.tick(link.now).state)
@@ -336,10 +413,13 @@ def test_panel_numbers_refresh_at_a_readable_rate_and_changes_of_state_at_once(r
         assert "**▶ initialization**" in app.view.stage_list.content
 
 
-@pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")  # the panel, after the server went
+@pytest.mark.filterwarnings(
+    "ignore:Queued a .* on a closed connection"
+)  # the panel, after the server went
 def test_ticks_draw_on_the_servers_loop_and_do_not_hang_once_it_stops(live):
-    """Drawn on viser's event-loop thread: each tick's update is complete when the tick ends; with the server
-    gone the ticks go on (the panel's state is kept) without waiting for a loop that will not run."""
+    """Drawn on viser's event-loop thread: each tick's update is complete when the tick ends;
+    with the server gone the ticks go on (the panel's state is kept) without waiting for a loop
+    that will not run."""
     app, _, _, _ = live
     assert wait_for(lambda: len(app.tick_log) > 20, timeout_s=20.0)
     arrived, drawn, ended = app.tick_log[-1]
@@ -350,12 +430,15 @@ def test_ticks_draw_on_the_servers_loop_and_do_not_hang_once_it_stops(live):
     def recording_draw(snapshot):
         loop_threads.append(threading.current_thread().name)
         original(snapshot)
+
     app.view.draw = recording_draw
     assert wait_for(lambda: len(loop_threads) > 5, timeout_s=5.0)
     assert "console tick" not in loop_threads  # never on the tick's own thread
     app.server.stop()
     before = len(app.tick_log)
     started = time.monotonic()
-    assert wait_for(lambda: len(app.tick_log) > before + 20, timeout_s=5.0)  # ~100 Hz still, no 1 s waits
+    assert wait_for(
+        lambda: len(app.tick_log) > before + 20, timeout_s=5.0
+    )  # ~100 Hz still, no 1 s waits
     assert time.monotonic() - started < 2.0
     assert all(d is None for _, d, _ in list(app.tick_log)[-10:])  # and none counted as drawn

@@ -1,4 +1,5 @@
-"""The console on the shipped demo recording, in headless Chromium: one screenshot per stage (SPEC 6).
+"""The console on the shipped demo recording, in headless Chromium: one screenshot per stage (SPEC
+6).
 
 Deterministic: instead of a real-time replay, the test steps the console's
 tick through the recording's camera frames in order, with the joint state
@@ -21,25 +22,41 @@ import numpy as np
 import pytest
 import viser
 from PIL import Image
+from viser_browser import SCREENSHOT_DIR, ViewCamera, browser_on, robot_blue_px
 
 from console.app import ConsoleApp
 from console.camera.intrinsics import load_tracking
 from console.camera.sources import CameraFrame, SourceHealth
-from console.config import (attachment_names, load_attachment, load_calibration, load_paper_times, load_robot,
-                            load_tolerances)
+from console.config import (
+    attachment_names,
+    load_attachment,
+    load_calibration,
+    load_paper_times,
+    load_robot,
+    load_tolerances,
+)
 from console.core.sensing import JointEstimator
 from console.description.shapes import load_robot_shape
 from console.recording.session import read_session
 from console.recording.simulate import demo_path
 from console.sensors.reader import LinkHealth, SensorReading
 from console.sensors.wire import FrameParser, LinkCounters
-from viser_browser import SCREENSHOT_DIR, ViewCamera, browser_on, robot_blue_px
 
 WIDTH, HEIGHT = 1400, 850
 PANEL_LEFT_PX = 1050  # the GUI panel covers the view right of this
-MOMENTS = {"initialization": 28.0, "preparation": 45.0, "link_stale": 48.0, "tag_lost": 53.5,
-           "range_alignment": 70.0, "angle_alignment": 81.0, "done": 87.0}
-LINK_SILENT_S = (46.8, 48.1)  # the robot's link sends nothing for this while (it stays connected): stale data
+MOMENTS = {
+    "initialization": 28.0,
+    "preparation": 45.0,
+    "link_stale": 48.0,
+    "tag_lost": 53.5,
+    "range_alignment": 70.0,
+    "angle_alignment": 81.0,
+    "done": 87.0,
+}
+LINK_SILENT_S = (
+    46.8,
+    48.1,
+)  # the robot's link sends nothing for this while (it stays connected): stale data
 
 
 @dataclass
@@ -64,18 +81,27 @@ def _drawn_lines(view) -> dict:
     return lines
 
 
-def _fraction_on(mask: np.ndarray, camera: ViewCamera, line_segments: np.ndarray, per_segment: int = 12) -> float:
-    """Of points spread along drawn segments, the fraction with a mask pixel within 3 px of their projection."""
+def _fraction_on(
+    mask: np.ndarray, camera: ViewCamera, line_segments: np.ndarray, per_segment: int = 12
+) -> float:
+    """Of points spread along drawn segments, the fraction with a mask pixel within 3 px of their
+    projection."""
     t = np.linspace(0.0, 1.0, per_segment)[None, :, None]
     points = (line_segments[:, :1] * (1 - t) + line_segments[:, 1:] * t).reshape(-1, 3)
     uv = np.round(camera.project(points, WIDTH, HEIGHT)).astype(int)
-    inside = (uv[:, 0] >= 3) & (uv[:, 0] < mask.shape[1] - 3) & (uv[:, 1] >= 3) & (uv[:, 1] < mask.shape[0] - 3)
-    hits = [mask[v - 3:v + 4, u - 3:u + 4].any() for u, v in uv[inside]]
+    inside = (
+        (uv[:, 0] >= 3)
+        & (uv[:, 0] < mask.shape[1] - 3)
+        & (uv[:, 1] >= 3)
+        & (uv[:, 1] < mask.shape[0] - 3)
+    )
+    hits = [mask[v - 3 : v + 4, u - 3 : u + 4].any() for u, v in uv[inside]]
     return float(np.mean(hits)) if hits else 0.0
 
 
 class SteppedLink:
-    """The serial side at a chosen session time: the latest decoded frame, as a SerialReader would give it."""
+    """The serial side at a chosen session time: the latest decoded frame, as a SerialReader would
+    give it."""
 
     def __init__(self, session, estimator):
         parser, start = FrameParser(), session.start_ns
@@ -85,7 +111,9 @@ class SteppedLink:
                 self.states.append(((t - start) / 1e9, estimator.estimate(frame)))
         self.times = np.array([t for t, _ in self.states])
         self.now = 0.0
-        self.silent_from: float | None = None  # no frame arrives after this session time (None: they all do)
+        self.silent_from: float | None = (
+            None  # no frame arrives after this session time (None: they all do)
+        )
 
     def latest(self):
         last = self.now if self.silent_from is None else min(self.now, self.silent_from)
@@ -97,8 +125,15 @@ class SteppedLink:
 
     def health(self):
         reading = self.latest()
-        return LinkHealth("recording", True, "connected", 100.0, None if reading is None else reading.age_s,
-                          LinkCounters(), 0)
+        return LinkHealth(
+            "recording",
+            True,
+            "connected",
+            100.0,
+            None if reading is None else reading.age_s,
+            LinkCounters(),
+            0,
+        )
 
 
 class SteppedCamera:
@@ -111,7 +146,9 @@ class SteppedCamera:
         if self.index < 0:
             return None
         at, jpeg = self.frames[self.index]
-        return CameraFrame(cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR), at, self.index, jpeg)
+        return CameraFrame(
+            cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR), at, self.index, jpeg
+        )
 
     def health(self):
         return SourceHealth("recording", "streaming", self.index + 1, 0.0)
@@ -127,7 +164,9 @@ def _free_port() -> int:
 
 def _browser_camera(page) -> ViewCamera:
     camera = page.client.camera
-    return ViewCamera(tuple(camera.position), tuple(camera.look_at), tuple(camera.up_direction), float(camera.fov))
+    return ViewCamera(
+        tuple(camera.position), tuple(camera.look_at), tuple(camera.up_direction), float(camera.fov)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -137,13 +176,28 @@ def report_dir(tmp_path_factory):
 
 @contextmanager
 def stepped_console(robot, **app_options):
-    """The demo's ConsoleApp, stepped by hand: set ``camera.index`` and ``link.now``, then ``app.tick``."""
+    """The demo's ConsoleApp, stepped by hand: set ``camera.index`` and ``link.now``, then
+    ``app.tick``."""
     session = read_session(demo_path())
-    link, camera = SteppedLink(session, JointEstimator(robot, load_calibration(robot))), SteppedCamera(session)
+    link, camera = (
+        SteppedLink(session, JointEstimator(robot, load_calibration(robot))),
+        SteppedCamera(session),
+    )
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     attachments = {n: load_attachment(n) for n in attachment_names()}
-    app = ConsoleApp(server, robot, load_robot_shape(), attachments, link, camera, session.intrinsics, load_tracking(),
-                     load_tolerances(), session_clock=lambda: link.now, **app_options)
+    app = ConsoleApp(
+        server,
+        robot,
+        load_robot_shape(),
+        attachments,
+        link,
+        camera,
+        session.intrinsics,
+        load_tracking(),
+        load_tolerances(),
+        session_clock=lambda: link.now,
+        **app_options,
+    )
     try:
         yield app, link, camera
     finally:
@@ -153,23 +207,35 @@ def stepped_console(robot, **app_options):
 @pytest.fixture(scope="module")
 def shots(report_dir):
     results = {}
-    with stepped_console(load_robot(), report_dir=report_dir, paper_times_s=load_paper_times()) as (app, link, camera):
+    with stepped_console(load_robot(), report_dir=report_dir, paper_times_s=load_paper_times()) as (
+        app,
+        link,
+        camera,
+    ):
         with browser_on(app.server, width=WIDTH, height=HEIGHT) as page:
             moments = sorted(MOMENTS.items(), key=lambda item: item[1])
             for index, (at_s, _) in enumerate(camera.frames):
                 camera.index, link.now = index, at_s
-                link.silent_from = LINK_SILENT_S[0] if LINK_SILENT_S[0] <= at_s < LINK_SILENT_S[1] else None
+                link.silent_from = (
+                    LINK_SILENT_S[0] if LINK_SILENT_S[0] <= at_s < LINK_SILENT_S[1] else None
+                )
                 state = app.tick(at_s).state
                 while moments and at_s >= moments[0][1]:
                     name, _ = moments.pop(0)
                     image = page.settled_screenshot()
                     (SCREENSHOT_DIR / f"console_{name}.png").write_bytes(image)
                     view = app.view
-                    results[name] = Shot(state, image, page.page.inner_text("body"), _browser_camera(page),
-                                         [sphere.position.copy() for sphere in view.spheres],
-                                         dict(view._frames_shown), _drawn_lines(view),
-                                         [label.visible for label in view.sphere_labels],
-                                         view.turn_label.text if view.turn_label.visible else None)
+                    results[name] = Shot(
+                        state,
+                        image,
+                        page.page.inner_text("body"),
+                        _browser_camera(page),
+                        [sphere.position.copy() for sphere in view.spheres],
+                        dict(view._frames_shown),
+                        _drawn_lines(view),
+                        [label.visible for label in view.sphere_labels],
+                        view.turn_label.text if view.turn_label.visible else None,
+                    )
                 if not moments:
                     break
     return results
@@ -188,10 +254,17 @@ def test_each_stage_is_highlighted_in_turn(shots):
     for name in ("initialization", "preparation", "range_alignment", "angle_alignment"):
         shot = shots[name]
         stage = name.replace("_", " ")
-        assert shot.state.guidance.stage == stage, (name, shot.state.guidance.stage, shot.state.guidance.why_not_live)
+        assert shot.state.guidance.stage == stage, (
+            name,
+            shot.state.guidance.stage,
+            shot.state.guidance.why_not_live,
+        )
         assert f"▶ {stage}" in shot.text
     times = shots["done"].state.guidance.stage_times_s
-    assert shots["done"].state.guidance.stage == "done" and "attachment change complete" in shots["done"].text
+    assert (
+        shots["done"].state.guidance.stage == "done"
+        and "attachment change complete" in shots["done"].text
+    )
     assert all(times[s] > 0 for s in times) and sum(times.values()) == pytest.approx(87.0, abs=15.0)
 
 
@@ -199,12 +272,17 @@ def test_initialization_draws_the_wireframe_and_the_figure_7_band(shots):
     shot = shots["initialization"]
     view = _view_pixels(shot.png)
     white = view.min(axis=-1) > 220  # unlit white lines render at 226 through the tone mapping
-    # the assistance wireframe is white where it was drawn (the robot's tracks may hide a little of it)
-    assert _fraction_on(white, shot.camera, shot.lines["wireframe"]) > 0.4  # 0.52 here: the tracks hide the rest
+    # the assistance wireframe is white where it was drawn (the robot's tracks may hide a little of
+    # it)
+    assert (
+        _fraction_on(white, shot.camera, shot.lines["wireframe"]) > 0.4
+    )  # 0.52 here: the tracks hide the rest
     r, g, b = view[..., 0], view[..., 1], view[..., 2]
     band = (g > r + 25) & (g > b + 5) & (g > 60)  # the translucent green band over the dark floor
     assert band.sum() > 1200  # 2.4k px here: the recommended band is only 23 cm deep
-    assert _fraction_on(band, shot.camera, shot.lines["band"]) > 0.5  # where drawn (0.67: the attachment lies on it)
+    assert (
+        _fraction_on(band, shot.camera, shot.lines["band"]) > 0.5
+    )  # where drawn (0.67: the attachment lies on it)
 
 
 def test_preparation_spheres_are_where_the_planner_put_them(shots):
@@ -216,7 +294,9 @@ def test_preparation_spheres_are_where_the_planner_put_them(shots):
     for centre in shot.spheres_m:
         u, v = shot.camera.project(np.asarray(centre)[None, :], WIDTH, HEIGHT)[0]
         assert 0 <= u < PANEL_LEFT_PX and 0 <= v < HEIGHT, (u, v)  # both in the stage's view
-        patches.append(purple[max(0, int(v) - 12):int(v) + 13, max(0, int(u) - 12):int(u) + 13].mean())
+        patches.append(
+            purple[max(0, int(v) - 12) : int(v) + 13, max(0, int(u) - 12) : int(u) + 13].mean()
+        )
     # joint 4's sphere shows at its projected centre; joint 3's may be behind the boom as it swings
     # up to it (seen here), which is why each sphere has a label drawn over everything
     assert patches[1] > 0.3, patches
@@ -228,7 +308,9 @@ def test_alignment_draws_the_paths_and_the_turn_still_to_go(shots):
         shot = shots[name]
         view = _view_pixels(shot.png)
         r, g, b = view[..., 0], view[..., 1], view[..., 2]
-        cyan = (g > 185) & (b > 205) & (r < 150)  # {W}'s path (60, 200, 255) renders as (122, 205, 225)
+        cyan = (
+            (g > 185) & (b > 205) & (r < 150)
+        )  # {W}'s path (60, 200, 255) renders as (122, 205, 225)
         red = (r > 200) & (g < 90) & (b < 90)  # the collision ellipse
         assert _fraction_on(cyan, shot.camera, shot.lines["hitch"]) > 0.6, name
         assert _fraction_on(red, shot.camera, shot.lines["ellipse"]) > 0.6, name
@@ -255,23 +337,35 @@ def test_tag_loss_shows_na_and_the_last_guidance_greyed(shots):
     # ... so the wireframe is the last one, where it was, in grey: not white, not gone
     assert _fraction_on(grey, shot.camera, shot.lines["wireframe"]) > 0.4
     assert _fraction_on(white, shot.camera, shot.lines["wireframe"]) < 0.15
-    assert _purple(view).sum() < 20 and all(shot.sphere_labels_shown)  # the spheres greyed, still labelled
+    assert _purple(view).sum() < 20 and all(
+        shot.sphere_labels_shown
+    )  # the spheres greyed, still labelled
 
 
 def test_a_silent_link_greys_the_robot_at_its_last_pose(shots):
     shot, live = shots["link_stale"], shots["preparation"]
-    assert not shot.state.guidance.live and shot.state.guidance.why_not_live == "sensor data is stale"
-    assert shot.state.joints_rad is None and "θ2 N/A" in shot.text and "guidance paused" in shot.text
-    # the robot is still drawn where it last was, but grey: none of its blue shows, as it does when live
-    assert robot_blue_px(live.png) > 3000 and robot_blue_px(shot.png) < 0.05 * robot_blue_px(live.png)
+    assert (
+        not shot.state.guidance.live and shot.state.guidance.why_not_live == "sensor data is stale"
+    )
+    assert (
+        shot.state.joints_rad is None and "θ2 N/A" in shot.text and "guidance paused" in shot.text
+    )
+    # the robot is still drawn where it last was, but grey: none of its blue shows, as it does when
+    # live
+    assert robot_blue_px(live.png) > 3000 and robot_blue_px(shot.png) < 0.05 * robot_blue_px(
+        live.png
+    )
     grey = _view_pixels(shot.png)
     spread = grey.max(axis=-1) - grey.min(axis=-1)
     assert ((spread < 20) & (grey.min(axis=-1) > 60)).sum() > 3000  # the grey robot
-    assert shot.frames_shown["W"] and shot.frames_shown["R"]  # its quick-hitch and reference tag, where they were
+    assert (
+        shot.frames_shown["W"] and shot.frames_shown["R"]
+    )  # its quick-hitch and reference tag, where they were
 
 
 def test_the_numbers_are_those_of_the_stage(shots):
-    """The joints' and spheres' lines while they are the goal; from alignment on, {W}-{T} and the turn."""
+    """The joints' and spheres' lines while they are the goal; from alignment on, {W}-{T} and the
+    turn."""
     for name in ("initialization", "preparation"):
         assert "Joints to go" in shots[name].text and "Spheres" in shots[name].text
     for name in ("range_alignment", "angle_alignment", "done"):
@@ -282,7 +376,9 @@ def test_the_numbers_are_those_of_the_stage(shots):
 
 def test_the_end_shows_and_saves_the_table_3_comparison(shots, report_dir):
     text = shots["done"].text
-    assert "paper, without planning" in text and "250 s" in text and "135 s" in text  # the paper's totals
+    assert (
+        "paper, without planning" in text and "250 s" in text and "135 s" in text
+    )  # the paper's totals
     reports = list(report_dir.glob("attachment_change_*.md"))
     assert len(reports) == 1
     report = reports[0].read_text()

@@ -14,7 +14,13 @@ from console.core.cylinders import cylinder_poses, link_frames
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import JOINT_NAMES, LINK_NAMES, hitch_vector
 from console.description import meshes
-from console.description.build import ROBOT_URDF, attachment_urdf_path, description_files, repo_root, stale_files
+from console.description.build import (
+    ROBOT_URDF,
+    attachment_urdf_path,
+    description_files,
+    repo_root,
+    stale_files,
+)
 from console.description.shapes import load_attachment_shape, load_robot_shape
 from console.description.urdf import CAMERA_LINK, HITCH_LINK, REFERENCE_TAG_LINK, attachment_frames
 from console.view.robot_drawing import load_urdf
@@ -48,18 +54,25 @@ def test_urdf_frames_are_the_equations_frames(robot, urdf):
             assert FRAME_NAMES[i] == ("W" if link == HITCH_LINK else str(i + 1))
             np.testing.assert_allclose(urdf.get_transform(link, "base_link"), frames[i], atol=1e-9)
         # the fixed frames {R} and {C} sit where the config puts them on their links
-        for link, mount in ((REFERENCE_TAG_LINK, robot.reference_tag.frame), (CAMERA_LINK, robot.camera_mount)):
+        for link, mount in (
+            (REFERENCE_TAG_LINK, robot.reference_tag.frame),
+            (CAMERA_LINK, robot.camera_mount),
+        ):
             parent = link_frames(robot.arm, q)[LINK_NAMES.index(mount.link)]
             local = _rpy_matrix(*mount.rpy_rad)
             local[:3, 3] = mount.position_m
-            np.testing.assert_allclose(urdf.get_transform(link, "base_link"), parent @ local, atol=1e-9)
+            np.testing.assert_allclose(
+                urdf.get_transform(link, "base_link"), parent @ local, atol=1e-9
+            )
 
 
 def test_joint_limits_are_the_configs(robot, urdf):
     assert urdf.actuated_joint_names == list(JOINT_NAMES)
     for name, joint_range in zip(JOINT_NAMES, robot.joint_ranges):
         limit = urdf.joint_map[name].limit
-        assert (limit.lower, limit.upper) == pytest.approx((joint_range.lower_rad, joint_range.upper_rad), abs=1e-11)
+        assert (limit.lower, limit.upper) == pytest.approx(
+            (joint_range.lower_rad, joint_range.upper_rad), abs=1e-11
+        )
 
 
 @pytest.mark.parametrize("path", URDFS, ids=lambda p: p.name)
@@ -78,7 +91,9 @@ def test_urdf_loads_with_every_mesh(path):
     assert visuals and len(model.scene.geometry) == len(visuals)
     for visual in visuals:
         assert (path.parent / visual.geometry.mesh.filename).resolve().is_file()
-        assert visual.material is not None and visual.material.name in {m.name for m in model.robot.materials}
+        assert visual.material is not None and visual.material.name in {
+            m.name for m in model.robot.materials
+        }
 
 
 def test_meshes_are_modest_and_every_robot_link_is_drawn(urdf):
@@ -97,16 +112,27 @@ def test_cylinder_meshes_fit_their_stroke(robot):
     files = description_files()
     for cylinder in robot.cylinders:
         barrel, rod = meshes.barrel_length_m(cylinder), meshes.rod_length_m(cylinder)
-        assert barrel < cylinder.stroke_m[0] and rod < cylinder.stroke_m[0]  # retracted, nothing pokes through a pin
-        assert barrel + rod > cylinder.stroke_m[1] + 0.01  # extended, the rod is still in the barrel
+        assert (
+            barrel < cylinder.stroke_m[0] and rod < cylinder.stroke_m[0]
+        )  # retracted, nothing pokes through a pin
+        assert (
+            barrel + rod > cylinder.stroke_m[1] + 0.01
+        )  # extended, the rod is still in the barrel
         for part, length in (("barrel", barrel), ("rod", rod)):
-            mesh = trimesh.load(trimesh.util.wrap_as_stream(files[Path(f"meshes/cylinders/{cylinder.name}_{part}.stl")]),
-                                file_type="stl")
-            assert mesh.bounds[0][0] == pytest.approx(0.0, abs=1e-9) and mesh.bounds[1][0] == pytest.approx(length)
+            mesh = trimesh.load(
+                trimesh.util.wrap_as_stream(
+                    files[Path(f"meshes/cylinders/{cylinder.name}_{part}.stl")]
+                ),
+                file_type="stl",
+            )
+            assert mesh.bounds[0][0] == pytest.approx(0.0, abs=1e-9) and mesh.bounds[1][
+                0
+            ] == pytest.approx(length)
 
 
 def test_cylinder_length_and_joint_angle_map_one_to_one_inside_the_stroke(robot):
-    """Over each joint's whole range the pin-to-pin length is strictly monotonic and within the stroke."""
+    """Over each joint's whole range the pin-to-pin length is strictly monotonic and within the
+    stroke."""
     rest = np.radians([0.0, 90.0, -60.0, -40.0, 100.0])
     for cylinder in robot.cylinders:
         index = JOINT_NAMES.index(cylinder.joint)
@@ -116,7 +142,10 @@ def test_cylinder_length_and_joint_angle_map_one_to_one_inside_the_stroke(robot)
         (pose,) = [p for p in cylinder_poses(robot, q) if p.cylinder.name == cylinder.name]
         steps = np.diff(pose.length_m)
         assert (steps > 0).all() or (steps < 0).all(), cylinder.name
-        assert cylinder.stroke_m[0] <= pose.length_m.min() and pose.length_m.max() <= cylinder.stroke_m[1]
+        assert (
+            cylinder.stroke_m[0] <= pose.length_m.min()
+            and pose.length_m.max() <= cylinder.stroke_m[1]
+        )
         # the other joints do not change it: a cylinder spans only its own joint
         other = q.copy()
         other[:, [i for i in range(1, 5) if i != index]] += 0.2
@@ -131,7 +160,9 @@ def test_lower_seat_is_the_quick_hitch_edge(robot):
     frames = forward_kinematics(robot.arm, q)
     hitch = frames[FRAME_NAMES.index("W")]
     seat = hitch @ np.array([*robot.hitch.lower_seat_m, 0.0, 1.0])
-    assert np.linalg.norm(seat[:3] - frames[3, :3, 3]) == pytest.approx(robot.hitch.edge_radius_m, abs=1e-3)
+    assert np.linalg.norm(seat[:3] - frames[3, :3, 3]) == pytest.approx(
+        robot.hitch.edge_radius_m, abs=1e-3
+    )
     assert np.linalg.norm(hitch[:3, 3] - frames[3, :3, 3]) == pytest.approx(hv.radius_m)
 
 
@@ -148,20 +179,31 @@ def test_attachment_frames_and_shape(robot, name):
 
     np.testing.assert_allclose(at("upper_shaft"), np.eye(4), atol=1e-12)
     np.testing.assert_allclose(at("lower_shaft")[:2, 3], attachment.lower_shaft_m, atol=1e-12)
-    np.testing.assert_allclose(at("quick_coupling")[:2, 3], attachment.coupling_centre_m, atol=1e-12)
+    np.testing.assert_allclose(
+        at("quick_coupling")[:2, 3], attachment.coupling_centre_m, atol=1e-12
+    )
     # the support point is A_R from {T}, A_Z below it when lying at RZ_T0
     support = at("support_point")[:2, 3]
     c, s = math.cos(attachment.rest_rz_rad), math.sin(attachment.rest_rz_rad)
     in_world = np.array([c * support[0] - s * support[1], s * support[0] + c * support[1]])
-    np.testing.assert_allclose(in_world, [attachment.support_run_m, -attachment.support_drop_m], atol=1e-12)
+    np.testing.assert_allclose(
+        in_world, [attachment.support_run_m, -attachment.support_drop_m], atol=1e-12
+    )
     assert np.linalg.norm(support) == pytest.approx(attachment.support_radius_m)
     # it fits the quick-hitch: the lower shaft sits in the lower seat
     assert attachment.lower_shaft_m == robot.hitch.lower_seat_m
     # lying at rest it stands on the floor, on its support point at the front
     lying = np.eye(4)
-    lying[:3, :3] = trimesh.transformations.rotation_matrix(attachment.rest_rz_rad, [0, 0, 1])[:3, :3]
-    points = np.vstack([trimesh.transform_points(m.vertices, lying @ model.scene.graph.get(n)[0])
-                        for n in model.scene.graph.nodes_geometry for m in [model.scene.geometry[model.scene.graph.get(n)[1]]]])
+    lying[:3, :3] = trimesh.transformations.rotation_matrix(attachment.rest_rz_rad, [0, 0, 1])[
+        :3, :3
+    ]
+    points = np.vstack(
+        [
+            trimesh.transform_points(m.vertices, lying @ model.scene.graph.get(n)[0])
+            for n in model.scene.graph.nodes_geometry
+            for m in [model.scene.geometry[model.scene.graph.get(n)[1]]]
+        ]
+    )
     assert points[:, 1].min() == pytest.approx(-attachment.support_drop_m, abs=0.01)
     assert points[:, 0].max() == pytest.approx(attachment.support_run_m, abs=0.01)
 
@@ -178,7 +220,9 @@ def test_bad_shape_values_are_named(tmp_path):
     with pytest.raises(ConfigError, match=r"links.base_link.parts\[0\].material: must be one of"):
         load_robot_shape(path)
     path.write_text(text.replace('kind = "box"', 'kind = "sphere"', 1))
-    with pytest.raises(ConfigError, match=r"parts\[0\].kind: must be one of box, cylinder, annulus, beam"):
+    with pytest.raises(
+        ConfigError, match=r"parts\[0\].kind: must be one of box, cylinder, annulus, beam"
+    ):
         load_robot_shape(path)
     with pytest.raises(ConfigError, match="no shape file"):
         load_attachment_shape("anvil", load_robot_shape().materials)

@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 import pytest
+from conftest import RZ_T0
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import RZ_T0
 from console.core.docking import (
     ArmPlanePose,
     alignment_lift_angle,
@@ -118,7 +118,9 @@ def test_agrees_with_a_fine_plain_sweep(robot, hammer, plan):
     g = docking_geometry(robot, hammer, RZ_T0)
     turn = np.linspace(-math.pi / 2, 0, 4001)
     alphas = np.radians(np.arange(140.0, 141.0, 0.001))
-    levels = np.array([np.min(ellipse_level(g, edge_arc(g, joint4_candidate(g, a), turn))) for a in alphas])
+    levels = np.array(
+        [np.min(ellipse_level(g, edge_arc(g, joint4_candidate(g, a), turn))) for a in alphas]
+    )
     first_touch = alphas[np.argmax(levels <= 1.0)]
     assert abs(first_touch - plan.approach_angle_rad) < math.radians(0.0011)
 
@@ -132,7 +134,8 @@ def test_paper_preparation_pose(robot, hammer):
 
 
 def test_drawn_paths_follow_the_robot(robot, hammer):
-    """The {W} path starts where FK puts {W} in the preparation pose and reaches {T} after the reserve turn."""
+    """The {W} path starts where FK puts {W} in the preparation pose and reaches {T} after the
+    reserve turn."""
     tee = ArmPlanePose(2.8, 0.485, RZ_T0)
     plan = solve_docking_point(robot, hammer, tee)
     ik = inverse_kinematics(robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad)
@@ -143,9 +146,13 @@ def test_drawn_paths_follow_the_robot(robot, hammer):
     w_docked = forward_kinematics(robot.arm, q)[5, [0, 2], 3]
     np.testing.assert_allclose(w_docked, [tee.x_m, tee.z_m], atol=1e-9)
     np.testing.assert_allclose(plan.lift_path_m[0], [tee.x_m, tee.z_m], atol=1e-12)
-    assert np.linalg.norm(plan.hitch_path_m[-1] - plan.lift_path_m[-1]) < 1e-3 + plan.distance_error_m
+    assert (
+        np.linalg.norm(plan.hitch_path_m[-1] - plan.lift_path_m[-1]) < 1e-3 + plan.distance_error_m
+    )
     g = docking_geometry(robot, hammer, tee.rz_rad)
-    np.testing.assert_allclose(ellipse_level(g, plan.collision_ellipse_m - [tee.x_m, tee.z_m]), 1.0, atol=1e-12)
+    np.testing.assert_allclose(
+        ellipse_level(g, plan.collision_ellipse_m - [tee.x_m, tee.z_m]), 1.0, atol=1e-12
+    )
     arc_radius = np.linalg.norm(plan.edge_arc_m - [plan.joint4.x_m, plan.joint4.z_m], axis=1)
     np.testing.assert_allclose(arc_radius, robot.hitch.edge_radius_m)
     for array in (plan.hitch_path_m, plan.lift_path_m, plan.edge_arc_m, plan.collision_ellipse_m):
@@ -168,7 +175,9 @@ def test_without_a_collision_the_whole_quarter_is_swept(robot, hammer):
     """Tilted far back, the coupling is never touched: the sweep runs to alpha = pi."""
     plan = solve_docking_point(robot, hammer, ArmPlanePose(0, 0, math.radians(130)))
     assert not plan.collision_limited and plan.collision_free
-    assert plan.approach_angle_rad == pytest.approx(math.pi)  # d only falls towards the end of the sweep
+    assert plan.approach_angle_rad == pytest.approx(
+        math.pi
+    )  # d only falls towards the end of the sweep
 
 
 def test_pose_that_is_not_finite_is_refused(robot, hammer):

@@ -25,10 +25,16 @@ def _rot(angle):
 class BruteForce:
     def __init__(self, robot, attachment, rz_t):
         hv = hitch_vector(robot.arm, robot.hitch.docking_angle_rad)
-        self.r_w, self.lead, self.r_b = hv.radius_m, robot.hitch.docking_angle_rad - hv.angle_rad, robot.hitch.edge_radius_m
+        self.r_w, self.lead, self.r_b = (
+            hv.radius_m,
+            robot.hitch.docking_angle_rad - hv.angle_rad,
+            robot.hitch.edge_radius_m,
+        )
         self.max_lift, self.rz = robot.max_lift_rad, rz_t
         a_r, a_z = attachment.support_radius_m, attachment.support_drop_m
-        self.support = _rot(rz_t - attachment.rest_rz_rad) @ np.array([math.sqrt(a_r**2 - a_z**2), -a_z])
+        self.support = _rot(rz_t - attachment.rest_rz_rad) @ np.array(
+            [math.sqrt(a_r**2 - a_z**2), -a_z]
+        )
         self.a_r = a_r
         self.centre = _rot(rz_t) @ np.array(attachment.coupling_centre_m)
         self.axes = attachment.coupling_semi_axes_m
@@ -41,7 +47,10 @@ class BruteForce:
         """Per candidate: does the sampled edge arc enter the ellipse?"""
         x4, z4, _ = self._joint4(alpha)
         t = np.arctan2(-z4, -x4) + np.linspace(-math.pi / 2, 0.0, samples)
-        dx, dz = x4 + self.r_b * np.cos(t) - self.centre[0], z4 + self.r_b * np.sin(t) - self.centre[1]
+        dx, dz = (
+            x4 + self.r_b * np.cos(t) - self.centre[0],
+            z4 + self.r_b * np.sin(t) - self.centre[1],
+        )
         c, s = math.cos(self.rz), math.sin(self.rz)
         u, v = (c * dx + s * dz) / self.axes[0], (c * dz - s * dx) / self.axes[1]
         return np.min(u * u + v * v, axis=1) <= 1.0
@@ -79,9 +88,13 @@ class BruteForce:
         contact = self.first_collision()
         upper = math.pi if contact is None else contact
         alphas = np.append(np.arange(math.pi / 2, upper, math.radians(0.05)), upper)
-        errors = np.concatenate([self.distance_error(chunk) for chunk in np.array_split(alphas, 1 + alphas.size // 100)])
+        errors = np.concatenate(
+            [self.distance_error(chunk) for chunk in np.array_split(alphas, 1 + alphas.size // 100)]
+        )
         best = int(np.argmin(errors))
-        if 0 < best < alphas.size - 1:  # an inside minimum, often a kink: narrow it down by ternary search
+        if (
+            0 < best < alphas.size - 1
+        ):  # an inside minimum, often a kink: narrow it down by ternary search
             lo, hi = alphas[best - 1], alphas[best + 1]
             for _ in range(60):
                 m1, m2 = lo + (hi - lo) / 3, hi - (hi - lo) / 3
@@ -98,9 +111,12 @@ def _check(robot, attachment, rz_t):
     assert plan.collision_limited == (contact is not None)
     assert plan.collision_free == (contact is None or contact > math.pi / 2)
     if contact is not None and alpha == contact:
-        # optimum on the collision boundary: the same contact, to the brute force's sampling of the arc
+        # optimum on the collision boundary: the same contact, to the brute force's sampling of the
+        # arc
         assert plan.approach_angle_rad == pytest.approx(contact, abs=2e-5)
-    assert plan.distance_error_m == pytest.approx(d, abs=2e-5)  # brute force samples alpha at 0.05 deg
+    assert plan.distance_error_m == pytest.approx(
+        d, abs=2e-5
+    )  # brute force samples alpha at 0.05 deg
 
 
 @pytest.mark.parametrize("rz_deg", [30, 50, 60, 73.5, 90, 110, 130, 160])
@@ -131,5 +147,7 @@ def test_rz_t_is_an_angle(robot, hammer):
     """RZ_T and RZ_T - 360 deg are the same attachment pose: the same plan."""
     one = solve_docking_point(robot, hammer, ArmPlanePose(2.8, 0.485, math.radians(73.5)))
     same = solve_docking_point(robot, hammer, ArmPlanePose(2.8, 0.485, math.radians(73.5 - 360)))
-    assert (same.joint4.x_m, same.joint4.z_m) == pytest.approx((one.joint4.x_m, one.joint4.z_m), abs=1e-9)
+    assert (same.joint4.x_m, same.joint4.z_m) == pytest.approx(
+        (one.joint4.x_m, one.joint4.z_m), abs=1e-9
+    )
     assert same.distance_error_m == pytest.approx(one.distance_error_m, abs=1e-9)

@@ -28,20 +28,33 @@ def _paper_eq1_eq2(arm, q):
     c234, s234 = math.cos(t2 + t3 + t4), math.sin(t2 + t3 + t4)
     c2345, s2345 = math.cos(t2 + t3 + t4 + t5), math.sin(t2 + t3 + t4 + t5)
     reach4 = arm.l2_m + arm.l3_m * c2 + arm.l4_m * c23
-    b4 = np.array([
-        [c234 * c1, -s234 * c1, s1, reach4 * c1],
-        [c234 * s1, -s234 * s1, -c1, reach4 * s1],
-        [s234, c234, 0, arm.l1_m + arm.l3_m * s2 + arm.l4_m * s23],
-        [0, 0, 0, 1],
-    ])
+    b4 = np.array(
+        [
+            [c234 * c1, -s234 * c1, s1, reach4 * c1],
+            [c234 * s1, -s234 * s1, -c1, reach4 * s1],
+            [s234, c234, 0, arm.l1_m + arm.l3_m * s2 + arm.l4_m * s23],
+            [0, 0, 0, 1],
+        ]
+    )
     reach_w = reach4 + arm.l5_m * c234 + arm.wx_m * c2345 + arm.wy_m * s2345
-    bw = np.array([
-        [c2345 * c1, -s2345 * c1, s1, reach_w * c1],
-        [c2345 * s1, -s2345 * s1, -c1, reach_w * s1],
-        [s2345, c2345, 0,
-         arm.l1_m + arm.l3_m * s2 + arm.l4_m * s23 + arm.l5_m * s234 + arm.wx_m * s2345 - arm.wy_m * c2345],
-        [0, 0, 0, 1],
-    ])
+    bw = np.array(
+        [
+            [c2345 * c1, -s2345 * c1, s1, reach_w * c1],
+            [c2345 * s1, -s2345 * s1, -c1, reach_w * s1],
+            [
+                s2345,
+                c2345,
+                0,
+                arm.l1_m
+                + arm.l3_m * s2
+                + arm.l4_m * s23
+                + arm.l5_m * s234
+                + arm.wx_m * s2345
+                - arm.wy_m * c2345,
+            ],
+            [0, 0, 0, 1],
+        ]
+    )
     return b4, bw
 
 
@@ -124,12 +137,15 @@ def test_ik_inverts_fk_over_the_joint_ranges(robot, theta2, theta3, theta4):
     theta4=st.floats(-math.pi, math.pi),
 )
 def test_unreachable_target_is_always_reported(robot, theta2, theta3, theta4):
-    """Any elbow-down configuration: reachable exactly when its angles are in range, never wrong angles."""
+    """Any elbow-down configuration: reachable exactly when its angles are in range, never wrong
+    angles."""
     q = np.array([0.0, theta2, theta3, theta4, robot.hitch.docking_angle_rad])
     x4, z4, rz4 = joint4_in_arm_plane(robot.arm, q)
     sol = inverse_kinematics(robot, x4, z4, rz4)
     in_range = all(r.excess_rad(a) == 0.0 for r, a in zip(robot.joint_ranges[1:4], q[1:4]))
-    margin = min(min(a - r.lower_rad, r.upper_rad - a) for r, a in zip(robot.joint_ranges[1:4], q[1:4]))
+    margin = min(
+        min(a - r.lower_rad, r.upper_rad - a) for r, a in zip(robot.joint_ranges[1:4], q[1:4])
+    )
     if abs(margin) < 1e-9:
         return  # on a limit to rounding: either answer is right
     assert sol.reachable == in_range
@@ -165,7 +181,9 @@ def test_violation_names_the_joint_and_the_amount(robot):
 
 
 def test_target_beyond_the_arm_is_out_of_reach(robot):
-    sol = inverse_kinematics(robot, 4.0, 0.68, 0.0)  # 3.485 m from joint 2; the arm stretches 2.235 m
+    sol = inverse_kinematics(
+        robot, 4.0, 0.68, 0.0
+    )  # 3.485 m from joint 2; the arm stretches 2.235 m
     (v,) = sol.violations
     assert v.joint is None and v.excess == pytest.approx(3.485 - 2.235)
     assert "out of the arm's reach: 1250 mm beyond" in v.message
@@ -188,8 +206,14 @@ def test_batch_agrees_with_single(robot):
             if None in joints:
                 assert batch.reach_excess_m[i] == pytest.approx(one.violations[0].excess)
             else:
-                flagged = {n for n, e in zip(("theta1", "theta2", "theta3", "theta4", "theta5"),
-                                             batch.range_excess_rad[i]) if e != 0}
+                flagged = {
+                    n
+                    for n, e in zip(
+                        ("theta1", "theta2", "theta3", "theta4", "theta5"),
+                        batch.range_excess_rad[i],
+                    )
+                    if e != 0
+                }
                 assert flagged == joints
 
 
@@ -198,7 +222,9 @@ def test_target_that_is_not_finite_is_unreachable(robot, bad):
     for target in ((bad, 1.2, -1.2), (1.9, bad, -1.2), (1.9, 1.2, bad)):
         sol = inverse_kinematics(robot, *target)
         assert not sol.reachable and "not a finite pose" in sol.violations[0].message
-    batch = inverse_kinematics_batch(robot, np.array([bad, 1.936]), np.array([1.2, 1.195]), np.array([-1.2, -1.2375]))
+    batch = inverse_kinematics_batch(
+        robot, np.array([bad, 1.936]), np.array([1.2, 1.195]), np.array([-1.2, -1.2375])
+    )
     assert batch.reachable.tolist() == [False, True]
     assert batch.reach_excess_m[0] == math.inf
 

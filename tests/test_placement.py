@@ -4,12 +4,18 @@ import math
 
 import numpy as np
 import pytest
+from conftest import RZ_T0
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import RZ_T0
 from console.core.kinematics import forward_kinematics, inverse_kinematics
-from console.core.placement import base_target, docking_offset, placement_map, tee_x_intervals, widest
+from console.core.placement import (
+    base_target,
+    docking_offset,
+    placement_map,
+    tee_x_intervals,
+    widest,
+)
 
 DEG = math.pi / 180
 
@@ -33,8 +39,12 @@ def test_band_ends_are_the_joint_limits(robot, hammer):
     offset = docking_offset(robot, hammer, RZ_T0)
     for z_t in (0.485, 1.0):
         lo, hi = _recommended(robot, hammer, z_t)
-        at_lo = inverse_kinematics(robot, lo + offset.joint4.x_m + 1e-7, z_t + offset.joint4.z_m, offset.joint4.rz_rad)
-        at_hi = inverse_kinematics(robot, hi + offset.joint4.x_m - 1e-7, z_t + offset.joint4.z_m, offset.joint4.rz_rad)
+        at_lo = inverse_kinematics(
+            robot, lo + offset.joint4.x_m + 1e-7, z_t + offset.joint4.z_m, offset.joint4.rz_rad
+        )
+        at_hi = inverse_kinematics(
+            robot, hi + offset.joint4.x_m - 1e-7, z_t + offset.joint4.z_m, offset.joint4.rz_rad
+        )
         assert math.degrees(at_lo.joints_rad[2]) == pytest.approx(-108.0, abs=1e-4)
         assert math.degrees(at_hi.joints_rad[1]) == pytest.approx(80.0, abs=1e-4)
 
@@ -42,13 +52,18 @@ def test_band_ends_are_the_joint_limits(robot, hammer):
 def test_map_is_the_batched_ik_of_every_cell(robot, hammer):
     region = placement_map(robot, hammer, RZ_T0)
     assert region.theta2_rad.shape == region.feasible.shape == (201, 201)
-    assert region.x_t_m[[0, -1]].tolist() == [2.0, 4.0] and region.z_t_m[[0, -1]].tolist() == [0.0, 2.0]
+    assert region.x_t_m[[0, -1]].tolist() == [2.0, 4.0] and region.z_t_m[[0, -1]].tolist() == [
+        0.0,
+        2.0,
+    ]
     assert region.feasible.any() and (~region.feasible).any()
     assert not (region.recommended & ~region.feasible).any()
     offset = region.docking.joint4
     rng = np.random.default_rng(11)
     for iz, ix in zip(rng.integers(0, 201, 300), rng.integers(0, 201, 300)):
-        sol = inverse_kinematics(robot, region.x_t_m[ix] + offset.x_m, region.z_t_m[iz] + offset.z_m, offset.rz_rad)
+        sol = inverse_kinematics(
+            robot, region.x_t_m[ix] + offset.x_m, region.z_t_m[iz] + offset.z_m, offset.rz_rad
+        )
         assert sol.reachable == region.feasible[iz, ix]
         if sol.reachable:
             assert region.theta2_rad[iz, ix] == pytest.approx(sol.joints_rad[1], abs=1e-12)
@@ -79,8 +94,11 @@ def _pose(yaw, position):
 
 
 def _tee_lying(rz_t, yaw, position):
-    """{T} in the world: the hammer lying flat, seen from a base that faces `yaw`; Z of {T} along -Y."""
-    arm_plane = np.array([[math.cos(rz_t), -math.sin(rz_t), 0], [0, 0, -1], [math.sin(rz_t), math.cos(rz_t), 0]])
+    """{T} in the world: the hammer lying flat, seen from a base that faces `yaw`; Z of {T} along
+    -Y."""
+    arm_plane = np.array(
+        [[math.cos(rz_t), -math.sin(rz_t), 0], [0, 0, -1], [math.sin(rz_t), math.cos(rz_t), 0]]
+    )
     t = _pose(yaw, position)
     t[:3, :3] = t[:3, :3] @ arm_plane
     return t
@@ -88,9 +106,13 @@ def _tee_lying(rz_t, yaw, position):
 
 @settings(max_examples=60, deadline=None)
 @given(
-    base_x=st.floats(-3, 3), base_y=st.floats(-3, 3), base_yaw=st.floats(-math.pi, math.pi),
-    tee_yaw=st.floats(-math.pi, math.pi), slew=st.floats(-math.pi, math.pi),
-    tee_x=st.floats(-2, 2), tee_y=st.floats(-2, 2),
+    base_x=st.floats(-3, 3),
+    base_y=st.floats(-3, 3),
+    base_yaw=st.floats(-math.pi, math.pi),
+    tee_yaw=st.floats(-math.pi, math.pi),
+    slew=st.floats(-math.pi, math.pi),
+    tee_x=st.floats(-2, 2),
+    tee_y=st.floats(-2, 2),
 )
 def test_base_target_puts_tee_in_the_middle_of_the_band(
     robot, hammer, base_x, base_y, base_yaw, tee_yaw, slew, tee_x, tee_y
@@ -110,26 +132,37 @@ def test_base_target_puts_tee_in_the_middle_of_the_band(
     assert (lo + hi) / 2 == pytest.approx(target.tee_target.x_m)
     tee_in_target = np.linalg.inv(target.target_in_base) @ tee_in_base
     np.testing.assert_allclose(tee_in_target[:3, 3], [(lo + hi) / 2, 0.0, 0.485], atol=1e-9)
-    np.testing.assert_allclose(tee_in_target[:3, 2], [0, -1, 0], atol=1e-9)  # Z of {T} along -Y of {B*}
+    np.testing.assert_allclose(
+        tee_in_target[:3, 2], [0, -1, 0], atol=1e-9
+    )  # Z of {T} along -Y of {B*}
     assert math.atan2(tee_in_target[2, 0], tee_in_target[0, 0]) == pytest.approx(RZ_T0, abs=1e-9)
     assert target.rz_t_rad == pytest.approx(RZ_T0, abs=1e-9)
     assert target.tilt_rad == pytest.approx(0.0, abs=1e-9)
     # the offsets are that pose, read as forward, sideways and yaw from the present base
-    assert (target.forward_m, target.sideways_m) == pytest.approx(tuple(target.target_in_base[:2, 3]))
-    assert target.yaw_rad == pytest.approx(math.atan2(target.target_in_base[1, 0], target.target_in_base[0, 0]))
+    assert (target.forward_m, target.sideways_m) == pytest.approx(
+        tuple(target.target_in_base[:2, 3])
+    )
+    assert target.yaw_rad == pytest.approx(
+        math.atan2(target.target_in_base[1, 0], target.target_in_base[0, 0])
+    )
     # the footprint is the base rectangle around {B*}
-    corners_in_target = (np.linalg.inv(target.target_in_base) @ np.c_[target.footprint_m, np.ones(4)].T).T
+    corners_in_target = (
+        np.linalg.inv(target.target_in_base) @ np.c_[target.footprint_m, np.ones(4)].T
+    ).T
     np.testing.assert_allclose(np.abs(corners_in_target[:, :2]), [[1.1, 0.6]] * 4, atol=1e-12)
 
 
 def test_parked_base_has_zero_offsets(robot, hammer):
     lo, hi = _recommended(robot, hammer, 0.485)
     target = base_target(robot, hammer, _tee_lying(RZ_T0, 0.0, ((lo + hi) / 2, 0.0, 0.485)))
-    assert (target.forward_m, target.sideways_m, target.yaw_rad) == pytest.approx((0, 0, 0), abs=1e-9)
+    assert (target.forward_m, target.sideways_m, target.yaw_rad) == pytest.approx(
+        (0, 0, 0), abs=1e-9
+    )
 
 
 def test_offsets_read_as_a_driver_would(robot, hammer):
-    """Attachment 0.4 m further ahead and 0.3 m to the left, turned 10 deg: drive 0.4, 0.3, turn 10 deg."""
+    """Attachment 0.4 m further ahead and 0.3 m to the left, turned 10 deg: drive 0.4, 0.3, turn 10
+    deg."""
     lo, hi = _recommended(robot, hammer, 0.485)
     mid = (lo + hi) / 2
     target = base_target(robot, hammer, _tee_lying(RZ_T0, 10 * DEG, (mid + 0.4, 0.3, 0.485)))
@@ -155,7 +188,9 @@ def test_standing_attachment_says_why(robot, hammer):
 def test_tilted_attachment_reports_the_tilt(robot, hammer):
     tee = _tee_lying(RZ_T0, 0.0, (3.0, 0.0, 0.485))
     c, s = math.cos(5 * DEG), math.sin(5 * DEG)
-    tee[:3, :3] = np.array([[1, 0, 0], [0, c, -s], [0, s, c]]) @ tee[:3, :3]  # rolled 5 deg about X of {B}
+    tee[:3, :3] = (
+        np.array([[1, 0, 0], [0, c, -s], [0, s, c]]) @ tee[:3, :3]
+    )  # rolled 5 deg about X of {B}
     target = base_target(robot, hammer, tee)
     assert target.reachable
     assert math.degrees(target.tilt_rad) == pytest.approx(5.0, abs=1e-9)

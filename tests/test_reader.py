@@ -33,7 +33,6 @@ def _trajectory(seconds: float) -> Trajectory:
     return Trajectory(t, q, contact_closed=t > seconds - 0.5)
 
 
-
 class _Player:
     def __init__(self, sink, chunks):
         self.stop = threading.Event()
@@ -52,8 +51,15 @@ def test_pty_stream_with_a_disconnect_and_reconnect(estimator, tmp_path):
     link = tmp_path / "ttyROBOT"
     sink = PtySink(link)
     frames = frames_for(estimator, _trajectory(6.0), noise_m=2e-5, seed=3)
-    faults = [Fault("corrupt", 0.8, count=2), Fault("gap", 1.2, count=5), Fault("disconnect", 2.0, duration_s=1.5)]
-    with SerialReader(str(link), estimator) as reader, _Player(sink, stream(frames, faults, seed=4)):
+    faults = [
+        Fault("corrupt", 0.8, count=2),
+        Fault("gap", 1.2, count=5),
+        Fault("disconnect", 2.0, duration_s=1.5),
+    ]
+    with (
+        SerialReader(str(link), estimator) as reader,
+        _Player(sink, stream(frames, faults, seed=4)),
+    ):
         assert wait_for(lambda: reader.latest() is not None and reader.health().connected)
         reading = reader.latest()
         np.testing.assert_allclose(reading.joints.joints_rad[:3], PREPARATION[:3], atol=2e-3)
@@ -65,7 +71,9 @@ def test_pty_stream_with_a_disconnect_and_reconnect(estimator, tmp_path):
         time.sleep(0.6)
         assert reader.latest().age_s > 0.5
         # it comes back at the same path: reconnected, frames flow again
-        assert wait_for(lambda: reader.health().reconnects == 1 and reader.health().connected, timeout_s=5.0)
+        assert wait_for(
+            lambda: reader.health().reconnects == 1 and reader.health().connected, timeout_s=5.0
+        )
         assert wait_for(lambda: reader.latest().age_s < 0.2, timeout_s=3.0)
         assert wait_for(lambda: reader.latest().joints.contact_closed, timeout_s=6.0)
         health = reader.health()
@@ -93,12 +101,19 @@ def test_reader_never_writes_to_the_robot(estimator, tmp_path):
 def test_tcp_socket_url(estimator):
     sink = TcpSink()
     frames = frames_for(estimator, _trajectory(4.0))
-    with SerialReader(sink.url, estimator) as reader, _Player(sink, stream(frames, [Fault("disconnect", 1.0, 1.5)])):
+    with (
+        SerialReader(sink.url, estimator) as reader,
+        _Player(sink, stream(frames, [Fault("disconnect", 1.0, 1.5)])),
+    ):
         assert wait_for(lambda: reader.latest() is not None)
-        assert wait_for(lambda: not reader.health().connected, timeout_s=3.0)  # the board is off the network
+        assert wait_for(
+            lambda: not reader.health().connected, timeout_s=3.0
+        )  # the board is off the network
         time.sleep(0.5)
         assert not reader.health().connected and reader.latest().age_s > 0.5
-        assert wait_for(lambda: reader.health().reconnects >= 1 and reader.latest().age_s < 0.2, timeout_s=5.0)
+        assert wait_for(
+            lambda: reader.health().reconnects >= 1 and reader.latest().age_s < 0.2, timeout_s=5.0
+        )
     sink.close()
 
 
@@ -110,7 +125,10 @@ def test_a_failing_callback_does_not_end_the_link(estimator, tmp_path):
         calls.append(reading)
         raise RuntimeError("a bug downstream")
 
-    with SerialReader(str(sink.link), estimator, on_reading=broken) as reader, _Player(sink, stream(frames_for(estimator, _trajectory(2.0)))):
+    with (
+        SerialReader(str(sink.link), estimator, on_reading=broken) as reader,
+        _Player(sink, stream(frames_for(estimator, _trajectory(2.0)))),
+    ):
         assert wait_for(lambda: len(calls) > 20)
         assert reader.health().connected and reader.latest().age_s < 0.2
     sink.close()
@@ -168,16 +186,27 @@ def test_wrong_port_name_is_a_clear_state_not_a_crash(estimator, tmp_path):
 def test_stall_shows_as_an_ageing_reading(estimator, tmp_path):
     sink = PtySink(tmp_path / "ttyROBOT")
     frames = frames_for(estimator, _trajectory(3.0))
-    with SerialReader(str(sink.link), estimator) as reader, _Player(sink, stream(frames, [Fault("stall", 0.5, 1.0)])):
+    with (
+        SerialReader(str(sink.link), estimator) as reader,
+        _Player(sink, stream(frames, [Fault("stall", 0.5, 1.0)])),
+    ):
         assert wait_for(lambda: reader.latest() is not None)
-        assert wait_for(lambda: reader.latest().age_s > 0.7, timeout_s=3.0)  # still connected, but nothing new
+        assert wait_for(
+            lambda: reader.latest().age_s > 0.7, timeout_s=3.0
+        )  # still connected, but nothing new
         assert reader.health().connected
         assert wait_for(lambda: reader.latest().age_s < 0.2, timeout_s=3.0)
     sink.close()
 
 
 def _cli(*args, **kwargs):
-    return subprocess.run([sys.executable, "-m", "console", *args], capture_output=True, text=True, timeout=60, **kwargs)
+    return subprocess.run(
+        [sys.executable, "-m", "console", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        **kwargs,
+    )
 
 
 def test_decode_a_file(estimator, tmp_path):
@@ -185,7 +214,9 @@ def test_decode_a_file(estimator, tmp_path):
 
     path = tmp_path / "stream.bin"
     frames = frames_for(estimator, _trajectory(1.0))
-    write_file(path, stream(frames, [Fault("corrupt", 0.3, count=1), Fault("gap", 0.6, count=3)], seed=1))
+    write_file(
+        path, stream(frames, [Fault("corrupt", 0.3, count=1), Fault("gap", 0.6, count=3)], seed=1)
+    )
     done = _cli("decode", str(path), "--json")
     assert done.returncode == 0, done.stderr
     lines = [json.loads(line) for line in done.stdout.splitlines()]
@@ -198,8 +229,13 @@ def test_decode_a_file(estimator, tmp_path):
     np.testing.assert_allclose(first["joints_deg"], np.degrees(PREPARATION), atol=1e-3)
     assert set(first["cylinders_mm"]) == {"upper_arm", "middle_arm", "fore_arm", "quick_hitch"}
     text = _cli("decode", str(path))
-    assert text.returncode == 0 and text.stdout.splitlines()[-1].startswith(f"frames {summary['frames']}, corrupt")
-    assert "joints deg" in text.stdout.splitlines()[0] and "cylinders mm" in text.stdout.splitlines()[0]
+    assert text.returncode == 0 and text.stdout.splitlines()[-1].startswith(
+        f"frames {summary['frames']}, corrupt"
+    )
+    assert (
+        "joints deg" in text.stdout.splitlines()[0]
+        and "cylinders mm" in text.stdout.splitlines()[0]
+    )
 
 
 def test_decode_a_serial_port(estimator, tmp_path):
@@ -215,12 +251,19 @@ def test_decode_a_serial_port(estimator, tmp_path):
 def test_decode_a_wrong_port(tmp_path):
     done = _cli("decode", str(tmp_path / "ttyUSB9"))
     assert done.returncode == 2 and done.stdout == ""
-    assert done.stderr.count("\n") == 1 and "cannot open" in done.stderr and "No such file" in done.stderr
+    assert (
+        done.stderr.count("\n") == 1
+        and "cannot open" in done.stderr
+        and "No such file" in done.stderr
+    )
 
 
 def test_trajectory_at_a_chosen_rate(estimator):
-    coarse = Trajectory(np.array([0.0, 1.0]), np.array([PREPARATION, PREPARATION + [0, 0, 0, 0.1, 0]]),
-                        contact_closed=np.array([False, True]))
+    coarse = Trajectory(
+        np.array([0.0, 1.0]),
+        np.array([PREPARATION, PREPARATION + [0, 0, 0, 0.1, 0]]),
+        contact_closed=np.array([False, True]),
+    )
     fine = coarse.resampled(50.0)
     assert len(fine.times_s) == 51 and fine.times_s[1] == pytest.approx(0.02)
     assert fine.joints_rad[25, 3] == pytest.approx(PREPARATION[3] + 0.05)
@@ -239,7 +282,9 @@ def test_a_consumer_that_skipped_readings_learns_when_each_arrived(estimator, tm
     reader = SerialReader(str(sink.link), estimator).start()
     try:
         frames = frames_for(estimator, _trajectory(0.2))
-        assert wait_for(lambda: reader.health().connected, timeout_s=5.0)  # pyserial drops what came before
+        assert wait_for(
+            lambda: reader.health().connected, timeout_s=5.0
+        )  # pyserial drops what came before
         sink.write(encode_frame(frames[0]))
         assert wait_for(lambda: reader.latest() is not None, timeout_s=5.0)
         seen = reader.wait_for_reading(0, 1.0)
@@ -252,8 +297,11 @@ def test_a_consumer_that_skipped_readings_learns_when_each_arrived(estimator, tm
         newest = reader.wait_for_reading(seen, 1.0)
         arrivals = reader.arrivals_after(seen)
         assert len(arrivals) == newest - seen == 5 and arrivals == sorted(arrivals)
-        # each when it came (after it was written, before the next was), not all at the newest one's time
-        assert all(w <= a for a, w in zip(arrivals, written)) and all(a < w for a, w in zip(arrivals, written[1:]))
+        # each when it came (after it was written, before the next was), not all at the newest one's
+        # time
+        assert all(w <= a for a, w in zip(arrivals, written)) and all(
+            a < w for a, w in zip(arrivals, written[1:])
+        )
         assert reader.arrivals_after(newest) == []
     finally:
         reader.stop()

@@ -1,5 +1,5 @@
-"""Recordings (MCAP): the simulated session, reading it with the mcap package, replay timing, record and
-replay round trips, and a file cut off as after a crash."""
+"""Recordings (MCAP): the simulated session, reading it with the mcap package, replay timing,
+record and replay round trips, and a file cut off as after a crash."""
 
 import dataclasses
 import os
@@ -11,7 +11,6 @@ import threading
 import time
 
 import cv2
-
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -29,7 +28,9 @@ from console.sensors.reader import SerialReader
 from console.sensors.simulator import PtySink, Trajectory, frames_for, play, stream
 from console.sensors.wire import FrameParser
 
-SHORT = Timeline(drive_s=4.0, prepare_s=3.0, range_s=1.0, angle_s=1.0, settle_s=1.0, tag_hidden_s=(6.0, 6.5))
+SHORT = Timeline(
+    drive_s=4.0, prepare_s=3.0, range_s=1.0, angle_s=1.0, settle_s=1.0, tag_hidden_s=(6.0, 6.5)
+)
 
 
 @pytest.fixture(scope="module")
@@ -51,10 +52,14 @@ def test_simulation_is_deterministic_and_realistic(short_session, tmp_path):
     assert again.read_bytes() == path.read_bytes()
     session = read_session(path)
     counters = summary["counters"]
-    assert counters.corrupt >= 1 and counters.dropped >= 4  # the injected faults, seen by the real parser
+    assert (
+        counters.corrupt >= 1 and counters.dropped >= 4
+    )  # the injected faults, seen by the real parser
     assert summary["images"] == 40 and 0 < summary["attachment_poses"] < summary["images"]
     states = [m for _, m in session.messages[schemas.JOINTS]]
-    assert states[0]["contact_closed"] is False and states[-1]["contact_closed"] is True  # the hitch closes at the end
+    assert (
+        states[0]["contact_closed"] is False and states[-1]["contact_closed"] is True
+    )  # the hitch closes at the end
     times = [t for t, _ in session.messages[schemas.ATTACHMENT_POSE]]
     hidden = [t for t in times if 6.0 <= (t - session.start_ns) / 1e9 <= 6.5]
     assert hidden == []  # the tag's short loss: no attachment pose then
@@ -70,9 +75,15 @@ def test_the_file_opens_with_the_mcap_reader(short_session):
         assert all(c.message_encoding == "json" for c in summary.channels.values())
         counts = summary.statistics.channel_message_counts
         by_topic = {summary.channels[i].topic: n for i, n in counts.items()}
-        assert by_topic[schemas.IMAGE] == 40 and by_topic[schemas.SERIAL] > 0 and by_topic[schemas.CALIBRATION] == 1
+        assert (
+            by_topic[schemas.IMAGE] == 40
+            and by_topic[schemas.SERIAL] > 0
+            and by_topic[schemas.CALIBRATION] == 1
+        )
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
-        assert metadata["session"]["robot"] and metadata["session"]["attachment"] == "breaker_hammer"
+        assert (
+            metadata["session"]["robot"] and metadata["session"]["attachment"] == "breaker_hammer"
+        )
         assert metadata["session"]["software"].startswith("demolition-console ")
         (urdf,) = list(reader.iter_attachments())
         assert urdf.name == "demolition_robot.urdf" and urdf.data.startswith(b"<?xml")
@@ -84,7 +95,8 @@ def test_the_file_opens_with_the_mcap_reader(short_session):
 
 @pytest.mark.parametrize("speed", [1.0, 4.0])
 def test_replay_timing(short_session, tmp_path, speed):
-    """Serial chunks arrive when the recording says, at 1x and at 4x (within 40 ms on this shared machine)."""
+    """Serial chunks arrive when the recording says, at 1x and at 4x (within 40 ms on this shared
+    machine)."""
     path, _ = short_session
     session = read_session(path)
     start = session.start_ns
@@ -110,7 +122,9 @@ def test_replay_timing(short_session, tmp_path, speed):
     assert abs(arrivals[-1] - expected[-1]) < 0.04 + 0.02 * speed
 
 
-def test_record_then_replay_gives_back_the_same_bytes_and_frames(robot, short_session, estimator, tmp_path):
+def test_record_then_replay_gives_back_the_same_bytes_and_frames(
+    robot, short_session, estimator, tmp_path
+):
     path, _ = short_session
     original = read_session(path)
     out = tmp_path / "recorded.mcap"
@@ -119,8 +133,16 @@ def test_record_then_replay_gives_back_the_same_bytes_and_frames(robot, short_se
     # whatever was waiting in a port when it opens it
     replay = Replay(original, tmp_path / "tty", speed=4.0)
     writer = SessionWriter(out, robot=robot.name, attachment="breaker_hammer")
-    recorder = Recorder(writer, replay.serial_url, replay.camera, robot=robot, estimator=estimator,
-                        attachments=attachments, intrinsics=CAMERA, tracking=load_tracking()).start()
+    recorder = Recorder(
+        writer,
+        replay.serial_url,
+        replay.camera,
+        robot=robot,
+        estimator=estimator,
+        attachments=attachments,
+        intrinsics=CAMERA,
+        tracking=load_tracking(),
+    ).start()
     assert wait_for(lambda: recorder.reader.health().connected, timeout_s=5.0)
     with replay:
         total = len(original.messages[schemas.JOINTS])
@@ -147,14 +169,18 @@ def test_a_cut_off_file_replays_up_to_the_cut(short_session, estimator, tmp_path
     serial = b"".join(d for _, d in partial.serial)
     frames = FrameParser().feed(serial)
     assert frames and frames[0].sequence == 0
-    with Replay(partial, tmp_path / "tty", speed=8.0) as replay, SerialReader(replay.serial_url, estimator) as reader:
+    with (
+        Replay(partial, tmp_path / "tty", speed=8.0) as replay,
+        SerialReader(replay.serial_url, estimator) as reader,
+    ):
         assert wait_for(lambda: replay.camera.health().state == "ended", timeout_s=10.0)
         assert wait_for(lambda: reader.latest() is not None)
         assert replay.camera.latest().jpeg == partial.images[-1][1]
 
 
 def test_writer_survives_a_crash_mid_session(tmp_path, robot):
-    """Messages written before the writer dies are on disk: the chunks reach the file as the session runs."""
+    """Messages written before the writer dies are on disk: the chunks reach the file as the session
+    runs."""
     path = tmp_path / "live.mcap"
     writer = SessionWriter(path, robot=robot.name, attachment="breaker_hammer")
     for i in range(4000):
@@ -199,13 +225,29 @@ def test_record_command_ends_cleanly_on_ctrl_c(estimator, tmp_path):
     writer.release()
     sink = PtySink(tmp_path / "ttyROBOT")
     t = np.arange(0.0, 8.0, 0.01)
-    frames = frames_for(estimator, Trajectory(t, np.tile(np.radians([0, 87.3, -99.6, -58.6, 103.5]), (t.size, 1))))
+    frames = frames_for(
+        estimator, Trajectory(t, np.tile(np.radians([0, 87.3, -99.6, -58.6, 103.5]), (t.size, 1)))
+    )
     stop = threading.Event()
     board = threading.Thread(target=play, args=(sink, stream(frames), stop), daemon=True)
     board.start()
     out = tmp_path / "live.mcap"
-    process = subprocess.Popen([sys.executable, "-m", "console", "record", "--serial", str(sink.link),
-                                "--camera", str(video), "--out", str(out)], stdout=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "console",
+            "record",
+            "--serial",
+            str(sink.link),
+            "--camera",
+            str(video),
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert process.stdout.readline().startswith("recording to")
         time.sleep(2.5)

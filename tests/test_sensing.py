@@ -1,4 +1,5 @@
-"""Cylinder lengths to joint angles (SPEC 5): the triangle of the pivots, the calibration, the problems."""
+"""Cylinder lengths to joint angles (SPEC 5): the triangle of the pivots, the calibration, the
+problems."""
 
 import dataclasses
 import math
@@ -10,7 +11,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from console.config import ConfigError, assets_dir, load_calibration
-from console.core.cylinders import cylinder_length_m, cylinder_poses, cylinder_triangle, joint_angle_rad
+from console.core.cylinders import (
+    cylinder_length_m,
+    cylinder_poses,
+    cylinder_triangle,
+    joint_angle_rad,
+)
 from console.core.model import JOINT_NAMES
 from console.core.sensing import (
     CYLINDER_ORDER,
@@ -30,7 +36,8 @@ def estimator(robot):
 
 def _frame_for(estimator, joints_rad, status=0, pitch=0.01, roll=-0.02):
     displacement = tuple(
-        estimator.displacement_for(name, joints_rad[estimator.triangles[name].joint_index]) for name in CYLINDER_ORDER
+        estimator.displacement_for(name, joints_rad[estimator.triangles[name].joint_index])
+        for name in CYLINDER_ORDER
     )
     return SensorFrame(7, 1.5, displacement, joints_rad[0], pitch, roll, True, False, status)
 
@@ -52,7 +59,9 @@ def test_triangle_length_is_the_distance_between_the_pins(robot, name):
     for _ in range(50):
         q = np.array([rng.uniform(j.lower_rad, j.upper_rad) for j in robot.joint_ranges])
         (pose,) = [p for p in cylinder_poses(robot, q) if p.cylinder.name == name]
-        assert cylinder_length_m(triangle, q[triangle.joint_index]) == pytest.approx(float(pose.length_m), abs=1e-12)
+        assert cylinder_length_m(triangle, q[triangle.joint_index]) == pytest.approx(
+            float(pose.length_m), abs=1e-12
+        )
 
 
 @settings(max_examples=200, deadline=None)
@@ -73,14 +82,22 @@ def test_length_outside_the_stroke_is_reported_not_clamped(estimator):
     frame = _frame_for(estimator, q)
     high = robot.cylinder("middle_arm").stroke_m[1]
     too_long = high + 0.012 - estimator.calibration.cylinders["middle_arm"].length_at_zero_m
-    displaced = dataclasses.replace(frame, cylinder_displacement_m=(frame.cylinder_displacement_m[0], too_long,
-                                                                    *frame.cylinder_displacement_m[2:]))
+    displaced = dataclasses.replace(
+        frame,
+        cylinder_displacement_m=(
+            frame.cylinder_displacement_m[0],
+            too_long,
+            *frame.cylinder_displacement_m[2:],
+        ),
+    )
     state = estimator.estimate(displaced)
     index = JOINT_NAMES.index("theta3")
     assert not state.valid[index] and math.isnan(state.joints_rad[index])
     assert state.cylinder_length_m[1] == pytest.approx(high + 0.012)
     (problem,) = state.problems
-    assert "middle_arm cylinder at" in problem and "12.0 mm beyond its stroke (465-775 mm)" in problem
+    assert (
+        "middle_arm cylinder at" in problem and "12.0 mm beyond its stroke (465-775 mm)" in problem
+    )
     others = [i for i in range(5) if i != index]
     assert all(state.valid[i] for i in others)
 
@@ -91,8 +108,11 @@ def test_board_faults_make_their_readings_invalid(estimator):
     state = estimator.estimate(_frame_for(estimator, q, status=status))
     assert state.valid == (False, True, True, False, True)
     assert math.isnan(state.pitch_rad) and math.isnan(state.roll_rad)
-    assert {"slew encoder reports a fault", "fore_arm cylinder sensor reports a fault",
-            "inclinometer reports a fault"} == set(state.problems)
+    assert {
+        "slew encoder reports a fault",
+        "fore_arm cylinder sensor reports a fault",
+        "inclinometer reports a fault",
+    } == set(state.problems)
 
 
 def test_calibration_is_applied_and_inverted(robot):
@@ -127,11 +147,18 @@ def test_angle_inside_the_stroke_but_outside_the_range_is_said(estimator):
     q = list(np.radians([0.0, 87.3, -99.6, -58.6, 103.5]))
     low = robot.cylinder("upper_arm").stroke_m[0]
     frame = _frame_for(estimator, q)
-    frame = dataclasses.replace(frame, cylinder_displacement_m=(low - estimator.calibration.cylinders["upper_arm"].length_at_zero_m,
-                                                                *frame.cylinder_displacement_m[1:]))
+    frame = dataclasses.replace(
+        frame,
+        cylinder_displacement_m=(
+            low - estimator.calibration.cylinders["upper_arm"].length_at_zero_m,
+            *frame.cylinder_displacement_m[1:],
+        ),
+    )
     state = estimator.estimate(frame)
     assert state.valid[1] and math.degrees(state.joints_rad[1]) < 30.0
-    assert any(p.startswith("theta2 = ") and "outside its range 30 to 140 deg" in p for p in state.problems)
+    assert any(
+        p.startswith("theta2 = ") and "outside its range 30 to 140 deg" in p for p in state.problems
+    )
 
 
 def test_a_cylinder_whose_triangle_folds_inside_its_range_is_refused(robot):

@@ -1,11 +1,12 @@
-"""The stage machine (SPEC 3): forwards through the four stages, back when a goal is lost, no flicker."""
+"""The stage machine (SPEC 3): forwards through the four stages, back when a goal is lost, no
+flicker."""
 
 import math
 
 import numpy as np
 import pytest
-
 from conftest import RZ_T0
+
 from console.core.compensation import inverse_transform
 from console.core.docking import ArmPlanePose, solve_docking_point
 from console.core.kinematics import forward_kinematics, inverse_kinematics
@@ -30,12 +31,23 @@ class Scene:
         self.mid = self.parked.tee_target.x_m
         plan = solve_docking_point(robot, hammer, ArmPlanePose(self.mid, 0.485, RZ_T0))
         self.plan = plan
-        self.target = np.array(inverse_kinematics(robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad).joints_rad)
+        self.target = np.array(
+            inverse_kinematics(
+                robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad
+            ).joints_rad
+        )
 
     def snapshot(self, t, tee_in_base, joints, lock=False, stale=False, lost=False):
         hitch = forward_kinematics(self.robot.arm, joints)[5]
-        return Snapshot(t, None if stale else joints, base_target(self.robot, self.hammer, tee_in_base), self.plan,
-                        self.target, None if lost else inverse_transform(hitch) @ tee_in_base, lock)
+        return Snapshot(
+            t,
+            None if stale else joints,
+            base_target(self.robot, self.hammer, tee_in_base),
+            self.plan,
+            self.target,
+            None if lost else inverse_transform(hitch) @ tee_in_base,
+            lock,
+        )
 
 
 @pytest.fixture()
@@ -60,12 +72,19 @@ def test_a_whole_change_goes_through_the_four_stages(robot, scene):
     docked[3] += robot.hitch.reserve_angle_rad  # joint 4 turned by the reserve: {W} on {T}
     g = machine.update(scene.snapshot(130.0, parked, docked))
     assert g.stage == "angle alignment" and g.hitch_to_tee_m < 0.02
-    # {T}'s X axis still 22.9 deg ahead of {W}'s (73.5 - 50.6): the lift and joint 4 close it together
+    # {T}'s X axis still 22.9 deg ahead of {W}'s (73.5 - 50.6): the lift and joint 4 close it
+    # together
     assert math.degrees(g.angle_left_rad) == pytest.approx(22.9, abs=0.2)
     g = machine.update(scene.snapshot(135.0, parked, docked, lock=True))
     assert g.stage == "done"
-    assert g.stage_times_s == pytest.approx({"initialization": 60.0, "preparation": 65.0, "range alignment": 5.0,
-                                             "angle alignment": 5.0})  # the paper's Table 3 with guidance
+    assert g.stage_times_s == pytest.approx(
+        {
+            "initialization": 60.0,
+            "preparation": 65.0,
+            "range alignment": 5.0,
+            "angle alignment": 5.0,
+        }
+    )  # the paper's Table 3 with guidance
 
 
 def test_hysteresis_and_going_back(robot, scene):
@@ -73,7 +92,9 @@ def test_hysteresis_and_going_back(robot, scene):
     machine = StageMachine(robot, tol)
     machine.update(scene.snapshot(0.0, _tee(scene.mid, 0.0, 0.0), STOWED))
     assert machine.stage == "preparation"
-    wobble = _tee(scene.mid + 1.2 * tol.base_m, 0.0, 0.0)  # outside the tolerance, inside the hysteresis
+    wobble = _tee(
+        scene.mid + 1.2 * tol.base_m, 0.0, 0.0
+    )  # outside the tolerance, inside the hysteresis
     assert machine.update(scene.snapshot(1.0, wobble, STOWED)).stage == "preparation"
     away = _tee(scene.mid + 2.0 * tol.base_m, 0.0, 0.0)  # the operator drives away again
     assert machine.update(scene.snapshot(2.0, away, STOWED)).stage == "initialization"
@@ -83,8 +104,16 @@ def test_stale_or_lost_data_freezes_the_stage_and_shows_no_numbers(robot, scene)
     machine = StageMachine(robot)
     machine.update(scene.snapshot(0.0, _tee(scene.mid, 0.0, 0.0), STOWED))
     stale = machine.update(scene.snapshot(1.0, _tee(scene.mid + 1.0, 0.0, 0.0), STOWED, stale=True))
-    assert stale.stage == "preparation" and not stale.live and stale.why_not_live == "sensor data is stale"
-    assert stale.base_offsets is None and stale.joint_deltas_rad is None and stale.hitch_to_tee_m is None
+    assert (
+        stale.stage == "preparation"
+        and not stale.live
+        and stale.why_not_live == "sensor data is stale"
+    )
+    assert (
+        stale.base_offsets is None
+        and stale.joint_deltas_rad is None
+        and stale.hitch_to_tee_m is None
+    )
     lost = machine.update(scene.snapshot(2.0, _tee(scene.mid, 0.0, 0.0), STOWED, lost=True))
     assert not lost.live and lost.why_not_live == "the attachment is not in view"
     assert STAGES[0] == "initialization" and len(STAGES) == 5
@@ -96,13 +125,16 @@ def test_tolerances_come_from_the_config(tmp_path):
     tol = load_tolerances()
     assert tol == Tolerances()  # the file holds the defaults of SPEC 3
     path = tmp_path / "console.toml"
-    path.write_text((assets_dir() / "console.toml").read_text().replace("hysteresis = 1.5", "hysteresis = 0.5"))
+    path.write_text(
+        (assets_dir() / "console.toml").read_text().replace("hysteresis = 1.5", "hysteresis = 0.5")
+    )
     with pytest.raises(ConfigError, match="stages.hysteresis: must be at least 1"):
         load_tolerances(path)
 
 
 def test_planner_ticks_from_measurements_to_guidance(robot, hammer):
-    """Joints and the tracked attachment in {B} in, the wireframe, plan, joint targets and stage out."""
+    """Joints and the tracked attachment in {B} in, the wireframe, plan, joint targets and stage
+    out."""
     from console.core.planner import Planner
 
     scene = Scene(robot, hammer)
@@ -115,7 +147,11 @@ def test_planner_ticks_from_measurements_to_guidance(robot, hammer):
     assert state.guidance.base_offsets[0] == pytest.approx(state.base_target.forward_m)
     # stale joints: no numbers, the reason said, the stage kept
     stale = planner.tick(1.0, STOWED, 2.0, "breaker_hammer", tee, False)
-    assert stale.joints_rad is None and not stale.guidance.live and stale.guidance.why_not_live == "sensor data is stale"
+    assert (
+        stale.joints_rad is None
+        and not stale.guidance.live
+        and stale.guidance.why_not_live == "sensor data is stale"
+    )
     # an attachment out of reach: the reason is the planner's
     high = _tee(3.0, 0.0, 0.0)
     high[2, 3] = 2.6

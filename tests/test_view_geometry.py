@@ -10,11 +10,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from console.config import load_paper_times, load_robot
+from console.core.cylinders import cylinder_poses
 from console.core.stages import STAGES
 from console.description.shapes import load_robot_shape
 from console.reports import timing_table, write_timing_report
-from console.view.camera_presets import ARM, FOLLOW, OVERVIEW, PRESETS, SIDE, STAGE_PRESET, TOP, viewpoint
-from console.core.cylinders import cylinder_poses
+from console.view.camera_presets import (
+    ARM,
+    FOLLOW,
+    OVERVIEW,
+    PRESETS,
+    SIDE,
+    STAGE_PRESET,
+    TOP,
+    viewpoint,
+)
 from console.view.robot_drawing import RobotDrawing, quaternion_wxyz
 
 
@@ -23,7 +32,11 @@ def _same_rotation(q1, q2) -> bool:
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(lambda v: np.linalg.norm(v) > 1e-3))
+@given(
+    st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(
+        lambda v: np.linalg.norm(v) > 1e-3
+    )
+)
 def test_quaternion_matches_viser_for_any_rotation(v):
     q = np.asarray(v) / np.linalg.norm(v)
     matrix = vtf.SO3(q).as_matrix()
@@ -41,7 +54,8 @@ def test_quaternion_at_half_turns_and_identity(axis, angle):
 
 
 def test_each_cylinder_is_stretched_from_its_barrel_pin_to_its_rod_pin():
-    """One batched mesh: barrel i at its barrel pin with X to the rod pin, rod i (after the barrels) the other way."""
+    """One batched mesh: barrel i at its barrel pin with X to the rod pin, rod i (after the barrels)
+    the other way."""
     robot = load_robot()
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
@@ -49,20 +63,28 @@ def test_each_cylinder_is_stretched_from_its_barrel_pin_to_its_rod_pin():
         n = len(robot.cylinders)
         for q in (np.zeros(5), np.array([0.3, 0.9, -1.2, -0.6, 0.8])):
             drawing.update(q)
-            wxyzs, positions = drawing._cylinders.batched_wxyzs, drawing._cylinders.batched_positions
+            wxyzs, positions = (
+                drawing._cylinders.batched_wxyzs,
+                drawing._cylinders.batched_positions,
+            )
             assert wxyzs.shape == (2 * n, 4) and positions.shape == (2 * n, 3)
             for i, pose in enumerate(cylinder_poses(robot, q)):
-                along = (pose.rod_pin_m - pose.barrel_pin_m) / np.linalg.norm(pose.rod_pin_m - pose.barrel_pin_m)
+                along = (pose.rod_pin_m - pose.barrel_pin_m) / np.linalg.norm(
+                    pose.rod_pin_m - pose.barrel_pin_m
+                )
                 np.testing.assert_allclose(positions[i], pose.barrel_pin_m, atol=1e-5)
                 np.testing.assert_allclose(positions[n + i], pose.rod_pin_m, atol=1e-5)
                 np.testing.assert_allclose(vtf.SO3(wxyzs[i]).as_matrix()[:, 0], along, atol=1e-5)
-                np.testing.assert_allclose(vtf.SO3(wxyzs[n + i]).as_matrix()[:, 0], -along, atol=1e-5)
+                np.testing.assert_allclose(
+                    vtf.SO3(wxyzs[n + i]).as_matrix()[:, 0], -along, atol=1e-5
+                )
     finally:
         server.stop()
 
 
 def test_fast_joint_poses_equal_viser_urdf_update_cfg():
-    """The poser sets the movable joints only; ViserUrdf.update_cfg sets all: the scene must be the same."""
+    """The poser sets the movable joints only; ViserUrdf.update_cfg sets all: the scene must be the
+    same."""
     robot = load_robot()
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
@@ -99,7 +121,11 @@ def test_presets_look_at_the_change_from_the_robots_right(yaw):
         looking = view.look_at - view.position
         assert np.linalg.norm(looking) > 2.0  # far enough to see a robot
         # the subject is between the base and {T}, at most 1.5 m off that segment
-        along = np.clip((view.look_at - base[:3, 3]) @ (tee - base[:3, 3]) / np.sum((tee - base[:3, 3]) ** 2), 0, 1)
+        along = np.clip(
+            (view.look_at - base[:3, 3]) @ (tee - base[:3, 3]) / np.sum((tee - base[:3, 3]) ** 2),
+            0,
+            1,
+        )
         assert np.linalg.norm(view.look_at - (base[:3, 3] + along * (tee - base[:3, 3]))) < 1.5
         if preset != TOP:
             assert (view.position - view.look_at) @ right > 2.0  # from the right side
@@ -108,32 +134,50 @@ def test_presets_look_at_the_change_from_the_robots_right(yaw):
     assert abs(direction @ base[:3, 0]) < 1e-9  # square to the arm plane: no component along it
     assert direction @ -right > 0.98
     followed = viewpoint(FOLLOW, "range alignment", base, tee)
-    assert np.array_equal(followed.position, side.position) and np.array_equal(followed.look_at, side.look_at)
+    assert np.array_equal(followed.position, side.position) and np.array_equal(
+        followed.look_at, side.look_at
+    )
     first = viewpoint(FOLLOW, "initialization", base, tee)
-    assert np.array_equal(first.position, viewpoint(STAGE_PRESET["initialization"], "done", base, tee).position)
+    assert np.array_equal(
+        first.position, viewpoint(STAGE_PRESET["initialization"], "done", base, tee).position
+    )
 
 
 def test_every_stage_has_a_preset_and_an_unknown_one_is_refused():
     assert set(STAGE_PRESET) == set(STAGES) and set(STAGE_PRESET.values()) <= set(PRESETS)
     with pytest.raises(ValueError, match="unknown camera preset"):
         viewpoint("Fish eye", "initialization", np.eye(4), None)
-    assert viewpoint(ARM, "preparation", np.eye(4), None).look_at[0] > 0.0  # without {T}: ahead of the robot
+    assert (
+        viewpoint(ARM, "preparation", np.eye(4), None).look_at[0] > 0.0
+    )  # without {T}: ahead of the robot
 
 
 def test_timing_table_adds_up_to_the_papers_totals():
     paper = load_paper_times()
-    ours = {"initialization": 61.2, "preparation": 64.6, "range alignment": 5.4, "angle alignment": 4.9}
+    ours = {
+        "initialization": 61.2,
+        "preparation": 64.6,
+        "range alignment": 5.4,
+        "angle alignment": 4.9,
+    }
     rows = timing_table(ours, paper)
     assert rows[0] == ["stage", "this change", "paper, without planning", "paper, with planning"]
     assert [row[0] for row in rows[1:]] == list(STAGES[:-1]) + ["total"]
-    assert rows[-1] == ["total", "136 s", "250 s", "135 s"]  # 250 s and 135 s: the paper's Table 3 totals
+    assert rows[-1] == [
+        "total",
+        "136 s",
+        "250 s",
+        "135 s",
+    ]  # 250 s and 135 s: the paper's Table 3 totals
     saving = 1 - sum(paper["with_planning_s"].values()) / sum(paper["without_planning_s"].values())
     assert round(100 * saving) == 46  # "reduced by 46%" (paper, section 5)
 
 
 def test_timing_report_files(tmp_path):
     ours = {s: 10.0 for s in STAGES[:-1]}
-    path = write_timing_report(tmp_path / "new", ours, load_paper_times(), "breaker_hammer", finished_at=0.0)
+    path = write_timing_report(
+        tmp_path / "new", ours, load_paper_times(), "breaker_hammer", finished_at=0.0
+    )
     assert path.name == "attachment_change_19700101T000000Z.md"
     assert "| total | 40 s | 250 s | 135 s |" in path.read_text()
     assert '"angle alignment": 10.0' in path.with_suffix(".json").read_text()
@@ -148,13 +192,19 @@ def test_a_stale_robot_is_the_grey_copy_at_the_last_pose():
         drawing.update(q)
         assert not drawing.stale and not drawing._stale_root.visible
         drawing.stale = True
-        assert drawing._stale_root.visible and not any(mesh.visible for mesh in drawing.urdf._meshes)
+        assert drawing._stale_root.visible and not any(
+            mesh.visible for mesh in drawing.urdf._meshes
+        )
         for ours, stale in zip(drawing.urdf._joint_frames, drawing._stale_urdf._joint_frames):
             assert _same_rotation(ours.wxyz, stale.wxyz)  # the grey copy at the last pose measured
             np.testing.assert_allclose(ours.position, stale.position, atol=1e-12)
-        assert (drawing._cylinders.batched_colors == drawing._cylinders.batched_colors[0]).all()  # all grey
+        assert (
+            drawing._cylinders.batched_colors == drawing._cylinders.batched_colors[0]
+        ).all()  # all grey
         drawing.stale = False
-        assert not drawing._stale_root.visible and all(mesh.visible for mesh in drawing.urdf._meshes)
+        assert not drawing._stale_root.visible and all(
+            mesh.visible for mesh in drawing.urdf._meshes
+        )
         assert (drawing._cylinders.batched_colors == drawing._cylinder_colours).all()
     finally:
         server.stop()

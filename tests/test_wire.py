@@ -1,4 +1,5 @@
-"""The sensor stream's wire format and parser (docs/wire_format.md): exact, incremental, unbreakable."""
+"""The sensor stream's wire format and parser (docs/wire_format.md): exact, incremental,
+unbreakable."""
 
 import math
 import struct
@@ -12,15 +13,30 @@ from console.core.sensing import SensorFrame
 from console.sensors.wire import MAX_CHUNK_BYTES, FrameParser, encode_frame
 
 
-def frame(seq=0, t=0.0, displacement=(0.1, 0.2, 0.3, 0.05), slew=0.1, pitch=0.01, roll=-0.02,
-          contact=False, lock=False, status=0):
+def frame(
+    seq=0,
+    t=0.0,
+    displacement=(0.1, 0.2, 0.3, 0.05),
+    slew=0.1,
+    pitch=0.01,
+    roll=-0.02,
+    contact=False,
+    lock=False,
+    status=0,
+):
     return SensorFrame(seq, t, displacement, slew, pitch, roll, contact, lock, status)
 
 
 def run(n=50, start=0):
     """Frames whose values are whole micro-units, as the wire carries them."""
-    return [frame(seq=(start + i) & 0xFFFF, t=(start + i) / 100, displacement=((100_000 + 100 * i) / 1e6, 0.2, 0.3, 0.05))
-            for i in range(n)]
+    return [
+        frame(
+            seq=(start + i) & 0xFFFF,
+            t=(start + i) / 100,
+            displacement=((100_000 + 100 * i) / 1e6, 0.2, 0.3, 0.05),
+        )
+        for i in range(n)
+    ]
 
 
 def parse(data, pieces=1):
@@ -28,7 +44,7 @@ def parse(data, pieces=1):
     out = []
     step = max(1, len(data) // pieces)
     for i in range(0, len(data), step):
-        out += parser.feed(data[i:i + step])
+        out += parser.feed(data[i : i + step])
     return out, parser.counters
 
 
@@ -40,7 +56,9 @@ frames_strategy = st.builds(
     slew=st.integers(-3_141_592, 3_141_592).map(lambda u: u / 1e6),
     pitch=st.integers(-1_570_796, 1_570_796).map(lambda u: u / 1e6),
     roll=st.integers(-1_570_796, 1_570_796).map(lambda u: u / 1e6),
-    contact=st.booleans(), lock=st.booleans(), status=st.integers(0, 0xFF),
+    contact=st.booleans(),
+    lock=st.booleans(),
+    status=st.integers(0, 0xFF),
 )
 
 
@@ -79,13 +97,29 @@ def test_resynchronises_after_garbage():
     frames = run(6)
     garbage = b"\x55\xaa\x13" * 5
     # garbage ended by a zero byte costs nothing but itself
-    data = b"".join(encode_frame(f) for f in frames[:3]) + garbage + b"\x00" + b"".join(encode_frame(f) for f in frames[3:])
+    data = (
+        b"".join(encode_frame(f) for f in frames[:3])
+        + garbage
+        + b"\x00"
+        + b"".join(encode_frame(f) for f in frames[3:])
+    )
     out, counters = parse(data)
-    assert out == frames and counters.corrupt == 1 and counters.resyncs == 1 and counters.dropped == 0
+    assert (
+        out == frames and counters.corrupt == 1 and counters.resyncs == 1 and counters.dropped == 0
+    )
     # garbage run into the next frame takes that frame with it: seen as corrupt, then dropped
-    data = b"".join(encode_frame(f) for f in frames[:3]) + garbage + b"".join(encode_frame(f) for f in frames[3:])
+    data = (
+        b"".join(encode_frame(f) for f in frames[:3])
+        + garbage
+        + b"".join(encode_frame(f) for f in frames[3:])
+    )
     out, counters = parse(data)
-    assert out == frames[:3] + frames[4:] and counters.corrupt == 1 and counters.dropped == 1 and counters.resyncs == 1
+    assert (
+        out == frames[:3] + frames[4:]
+        and counters.corrupt == 1
+        and counters.dropped == 1
+        and counters.resyncs == 1
+    )
     # a long run with no delimiter at all (noise, wrong baud rate) is dropped as it comes
     noise = b"\x7f" * (10 * MAX_CHUNK_BYTES)
     data = encode_frame(frames[0]) + noise + b"".join(encode_frame(f) for f in frames[1:])
@@ -103,7 +137,10 @@ def test_replay_after_a_reconnect_is_dropped_not_a_restart():
 
 
 def test_outage_longer_than_the_sequence_counter():
-    before, after = frame(seq=100, t=1.00), frame(seq=(101 + 70_000) & 0xFFFF, t=1.00 + 70_001 * 0.01)
+    before, after = (
+        frame(seq=100, t=1.00),
+        frame(seq=(101 + 70_000) & 0xFFFF, t=1.00 + 70_001 * 0.01),
+    )
     steady = [frame(seq=90 + i, t=0.90 + i / 100) for i in range(10)]
     out, counters = parse(b"".join(encode_frame(f) for f in steady + [before, after]))
     assert counters.dropped == 70_000 and counters.restarts == 0
@@ -112,7 +149,9 @@ def test_outage_longer_than_the_sequence_counter():
 def test_restart_with_a_later_clock_is_still_a_restart():
     """The sequence starts again at 0 but the new uptime happens to be past the last one seen."""
     steady = [frame(seq=60_000 + i, t=10.0 + i / 100) for i in range(10)]
-    out, counters = parse(b"".join(encode_frame(f) for f in steady + [frame(seq=0, t=20.0), frame(seq=1, t=20.01)]))
+    out, counters = parse(
+        b"".join(encode_frame(f) for f in steady + [frame(seq=0, t=20.0), frame(seq=1, t=20.01)])
+    )
     assert counters.restarts == 1 and counters.dropped < 1100 and len(out) == 12
 
 
@@ -124,16 +163,40 @@ def test_joining_the_stream_halfway_is_not_corruption():
 
 
 def _raw(version=1, kind=1, displacement_um=100_000, slew=0, pitch=0, roll=0, switches=0, status=0):
-    body = struct.pack("<BBHQiiiiiiiBH", version, kind, 7, 1000, displacement_um, 0, 0, 0, slew, pitch, roll, switches, status)
+    body = struct.pack(
+        "<BBHQiiiiiiiBH",
+        version,
+        kind,
+        7,
+        1000,
+        displacement_um,
+        0,
+        0,
+        0,
+        slew,
+        pitch,
+        roll,
+        switches,
+        status,
+    )
     return cobs.encode(body + struct.pack("<I", zlib.crc32(body))) + b"\x00"
 
 
 def test_physically_impossible_values_are_rejected_even_with_a_good_crc():
     good = _raw()
-    for bad in (_raw(displacement_um=1_500_000), _raw(displacement_um=-10_000), _raw(slew=4_000_000),
-                _raw(pitch=1_600_000), _raw(roll=-1_600_000), _raw(switches=0x04), _raw(status=0x0100)):
+    for bad in (
+        _raw(displacement_um=1_500_000),
+        _raw(displacement_um=-10_000),
+        _raw(slew=4_000_000),
+        _raw(pitch=1_600_000),
+        _raw(roll=-1_600_000),
+        _raw(switches=0x04),
+        _raw(status=0x0100),
+    ):
         out, counters = parse(good + bad + good)
-        assert len(out) == 1 and counters.corrupt == 1 and counters.impossible == 1  # the second good one: a duplicate
+        assert (
+            len(out) == 1 and counters.corrupt == 1 and counters.impossible == 1
+        )  # the second good one: a duplicate
     for unknown in (_raw(version=2), _raw(kind=9)):  # a stream this receiver does not speak
         out, counters = parse(good + unknown)
         assert len(out) == 1 and counters.corrupt == 1 and counters.impossible == 0
@@ -142,7 +205,9 @@ def test_physically_impossible_values_are_rejected_even_with_a_good_crc():
 def test_a_bad_crc_is_corrupt():
     data = bytearray(encode_frame(frame(seq=1)))
     data[10] ^= 0x01 if data[10] != 0x01 else 0x02  # one bit, not a new delimiter
-    out, counters = parse(bytes(encode_frame(frame(seq=0))) + bytes(data) + encode_frame(frame(seq=2)))
+    out, counters = parse(
+        bytes(encode_frame(frame(seq=0))) + bytes(data) + encode_frame(frame(seq=2))
+    )
     assert [f.sequence for f in out] == [0, 2] and counters.corrupt == 1 and counters.dropped == 1
 
 
@@ -151,14 +216,23 @@ def test_a_bad_crc_is_corrupt():
 def test_random_bytes_never_raise(data, pieces):
     out, counters = parse(data, pieces)
     assert counters.bytes == len(data)
-    for f in out:  # with CRC-32, a random frame is practically never accepted; if one is, it is sane
-        assert all(-0.005 <= d <= 1.0 for d in f.cylinder_displacement_m) and abs(f.pitch_rad) <= math.pi / 2
+    for (
+        f
+    ) in out:  # with CRC-32, a random frame is practically never accepted; if one is, it is sane
+        assert (
+            all(-0.005 <= d <= 1.0 for d in f.cylinder_displacement_m)
+            and abs(f.pitch_rad) <= math.pi / 2
+        )
 
 
 edits = st.lists(
-    st.tuples(st.sampled_from(["flip", "insert", "delete", "zero", "garbage", "cut"]), st.integers(0, 10**6),
-              st.integers(0, 255)),
-    min_size=1, max_size=12,
+    st.tuples(
+        st.sampled_from(["flip", "insert", "delete", "zero", "garbage", "cut"]),
+        st.integers(0, 10**6),
+        st.integers(0, 255),
+    ),
+    min_size=1,
+    max_size=12,
 )
 
 

@@ -21,16 +21,24 @@ import viser
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_FLAGS = [
-    "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-    "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-gl=angle",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
 ]
 SCREENSHOT_DIR = Path(__file__).resolve().parent / "screenshots"
 
 
 @dataclass
 class ViewCamera:
-    """A fixed framing, set from the server: OpenCV-style camera (X right, Y down, Z along the view)."""
+    """A fixed framing, set from the server: OpenCV-style camera (X right, Y down, Z along the
+    view)."""
 
     position: tuple[float, float, float]
     look_at: tuple[float, float, float]
@@ -46,7 +54,10 @@ class ViewCamera:
         y = np.cross(z, x)
         local = (np.asarray(points) - self.position) @ np.c_[x, y, z]
         focal = (height / 2) / np.tan(self.fov_rad / 2)
-        return np.c_[width / 2 + focal * local[:, 0] / local[:, 2], height / 2 + focal * local[:, 1] / local[:, 2]]
+        return np.c_[
+            width / 2 + focal * local[:, 0] / local[:, 2],
+            height / 2 + focal * local[:, 1] / local[:, 2],
+        ]
 
 
 class Page:
@@ -81,7 +92,9 @@ class Page:
 
 
 @contextmanager
-def browser_on(server: viser.ViserServer, width: int = 1280, height: int = 800, timeout_s: float = 90.0) -> Iterator[Page]:
+def browser_on(
+    server: viser.ViserServer, width: int = 1280, height: int = 800, timeout_s: float = 90.0
+) -> Iterator[Page]:
     from playwright.sync_api import sync_playwright
 
     clients: list[viser.ClientHandle] = []
@@ -96,12 +109,16 @@ def browser_on(server: viser.ViserServer, width: int = 1280, height: int = 800, 
             camera_seen.set()
 
     with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS)
+        browser = playwright.chromium.launch(
+            executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS
+        )
         try:
             page = browser.new_page(viewport={"width": width, "height": height})
             page.goto(f"http://127.0.0.1:{server.get_port()}/", timeout=timeout_s * 1000)
             page.wait_for_selector("canvas[data-engine^='three.js']", timeout=timeout_s * 1000)
-            page.wait_for_function("document.body.innerText.includes('Connected')", timeout=timeout_s * 1000)
+            page.wait_for_function(
+                "document.body.innerText.includes('Connected')", timeout=timeout_s * 1000
+            )
             if not camera_seen.wait(timeout_s):
                 raise TimeoutError("the browser never sent a camera: no WebGL?")
             _close_software_webgl_notice(page)
@@ -111,11 +128,14 @@ def browser_on(server: viser.ViserServer, width: int = 1280, height: int = 800, 
 
 
 def _close_software_webgl_notice(page) -> None:
-    """Close viser's "Software WebGL rendering detected" notice, as an operator would: it is about this
-    machine's software rendering (SPEC 6), not the console, and it covers the view's corner in every shot."""
+    """Close viser's "Software WebGL rendering detected" notice, as an operator would: it is
+    about this machine's software rendering (SPEC 6), not the console, and it covers the view's
+    corner in every shot."""
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
-    notice = page.locator(".mantine-Notification-root", has_text="Software WebGL rendering detected")
+    notice = page.locator(
+        ".mantine-Notification-root", has_text="Software WebGL rendering detected"
+    )
     try:
         notice.locator("button").first.click(timeout=3000)
         notice.wait_for(state="detached", timeout=3000)
@@ -137,11 +157,15 @@ def save_png(pixels: np.ndarray, name: str) -> Path:
 
 # For the demo run as a subprocess (tests/test_console_browsers.py, scripts/console_startup.py).
 PANEL_PX = 350  # the GUI panel on the right of a 1280-wide page: not the 3D view
-GIZMO = (slice(-100, None), slice(0, 120))  # the axes widget, bottom left (its blue Z is not the robot)
+GIZMO = (
+    slice(-100, None),
+    slice(0, 120),
+)  # the axes widget, bottom left (its blue Z is not the robot)
 
 
 def view_pixels(png: bytes) -> np.ndarray:
-    """The 3D view of a page screenshot as (H, W, 3) ints: left of the panel, the axes widget blanked."""
+    """The 3D view of a page screenshot as (H, W, 3) ints: left of the panel, the axes widget
+    blanked."""
     from PIL import Image
 
     rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
@@ -151,14 +175,18 @@ def view_pixels(png: bytes) -> np.ndarray:
 
 
 def robot_blue_px(png: bytes) -> int:
-    """Robot-blue pixels in the 3D view of a page screenshot (the arm and the base are blue; floor and panel not)."""
+    """Robot-blue pixels in the 3D view of a page screenshot (the arm and the base are blue; floor
+    and panel not)."""
     view = view_pixels(png)
     r, b = view[..., 0], view[..., 2]
     return int(((b > r + 40) & (b > 120)).sum())
 
 
-def drain_lines(stream, lines: list[str], seen: threading.Event | None = None, marker: str = "") -> None:
-    """Read a subprocess's output to the end (so its pipe never fills), setting ``seen`` at ``marker``."""
+def drain_lines(
+    stream, lines: list[str], seen: threading.Event | None = None, marker: str = ""
+) -> None:
+    """Read a subprocess's output to the end (so its pipe never fills), setting ``seen`` at
+    ``marker``."""
     for line in stream:
         lines.append(line)
         if seen is not None and marker in line:

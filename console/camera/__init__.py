@@ -1,1 +1,2 @@
-"""The camera adapter: intrinsics, tag detection and pose, sources, and a synthetic camera for tests."""
+"""The camera adapter: intrinsics, tag detection and pose, sources, and a synthetic camera for
+tests."""

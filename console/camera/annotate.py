@@ -19,18 +19,32 @@ USED_BGR, UNUSED_BGR, UNKNOWN_BGR = (60, 220, 60), (0, 160, 255), (60, 60, 255)
 JPEG_QUALITY = 80
 
 
-def _draw_axes(out: np.ndarray, camera_to_tag: np.ndarray, length_m: float, camera: CameraIntrinsics, width: int) -> None:
-    """The tag's X (red), Y (green), Z (blue) axes (cv2.drawFrameAxes, without its warning at the image edge)."""
+def _draw_axes(
+    out: np.ndarray,
+    camera_to_tag: np.ndarray,
+    length_m: float,
+    camera: CameraIntrinsics,
+    width: int,
+) -> None:
+    """The tag's X (red), Y (green), Z (blue) axes (cv2.drawFrameAxes, without its warning at the
+    image edge)."""
     points = np.array([[0, 0, 0], [length_m, 0, 0], [0, length_m, 0], [0, 0, length_m]], float)
     rvec, _ = cv2.Rodrigues(camera_to_tag[:3, :3])
-    pixels, _ = cv2.projectPoints(points, rvec, camera_to_tag[:3, 3], camera.matrix, camera.distortion)
+    pixels, _ = cv2.projectPoints(
+        points, rvec, camera_to_tag[:3, 3], camera.matrix, camera.distortion
+    )
     origin, *ends = [tuple(int(round(v)) for v in p) for p in pixels.reshape(-1, 2)]
     for end, colour in zip(ends, ((0, 0, 255), (0, 255, 0), (255, 0, 0))):
         cv2.line(out, origin, end, colour, width, cv2.LINE_AA)
 
 
-def annotated_image(image_bgr: np.ndarray, observations: tuple[TagObservation, ...], sighting: Sighting,
-                    registry: TagRegistry, camera: CameraIntrinsics) -> np.ndarray:
+def annotated_image(
+    image_bgr: np.ndarray,
+    observations: tuple[TagObservation, ...],
+    sighting: Sighting,
+    registry: TagRegistry,
+    camera: CameraIntrinsics,
+) -> np.ndarray:
     """A copy of the image with the detections drawn, at most PANEL_WIDTH_PX wide, as RGB."""
     out = image_bgr.copy() if image_bgr.ndim == 3 else cv2.cvtColor(image_bgr, cv2.COLOR_GRAY2BGR)
     line = max(1, round(out.shape[1] / PANEL_WIDTH_PX))  # about 2 px wide once scaled down
@@ -44,23 +58,47 @@ def annotated_image(image_bgr: np.ndarray, observations: tuple[TagObservation, .
             _draw_axes(out, o.camera_to_tag, 0.75 * size, camera, 2 * line)
         name = registry.plates[o.tag_id][0] if known else "unknown"
         anchor = tuple(int(v) for v in o.corners_px.min(axis=0) - (0, 6 * line))
-        cv2.putText(out, f"{o.tag_id} {name}", anchor, cv2.FONT_HERSHEY_SIMPLEX, 0.6 * line, colour, line, cv2.LINE_AA)
-    status = sighting.problem or (f"{sighting.attachment} located" if sighting.hitch_to_tee is not None else "")
+        cv2.putText(
+            out,
+            f"{o.tag_id} {name}",
+            anchor,
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.6 * line,
+            colour,
+            line,
+            cv2.LINE_AA,
+        )
+    status = sighting.problem or (
+        f"{sighting.attachment} located" if sighting.hitch_to_tee is not None else ""
+    )
     if status:
         cv2.rectangle(out, (0, 0), (out.shape[1], 28 * line), (20, 20, 20), -1)
         ok = sighting.hitch_to_tee is not None and sighting.problem is None
-        cv2.putText(out, status, (8 * line, 20 * line), cv2.FONT_HERSHEY_SIMPLEX, 0.65 * line,
-                    USED_BGR if ok else UNUSED_BGR, line, cv2.LINE_AA)
+        cv2.putText(
+            out,
+            status,
+            (8 * line, 20 * line),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.65 * line,
+            USED_BGR if ok else UNUSED_BGR,
+            line,
+            cv2.LINE_AA,
+        )
     if out.shape[1] > PANEL_WIDTH_PX:
         scale = PANEL_WIDTH_PX / out.shape[1]
-        out = cv2.resize(out, (PANEL_WIDTH_PX, round(out.shape[0] * scale)), interpolation=cv2.INTER_AREA)
+        out = cv2.resize(
+            out, (PANEL_WIDTH_PX, round(out.shape[0] * scale)), interpolation=cv2.INTER_AREA
+        )
     return np.ascontiguousarray(out[..., ::-1])
 
 
 def panel_jpeg(image_rgb: np.ndarray) -> bytes:
-    """The panel image as the browsers get it: JPEG at JPEG_QUALITY (encoded where the camera side runs, so
-    the console process moves ~40 kB per camera frame rather than the 0.7 MB of pixels, and never encodes)."""
-    ok, encoded = cv2.imencode(".jpg", np.ascontiguousarray(image_rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    """The panel image as the browsers get it: JPEG at JPEG_QUALITY (encoded where the camera
+    side runs, so the console process moves ~40 kB per camera frame rather than the 0.7 MB of
+    pixels, and never encodes)."""
+    ok, encoded = cv2.imencode(
+        ".jpg", np.ascontiguousarray(image_rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY]
+    )
     if not ok:
         raise RuntimeError("the panel image could not be encoded as JPEG")
     return encoded.tobytes()

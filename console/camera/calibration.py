@@ -51,9 +51,17 @@ def calibrate(images: list[np.ndarray]) -> CalibrationResult:
             f"need {MIN_VIEWS}: fill the frame, tilt the board, vary the distance"
         )
     height, width = images[0].shape[:2]
-    rms, matrix, distortion, _, _ = cv2.calibrateCamera(objects, points, (width, height), None, None)
+    rms, matrix, distortion, _, _ = cv2.calibrateCamera(
+        objects, points, (width, height), None, None
+    )
     intrinsics = CameraIntrinsics(
-        width, height, float(matrix[0, 0]), float(matrix[1, 1]), float(matrix[0, 2]), float(matrix[1, 2]),
-        tuple(float(v) for v in distortion.ravel()[:5]), float(rms),
+        width,
+        height,
+        float(matrix[0, 0]),
+        float(matrix[1, 1]),
+        float(matrix[0, 2]),
+        float(matrix[1, 2]),
+        tuple(float(v) for v in distortion.ravel()[:5]),
+        float(rms),
     )
     return CalibrationResult(intrinsics, len(objects), tuple(counts))

@@ -1,4 +1,5 @@
-"""Fiducial tags in a camera image: AprilTag 36h11 through cv2.aruco, each tag's pose by IPPE_SQUARE.
+"""Fiducial tags in a camera image: AprilTag 36h11 through cv2.aruco, each tag's pose by
+IPPE_SQUARE.
 
 A tag's frame is OpenCV's marker frame: origin at the tag's centre, X to the
 right and Y up as printed, Z out of its face towards the camera.
@@ -30,7 +31,9 @@ class TagObservation:
     corners_px: np.ndarray  # (4, 2), subpixel
     camera_to_tag: np.ndarray | None  # 4x4, C_T_tag
     reprojection_px: float  # RMS of the chosen pose
-    ambiguity: float  # best / second-best reprojection error: near 1 means the pose may be the mirror one
+    ambiguity: (
+        float  # best / second-best reprojection error: near 1 means the pose may be the mirror one
+    )
     view_angle_rad: float  # between the tag's normal and the line of sight: near pi/2 is grazing
     mirror: np.ndarray | None = None  # IPPE's other solution: a small tag far away may be this one
 
@@ -72,10 +75,17 @@ def refine_corners(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
     s = np.linspace(0.15, 0.85, _EDGE_SAMPLES)
     offsets = np.arange(-half, half + 1e-9, _PROFILE_STEP_PX)
     base = starts[:, None, :] + s[None, :, None] * along[:, None, :]  # (4, K, 2)
-    points = base[:, :, None, :] + offsets[None, None, :, None] * normal[:, None, None, :]  # (4, K, M, 2)
+    points = (
+        base[:, :, None, :] + offsets[None, None, :, None] * normal[:, None, None, :]
+    )  # (4, K, M, 2)
     flat = points.reshape(-1, 2).astype(np.float32)
-    values = cv2.remap(gray, flat[:, 0].reshape(1, -1), flat[:, 1].reshape(1, -1), cv2.INTER_LINEAR,
-                       borderMode=cv2.BORDER_REPLICATE)
+    values = cv2.remap(
+        gray,
+        flat[:, 0].reshape(1, -1),
+        flat[:, 1].reshape(1, -1),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
     profiles = values.reshape(points.shape[:3]).astype(np.float64)
     m = profiles.shape[2]
     levels = 0.5 * (profiles.min(axis=2) + profiles.max(axis=2))  # (4, K)
@@ -85,7 +95,9 @@ def refine_corners(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
     k = np.clip(crossing, 1, m - 1)
     v0 = np.take_along_axis(profiles, (k - 1)[..., None], axis=2)[..., 0]
     v1 = np.take_along_axis(profiles, k[..., None], axis=2)[..., 0]
-    fraction = np.where(np.abs(v1 - v0) > 1e-9, (levels - v0) / np.where(v1 == v0, 1.0, v1 - v0), 0.5)
+    fraction = np.where(
+        np.abs(v1 - v0) > 1e-9, (levels - v0) / np.where(v1 == v0, 1.0, v1 - v0), 0.5
+    )
     offset = offsets[0] + (k - 1 + np.clip(fraction, 0.0, 1.0)) * _PROFILE_STEP_PX
     edge_points = base + offset[..., None] * normal[:, None, :]  # (4, K, 2)
     refined = c.copy()
@@ -128,14 +140,18 @@ def _transform(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
 def tag_pose(
     corners_px: np.ndarray, size_m: float, camera: CameraIntrinsics
 ) -> tuple[np.ndarray, float, float, np.ndarray | None] | None:
-    """(C_T_tag, RMS reprojection px, ambiguity, the mirror solution) from IPPE_SQUARE, or None if it fails.
+    """(C_T_tag, RMS reprojection px, ambiguity, the mirror solution) from IPPE_SQUARE, or None if
+    it fails.
 
     Ambiguity is 1 (fully ambiguous) when the second solution cannot be
     compared; a pose that is not finite is no pose.
     """
     try:
         found, rvecs, tvecs, errors = cv2.solvePnPGeneric(
-            tag_corners_m(size_m), corners_px.astype(np.float64), camera.matrix, camera.distortion,
+            tag_corners_m(size_m),
+            corners_px.astype(np.float64),
+            camera.matrix,
+            camera.distortion,
             flags=cv2.SOLVEPNP_IPPE_SQUARE,
         )
     except cv2.error:
@@ -157,7 +173,10 @@ def tag_pose(
 
 
 def detect_tags(
-    image: np.ndarray, camera: CameraIntrinsics, sizes_m: dict[int, float], detector: cv2.aruco.ArucoDetector | None = None
+    image: np.ndarray,
+    camera: CameraIntrinsics,
+    sizes_m: dict[int, float],
+    detector: cv2.aruco.ArucoDetector | None = None,
 ) -> list[TagObservation]:
     """Every 36h11 tag in the image; those whose id has a size get a pose."""
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
@@ -167,14 +186,20 @@ def detect_tags(
         points = refine_corners(gray, tag_corners.reshape(4, 2))
         size = sizes_m.get(int(tag_id))
         if size is None:
-            observations.append(TagObservation(int(tag_id), points, None, float("nan"), float("nan"), float("nan")))
+            observations.append(
+                TagObservation(int(tag_id), points, None, float("nan"), float("nan"), float("nan"))
+            )
             continue
         solved = tag_pose(points, size, camera)
         if solved is None:
-            observations.append(TagObservation(int(tag_id), points, None, float("nan"), 1.0, float("nan")))
+            observations.append(
+                TagObservation(int(tag_id), points, None, float("nan"), 1.0, float("nan"))
+            )
             continue
         pose, error, ambiguity, mirror = solved
         to_tag = pose[:3, 3] / np.linalg.norm(pose[:3, 3])
         view = float(np.arccos(np.clip(-(pose[:3, 2] @ to_tag), -1.0, 1.0)))
-        observations.append(TagObservation(int(tag_id), points, pose, error, ambiguity, view, mirror))
+        observations.append(
+            TagObservation(int(tag_id), points, pose, error, ambiguity, view, mirror)
+        )
     return observations

@@ -23,7 +23,9 @@ class CameraIntrinsics:
 
     @property
     def matrix(self) -> np.ndarray:
-        return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]])
+        return np.array(
+            [[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]]
+        )
 
     @property
     def distortion(self) -> np.ndarray:
@@ -36,9 +38,12 @@ def load_intrinsics(path: Path | None = None) -> CameraIntrinsics:
     width, height = table.integer("width_px", minimum=1), table.integer("height_px", minimum=1)
     distortion = table.numbers("distortion", (4, 5, 8))  # OpenCV's order
     intrinsics = CameraIntrinsics(
-        width, height,
-        table.number("fx_px", positive=True), table.number("fy_px", positive=True),
-        table.number("cx_px"), table.number("cy_px"),
+        width,
+        height,
+        table.number("fx_px", positive=True),
+        table.number("fy_px", positive=True),
+        table.number("cx_px"),
+        table.number("cy_px"),
         distortion,
         table.number("rms_reprojection_px") if table.has("rms_reprojection_px") else 0.0,
     )

@@ -21,17 +21,34 @@ class ImageReport:
 class AttachmentLocator:
     """One per camera: the detector, the tag registry and the settings, made once."""
 
-    def __init__(self, robot: RobotModel, attachments: list[Attachment], camera: CameraIntrinsics,
-                 tracking: TrackingSettings) -> None:
+    def __init__(
+        self,
+        robot: RobotModel,
+        attachments: list[Attachment],
+        camera: CameraIntrinsics,
+        tracking: TrackingSettings,
+    ) -> None:
         self.robot, self.camera, self.tracking = robot, camera, tracking
         self.registry = tag_registry(robot, attachments)
         self._detector = make_detector()
 
     def look(self, image: np.ndarray) -> ImageReport:
         observations = detect_tags(image, self.camera, self.registry.sizes_m, self._detector)
-        poses = [TagPose(o.tag_id, o.camera_to_tag, o.view_angle_rad, o.ambiguity, o.mirror)
-                 for o in observations if o.camera_to_tag is not None]
-        unknown = [TagPose(o.tag_id, None, float("nan"), float("nan")) for o in observations if o.camera_to_tag is None]
-        sighting = locate(self.robot, self.registry, poses + unknown,
-                          max_view_angle_rad=self.tracking.max_view_angle_rad, max_ambiguity=self.tracking.max_ambiguity)
+        poses = [
+            TagPose(o.tag_id, o.camera_to_tag, o.view_angle_rad, o.ambiguity, o.mirror)
+            for o in observations
+            if o.camera_to_tag is not None
+        ]
+        unknown = [
+            TagPose(o.tag_id, None, float("nan"), float("nan"))
+            for o in observations
+            if o.camera_to_tag is None
+        ]
+        sighting = locate(
+            self.robot,
+            self.registry,
+            poses + unknown,
+            max_view_angle_rad=self.tracking.max_view_angle_rad,
+            max_ambiguity=self.tracking.max_ambiguity,
+        )
         return ImageReport(tuple(observations), sighting)

@@ -32,15 +32,26 @@ def pixels(length_m: float) -> int:
 
 def charuco_board() -> cv2.aruco.CharucoBoard:
     return cv2.aruco.CharucoBoard(
-        CHARUCO_SQUARES, CHARUCO_SQUARE_M, CHARUCO_MARKER_M, cv2.aruco.getPredefinedDictionary(CHARUCO_DICTIONARY)
+        CHARUCO_SQUARES,
+        CHARUCO_SQUARE_M,
+        CHARUCO_MARKER_M,
+        cv2.aruco.getPredefinedDictionary(CHARUCO_DICTIONARY),
     )
 
 
 def _caption(image: np.ndarray, lines: list[str]) -> np.ndarray:
     strip = np.full((pixels(0.008) * (len(lines) + 1), image.shape[1]), 255, np.uint8)
     for i, text in enumerate(lines):
-        cv2.putText(strip, text, (pixels(0.004), pixels(0.008) * (i + 1)), cv2.FONT_HERSHEY_SIMPLEX,
-                    1.2, 0, 2, cv2.LINE_AA)
+        cv2.putText(
+            strip,
+            text,
+            (pixels(0.004), pixels(0.008) * (i + 1)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            1.2,
+            0,
+            2,
+            cv2.LINE_AA,
+        )
     return np.vstack([image, strip])
 
 
@@ -55,8 +66,11 @@ def tag_sheet(tag_id: int, size_m: float, part: str) -> bytes:
     plate_m = size_m * (1 + 2 * QUIET_ZONE)
     plate = cv2.resize(plate_image(tag_id), (pixels(plate_m),) * 2, interpolation=cv2.INTER_NEAREST)
     framed = cv2.copyMakeBorder(plate, 2, 2, 2, 2, cv2.BORDER_CONSTANT, value=160)  # grey cut line
-    caption = [f"AprilTag 36h11 id {tag_id}: {part}", f"black square {size_m * 1000:.0f} mm; cut on the grey line",
-               f"print at 100 %, {DPI} DPI"]
+    caption = [
+        f"AprilTag 36h11 id {tag_id}: {part}",
+        f"black square {size_m * 1000:.0f} mm; cut on the grey line",
+        f"print at 100 %, {DPI} DPI",
+    ]
     return _png(_caption(framed, caption))
 
 
@@ -64,9 +78,20 @@ def board_sheet() -> bytes:
     columns, rows = CHARUCO_SQUARES
     size = (pixels(columns * CHARUCO_SQUARE_M), pixels(rows * CHARUCO_SQUARE_M))
     image = charuco_board().generateImage(size, marginSize=0, borderBits=1)
-    image = cv2.copyMakeBorder(image, pixels(0.01), pixels(0.01), pixels(0.01), pixels(0.01), cv2.BORDER_CONSTANT, value=255)
-    caption = [f"ChArUco {columns} x {rows}, squares {CHARUCO_SQUARE_M * 1000:.0f} mm, markers "
-               f"{CHARUCO_MARKER_M * 1000:.0f} mm, DICT_5X5_100", f"print at 100 %, {DPI} DPI, glue flat on card"]
+    image = cv2.copyMakeBorder(
+        image,
+        pixels(0.01),
+        pixels(0.01),
+        pixels(0.01),
+        pixels(0.01),
+        cv2.BORDER_CONSTANT,
+        value=255,
+    )
+    caption = [
+        f"ChArUco {columns} x {rows}, squares {CHARUCO_SQUARE_M * 1000:.0f} mm, markers "
+        f"{CHARUCO_MARKER_M * 1000:.0f} mm, DICT_5X5_100",
+        f"print at 100 %, {DPI} DPI, glue flat on card",
+    ]
     return _png(_caption(image, caption))
 
 

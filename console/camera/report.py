@@ -12,11 +12,15 @@ from console.core.tracking import TagRegistry
 
 
 def pose_record(pose: np.ndarray) -> dict:
-    return {"xyz_m": [round(float(v), 5) for v in pose[:3, 3]],
-            "rpy_deg": [round(math.degrees(a), 3) for a in rpy_from_matrix(pose[:3, :3])]}
+    return {
+        "xyz_m": [round(float(v), 5) for v in pose[:3, 3]],
+        "rpy_deg": [round(math.degrees(a), 3) for a in rpy_from_matrix(pose[:3, :3])],
+    }
 
 
-def image_record(path: str, report: ImageReport | None, registry: TagRegistry, error: str | None = None) -> dict:
+def image_record(
+    path: str, report: ImageReport | None, registry: TagRegistry, error: str | None = None
+) -> dict:
     if report is None:
         return {"image": path, "tags": [], "tee_in_hitch": None, "problem": error}
     tags = []
@@ -24,13 +28,27 @@ def image_record(path: str, report: ImageReport | None, registry: TagRegistry, e
         part = registry.plates.get(o.tag_id, ("unknown",))[0]
         entry = {"id": o.tag_id, "part": part}
         if o.camera_to_tag is not None:
-            entry.update(pose_record(o.camera_to_tag), view_angle_deg=round(math.degrees(o.view_angle_rad), 2),
-                         ambiguity=round(o.ambiguity, 3), reprojection_px=round(o.reprojection_px, 3))
+            entry.update(
+                pose_record(o.camera_to_tag),
+                view_angle_deg=round(math.degrees(o.view_angle_rad), 2),
+                ambiguity=round(o.ambiguity, 3),
+                reprojection_px=round(o.reprojection_px, 3),
+            )
         tags.append(entry)
     s = report.sighting
-    tee = None if s.hitch_to_tee is None else {"attachment": s.attachment, **pose_record(s.hitch_to_tee)}
-    return {"image": path, "tags": tags, "tee_in_hitch": tee, "problem": s.problem,
-            "unknown_ids": list(s.unknown_ids), "rejected": list(s.rejected)}
+    tee = (
+        None
+        if s.hitch_to_tee is None
+        else {"attachment": s.attachment, **pose_record(s.hitch_to_tee)}
+    )
+    return {
+        "image": path,
+        "tags": tags,
+        "tee_in_hitch": tee,
+        "problem": s.problem,
+        "unknown_ids": list(s.unknown_ids),
+        "rejected": list(s.rejected),
+    }
 
 
 def image_lines(record: dict) -> list[str]:
@@ -39,16 +57,20 @@ def image_lines(record: dict) -> list[str]:
         if "xyz_m" in tag:
             x, y, z = tag["xyz_m"]
             r, p, w = tag["rpy_deg"]
-            lines.append(f"  tag {tag['id']:3d} {tag['part']:<16} in camera x {x:7.3f} y {y:7.3f} z {z:7.3f} m  "
-                         f"roll {r:7.2f} pitch {p:7.2f} yaw {w:7.2f} deg  (seen at {tag['view_angle_deg']:.0f} deg)")
+            lines.append(
+                f"  tag {tag['id']:3d} {tag['part']:<16} in camera x {x:7.3f} y {y:7.3f} z {z:7.3f} m  "
+                f"roll {r:7.2f} pitch {p:7.2f} yaw {w:7.2f} deg  (seen at {tag['view_angle_deg']:.0f} deg)"
+            )
         else:
             lines.append(f"  tag {tag['id']:3d} {tag['part']:<16} (not in the registry: ignored)")
     tee = record["tee_in_hitch"]
     if tee is not None:
         x, y, z = tee["xyz_m"]
         r, p, w = tee["rpy_deg"]
-        lines.append(f"  {{T}} of {tee['attachment']} in {{W}}: x {x:.3f} y {y:.3f} z {z:.3f} m, "
-                     f"roll {r:.2f} pitch {p:.2f} yaw {w:.2f} deg")
+        lines.append(
+            f"  {{T}} of {tee['attachment']} in {{W}}: x {x:.3f} y {y:.3f} z {z:.3f} m, "
+            f"roll {r:.2f} pitch {p:.2f} yaw {w:.2f} deg"
+        )
     if record["problem"]:
         lines.append(f"  note: {record['problem']}")
     for reason in record.get("rejected", []):

@@ -1,4 +1,5 @@
-"""Camera sources behind one interface: OpenCV capture (device, video file, RTSP URL) and recorded frames.
+"""Camera sources behind one interface: OpenCV capture (device, video file, RTSP URL) and recorded
+frames.
 
 Each runs on a thread of its own, so a camera that takes seconds to open or
 stops delivering never blocks the caller; ``latest()`` and ``health()`` are
@@ -30,14 +31,19 @@ BACKOFF_S = (0.5, 5.0)
 
 @dataclass(frozen=True)
 class CameraFrame:
-    pixels: np.ndarray | None  # BGR; None when only ``jpeg`` holds it (decoded on first use of ``image``)
+    pixels: (
+        np.ndarray | None
+    )  # BGR; None when only ``jpeg`` holds it (decoded on first use of ``image``)
     received_s: float  # the source's clock (time.monotonic) when it arrived
     index: int  # 0, 1, 2, ... per source
-    jpeg: bytes | None = None  # the compressed image as it came, where it came compressed (a recording)
+    jpeg: bytes | None = (
+        None  # the compressed image as it came, where it came compressed (a recording)
+    )
 
     @functools.cached_property
     def image(self) -> np.ndarray:
-        """BGR. A recording's frame is decoded only here: the console's camera side takes the JPEG as it is."""
+        """BGR. A recording's frame is decoded only here: the console's camera side takes the JPEG
+        as it is."""
         if self.pixels is not None:
             return self.pixels
         image = cv2.imdecode(np.frombuffer(self.jpeg, np.uint8), cv2.IMREAD_COLOR)
@@ -64,8 +70,8 @@ class CameraSource(Protocol):
 
 
 def new_frames(source: CameraSource, stop: threading.Event, poll_s: float) -> Iterator[CameraFrame]:
-    """Each frame the source publishes, once, until ``stop`` is set (a consumer slower than the camera
-    gets the newest frame when it comes back, never a queue of old ones)."""
+    """Each frame the source publishes, once, until ``stop`` is set (a consumer slower than the
+    camera gets the newest frame when it comes back, never a queue of old ones)."""
     last = -1
     while not stop.wait(poll_s):
         frame = source.latest()
@@ -90,10 +96,16 @@ class _Threaded:
 
     def start(self):
         if self._thread is not None and self._thread.is_alive():
-            raise RuntimeError(f"camera {self.name} is still running (a read that does not return?)")
-        self._stop = threading.Event()  # each run its own: a thread left blocked cannot be revived by a restart
+            raise RuntimeError(
+                f"camera {self.name} is still running (a read that does not return?)"
+            )
+        self._stop = (
+            threading.Event()
+        )  # each run its own: a thread left blocked cannot be revived by a restart
         self._started_s = self._clock()
-        self._thread = threading.Thread(target=self._guarded, args=(self._stop,), name=f"camera {self.name}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._guarded, args=(self._stop,), name=f"camera {self.name}", daemon=True
+        )
         self._thread.start()
         return self
 
@@ -133,7 +145,9 @@ class _Threaded:
         with self._lock:
             changed, self._state = state != self._state, state
         if changed:
-            (log.info if state in ("streaming", "ended") else log.warning)("camera %s: %s", self.name, state)
+            (log.info if state in ("streaming", "ended") else log.warning)(
+                "camera %s: %s", self.name, state
+            )
 
     def _guarded(self, stop: threading.Event) -> None:
         try:
@@ -174,7 +188,11 @@ class CaptureSource(_Threaded):
                 stop.wait(wait)
                 wait = min(2 * wait, BACKOFF_S[1])
                 continue
-            period = 1.0 / capture.get(cv2.CAP_PROP_FPS) if self._is_file and capture.get(cv2.CAP_PROP_FPS) > 0 else 0.0
+            period = (
+                1.0 / capture.get(cv2.CAP_PROP_FPS)
+                if self._is_file and capture.get(cv2.CAP_PROP_FPS) > 0
+                else 0.0
+            )
             got_any = False
             while not stop.is_set():
                 started = self._clock()
@@ -188,7 +206,9 @@ class CaptureSource(_Threaded):
             capture.release()
             if self._is_file:
                 if not stop.is_set():
-                    self._set_state("ended" if got_any else f"failed: {self._spec} holds no readable frame")
+                    self._set_state(
+                        "ended" if got_any else f"failed: {self._spec} holds no readable frame"
+                    )
                 return
             self._set_state(f"failed: camera {self._spec} stopped delivering frames")
             if got_any:
@@ -198,10 +218,16 @@ class CaptureSource(_Threaded):
 
 
 class RecordedFrames(_Threaded):
-    """Frames recorded earlier, played at their recorded times (a gap in them is a stall, as it was then)."""
+    """Frames recorded earlier, played at their recorded times (a gap in them is a stall, as it was
+    then)."""
 
-    def __init__(self, frames: Sequence[tuple[float, np.ndarray]], name: str = "recording",
-                 clock: Callable[[], float] = time.monotonic, speed: float = 1.0) -> None:
+    def __init__(
+        self,
+        frames: Sequence[tuple[float, np.ndarray]],
+        name: str = "recording",
+        clock: Callable[[], float] = time.monotonic,
+        speed: float = 1.0,
+    ) -> None:
         super().__init__(name, clock)
         self._recorded = list(frames)
         self._speed = speed

@@ -1,4 +1,5 @@
-"""A synthetic camera: tags warped into an image of a plausible scene at known poses (tests, simulator).
+"""A synthetic camera: tags warped into an image of a plausible scene at known poses (tests,
+simulator).
 
 The scene is a floor seen from the robot, with texture so a detector has
 something else to look at; each tag is its printed plate (the black 36h11
@@ -40,16 +41,22 @@ class Lighting:
 def plate_image(tag_id: int, cell_px: int = 30) -> np.ndarray:
     """The printed plate: the tag (with its black border) on a white quiet zone, grey levels."""
     marker_px = 8 * cell_px  # 6 data cells and a black border cell on each side
-    marker = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(DICTIONARY), tag_id, marker_px, borderBits=1)
+    marker = cv2.aruco.generateImageMarker(
+        cv2.aruco.getPredefinedDictionary(DICTIONARY), tag_id, marker_px, borderBits=1
+    )
     margin = int(round(QUIET_ZONE * marker_px))
-    return cv2.copyMakeBorder(marker, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=255)
+    return cv2.copyMakeBorder(
+        marker, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=255
+    )
 
 
 def _background(camera: CameraIntrinsics, rng: np.random.Generator) -> np.ndarray:
     h, w = camera.height_px, camera.width_px
     rows = np.linspace(70.0, 150.0, h)[:, None]  # darker far away, lighter near the floor in front
     image = np.repeat(rows, w, axis=1)
-    blobs = cv2.resize(rng.normal(0.0, 12.0, (h // 16 + 1, w // 16 + 1)), (w, h), interpolation=cv2.INTER_CUBIC)
+    blobs = cv2.resize(
+        rng.normal(0.0, 12.0, (h // 16 + 1, w // 16 + 1)), (w, h), interpolation=cv2.INTER_CUBIC
+    )
     return image + blobs
 
 
@@ -68,33 +75,46 @@ def _draw_quad(image: np.ndarray, plate: np.ndarray, pixels: np.ndarray, shade: 
         return
     s = SUPERSAMPLING
     # image pixel u (centre at u, box [u - 0.5, u + 0.5)) -> supersampled s (u - x0 + 0.5) - 0.5
-    to_fine = np.array([[s, 0.0, s * (0.5 - x0) - 0.5], [0.0, s, s * (0.5 - y0) - 0.5], [0.0, 0.0, 1.0]])
+    to_fine = np.array(
+        [[s, 0.0, s * (0.5 - x0) - 0.5], [0.0, s, s * (0.5 - y0) - 0.5], [0.0, 0.0, 1.0]]
+    )
     fine = (to_fine @ np.c_[pixels, np.ones(4)].T).T[:, :2].astype(np.float32)
     # the picture's outer edges, not its corner pixels' centres
     right, bottom = plate.shape[1] - 0.5, plate.shape[0] - 0.5
-    source = np.array([[-0.5, -0.5], [right, -0.5], [right, bottom], [-0.5, bottom]], dtype=np.float32)
+    source = np.array(
+        [[-0.5, -0.5], [right, -0.5], [right, bottom], [-0.5, bottom]], dtype=np.float32
+    )
     homography = cv2.getPerspectiveTransform(source, fine)
     size = (s * (x1 - x0), s * (y1 - y0))
     warped = cv2.warpPerspective(plate.astype(np.float32), homography, size, flags=cv2.INTER_LINEAR)
-    mask = cv2.warpPerspective(np.ones(plate.shape, np.float32), homography, size, flags=cv2.INTER_LINEAR)
+    mask = cv2.warpPerspective(
+        np.ones(plate.shape, np.float32), homography, size, flags=cv2.INTER_LINEAR
+    )
     warped = cv2.resize(warped, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
     mask = cv2.resize(mask, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
     roi = image[y0:y1, x0:x1]
     roi[:] = roi * (1.0 - mask) + warped * shade
 
 
-def render(camera: CameraIntrinsics, tags: list[SceneTag], lighting: Lighting = Lighting()) -> np.ndarray:
-    """An 8-bit BGR image of the scene with the tags, as the camera would see it (no lens distortion)."""
+def render(
+    camera: CameraIntrinsics, tags: list[SceneTag], lighting: Lighting = Lighting()
+) -> np.ndarray:
+    """An 8-bit BGR image of the scene with the tags, as the camera would see it (no lens
+    distortion)."""
     rng = np.random.default_rng(lighting.seed)
     image = _background(camera, rng)
     for tag in sorted(tags, key=lambda t: -t.camera_to_tag[2, 3]):  # far ones first
         half = tag.size_m * (0.5 + QUIET_ZONE)
-        corners = np.array([[-half, half, 0, 1], [half, half, 0, 1], [half, -half, 0, 1], [-half, -half, 0, 1]])
+        corners = np.array(
+            [[-half, half, 0, 1], [half, half, 0, 1], [half, -half, 0, 1], [-half, -half, 0, 1]]
+        )
         in_camera = (tag.camera_to_tag @ corners.T).T[:, :3]
         if (in_camera[:, 2] <= 0.05).any():
             continue  # behind the camera
         projected = (camera.matrix @ in_camera.T).T
-        shade = 0.75 + 0.25 * abs(float(tag.camera_to_tag[2, 2]))  # a plate facing the camera is lit fully
+        shade = 0.75 + 0.25 * abs(
+            float(tag.camera_to_tag[2, 2])
+        )  # a plate facing the camera is lit fully
         _draw_quad(image, plate_image(tag.tag_id), projected[:, :2] / projected[:, 2:], shade)
     image *= lighting.gain
     if lighting.blur_px > 0:
@@ -105,7 +125,9 @@ def render(camera: CameraIntrinsics, tags: list[SceneTag], lighting: Lighting = 
     return cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
 
 
-def look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+def look_at(
+    position: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])
+) -> np.ndarray:
     """A camera's pose (OpenCV optical frame: Z along the view, X right, Y down) looking at a point."""
     z = np.asarray(target, dtype=float) - np.asarray(position, dtype=float)
     z /= np.linalg.norm(z)
@@ -118,27 +140,48 @@ def look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray = np.array(
 
 
 def docking_scene(
-    robot: RobotModel, joints_rad: np.ndarray, attachments: list[tuple[Attachment, np.ndarray]], camera_in_base: np.ndarray
+    robot: RobotModel,
+    joints_rad: np.ndarray,
+    attachments: list[tuple[Attachment, np.ndarray]],
+    camera_in_base: np.ndarray,
 ) -> list[SceneTag]:
-    """The tags a camera at ``camera_in_base`` (B_T_C) sees: {R} on the quick-hitch, each attachment's tag."""
+    """The tags a camera at ``camera_in_base`` (B_T_C) sees: {R} on the quick-hitch, each
+    attachment's tag."""
     camera_from_base = inverse_transform(camera_in_base)
     frames = link_frames(robot.arm, joints_rad)
     reference = robot.reference_tag
-    tags = [SceneTag(reference.tag_id, reference.size_m,
-                     camera_from_base @ frames[LINK_NAMES.index(reference.frame.link)] @ mounted_transform(reference.frame))]
+    tags = [
+        SceneTag(
+            reference.tag_id,
+            reference.size_m,
+            camera_from_base
+            @ frames[LINK_NAMES.index(reference.frame.link)]
+            @ mounted_transform(reference.frame),
+        )
+    ]
     for attachment, tee_in_base in attachments:
-        tags.append(SceneTag(attachment.tag.tag_id, attachment.tag.size_m,
-                             camera_from_base @ tee_in_base @ mounted_transform(attachment.tag.frame)))
+        tags.append(
+            SceneTag(
+                attachment.tag.tag_id,
+                attachment.tag.size_m,
+                camera_from_base @ tee_in_base @ mounted_transform(attachment.tag.frame),
+            )
+        )
     return tags
 
 
-def render_board(camera: CameraIntrinsics, camera_to_board: np.ndarray, lighting: Lighting = Lighting()) -> np.ndarray:
-    """The ChArUco board (its corner 0 at the board frame's origin, X along its columns) as the camera sees it."""
+def render_board(
+    camera: CameraIntrinsics, camera_to_board: np.ndarray, lighting: Lighting = Lighting()
+) -> np.ndarray:
+    """The ChArUco board (its corner 0 at the board frame's origin, X along its columns) as the
+    camera sees it."""
     from console.camera.printables import CHARUCO_SQUARE_M, CHARUCO_SQUARES, charuco_board
 
     columns, rows = CHARUCO_SQUARES
     px_per_square = 80
-    board = charuco_board().generateImage((columns * px_per_square, rows * px_per_square), marginSize=0, borderBits=1)
+    board = charuco_board().generateImage(
+        (columns * px_per_square, rows * px_per_square), marginSize=0, borderBits=1
+    )
     w, h = columns * CHARUCO_SQUARE_M, rows * CHARUCO_SQUARE_M
     # cv2's board frame: origin at the top-left corner, X right, Y down the image of the board
     corners = np.array([[0, 0, 0, 1], [w, 0, 0, 1], [w, h, 0, 1], [0, h, 0, 1]])

@@ -34,18 +34,27 @@ if TYPE_CHECKING:
     from console.core.model import Attachment, RobotModel
 
 log = logging.getLogger(__name__)
-WORKER_NICE = 10  # the camera side yields the core to the sensor tick (start-up, and where idle priority is not had)
-STARVED_S = 0.5  # a frame this slow at idle priority (~25 ms of work): the cores are busy, idle priority starves it
-READY_TIMEOUT_S = 60.0  # spawning and importing OpenCV at low priority on a busy machine can take a while
+# the camera side yields the core to the sensor tick (start-up, and where idle priority is not had)
+WORKER_NICE = 10
+# a frame this slow at idle priority (~25 ms of work): the cores are busy, idle priority starves it
+STARVED_S = 0.5
+READY_TIMEOUT_S = (
+    60.0  # spawning and importing OpenCV at low priority on a busy machine can take a while
+)
 RESULT_TIMEOUT_S = 5.0  # a frame not worked out by then: the worker is stuck, and is replaced
 RESTART_BACKOFF_S = (1.0, 30.0)  # between replacements of a worker that keeps failing
 READY = "ready"
 
 
 def _serve(connection: Connection) -> None:
-    """The worker process: setup, "ready", then jobs in and results out, until the pipe closes or None comes."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the console's to handle: it stops this worker
-    from console.camera.side import CameraSide  # here: the heavy imports at the lower priority (see start)
+    """The worker process: setup, "ready", then jobs in and results out, until the pipe closes or
+    None comes."""
+    signal.signal(
+        signal.SIGINT, signal.SIG_IGN
+    )  # Ctrl-C is the console's to handle: it stops this worker
+    from console.camera.side import (
+        CameraSide,
+    )  # here: the heavy imports at the lower priority (see start)
 
     try:
         args = connection.recv()
@@ -67,7 +76,9 @@ def _serve(connection: Connection) -> None:
             return
         try:
             result = side.process(job)
-        except Exception as exc:  # one bad frame must not end the camera side: say what failed instead
+        except (
+            Exception
+        ) as exc:  # one bad frame must not end the camera side: say what failed instead
             result = f"{type(exc).__name__}: {exc}"
         try:
             connection.send(result)
@@ -76,7 +87,8 @@ def _serve(connection: Connection) -> None:
 
 
 def _threads_of(pid: int) -> list[int]:
-    """The process's thread ids: a scheduling policy is a thread's (OpenCV's own threads run beside the main one)."""
+    """The process's thread ids: a scheduling policy is a thread's (OpenCV's own threads run beside
+    the main one)."""
     try:
         return [int(tid) for tid in os.listdir(f"/proc/{pid}/task")]
     except (OSError, ValueError):
@@ -125,7 +137,9 @@ class CameraWorker:
 
     def start(self) -> CameraWorker:
         ours, theirs = self._context.Pipe()
-        self._process = self._context.Process(target=_serve, args=(theirs,), name="console camera side", daemon=True)
+        self._process = self._context.Process(
+            target=_serve, args=(theirs,), name="console camera side", daemon=True
+        )
         self._process.start()
         try:  # from the start, its interpreter's own start-up included
             os.setpriority(os.PRIO_PROCESS, self._process.pid, WORKER_NICE)
@@ -137,8 +151,13 @@ class CameraWorker:
             self._connection.send(self._args)
         return self
 
-    def setup(self, robot: RobotModel, attachments: dict[str, Attachment], intrinsics: CameraIntrinsics,
-              tracking: TrackingSettings) -> CameraWorker:
+    def setup(
+        self,
+        robot: RobotModel,
+        attachments: dict[str, Attachment],
+        intrinsics: CameraIntrinsics,
+        tracking: TrackingSettings,
+    ) -> CameraWorker:
         """The camera side's arguments (console.camera.side.CameraSide's)."""
         self._args = (robot, attachments, intrinsics, tracking)
         if self._connection is None:
@@ -157,15 +176,26 @@ class CameraWorker:
             self._idle = _set_idle_priority(self._process.pid)
 
     def _leave_idle_priority(self, took_s: float) -> None:
-        """Idle priority starved a frame: nice from now on (a new worker, where the process may not leave it)."""
+        """Idle priority starved a frame: nice from now on (a new worker, where the process may not
+        leave it)."""
         self._idle_allowed = self._idle = False
         try:
             _set_policy(self._process.pid, os.SCHED_OTHER)
-            log.warning("camera side: a frame took %.1f s at idle priority; it runs at nice %d from now on",
-                        took_s, WORKER_NICE)
-        except OSError as exc:  # unprivileged: leaving SCHED_IDLE needs a nice limit most systems do not give
-            log.warning("camera side: a frame took %.1f s at idle priority, which it cannot leave (%s); "
-                        "replacing it with a worker at nice %d", took_s, exc, WORKER_NICE)
+            log.warning(
+                "camera side: a frame took %.1f s at idle priority; it runs at nice %d from now on",
+                took_s,
+                WORKER_NICE,
+            )
+        except (
+            OSError
+        ) as exc:  # unprivileged: leaving SCHED_IDLE needs a nice limit most systems do not give
+            log.warning(
+                "camera side: a frame took %.1f s at idle priority, which it cannot leave (%s); "
+                "replacing it with a worker at nice %d",
+                took_s,
+                exc,
+                WORKER_NICE,
+            )
             self._kill()
             self._next_start_s = 0.0
 
@@ -188,10 +218,15 @@ class CameraWorker:
         except (EOFError, OSError, TimeoutError, RuntimeError) as exc:
             if self._stopping:
                 raise RuntimeError("the camera side is stopping") from None
-            if self._idle and isinstance(exc, TimeoutError):  # starved outright: the next one runs niced
+            if self._idle and isinstance(
+                exc, TimeoutError
+            ):  # starved outright: the next one runs niced
                 self._idle_allowed = False
-                log.warning("camera side: no result at idle priority in %.0f s; the next worker runs at nice %d",
-                            RESULT_TIMEOUT_S, WORKER_NICE)
+                log.warning(
+                    "camera side: no result at idle priority in %.0f s; the next worker runs at nice %d",
+                    RESULT_TIMEOUT_S,
+                    WORKER_NICE,
+                )
             log.error("camera side failed (%s): replacing it in %.0f s", exc, self._backoff_s)
             self._kill()
             self._next_start_s = time.monotonic() + self._backoff_s

@@ -22,11 +22,13 @@ def rpy_matrix(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
     cr, sr = math.cos(roll_rad), math.sin(roll_rad)
     cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
     cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def mounted_transform(frame: MountedFrame) -> np.ndarray:
@@ -50,7 +52,10 @@ def hitch_to_reference(robot: RobotModel) -> np.ndarray:
     if robot.reference_tag.frame.link != LINK_NAMES[5]:
         raise ValueError("the reference tag must be on the quick-hitch for W_T_R to be constant")
     five_to_hitch = forward_kinematics(robot.arm, np.zeros(5))
-    hitch_in_five = inverse_transform(five_to_hitch[FRAME_NAMES.index("5")]) @ five_to_hitch[FRAME_NAMES.index("W")]
+    hitch_in_five = (
+        inverse_transform(five_to_hitch[FRAME_NAMES.index("5")])
+        @ five_to_hitch[FRAME_NAMES.index("W")]
+    )
     return inverse_transform(hitch_in_five) @ mounted_transform(robot.reference_tag.frame)
 
 
@@ -59,7 +64,9 @@ def part_from_tag(camera_to_tag: np.ndarray, tag: TagPlate) -> np.ndarray:
     return camera_to_tag @ inverse_transform(mounted_transform(tag.frame))
 
 
-def tee_in_hitch(hitch_to_ref: np.ndarray, camera_to_ref: np.ndarray, camera_to_tee: np.ndarray) -> np.ndarray:
+def tee_in_hitch(
+    hitch_to_ref: np.ndarray, camera_to_ref: np.ndarray, camera_to_tee: np.ndarray
+) -> np.ndarray:
     """Eq. (3): W_T_T = W_T_R . (C_T_R)^-1 . C_T_T."""
     return hitch_to_ref @ inverse_transform(camera_to_ref) @ camera_to_tee
 
@@ -74,4 +81,8 @@ def rpy_from_matrix(r: np.ndarray) -> tuple[float, float, float]:
     pitch = math.asin(max(-1.0, min(1.0, -float(r[2, 0]))))
     if abs(math.cos(pitch)) < 1e-9:  # gimbal lock: put all the turn in yaw
         return 0.0, pitch, math.atan2(-float(r[0, 1]), float(r[1, 1]))
-    return math.atan2(float(r[2, 1]), float(r[2, 2])), pitch, math.atan2(float(r[1, 0]), float(r[0, 0]))
+    return (
+        math.atan2(float(r[2, 1]), float(r[2, 2])),
+        pitch,
+        math.atan2(float(r[1, 0]), float(r[0, 0])),
+    )

@@ -43,24 +43,37 @@ def _point_on(frames: np.ndarray, link: str, point_m: tuple[float, float, float]
     return frame[..., :3, :3] @ np.asarray(point_m) + frame[..., :3, 3]
 
 
-def cylinder_poses(robot: RobotModel, joints_rad: np.ndarray, frames: np.ndarray | None = None) -> tuple[CylinderPose, ...]:
-    """Every cylinder's pins in {B} for configurations of shape (..., 5) (``frames``: their link_frames, if known)."""
+def cylinder_poses(
+    robot: RobotModel, joints_rad: np.ndarray, frames: np.ndarray | None = None
+) -> tuple[CylinderPose, ...]:
+    """Every cylinder's pins in {B} for configurations of shape (..., 5) (``frames``: their
+    link_frames, if known)."""
     frames = link_frames(robot.arm, joints_rad) if frames is None else frames
     return tuple(
-        CylinderPose(c, _point_on(frames, c.barrel_link, c.barrel_pivot_m), _point_on(frames, c.rod_link, c.rod_pivot_m))
+        CylinderPose(
+            c,
+            _point_on(frames, c.barrel_link, c.barrel_pivot_m),
+            _point_on(frames, c.rod_link, c.rod_pivot_m),
+        )
         for c in robot.cylinders
     )
 
 
-def segment_frames(barrel_pin_m: np.ndarray, rod_pin_m: np.ndarray, plane_normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """4x4 frames of barrels and their rods (pins of shape (..., 3)), each at its own pin with X towards the other.
+def segment_frames(
+    barrel_pin_m: np.ndarray, rod_pin_m: np.ndarray, plane_normal: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """4x4 frames of barrels and their rods (pins of shape (..., 3)), each at its own pin with X
+    towards the other.
 
     The barrel and rod meshes lie along +X from their pin, so these frames
     stretch a cylinder to its measured length. Z is the arm-plane normal
     (made orthogonal to X), which keeps the pair from spinning about its axis.
     Every cylinder in one go: the view poses them all on every sensor tick.
     """
-    barrel_pin_m, rod_pin_m = np.asarray(barrel_pin_m, dtype=float), np.asarray(rod_pin_m, dtype=float)
+    barrel_pin_m, rod_pin_m = (
+        np.asarray(barrel_pin_m, dtype=float),
+        np.asarray(rod_pin_m, dtype=float),
+    )
     axis = rod_pin_m - barrel_pin_m
     x = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
     normal = np.asarray(plane_normal, dtype=float)
@@ -100,7 +113,9 @@ def cylinder_triangle(robot: RobotModel, cylinder: Cylinder) -> CylinderTriangle
     index = JOINT_NAMES.index(cylinder.joint)
     parent, child = LINK_NAMES[index], LINK_NAMES[index + 1]
     zero = link_frames(robot.arm, np.zeros(5))
-    parent_to_child = np.linalg.inv(zero[index]) @ zero[index + 1]  # the joint's fixed part, theta = 0
+    parent_to_child = (
+        np.linalg.inv(zero[index]) @ zero[index + 1]
+    )  # the joint's fixed part, theta = 0
     pins = {cylinder.barrel_link: cylinder.barrel_pivot_m, cylinder.rod_link: cylinder.rod_pivot_m}
     p = np.linalg.inv(parent_to_child) @ np.array([*pins[parent], 1.0])
     c = np.array(pins[child])
@@ -127,12 +142,14 @@ def cylinder_triangle(robot: RobotModel, cylinder: Cylinder) -> CylinderTriangle
 
 
 def cylinder_length_m(triangle: CylinderTriangle, theta_rad: float) -> float:
-    """Pin-to-pin length for a joint angle (the inverse of :func:`joint_angle_rad`; the simulator's)."""
+    """Pin-to-pin length for a joint angle (the inverse of :func:`joint_angle_rad`; the
+    simulator's)."""
     return math.sqrt(triangle.a_m2 - triangle.b_m2 * math.cos(theta_rad - triangle.phase_rad))
 
 
 def joint_angle_rad(triangle: CylinderTriangle, length_m: float) -> float | None:
-    """The joint angle for a pin-to-pin length, on the branch of the joint's range; None if no triangle closes."""
+    """The joint angle for a pin-to-pin length, on the branch of the joint's range; None if no
+    triangle closes."""
     c = (triangle.a_m2 - length_m * length_m) / triangle.b_m2
     if not -1.0 <= c <= 1.0:
         return None

@@ -102,7 +102,8 @@ def docking_geometry(robot: RobotModel, attachment: Attachment, rz_t_rad: float)
         ellipse_centre_m=centre,
         ellipse_semi_axes_m=attachment.coupling_semi_axes_m,
         lift_grid_rad=lift_grid,
-        lift_grid_m=support + attachment.support_radius_m * unit_vector(tee_about_support + lift_grid),
+        lift_grid_m=support
+        + attachment.support_radius_m * unit_vector(tee_about_support + lift_grid),
     )
 
 
@@ -131,7 +132,12 @@ def alignment_lift_angle(g: DockingGeometry, joint4: np.ndarray) -> np.ndarray:
     ratio = (joint4[..., 1] - g.support_m[1]) / amplitude
     spread = np.arccos(np.minimum(np.maximum(ratio, -1.0), 1.0))
     roots = wrap_angle(phase + _BOTH_ROOTS.reshape((2,) + (1,) * spread.ndim) * spread)  # (2, ...)
-    ok = (np.abs(ratio) <= 1.0) & (roots <= 0.0) & (roots >= -g.max_lift_rad) & (np.cos(mu + roots) >= 0.0)
+    ok = (
+        (np.abs(ratio) <= 1.0)
+        & (roots <= 0.0)
+        & (roots >= -g.max_lift_rad)
+        & (np.cos(mu + roots) >= 0.0)
+    )
     end = np.max(np.where(ok, roots, -g.max_lift_rad), axis=0)
     # Already aligned (or past it) before lifting: {W}'s axis leads {T}'s at u = 0.
     phi0 = np.arcsin(np.minimum(np.maximum(-joint4[..., 1] / r_w, -1.0), 1.0))
@@ -141,7 +147,9 @@ def alignment_lift_angle(g: DockingGeometry, joint4: np.ndarray) -> np.ndarray:
 _BOTH_ROOTS = np.array([1.0, -1.0])
 
 
-def distance_error_along_lift(g: DockingGeometry, joint4: np.ndarray, lift_rad: np.ndarray) -> np.ndarray:
+def distance_error_along_lift(
+    g: DockingGeometry, joint4: np.ndarray, lift_rad: np.ndarray
+) -> np.ndarray:
     """|x_T - x_W| at equal height for each lift angle; +inf where {W} cannot reach {T}'s height.
 
     ``joint4`` (..., 2) broadcasts against ``lift_rad`` with the lift on a
@@ -184,7 +192,10 @@ def max_distance_error(
     best = g.lift_grid_rad[np.argmax(d, axis=-1)]
     _, d_max = zoom_extremum(
         lambda u: distance_error_along_lift(g, joint4, u),
-        np.maximum(end, best - step), np.minimum(0.0, best + step), maximise=True, rounds=2,
+        np.maximum(end, best - step),
+        np.minimum(0.0, best + step),
+        maximise=True,
+        rounds=2,
     )
     return np.where(unreachable, np.inf, np.maximum(d_max, d_end)), end
 
@@ -242,17 +253,28 @@ def contact_angle(g: DockingGeometry, theta_e: np.ndarray) -> np.ndarray:
     rho = np.sqrt(rho_sq)
     k = (rho_sq + g.hitch_radius_m**2 - g.edge_radius_m**2) / (2.0 * g.hitch_radius_m)
     ratio = k / rho
-    alpha = (np.arctan2(qy, qx) - np.arccos(np.minimum(np.maximum(ratio, -1.0), 1.0))) % (2 * math.pi)
-    ok = (np.abs(ratio) <= 1.0) & (k <= g.hitch_radius_m) & (alpha >= math.pi / 2) & (alpha <= math.pi)
+    alpha = (np.arctan2(qy, qx) - np.arccos(np.minimum(np.maximum(ratio, -1.0), 1.0))) % (
+        2 * math.pi
+    )
+    ok = (
+        (np.abs(ratio) <= 1.0)
+        & (k <= g.hitch_radius_m)
+        & (alpha >= math.pi / 2)
+        & (alpha <= math.pi)
+    )
     return np.where(ok, alpha, np.inf)
 
 
 def arc_end_circle(g: DockingGeometry, turn_rad: float) -> tuple[float, float]:
-    """(radius, angle lead) of the circle about {T} that one end of the edge arc follows as alpha sweeps.
+    """(radius, angle lead) of the circle about {T} that one end of the edge arc follows as alpha
+    sweeps.
 
     The end at turn t is r_W e(alpha) - r_b e(alpha + t) = rho e(alpha + lead).
     """
-    x, y = g.hitch_radius_m - g.edge_radius_m * math.cos(turn_rad), -g.edge_radius_m * math.sin(turn_rad)
+    x, y = (
+        g.hitch_radius_m - g.edge_radius_m * math.cos(turn_rad),
+        -g.edge_radius_m * math.sin(turn_rad),
+    )
     return math.hypot(x, y), math.atan2(y, x)
 
 
@@ -260,8 +282,12 @@ def arc_depth(g: DockingGeometry, alpha_rad: float) -> float:
     """Smallest ellipse level along the whole edge arc of one candidate (< 1: the arc is inside)."""
     joint4 = joint4_candidate(g, np.array(alpha_rad))
     _, level = zoom_extremum(
-        lambda t: ellipse_level(g, edge_arc(g, joint4, t)), np.array(-math.pi / 2), np.array(0.0),
-        maximise=False, first_points=91, rounds=4,
+        lambda t: ellipse_level(g, edge_arc(g, joint4, t)),
+        np.array(-math.pi / 2),
+        np.array(0.0),
+        maximise=False,
+        first_points=91,
+        rounds=4,
     )
     return float(level)
 
@@ -271,7 +297,9 @@ class Contact:
     """Where the sweep over alpha meets the collision ellipse."""
 
     alpha_rad: float | None  # first alpha in [pi/2, pi] where the edge arc touches; None: never
-    at_start: bool  # the arc already enters the ellipse at alpha = pi/2: no collision-free candidate
+    at_start: (
+        bool  # the arc already enters the ellipse at alpha = pi/2: no collision-free candidate
+    )
 
 
 # First samples of alpha when following the arc's ends: the far end (1.63 m
@@ -292,8 +320,12 @@ def first_contact(g: DockingGeometry) -> Contact:
     """
     # Three rounds leave theta_e within 8e-4 rad; alpha is stationary there, so within ~1e-7 rad.
     _, tangent = zoom_extremum(
-        lambda t: contact_angle(g, t), np.array(0.0), np.array(2 * math.pi),
-        maximise=False, first_points=121, rounds=3,
+        lambda t: contact_angle(g, t),
+        np.array(0.0),
+        np.array(2 * math.pi),
+        maximise=False,
+        first_points=121,
+        rounds=3,
     )
     circles = np.array([arc_end_circle(g, 0.0), arc_end_circle(g, -math.pi / 2)])
     radius, lead = circles[:, :1], circles[:, 1:]
@@ -303,7 +335,12 @@ def first_contact(g: DockingGeometry) -> Contact:
         return _ellipse_level_xy(g, radius * np.cos(angle), radius * np.sin(angle)) - 1.0
 
     ends = zoom_first_crossing(
-        end_level, np.full(2, math.pi / 2), np.full(2, math.pi), points=33, first_points=_ARC_END_FIRST_POINTS, rounds=4
+        end_level,
+        np.full(2, math.pi / 2),
+        np.full(2, math.pi),
+        points=33,
+        first_points=_ARC_END_FIRST_POINTS,
+        rounds=4,
     )
     candidates = [a for a in (float(tangent), *ends.tolist()) if math.isfinite(a)]
     if not candidates:
@@ -337,7 +374,9 @@ class DockingPlan:
         return self.collision_free and math.isfinite(self.distance_error_m)
 
 
-def solve_docking_point(robot: RobotModel, attachment: Attachment, tee: ArmPlanePose) -> DockingPlan:
+def solve_docking_point(
+    robot: RobotModel, attachment: Attachment, tee: ArmPlanePose
+) -> DockingPlan:
     """Algorithm 1 (SPEC 2.5) for {T} at ``tee`` in the arm plane of {B}."""
     if not all(math.isfinite(v) for v in (tee.x_m, tee.z_m, tee.rz_rad)):
         raise ValueError(f"{{T}} pose must be finite, got {tee}")
@@ -347,7 +386,11 @@ def solve_docking_point(robot: RobotModel, attachment: Attachment, tee: ArmPlane
     # Candidates are ranked on the lift grid alone; the winner's d is then refined.
     alpha, _ = zoom_extremum(
         lambda a: max_distance_error(g, joint4_candidate(g, a), refine=False)[0],
-        np.array(math.pi / 2), np.array(upper), maximise=False, points=9, rounds=8,
+        np.array(math.pi / 2),
+        np.array(upper),
+        maximise=False,
+        points=9,
+        rounds=8,
     )
     alpha = float(alpha)
     x4, z4 = g.hitch_radius_m * math.cos(alpha), g.hitch_radius_m * math.sin(alpha)
@@ -394,14 +437,21 @@ def _drawn_paths(
     c, s = math.cos(g.rz_t_rad), math.sin(g.rz_t_rad)
     centres = ((g.support_m[0], g.support_m[1]), (x4, z4), (x4, z4))
     radii = (g.support_radius_m, g.hitch_radius_m, g.edge_radius_m)
-    paths = [np.stack([x0 + r * cos[i], y0 + r * sin[i]], axis=-1) for i, ((x0, y0), r) in enumerate(zip(centres, radii))]
+    paths = [
+        np.stack([x0 + r * cos[i], y0 + r * sin[i]], axis=-1)
+        for i, ((x0, y0), r) in enumerate(zip(centres, radii))
+    ]
     u, v = a * cos[3], b * sin[3]
     paths.append(np.stack([cx + c * u - s * v, cy + s * u + c * v], axis=-1))
     return paths
 
 
 def distance_error(
-    robot: RobotModel, attachment: Attachment, tee: ArmPlanePose, joint4_x_m: float, joint4_z_m: float
+    robot: RobotModel,
+    attachment: Attachment,
+    tee: ArmPlanePose,
+    joint4_x_m: float,
+    joint4_z_m: float,
 ) -> float:
     """d of SPEC 2.5 step 4 for joint {4} at any given position (e.g. a printed Table 2 point)."""
     g = docking_geometry(robot, attachment, tee.rz_rad)

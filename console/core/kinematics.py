@@ -128,7 +128,11 @@ def _reach_violation(distance_m: float, arm: ArmGeometry) -> Violation:
 
 def _range_violation(name: str, angle: float, excess: float, robot: RobotModel) -> Violation:
     joint = robot.joint_range(name)
-    side, limit = ("above its maximum", joint.upper_rad) if excess > 0 else ("below its minimum", joint.lower_rad)
+    side, limit = (
+        ("above its maximum", joint.upper_rad)
+        if excess > 0
+        else ("below its minimum", joint.lower_rad)
+    )
     text = (
         f"{name} = {math.degrees(angle):.1f} deg is {side} {math.degrees(limit):.1f} deg "
         f"by {math.degrees(abs(excess)):.1f} deg"
@@ -145,7 +149,14 @@ def inverse_kinematics(robot: RobotModel, x4_m: float, z4_m: float, rz4_rad: flo
     """
     arm = robot.arm
     if not (math.isfinite(x4_m) and math.isfinite(z4_m) and math.isfinite(rz4_rad)):
-        return IKSolution(None, (Violation(None, math.nan, f"target is not a finite pose: ({x4_m}, {z4_m}, {rz4_rad})"),))
+        return IKSolution(
+            None,
+            (
+                Violation(
+                    None, math.nan, f"target is not a finite pose: ({x4_m}, {z4_m}, {rz4_rad})"
+                ),
+            ),
+        )
     dx, dz = x4_m - arm.l2_m, z4_m - arm.l1_m
     c3 = (dx * dx + dz * dz - arm.l3_m**2 - arm.l4_m**2) / (2.0 * arm.l3_m * arm.l4_m)
     if not -1.0 <= c3 <= 1.0:

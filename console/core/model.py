@@ -12,7 +12,14 @@ from dataclasses import dataclass
 JOINT_NAMES: tuple[str, ...] = ("theta1", "theta2", "theta3", "theta4", "theta5")
 # The links of the robot, each carrying one frame of SPEC 2.1: base_link is
 # {B}, then {1}..{5}. The URDF uses these names.
-LINK_NAMES: tuple[str, ...] = ("base_link", "turret", "upper_arm", "middle_arm", "fore_arm", "quick_hitch")
+LINK_NAMES: tuple[str, ...] = (
+    "base_link",
+    "turret",
+    "upper_arm",
+    "middle_arm",
+    "fore_arm",
+    "quick_hitch",
+)
 
 # An angle this close to a limit is on it: FK -> IK round trips land within
 # ~1e-15 rad of where they started, and a limit must not reject its own value.
@@ -45,7 +52,11 @@ class JointRange:
 
         NaN is outside every range (and returns NaN), never "inside".
         """
-        if self.lower_rad - RANGE_TOLERANCE_RAD <= angle_rad <= self.upper_rad + RANGE_TOLERANCE_RAD:
+        if (
+            self.lower_rad - RANGE_TOLERANCE_RAD
+            <= angle_rad
+            <= self.upper_rad + RANGE_TOLERANCE_RAD
+        ):
             return 0.0
         if angle_rad > self.upper_rad:
             return angle_rad - self.upper_rad

@@ -77,7 +77,8 @@ def zoom_extremum(
 
 
 def _zoom_scalar(f: ArrayFn, lo: float, hi: float, pick, n: int, points: int, rounds: int):
-    """:func:`zoom_extremum` for one bracket, with its bookkeeping in Python floats (0-d numpy is slow)."""
+    """:func:`zoom_extremum` for one bracket, with its bookkeeping in Python floats (0-d numpy is
+    slow)."""
     domain_lo, domain_hi = lo, hi
     pinned_before = False
     for _ in range(rounds):

@@ -88,7 +88,8 @@ def tee_x_intervals(
     recommended: bool,
     offset: DockingPlan | None = None,
 ) -> list[tuple[float, float]]:
-    """The X_T intervals (metres, ascending) where docking is feasible, or recommended, at height Z_T.
+    """The X_T intervals (metres, ascending) where docking is feasible, or recommended, at height
+    Z_T.
 
     Searched for {T} in front of {B} (X_T >= 0) up to the fully stretched
     arm, with every boundary bisected to well below a micrometre.
@@ -158,7 +159,9 @@ class BaseTarget:
 
 
 def _unreachable(reason: str, height: float, rz: float | None, tilt: float) -> BaseTarget:
-    return BaseTarget(False, reason, height, rz, tilt, None, None, None, None, None, None, None, None)
+    return BaseTarget(
+        False, reason, height, rz, tilt, None, None, None, None, None, None, None, None
+    )
 
 
 def base_target(robot: RobotModel, attachment: Attachment, tee_in_base: np.ndarray) -> BaseTarget:
@@ -171,13 +174,17 @@ def base_target(robot: RobotModel, attachment: Attachment, tee_in_base: np.ndarr
     """
     tee = np.asarray(tee_in_base, dtype=float)
     if tee.shape != (4, 4) or not np.isfinite(tee).all():
-        raise ValueError(f"a measured {{T}} must be a finite 4x4 transform, got {tee.shape} {tee.tolist()}")
+        raise ValueError(
+            f"a measured {{T}} must be a finite 4x4 transform, got {tee.shape} {tee.tolist()}"
+        )
     position, x_axis, z_axis = tee[:3, 3], tee[:3, 0], tee[:3, 2]
     height = float(position[2])
     horizontal = math.hypot(z_axis[0], z_axis[1])
     tilt = math.atan2(abs(z_axis[2]), horizontal)
     if horizontal < 1e-9:
-        return _unreachable("{T}'s Z axis is vertical: the attachment is not lying on its side", height, None, tilt)
+        return _unreachable(
+            "{T}'s Z axis is vertical: the attachment is not lying on its side", height, None, tilt
+        )
 
     # -Y of {B*} along the floor projection of {T}'s Z: (sin yaw, -cos yaw) = z_xy / |z_xy|.
     yaw = math.atan2(z_axis[0], -z_axis[1])
@@ -185,9 +192,17 @@ def base_target(robot: RobotModel, attachment: Attachment, tee_in_base: np.ndarr
     rz_t = math.atan2(x_axis[2], float(x_axis @ forward))
 
     offset = docking_offset(robot, attachment, rz_t)
-    band, kind = widest(tee_x_intervals(robot, attachment, rz_t, height, recommended=True, offset=offset)), "recommended"
+    band, kind = (
+        widest(tee_x_intervals(robot, attachment, rz_t, height, recommended=True, offset=offset)),
+        "recommended",
+    )
     if band is None:
-        band, kind = widest(tee_x_intervals(robot, attachment, rz_t, height, recommended=False, offset=offset)), "feasible"
+        band, kind = (
+            widest(
+                tee_x_intervals(robot, attachment, rz_t, height, recommended=False, offset=offset)
+            ),
+            "feasible",
+        )
     if band is None:
         reason = (
             f"no base position can dock: {{T}} at height {height:.3f} m with RZ_T = "
@@ -202,7 +217,14 @@ def base_target(robot: RobotModel, attachment: Attachment, tee_in_base: np.ndarr
     pose[:2, 1] = (-math.sin(yaw), math.cos(yaw))
     pose[:2, 3] = origin
     half_l, half_w = robot.placement.footprint_length_m / 2, robot.placement.footprint_width_m / 2
-    corners = np.array([[half_l, half_w, 0, 1], [half_l, -half_w, 0, 1], [-half_l, -half_w, 0, 1], [-half_l, half_w, 0, 1]])
+    corners = np.array(
+        [
+            [half_l, half_w, 0, 1],
+            [half_l, -half_w, 0, 1],
+            [-half_l, -half_w, 0, 1],
+            [-half_l, half_w, 0, 1],
+        ]
+    )
     return BaseTarget(
         reachable=True,
         reason=None,

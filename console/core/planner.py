@@ -1,4 +1,5 @@
-"""One planning tick (SPEC 4): the latest joints and attachment pose in, one immutable console state out.
+"""One planning tick (SPEC 4): the latest joints and attachment pose in, one immutable console state
+out.
 
 sources -> estimator (joint angles, the attachment in {W}) -> this planner
 (the attachment in {B}, where to park, the docking plan and its joint
@@ -31,7 +32,9 @@ class ConsoleState:
     plan: DockingPlan | None  # for {T} as seen from the parked base
     target: IKSolution | None  # joint angles for that plan
     guidance: Guidance
-    collision_margin_m: float | None = None  # quick-hitch edge to the collision ellipse (<0: inside); None: not live
+    collision_margin_m: float | None = (
+        None  # quick-hitch edge to the collision ellipse (<0: inside); None: not live
+    )
 
 
 # Once the quick-hitch meets the attachment, the attachment moves with it (it is lifted): from then
@@ -40,35 +43,65 @@ _ALIGNING = ("range alignment", "angle alignment", "done")
 
 
 class Planner:
-    """Keeps the stage machine; the rest is worked out afresh each tick, frozen once alignment starts."""
+    """Keeps the stage machine; the rest is worked out afresh each tick, frozen once alignment
+    starts."""
 
-    def __init__(self, robot: RobotModel, attachments: dict[str, Attachment], machine: StageMachine) -> None:
+    def __init__(
+        self, robot: RobotModel, attachments: dict[str, Attachment], machine: StageMachine
+    ) -> None:
         self.robot, self.attachments, self.machine = robot, attachments, machine
         self._frozen: tuple[BaseTarget, DockingPlan, IKSolution] | None = None
         # The plan depends on {T} in {B} alone, which stands still between camera frames while the
         # sensor ticks at 100 Hz: solved once per new {T}.
         self._solved: tuple[str, bytes, tuple] | None = None
 
-    def tick(self, time_s: float, joints_rad: np.ndarray | None, joints_age_s: float | None,
-             attachment: str | None, tee_in_base_now: np.ndarray | None, lock_engaged: bool | None) -> ConsoleState:
+    def tick(
+        self,
+        time_s: float,
+        joints_rad: np.ndarray | None,
+        joints_age_s: float | None,
+        attachment: str | None,
+        tee_in_base_now: np.ndarray | None,
+        lock_engaged: bool | None,
+    ) -> ConsoleState:
         """``tee_in_base_now`` is B_T_T as tracked (the camera's W_T_T through the joints, eq. 3)."""
-        stale = joints_rad is None or joints_age_s is None or joints_age_s > self.machine.tolerances.stale_after_s
+        stale = (
+            joints_rad is None
+            or joints_age_s is None
+            or joints_age_s > self.machine.tolerances.stale_after_s
+        )
         if stale or not np.isfinite(np.asarray(joints_rad, dtype=float)).all():
             joints_rad = None
         tee = target = plan = ik = hitch_to_tee = None
-        if joints_rad is not None and tee_in_base_now is not None and attachment in self.attachments:
+        if (
+            joints_rad is not None
+            and tee_in_base_now is not None
+            and attachment in self.attachments
+        ):
             tee = tee_in_base_now
-            hitch_to_tee = inverse_transform(forward_kinematics(self.robot.arm, joints_rad)[5]) @ tee
+            hitch_to_tee = (
+                inverse_transform(forward_kinematics(self.robot.arm, joints_rad)[5]) @ tee
+            )
         if self.machine.stage in _ALIGNING and self._frozen is not None:
             target, plan, ik = self._frozen
         elif tee is not None:
             target, plan, ik = self.solve(attachment, tee)
-        usable = target if target is not None and target.reachable and ik is not None and ik.reachable else None
-        guidance = self.machine.update(Snapshot(
-            time_s, joints_rad, usable, plan if usable else None,
-            np.array(ik.joints_rad) if usable else None,
-            hitch_to_tee if usable else None, lock_engaged,
-        ))
+        usable = (
+            target
+            if target is not None and target.reachable and ik is not None and ik.reachable
+            else None
+        )
+        guidance = self.machine.update(
+            Snapshot(
+                time_s,
+                joints_rad,
+                usable,
+                plan if usable else None,
+                np.array(ik.joints_rad) if usable else None,
+                hitch_to_tee if usable else None,
+                lock_engaged,
+            )
+        )
         if self.machine.stage in _ALIGNING:
             if self._frozen is None and usable is not None:
                 self._frozen = (target, plan, ik)
@@ -81,12 +114,17 @@ class Planner:
             guidance = replace(guidance, why_not_live="; ".join(v.message for v in ik.violations))
         margin = None
         if guidance.live and hitch_to_tee is not None:
-            seat = np.array([*self.robot.hitch.lower_seat_m, 0.0, 1.0])  # the quick-hitch edge, in {W}
-            margin = collision_margin(self.attachments[attachment], (inverse_transform(hitch_to_tee) @ seat)[:2])
+            seat = np.array(
+                [*self.robot.hitch.lower_seat_m, 0.0, 1.0]
+            )  # the quick-hitch edge, in {W}
+            margin = collision_margin(
+                self.attachments[attachment], (inverse_transform(hitch_to_tee) @ seat)[:2]
+            )
         return ConsoleState(time_s, joints_rad, attachment, tee, target, plan, ik, guidance, margin)
 
     def solve(self, attachment: str, tee: np.ndarray) -> Solution:
-        """Where to park, the docking plan and its joint angles for {T} in {B}; kept for the next tick."""
+        """Where to park, the docking plan and its joint angles for {T} in {B}; kept for the next
+        tick."""
         key = (attachment, np.ascontiguousarray(tee).tobytes())
         solved = self._solved  # once: the camera side may replace it meanwhile
         if solved is not None and solved[:2] == key:
@@ -96,7 +134,8 @@ class Planner:
         return solution
 
     def accept(self, attachment: str, tee: np.ndarray, solution: Solution) -> None:
-        """A solution worked out elsewhere (the camera side solves each new {T} so that the tick finds it done).
+        """A solution worked out elsewhere (the camera side solves each new {T} so that the tick
+        finds it done).
 
         Safe from another thread than ``tick``: the kept result is replaced in one assignment.
         """
@@ -107,7 +146,8 @@ Solution = tuple[BaseTarget, DockingPlan | None, IKSolution | None]
 
 
 def solve_for_tee(robot: RobotModel, attachment: Attachment, tee: np.ndarray) -> Solution:
-    """For {T} in {B}: the base target (where to park), the docking plan from there, and its joint angles."""
+    """For {T} in {B}: the base target (where to park), the docking plan from there, and its joint
+    angles."""
     plan = ik = None
     target = base_target(robot, attachment, tee)
     if target.reachable:

@@ -13,7 +13,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from console.core.cylinders import CylinderTriangle, cylinder_length_m, cylinder_triangle, joint_angle_rad
+from console.core.cylinders import (
+    CylinderTriangle,
+    cylinder_length_m,
+    cylinder_triangle,
+    joint_angle_rad,
+)
 from console.core.model import JOINT_NAMES, RobotModel
 
 # The order of the cylinders on the wire and in a frame (docs/wire_format.md).
@@ -34,7 +39,9 @@ class SensorFrame:
 
     sequence: int  # 16 bits, wraps
     board_time_s: float  # since the board started
-    cylinder_displacement_m: tuple[float, float, float, float]  # CYLINDER_ORDER, from each sensor's zero
+    cylinder_displacement_m: tuple[
+        float, float, float, float
+    ]  # CYLINDER_ORDER, from each sensor's zero
     slew_rad: float
     pitch_rad: float  # chassis inclinometer
     roll_rad: float
@@ -61,7 +68,9 @@ class Calibration:
 
 def default_calibration(robot: RobotModel) -> Calibration:
     """Sensors that read zero fully retracted, and no angle offsets."""
-    return Calibration({c.name: CylinderCalibration(c.stroke_m[0]) for c in robot.cylinders}, (0.0,) * 5)
+    return Calibration(
+        {c.name: CylinderCalibration(c.stroke_m[0]) for c in robot.cylinders}, (0.0,) * 5
+    )
 
 
 @dataclass(frozen=True)
@@ -89,17 +98,23 @@ class JointState:
 
 
 class JointEstimator:
-    """Turns frames into joint states for one robot and calibration (the triangles are worked out once)."""
+    """Turns frames into joint states for one robot and calibration (the triangles are worked out
+    once)."""
 
     def __init__(self, robot: RobotModel, calibration: Calibration | None = None) -> None:
         self.robot = robot
         self.calibration = calibration or default_calibration(robot)
-        self.triangles: dict[str, CylinderTriangle] = {c.name: cylinder_triangle(robot, c) for c in robot.cylinders}
+        self.triangles: dict[str, CylinderTriangle] = {
+            c.name: cylinder_triangle(robot, c) for c in robot.cylinders
+        }
 
     def displacement_for(self, name: str, theta_rad: float) -> float:
-        """The inverse, for the simulator: what a sensor reads when its joint is at theta (before offsets)."""
+        """The inverse, for the simulator: what a sensor reads when its joint is at theta (before
+        offsets)."""
         cal = self.calibration.cylinders[name]
-        return (cylinder_length_m(self.triangles[name], theta_rad) - cal.length_at_zero_m) / cal.scale
+        return (
+            cylinder_length_m(self.triangles[name], theta_rad) - cal.length_at_zero_m
+        ) / cal.scale
 
     def estimate(self, frame: SensorFrame) -> JointState:
         joints = [math.nan] * 5
@@ -111,7 +126,9 @@ class JointEstimator:
         else:
             joints[0], valid[0] = frame.slew_rad + offsets[0], True
         lengths = []
-        for name, displacement, fault in zip(CYLINDER_ORDER, frame.cylinder_displacement_m, STATUS_CYLINDER_FAULT):
+        for name, displacement, fault in zip(
+            CYLINDER_ORDER, frame.cylinder_displacement_m, STATUS_CYLINDER_FAULT
+        ):
             cylinder = self.robot.cylinder(name)
             cal = self.calibration.cylinders[name]
             length = cal.length_at_zero_m + cal.scale * displacement

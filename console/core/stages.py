@@ -23,7 +23,13 @@ from console.core.model import RobotModel
 from console.core.numerics import wrap_angle
 from console.core.placement import BaseTarget
 
-STAGES: tuple[str, ...] = ("initialization", "preparation", "range alignment", "angle alignment", "done")
+STAGES: tuple[str, ...] = (
+    "initialization",
+    "preparation",
+    "range alignment",
+    "angle alignment",
+    "done",
+)
 INSTRUCTIONS = {
     "initialization": "Drive the robot into the white wireframe",
     "preparation": "Move joints 2-4 until joints 3 and 4 sit on the purple spheres; quick-hitch at the docking angle",
@@ -35,7 +41,8 @@ INSTRUCTIONS = {
 
 @dataclass(frozen=True)
 class Tolerances:
-    """When a goal counts as met (SPEC 3: a few cm, a few degrees), and the hysteresis to leave it again."""
+    """When a goal counts as met (SPEC 3: a few cm, a few degrees), and the hysteresis to leave it
+    again."""
 
     base_m: float = 0.05
     base_yaw_rad: float = math.radians(3.0)
@@ -53,7 +60,9 @@ class Snapshot:
 
     time_s: float
     joints_rad: np.ndarray | None  # theta1..theta5; None when the sensor link is stale or down
-    base_target: BaseTarget | None  # where to park, for the attachment as now measured; None when lost
+    base_target: (
+        BaseTarget | None
+    )  # where to park, for the attachment as now measured; None when lost
     plan: DockingPlan | None  # the docking plan for {T} in the target base pose
     target_joints_rad: np.ndarray | None  # IK of the plan
     hitch_to_tee: np.ndarray | None  # W_T_T; None when the attachment is lost
@@ -83,14 +92,20 @@ class StageMachine:
     _spent: dict[str, float] = field(default_factory=lambda: {s: 0.0 for s in STAGES[:-1]})
 
     def _met(self, stage: str, m: dict, slack: float) -> bool:
-        """Is the goal of ``stage`` met, with tolerances scaled by ``slack`` (1 to enter, hysteresis to keep)?"""
+        """Is the goal of ``stage`` met, with tolerances scaled by ``slack`` (1 to enter, hysteresis
+        to keep)?"""
         tol = self.tolerances
         if stage == "initialization":
             forward, sideways, yaw = m["base"]
-            return math.hypot(forward, sideways) <= tol.base_m * slack and abs(yaw) <= tol.base_yaw_rad * slack
+            return (
+                math.hypot(forward, sideways) <= tol.base_m * slack
+                and abs(yaw) <= tol.base_yaw_rad * slack
+            )
         if stage == "preparation":
-            return (max(m["spheres"]) <= tol.sphere_m * slack
-                    and abs(m["hitch_angle"]) <= tol.hitch_angle_rad * slack)
+            return (
+                max(m["spheres"]) <= tol.sphere_m * slack
+                and abs(m["hitch_angle"]) <= tol.hitch_angle_rad * slack
+            )
         if stage == "range alignment":
             return m["dock"] <= tol.dock_m * slack
         if stage == "angle alignment":
@@ -98,12 +113,27 @@ class StageMachine:
         return True
 
     def _measure(self, s: Snapshot) -> dict | None:
-        if s.joints_rad is None or s.base_target is None or not s.base_target.reachable or s.hitch_to_tee is None:
+        if (
+            s.joints_rad is None
+            or s.base_target is None
+            or not s.base_target.reachable
+            or s.hitch_to_tee is None
+        ):
             return None
         frames = forward_kinematics(self.robot.arm, s.joints_rad)
         target = forward_kinematics(self.robot.arm, s.target_joints_rad)
-        spheres = (float(np.linalg.norm(frames[FRAME_NAMES.index("3"), :3, 3] - target[FRAME_NAMES.index("3"), :3, 3])),
-                   float(np.linalg.norm(frames[FRAME_NAMES.index("4"), :3, 3] - target[FRAME_NAMES.index("4"), :3, 3])))
+        spheres = (
+            float(
+                np.linalg.norm(
+                    frames[FRAME_NAMES.index("3"), :3, 3] - target[FRAME_NAMES.index("3"), :3, 3]
+                )
+            ),
+            float(
+                np.linalg.norm(
+                    frames[FRAME_NAMES.index("4"), :3, 3] - target[FRAME_NAMES.index("4"), :3, 3]
+                )
+            ),
+        )
         w_t = s.hitch_to_tee
         # the relative angle of {W}'s and {T}'s X axes about their common Z (the arm-plane normal)
         angle_left = math.atan2(float(w_t[1, 0]), float(w_t[0, 0]))
@@ -114,7 +144,9 @@ class StageMachine:
             "dock": float(np.linalg.norm(w_t[:3, 3])),
             "angle_left": angle_left,
             "lock": s.lock_engaged,
-            "deltas": tuple(float(wrap_angle(a - b)) for a, b in zip(s.target_joints_rad, s.joints_rad)),
+            "deltas": tuple(
+                float(wrap_angle(a - b)) for a, b in zip(s.target_joints_rad, s.joints_rad)
+            ),
         }
 
     def update(self, s: Snapshot) -> Guidance:
@@ -126,7 +158,9 @@ class StageMachine:
             # backwards: the first earlier goal lost by more than the hysteresis
             for earlier in STAGES[:index] if self.stage != "done" else ():  # done stays done
                 if earlier == "range alignment":
-                    continue  # lifting parts {W} and {T} by the distance error (SPEC 2.5): that is no step back
+                    # lifting parts {W} and {T} by the distance error (SPEC 2.5): that is no step
+                    # back
+                    continue
                 if not self._met(earlier, m, self.tolerances.hysteresis):
                     self._enter(earlier, s.time_s)
                     break
@@ -137,12 +171,37 @@ class StageMachine:
         if self.stage != "done":
             times[self.stage] += s.time_s - self._entered_s
         if m is None:
-            why = ("sensor data is stale" if s.joints_rad is None else
-                   "the attachment is not in view" if s.hitch_to_tee is None or s.base_target is None else
-                   "no base position reaches the attachment")
-            return Guidance(self.stage, INSTRUCTIONS[self.stage], False, why, None, None, None, None, None, times)
-        return Guidance(self.stage, INSTRUCTIONS[self.stage], True, None, m["base"], m["deltas"], m["spheres"],
-                        m["dock"], m["angle_left"], times)
+            why = (
+                "sensor data is stale"
+                if s.joints_rad is None
+                else "the attachment is not in view"
+                if s.hitch_to_tee is None or s.base_target is None
+                else "no base position reaches the attachment"
+            )
+            return Guidance(
+                self.stage,
+                INSTRUCTIONS[self.stage],
+                False,
+                why,
+                None,
+                None,
+                None,
+                None,
+                None,
+                times,
+            )
+        return Guidance(
+            self.stage,
+            INSTRUCTIONS[self.stage],
+            True,
+            None,
+            m["base"],
+            m["deltas"],
+            m["spheres"],
+            m["dock"],
+            m["angle_left"],
+            times,
+        )
 
     def _enter(self, stage: str, now_s: float) -> None:
         if self.stage != "done":

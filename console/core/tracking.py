@@ -1,4 +1,5 @@
-"""Which tags are which, where the attachment is relative to the quick-hitch, and tracking it over frames.
+"""Which tags are which, where the attachment is relative to the quick-hitch, and tracking it over
+frames.
 
 Pure: the camera adapter hands in tag poses (C_T_tag) with their quality;
 this says what they mean. The reference tag gives {R}; an attachment's tag
@@ -13,7 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from console.core.compensation import hitch_to_reference, inverse_transform, part_from_tag, tee_in_hitch
+from console.core.compensation import (
+    hitch_to_reference,
+    inverse_transform,
+    part_from_tag,
+    tee_in_hitch,
+)
 from console.core.model import Attachment, RobotModel, TagPlate
 
 REFERENCE = "reference"  # the part name of {R}
@@ -26,13 +32,16 @@ class TagPose:
     tag_id: int
     camera_to_tag: np.ndarray | None  # C_T_tag; None for an id of unknown size
     view_angle_rad: float  # 0 face on, pi/2 grazing
-    ambiguity: float  # IPPE's best/second-best reprojection error: near 1, the pose may be the mirror one
+    ambiguity: (
+        float  # IPPE's best/second-best reprojection error: near 1, the pose may be the mirror one
+    )
     mirror: np.ndarray | None = None  # IPPE's other solution, C_T_tag
 
 
 @dataclass(frozen=True)
 class TagRegistry:
-    """Tag id to (part, plate): the reference tag on the quick-hitch and one tag per attachment type."""
+    """Tag id to (part, plate): the reference tag on the quick-hitch and one tag per attachment
+    type."""
 
     plates: dict[int, tuple[str, TagPlate]]
 
@@ -42,10 +51,14 @@ class TagRegistry:
 
 
 def tag_registry(robot: RobotModel, attachments: list[Attachment]) -> TagRegistry:
-    plates: dict[int, tuple[str, TagPlate]] = {robot.reference_tag.tag_id: (REFERENCE, robot.reference_tag)}
+    plates: dict[int, tuple[str, TagPlate]] = {
+        robot.reference_tag.tag_id: (REFERENCE, robot.reference_tag)
+    }
     for attachment in attachments:
         if attachment.tag.tag_id in plates:
-            raise ValueError(f"tag id {attachment.tag.tag_id} of {attachment.name} is also {plates[attachment.tag.tag_id][0]}'s")
+            raise ValueError(
+                f"tag id {attachment.tag.tag_id} of {attachment.name} is also {plates[attachment.tag.tag_id][0]}'s"
+            )
         plates[attachment.tag.tag_id] = (attachment.name, attachment.tag)
     return TagRegistry(plates)
 
@@ -64,10 +77,15 @@ class Sighting:
     unknown_ids: tuple[int, ...]
     rejected: tuple[str, ...]  # tags seen but not used, and why
     problem: str | None
-    # W_T_T had either tag's pose been IPPE's mirror solution: one image cannot always tell, frames can
+    # W_T_T had either tag's pose been IPPE's mirror solution: one image cannot always tell, frames
+    # can
     alternatives: tuple[np.ndarray, ...] = ()
-    used_ids: tuple[int, ...] = ()  # the tags this sighting rests on (the panel draws them apart from the rest)
-    hitch_to_camera: np.ndarray | None = None  # W_T_C through the reference tag: where the camera is, {C}
+    used_ids: tuple[
+        int, ...
+    ] = ()  # the tags this sighting rests on (the panel draws them apart from the rest)
+    hitch_to_camera: np.ndarray | None = (
+        None  # W_T_C through the reference tag: where the camera is, {C}
+    )
 
 
 def _usable(pose: TagPose, max_view_angle_rad: float, max_ambiguity: float) -> str | None:
@@ -82,7 +100,12 @@ def _usable(pose: TagPose, max_view_angle_rad: float, max_ambiguity: float) -> s
 
 
 def locate(
-    robot: RobotModel, registry: TagRegistry, tags: list[TagPose], *, max_view_angle_rad: float, max_ambiguity: float
+    robot: RobotModel,
+    registry: TagRegistry,
+    tags: list[TagPose],
+    *,
+    max_view_angle_rad: float,
+    max_ambiguity: float,
 ) -> Sighting:
     """{T} in {W} from one image's tags (eq. 3), or why it cannot be had."""
     unknown = tuple(sorted(t.tag_id for t in tags if t.tag_id not in registry.plates))
@@ -100,33 +123,56 @@ def locate(
         else:
             mirrored = None if pose.mirror is None else part_from_tag(pose.mirror, plate)
             seen.append((part, part_from_tag(pose.camera_to_tag, plate), mirrored))
-    camera = None if reference is None else hitch_to_reference(robot) @ inverse_transform(reference.camera_to_tag)
+    camera = (
+        None
+        if reference is None
+        else hitch_to_reference(robot) @ inverse_transform(reference.camera_to_tag)
+    )
     if not seen:
-        attachment_tags = [t for t in tags if registry.plates.get(t.tag_id, (REFERENCE,))[0] != REFERENCE]
+        attachment_tags = [
+            t for t in tags if registry.plates.get(t.tag_id, (REFERENCE,))[0] != REFERENCE
+        ]
         if attachment_tags:
             problem = "the attachment tag is not usable"
         else:
             problem = "no tag in view" if not tags else "no attachment tag in view"
         used = () if reference is None else (reference.tag_id,)
-        return Sighting(None, None, (), unknown, tuple(rejected), problem, used_ids=used, hitch_to_camera=camera)
+        return Sighting(
+            None, None, (), unknown, tuple(rejected), problem, used_ids=used, hitch_to_camera=camera
+        )
     if reference is None:
-        return Sighting(seen[0][0], None, (), unknown, tuple(rejected), "the reference tag on the quick-hitch is not in view",
-                        used_ids=tuple(tag_id_of(registry, name) for name, _, _ in seen))
+        return Sighting(
+            seen[0][0],
+            None,
+            (),
+            unknown,
+            tuple(rejected),
+            "the reference tag on the quick-hitch is not in view",
+            used_ids=tuple(tag_id_of(registry, name) for name, _, _ in seen),
+        )
     hitch_to_ref = hitch_to_reference(robot)
-    references = [reference.camera_to_tag] + ([] if reference.mirror is None else [reference.mirror])
+    references = [reference.camera_to_tag] + (
+        [] if reference.mirror is None else [reference.mirror]
+    )
     located = []
     for name, camera_to_tee, mirrored in seen:
         tees = [camera_to_tee] + ([] if mirrored is None else [mirrored])
-        poses = [tee_in_hitch(hitch_to_ref, r, t) for r in references for t in tees]  # the first: both best
+        poses = [
+            tee_in_hitch(hitch_to_ref, r, t) for r in references for t in tees
+        ]  # the first: both best
         located.append((name, poses))
-    located.sort(key=lambda item: float(np.linalg.norm(item[1][0][:3, 3])))  # the nearest to the quick-hitch first
+    located.sort(
+        key=lambda item: float(np.linalg.norm(item[1][0][:3, 3]))
+    )  # the nearest to the quick-hitch first
     name, poses = located[0]
     problem = None
     if len(located) > 1:
         problem = f"{len(located)} attachments in view: guiding to the nearest, {name}"
     others = tuple((other, other_poses[0]) for other, other_poses in located[1:])
     used = (reference.tag_id,) + tuple(tag_id_of(registry, n) for n, _ in located)
-    return Sighting(name, poses[0], others, unknown, tuple(rejected), problem, tuple(poses[1:]), used, camera)
+    return Sighting(
+        name, poses[0], others, unknown, tuple(rejected), problem, tuple(poses[1:]), used, camera
+    )
 
 
 def tag_id_of(registry: TagRegistry, part: str) -> int:
@@ -146,11 +192,14 @@ def _project_to_rotation(m: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class TrackedPose:
-    """The attachment as the console shows it: the pose, its age, and whether it may be shown as live."""
+    """The attachment as the console shows it: the pose, its age, and whether it may be shown as
+    live."""
 
     state: str  # "tracking", "lost" (had one, too old now) or "waiting" (never had one)
     attachment: str | None
-    hitch_to_tee: np.ndarray | None  # the filtered pose as sighted (the console tracks B_T_T), None unless tracking
+    hitch_to_tee: (
+        np.ndarray | None
+    )  # the filtered pose as sighted (the console tracks B_T_T), None unless tracking
     age_s: float | None  # since the last good sighting
     outliers: int  # sightings rejected as jumps, in all
 
@@ -170,10 +219,20 @@ class TeeTracker:
     pure and testable.
     """
 
-    def __init__(self, *, jump_m: float, jump_rad: float, confirm_frames: int, smoothing: float, lost_after_s: float,
-                 max_speed_m_s: float = 0.0, max_turn_rad_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        *,
+        jump_m: float,
+        jump_rad: float,
+        confirm_frames: int,
+        smoothing: float,
+        lost_after_s: float,
+        max_speed_m_s: float = 0.0,
+        max_turn_rad_s: float = 0.0,
+    ) -> None:
         self._jump_m, self._jump_rad = jump_m, jump_rad
-        # how fast the tracked frame may truly move (the robot driving): a sighting dt later may be this much further
+        # how fast the tracked frame may truly move (the robot driving): a sighting dt later may be
+        # this much further
         self._speed, self._turn = max_speed_m_s, max_turn_rad_s
         self._confirm, self._alpha, self._lost_after = confirm_frames, smoothing, lost_after_s
         self._pose: np.ndarray | None = None
@@ -184,8 +243,10 @@ class TeeTracker:
         self._outliers = 0
 
     def _near(self, a: np.ndarray, b: np.ndarray, dt_s: float = 0.0) -> bool:
-        return (np.linalg.norm(a[:3, 3] - b[:3, 3]) <= self._jump_m + self._speed * dt_s
-                and rotation_angle_rad(a[:3, :3].T @ b[:3, :3]) <= self._jump_rad + self._turn * dt_s)
+        return (
+            np.linalg.norm(a[:3, 3] - b[:3, 3]) <= self._jump_m + self._speed * dt_s
+            and rotation_angle_rad(a[:3, :3].T @ b[:3, :3]) <= self._jump_rad + self._turn * dt_s
+        )
 
     def update(self, now_s: float, sighting: Sighting | None) -> TrackedPose:
         if self._pose is not None and now_s - self._last_good_s > self._lost_after:
@@ -193,7 +254,9 @@ class TeeTracker:
         if sighting is not None and sighting.hitch_to_tee is not None:
             candidates = [sighting.hitch_to_tee, *sighting.alternatives]
             if self._pose is not None and sighting.attachment == self._attachment:
-                nearest = min(candidates, key=lambda c: float(np.linalg.norm(c[:3, 3] - self._pose[:3, 3])))
+                nearest = min(
+                    candidates, key=lambda c: float(np.linalg.norm(c[:3, 3] - self._pose[:3, 3]))
+                )
                 if self._near(nearest, self._pose, now_s - self._last_good_s):
                     self._blend(nearest)
                     self._pending.clear()
@@ -207,20 +270,24 @@ class TeeTracker:
         if not self._pending or self._pending[0][1] != attachment:
             self._pending, self._hypotheses = [(now_s, attachment, candidates)], list(candidates)
             return
-        # each hypothesis follows, sighting by sighting, a candidate near its last one (allowing the time between)
+        # each hypothesis follows, sighting by sighting, a candidate near its last one (allowing the
+        # time between)
         dt = now_s - self._pending[-1][0]
         followed = []
         for hypothesis in self._hypotheses:
             near = [c for c in candidates if self._near(hypothesis, c, dt)]
             if near:
-                followed.append(min(near, key=lambda c: float(np.linalg.norm(c[:3, 3] - hypothesis[:3, 3]))))
+                followed.append(
+                    min(near, key=lambda c: float(np.linalg.norm(c[:3, 3] - hypothesis[:3, 3])))
+                )
         if not followed:
             self._pending, self._hypotheses = [(now_s, attachment, candidates)], list(candidates)
             return
         self._pending.append((now_s, attachment, candidates))
         self._hypotheses = followed
         if len(self._pending) >= self._confirm:
-            # several ways through agree: the primary's way first (IPPE's best solutions), else the first left
+            # several ways through agree: the primary's way first (IPPE's best solutions), else the
+            # first left
             self._pose, self._attachment = followed[0].copy(), attachment
             self._pending, self._hypotheses = [], []
             self._last_good_s = now_s
@@ -239,4 +306,3 @@ class TeeTracker:
         if self._pose is None or age > self._lost_after:
             return TrackedPose("lost", self._attachment, None, age, self._outliers)
         return TrackedPose("tracking", self._attachment, self._pose.copy(), age, self._outliers)
-

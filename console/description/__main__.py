@@ -6,7 +6,9 @@ import sys
 from console.description.build import stale_files, write_description
 
 parser = argparse.ArgumentParser(prog="python -m console.description", description=__doc__)
-parser.add_argument("--check", action="store_true", help="only list files that are not current; exit 1 if any")
+parser.add_argument(
+    "--check", action="store_true", help="only list files that are not current; exit 1 if any"
+)
 args = parser.parse_args()
 if args.check:
     stale = stale_files()

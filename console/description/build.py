@@ -52,7 +52,9 @@ class _Drawing:
     def add(self, link: str, material: str, mesh: trimesh.Trimesh) -> None:
         self.parts[(link, material)].append(mesh)
 
-    def files_and_visuals(self, prefix: str = "") -> tuple[dict[Path, bytes], dict[str, list[Visual]]]:
+    def files_and_visuals(
+        self, prefix: str = ""
+    ) -> tuple[dict[Path, bytes], dict[str, list[Visual]]]:
         files: dict[Path, bytes] = {}
         visuals: dict[str, list[Visual]] = defaultdict(list)
         for (link, material), pieces in sorted(self.parts.items()):
@@ -70,14 +72,29 @@ def _robot_files(robot: RobotModel, shape: RobotShape) -> dict[Path, bytes]:
         for part in parts:
             drawing.add(link, part.material, meshes.part_mesh(part, length))
     for cylinder in robot.cylinders:
-        for link, point in ((cylinder.barrel_link, cylinder.barrel_pivot_m), (cylinder.rod_link, cylinder.rod_pivot_m)):
+        for link, point in (
+            (cylinder.barrel_link, cylinder.barrel_pivot_m),
+            (cylinder.rod_link, cylinder.rod_pivot_m),
+        ):
             normal = meshes.arm_plane_normal(link)
             radius = 0.5 * cylinder.rod_diameter_m
             anchor = meshes.pivot_anchor(robot.arm, link, point)
-            drawing.add(link, shape.pin_material, meshes.pin(point, normal, 0.8 * radius, cylinder.barrel_diameter_m + 0.05))
-            drawing.add(link, shape.lug_material, meshes.lug(anchor, np.array(point), normal, 1.6 * radius, shape.lug_thickness_m))
+            drawing.add(
+                link,
+                shape.pin_material,
+                meshes.pin(point, normal, 0.8 * radius, cylinder.barrel_diameter_m + 0.05),
+            )
+            drawing.add(
+                link,
+                shape.lug_material,
+                meshes.lug(anchor, np.array(point), normal, 1.6 * radius, shape.lug_thickness_m),
+            )
     seats, lock_pin = meshes.shaft_seats(
-        robot.arm, robot.hitch.lower_seat_m, shape.seat_inner_radius_m, shape.seat_radius_m, shape.seat_length_m
+        robot.arm,
+        robot.hitch.lower_seat_m,
+        shape.seat_inner_radius_m,
+        shape.seat_radius_m,
+        shape.seat_length_m,
     )
     drawing.add("quick_hitch", shape.seat_material, seats)
     drawing.add("quick_hitch", shape.lock_pin_material, lock_pin)
@@ -89,8 +106,12 @@ def _robot_files(robot: RobotModel, shape: RobotShape) -> dict[Path, bytes]:
     files, visuals = drawing.files_and_visuals()
     files[ROBOT_URDF] = robot_urdf(robot, visuals, shape.materials).encode()
     for cylinder in robot.cylinders:
-        files[CYLINDER_MESH_DIR / f"{cylinder.name}_barrel.stl"] = stl_bytes(meshes.barrel(cylinder, shape.cylinder_sections))
-        files[CYLINDER_MESH_DIR / f"{cylinder.name}_rod.stl"] = stl_bytes(meshes.rod(cylinder, shape.cylinder_sections))
+        files[CYLINDER_MESH_DIR / f"{cylinder.name}_barrel.stl"] = stl_bytes(
+            meshes.barrel(cylinder, shape.cylinder_sections)
+        )
+        files[CYLINDER_MESH_DIR / f"{cylinder.name}_rod.stl"] = stl_bytes(
+            meshes.rod(cylinder, shape.cylinder_sections)
+        )
     return files
 
 
@@ -104,13 +125,20 @@ def _attachment_files(attachment: Attachment, shape: RobotShape) -> dict[Path, b
     for part in load_attachment_shape(attachment.name, shape.materials):
         drawing.add("tee", part.material, meshes.part_mesh(part).apply_transform(to_tee))
     drawing.add("tee", shape.pin_material, meshes.shafts(attachment))
-    drawing.add("quick_coupling", shape.rod_material, meshes.quick_coupling(attachment).apply_translation(
-        (-attachment.coupling_centre_m[0], -attachment.coupling_centre_m[1], 0.0)))
+    drawing.add(
+        "quick_coupling",
+        shape.rod_material,
+        meshes.quick_coupling(attachment).apply_translation(
+            (-attachment.coupling_centre_m[0], -attachment.coupling_centre_m[1], 0.0)
+        ),
+    )
     white, black = meshes.tag_plate(attachment.tag)
     drawing.add("tag", "tag_white", white)
     drawing.add("tag", "tag_black", black)
     files, visuals = drawing.files_and_visuals()
-    files[attachment_urdf_path(attachment.name)] = attachment_urdf(attachment, visuals, shape.materials).encode()
+    files[attachment_urdf_path(attachment.name)] = attachment_urdf(
+        attachment, visuals, shape.materials
+    ).encode()
     return files
 
 
@@ -124,10 +152,13 @@ def description_files() -> dict[Path, bytes]:
 
 
 def _same_mesh(a: bytes, b: bytes) -> bool:
-    """STL files match when their triangles do to a micrometre (byte layout may differ between trimesh versions)."""
+    """STL files match when their triangles do to a micrometre (byte layout may differ between
+    trimesh versions)."""
     mesh_a = trimesh.load(io.BytesIO(a), file_type="stl")
     mesh_b = trimesh.load(io.BytesIO(b), file_type="stl")
-    return mesh_a.triangles.shape == mesh_b.triangles.shape and np.allclose(mesh_a.triangles, mesh_b.triangles, atol=1e-6)
+    return mesh_a.triangles.shape == mesh_b.triangles.shape and np.allclose(
+        mesh_a.triangles, mesh_b.triangles, atol=1e-6
+    )
 
 
 def stale_files(root: Path | None = None) -> list[Path]:
@@ -153,7 +184,8 @@ def stale_files(root: Path | None = None) -> list[Path]:
 
 
 def write_description(root: Path | None = None) -> list[Path]:
-    """Write every description file and remove ones the config no longer makes; returns what was written."""
+    """Write every description file and remove ones the config no longer makes; returns what was
+    written."""
     root = root or repo_root()
     files = description_files()
     for folder in (root / ROBOT_URDF.parent, root / MESH_DIR):
@@ -164,4 +196,3 @@ def write_description(root: Path | None = None) -> list[Path]:
         (root / path).parent.mkdir(parents=True, exist_ok=True)
         (root / path).write_bytes(content)
     return sorted(files)
-

@@ -33,11 +33,17 @@ def _placed(centre: tuple[float, float, float], rotation: np.ndarray | None = No
 
 def link_length_m(arm: ArmGeometry, link: str) -> float:
     """Distance along X from a link's joint to the next joint (0 where there is none)."""
-    return {"turret": arm.l2_m, "upper_arm": arm.l3_m, "middle_arm": arm.l4_m, "fore_arm": arm.l5_m}.get(link, 0.0)
+    return {
+        "turret": arm.l2_m,
+        "upper_arm": arm.l3_m,
+        "middle_arm": arm.l4_m,
+        "fore_arm": arm.l5_m,
+    }.get(link, 0.0)
 
 
 def arm_plane_normal(link: str) -> str:
-    """The axis of a link's frame that is normal to the arm plane: Y for {B} and {1}, Z for {2}..{5}."""
+    """The axis of a link's frame that is normal to the arm plane: Y for {B} and {1}, Z for
+    {2}..{5}."""
     return "y" if LINK_NAMES.index(link) < 2 else "z"
 
 
@@ -58,18 +64,26 @@ def part_mesh(part: Part, length_m: float = 0.0, sections: int = SECTIONS) -> tr
         return trimesh.creation.box(extents=part.size_m, transform=_placed(part.centre_m, spin))
     transform = _placed(part.centre_m, _AXIS_ROTATION[part.axis])
     if part.kind == "cylinder":
-        return trimesh.creation.cylinder(part.radius_m, part.length_m, sections=sections, transform=transform)
-    annulus = trimesh.creation.annulus(part.inner_radius_m, part.radius_m, part.length_m, sections=sections)
+        return trimesh.creation.cylinder(
+            part.radius_m, part.length_m, sections=sections, transform=transform
+        )
+    annulus = trimesh.creation.annulus(
+        part.inner_radius_m, part.radius_m, part.length_m, sections=sections
+    )
     return annulus.apply_transform(transform)
 
 
-def pin(point_m: tuple[float, float, float], normal: str, radius_m: float, length_m: float) -> trimesh.Trimesh:
+def pin(
+    point_m: tuple[float, float, float], normal: str, radius_m: float, length_m: float
+) -> trimesh.Trimesh:
     return trimesh.creation.cylinder(
         radius_m, length_m, sections=SECTIONS, transform=_placed(point_m, _AXIS_ROTATION[normal])
     )
 
 
-def lug(anchor_m: np.ndarray, point_m: np.ndarray, normal: str, radius_m: float, thickness_m: float) -> trimesh.Trimesh:
+def lug(
+    anchor_m: np.ndarray, point_m: np.ndarray, normal: str, radius_m: float, thickness_m: float
+) -> trimesh.Trimesh:
     """A plate joining a pin to its link: the hull of two discs in the arm plane."""
     axis = "xyz".index(normal)
     in_plane = [i for i in range(3) if i != axis]
@@ -86,7 +100,8 @@ def lug(anchor_m: np.ndarray, point_m: np.ndarray, normal: str, radius_m: float,
 
 
 def pivot_anchor(arm: ArmGeometry, link: str, point_m: tuple[float, float, float]) -> np.ndarray:
-    """Where a pivot's lug meets its link: the nearest point of the link's axis (its X from 0 to the next joint)."""
+    """Where a pivot's lug meets its link: the nearest point of the link's axis (its X from 0 to the
+    next joint)."""
     return np.array([min(max(point_m[0], 0.0), link_length_m(arm, link)), 0.0, 0.0])
 
 
@@ -101,8 +116,11 @@ def rod_length_m(cylinder: Cylinder) -> float:
 
 
 def unit_cylinder_x(sections: int) -> trimesh.Trimesh:
-    """A cylinder of diameter 1 along +X from 0 to 1: scaled by (length, diameter, diameter), any barrel or rod."""
-    return trimesh.creation.cylinder(0.5, 1.0, sections=sections, transform=_placed((0.5, 0, 0), _AXIS_ROTATION["x"]))
+    """A cylinder of diameter 1 along +X from 0 to 1: scaled by (length, diameter, diameter), any
+    barrel or rod."""
+    return trimesh.creation.cylinder(
+        0.5, 1.0, sections=sections, transform=_placed((0.5, 0, 0), _AXIS_ROTATION["x"])
+    )
 
 
 def barrel_scale(cylinder: Cylinder) -> tuple[float, float, float]:
@@ -118,27 +136,41 @@ def barrel(cylinder: Cylinder, sections: int) -> trimesh.Trimesh:
     """The barrel along +X from its pin at the origin."""
     length = barrel_length_m(cylinder)
     transform = _placed((length / 2, 0, 0), _AXIS_ROTATION["x"])
-    return trimesh.creation.cylinder(cylinder.barrel_diameter_m / 2, length, sections=sections, transform=transform)
+    return trimesh.creation.cylinder(
+        cylinder.barrel_diameter_m / 2, length, sections=sections, transform=transform
+    )
 
 
 def rod(cylinder: Cylinder, sections: int) -> trimesh.Trimesh:
     """The piston rod along +X from its pin at the origin (the view points it at the barrel's pin)."""
     length = rod_length_m(cylinder)
     transform = _placed((length / 2, 0, 0), _AXIS_ROTATION["x"])
-    return trimesh.creation.cylinder(cylinder.rod_diameter_m / 2, length, sections=sections, transform=transform)
+    return trimesh.creation.cylinder(
+        cylinder.rod_diameter_m / 2, length, sections=sections, transform=transform
+    )
 
 
-def shaft_seats(arm: ArmGeometry, lower_seat_m: tuple[float, float], inner_radius_m: float, radius_m: float,
-                length_m: float) -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
-    """(seats, lock pin) in {5}: rings at {W} and at the lower seat, the pin just below the lower one."""
+def shaft_seats(
+    arm: ArmGeometry,
+    lower_seat_m: tuple[float, float],
+    inner_radius_m: float,
+    radius_m: float,
+    length_m: float,
+) -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
+    """(seats, lock pin) in {5}: rings at {W} and at the lower seat, the pin just below the lower
+    one."""
     hitch = np.array([arm.wx_m, -arm.wy_m])  # {W} in {5}; same orientation
     lower = hitch + np.asarray(lower_seat_m)
     rings = [
-        trimesh.creation.annulus(inner_radius_m, radius_m, length_m, sections=SECTIONS).apply_translation((*c, 0.0))
+        trimesh.creation.annulus(
+            inner_radius_m, radius_m, length_m, sections=SECTIONS
+        ).apply_translation((*c, 0.0))
         for c in (hitch, lower)
     ]
     lock_pin = trimesh.creation.cylinder(
-        0.6 * inner_radius_m, length_m + 0.04, sections=SECTIONS,
+        0.6 * inner_radius_m,
+        length_m + 0.04,
+        sections=SECTIONS,
         transform=_placed((lower[0], lower[1] - (inner_radius_m + radius_m), 0.0)),
     )
     return trimesh.util.concatenate(rings), lock_pin
@@ -150,9 +182,13 @@ def tag_plate(tag: TagPlate) -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
     The white border is the quiet zone a detector needs around the tag.
     """
     border = tag.size_m * 0.2
-    white = trimesh.creation.box(extents=(tag.size_m + 2 * border, tag.size_m + 2 * border, 0.004),
-                                 transform=_placed((0, 0, -0.002)))
-    black = trimesh.creation.box(extents=(tag.size_m, tag.size_m, 0.001), transform=_placed((0, 0, 0.0005)))
+    white = trimesh.creation.box(
+        extents=(tag.size_m + 2 * border, tag.size_m + 2 * border, 0.004),
+        transform=_placed((0, 0, -0.002)),
+    )
+    black = trimesh.creation.box(
+        extents=(tag.size_m, tag.size_m, 0.001), transform=_placed((0, 0, 0.0005))
+    )
     return white, black
 
 
@@ -167,7 +203,9 @@ def shafts(attachment: Attachment) -> trimesh.Trimesh:
     """Upper shaft on {T}'s Z axis and lower shaft, both along Z."""
     r, length = attachment.shaft_diameter_m / 2, attachment.shaft_length_m
     upper = trimesh.creation.cylinder(r, length, sections=SECTIONS)
-    lower = trimesh.creation.cylinder(r, length, sections=SECTIONS, transform=_placed((*attachment.lower_shaft_m, 0)))
+    lower = trimesh.creation.cylinder(
+        r, length, sections=SECTIONS, transform=_placed((*attachment.lower_shaft_m, 0))
+    )
     return trimesh.util.concatenate([upper, lower])
 
 
@@ -180,5 +218,6 @@ def quick_coupling(attachment: Attachment, length_m: float = 0.12) -> trimesh.Tr
 
 
 def rest_to_tee(attachment: Attachment) -> np.ndarray:
-    """Turns the shape file's rest frame (X along the floor, Y up) into {T}: rotation by -RZ_T0 about Z."""
+    """Turns the shape file's rest frame (X along the floor, Y up) into {T}: rotation by -RZ_T0
+    about Z."""
     return trimesh.transformations.rotation_matrix(-attachment.rest_rz_rad, [0, 0, 1])

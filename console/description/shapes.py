@@ -63,7 +63,8 @@ def _part(table: TomlTable, materials: dict[str, tuple[float, ...]]) -> Part:
     material = table.choice("material", tuple(materials))
     if kind == "beam":
         part = Part(
-            kind, material,
+            kind,
+            material,
             overhang_m=table.pair("overhang_m"),
             start_section_m=table.pair("start_section_m", positive=True),
             end_section_m=table.pair("end_section_m", positive=True),
@@ -73,13 +74,18 @@ def _part(table: TomlTable, materials: dict[str, tuple[float, ...]]) -> Part:
         if min(size) <= 0:
             raise table.fail("size_m", f"must be positive, got {list(size)}")
         rotation = table.number("rotation_deg") if table.has("rotation_deg") else 0.0
-        part = Part(kind, material, centre_m=table.triple("centre_m"), size_m=size, rotation_deg=rotation)
+        part = Part(
+            kind, material, centre_m=table.triple("centre_m"), size_m=size, rotation_deg=rotation
+        )
     else:
         part = Part(
-            kind, material,
+            kind,
+            material,
             centre_m=table.triple("centre_m"),
             radius_m=table.number("radius_m", positive=True),
-            inner_radius_m=table.number("inner_radius_m", positive=True) if kind == "annulus" else None,
+            inner_radius_m=table.number("inner_radius_m", positive=True)
+            if kind == "annulus"
+            else None,
             length_m=table.number("length_m", positive=True),
             axis=table.choice("axis", AXES),
         )
@@ -101,12 +107,21 @@ def load_robot_shape(path: Path | None = None) -> RobotShape:
     lug_thickness = pins.number("lug_thickness_m", positive=True)
     pins.done()
     cylinders = root.table("cylinders")
-    barrel, rod = cylinders.choice("barrel_material", names), cylinders.choice("rod_material", names)
+    barrel, rod = (
+        cylinders.choice("barrel_material", names),
+        cylinders.choice("rod_material", names),
+    )
     sections = cylinders.integer("sections", minimum=6)
     cylinders.done()
     seats = root.table("seats")
-    seat_material, lock_pin_material = seats.choice("material", names), seats.choice("lock_pin_material", names)
-    seat_inner, seat_outer = seats.number("inner_radius_m", positive=True), seats.number("radius_m", positive=True)
+    seat_material, lock_pin_material = (
+        seats.choice("material", names),
+        seats.choice("lock_pin_material", names),
+    )
+    seat_inner, seat_outer = (
+        seats.number("inner_radius_m", positive=True),
+        seats.number("radius_m", positive=True),
+    )
     if seat_inner >= seat_outer:
         raise seats.fail("inner_radius_m", "must be smaller than radius_m")
     seat_length = seats.number("length_m", positive=True)
@@ -123,12 +138,25 @@ def load_robot_shape(path: Path | None = None) -> RobotShape:
     links_table.done()
     root.done()
     return RobotShape(
-        materials, pin_material, lug_material, lug_thickness, barrel, rod, sections,
-        seat_material, lock_pin_material, seat_inner, seat_outer, seat_length, links,
+        materials,
+        pin_material,
+        lug_material,
+        lug_thickness,
+        barrel,
+        rod,
+        sections,
+        seat_material,
+        lock_pin_material,
+        seat_inner,
+        seat_outer,
+        seat_length,
+        links,
     )
 
 
-def load_attachment_shape(name: str, materials: dict[str, tuple[float, ...]], assets: Path | None = None) -> tuple[Part, ...]:
+def load_attachment_shape(
+    name: str, materials: dict[str, tuple[float, ...]], assets: Path | None = None
+) -> tuple[Part, ...]:
     """The parts of an attachment, in its rest frame (see assets/shapes/<name>.toml)."""
     path = (assets or assets_dir()) / "shapes" / f"{name}.toml"
     if not path.is_file():

@@ -1,4 +1,5 @@
-"""Record a live session: the serial bytes as they arrive, the camera's frames, and what they decode to."""
+"""Record a live session: the serial bytes as they arrive, the camera's frames, and what they decode
+to."""
 
 from __future__ import annotations
 
@@ -22,18 +23,33 @@ CAMERA_POLL_S = 0.01
 class Recorder:
     """Taps a serial link and a camera into a :class:`SessionWriter`; ``stop()`` finishes the file."""
 
-    def __init__(self, writer: SessionWriter, serial_url: str, camera: CameraSource, *, robot: RobotModel,
-                 estimator: JointEstimator, attachments: list[Attachment], intrinsics: CameraIntrinsics,
-                 tracking: TrackingSettings, baudrate: int = 115200) -> None:
+    def __init__(
+        self,
+        writer: SessionWriter,
+        serial_url: str,
+        camera: CameraSource,
+        *,
+        robot: RobotModel,
+        estimator: JointEstimator,
+        attachments: list[Attachment],
+        intrinsics: CameraIntrinsics,
+        tracking: TrackingSettings,
+        baudrate: int = 115200,
+    ) -> None:
         self._writer = writer
         self._lock = threading.Lock()
-        self._offset_ns = time.time_ns() - time.monotonic_ns()  # the reader's monotonic clock to wall time
-        self.reader = SerialReader(serial_url, estimator, baudrate=baudrate, on_bytes=self._bytes,
-                                   on_reading=self._reading)
+        self._offset_ns = (
+            time.time_ns() - time.monotonic_ns()
+        )  # the reader's monotonic clock to wall time
+        self.reader = SerialReader(
+            serial_url, estimator, baudrate=baudrate, on_bytes=self._bytes, on_reading=self._reading
+        )
         self.camera = camera
         self._locator = AttachmentLocator(robot, attachments, intrinsics, tracking)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._watch_camera, name="recorder camera", daemon=True)
+        self._thread = threading.Thread(
+            target=self._watch_camera, name="recorder camera", daemon=True
+        )
         with self._lock:
             self._writer.add_calibration(time.time_ns(), intrinsics)
         self.images = 0
@@ -53,7 +69,9 @@ class Recorder:
         for frame in new_frames(self.camera, self._stop, CAMERA_POLL_S):
             jpeg = frame.jpeg
             if jpeg is None:
-                ok, encoded = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+                ok, encoded = cv2.imencode(
+                    ".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY]
+                )
                 jpeg = encoded.tobytes()
             sighting = self._locator.look(frame.image).sighting
             time_ns = self._time_ns(frame.received_s)

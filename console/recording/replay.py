@@ -1,5 +1,5 @@
-"""Play a recording back through the path live data takes: serial bytes into a pseudo-terminal that a
-:class:`SerialReader` reads like the robot's port, camera frames through a camera source.
+"""Play a recording back through the path live data takes: serial bytes into a pseudo-terminal that
+a :class:`SerialReader` reads like the robot's port, camera frames through a camera source.
 
 Nothing downstream can tell it from the robot. Speed, pause, seek and loop
 act on one clock shared by both; a seek restarts the serial stream where it
@@ -26,8 +26,8 @@ class ReplayCamera(_Threaded):
         stop.wait()  # frames come from the replay's thread
 
     def show(self, jpeg: bytes) -> None:
-        # decoded by whoever needs the pixels (CameraFrame.image): the console's camera side decodes in
-        # its own process, so the replay's thread does not take that time from the sensor tick
+        # decoded by whoever needs the pixels (CameraFrame.image): the console's camera side decodes
+        # in its own process, so the replay's thread does not take that time from the sensor tick
         self._publish(None, jpeg)
 
     def ended(self) -> None:
@@ -35,22 +35,39 @@ class ReplayCamera(_Threaded):
 
 
 class Replay:
-    """A recording playing in real time (times ``speed``): ``serial_url`` for a SerialReader, ``camera`` a source."""
+    """A recording playing in real time (times ``speed``): ``serial_url`` for a SerialReader,
+    ``camera`` a source."""
 
-    def __init__(self, path_or_session: Path | Session, link: Path, *, speed: float = 1.0, loop: bool = False,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        self.session = path_or_session if isinstance(path_or_session, Session) else read_session(path_or_session)
+    def __init__(
+        self,
+        path_or_session: Path | Session,
+        link: Path,
+        *,
+        speed: float = 1.0,
+        loop: bool = False,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.session = (
+            path_or_session
+            if isinstance(path_or_session, Session)
+            else read_session(path_or_session)
+        )
         start = self.session.start_ns
         self._serial = [((t - start) / 1e9, data) for t, data in self.session.serial]
         self._images = [((t - start) / 1e9, jpeg) for t, jpeg in self.session.images]
-        self.duration_s = max([0.0] + [t for t, _ in self._serial[-1:]] + [t for t, _ in self._images[-1:]])
+        self.duration_s = max(
+            [0.0] + [t for t, _ in self._serial[-1:]] + [t for t, _ in self._images[-1:]]
+        )
         self._sink = PtySink(link)
         self.serial_url = str(link)
         self.camera = ReplayCamera("replay", clock)
         self._clock = clock
         self._lock = threading.Lock()
         self._speed, self._loop, self._paused = speed, loop, False
-        self._origin_wall, self._origin_s = clock(), 0.0  # session time = origin_s + (wall - origin_wall) * speed
+        self._origin_wall, self._origin_s = (
+            clock(),
+            0.0,
+        )  # session time = origin_s + (wall - origin_wall) * speed
         self._next_serial = self._next_image = 0
         self._stop = threading.Event()
         self._wake = threading.Event()
@@ -101,7 +118,9 @@ class Replay:
         with self._lock:
             self._rebase(position_s)
             self._next_serial = bisect.bisect_left([t for t, _ in self._serial], position_s)
-            self._next_image = max(0, bisect.bisect_right([t for t, _ in self._images], position_s) - 1)
+            self._next_image = max(
+                0, bisect.bisect_right([t for t, _ in self._images], position_s) - 1
+            )
         self._wake.set()
 
     # the thread
@@ -157,7 +176,10 @@ class Replay:
                 self._wake.wait(0.1)
                 self._wake.clear()
                 continue
-            wait = 0.05 if paused or not upcoming else min(0.05, max(0.0, (min(upcoming) - now) / speed))
+            wait = (
+                0.05
+                if paused or not upcoming
+                else min(0.05, max(0.0, (min(upcoming) - now) / speed))
+            )
             self._wake.wait(wait)
             self._wake.clear()
-

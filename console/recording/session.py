@@ -35,36 +35,70 @@ def _quaternion(rotation: np.ndarray) -> dict:
     trace = m[0, 0] + m[1, 1] + m[2, 2]
     if trace > 0:
         s = 2.0 * math.sqrt(trace + 1.0)
-        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
+        w, x, y, z = (
+            0.25 * s,
+            (m[2, 1] - m[1, 2]) / s,
+            (m[0, 2] - m[2, 0]) / s,
+            (m[1, 0] - m[0, 1]) / s,
+        )
     elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
         s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
+        w, x, y, z = (
+            (m[2, 1] - m[1, 2]) / s,
+            0.25 * s,
+            (m[0, 1] + m[1, 0]) / s,
+            (m[0, 2] + m[2, 0]) / s,
+        )
     elif m[1, 1] > m[2, 2]:
         s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
+        w, x, y, z = (
+            (m[0, 2] - m[2, 0]) / s,
+            (m[0, 1] + m[1, 0]) / s,
+            0.25 * s,
+            (m[1, 2] + m[2, 1]) / s,
+        )
     else:
         s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
+        w, x, y, z = (
+            (m[1, 0] - m[0, 1]) / s,
+            (m[0, 2] + m[2, 0]) / s,
+            (m[1, 2] + m[2, 1]) / s,
+            0.25 * s,
+        )
     return {"x": float(x), "y": float(y), "z": float(z), "w": float(w)}
 
 
 class SessionWriter:
     """One recording: call the ``add_*`` methods in time order, then ``finish()`` (or use ``with``)."""
 
-    def __init__(self, path: Path, *, robot: str, attachment: str, urdf: bytes | None = None,
-                 extra_metadata: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        path: Path,
+        *,
+        robot: str,
+        attachment: str,
+        urdf: bytes | None = None,
+        extra_metadata: dict[str, str] | None = None,
+    ) -> None:
         self.path = path
         self._file = path.open("wb")
         self._writer = Writer(self._file, chunk_size=CHUNK_BYTES)
         self._writer.start(profile="", library=f"demolition-console {__version__}")
         self._channels = {}
         for topic in schemas.SCHEMAS:
-            schema_id = self._writer.register_schema(schemas.SCHEMAS[topic][0], "jsonschema", schemas.schema_bytes(topic))
+            schema_id = self._writer.register_schema(
+                schemas.SCHEMAS[topic][0], "jsonschema", schemas.schema_bytes(topic)
+            )
             self._channels[topic] = self._writer.register_channel(topic, "json", schema_id)
-        self._writer.add_metadata("session", {
-            "robot": robot, "attachment": attachment, "software": f"demolition-console {__version__}",
-            **(extra_metadata or {}),
-        })
+        self._writer.add_metadata(
+            "session",
+            {
+                "robot": robot,
+                "attachment": attachment,
+                "software": f"demolition-console {__version__}",
+                **(extra_metadata or {}),
+            },
+        )
         if urdf is not None:
             self._writer.add_attachment(0, 0, "demolition_robot.urdf", "application/xml", urdf)
         self._sequence: dict[str, int] = defaultdict(int)
@@ -72,8 +106,13 @@ class SessionWriter:
         self._finished = False
 
     def _add(self, topic: str, time_ns: int, message: dict) -> None:
-        self._writer.add_message(self._channels[topic], time_ns, json.dumps(message).encode(), time_ns,
-                                 self._sequence[topic])
+        self._writer.add_message(
+            self._channels[topic],
+            time_ns,
+            json.dumps(message).encode(),
+            time_ns,
+            self._sequence[topic],
+        )
         self._sequence[topic] += 1
         if time_ns - self._flushed_ns >= FLUSH_EVERY_NS:
             self._file.flush()  # the chunks completed so far reach the OS
@@ -83,39 +122,87 @@ class SessionWriter:
         self._add(schemas.SERIAL, time_ns, {"data": base64.b64encode(data).decode()})
 
     def add_image(self, time_ns: int, jpeg: bytes, frame_id: str = "camera") -> None:
-        self._add(schemas.IMAGE, time_ns, {"timestamp": schemas.stamp(time_ns), "frame_id": frame_id,
-                                           "data": base64.b64encode(jpeg).decode(), "format": "jpeg"})
+        self._add(
+            schemas.IMAGE,
+            time_ns,
+            {
+                "timestamp": schemas.stamp(time_ns),
+                "frame_id": frame_id,
+                "data": base64.b64encode(jpeg).decode(),
+                "format": "jpeg",
+            },
+        )
 
-    def add_calibration(self, time_ns: int, camera: CameraIntrinsics, frame_id: str = "camera") -> None:
+    def add_calibration(
+        self, time_ns: int, camera: CameraIntrinsics, frame_id: str = "camera"
+    ) -> None:
         k = camera.matrix
-        self._add(schemas.CALIBRATION, time_ns, {
-            "timestamp": schemas.stamp(time_ns), "frame_id": frame_id, "width": camera.width_px,
-            "height": camera.height_px, "distortion_model": "plumb_bob",
-            "D": list(camera.distortion_coefficients), "K": k.ravel().tolist(),
-            "R": np.eye(3).ravel().tolist(), "P": np.c_[k, np.zeros(3)].ravel().tolist(),
-        })
+        self._add(
+            schemas.CALIBRATION,
+            time_ns,
+            {
+                "timestamp": schemas.stamp(time_ns),
+                "frame_id": frame_id,
+                "width": camera.width_px,
+                "height": camera.height_px,
+                "distortion_model": "plumb_bob",
+                "D": list(camera.distortion_coefficients),
+                "K": k.ravel().tolist(),
+                "R": np.eye(3).ravel().tolist(),
+                "P": np.c_[k, np.zeros(3)].ravel().tolist(),
+            },
+        )
 
     def add_joint_state(self, time_ns: int, state: JointState) -> None:
-        self._add(schemas.JOINTS, time_ns, {
-            "timestamp": schemas.stamp(time_ns), "sequence": state.sequence, "name": list(JOINT_NAMES),
-            "position_rad": [None if math.isnan(a) else a for a in state.joints_rad], "valid": list(state.valid),
-            "cylinder_length_m": list(state.cylinder_length_m), "contact_closed": state.contact_closed,
-            "lock_engaged": state.lock_engaged, "problems": list(state.problems),
-        })
+        self._add(
+            schemas.JOINTS,
+            time_ns,
+            {
+                "timestamp": schemas.stamp(time_ns),
+                "sequence": state.sequence,
+                "name": list(JOINT_NAMES),
+                "position_rad": [None if math.isnan(a) else a for a in state.joints_rad],
+                "valid": list(state.valid),
+                "cylinder_length_m": list(state.cylinder_length_m),
+                "contact_closed": state.contact_closed,
+                "lock_engaged": state.lock_engaged,
+                "problems": list(state.problems),
+            },
+        )
 
     def add_transforms(self, time_ns: int, transforms: list[tuple[str, str, np.ndarray]]) -> None:
-        self._add(schemas.TRANSFORMS, time_ns, {"transforms": [
-            {"timestamp": schemas.stamp(time_ns), "parent_frame_id": parent, "child_frame_id": child,
-             "translation": dict(zip("xyz", map(float, t[:3, 3]))), "rotation": _quaternion(t[:3, :3])}
-            for parent, child, t in transforms
-        ]})
+        self._add(
+            schemas.TRANSFORMS,
+            time_ns,
+            {
+                "transforms": [
+                    {
+                        "timestamp": schemas.stamp(time_ns),
+                        "parent_frame_id": parent,
+                        "child_frame_id": child,
+                        "translation": dict(zip("xyz", map(float, t[:3, 3]))),
+                        "rotation": _quaternion(t[:3, :3]),
+                    }
+                    for parent, child, t in transforms
+                ]
+            },
+        )
 
-    def add_attachment_pose(self, time_ns: int, hitch_to_tee: np.ndarray, frame_id: str = "hitch_docking_spot") -> None:
-        self._add(schemas.ATTACHMENT_POSE, time_ns, {
-            "timestamp": schemas.stamp(time_ns), "frame_id": frame_id,
-            "pose": {"position": dict(zip("xyz", map(float, hitch_to_tee[:3, 3]))),
-                     "orientation": _quaternion(hitch_to_tee[:3, :3])},
-        })
+    def add_attachment_pose(
+        self, time_ns: int, hitch_to_tee: np.ndarray, frame_id: str = "hitch_docking_spot"
+    ) -> None:
+        self._add(
+            schemas.ATTACHMENT_POSE,
+            time_ns,
+            {
+                "timestamp": schemas.stamp(time_ns),
+                "frame_id": frame_id,
+                "pose": {
+                    "position": dict(zip("xyz", map(float, hitch_to_tee[:3, 3]))),
+                    "orientation": _quaternion(hitch_to_tee[:3, :3]),
+                },
+            },
+        )
 
     def finish(self) -> None:
         if not self._finished:
@@ -149,8 +236,8 @@ class Session:
 
     @property
     def intrinsics(self) -> CameraIntrinsics | None:
-        """The camera's intrinsics as the recording's first calibration message holds them (None: it has none);
-        KeyError, IndexError or TypeError where that message is malformed."""
+        """The camera's intrinsics as the recording's first calibration message holds them (None:
+        it has none); KeyError, IndexError or TypeError where that message is malformed."""
         calibrations = self.messages[schemas.CALIBRATION]
         if not calibrations:
             return None
@@ -175,7 +262,9 @@ def read_session(path: Path) -> Session:
                 if kind == "Channel":
                     channels[record.id] = record.topic
                 elif kind == "Message" and record.channel_id in channels:
-                    session.messages[channels[record.channel_id]].append((record.log_time, json.loads(record.data)))
+                    session.messages[channels[record.channel_id]].append(
+                        (record.log_time, json.loads(record.data))
+                    )
                 elif kind == "Metadata":
                     session.metadata[record.name] = dict(record.metadata)
                 elif kind == "Attachment":

@@ -36,18 +36,24 @@ from console.recording.session import SessionWriter
 from console.sensors.simulator import Fault, Trajectory, frames_for, stream
 from console.sensors.wire import FrameParser
 
-START_NS = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z: fixed, so a seed always gives the same file
+START_NS = (
+    1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z: fixed, so a seed always gives the same file
+)
 STOWED = np.radians([0.0, 130.0, -105.0, -95.0, 50.0])
-# The simulated camera: 640 x 360 (small files), on a stand left of the change area, seeing both tags.
+# The simulated camera: 640 x 360 (small files), on a stand left of the change area, seeing both
+# tags.
 CAMERA = CameraIntrinsics(640, 360, 500.0, 500.0, 320.0, 180.0, (0.0,) * 5)
-CAMERA_POSITION_M = np.array([0.9, 2.3, 1.0])  # in the world: the attachment's {T} stands over the origin
+CAMERA_POSITION_M = np.array(
+    [0.9, 2.3, 1.0]
+)  # in the world: the attachment's {T} stands over the origin
 CAMERA_TARGET_M = np.array([-0.25, 0.0, 0.55])
 JPEG_QUALITY = 80
 
 
 @dataclass(frozen=True)
 class Timeline:
-    """Stage boundaries in seconds (the paper's Table 3 with guidance: 60, 65, 5 and 5 s, shortened)."""
+    """Stage boundaries in seconds (the paper's Table 3 with guidance: 60, 65, 5 and 5 s,
+    shortened)."""
 
     drive_s: float = 40.0
     prepare_s: float = 35.0
@@ -84,8 +90,13 @@ def _pose(x: float, y: float, yaw: float) -> np.ndarray:
     return t
 
 
-def simulate(out: Path, seed: int = 1, timeline: Timeline = Timeline(), camera_fps: float = 4.0,
-             serial_hz: float = 100.0) -> dict:
+def simulate(
+    out: Path,
+    seed: int = 1,
+    timeline: Timeline = Timeline(),
+    camera_fps: float = 4.0,
+    serial_hz: float = 100.0,
+) -> dict:
     """Write a simulated session to ``out``; returns a summary (durations, frame counts)."""
     rng = np.random.default_rng(seed)
     robot, hammer = load_robot(), load_attachment("breaker_hammer")
@@ -94,7 +105,11 @@ def simulate(out: Path, seed: int = 1, timeline: Timeline = Timeline(), camera_f
     # The attachment lies still in the world; the world's X is where the robot will face.
     rz = hammer.rest_rz_rad
     world_tee = np.eye(4)
-    world_tee[:3, :3] = [[math.cos(rz), -math.sin(rz), 0], [0, 0, -1], [math.sin(rz), math.cos(rz), 0]]
+    world_tee[:3, :3] = [
+        [math.cos(rz), -math.sin(rz), 0],
+        [0, 0, -1],
+        [math.sin(rz), math.cos(rz), 0],
+    ]
     world_tee[:3, 3] = (0.0, 0.0, hammer.support_drop_m)
     parked = base_target(robot, hammer, world_tee)  # seen from a base at the world origin ...
     x_park = parked.tee_target.x_m  # ... the base must stand x_park behind {T}
@@ -102,27 +117,47 @@ def simulate(out: Path, seed: int = 1, timeline: Timeline = Timeline(), camera_f
     t = np.arange(0.0, timeline.total_s, 1.0 / serial_hz)
     d = timeline.drive_s
     start = np.array([-x_park - 2.2, 0.9, math.radians(22.0)])
-    drive = np.array([start, [-x_park - 0.7, 0.35, math.radians(9.0)],
-                      [-x_park + 0.09, 0.06, math.radians(-2.5)],  # overshoot
-                      [-x_park - 0.02, -0.01, math.radians(0.6)], [-x_park, 0.0, 0.0]])
+    drive = np.array(
+        [
+            start,
+            [-x_park - 0.7, 0.35, math.radians(9.0)],
+            [-x_park + 0.09, 0.06, math.radians(-2.5)],  # overshoot
+            [-x_park - 0.02, -0.01, math.radians(0.6)],
+            [-x_park, 0.0, 0.0],
+        ]
+    )
     base_xyyaw = _waypoints(t, [0.0, 0.45 * d, 0.75 * d, 0.9 * d, d], drive)
 
     # The plan for where the base really ends, then the operator's preparation and joint-4 turn.
     world_base_end = _pose(*base_xyyaw[-1])
     tee_in_base = inverse_transform(world_base_end) @ world_tee
-    plan = solve_docking_point(robot, hammer, ArmPlanePose(float(tee_in_base[0, 3]), float(tee_in_base[2, 3]), rz))
-    target = np.array(inverse_kinematics(robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad).joints_rad)
+    plan = solve_docking_point(
+        robot, hammer, ArmPlanePose(float(tee_in_base[0, 3]), float(tee_in_base[2, 3]), rz)
+    )
+    target = np.array(
+        inverse_kinematics(robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad).joints_rad
+    )
     p0 = timeline.drive_s
     p1 = p0 + timeline.prepare_s
     overshoot = target + np.radians([0.0, 3.5, -2.5, 4.0, 0.0])
     correction = target + np.radians([0.0, -0.8, 0.6, -0.5, 0.0])
-    joints = _waypoints(t, [0.0, p0, p0 + 0.55 * timeline.prepare_s, p0 + 0.8 * timeline.prepare_s, p1],
-                        np.array([STOWED, STOWED, overshoot, correction, target]))
+    joints = _waypoints(
+        t,
+        [0.0, p0, p0 + 0.55 * timeline.prepare_s, p0 + 0.8 * timeline.prepare_s, p1],
+        np.array([STOWED, STOWED, overshoot, correction, target]),
+    )
     r1 = p1 + timeline.range_s
     a1 = r1 + timeline.angle_s
-    turn = np.where(t <= p1, 0.0, np.where(t <= r1, _smooth((t - p1) / timeline.range_s) * robot.hitch.reserve_angle_rad,
-                                           robot.hitch.reserve_angle_rad - plan.lift_end_rad *
-                                           _smooth((t - r1) / timeline.angle_s)))
+    turn = np.where(
+        t <= p1,
+        0.0,
+        np.where(
+            t <= r1,
+            _smooth((t - p1) / timeline.range_s) * robot.hitch.reserve_angle_rad,
+            robot.hitch.reserve_angle_rad
+            - plan.lift_end_rad * _smooth((t - r1) / timeline.angle_s),
+        ),
+    )
     joints[:, 3] += turn
     lift = np.where(t <= r1, 0.0, plan.lift_end_rad * _smooth((t - r1) / timeline.angle_s))
     contact = t >= a1
@@ -131,7 +166,9 @@ def simulate(out: Path, seed: int = 1, timeline: Timeline = Timeline(), camera_f
     roll = np.full(t.size, math.radians(-0.3)) + rng.normal(0, 2e-4, t.size)
 
     # The sensor stream, with faults, as the port would deliver it.
-    frames = frames_for(estimator, Trajectory(t, joints, contact, lock, pitch, roll), noise_m=2e-4, seed=seed)
+    frames = frames_for(
+        estimator, Trajectory(t, joints, contact, lock, pitch, roll), noise_m=2e-4, seed=seed
+    )
     total = timeline.total_s
     faults = [Fault("corrupt", float(rng.uniform(0.05, 0.95) * total), count=3) for _ in range(3)]
     faults.append(Fault("gap", float(rng.uniform(0.1, 0.4) * total), count=4))
@@ -142,16 +179,31 @@ def simulate(out: Path, seed: int = 1, timeline: Timeline = Timeline(), camera_f
     world_base = [_pose(*row) for row in base_xyyaw]
     view = look_at(CAMERA_POSITION_M, CAMERA_TARGET_M)
     world_to_camera = inverse_transform(view)
-    locator = AttachmentLocator(robot, [hammer, load_attachment("grabber")], CAMERA, load_tracking())
+    locator = AttachmentLocator(
+        robot, [hammer, load_attachment("grabber")], CAMERA, load_tracking()
+    )
     parser = FrameParser()
     urdf = (repo_root() / ROBOT_URDF).read_bytes()
     image_count = pose_count = 0
-    with SessionWriter(out, robot=robot.name, attachment=hammer.name, urdf=urdf,
-                       extra_metadata={"simulated": "true", "seed": str(seed), "stages_s": ",".join(
-                           f"{v:g}" for v in (timeline.drive_s, timeline.prepare_s, timeline.range_s, timeline.angle_s))}) as writer:
+    with SessionWriter(
+        out,
+        robot=robot.name,
+        attachment=hammer.name,
+        urdf=urdf,
+        extra_metadata={
+            "simulated": "true",
+            "seed": str(seed),
+            "stages_s": ",".join(
+                f"{v:g}"
+                for v in (timeline.drive_s, timeline.prepare_s, timeline.range_s, timeline.angle_s)
+            ),
+        },
+    ) as writer:
         writer.add_calibration(START_NS, CAMERA)
         camera_times = np.arange(0.0, timeline.total_s, 1.0 / camera_fps)
-        events = [(c.at_s + 0.002, "serial", c.data) for c in chunks] + [(ct, "camera", None) for ct in camera_times]
+        events = [(c.at_s + 0.002, "serial", c.data) for c in chunks] + [
+            (ct, "camera", None) for ct in camera_times
+        ]
         events.sort(key=lambda e: e[0])
         for at_s, kind, data in events:
             time_ns = START_NS + int(round(at_s * 1e9))
@@ -162,16 +214,36 @@ def simulate(out: Path, seed: int = 1, timeline: Timeline = Timeline(), camera_f
                 continue
             i = min(int(round(at_s * serial_hz)), t.size - 1)
             frames_now = link_frames(robot.arm, joints[i])
-            tags = [SceneTag(robot.reference_tag.tag_id, robot.reference_tag.size_m,
-                             world_to_camera @ world_base[i] @ frames_now[LINK_NAMES.index("quick_hitch")]
-                             @ mounted_transform(robot.reference_tag.frame))]
+            tags = [
+                SceneTag(
+                    robot.reference_tag.tag_id,
+                    robot.reference_tag.size_m,
+                    world_to_camera
+                    @ world_base[i]
+                    @ frames_now[LINK_NAMES.index("quick_hitch")]
+                    @ mounted_transform(robot.reference_tag.frame),
+                )
+            ]
             hidden = timeline.tag_hidden_s[0] <= at_s <= timeline.tag_hidden_s[1]
             if not hidden:
                 tee_now = _lifted(world_tee, geometry, float(lift[i]))
-                tags.append(SceneTag(hammer.tag.tag_id, hammer.tag.size_m,
-                                     world_to_camera @ tee_now @ mounted_transform(hammer.tag.frame)))
-            image = render(CAMERA, tags, Lighting(gain=float(rng.uniform(0.92, 1.05)), blur_px=0.6, noise=2.0,
-                                                  seed=seed * 100_000 + image_count))
+                tags.append(
+                    SceneTag(
+                        hammer.tag.tag_id,
+                        hammer.tag.size_m,
+                        world_to_camera @ tee_now @ mounted_transform(hammer.tag.frame),
+                    )
+                )
+            image = render(
+                CAMERA,
+                tags,
+                Lighting(
+                    gain=float(rng.uniform(0.92, 1.05)),
+                    blur_px=0.6,
+                    noise=2.0,
+                    seed=seed * 100_000 + image_count,
+                ),
+            )
             ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
             writer.add_image(time_ns, jpeg.tobytes())
             image_count += 1
@@ -179,10 +251,25 @@ def simulate(out: Path, seed: int = 1, timeline: Timeline = Timeline(), camera_f
             if sighting.hitch_to_tee is not None:
                 writer.add_attachment_pose(time_ns, sighting.hitch_to_tee)
                 pose_count += 1
-            writer.add_transforms(time_ns, [(LINK_NAMES[k - 1], LINK_NAMES[k], np.linalg.inv(frames_now[k - 1]) @ frames_now[k])
-                                            for k in range(1, len(LINK_NAMES))])
-    return {"seconds": timeline.total_s, "serial_frames": len(frames), "images": image_count,
-            "attachment_poses": pose_count, "bytes": out.stat().st_size, "counters": parser.counters}
+            writer.add_transforms(
+                time_ns,
+                [
+                    (
+                        LINK_NAMES[k - 1],
+                        LINK_NAMES[k],
+                        np.linalg.inv(frames_now[k - 1]) @ frames_now[k],
+                    )
+                    for k in range(1, len(LINK_NAMES))
+                ],
+            )
+    return {
+        "seconds": timeline.total_s,
+        "serial_frames": len(frames),
+        "images": image_count,
+        "attachment_poses": pose_count,
+        "bytes": out.stat().st_size,
+        "counters": parser.counters,
+    }
 
 
 def _lifted(world_tee: np.ndarray, geometry, lift_rad: float) -> np.ndarray:

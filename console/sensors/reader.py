@@ -1,4 +1,5 @@
-"""The serial link to the robot: read the sensor stream off the caller's thread, reconnect, report health.
+"""The serial link to the robot: read the sensor stream off the caller's thread, reconnect, report
+health.
 
 Built on pyserial's ``serial_for_url``, so a device path, ``socket://``,
 ``rfc2217://`` and ``loop://`` all work. The reader only ever reads: nothing
@@ -25,7 +26,9 @@ log = logging.getLogger(__name__)
 RATE_WINDOW_S = 2.0  # the frame rate shown is over this much recent time
 BACKOFF_S = (0.1, 2.0)  # first and longest wait between reconnection attempts
 READ_TIMEOUT_S = 0.05
-PUBLISHED_KEPT = 64  # arrivals kept for arrivals_after: well over the readings of one slow tick at 100 Hz
+PUBLISHED_KEPT = (
+    64  # arrivals kept for arrivals_after: well over the readings of one slow tick at 100 Hz
+)
 
 
 class PortError(ValueError):
@@ -90,13 +93,20 @@ class SerialReader:
         self._baudrate = baudrate
         self._clock = clock
         self._on_reading = on_reading
-        self._on_bytes = on_bytes  # every chunk as the port delivered it, with its arrival time (the recorder's)
+        self._on_bytes = (
+            on_bytes  # every chunk as the port delivered it, with its arrival time (the recorder's)
+        )
         self._parser = FrameParser()
         self._lock = threading.Lock()
-        self._new_reading = threading.Condition(self._lock)  # a consumer can tick on each frame, not poll
+        self._new_reading = threading.Condition(
+            self._lock
+        )  # a consumer can tick on each frame, not poll
         self._published = 0  # readings published so far
-        # (count, arrival) of the latest publishes: a consumer that skipped some can tell when each came
-        self._published_at: collections.deque[tuple[int, float]] = collections.deque(maxlen=PUBLISHED_KEPT)
+        # (count, arrival) of the latest publishes: a consumer that skipped some can tell when each
+        # came
+        self._published_at: collections.deque[tuple[int, float]] = collections.deque(
+            maxlen=PUBLISHED_KEPT
+        )
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._latest: tuple[JointState, float] | None = None
@@ -117,7 +127,8 @@ class SerialReader:
         return self
 
     def stop(self, timeout_s: float = 2.0) -> bool:
-        """Stop reading; True once the thread has ended (False: it is still stuck in an open or read)."""
+        """Stop reading; True once the thread has ended (False: it is still stuck in an open or
+        read)."""
         self._stop.set()
         if self._thread is None:
             return True
@@ -151,8 +162,9 @@ class SerialReader:
             return self._published
 
     def arrivals_after(self, after: int) -> list[float]:
-        """When each reading published after the first ``after`` arrived (the reader's clock), oldest first;
-        the latest PUBLISHED_KEPT at most. A consumer that skipped to the newest reading learns what it skipped."""
+        """When each reading published after the first ``after`` arrived (the reader's clock),
+        oldest first; the latest PUBLISHED_KEPT at most. A consumer that skipped to the newest
+        reading learns what it skipped."""
         with self._lock:
             return [at for count, at in self._published_at if count > after]
 
@@ -161,13 +173,17 @@ class SerialReader:
         with self._lock:
             self._trim(now)
             # over the window, or over the time since frames began arriving if that is shorter
-            span = min(RATE_WINDOW_S, now - self._rate_since) if self._rate_since is not None else 0.0
+            span = (
+                min(RATE_WINDOW_S, now - self._rate_since) if self._rate_since is not None else 0.0
+            )
             rate = len(self._arrivals) / span if span > 0.2 else 0.0
             age = None if self._latest is None else now - self._latest[1]
             connected, state = self._connected, self._state
             if self._thread is not None and not self._thread.is_alive() and not self._stop.is_set():
                 connected, state = False, f"reader stopped: {self._crash or 'unknown error'}"
-            return LinkHealth(self.url, connected, state, rate, age, replace(self._counters), self._reconnects)
+            return LinkHealth(
+                self.url, connected, state, rate, age, replace(self._counters), self._reconnects
+            )
 
     def _trim(self, now: float) -> None:
         while self._arrivals and self._arrivals[0] < now - RATE_WINDOW_S:
@@ -183,7 +199,9 @@ class SerialReader:
     def _run(self) -> None:
         try:
             self._connect_loop()
-        except Exception as exc:  # a bug must show as a stopped link, never as a live one going quiet
+        except (
+            Exception
+        ) as exc:  # a bug must show as a stopped link, never as a live one going quiet
             self._crash = f"{type(exc).__name__}: {exc}"
             log.exception("sensor link %s: reader stopped", self.url)
             self._set_state(False, f"reader stopped: {self._crash}")
@@ -240,7 +258,9 @@ class SerialReader:
                     latest = self._estimator.estimate(frame)
                     states.append(latest)
                 except Exception:  # one odd frame must not end the link
-                    log.exception("sensor link %s: frame %d could not be converted", self.url, frame.sequence)
+                    log.exception(
+                        "sensor link %s: frame %d could not be converted", self.url, frame.sequence
+                    )
             with self._lock:
                 self._counters = replace(self._parser.counters)
                 if latest is not None:
@@ -254,7 +274,9 @@ class SerialReader:
                     self._trim(now)
             if latest is not None:
                 got_frames = True
-                for state in states if self._on_reading is not None else ():  # every frame: a recorder wants them all
+                for state in (
+                    states if self._on_reading is not None else ()
+                ):  # every frame: a recorder wants them all
                     try:
                         self._on_reading(SensorReading(state, now, 0.0))
                     except Exception:

@@ -1,4 +1,5 @@
-"""Joint states and link counters as text and JSON, degrees and millimetres: for ``decode`` and the logs."""
+"""Joint states and link counters as text and JSON, degrees and millimetres: for ``decode`` and the
+logs."""
 
 from __future__ import annotations
 
@@ -18,7 +19,9 @@ def frame_record(state: JointState) -> dict:
         "sequence": state.sequence,
         "board_time_s": round(state.board_time_s, 6),
         "joints_deg": [_deg(a) for a in state.joints_rad],
-        "cylinders_mm": {n: round(length * 1000, 3) for n, length in zip(CYLINDER_ORDER, state.cylinder_length_m)},
+        "cylinders_mm": {
+            n: round(length * 1000, 3) for n, length in zip(CYLINDER_ORDER, state.cylinder_length_m)
+        },
         "pitch_deg": _deg(state.pitch_rad),
         "roll_deg": _deg(state.roll_rad),
         "contact": state.contact_closed,
@@ -32,9 +35,15 @@ def _switch(value: bool | None, closed: str, opened: str) -> str:
 
 
 def frame_line(state: JointState) -> str:
-    joints = " ".join("  n/a " if math.isnan(a) else f"{math.degrees(a):7.2f}" for a in state.joints_rad)
+    joints = " ".join(
+        "  n/a " if math.isnan(a) else f"{math.degrees(a):7.2f}" for a in state.joints_rad
+    )
     cylinders = " ".join(f"{length * 1000:6.1f}" for length in state.cylinder_length_m)
-    tilt = "n/a" if math.isnan(state.pitch_rad) else f"{math.degrees(state.pitch_rad):.2f}/{math.degrees(state.roll_rad):.2f}"
+    tilt = (
+        "n/a"
+        if math.isnan(state.pitch_rad)
+        else f"{math.degrees(state.pitch_rad):.2f}/{math.degrees(state.roll_rad):.2f}"
+    )
     line = (
         f"#{state.sequence:5d} t {state.board_time_s:11.6f} s  joints deg {joints}  cylinders mm {cylinders}  "
         f"pitch/roll deg {tilt}  contact {_switch(state.contact_closed, 'closed', 'open')}  "

@@ -64,20 +64,35 @@ class Trajectory:
         def held(values):
             if values is None:
                 return None
-            index = np.clip(np.searchsorted(self.times_s, times, side="right") - 1, 0, len(self.times_s) - 1)
+            index = np.clip(
+                np.searchsorted(self.times_s, times, side="right") - 1, 0, len(self.times_s) - 1
+            )
             return np.asarray(values)[index]
 
         def linear(values):
             return None if values is None else np.interp(times, self.times_s, values)
 
-        joints = np.stack([np.interp(times, self.times_s, self.joints_rad[:, j]) for j in range(5)], axis=1)
-        return Trajectory(times, joints, held(self.contact_closed), held(self.lock_engaged),
-                          linear(self.pitch_rad), linear(self.roll_rad))
+        joints = np.stack(
+            [np.interp(times, self.times_s, self.joints_rad[:, j]) for j in range(5)], axis=1
+        )
+        return Trajectory(
+            times,
+            joints,
+            held(self.contact_closed),
+            held(self.lock_engaged),
+            linear(self.pitch_rad),
+            linear(self.roll_rad),
+        )
 
 
 def frames_for(
-    estimator: JointEstimator, trajectory: Trajectory, *, noise_m: float = 0.0, noise_rad: float = 0.0,
-    seed: int = 0, first_sequence: int = 0,
+    estimator: JointEstimator,
+    trajectory: Trajectory,
+    *,
+    noise_m: float = 0.0,
+    noise_rad: float = 0.0,
+    seed: int = 0,
+    first_sequence: int = 0,
 ) -> list[SensorFrame]:
     """The frames the board sends along a trajectory (sensor noise is Gaussian, sigma as given)."""
     rng = np.random.default_rng(seed)
@@ -85,7 +100,9 @@ def frames_for(
     offsets = estimator.calibration.joint_offsets_rad
     sensor_joints = [estimator.triangles[name].joint_index for name in CYLINDER_ORDER]
     zeros = np.zeros(n)
-    contact = trajectory.contact_closed if trajectory.contact_closed is not None else zeros.astype(bool)
+    contact = (
+        trajectory.contact_closed if trajectory.contact_closed is not None else zeros.astype(bool)
+    )
     lock = trajectory.lock_engaged if trajectory.lock_engaged is not None else zeros.astype(bool)
     pitch = trajectory.pitch_rad if trajectory.pitch_rad is not None else zeros
     roll = trajectory.roll_rad if trajectory.roll_rad is not None else zeros
@@ -93,19 +110,33 @@ def frames_for(
     for i in range(n):
         q = trajectory.joints_rad[i]
         displacement = tuple(
-            estimator.displacement_for(name, float(q[j] - offsets[j])) + (rng.normal(0.0, noise_m) if noise_m else 0.0)
+            estimator.displacement_for(name, float(q[j] - offsets[j]))
+            + (rng.normal(0.0, noise_m) if noise_m else 0.0)
             for name, j in zip(CYLINDER_ORDER, sensor_joints)
         )
-        slew = math.remainder(float(q[0] - offsets[0]) + (rng.normal(0.0, noise_rad) if noise_rad else 0.0), 2 * math.pi)
-        frames.append(SensorFrame(
-            (first_sequence + i) & 0xFFFF, float(trajectory.times_s[i]), displacement, slew,
-            float(pitch[i]), float(roll[i]), bool(contact[i]), bool(lock[i]), 0,
-        ))
+        slew = math.remainder(
+            float(q[0] - offsets[0]) + (rng.normal(0.0, noise_rad) if noise_rad else 0.0),
+            2 * math.pi,
+        )
+        frames.append(
+            SensorFrame(
+                (first_sequence + i) & 0xFFFF,
+                float(trajectory.times_s[i]),
+                displacement,
+                slew,
+                float(pitch[i]),
+                float(roll[i]),
+                bool(contact[i]),
+                bool(lock[i]),
+                0,
+            )
+        )
     return frames
 
 
 def corrupt(data: bytes, bits: int, rng: random.Random) -> bytes:
-    """Flip ``bits`` random bits of an encoded frame (never only its delimiter: that is a split, tested apart)."""
+    """Flip ``bits`` random bits of an encoded frame (never only its delimiter: that is a split,
+    tested apart)."""
     out = bytearray(data)
     for _ in range(bits):
         i = rng.randrange(len(out) - 1)
@@ -123,7 +154,9 @@ class Chunk:
     duration_s: float = 0.0
 
 
-def stream(frames: Sequence[SensorFrame], faults: Sequence[Fault] = (), seed: int = 0) -> Iterator[Chunk]:
+def stream(
+    frames: Sequence[SensorFrame], faults: Sequence[Fault] = (), seed: int = 0
+) -> Iterator[Chunk]:
     """The byte stream of the frames with the faults applied, in time order."""
     rng = random.Random(seed)
     pending = sorted(faults, key=lambda f: f.at_s)
@@ -150,7 +183,8 @@ def stream(frames: Sequence[SensorFrame], faults: Sequence[Fault] = (), seed: in
 
 
 class PtySink:
-    """A pseudo-terminal the reader opens as a serial device, at a fixed path (a symlink, like udev's)."""
+    """A pseudo-terminal the reader opens as a serial device, at a fixed path (a symlink, like
+    udev's)."""
 
     def __init__(self, link: Path) -> None:
         self.link = link
@@ -160,7 +194,9 @@ class PtySink:
 
     def open(self) -> None:
         self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)  # a serial line, not a terminal: no echo back to the board, no line editing
+        tty.setraw(
+            self._slave
+        )  # a serial line, not a terminal: no echo back to the board, no line editing
         tmp = self.link.with_name(self.link.name + ".new")
         tmp.unlink(missing_ok=True)
         tmp.symlink_to(os.ttyname(self._slave))
@@ -227,13 +263,16 @@ class TcpSink:
 
 
 def write_file(path: Path, chunks: Iterator[Chunk]) -> int:
-    """The raw byte stream to a file (stalls and disconnects leave no trace in bytes). Returns the size."""
+    """The raw byte stream to a file (stalls and disconnects leave no trace in bytes). Returns the
+    size."""
     data = b"".join(chunk.data for chunk in chunks)
     path.write_bytes(data)
     return len(data)
 
 
-def play(sink: PtySink | TcpSink, chunks: Iterator[Chunk], stop: threading.Event, speed: float = 1.0) -> None:
+def play(
+    sink: PtySink | TcpSink, chunks: Iterator[Chunk], stop: threading.Event, speed: float = 1.0
+) -> None:
     """Send the chunks in real time (scaled by ``speed``) until done or ``stop`` is set."""
     start = time.monotonic()
     first: float | None = None

@@ -42,10 +42,16 @@ def encode_frame(frame: SensorFrame) -> bytes:
     """One frame as the board sends it, delimiter included."""
     switches = (1 if frame.contact_closed else 0) | (2 if frame.lock_engaged else 0)
     body = _BODY.pack(
-        VERSION, TYPE_SENSOR_SAMPLE, frame.sequence & 0xFFFF, round(frame.board_time_s * PER_UNIT),
+        VERSION,
+        TYPE_SENSOR_SAMPLE,
+        frame.sequence & 0xFFFF,
+        round(frame.board_time_s * PER_UNIT),
         *(round(d * PER_UNIT) for d in frame.cylinder_displacement_m),
-        round(frame.slew_rad * PER_UNIT), round(frame.pitch_rad * PER_UNIT), round(frame.roll_rad * PER_UNIT),
-        switches, frame.status,
+        round(frame.slew_rad * PER_UNIT),
+        round(frame.pitch_rad * PER_UNIT),
+        round(frame.roll_rad * PER_UNIT),
+        switches,
+        frame.status,
     )
     return cobs.encode(body + _CRC.pack(zlib.crc32(body))) + DELIMITER
 
@@ -72,9 +78,14 @@ def _decode(chunk: bytes) -> SensorFrame | None | str:
         raw = cobs.decode(chunk)
     except cobs.DecodeError:
         return None
-    if len(raw) != FRAME_BYTES or zlib.crc32(raw[: _BODY.size]) != _CRC.unpack_from(raw, _BODY.size)[0]:
+    if (
+        len(raw) != FRAME_BYTES
+        or zlib.crc32(raw[: _BODY.size]) != _CRC.unpack_from(raw, _BODY.size)[0]
+    ):
         return None
-    version, kind, sequence, time_us, d1, d2, d3, d4, slew, pitch, roll, switches, status = _BODY.unpack_from(raw)
+    version, kind, sequence, time_us, d1, d2, d3, d4, slew, pitch, roll, switches, status = (
+        _BODY.unpack_from(raw)
+    )
     if version != VERSION or kind != TYPE_SENSOR_SAMPLE:
         return None  # a stream this receiver does not speak: corrupt, not "impossible"
     displacements = (d1 / PER_UNIT, d2 / PER_UNIT, d3 / PER_UNIT, d4 / PER_UNIT)
@@ -90,7 +101,15 @@ def _decode(chunk: bytes) -> SensorFrame | None | str:
     ):
         return "impossible"
     return SensorFrame(
-        sequence, time_us / PER_UNIT, displacements, slew, pitch, roll, bool(switches & 1), bool(switches & 2), status,
+        sequence,
+        time_us / PER_UNIT,
+        displacements,
+        slew,
+        pitch,
+        roll,
+        bool(switches & 1),
+        bool(switches & 2),
+        status,
     )
 
 
@@ -101,7 +120,9 @@ class FrameParser:
     counters: LinkCounters = field(default_factory=LinkCounters)
     _buffer: bytearray = field(default_factory=bytearray)
     _started: bool = False  # the first chunk has been seen (it may be the tail of a frame)
-    _skipping: bool = False  # dropped an overlong run: the rest of it, up to the next delimiter, goes too
+    _skipping: bool = (
+        False  # dropped an overlong run: the rest of it, up to the next delimiter, goes too
+    )
     _lost: bool = False  # bytes were thrown away since the last good frame
     _last_sequence: int | None = None
     _last_time_s: float = -1.0
@@ -144,7 +165,8 @@ class FrameParser:
         return frames
 
     def restart_stream(self) -> None:
-        """The port was reopened: bytes left from before are meaningless; the counts and sequence go on.
+        """The port was reopened: bytes left from before are meaningless; the counts and sequence go
+        on.
 
         The first chunk after this may be the tail of a frame; it is dropped
         as such (and counts a resync then), not as corruption.
@@ -159,16 +181,22 @@ class FrameParser:
             elapsed = frame.board_time_s - self._last_time_s
             behind = (self._last_sequence - frame.sequence) & 0xFFFF
             if -REPLAY_WINDOW_S <= elapsed <= 0.0 and behind < 0x8000:
-                counters.duplicates += 1  # the same or a recent frame again (a replay after a reconnect)
+                counters.duplicates += (
+                    1  # the same or a recent frame again (a replay after a reconnect)
+                )
                 return False
             if elapsed < 0.0:
                 counters.restarts += 1  # the board's clock went back: a new run of sequence numbers
             else:
                 gap = (frame.sequence - self._last_sequence - 1) & 0xFFFF
                 if self._period_s is not None:
-                    missing = elapsed / self._period_s - 1.0  # what the board's clock says went missing
+                    missing = (
+                        elapsed / self._period_s - 1.0
+                    )  # what the board's clock says went missing
                     if gap > missing + max(10.0, 0.1 * missing):
-                        counters.restarts += 1  # far more numbers skipped than time passed: it restarted
+                        counters.restarts += (
+                            1  # far more numbers skipped than time passed: it restarted
+                        )
                         gap = 0
                     else:  # an outage longer than the sequence counter: add its full turns
                         gap += 0x10000 * max(0, round((missing - gap) / 0x10000))

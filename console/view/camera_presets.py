@@ -1,4 +1,5 @@
-"""Viewpoints for each stage (issue 7): where the operator's 3D camera goes, from where the robot must be.
+"""Viewpoints for each stage (issue 7): where the operator's 3D camera goes, from where the robot
+must be.
 
 Pure geometry on world-frame poses; the view applies the result to the
 browsers. Each view is framed on the target base pose {B*} and {T}, which
@@ -21,10 +22,17 @@ import numpy as np
 FOLLOW = "Follow the stage"
 OVERVIEW, ARM, SIDE, TOP = "Overview", "Arm from the side", "Side of the arm plane", "Top"
 PRESETS = (FOLLOW, OVERVIEW, ARM, SIDE, TOP)
-STAGE_PRESET = {"initialization": OVERVIEW, "preparation": ARM, "range alignment": SIDE,
-                "angle alignment": SIDE, "done": ARM}
+STAGE_PRESET = {
+    "initialization": OVERVIEW,
+    "preparation": ARM,
+    "range alignment": SIDE,
+    "angle alignment": SIDE,
+    "done": ARM,
+}
 UP = np.array([0.0, 0.0, 1.0])
-FOV_RAD = 0.9  # vertical; narrower than viser's 75 degrees, which bends a 4 m robot at the page's edges
+FOV_RAD = (
+    0.9  # vertical; narrower than viser's 75 degrees, which bends a 4 m robot at the page's edges
+)
 FLOOR = np.array([1.0, 1.0, 0.0])
 
 
@@ -34,15 +42,21 @@ class Viewpoint:
     look_at: np.ndarray
 
 
-def viewpoint(preset: str, stage: str, world_from_base: np.ndarray, tee_world_m: np.ndarray | None) -> Viewpoint:
+def viewpoint(
+    preset: str, stage: str, world_from_base: np.ndarray, tee_world_m: np.ndarray | None
+) -> Viewpoint:
     """The camera for ``preset`` (FOLLOW: the stage's own), for a base pose (best {B*}) and {T}."""
     if preset == FOLLOW:
         preset = STAGE_PRESET[stage]
     base, forward, left = world_from_base[:3, 3], world_from_base[:3, 0], world_from_base[:3, 1]
-    tee = base + 2.8 * forward + 0.5 * UP if tee_world_m is None else np.asarray(tee_world_m, dtype=float)
+    tee = (
+        base + 2.8 * forward + 0.5 * UP
+        if tee_world_m is None
+        else np.asarray(tee_world_m, dtype=float)
+    )
     right = -left
-    # the panel covers the right of the page: each view looks a little ahead of its subject's middle,
-    # which moves the subject left, into the part of the page that shows
+    # the panel covers the right of the page: each view looks a little ahead of its subject's
+    # middle, which moves the subject left, into the part of the page that shows
     middle = 0.5 * (base + tee) * FLOOR + (base @ UP) * UP
     if preset == OVERVIEW:
         centre = middle + 0.9 * forward + 0.5 * UP

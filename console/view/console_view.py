@@ -16,6 +16,7 @@ import time
 import numpy as np
 import viser
 
+from console.camera.annotate import JPEG_QUALITY
 from console.core.compensation import hitch_to_reference, inverse_transform
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import Attachment, RobotModel
@@ -24,29 +25,46 @@ from console.description.shapes import RobotShape
 from console.description.urdf import HITCH_LINK, REFERENCE_TAG_LINK
 from console.reports import markdown_table, timing_table
 from console.snapshot import ConsoleSnapshot
-from console.camera.annotate import JPEG_QUALITY
 from console.view.camera_presets import FOLLOW, FOV_RAD, PRESETS, UP, viewpoint
-from console.view.guidance_drawing import GREY_RGB, FloorBand, GhostRobot, Polyline, TeeMarker, circle, segments
+from console.view.guidance_drawing import (
+    GREY_RGB,
+    FloorBand,
+    GhostRobot,
+    Polyline,
+    TeeMarker,
+    circle,
+    segments,
+)
 from console.view.robot_drawing import AttachmentDrawing, RobotDrawing, _set_pose
 from console.view.scene import configure_scene
 
 WIREFRAME_RGB = (255, 255, 255)  # the paper's white assistance wireframe
 SPHERE_RGB = (160, 60, 220)  # the paper's purple spheres
-SPHERE_RADIUS_M = 0.09  # wider than the arm at joints 3 and 4, so a sphere shows around the joint it waits for
-PATH_RGB = {"hitch": (60, 200, 255), "lift": (255, 220, 60), "edge": (255, 140, 40), "ellipse": (255, 60, 60)}
+SPHERE_RADIUS_M = (
+    0.09  # wider than the arm at joints 3 and 4, so a sphere shows around the joint it waits for
+)
+PATH_RGB = {
+    "hitch": (60, 200, 255),
+    "lift": (255, 220, 60),
+    "edge": (255, 140, 40),
+    "ellipse": (255, 60, 60),
+}
 TURN_RGB = (255, 255, 120)
 TURN_RADIUS_M = 0.35
-# The alignment paths lie in the arm plane, inside the quick-hitch and the attachment (whose side faces
-# are within 0.2 m of it, assets/shapes), which would hide them. They are drawn on a plane this far to
-# the robot's right instead, the side the alignment view looks from: seen from there, square to the
-# arm plane, each line falls where it is in the plane, and nothing is in front of it.
+# The alignment paths lie in the arm plane, inside the quick-hitch and the attachment (whose side
+# faces are within 0.2 m of it, assets/shapes), which would hide them. They are drawn on a plane
+# this far to the robot's right instead, the side the alignment view looks from: seen from there,
+# square to the arm plane, each line falls where it is in the plane, and nothing is in front of it.
 PATH_SIDE_OFFSET_M = 0.3
 FRAMES = ("B", "W", "T", "R", "C")
-REFRAME_M = 0.3  # the parking place moving this far re-frames a following view (not every tracker wobble)
+REFRAME_M = (
+    0.3  # the parking place moving this far re-frames a following view (not every tracker wobble)
+)
 NA = "N/A"
-# The panel's numbers refresh 10 times a second: digits changing at the sensor's 100 Hz cannot be read, and
-# each text set costs the sensor tick. Whatever changes what the operator must do or trust (the stage, live
-# or stale, the instruction, the link's state and counts, a number becoming N/A) shows on the tick it happens.
+# The panel's numbers refresh 10 times a second: digits changing at the sensor's 100 Hz cannot be
+# read, and each text set costs the sensor tick. Whatever changes what the operator must do or trust
+# (the stage, live or stale, the instruction, the link's state and counts, a number becoming N/A)
+# shows on the tick it happens.
 PANEL_REFRESH_S = 0.1
 _ALIGNING = ("range alignment", "angle alignment")
 
@@ -72,63 +90,113 @@ def _fmt(value: float | None, unit: str, scale: float = 1.0, digits: int = 1) ->
 
 
 class ConsoleView:
-    def __init__(self, server: viser.ViserServer, robot: RobotModel, shape: RobotShape,
-                 attachments: dict[str, Attachment], paper_times_s: dict[str, dict[str, float]]) -> None:
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        robot: RobotModel,
+        shape: RobotShape,
+        attachments: dict[str, Attachment],
+        paper_times_s: dict[str, dict[str, float]],
+    ) -> None:
         self.server, self.robot, self.paper_times_s = server, robot, paper_times_s
         self.hitch_to_reference = hitch_to_reference(robot)
         configure_scene(server)
         self.world_from_base = np.eye(4)
         self.robot_drawing = RobotDrawing(server, robot, shape, root="/world/robot")
         self.ghost = GhostRobot(server, "/world/guidance/ghost")
-        self.attachments = {name: AttachmentDrawing(server, a, root=f"/world/attachment_{name}")
-                            for name, a in attachments.items()}
+        self.attachments = {
+            name: AttachmentDrawing(server, a, root=f"/world/attachment_{name}")
+            for name, a in attachments.items()
+        }
         for drawing in self.attachments.values():
             drawing.visible = False
         scene = server.scene
         # {B}, {W} and {R} hang on the robot's own nodes and move with them at no cost per tick;
         # {T} and {C} are posed where the camera puts them
-        self._carried = {"B": "/world/robot", "W": self.robot_drawing.link_node(HITCH_LINK),
-                         "R": self.robot_drawing.link_node(REFERENCE_TAG_LINK)}
-        self.frame_nodes = {name: scene.add_frame(f"{self._carried.get(name) or '/world/frames'}/frame_{name}",
-                                                  axes_length=0.25, axes_radius=0.01) for name in FRAMES}
-        self.frame_labels = {name: scene.add_label(f"{node.name}/label", f"{{{name}}}", font_screen_scale=0.8)
-                             for name, node in self.frame_nodes.items()}
+        self._carried = {
+            "B": "/world/robot",
+            "W": self.robot_drawing.link_node(HITCH_LINK),
+            "R": self.robot_drawing.link_node(REFERENCE_TAG_LINK),
+        }
+        self.frame_nodes = {
+            name: scene.add_frame(
+                f"{self._carried.get(name) or '/world/frames'}/frame_{name}",
+                axes_length=0.25,
+                axes_radius=0.01,
+            )
+            for name in FRAMES
+        }
+        self.frame_labels = {
+            name: scene.add_label(f"{node.name}/label", f"{{{name}}}", font_screen_scale=0.8)
+            for name, node in self.frame_nodes.items()
+        }
         self.wireframe = Polyline(scene, "/world/guidance/wireframe", WIREFRAME_RGB, thickness=0.04)
         self.band = FloorBand(scene, "/world/guidance/band")
         self.tee_marker = TeeMarker(scene, "/world/guidance/tee_marker")
-        # opaque: the translucent ghost arm encloses them, and three.js draws opaque before translucent
-        self.spheres = [scene.add_icosphere(f"/world/guidance/joint{j}", radius=SPHERE_RADIUS_M, color=SPHERE_RGB,
-                                            visible=False) for j in (3, 4)]
-        # a label (a child of its sphere) is drawn over everything: a sphere the arm hides is still found
-        self.sphere_labels = [scene.add_label(f"/world/guidance/joint{j}/label", f"joint {j} target",
-                                              position=(0.0, 0.0, SPHERE_RADIUS_M), font_screen_scale=0.8,
-                                              anchor="bottom-center") for j in (3, 4)]
-        self.paths = {name: Polyline(scene, f"/world/guidance/{name}", rgb, thickness=0.02)
-                      for name, rgb in PATH_RGB.items()}
+        # opaque: the translucent ghost arm encloses them, and three.js draws opaque before
+        # translucent
+        self.spheres = [
+            scene.add_icosphere(
+                f"/world/guidance/joint{j}", radius=SPHERE_RADIUS_M, color=SPHERE_RGB, visible=False
+            )
+            for j in (3, 4)
+        ]
+        # a label (a child of its sphere) is drawn over everything: a sphere the arm hides is still
+        # found
+        self.sphere_labels = [
+            scene.add_label(
+                f"/world/guidance/joint{j}/label",
+                f"joint {j} target",
+                position=(0.0, 0.0, SPHERE_RADIUS_M),
+                font_screen_scale=0.8,
+                anchor="bottom-center",
+            )
+            for j in (3, 4)
+        ]
+        self.paths = {
+            name: Polyline(scene, f"/world/guidance/{name}", rgb, thickness=0.02)
+            for name, rgb in PATH_RGB.items()
+        }
         self.turn = Polyline(scene, "/world/guidance/turn", TURN_RGB, thickness=0.015)
-        self.turn_label = scene.add_label("/world/guidance/turn_label", "", font_screen_scale=0.9, visible=False)
+        self.turn_label = scene.add_label(
+            "/world/guidance/turn_label", "", font_screen_scale=0.9, visible=False
+        )
 
         gui = server.gui
         self.stage_list = gui.add_markdown("")
-        self.new_change = gui.add_button("Start a new change", hint="Stage times from zero, from initialization")
+        self.new_change = gui.add_button(
+            "Start a new change", hint="Stage times from zero, from initialization"
+        )
         self.instruction = gui.add_markdown("")
         self.numbers = gui.add_markdown("")
         self.link = gui.add_markdown("")
         self.preset = gui.add_dropdown("View", PRESETS, initial_value=FOLLOW)
         self.show_frames = gui.add_checkbox("Show frames {B} {W} {T} {R} {C}", initial_value=True)
-        self.camera_image = gui.add_image(np.zeros((90, 160, 3), np.uint8), label="camera", format="jpeg",
-                                          jpeg_quality=JPEG_QUALITY)
+        self.camera_image = gui.add_image(
+            np.zeros((90, 160, 3), np.uint8),
+            label="camera",
+            format="jpeg",
+            jpeg_quality=JPEG_QUALITY,
+        )
         self._image_index = -1
         self.drawn_s: float | None = None  # time.monotonic when the last tick's update was complete
         self._frames_shown: dict[str, bool | None] = {name: True for name in FRAMES}
         self._stage: str | None = None
         self._tee_world: np.ndarray | None = None
         self._anchor: np.ndarray | None = None  # {B*} in the world: what the views are framed on
-        self._held: tuple | None = None  # (stage, target, plan, IK, {T} in {B}) of the last live tick
-        self._framed_on: tuple[str, np.ndarray | None] | None = None  # (stage, anchor) the browsers were last framed for
-        self._clients_ready: set[int] = set()  # clients whose own camera has arrived: theirs can be set
+        self._held: tuple | None = (
+            None  # (stage, target, plan, IK, {T} in {B}) of the last live tick
+        )
+        self._framed_on: tuple[str, np.ndarray | None] | None = (
+            None  # (stage, anchor) the browsers were last framed for
+        )
+        self._clients_ready: set[int] = (
+            set()
+        )  # clients whose own camera has arrived: theirs can be set
         self._sphere_rgb: tuple[int, int, int] | None = None  # the spheres' colour as last set
-        self._panel_drawn: tuple[tuple, float, float] | None = None  # (shape, session s, monotonic s) last drawn
+        self._panel_drawn: tuple[tuple, float, float] | None = (
+            None  # (shape, session s, monotonic s) last drawn
+        )
         self._lock = threading.Lock()
 
         @self.show_frames.on_update
@@ -160,7 +228,12 @@ class ConsoleView:
         anchor = self._anchor if self._anchor is not None else self.world_from_base
         view = viewpoint(str(self.preset.value), self._stage or STAGES[0], anchor, self._tee_world)
         initial = self.server.initial_camera
-        initial.position, initial.look_at, initial.up, initial.fov = view.position, view.look_at, UP, FOV_RAD
+        initial.position, initial.look_at, initial.up, initial.fov = (
+            view.position,
+            view.look_at,
+            UP,
+            FOV_RAD,
+        )
         clients = [only] if only is not None else list(self.server.get_clients().values())
         for client in clients:
             with self._lock:
@@ -175,35 +248,44 @@ class ConsoleView:
     def draw(self, snapshot: ConsoleSnapshot) -> None:
         state = snapshot.state
         with self.server.atomic():
-            # Nobody watching, no scene to move: the core goes to the rest (a browser starting up, say).
-            # The first tick after a browser connects brings the scene up to date (what changed meanwhile).
+            # Nobody watching, no scene to move: the core goes to the rest (a browser starting up,
+            # say). The first tick after a browser connects brings the scene up to date (what
+            # changed meanwhile).
             if self.server.get_clients():
                 self._draw_scene(snapshot)
             if self._panel_due(snapshot):
                 self._draw_panel(snapshot)
             # the update is complete once the block closes: any window sent after this time holds it
             self.drawn_s = time.monotonic()
-        # out now, not at the end of viser's 1/60 s message window: the scene follows the sensor frame
-        # within milliseconds (SPEC 7)
+        # out now, not at the end of viser's 1/60 s message window: the scene follows the sensor
+        # frame within milliseconds (SPEC 7)
         self.server.flush()
         self._stage = state.guidance.stage
         if self.preset.value == FOLLOW and self._needs_framing():
-            self._framed_on = (self._stage, None if self._anchor is None else self._anchor[:3, 3].copy())
+            self._framed_on = (
+                self._stage,
+                None if self._anchor is None else self._anchor[:3, 3].copy(),
+            )
             self.apply_viewpoint()
 
     def _panel_due(self, snapshot: ConsoleSnapshot) -> bool:
-        """Redraw the panel: its shape changed, or PANEL_REFRESH_S passed on the session's clock (a stepped or
-        fast replay) or on the wall clock (a paused replay, whose link ages on)."""
+        """Redraw the panel: its shape changed, or PANEL_REFRESH_S passed on the session's clock
+        (a stepped or fast replay) or on the wall clock (a paused replay, whose link ages on)."""
         now_s, session_s, shape = time.monotonic(), snapshot.state.time_s, _panel_shape(snapshot)
         drawn = self._panel_drawn
-        if (drawn is not None and shape == drawn[0] and abs(session_s - drawn[1]) < PANEL_REFRESH_S
-                and now_s - drawn[2] < PANEL_REFRESH_S):
+        if (
+            drawn is not None
+            and shape == drawn[0]
+            and abs(session_s - drawn[1]) < PANEL_REFRESH_S
+            and now_s - drawn[2] < PANEL_REFRESH_S
+        ):
             return False
         self._panel_drawn = (shape, session_s, now_s)
         return True
 
     def _needs_framing(self) -> bool:
-        """A new stage, or the parking place first known or moved (the attachment was moved or re-found)."""
+        """A new stage, or the parking place first known or moved (the attachment was moved or
+        re-found)."""
         if self._framed_on is None or self._framed_on[0] != self._stage:
             return True
         before, now = self._framed_on[1], None if self._anchor is None else self._anchor[:3, 3]
@@ -212,18 +294,21 @@ class ConsoleView:
         return before is None or float(np.linalg.norm(now - before)) > REFRAME_M
 
     def show_camera_image(self, index: int, jpeg: bytes) -> None:
-        """The camera image with its detections, once per camera frame, as the camera side encoded it.
+        """The camera image with its detections, once per camera frame, as the camera side encoded
+        it.
 
-        viser's ``image`` setter takes pixels and encodes them here, in the console's process, on the GIL
-        the sensor tick needs; the image props' ``_data`` takes the encoded bytes as they are (what the
-        setter itself stores), so the JPEG made beside the detection goes out untouched.
+        viser's ``image`` setter takes pixels and encodes them here, in the console's process, on
+        the GIL the sensor tick needs; the image props' ``_data`` takes the encoded bytes as they
+        are (what the setter itself stores), so the JPEG made beside the detection goes out
+        untouched.
         """
         if index != self._image_index:
             self._image_index = index
             self.camera_image._data = jpeg
 
     def _show_frame(self, name: str, pose: np.ndarray | None) -> None:
-        """Pose a frame (None: it moves with its node, or is unknown now) and show it if it is known."""
+        """Pose a frame (None: it moves with its node, or is unknown now) and show it if it is
+        known."""
         known = pose is not None or self._carried.get(name) is not None
         shown = known and self.show_frames.value
         if pose is not None:
@@ -236,7 +321,9 @@ class ConsoleView:
         state = snapshot.state
         if state.joints_rad is not None:
             self.robot_drawing.update(state.joints_rad)
-        self.robot_drawing.stale = state.joints_rad is None  # no data yet, or stale: grey at the last pose
+        self.robot_drawing.stale = (
+            state.joints_rad is None
+        )  # no data yet, or stale: grey at the last pose
         if state.tee_in_base is not None and state.attachment in self.attachments:
             drawing = self.attachments[state.attachment]
             world_tee = _rest_pose(drawing.attachment)
@@ -247,7 +334,9 @@ class ConsoleView:
         self.robot_drawing.set_base_pose(self.world_from_base)
         live, stage = state.guidance.live, state.guidance.stage
         base = self.world_from_base
-        joints = state.joints_rad if state.joints_rad is not None else self.robot_drawing.last_joints_rad
+        joints = (
+            state.joints_rad if state.joints_rad is not None else self.robot_drawing.last_joints_rad
+        )
         fk = forward_kinematics(self.robot.arm, joints)
         world_hitch = base @ fk[FRAME_NAMES.index("W")]
         tee_world = None if state.tee_in_base is None else base @ state.tee_in_base
@@ -256,24 +345,37 @@ class ConsoleView:
         self._show_frame("W", None if self._carried["W"] else world_hitch)
         self._show_frame("T", tee_world)
         self._show_frame("R", None if self._carried["R"] else world_hitch @ self.hitch_to_reference)
-        self._show_frame("C", None if snapshot.camera_in_base is None else base @ snapshot.camera_in_base)
+        self._show_frame(
+            "C", None if snapshot.camera_in_base is None else base @ snapshot.camera_in_base
+        )
 
-        target, plan, goal_ik, tee_in_base = state.base_target, state.plan, state.target, state.tee_in_base
+        target, plan, goal_ik, tee_in_base = (
+            state.base_target,
+            state.plan,
+            state.target,
+            state.tee_in_base,
+        )
         if live:
             self._held = (stage, target, plan, goal_ik, tee_in_base)
         elif target is None and self._held is not None and self._held[0] == stage:
-            # The tag lost or the link stale: the last live guidance stays where it was, greyed (the world is
-            # anchored at the attachment, which has not moved), until the stage changes or the data returns.
+            # The tag lost or the link stale: the last live guidance stays where it was, greyed (the
+            # world is anchored at the attachment, which has not moved), until the stage changes or
+            # the data returns.
             _, target, plan, goal_ik, tee_in_base = self._held
             held_tee = None if tee_in_base is None else base @ tee_in_base
             self._tee_world = None if held_tee is None else held_tee[:3, 3]
         show = target is not None and target.reachable
         if show:
             self._anchor = base @ target.target_in_base
-        self.wireframe.draw(segments(_transform(base, target.footprint_m), closed=True) if show else None, live)
+        self.wireframe.draw(
+            segments(_transform(base, target.footprint_m), closed=True) if show else None, live
+        )
         initializing = show and stage == "initialization"
-        self.band.draw(base @ _yaw(target.yaw_rad) if initializing else None,
-                       target.band_x_m if initializing else None, live)
+        self.band.draw(
+            base @ _yaw(target.yaw_rad) if initializing else None,
+            target.band_x_m if initializing else None,
+            live,
+        )
         self.tee_marker.draw(self._tee_world if stage == "initialization" else None, live)
 
         preparing = show and stage == "preparation" and goal_ik is not None and goal_ik.reachable
@@ -282,8 +384,12 @@ class ConsoleView:
         if preparing:
             goal = forward_kinematics(self.robot.arm, goal_joints)
             for sphere, label, frame_name in zip(self.spheres, self.sphere_labels, ("3", "4")):
-                centre = _transform(target_base, goal[FRAME_NAMES.index(frame_name), :3, 3][None, :])[0]
-                if not np.array_equal(centre, sphere.position):  # viser's own check costs the tick ~20 us
+                centre = _transform(
+                    target_base, goal[FRAME_NAMES.index(frame_name), :3, 3][None, :]
+                )[0]
+                if not np.array_equal(
+                    centre, sphere.position
+                ):  # viser's own check costs the tick ~20 us
                     sphere.position = centre
         colour = SPHERE_RGB if live else GREY_RGB
         for sphere, label in zip(self.spheres, self.sphere_labels):
@@ -291,21 +397,38 @@ class ConsoleView:
             if colour != self._sphere_rgb:
                 sphere.color = colour
         self._sphere_rgb = colour
-        self.ghost.draw(target_base if preparing and live else None, goal_joints)  # a target, not a fact: live only
+        self.ghost.draw(
+            target_base if preparing and live else None, goal_joints
+        )  # a target, not a fact: live only
 
         paths = {name: None for name in self.paths}
         aligning = show and stage in _ALIGNING and plan is not None
-        aside = None if target_base is None else -PATH_SIDE_OFFSET_M * target_base[:3, 1]  # to {B*}'s right
+        aside = (
+            None if target_base is None else -PATH_SIDE_OFFSET_M * target_base[:3, 1]
+        )  # to {B*}'s right
         if aligning:
-            for name, xz in (("hitch", plan.hitch_path_m), ("lift", plan.lift_path_m),
-                             ("edge", plan.edge_arc_m), ("ellipse", plan.collision_ellipse_m)):
-                paths[name] = segments(_transform(target_base, _arm_plane(xz)) + aside, closed=name == "ellipse")
+            for name, xz in (
+                ("hitch", plan.hitch_path_m),
+                ("lift", plan.lift_path_m),
+                ("edge", plan.edge_arc_m),
+                ("ellipse", plan.collision_ellipse_m),
+            ):
+                paths[name] = segments(
+                    _transform(target_base, _arm_plane(xz)) + aside, closed=name == "ellipse"
+                )
         for name, line_segments in paths.items():
             self.paths[name].draw(line_segments, live)
         angle_left = state.guidance.angle_left_rad
         turning = aligning and live and angle_left is not None
         if turning:  # the joint-4 turn still to go: {W}'s X axis round to {T}'s
-            arc = circle(world_hitch[:3, 3] + aside, TURN_RADIUS_M, world_hitch[:3, 2], world_hitch[:3, 0], angle_left, 32)
+            arc = circle(
+                world_hitch[:3, 3] + aside,
+                TURN_RADIUS_M,
+                world_hitch[:3, 2],
+                world_hitch[:3, 0],
+                angle_left,
+                32,
+            )
             self.turn.draw(segments(arc), live)
             self.turn_label.position = arc[-1]
             self.turn_label.text = f"turn joint 4: {math.degrees(angle_left):.1f}°"
@@ -331,45 +454,82 @@ class ConsoleView:
         forward, sideways, yaw = g.base_offsets if g.base_offsets else (None, None, None)
         deltas = g.joint_deltas_rad or (None,) * 5
         spheres = g.sphere_errors_m or (None, None)
-        base_line = (f"**Base** forward {_fmt(forward, 'mm', 1000, 0)}, sideways {_fmt(sideways, 'mm', 1000, 0)}, "
-                     f"yaw {_fmt(yaw, '°', 180 / math.pi)}")
+        base_line = (
+            f"**Base** forward {_fmt(forward, 'mm', 1000, 0)}, sideways {_fmt(sideways, 'mm', 1000, 0)}, "
+            f"yaw {_fmt(yaw, '°', 180 / math.pi)}"
+        )
         joint_lines = [
-            "**Joints to go** " + ", ".join(f"θ{i + 1} {_fmt(d, '°', 180 / math.pi)}" for i, d in enumerate(deltas)),
+            "**Joints to go** "
+            + ", ".join(f"θ{i + 1} {_fmt(d, '°', 180 / math.pi)}" for i, d in enumerate(deltas)),
             f"**Spheres** joint 3 {_fmt(spheres[0], 'mm', 1000, 0)}, joint 4 {_fmt(spheres[1], 'mm', 1000, 0)}",
         ]
-        hitch_line = (f"**{{W}}–{{T}}** {_fmt(g.hitch_to_tee_m, 'mm', 1000, 0)}, "
-                      f"angle left {_fmt(g.angle_left_rad, '°', 180 / math.pi)}, "
-                      f"collision margin {_fmt(state.collision_margin_m, 'mm', 1000, 0)}")
-        # From range alignment on, joint 4 turns away from the preparation target by design: its "to go"
-        # would grow as the operator does right, so the joints' and spheres' lines go once it is reached.
+        hitch_line = (
+            f"**{{W}}–{{T}}** {_fmt(g.hitch_to_tee_m, 'mm', 1000, 0)}, "
+            f"angle left {_fmt(g.angle_left_rad, '°', 180 / math.pi)}, "
+            f"collision margin {_fmt(state.collision_margin_m, 'mm', 1000, 0)}"
+        )
+        # From range alignment on, joint 4 turns away from the preparation target by design: its "to
+        # go" would grow as the operator does right, so the joints' and spheres' lines go once it is
+        # reached.
         aligning = g.stage in (*_ALIGNING, "done")
-        self.numbers.content = "\n\n".join([base_line, *([] if aligning else joint_lines), hitch_line])
+        self.numbers.content = "\n\n".join(
+            [base_line, *([] if aligning else joint_lines), hitch_line]
+        )
         if link is None:
             link_text = f"**Sensor link** {NA}"
         else:
             age = _fmt(link.last_frame_age_s, "s", 1.0, 2)
-            link_text = (f"**Sensor link** {link.state}: {link.rate_hz:.0f} Hz, age {age}, "
-                         f"corrupt {link.counters.corrupt}, dropped {link.counters.dropped}")
+            link_text = (
+                f"**Sensor link** {link.state}: {link.rate_hz:.0f} Hz, age {age}, "
+                f"corrupt {link.counters.corrupt}, dropped {link.counters.dropped}"
+            )
         camera_text = f"**Camera** {NA}" if camera is None else f"**Camera** {camera.state}"
         tag_text = f"tag age {_fmt(snapshot.tag_age_s, 's', 1.0, 2)}"
         self.link.content = f"{link_text}\n\n{camera_text}, {tag_text}"
 
 
 def _panel_shape(snapshot: ConsoleSnapshot) -> tuple:
-    """What the panel must show on the tick it changes: stage, live or not and why, the instruction, the
-    link's state and counts, the camera's state, and which numbers are known (the rest read N/A)."""
+    """What the panel must show on the tick it changes: stage, live or not and why, the
+    instruction, the link's state and counts, the camera's state, and which numbers are known
+    (the rest read N/A)."""
     state, link, camera = snapshot.state, snapshot.link, snapshot.camera
     g = state.guidance
-    known = tuple(v is not None for v in (g.base_offsets, g.joint_deltas_rad, g.sphere_errors_m, g.hitch_to_tee_m,
-                                          g.angle_left_rad, state.collision_margin_m, snapshot.tag_age_s))
-    link_shape = None if link is None else (link.state, link.counters.corrupt, link.counters.dropped,
-                                            link.last_frame_age_s is not None)
-    return (g.stage, g.live, g.why_not_live, g.instruction, known, link_shape,
-            None if camera is None else camera.state)
+    known = tuple(
+        v is not None
+        for v in (
+            g.base_offsets,
+            g.joint_deltas_rad,
+            g.sphere_errors_m,
+            g.hitch_to_tee_m,
+            g.angle_left_rad,
+            state.collision_margin_m,
+            snapshot.tag_age_s,
+        )
+    )
+    link_shape = (
+        None
+        if link is None
+        else (
+            link.state,
+            link.counters.corrupt,
+            link.counters.dropped,
+            link.last_frame_age_s is not None,
+        )
+    )
+    return (
+        g.stage,
+        g.live,
+        g.why_not_live,
+        g.instruction,
+        known,
+        link_shape,
+        None if camera is None else camera.state,
+    )
 
 
 def _rest_pose(attachment: Attachment) -> np.ndarray:
-    """The attachment lying at rest on the world's floor: {T} over the origin, facing a robot behind -X."""
+    """The attachment lying at rest on the world's floor: {T} over the origin, facing a robot behind
+    -X."""
     rz = attachment.rest_rz_rad
     pose = np.eye(4)
     pose[:3, :3] = [[math.cos(rz), -math.sin(rz), 0], [0, 0, -1], [math.sin(rz), math.cos(rz), 0]]

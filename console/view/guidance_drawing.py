@@ -1,4 +1,5 @@
-"""Scene pieces of the guidance: lines that grey out, the Figure 7 band, the {T} marker, the ghost arm.
+"""Scene pieces of the guidance: lines that grey out, the Figure 7 band, the {T} marker, the ghost
+arm.
 
 Each piece is made once and then only moved, recoloured or switched on and
 off per tick, so a tick sends transforms and small properties, never meshes
@@ -18,11 +19,18 @@ from console.view.robot_drawing import JointPoser, _set_pose, load_urdf
 GREY_RGB = (110, 110, 110)  # guidance drawn greyed out when the data is not live
 BAND_RGB = (80, 235, 140)  # the Figure 7 band: where {T} must lie ahead of the base
 BAND_OPACITY = 0.5
-BAND_HALF_WIDTH_M = 0.9  # visual only: wide enough to show on both sides of an attachment lying in it
+BAND_HALF_WIDTH_M = (
+    0.9  # visual only: wide enough to show on both sides of an attachment lying in it
+)
 TEE_MARKER_RGB = (255, 90, 170)
 TEE_MARKER_RADIUS_M = 0.3  # larger than the attachment's width, so the ring shows around it
 TEE_POST_ABOVE_M = 0.6  # the post rises this far above {T}, over the attachment
-GHOST_RGBA = (0.80, 0.88, 1.0, 0.25)  # translucent pale blue: apart from the purple spheres and the blue arm
+GHOST_RGBA = (
+    0.80,
+    0.88,
+    1.0,
+    0.25,
+)  # translucent pale blue: apart from the purple spheres and the blue arm
 
 
 def segments(points: np.ndarray, closed: bool = False) -> np.ndarray:
@@ -32,11 +40,22 @@ def segments(points: np.ndarray, closed: bool = False) -> np.ndarray:
     return np.stack([starts, ends], axis=1).astype(np.float32)
 
 
-def circle(centre: np.ndarray, radius_m: float, normal: np.ndarray, start: np.ndarray | None = None,
-           sweep_rad: float = 2 * math.pi, points: int = 48) -> np.ndarray:
-    """Points (points, 3) on a circle (or an arc of ``sweep_rad`` from direction ``start``) about ``normal``."""
+def circle(
+    centre: np.ndarray,
+    radius_m: float,
+    normal: np.ndarray,
+    start: np.ndarray | None = None,
+    sweep_rad: float = 2 * math.pi,
+    points: int = 48,
+) -> np.ndarray:
+    """Points (points, 3) on a circle (or an arc of ``sweep_rad`` from direction ``start``) about
+    ``normal``."""
     n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
-    u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0]) if start is None else np.asarray(start, float)
+    u = (
+        np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        if start is None
+        else np.asarray(start, float)
+    )
     u = u - (u @ n) * n
     u /= np.linalg.norm(u)
     v = np.cross(n, u)
@@ -45,17 +64,25 @@ def circle(centre: np.ndarray, radius_m: float, normal: np.ndarray, start: np.nd
 
 
 class Polyline:
-    """A guidance line drawn twice, in its colour and greyed: a tick switches which shows, and sends the
-    points only when they change."""
+    """A guidance line drawn twice, in its colour and greyed: a tick switches which shows, and
+    sends the points only when they change."""
 
-    def __init__(self, scene: viser.SceneApi, name: str, rgb: tuple[int, int, int], thickness: float) -> None:
+    def __init__(
+        self, scene: viser.SceneApi, name: str, rgb: tuple[int, int, int], thickness: float
+    ) -> None:
         empty = np.zeros((1, 2, 3), np.float32)
-        self._live = scene.add_line_segments(f"{name}/live", empty, rgb, thickness=thickness, visible=False)
-        self._grey = scene.add_line_segments(f"{name}/grey", empty, GREY_RGB, thickness=thickness, visible=False)
+        self._live = scene.add_line_segments(
+            f"{name}/live", empty, rgb, thickness=thickness, visible=False
+        )
+        self._grey = scene.add_line_segments(
+            f"{name}/grey", empty, GREY_RGB, thickness=thickness, visible=False
+        )
         self._points: np.ndarray | None = None
 
     def draw(self, line_segments: np.ndarray | None, live: bool) -> None:
-        if line_segments is not None and (self._points is None or not np.array_equal(line_segments, self._points)):
+        if line_segments is not None and (
+            self._points is None or not np.array_equal(line_segments, self._points)
+        ):
             self._points = line_segments
             self._live.points = line_segments
             self._grey.points = line_segments
@@ -64,20 +91,35 @@ class Polyline:
 
 
 class FloorBand:
-    """The Figure 7 band on the floor: X_T from ``band_x_m[0]`` to ``[1]`` ahead of the base, along the
-    heading the base must take, so the operator drives until the {T} marker sits in it."""
+    """The Figure 7 band on the floor: X_T from ``band_x_m[0]`` to ``[1]`` ahead of the base,
+    along the heading the base must take, so the operator drives until the {T} marker sits in it."""
 
     def __init__(self, scene: viser.SceneApi, name: str) -> None:
-        # a unit strip from x = 0 to 1, y = -1/2 to 1/2, just above the floor grid; scaled and posed per tick
-        vertices = np.array([[0, -0.5, 0.004], [1, -0.5, 0.004], [1, 0.5, 0.004], [0, 0.5, 0.004]], np.float32)
+        # a unit strip from x = 0 to 1, y = -1/2 to 1/2, just above the floor grid; scaled and posed
+        # per tick
+        vertices = np.array(
+            [[0, -0.5, 0.004], [1, -0.5, 0.004], [1, 0.5, 0.004], [0, 0.5, 0.004]], np.float32
+        )
         faces = np.array([[0, 1, 2], [0, 2, 3]], np.uint32)
-        self.mesh = scene.add_mesh_simple(f"{name}/fill", vertices, faces, color=BAND_RGB, opacity=BAND_OPACITY,
-                                          side="double", cast_shadow=False, receive_shadow=False, visible=False)
+        self.mesh = scene.add_mesh_simple(
+            f"{name}/fill",
+            vertices,
+            faces,
+            color=BAND_RGB,
+            opacity=BAND_OPACITY,
+            side="double",
+            cast_shadow=False,
+            receive_shadow=False,
+            visible=False,
+        )
         self.middle = Polyline(scene, f"{name}/middle", BAND_RGB, thickness=0.015)
         self._shown: tuple | None = None
 
-    def draw(self, world_from_strip: np.ndarray | None, band_x_m: tuple[float, float] | None, live: bool) -> None:
-        """``world_from_strip``: a floor frame at the live base's origin, X along the target heading."""
+    def draw(
+        self, world_from_strip: np.ndarray | None, band_x_m: tuple[float, float] | None, live: bool
+    ) -> None:
+        """``world_from_strip``: a floor frame at the live base's origin, X along the target
+        heading."""
         if world_from_strip is None or band_x_m is None:
             self.mesh.visible = False
             self.middle.draw(None, live)
@@ -93,7 +135,10 @@ class FloorBand:
             self._shown = shown
         self.mesh.visible = True
         mid = 0.5 * (near + far)
-        ends = np.array([[mid, -BAND_HALF_WIDTH_M, 0.006, 1], [mid, BAND_HALF_WIDTH_M, 0.006, 1]]) @ world_from_strip.T
+        ends = (
+            np.array([[mid, -BAND_HALF_WIDTH_M, 0.006, 1], [mid, BAND_HALF_WIDTH_M, 0.006, 1]])
+            @ world_from_strip.T
+        )
         self.middle.draw(segments(ends[:, :3]), live)
 
 
@@ -113,7 +158,9 @@ class TeeMarker:
             return
         floor = np.array([tee_world_m[0], tee_world_m[1], 0.008])
         self.ring.draw(segments(self._ring + floor, closed=True), live)
-        self.post.draw(segments(np.array([floor, tee_world_m + (0.0, 0.0, TEE_POST_ABOVE_M)])), live)
+        self.post.draw(
+            segments(np.array([floor, tee_world_m + (0.0, 0.0, TEE_POST_ABOVE_M)])), live
+        )
 
 
 class GhostRobot:
@@ -123,8 +170,12 @@ class GhostRobot:
         from viser.extras import ViserUrdf
 
         self.root = server.scene.add_frame(root, show_axes=False, visible=False)
-        self.urdf = ViserUrdf(server, load_urdf(repo_root() / ROBOT_URDF), root_node_name=root,
-                              mesh_color_override=GHOST_RGBA)
+        self.urdf = ViserUrdf(
+            server,
+            load_urdf(repo_root() / ROBOT_URDF),
+            root_node_name=root,
+            mesh_color_override=GHOST_RGBA,
+        )
         self._poser = JointPoser(self.urdf)
         self._joints: np.ndarray | None = None
 

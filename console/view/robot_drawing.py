@@ -25,7 +25,9 @@ from console.description.shapes import RobotShape
 
 def load_urdf(path: Path) -> yourdfpy.URDF:
     """A URDF with its meshes; yourdfpy calls the handler with ``fname=``."""
-    return yourdfpy.URDF.load(path, filename_handler=partial(yourdfpy.filename_handler_magic, dir=path.parent))
+    return yourdfpy.URDF.load(
+        path, filename_handler=partial(yourdfpy.filename_handler_magic, dir=path.parent)
+    )
 
 
 def quaternion_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
@@ -34,7 +36,9 @@ def quaternion_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
     Written out because viser.transforms.SO3.from_matrix costs ~80 us a call,
     and the console poses a dozen nodes on every 100 Hz sensor tick.
     """
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (tuple(map(float, row)) for row in r[:3, :3])
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (
+        tuple(map(float, row)) for row in r[:3, :3]
+    )
     trace = m00 + m11 + m22
     if trace > 0.0:
         s = 2.0 * math.sqrt(trace + 1.0)
@@ -81,15 +85,22 @@ class JointPoser:
         urdf.update_cfg(np.zeros(len(names)))  # every joint frame once, the fixed ones for good
         self._movable = None
         if joints is not None and frames is not None and len(joints) == len(frames):
-            # a revolute joint's child frame sits at its origin's translation whatever the angle (set once,
-            # above); only its rotation, origin x axis(angle), changes: one quaternion product per joint
+            # a revolute joint's child frame sits at its origin's translation whatever the angle
+            # (set once, above); only its rotation, origin x axis(angle), changes: one quaternion
+            # product per joint
             self._movable = []
             for joint, frame in zip(joints, frames):
                 if joint.type in ("revolute", "continuous") and joint.name in names:
                     origin = np.eye(4) if joint.origin is None else joint.origin
                     axis = np.asarray(joint.axis, float) / np.linalg.norm(joint.axis)
-                    self._movable.append((names.index(joint.name), quaternion_wxyz(origin),
-                                          tuple(map(float, axis)), frame))
+                    self._movable.append(
+                        (
+                            names.index(joint.name),
+                            quaternion_wxyz(origin),
+                            tuple(map(float, axis)),
+                            frame,
+                        )
+                    )
 
     def update(self, joints_rad: np.ndarray) -> None:
         if self._movable is None:
@@ -99,53 +110,85 @@ class JointPoser:
             half = 0.5 * float(joints_rad[index])
             c, s = math.cos(half), math.sin(half)
             w2, x2, y2, z2 = c, s * ax, s * ay, s * az
-            wxyz = (w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                    w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2)
+            wxyz = (
+                w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+                w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            )
             if wxyz != tuple(frame.wxyz):
                 frame.wxyz = wxyz
 
 
-STALE_RGBA = (0.43, 0.43, 0.43, 0.55)  # the robot at its last known pose while the sensor data is stale
+STALE_RGBA = (
+    0.43,
+    0.43,
+    0.43,
+    0.55,
+)  # the robot at its last known pose while the sensor data is stale
 STALE_CYLINDER_RGB = tuple(round(255 * c) for c in STALE_RGBA[:3])
 
 
 class RobotDrawing:
     """The robot under scene node ``root``: links from the URDF, cylinders between their pins.
 
-    While the sensor data is stale (``stale``) the robot stays at the last pose measured, drawn grey and
-    translucent: a frozen pose in the robot's own colours would look live.
+    While the sensor data is stale (``stale``) the robot stays at the last pose measured, drawn grey
+    and translucent: a frozen pose in the robot's own colours would look live.
     """
 
-    def __init__(self, scene_target: viser.ViserServer, robot: RobotModel, shape: RobotShape, root: str = "/robot") -> None:
+    def __init__(
+        self,
+        scene_target: viser.ViserServer,
+        robot: RobotModel,
+        shape: RobotShape,
+        root: str = "/robot",
+    ) -> None:
         self._robot = robot
         self._last = np.zeros(5)
         self._drawn = False
         self.root = scene_target.scene.add_frame(root, show_axes=False)
-        urdf = load_urdf(repo_root() / ROBOT_URDF)  # one description for the live robot and its stale copy
+        urdf = load_urdf(
+            repo_root() / ROBOT_URDF
+        )  # one description for the live robot and its stale copy
         self.urdf = ViserUrdf(scene_target, urdf, root_node_name=root)
         self._poser = JointPoser(self.urdf)
-        self._stale_root = scene_target.scene.add_frame(f"{root}/stale", show_axes=False, visible=False)
-        self._stale_urdf = ViserUrdf(scene_target, urdf, root_node_name=f"{root}/stale", mesh_color_override=STALE_RGBA)
+        self._stale_root = scene_target.scene.add_frame(
+            f"{root}/stale", show_axes=False, visible=False
+        )
+        self._stale_urdf = ViserUrdf(
+            scene_target, urdf, root_node_name=f"{root}/stale", mesh_color_override=STALE_RGBA
+        )
         self._stale_poser = JointPoser(self._stale_urdf)
         self._stale = False
-        # Every barrel and rod as one batched mesh of a unit cylinder scaled to each: a tick sends two arrays
-        # (the instances' orientations and positions), not a pose per part.
+        # Every barrel and rod as one batched mesh of a unit cylinder scaled to each: a tick sends
+        # two arrays (the instances' orientations and positions), not a pose per part.
         unit = meshes.unit_cylinder_x(shape.cylinder_sections)
         n = len(robot.cylinders)
-        colours = [tuple(round(255 * c) for c in shape.materials[material][:3])
-                   for material in (shape.barrel_material, shape.rod_material)]
+        colours = [
+            tuple(round(255 * c) for c in shape.materials[material][:3])
+            for material in (shape.barrel_material, shape.rod_material)
+        ]
         self._cylinders = scene_target.scene.add_batched_meshes_simple(
-            f"{root}/cylinders", unit.vertices, unit.faces,
-            batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (2 * n, 1)), batched_positions=np.zeros((2 * n, 3)),
-            batched_scales=np.array([meshes.barrel_scale(c) for c in robot.cylinders]
-                                    + [meshes.rod_scale(c) for c in robot.cylinders]),
-            batched_colors=np.array([colours[0]] * n + [colours[1]] * n, np.uint8), lod="off",
+            f"{root}/cylinders",
+            unit.vertices,
+            unit.faces,
+            batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (2 * n, 1)),
+            batched_positions=np.zeros((2 * n, 3)),
+            batched_scales=np.array(
+                [meshes.barrel_scale(c) for c in robot.cylinders]
+                + [meshes.rod_scale(c) for c in robot.cylinders]
+            ),
+            batched_colors=np.array([colours[0]] * n + [colours[1]] * n, np.uint8),
+            lod="off",
         )
         self._cylinder_colours = self._cylinders.batched_colors.copy()
 
     def link_node(self, link: str) -> str | None:
-        """The scene node name of a URDF link's frame (to hang things on it that move with it), or None."""
-        for joint, frame in zip(getattr(self.urdf, "_joint_map_values", ()), getattr(self.urdf, "_joint_frames", ())):
+        """The scene node name of a URDF link's frame (to hang things on it that move with it), or
+        None."""
+        for joint, frame in zip(
+            getattr(self.urdf, "_joint_map_values", ()), getattr(self.urdf, "_joint_frames", ())
+        ):
             if joint.child == link:
                 return frame.name
         return None
@@ -165,8 +208,11 @@ class RobotDrawing:
         links = link_frames(self._robot.arm, q)
         normal = links[2, :3, 2]  # {2}'s Z: the arm-plane normal
         poses = cylinder_poses(self._robot, q, links)
-        barrels, rods = segment_frames(np.array([p.barrel_pin_m for p in poses]), np.array([p.rod_pin_m for p in poses]),
-                                       normal)
+        barrels, rods = segment_frames(
+            np.array([p.barrel_pin_m for p in poses]),
+            np.array([p.rod_pin_m for p in poses]),
+            normal,
+        )
         frames = np.concatenate([barrels, rods])  # the instances' order: barrels, then rods
         self._cylinders.batched_wxyzs = np.array([quaternion_wxyz(frame) for frame in frames])
         self._cylinders.batched_positions = frames[:, :3, 3]
@@ -187,16 +233,20 @@ class RobotDrawing:
         if stale:
             self._stale_poser.update(self._last)
         self._stale_root.visible = stale
-        # the live meshes one by one (ViserUrdf's list of them, not public API), not its visual root: the
-        # frames {W} and {R} hang on the live links and stay, at the last pose; show_visual where it is missing
+        # the live meshes one by one (ViserUrdf's list of them, not public API), not its visual
+        # root: the frames {W} and {R} hang on the live links and stay, at the last pose;
+        # show_visual where it is missing
         live_meshes = getattr(self.urdf, "_meshes", None)
         if live_meshes:
             for mesh in live_meshes:
                 mesh.visible = not stale
         else:
             self.urdf.show_visual = not stale
-        self._cylinders.batched_colors = (np.tile(np.array(STALE_CYLINDER_RGB, np.uint8), (len(self._cylinder_colours), 1))
-                                          if stale else self._cylinder_colours)
+        self._cylinders.batched_colors = (
+            np.tile(np.array(STALE_CYLINDER_RGB, np.uint8), (len(self._cylinder_colours), 1))
+            if stale
+            else self._cylinder_colours
+        )
 
     @property
     def last_joints_rad(self) -> np.ndarray:
@@ -207,10 +257,16 @@ class RobotDrawing:
 class AttachmentDrawing:
     """An attachment under scene node ``root``, placed by its {T} frame."""
 
-    def __init__(self, scene_target: viser.ViserServer, attachment: Attachment, root: str = "/attachment") -> None:
+    def __init__(
+        self, scene_target: viser.ViserServer, attachment: Attachment, root: str = "/attachment"
+    ) -> None:
         self.attachment = attachment
         self.root = scene_target.scene.add_frame(root, show_axes=False)
-        self.urdf = ViserUrdf(scene_target, load_urdf(repo_root() / attachment_urdf_path(attachment.name)), root_node_name=root)
+        self.urdf = ViserUrdf(
+            scene_target,
+            load_urdf(repo_root() / attachment_urdf_path(attachment.name)),
+            root_node_name=root,
+        )
 
     def set_pose(self, parent_from_tee: np.ndarray) -> None:
         _set_pose(self.root, parent_from_tee)

@@ -15,11 +15,19 @@ def configure_scene(server: viser.ViserServer) -> None:
     server.scene.set_up_direction("+z")
     server.scene.configure_environment_map(None)
     server.scene.configure_default_lights(enabled=False)
-    server.scene.add_light_hemisphere("/lights/sky", sky_color=(235, 240, 255), ground_color=(60, 60, 70), intensity=1.6)
+    server.scene.add_light_hemisphere(
+        "/lights/sky", sky_color=(235, 240, 255), ground_color=(60, 60, 70), intensity=1.6
+    )
     server.scene.add_light_directional("/lights/sun", intensity=2.2, position=(4.0, -3.0, 8.0))
     server.scene.add_light_directional("/lights/fill", intensity=0.8, position=(-4.0, 5.0, 3.0))
     server.scene.add_grid(
-        "/floor", width=GRID_SIZE_M, height=GRID_SIZE_M, cell_size=0.5, section_size=1.0,
-        cell_color=(70, 72, 80), section_color=(115, 118, 128),  # grey: white is for guidance
-        plane="xy", position=(GRID_SIZE_M / 4, 0.0, 0.0),
+        "/floor",
+        width=GRID_SIZE_M,
+        height=GRID_SIZE_M,
+        cell_size=0.5,
+        section_size=1.0,
+        cell_color=(70, 72, 80),
+        section_color=(115, 118, 128),  # grey: white is for guidance
+        plane="xy",
+        position=(GRID_SIZE_M / 4, 0.0, 0.0),
     )
