@@ -1,15 +1,13 @@
-"""The console's tick: sources -> estimator -> planner -> view, one immutable snapshot per tick
-(SPEC 4).
+"""The console's tick (SPEC 4): the latest sensor reading and camera update in, one immutable
+snapshot out, drawn by the view.
 
 The same loop serves the live robot (``serve``) and a recording (``demo``):
-it reads a SerialReader and a camera source and cannot tell which is behind
+it reads a sensor source and a camera stage and cannot tell which is behind
 them. A tick runs on each new sensor reading (the scene follows a 100 Hz
 link with no backlog: a slow tick skips to the latest reading) and at least
-every TICK_S, so stale data is shown as stale. The camera's side (tags, the
-track, the plan, the panel image) runs in a process of its own
-(console.camera.side, run by console.camera.worker), so a camera frame never
-holds up a sensor frame.
-Nothing is ever sent to the robot.
+every TICK_S, so stale data is shown as stale. The camera's work runs in
+its own stage (console.pipeline), so a camera frame never holds up a sensor
+frame. Nothing is ever sent to the robot.
 """
 
 from __future__ import annotations
@@ -20,35 +18,28 @@ import logging
 import sys
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import replace
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
-import viser
 
-from console.camera.intrinsics import CameraIntrinsics, TrackingSettings
-from console.camera.side import CameraJob, CameraResult, CameraSide
-from console.camera.sources import CameraFrame, CameraSource, new_frames
-from console.camera.worker import CameraWorker
-from console.core.model import Attachment, RobotModel
+from console.configs import ConsoleConfigs
 from console.core.planner import ConsoleState, Planner
-from console.core.stages import StageMachine, Tolerances
-from console.core.tracking import TrackedPose
-from console.description.shapes import RobotShape
+from console.core.stages import Stage
+from console.pipeline import CameraStage, attachment_at, solved_attachment
 from console.reports import write_timing_report
-from console.sensors.reader import SerialReader
-from console.snapshot import ConsoleSnapshot
+from console.sensors.source import SensorSource
+from console.snapshot import ConsoleSnapshot, PanelImage
 from console.view.console_view import ConsoleView
 
 log = logging.getLogger(__name__)
 TICK_S = 0.05  # at least 20 Hz without sensor frames: ages and "stale" stay current
-MIN_TICK_S = 0.008  # at most 125 Hz: every frame of a 100 Hz link, not every frame of a 4x replay
-SESSION_BACK_S = 0.5  # a session clock this far back is a replay's loop or seek: a new change
-CAMERA_POLL_S = 0.005  # how often the camera thread looks for a new camera frame
-DRAW_TIMEOUT_S = 1.0  # a draw the web server's loop has not run by then is given up (the loop is stuck or stopping)
-# (sensor frame in, update complete, tick ended) of the last this many frames, for the benchmark
-TICK_LOG_LENGTH = 4096
+# at most 125 Hz: every frame of a 100 Hz link, not every frame of a 4x replay
+MIN_TICK_S = 0.008
+# a draw the web server's loop has not run by then is given up (the loop is stuck or stopping)
+DRAW_TIMEOUT_S = 1.0
+TICK_LOG_LENGTH = 4096  # frames a TickLog keeps
 
 
 def tune_process_for_ticks() -> None:
@@ -65,206 +56,183 @@ def tune_process_for_ticks() -> None:
     gc.freeze()
 
 
-class ConsoleApp:
-    def __init__(
-        self,
-        server: viser.ViserServer,
-        robot: RobotModel,
-        shape: RobotShape,
-        attachments: dict[str, Attachment],
-        reader: SerialReader,
-        camera: CameraSource,
-        intrinsics: CameraIntrinsics,
-        tracking: TrackingSettings,
-        tolerances: Tolerances,
-        session_clock: Callable[[], float] | None = None,
-        report_dir: Path | None = None,
-        paper_times_s: dict[str, dict[str, float]] | None = None,
-        camera_worker: CameraWorker | None = None,
-    ) -> None:
-        """``camera_worker``: the camera side's process, best started early (its imports then
-        overlap the console's); without one the camera side runs on a thread of this process."""
-        self.server, self.reader, self.camera = server, reader, camera
-        # stage times run on the session's clock: the robot's time live, the recording's in a replay
-        self._session_clock = session_clock or time.monotonic
-        self.view = ConsoleView(server, robot, shape, attachments, paper_times_s or {})
-        self.robot, self.attachments, self.tolerances = robot, attachments, tolerances
-        self.lost_after_s = tracking.lost_after_s
-        # in-process for stepped ticks (tests), a child process once the threads start
-        self._camera_side = CameraSide(robot, attachments, intrinsics, tracking)
-        self._worker: CameraWorker | CameraSide | None = camera_worker
-        self._worker_args = (robot, attachments, intrinsics, tracking)
-        self._threaded = (
-            False  # the threads run: the camera thread, not the tick, works out camera frames
-        )
-        self._out_of_process = False
-        self.report_dir, self.paper_times_s = report_dir, paper_times_s or {}
-        self.report_path: Path | None = None
-        # (when a sensor frame arrived, when the update that first showed it was complete (None: the
-        # draw failed or timed out), when the tick ended), time.monotonic seconds: every frame,
-        # skipped ones too
-        self.tick_log: collections.deque[tuple[float, float | None, float]] = collections.deque(
+class SessionClock(Protocol):
+    """The session's time: the robot's live, the recording's in a replay."""
+
+    def now_s(self) -> float: ...
+
+    @property
+    def epoch(self) -> int:
+        """Changes when the session's time jumps (a replay's seek or loop): a new change."""
+
+
+class LiveClock:
+    """The live robot's session: the monotonic clock, which never jumps."""
+
+    epoch = 0
+
+    def now_s(self) -> float:
+        return time.monotonic()
+
+
+class TickObserver(Protocol):
+    """Told about every tick (the latency benchmark's, and tests'): a metrics collector."""
+
+    def tick_done(self, arrivals_s: Sequence[float], drawn_s: float | None, ended_s: float) -> None:
+        """``arrivals_s``: when each sensor frame this tick took in arrived, the ones a slow tick
+        skipped too; ``drawn_s``: when its update was complete (None: the draw failed or timed
+        out); all time.monotonic seconds."""
+
+
+class NoObserver:
+    def tick_done(self, arrivals_s: Sequence[float], drawn_s: float | None, ended_s: float) -> None:
+        pass
+
+
+class TickLog:
+    """(sensor frame in, update complete, tick ended) of the last TICK_LOG_LENGTH frames."""
+
+    def __init__(self) -> None:
+        self.entries: collections.deque[tuple[float, float | None, float]] = collections.deque(
             maxlen=TICK_LOG_LENGTH
         )
-        self.drawn_s: float | None = (
-            None  # the last tick's update complete (time.monotonic); None: not drawn
+
+    def tick_done(self, arrivals_s: Sequence[float], drawn_s: float | None, ended_s: float) -> None:
+        self.entries.extend((arrived, drawn_s, ended_s) for arrived in arrivals_s)
+
+
+class ConsoleApp:
+    """The tick: sensors and the camera stage in, the planner, one snapshot to the view.
+
+    ``step`` runs one tick on the caller's thread, the camera's work and the
+    drawing included (the stepped tests); ``start`` runs the tick and the
+    camera stage on threads of their own, each tick drawn on the web
+    server's event loop.
+    """
+
+    def __init__(
+        self,
+        configs: ConsoleConfigs,
+        sensors: SensorSource,
+        camera: CameraStage,
+        view: ConsoleView,
+        clock: SessionClock,
+        *,
+        report_dir: Path | None = None,
+        observer: TickObserver | None = None,
+    ) -> None:
+        self.configs, self.sensors, self.camera, self.view, self.clock = (
+            configs,
+            sensors,
+            camera,
+            view,
+            clock,
         )
-        self._lock = threading.Lock()
-        self._change = (
-            0  # the attachment change under way; camera results of an earlier one are dropped
-        )
-        self._track: tuple[TrackedPose, float] | None = None
-        self._shown: CameraResult | None = None  # the latest camera frame worked out
-        self._last_frame = -1
-        self._new_change()
+        self.report_dir = report_dir
+        self.observer = observer or NoObserver()
+        self.report_path: Path | None = None
+        self.state: ConsoleState | None = None
+        self.drawn_s: float | None = None  # the last tick's update complete (time.monotonic)
+        self.planner = self._planner()
+        self._epoch = clock.epoch
         self._reset_requested = threading.Event()
-        self._last_session_s: float | None = None
         self._stop = threading.Event()
         self._threads = [
             threading.Thread(target=self._tick_loop, name="console tick", daemon=True),
-            threading.Thread(target=self._camera_loop, name="console camera", daemon=True),
+            threading.Thread(
+                target=camera.run, args=(self._stop,), name="console camera", daemon=True
+            ),
         ]
+        view.new_change.on_click(lambda _event: self.request_new_change())
 
-        @self.view.new_change.on_click
-        def _(_event) -> None:
-            self.request_new_change()
+    def _planner(self) -> Planner:
+        return Planner(self.configs.robot, self.configs.attachments, self.configs.tolerances)
 
     def request_new_change(self) -> None:
         """Start the stages afresh at the next tick (the tick thread resets, between two ticks)."""
         self._reset_requested.set()
 
-    def _new_change(self) -> None:
-        """A fresh stage machine, plan and track: the start of an attachment change."""
-        with self._lock:
-            self.planner = Planner(
-                self.robot, self.attachments, StageMachine(self.robot, self.tolerances)
-            )
-            self._change += 1  # the camera side starts a fresh track with the next frame
-            self._track = None
+    def _start_change_if_due(self) -> None:
+        """The operator asked for a new change, or the session's time jumped (a replay's seek or
+        loop): a fresh stage machine and track."""
+        epoch = self.clock.epoch
+        if not self._reset_requested.is_set() and epoch == self._epoch:
+            return
+        self._reset_requested.clear()
+        jumped, self._epoch = epoch != self._epoch, epoch
+        self.planner = self._planner()
+        self.camera.new_change()
         self.state = None
-
-    def _job(self, frame: CameraFrame) -> CameraJob:
-        reading = self.reader.latest()
-        # only fresh joints put {T} in {B}: with the link down, a sighting through frozen angles is
-        # no sighting
-        fresh = reading is not None and reading.age_s <= self.tolerances.stale_after_s
-        joints = np.array(reading.joints.joints_rad) if fresh else None
-        with self._lock:
-            change = self._change
-        # to another process, a recording's frame goes as its JPEG (30x smaller); a camera's as
-        # pixels
-        image = None if frame.jpeg is not None and self._out_of_process else frame.image
-        return CameraJob(
-            frame.index,
-            frame.received_s,
-            image,
-            frame.jpeg if image is None else None,
-            joints,
-            change,
-        )
-
-    def _publish(self, result: CameraResult) -> None:
-        """A worked-out camera frame: its track and plan for the ticks, its image for the panel."""
-        with self._lock:
-            if result.change == self._change:
-                self._track = (result.tracked, result.at_s)
-                if result.solution is not None:
-                    self.planner.accept(
-                        result.tracked.attachment, result.tracked.hitch_to_tee, result.solution
-                    )
-            self._shown = result
-        self.view.show_camera_image(result.index, result.panel_jpeg)
-
-    def _tracked(self, now_s: float) -> TrackedPose:
-        """The track as last left by a camera frame, aged to now (lost once too old, as the tracker
-        would say)."""
-        with self._lock:
-            track = self._track
-        if track is None:
-            return TrackedPose("waiting", None, None, None, 0)
-        pose, at_s = track
-        if pose.age_s is None:
-            return pose
-        age = pose.age_s + max(0.0, now_s - at_s)
-        if pose.hitch_to_tee is not None and age > self.lost_after_s:
-            return replace(pose, state="lost", hitch_to_tee=None, age_s=age)
-        return replace(pose, age_s=age)
+        log.info("new attachment change%s", " (the replay jumped)" if jumped else "")
 
     def tick(self, now_s: float) -> ConsoleSnapshot:
-        """One planning and drawing step. Without the threads started, it also works out new camera
-        frames."""
-        session_s = self._session_clock()
-        # the operator asked for a new change, or a replay went back (a loop, a seek): start afresh
-        went_back = (
-            self._last_session_s is not None and session_s < self._last_session_s - SESSION_BACK_S
-        )
-        if self._reset_requested.is_set() or went_back:
-            self._reset_requested.clear()
-            self._new_change()
-            log.info("new attachment change%s", " (the recording went back)" if went_back else "")
-        self._last_session_s = session_s
-        if not self._threaded:
-            frame = self.camera.latest()
-            if frame is not None and frame.index != self._last_frame:
-                self._last_frame = frame.index
-                self._publish(self._camera_side.process(replace(self._job(frame), at_s=now_s)))
-        reading = self.reader.latest()
+        """One planning step at ``now_s`` (the camera's clock: time.monotonic live)."""
+        self._start_change_if_due()
+        lost_after_s = self.configs.tracking.lost_after_s
+        reading = self.sensors.latest()
+        update = self.camera.latest()
+        tracked = attachment_at(update, now_s, lost_after_s)
         joints = None if reading is None else np.array(reading.joints.joints_rad)
-        tracked = self._tracked(now_s)
-        age = None if reading is None else reading.age_s
-        lock = None if reading is None else reading.joints.lock_engaged
         state = self.planner.tick(
-            session_s, joints, age, tracked.attachment, tracked.hitch_to_tee, lock
+            self.clock.now_s(),
+            joints,
+            None if reading is None else reading.age_s,
+            solved_attachment(update, tracked),
+            None if reading is None else reading.joints.lock_engaged,
         )
-        with self._lock:
-            shown = self._shown
-        camera_fresh = (
-            shown is not None
-            and shown.camera_in_base is not None
-            and now_s - shown.at_s <= self.lost_after_s
+        estimate = None if update is None else update.estimate
+        camera_recent = (
+            estimate is not None
+            and estimate.T_base_camera is not None
+            and now_s - estimate.at_s <= lost_after_s
         )
         snapshot = ConsoleSnapshot(
             state,
-            self.reader.health(),
-            self.camera.health(),
+            self.sensors.health(),
+            self.camera.camera.health(),
             tracked.age_s,
-            shown.camera_in_base if camera_fresh else None,
+            estimate.T_base_camera if camera_recent else None,
+            None if estimate is None else PanelImage(estimate.index, estimate.panel_jpeg),
         )
-        self._draw(snapshot)
-        if state.guidance.stage == "done" and (
-            self.state is None or self.state.guidance.stage != "done"
+        if state.guidance.stage is Stage.DONE and (
+            self.state is None or self.state.guidance.stage is not Stage.DONE
         ):
             self._report(state)
         self.state = state
         return snapshot
 
-    def _draw(self, snapshot: ConsoleSnapshot) -> None:
-        """Draw the snapshot: on the web server's event-loop thread once the threads run, here in a
-        stepped tick.
+    def step(self, now_s: float) -> ConsoleSnapshot:
+        """One tick on the caller's thread: the camera source's new frame (if any) worked out,
+        planned and drawn, all before this returns."""
+        self._start_change_if_due()
+        self.camera.step(now_s)
+        snapshot = self.tick(now_s)
+        self.view.draw(snapshot)
+        self.drawn_s = self.view.drawn_s
+        return snapshot
 
-        Every viser setter queues a message, and closing the update block and flushing it wake the
-        event loop. From the tick's thread each wake-up is a thread switch, and the loop then takes
-        the interpreter lock in the middle of the tick (~0.6 ms a tick on one core, and more in the
-        p99). Drawn on the loop's own thread, the update is built and sent in one go, with no switch
-        in between (SPEC 7). The tick waits for it, so there is one snapshot in flight at most.
+    def _draw_on_loop(self, snapshot: ConsoleSnapshot) -> None:
+        """Draw the snapshot on the web server's event-loop thread, and wait for it.
+
+        Every viser setter queues a message, and closing the update block and
+        flushing it wake the event loop. From the tick's thread each wake-up
+        is a thread switch, and the loop then takes the interpreter lock in
+        the middle of the tick (~0.6 ms a tick on one core, and more in the
+        p99). Drawn on the loop's own thread, the update is built and sent in
+        one go, with no switch in between (SPEC 7). The tick waits for it, so
+        there is one snapshot in flight at most.
         """
-        if not self._threaded:
-            self.view.draw(snapshot)
-            self.drawn_s = self.view.drawn_s
-            return
         done = threading.Event()
 
         def draw() -> None:
             try:
                 self.view.draw(snapshot)
-            except (
-                Exception
-            ):  # logged here: the loop would only log it without the tick's name on it
+            except Exception:  # logged here: the loop would log it without the tick's name on it
                 log.exception("console draw failed")
             finally:
                 done.set()
 
-        loop = self.server.get_event_loop()
+        loop = self.view.server.get_event_loop()
         if not loop.is_running():  # the server has stopped: nothing to draw on
             return
         try:
@@ -281,7 +249,10 @@ class ConsoleApp:
             return
         try:
             self.report_path = write_timing_report(
-                self.report_dir, state.guidance.stage_times_s, self.paper_times_s, state.attachment
+                self.report_dir,
+                state.guidance.stage_times_s,
+                self.configs.paper_times_s,
+                state.attachment,
             )
             log.info("attachment change complete: timing report %s", self.report_path)
         except OSError as exc:  # the console goes on; the panel keeps the table
@@ -293,47 +264,27 @@ class ConsoleApp:
             rest = MIN_TICK_S - (time.monotonic() - last)
             if rest > 0.0 and self._stop.wait(rest):
                 return
-            newer = self.reader.wait_for_reading(count, TICK_S)
+            newer = self.sensors.wait_for_reading(count, TICK_S)
             last = time.monotonic()
             self.drawn_s = None
             try:
-                self.tick(time.monotonic())
+                self._draw_on_loop(self.tick(time.monotonic()))
             except Exception:  # the page must keep running and say so, not freeze
                 log.exception("console tick failed")
             ended = time.monotonic()
-            # every frame since the last tick, the ones a slow tick skipped too (they waited
-            # longest)
-            for arrived in self.reader.arrivals_after(count) if newer > count else ():
-                self.tick_log.append((arrived, self.drawn_s, ended))
+            # every frame since the last tick, those a slow tick skipped too (they waited longest)
+            arrivals = self.sensors.arrivals_after(count) if newer > count else []
+            self.observer.tick_done(arrivals, self.drawn_s, ended)
             count = newer
 
-    def _camera_loop(self) -> None:
-        for frame in new_frames(self.camera, self._stop, CAMERA_POLL_S):
-            try:
-                self._publish(self._worker.process(self._job(frame)))
-            except (
-                RuntimeError
-            ) as exc:  # a bad frame, a worker being replaced: the tag goes stale, and says so
-                if not self._stop.is_set():
-                    log.warning("camera frame %d could not be worked out: %s", frame.index, exc)
-            except Exception:  # a bug must not stop the camera side
-                log.exception("camera frame %d could not be worked out", frame.index)
-
     def start(self) -> ConsoleApp:
-        # with a worker, the camera side runs in its process; without, on the camera thread here
-        self._out_of_process = isinstance(self._worker, CameraWorker)
-        self._worker = (
-            self._worker.setup(*self._worker_args) if self._out_of_process else self._camera_side
-        )
-        self._threaded = True
         for thread in self._threads:
             thread.start()
         return self
 
     def stop(self) -> None:
         self._stop.set()
-        if self._out_of_process:
-            self._worker.stop()  # first: a camera thread waiting on it is let go at once
+        self.camera.processor.stop()  # first: a camera thread waiting on a worker is let go at once
         for thread in self._threads:
             if thread.is_alive():
                 thread.join(2.0)

@@ -15,9 +15,9 @@ import math
 import re
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple, NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 from console import __version__
 from console.config import ConfigError, load_attachment, load_robot
@@ -28,13 +28,12 @@ from console.core.model import JOINT_NAMES, Attachment, RobotModel
 if TYPE_CHECKING:  # the heavy modules load only for the commands that need them
     import viser
 
-    from console.camera.intrinsics import CameraIntrinsics, TrackingSettings
+    from console.camera.intrinsics import CameraIntrinsics
     from console.camera.sources import CameraSource
     from console.camera.worker import CameraWorker
-    from console.core.sensing import JointEstimator
-    from console.core.stages import Tolerances
-    from console.description.shapes import RobotShape
-    from console.sensors.reader import SerialReader
+    from console.configs import ConsoleConfigs
+    from console.recording.replay import Replay
+    from console.sensors.source import SensorSource
 
 EXIT_OK, EXIT_UNREACHABLE, EXIT_USAGE = 0, 1, 2
 DEFAULT_ATTACHMENT = "breaker_hammer"
@@ -466,9 +465,9 @@ def _run_decode(args: argparse.Namespace) -> int:
 
 def _run_locate(args: argparse.Namespace) -> int:
     from console.camera import report
-    from console.camera.intrinsics import load_intrinsics, load_tracking
+    from console.camera.intrinsics import load_intrinsics
     from console.camera.locator import AttachmentLocator
-    from console.config import attachment_names
+    from console.config import attachment_names, load_tracking
 
     robot = _load(DEFAULT_ATTACHMENT)[0]
     try:
@@ -518,10 +517,6 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     camera = result.intrinsics
     out = args.out or assets_dir() / "camera.toml"
     text = intrinsics_toml(camera, f"`demolition-console calibrate` from {result.views_used} views")
-    if out.exists() and out.resolve() == (assets_dir() / "camera.toml").resolve():
-        tracking = out.read_text().split("[tracking]", 1)
-        if len(tracking) == 2:  # keep the tracking settings that share the file
-            text += "\n[tracking]" + tracking[1]
     try:
         out.write_text(text)
     except OSError as exc:
@@ -565,9 +560,9 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
 def _run_record(args: argparse.Namespace) -> int:
     from console import __version__
-    from console.camera.intrinsics import load_intrinsics, load_tracking
+    from console.camera.intrinsics import load_intrinsics
     from console.camera.sources import CaptureSource
-    from console.config import attachment_names, load_calibration
+    from console.config import attachment_names, load_calibration, load_tracking
     from console.core.sensing import JointEstimator
     from console.description.build import ROBOT_URDF, repo_root
     from console.recording.recorder import Recorder
@@ -611,42 +606,18 @@ def _run_record(args: argparse.Namespace) -> int:
         camera.stop()
     health = recorder.reader.health()
     print(
-        f"stopped: {health.counters.frames} sensor frames, {recorder.images} camera images; link {health.state}; "
-        f"camera {camera.health().state}"
+        f"stopped: {health.counters.frames} sensor frames, {recorder.images} camera images; "
+        f"link {health}; camera {camera.health()}"
     )
     return EXIT_OK
 
 
-class ConsoleConfigs(NamedTuple):
-    robot: RobotModel
-    attachments: dict[str, Attachment]
-    estimator: JointEstimator
-    shape: RobotShape
-    tracking: TrackingSettings
-    tolerances: Tolerances
-    paper_times_s: dict[str, dict[str, float]]
-
-
 def _console_configs() -> ConsoleConfigs:
     """What demo and serve read from assets/, or a UsageError naming the bad value."""
-    from console.camera.intrinsics import load_tracking
-    from console.config import attachment_names, load_calibration, load_paper_times, load_tolerances
-    from console.core.sensing import JointEstimator
-    from console.description.shapes import load_robot_shape
+    from console.configs import load_console_configs
 
-    robot = _load(DEFAULT_ATTACHMENT)[0]
     try:
-        attachments = {name: load_attachment(name) for name in attachment_names()}
-        estimator = JointEstimator(robot, load_calibration(robot))
-        return ConsoleConfigs(
-            robot,
-            attachments,
-            estimator,
-            load_robot_shape(),
-            load_tracking(),
-            load_tolerances(),
-            load_paper_times(),
-        )
+        return load_console_configs()
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
 
@@ -670,6 +641,12 @@ def _open_server(
     starts."""
     import viser
 
+    from console.view.viser_private import ViserVersionError, check_viser_version
+
+    try:
+        check_viser_version()
+    except ViserVersionError as exc:
+        raise UsageError(str(exc)) from None
     try:
         server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     except OSError as exc:
@@ -682,10 +659,10 @@ def _open_server(
 
 
 def _camera_worker(stack: contextlib.ExitStack) -> CameraWorker:
-    """The camera side's process, spawned first: its imports run while the console starts."""
-    from console.camera.worker import CameraWorker
+    """The camera's worker process, spawned first: its imports run while the console starts."""
+    from console.assembly import start_camera_worker
 
-    worker = CameraWorker().start()
+    worker = start_camera_worker()
     stack.callback(worker.stop)
     return worker
 
@@ -695,38 +672,32 @@ def _run_console(
     stack: contextlib.ExitStack,
     server: viser.ViserServer,
     worker: CameraWorker,
-    reader: SerialReader,
+    sensors: SensorSource,
     camera: CameraSource,
     intrinsics: CameraIntrinsics,
     configs: ConsoleConfigs,
-    session_clock: Callable[[], float] | None = None,
-    controls: Callable[[viser.ViserServer], None] | None = None,
+    replay: Replay | None = None,
 ) -> None:
-    """Serve the console on a reader and a camera until Ctrl-C or ``--seconds``."""
-    from console.app import ConsoleApp, tune_process_for_ticks
+    """Serve the console on a sensor source and a camera until Ctrl-C or ``--seconds``; a
+    replay is the session's clock and has its controls in the panel."""
+    from console.app import tune_process_for_ticks
+    from console.assembly import build_console
 
-    app = ConsoleApp(
+    app = build_console(
         server,
-        configs.robot,
-        configs.shape,
-        configs.attachments,
-        reader,
+        configs,
+        sensors,
         camera,
         intrinsics,
-        configs.tracking,
-        configs.tolerances,
-        session_clock=session_clock,
+        worker=worker,
+        clock=replay,
+        playback=replay,
         report_dir=args.report_dir,
-        paper_times_s=configs.paper_times_s,
-        camera_worker=worker,
     )
-    if controls is not None:
-        controls(server)
     tune_process_for_ticks()
     app.start()
-    stack.callback(
-        app.stop
-    )  # the last in, the first out: before the worker, the reader and the server
+    # the last in, the first out: before the worker, the reader and the server
+    stack.callback(app.stop)
     _run_until(args.seconds)
 
 
@@ -769,8 +740,7 @@ def _run_demo(args: argparse.Namespace) -> int:
             replay.camera,
             intrinsics,
             configs,
-            session_clock=replay.position_s,
-            controls=lambda s: _replay_controls(s, replay),
+            replay=replay,
         )
     return EXIT_OK
 
@@ -799,36 +769,6 @@ def _run_serve(args: argparse.Namespace) -> int:
         stack.callback(camera.stop)
         _run_console(args, stack, server, worker, reader, camera, intrinsics, configs)
     return EXIT_OK
-
-
-def _replay_controls(server, replay) -> None:
-    """Play/pause, speed and seek for a replay, in the panel."""
-    folder = server.gui.add_folder("Replay")
-    with folder:
-        pause = server.gui.add_button("Pause")
-        speed = server.gui.add_slider(
-            "Speed", min=0.25, max=8.0, step=0.25, initial_value=float(replay.speed)
-        )
-        seek = server.gui.add_slider(
-            "Seek (s)", min=0.0, max=float(round(replay.duration_s)), step=1.0, initial_value=0.0
-        )
-
-    @pause.on_click
-    def _(_event) -> None:
-        if replay.paused:
-            replay.resume()
-            pause.label = "Pause"
-        else:
-            replay.pause()
-            pause.label = "Play"
-
-    @speed.on_update
-    def _(_event) -> None:
-        replay.set_speed(float(speed.value))
-
-    @seek.on_update
-    def _(_event) -> None:
-        replay.seek(float(seek.value))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

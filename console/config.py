@@ -3,6 +3,13 @@
 Config files are TOML with the unit in every key name (``_m``, ``_deg``).
 Loading converts degrees to radians and checks every value; an error names the
 file and the offending key, e.g. ``robot.toml: links.l3_m: must be > 0, got -1``.
+
+The validator is our own and small (:class:`TomlTable`) rather than
+msgspec's: msgspec checks types and bounds, but its errors name neither the
+file nor the value (``Expected `float` > 0.0 - at `$.links.l3_m```), and
+the unit conversions and the checks across keys (the docking angle inside
+theta5's range, a cylinder between the two sides of its joint) would still
+be code of ours.
 """
 
 from __future__ import annotations
@@ -11,6 +18,7 @@ import math
 import os
 import tomllib
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +36,8 @@ from console.core.model import (
     TagPlate,
 )
 from console.core.sensing import Calibration, CylinderCalibration
+from console.core.stages import TIMED_STAGES, Tolerances
+from console.core.tracking import TrackingSettings
 
 ASSETS_ENV = "DEMOLITION_CONSOLE_ASSETS"
 
@@ -340,9 +350,8 @@ def load_attachment_file(path: Path) -> Attachment:
     shafts.done()
 
     tag_table = root.table("tag")
-    tag = _tag_plate(
-        tag_table, fixed_link=name, id_key="id"
-    )  # the tag sits on the attachment itself
+    # the tag sits on the attachment itself
+    tag = _tag_plate(tag_table, fixed_link=name, id_key="id")
     tag_table.done()
     root.done()
 
@@ -382,21 +391,46 @@ def load_calibration(robot: RobotModel, path: Path | None = None) -> Calibration
     return Calibration(cylinders, offsets)
 
 
-def load_tolerances(path: Path | None = None):
+def load_tolerances(path: Path | None = None) -> Tolerances:
     """Read ``assets/console.toml`` [stages] into the stage machine's :class:`Tolerances`."""
-    return _read_console(path)[0]
+    return load_console_settings(path).tolerances
 
 
 def load_paper_times(path: Path | None = None) -> dict[str, dict[str, float]]:
     """The paper's Table 3 from ``assets/console.toml``: column -> stage -> seconds."""
-    return _read_console(path)[1]
+    return load_console_settings(path).paper_times_s
 
 
-def _read_console(path: Path | None):
-    from console.core.stages import STAGES, Tolerances
+def load_tracking(path: Path | None = None) -> TrackingSettings:
+    """Read ``assets/console.toml`` [tracking]: which tag poses are used, and the filter."""
+    return load_console_settings(path).tracking
 
+
+@dataclass(frozen=True)
+class ConsoleSettings:
+    """``assets/console.toml``: how the console judges the stages and tracks the attachment."""
+
+    tolerances: Tolerances
+    tracking: TrackingSettings
+    paper_times_s: dict[str, dict[str, float]]  # the paper's Table 3: column -> stage -> seconds
+
+
+def load_console_settings(path: Path | None = None) -> ConsoleSettings:
     root = read_config_file(path or assets_dir() / "console.toml")
-    table = root.table("stages")
+    tolerances = _tolerances(root.table("stages"))
+    tracking = _tracking(root.table("tracking"))
+    paper = {}
+    if root.has("paper_table3"):
+        columns = root.table("paper_table3")
+        for column, times in columns.tables():
+            paper[column] = {stage: times.number(stage, positive=True) for stage in TIMED_STAGES}
+            times.done()
+        columns.done()
+    root.done()
+    return ConsoleSettings(tolerances, tracking, paper)
+
+
+def _tolerances(table: TomlTable) -> Tolerances:
     hysteresis = table.number("hysteresis", positive=True)
     if hysteresis < 1.0:
         raise table.fail("hysteresis", f"must be at least 1, got {hysteresis}")
@@ -411,12 +445,23 @@ def _read_console(path: Path | None):
         stale_after_s=table.number("stale_after_s", positive=True),
     )
     table.done()
-    paper = {}
-    if root.has("paper_table3"):
-        columns = root.table("paper_table3")
-        for column, times in columns.tables():
-            paper[column] = {stage: times.number(stage, positive=True) for stage in STAGES[:-1]}
-            times.done()
-        columns.done()
-    root.done()
-    return tolerances, paper
+    return tolerances
+
+
+def _tracking(table: TomlTable) -> TrackingSettings:
+    smoothing = table.number("smoothing", positive=True)
+    if smoothing > 1.0:
+        raise table.fail("smoothing", f"must be at most 1, got {smoothing}")
+    settings = TrackingSettings(
+        max_view_angle_rad=math.radians(table.number("max_view_angle_deg", positive=True)),
+        max_ambiguity=table.number("max_ambiguity", positive=True),
+        jump_m=table.number("jump_m", positive=True),
+        jump_rad=math.radians(table.number("jump_deg", positive=True)),
+        confirm_frames=table.integer("confirm_frames", minimum=1),
+        smoothing=smoothing,
+        lost_after_s=table.number("lost_after_s", positive=True),
+        max_speed_m_s=table.number("max_speed_m_s", positive=True),
+        max_turn_rad_s=math.radians(table.number("max_turn_deg_s", positive=True)),
+    )
+    table.done()
+    return settings

@@ -10,7 +10,7 @@ import json
 import time
 from pathlib import Path
 
-from console.core.stages import STAGES
+from console.core.stages import TIMED_STAGES
 
 # Column titles for the paper's Table 3, keyed as in assets/console.toml [paper_table3].
 PAPER_COLUMNS = {
@@ -25,13 +25,13 @@ def timing_table(
     """Rows: a header, one row per stage, the total; this change's seconds, then each paper column."""
     columns = list(paper_times_s)
     rows = [["stage", "this change"] + [PAPER_COLUMNS.get(c, c) for c in columns]]
-    for stage in STAGES[:-1]:
+    for stage in TIMED_STAGES:
         rows.append(
             [stage, f"{stage_times_s.get(stage, 0.0):.0f} s"]
             + [f"{paper_times_s[c][stage]:.0f} s" for c in columns]
         )
     rows.append(
-        ["total", f"{sum(stage_times_s.get(s, 0.0) for s in STAGES[:-1]):.0f} s"]
+        ["total", f"{sum(stage_times_s.get(s, 0.0) for s in TIMED_STAGES):.0f} s"]
         + [f"{sum(paper_times_s[c].values()):.0f} s" for c in columns]
     )
     return rows
@@ -70,7 +70,7 @@ def write_timing_report(
     data = {
         "finished_utc": stamp,
         "attachment": attachment,
-        "stage_times_s": {s: round(stage_times_s.get(s, 0.0), 3) for s in STAGES[:-1]},
+        "stage_times_s": {s: round(stage_times_s.get(s, 0.0), 3) for s in TIMED_STAGES},
         "paper_table3_s": paper_times_s,
     }
     path.with_suffix(".json").write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")

@@ -1,5 +1,5 @@
-"""What the view draws in one tick: the planner's state and the health of the sources, immutable
-(SPEC 4)."""
+"""What the view draws in one tick, immutable (SPEC 4): the planner's state, the health of the
+sources, where the camera is, and the camera's annotated image."""
 
 from __future__ import annotations
 
@@ -9,7 +9,16 @@ import numpy as np
 
 from console.camera.sources import SourceHealth
 from console.core.planner import ConsoleState
-from console.sensors.reader import LinkHealth
+from console.sensors.source import LinkHealth
+
+
+@dataclass(frozen=True)
+class PanelImage:
+    """The camera's latest frame with its detections drawn, as JPEG (encoded where the camera's
+    work runs: the console's process moves ~40 kB a frame and never encodes)."""
+
+    index: int  # the camera frame's own: a view sends each image once
+    jpeg: bytes
 
 
 @dataclass(frozen=True)
@@ -18,6 +27,5 @@ class ConsoleSnapshot:
     link: LinkHealth | None  # None: no sensor link at all
     camera: SourceHealth | None
     tag_age_s: float | None  # since the attachment was last seen; None: never
-    camera_in_base: (
-        np.ndarray | None
-    )  # B_T_C through the reference tag; None when it is not recently seen
+    T_base_camera: np.ndarray | None  # {C} through the reference tag; None unless seen lately
+    camera_image: PanelImage | None  # None before the first camera frame

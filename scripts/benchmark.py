@@ -59,9 +59,8 @@ TARGETS = {
     "demo_start_to_first_frame_s": 5.0,
 }
 PARSE_FRAMES = 50_000
-LATENCY_RUNS = int(
-    os.environ.get("BENCHMARK_LATENCY_RUNS", "3")
-)  # runs of the console's 100 Hz pipeline
+# runs of the console's 100 Hz pipeline
+LATENCY_RUNS = int(os.environ.get("BENCHMARK_LATENCY_RUNS", "3"))
 BASELINE_STEP_RAD = math.radians(0.05)
 
 

@@ -39,18 +39,9 @@ import zstandard
 from websockets.asyncio.server import ServerConnection
 from websockets.sync.client import connect
 
-from console.app import ConsoleApp, tune_process_for_ticks
-from console.camera.intrinsics import load_tracking
-from console.camera.worker import CameraWorker
-from console.config import (
-    attachment_names,
-    load_attachment,
-    load_calibration,
-    load_robot,
-    load_tolerances,
-)
-from console.core.sensing import JointEstimator
-from console.description.shapes import load_robot_shape
+from console.app import TickLog, tune_process_for_ticks
+from console.assembly import build_console, start_camera_worker
+from console.configs import load_console_configs
 from console.recording.replay import Replay
 from console.recording.session import read_session
 from console.recording.simulate import demo_path
@@ -172,35 +163,30 @@ def _websocket_sends():
 
 def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
     session = read_session(demo_path())
-    intrinsics = session.intrinsics
-    robot = load_robot()
-    attachments = {name: load_attachment(name) for name in attachment_names()}
-    estimator = JointEstimator(robot, load_calibration(robot))
+    configs = load_console_configs()
     with tempfile.TemporaryDirectory() as folder, _websocket_sends() as sends:
         replay = Replay(session, Path(folder) / "tty", speed=1.0, loop=True).start()
         replay.seek(START_AT_S)
-        reader = SerialReader(replay.serial_url, estimator).start()
+        reader = SerialReader(replay.serial_url, configs.estimator).start()
         with contextlib.redirect_stdout(
             sys.stderr
         ):  # viser's banner: stdout is the benchmark's JSON line
             server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         if not flush_each_tick:
             server.flush = lambda: None  # the baseline: viser's own message window
-        worker = CameraWorker().start() if camera_process else None
+        worker = start_camera_worker() if camera_process else None
+        ticks = TickLog()
         app = client = None
         try:
-            app = ConsoleApp(
+            app = build_console(
                 server,
-                robot,
-                load_robot_shape(),
-                attachments,
+                configs,
                 reader,
                 replay.camera,
-                intrinsics,
-                load_tracking(),
-                load_tolerances(),
-                session_clock=replay.position_s,
-                camera_worker=worker,
+                session.intrinsics,
+                worker=worker,
+                clock=replay,
+                observer=ticks,
             )
             windows_file = Path(folder) / "windows.json"
             client = _start_client(server.get_port(), WARMUP_S + MEASURE_S + 1.0, windows_file)
@@ -222,13 +208,13 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
                 client.kill()
             if app is not None:
                 app.stop()
-            if worker is not None:
+            if worker is not None:  # stopped by the app already, unless it was never built
                 worker.stop()
             reader.stop()
             replay.stop()
             server.stop()
     frame_log = [
-        t for t in app.tick_log if begin <= t[0] and t[2] <= end
+        t for t in ticks.entries if begin <= t[0] and t[2] <= end
     ]  # every frame, skipped ones too
     windows = [w for w in all_windows if begin <= w[0] <= end]
     # frame in -> the end of the send of the first window that left after the update showing it was
@@ -257,14 +243,12 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
     return {
         "ticks_per_s": round(len({d for _, d, _ in frame_log}) / (end - begin), 1),
         "sensor_frames_per_s": round(frames / (end - begin), 1),
-        "sent_ms": _percentiles_ms(
-            to_sent
-        ),  # frame in -> the update's window sent on the server's websocket
+        # frame in -> the update's window sent on the server's websocket
+        "sent_ms": _percentiles_ms(to_sent),
         "sent_s": to_sent,  # each frame's, for pooling runs
         "received_s": to_client,
-        "received_ms": _percentiles_ms(
-            to_client
-        ),  # frame in -> the window with it at the client process
+        # frame in -> the window with it at the client process
+        "received_ms": _percentiles_ms(to_client),
         "bytes_per_tick": round(
             sum(w[1] for w in windows) / max(1, len({d for _, d, _ in frame_log})), 0
         ),

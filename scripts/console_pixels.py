@@ -37,26 +37,20 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # one place for the Chromium executable and its flags
 from viser_browser import browser_on, robot_blue_px  # noqa: E402
 
-from console.app import ConsoleApp, tune_process_for_ticks  # noqa: E402
-from console.camera.intrinsics import load_intrinsics, load_tracking  # noqa: E402
-from console.camera.sources import CameraFrame, SourceHealth  # noqa: E402
-from console.config import (
-    attachment_names,
-    load_attachment,
-    load_calibration,
-    load_robot,  # noqa: E402
-    load_tolerances,
-)
+from console.app import tune_process_for_ticks  # noqa: E402
+from console.assembly import build_console  # noqa: E402
+from console.camera.intrinsics import load_intrinsics  # noqa: E402
+from console.camera.sources import CameraFrame, SourceHealth, SourceState  # noqa: E402
+from console.configs import load_console_configs  # noqa: E402
 from console.core.sensing import JointEstimator  # noqa: E402
-from console.description.shapes import load_robot_shape  # noqa: E402
+from console.sensors.pty import PtySink  # noqa: E402
 from console.sensors.reader import SerialReader  # noqa: E402
-from console.sensors.simulator import PtySink, Trajectory, frames_for  # noqa: E402
+from console.sensors.simulator import Trajectory, frames_for  # noqa: E402
 from console.sensors.wire import encode_frame  # noqa: E402
 
 RATE_HZ = 100.0
-HELD_POSE_RAD = np.array(
-    [0.0, 2.157, -1.826, -1.543, 1.029]
-)  # the demo's arm 45 s in, in preparation
+# the demo's arm 45 s in, in preparation
+HELD_POSE_RAD = np.array([0.0, 2.157, -1.826, -1.543, 1.029])
 SWITCH_RAD = math.radians(8.0)  # joint 2 between the two poses: the whole arm moves on the screen
 SWITCHES = 16
 HOLD_S = (
@@ -116,7 +110,7 @@ class NoCamera:
         return None
 
     def health(self) -> SourceHealth:
-        return SourceHealth(self.name, "opening", 0, None)
+        return SourceHealth(self.name, SourceState.OPENING, 0, None)
 
 
 class Board:
@@ -179,9 +173,8 @@ def _wait_for_robot(page, timeout_s: float = 90.0) -> None:
 
 
 def measure(switches: int = SWITCHES) -> dict:
-    robot = load_robot()
-    estimator = JointEstimator(robot, load_calibration(robot))
-    attachments = {name: load_attachment(name) for name in attachment_names()}
+    configs = load_console_configs()
+    estimator = configs.estimator
     rng = random.Random(0)
     with tempfile.TemporaryDirectory() as folder, contextlib.ExitStack() as stack:
         sink = PtySink(Path(folder) / "tty")
@@ -191,17 +184,7 @@ def measure(switches: int = SWITCHES) -> dict:
         with contextlib.redirect_stdout(sys.stderr):  # viser's banner: stdout is the JSON line
             server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         stack.callback(server.stop)
-        app = ConsoleApp(
-            server,
-            robot,
-            load_robot_shape(),
-            attachments,
-            reader,
-            NoCamera(),
-            load_intrinsics(),
-            load_tracking(),
-            load_tolerances(),
-        ).start()
+        app = build_console(server, configs, reader, NoCamera(), load_intrinsics()).start()
         stack.callback(app.stop)
         tune_process_for_ticks()
         board = stack.enter_context(Board(sink, estimator))

@@ -14,13 +14,15 @@ import numpy as np
 import pytest
 
 from console.camera.detect import detect_tags, tag_corners_m
-from console.camera.intrinsics import load_intrinsics, load_tracking
+from console.camera.intrinsics import load_intrinsics
 from console.camera.locator import AttachmentLocator
 from console.camera.synthetic import Lighting, SceneTag, docking_scene, look_at, render
-from console.config import load_attachment
-from console.core.compensation import inverse_transform, mounted_transform, rpy_matrix, tee_in_base
+from console.config import load_attachment, load_tracking
+from console.core.compensation import frame_in_link, tee_in_base
 from console.core.kinematics import forward_kinematics
-from console.core.tracking import Sighting, TeeTracker, rotation_angle_rad
+from console.core.placement import tee_at_rest_in_world
+from console.core.tracking import TeeCandidates, TeeTracker, TrackState, rotation_angle_rad
+from console.core.transforms import inverse_transform, rpy_matrix
 
 PREPARATION = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
 TARGET = np.array([2.7, 0.15, 0.45])  # between the quick-hitch and the hammer's tag
@@ -34,11 +36,10 @@ def setup(robot, hammer):
 
 
 def tee_pose(attachment, x=2.8, y=0.0, z=None):
-    rz = attachment.rest_rz_rad
-    pose = np.eye(4)
-    pose[:3, :3] = [[math.cos(rz), -math.sin(rz), 0], [0, 0, -1], [math.sin(rz), math.cos(rz), 0]]
-    pose[:3, 3] = (x, y, attachment.support_drop_m if z is None else z)
-    return pose
+    """T_base_tee: the attachment lying at rest at (x, y) ahead of the base."""
+    T_base_tee = tee_at_rest_in_world(attachment)
+    T_base_tee[:3, 3] = (x, y, attachment.support_drop_m if z is None else z)
+    return T_base_tee
 
 
 def camera_at(distance_m, azimuth_deg, elevation=0.25):
@@ -59,9 +60,9 @@ def error_m(robot, setup, hammer, distance, azimuth, lighting=Lighting()):
         lighting,
     )
     sighting = locator.look(image).sighting
-    if sighting.hitch_to_tee is None:
+    if sighting.T_hitch_tee is None:
         return math.inf, sighting
-    return float(np.linalg.norm(sighting.hitch_to_tee[:3, 3] - truth(robot, tee)[:3, 3])), sighting
+    return float(np.linalg.norm(sighting.T_hitch_tee[:3, 3] - truth(robot, tee)[:3, 3])), sighting
 
 
 @pytest.mark.parametrize(
@@ -131,7 +132,7 @@ def test_single_tag_pose_over_1_to_4_m(setup):
             (seen,) = detect_tags(
                 render(camera, [SceneTag(1, 0.15, pose)], Lighting(seed=k)), camera, {1: 0.15}
             )
-            errors.append(np.linalg.norm(seen.camera_to_tag[:3, 3] - pose[:3, 3]) * 1000)
+            errors.append(np.linalg.norm(seen.T_camera_tag[:3, 3] - pose[:3, 3]) * 1000)
         figures[distance] = (float(np.median(errors)), float(np.max(errors)))
         assert figures[distance][0] <= bound_median_mm and figures[distance][1] <= bound_worst_mm
     print("\nsingle tag median/worst mm:", {d: f"{m:.1f}/{w:.1f}" for d, (m, w) in figures.items()})
@@ -149,11 +150,10 @@ def test_compensation_cancels_a_wrong_camera_mounting(robot, hammer, setup):
     real_camera = mount @ knock
     image = render(camera, docking_scene(robot, PREPARATION, [(hammer, tee)], real_camera))
     report = locator.look(image)
-    compensated = tee_in_base(robot, PREPARATION, report.sighting.hitch_to_tee)
+    compensated = tee_in_base(robot, PREPARATION, report.sighting.T_hitch_tee)
     (tag,) = [o for o in report.observations if o.tag_id == hammer.tag.tag_id]
-    naive = (
-        mount @ tag.camera_to_tag @ inverse_transform(mounted_transform(hammer.tag.frame))
-    )  # trusting the mount
+    # trusting the mount
+    naive = mount @ tag.T_camera_tag @ inverse_transform(frame_in_link(hammer.tag.frame))
     error_compensated = np.linalg.norm(compensated[:3, 3] - tee[:3, 3])
     error_naive = np.linalg.norm(naive[:3, 3] - tee[:3, 3])
     assert error_compensated < 0.01 and error_naive > 0.08
@@ -171,26 +171,25 @@ def test_what_the_camera_sees_decides_what_it_says(robot, hammer, setup):
         return locator.look(render(camera, tags)).sighting
 
     nothing = look([])
-    assert nothing.hitch_to_tee is None and nothing.problem == "no tag in view"
+    assert nothing.T_hitch_tee is None and nothing.problem == "no tag in view"
     only_reference = look([reference])
     assert (
-        only_reference.hitch_to_tee is None
-        and only_reference.problem == "no attachment tag in view"
+        only_reference.T_hitch_tee is None and only_reference.problem == "no attachment tag in view"
     )
     only_hammer = look([hammer_tag])
-    assert only_hammer.attachment == "breaker_hammer" and only_hammer.hitch_to_tee is None
+    assert only_hammer.attachment == "breaker_hammer" and only_hammer.T_hitch_tee is None
     assert only_hammer.problem == "the reference tag on the quick-hitch is not in view"
-    stranger = SceneTag(17, 0.15, hammer_tag.camera_to_tag @ _shift(0.0, 0.35))
+    stranger = SceneTag(17, 0.15, hammer_tag.T_camera_tag @ _shift(0.0, 0.35))
     with_stranger = look([reference, hammer_tag, stranger])
     assert with_stranger.unknown_ids == (17,) and with_stranger.attachment == "breaker_hammer"
-    assert with_stranger.hitch_to_tee is not None
+    assert with_stranger.T_hitch_tee is not None
     # two attachments: the one nearer the quick-hitch is the one to dock
     far_grabber = tee_pose(grabber, x=3.5, y=-0.6)
     both = docking_scene(robot, PREPARATION, [(hammer, tee), (grabber, far_grabber)], view)
     two = look(both)
     assert two.attachment == "breaker_hammer" and [name for name, _ in two.others] == ["grabber"]
     assert two.problem == "2 attachments in view: guiding to the nearest, breaker_hammer"
-    assert np.linalg.norm(two.hitch_to_tee[:3, 3] - truth(robot, tee)[:3, 3]) < 0.01
+    assert np.linalg.norm(two.T_hitch_tee[:3, 3] - truth(robot, tee)[:3, 3]) < 0.01
 
 
 def _shift(x, y):
@@ -200,79 +199,113 @@ def _shift(x, y):
 
 
 def test_grazing_tags_are_not_used(robot, hammer, setup):
+    """Both tags found, but seen too obliquely for a pose: refused, each with its reason; from a
+    less oblique side the same scene gives {T}."""
     camera, tracking, locator, _ = setup
     tee = tee_pose(hammer)
-    # the camera almost in the plane of the tags: they face +Y, it looks along X from behind the
-    # robot
-    view = look_at(np.array([0.2, 0.6, 0.9]), TARGET)
-    sighting = locator.look(
-        render(camera, docking_scene(robot, PREPARATION, [(hammer, tee)], view))
-    ).sighting
-    assert sighting.hitch_to_tee is None
-    assert (
-        any("too obliquely" in reason for reason in sighting.rejected)
-        or sighting.problem == "no tag in view"
+
+    def look(azimuth_deg):
+        view = camera_at(2.0, azimuth_deg, elevation=0.1)
+        return locator.look(
+            render(camera, docking_scene(robot, PREPARATION, [(hammer, tee)], view))
+        )
+
+    grazing = look(78.0)
+    angles = {o.tag_id: o.view_angle_rad for o in grazing.observations}
+    assert set(angles) == {robot.reference_tag.tag_id, hammer.tag.tag_id}  # both found ...
+    assert min(angles.values()) > tracking.max_view_angle_rad  # ... beyond the limit
+    assert grazing.sighting.T_hitch_tee is None
+    assert grazing.sighting.problem == "the attachment tag is not usable"
+    assert sorted(grazing.sighting.rejected) == sorted(
+        f"tag {tag_id} is seen at {math.degrees(angle):.0f} deg, too obliquely"
+        for tag_id, angle in angles.items()
     )
+    assert look(50.0).sighting.T_hitch_tee is not None
 
 
 def _tracker(tracking):
-    return TeeTracker(
-        jump_m=tracking.jump_m,
-        jump_rad=tracking.jump_rad,
-        confirm_frames=tracking.confirm_frames,
-        smoothing=tracking.smoothing,
-        lost_after_s=tracking.lost_after_s,
+    """The tracker the console runs, speed allowances included."""
+    return TeeTracker.from_settings(tracking)
+
+
+def _seen(*T_base_tee, name="breaker_hammer"):
+    return TeeCandidates(name, T_base_tee)
+
+
+def _in_base(robot, sighting):
+    """A sighting's candidates put in {B} through the preparation pose, as the console does."""
+    if sighting.T_hitch_tee is None:
+        return None
+    T_hitch_tee = (sighting.T_hitch_tee, *sighting.alternatives)
+    return TeeCandidates(
+        sighting.attachment, tuple(tee_in_base(robot, PREPARATION, T) for T in T_hitch_tee)
     )
-
-
-def _sighting(pose, name="breaker_hammer"):
-    return Sighting(name, pose, (), (), (), None)
 
 
 def test_tracker_refuses_a_jump_until_it_is_confirmed(setup):
     tracking = setup[1]
     tracker = _tracker(tracking)
-    assert tracker.update(0.0, None).state == "waiting"
+    assert tracker.update(0.0, None).state is TrackState.WAITING
     base = _shift(0.3, -0.2)
     for i in range(10):
-        state = tracker.update(0.05 * i, _sighting(base @ _shift(0.001 * (-1) ** i, 0.0)))
+        state = tracker.update(0.05 * i, _seen(base @ _shift(0.001 * (-1) ** i, 0.0)))
     assert (
-        state.state == "tracking"
-        and np.linalg.norm(state.hitch_to_tee[:3, 3] - base[:3, 3]) < 0.001
+        state.state is TrackState.TRACKING
+        and np.linalg.norm(state.T_base_tee[:3, 3] - base[:3, 3]) < 0.001
     )
     flipped = base.copy()
-    flipped[:3, :3] = rpy_matrix(
-        0.0, math.radians(40.0), 0.0
-    )  # the mirror IPPE solution, one frame
-    state = tracker.update(0.55, _sighting(flipped))
-    assert (
-        rotation_angle_rad(state.hitch_to_tee[:3, :3]) < math.radians(0.5) and state.outliers == 1
-    )
-    moved = base @ _shift(
-        0.2, 0.0
-    )  # the attachment really moved: after confirm_frames agreeing sightings
+    # the mirror IPPE solution, one frame
+    flipped[:3, :3] = rpy_matrix(0.0, math.radians(40.0), 0.0)
+    state = tracker.update(0.55, _seen(flipped))
+    assert rotation_angle_rad(state.T_base_tee[:3, :3]) < math.radians(0.5) and state.outliers == 1
+    # the attachment really moved, faster than the robot drives (0.2 m in 0.15 s): outliers until
+    # confirm_frames sightings agree, then the track is there at once
+    moved = base @ _shift(0.2, 0.0)
     for i in range(tracking.confirm_frames):
-        state = tracker.update(0.6 + 0.05 * i, _sighting(moved))
-    assert np.linalg.norm(state.hitch_to_tee[:3, 3] - moved[:3, 3]) < 1e-9
+        state = tracker.update(0.6 + 0.01 * i, _seen(moved))
+        if i < tracking.confirm_frames - 1:
+            assert np.linalg.norm(state.T_base_tee[:3, 3] - base[:3, 3]) < 0.001
+    assert np.linalg.norm(state.T_base_tee[:3, 3] - moved[:3, 3]) < 1e-9
+    assert state.outliers == 1 + tracking.confirm_frames  # the flip, and each of these
+
+
+def test_tracker_follows_the_robot_driving(setup):
+    """{T} moving in {B} as fast as the robot may drive is followed frame by frame, no outlier."""
+    tracking = setup[1]
+    tracker = _tracker(tracking)
+    step_s = 0.25  # the demo camera's 4 frames a second
+    # The smoothed track lags a steady motion by step (1 - a) / a, so each new sighting lies
+    # step / a from it: inside the jump plus the driving allowance up to this speed (0.17 m/s
+    # here; faster, the track re-confirms every confirm_frames sightings instead).
+    a = tracking.smoothing
+    step_m = 0.8 * a * (tracking.jump_m + tracking.max_speed_m_s * step_s)
+    assert step_m / a > tracking.jump_m  # the allowance, not the jump alone, is what follows it
+    for i in range(tracking.confirm_frames + 10):
+        state = tracker.update(i * step_s, _seen(_shift(0.3 + step_m * i, 0.0)))
+    assert state.state is TrackState.TRACKING and state.outliers == 0
+    lag_m = (0.3 + step_m * i) - state.T_base_tee[0, 3]
+    assert 0.0 < lag_m < 1.05 * step_m * (1 - a) / a  # following, smoothed
 
 
 def test_tracker_ages_and_loses_the_attachment(setup):
     tracking = setup[1]
     tracker = _tracker(tracking)
     for i in range(tracking.confirm_frames):
-        state = tracker.update(0.8 + 0.05 * i, _sighting(_shift(0.3, 0.0)))
-    assert state.state == "tracking"
+        state = tracker.update(0.8 + 0.05 * i, _seen(_shift(0.3, 0.0)))
+    assert state.state is TrackState.TRACKING
     aged = tracker.update(state_time := 0.8 + 0.05 * (tracking.confirm_frames - 1) + 0.5, None)
-    assert aged.state == "tracking" and aged.age_s == pytest.approx(0.5)
+    assert aged.state is TrackState.TRACKING and aged.age_s == pytest.approx(0.5)
     lost = tracker.update(state_time + tracking.lost_after_s, None)
     assert (
-        lost.state == "lost" and lost.hitch_to_tee is None and lost.attachment == "breaker_hammer"
+        lost.state is TrackState.LOST
+        and lost.T_base_tee is None
+        and lost.attachment == "breaker_hammer"
     )
     # seen again: a fresh track, not a blend with the stale pose
     later = _shift(0.34, 0.0)
     for i in range(tracking.confirm_frames):
-        state = tracker.update(10.0 + 0.05 * i, _sighting(later))
-    assert np.linalg.norm(state.hitch_to_tee[:3, 3] - later[:3, 3]) < 1e-9
+        state = tracker.update(10.0 + 0.05 * i, _seen(later))
+    assert np.linalg.norm(state.T_base_tee[:3, 3] - later[:3, 3]) < 1e-9
 
 
 def test_tracker_never_shows_a_pose_one_frame_vouches_for(setup):
@@ -286,20 +319,18 @@ def test_tracker_never_shows_a_pose_one_frame_vouches_for(setup):
     # candidates
     for i in range(tracking.confirm_frames - 1):
         best, other = (mirror, true) if i % 2 else (true, mirror)
-        state = tracker.update(
-            0.05 * i, Sighting("breaker_hammer", best, (), (), (), None, (other,))
-        )
-        assert state.state == "waiting"  # not yet: no single frame is believed
-    state = tracker.update(1.0, Sighting("breaker_hammer", mirror, (), (), (), None, (true,)))
+        state = tracker.update(0.05 * i, _seen(best, other))
+        assert state.state is TrackState.WAITING  # not yet: no single frame is believed
+    state = tracker.update(1.0, _seen(mirror, true))
     assert (
-        state.state == "tracking" and np.linalg.norm(state.hitch_to_tee[:3, 3] - true[:3, 3]) < 1e-9
+        state.state is TrackState.TRACKING
+        and np.linalg.norm(state.T_base_tee[:3, 3] - true[:3, 3]) < 1e-9
     )
-    state = tracker.update(1.05, Sighting("breaker_hammer", mirror, (), (), (), None, (true,)))
-    assert (
-        np.linalg.norm(state.hitch_to_tee[:3, 3] - true[:3, 3]) < 1e-9
-    )  # the mirror is never taken
+    state = tracker.update(1.05, _seen(mirror, true))
+    # the mirror is never taken
+    assert np.linalg.norm(state.T_base_tee[:3, 3] - true[:3, 3]) < 1e-9
     # another attachment, one frame: the track stays
-    state = tracker.update(1.1, _sighting(_shift(1.0, 1.0), name="grabber"))
+    state = tracker.update(1.1, _seen(_shift(1.0, 1.0), name="grabber"))
     assert state.attachment == "breaker_hammer"
 
 
@@ -320,14 +351,14 @@ def test_at_4_m_frames_resolve_what_one_image_cannot(robot, hammer, setup):
             Lighting(noise=3.0, blur_px=0.8, gain=0.8, seed=i),
         )
         sighting = locator.look(image).sighting
-        if sighting.hitch_to_tee is not None:
+        if sighting.T_hitch_tee is not None:
             worst_single = max(
                 worst_single,
-                float(np.linalg.norm(sighting.hitch_to_tee[:3, 3] - truth(robot, tee)[:3, 3])),
+                float(np.linalg.norm(sighting.T_hitch_tee[:3, 3] - truth(robot, tee)[:3, 3])),
             )
-        state = tracker.update(i / 30, sighting)
-    assert state.state == "tracking"
-    error = np.linalg.norm(state.hitch_to_tee[:3, 3] - truth(robot, tee)[:3, 3])
+        state = tracker.update(i / 30, _in_base(robot, sighting))
+    assert state.state is TrackState.TRACKING
+    error = np.linalg.norm(state.T_base_tee[:3, 3] - tee[:3, 3])
     print(
         f"\n4 m, 30 frames: tracked error {error * 1000:.1f} mm, worst single image {worst_single * 1000:.1f} mm"
     )
@@ -342,7 +373,7 @@ def test_tag_corner_order_matches_opencv(setup):
     pose[:3, :3] = rpy_matrix(math.pi, 0.0, 0.0)
     pose[:3, 3] = (0.0, 0.0, 1.5)
     (seen,) = detect_tags(render(camera, [SceneTag(0, 0.15, pose)]), camera, {0: 0.15})
-    assert rotation_angle_rad(seen.camera_to_tag[:3, :3].T @ pose[:3, :3]) < math.radians(1.0)
+    assert rotation_angle_rad(seen.T_camera_tag[:3, :3].T @ pose[:3, :3]) < math.radians(1.0)
     assert tag_corners_m(0.15).shape == (4, 3)
 
 
@@ -424,6 +455,42 @@ def test_printed_sheets_are_current_and_true_to_size():
     assert round(sheet.info["dpi"][0]) == DPI
     plate = np.asarray(sheet.convert("L"))[2:-2]
     black_rows = np.flatnonzero(plate[:, plate.shape[1] // 2] < 128)
-    assert (
-        abs((black_rows.max() - black_rows.min() + 1) - pixels(0.15)) <= 3
-    )  # the black square is 150 mm
+    # the black square is 150 mm
+    assert abs((black_rows.max() - black_rows.min() + 1) - pixels(0.15)) <= 3
+
+
+def test_the_estimate_keeps_each_pose_in_its_own_frame(robot, hammer, setup):
+    """One camera frame's estimate: {T} in {W} from the image alone, {T} in {B} tracked, {C} in
+    {B}. At the preparation pose {W} is metres from {B}, so a pose put in the wrong frame (as
+    the tracked {T} once was, {B} under a {W} name) is metres off here."""
+    from console.camera.estimator import CameraEstimator, CameraJob
+    from console.core.planner import solve_for_tee
+    from console.pipeline import CameraPipeline
+
+    camera, tracking, _, grabber = setup
+    attachments = {hammer.name: hammer, grabber.name: grabber}
+    T_base_tee = tee_pose(hammer)
+    T_base_camera = camera_at(2.5, -10)
+    image = render(camera, docking_scene(robot, PREPARATION, [(hammer, T_base_tee)], T_base_camera))
+    T_base_hitch = forward_kinematics(robot.arm, PREPARATION)[5]
+    assert np.linalg.norm(T_base_hitch[:3, 3]) > 2.0
+    estimator = CameraEstimator(robot, attachments, camera, tracking)
+    for i in range(tracking.confirm_frames):
+        estimate = estimator.estimate(CameraJob(i, 0.25 * i, image, None, PREPARATION, change=1))
+
+    def off_m(T_a, T_b):
+        return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
+
+    assert off_m(estimate.sighting.T_hitch_tee, inverse_transform(T_base_hitch) @ T_base_tee) < 0.01
+    assert off_m(estimate.tracked.T_base_tee, T_base_tee) < 0.01
+    assert off_m(estimate.T_base_camera, T_base_camera) < 0.03
+    # the docking solve after it is for {T} in {B}
+    update = CameraPipeline(robot, attachments, camera, tracking).process(
+        CameraJob(0, 0.0, image, None, PREPARATION, change=1)
+    )
+    assert update.solution is None  # one frame vouches for nothing
+    pipeline = CameraPipeline(robot, attachments, camera, tracking)
+    for i in range(tracking.confirm_frames):
+        update = pipeline.process(CameraJob(i, 0.25 * i, image, None, PREPARATION, change=1))
+    expected = solve_for_tee(robot, hammer, update.estimate.tracked.T_base_tee)
+    assert update.solution.base_target.tee_target == expected.base_target.tee_target

@@ -1,4 +1,5 @@
-"""The camera side in its own process gives what it gives in-process, and a dead worker is replaced."""
+"""The camera pipeline in its own process gives what it gives in-process, and a dead worker is
+replaced."""
 
 import os
 import time
@@ -7,10 +8,12 @@ import numpy as np
 import pytest
 
 from console.camera import worker as worker_module
-from console.camera.intrinsics import load_tracking
-from console.camera.side import CameraJob, CameraSide
+from console.assembly import CAMERA_PIPELINE
+from console.camera.estimator import CameraJob
 from console.camera.worker import RESTART_BACKOFF_S, WORKER_NICE, CameraWorker
-from console.config import attachment_names, load_attachment
+from console.config import attachment_names, load_attachment, load_tracking
+from console.core.tracking import TrackState
+from console.pipeline import CameraPipeline
 from console.recording import schemas
 from console.recording.session import read_session
 from console.recording.simulate import demo_path
@@ -47,30 +50,33 @@ def _side_args(robot, demo) -> tuple:
 
 
 def test_worker_results_equal_in_process_results(robot, demo):
-    side = CameraSide(*_side_args(robot, demo))
-    worker = CameraWorker().start().setup(*_side_args(robot, demo))
+    pipeline = CameraPipeline(*_side_args(robot, demo))
+    worker = CameraWorker(CAMERA_PIPELINE).start().setup(*_side_args(robot, demo))
     try:
         for job in _jobs(demo, 45.0, 6):
-            ours, theirs = side.process(job), worker.process(job)
-            assert theirs.index == job.index and theirs.tracked.state == ours.tracked.state
-            if ours.tracked.hitch_to_tee is not None:
+            ours, theirs = pipeline.process(job), worker.process(job)
+            mine, its = ours.estimate, theirs.estimate
+            assert its.index == job.index and its.tracked.state == mine.tracked.state
+            if mine.tracked.T_base_tee is not None:
                 np.testing.assert_allclose(
-                    theirs.tracked.hitch_to_tee, ours.tracked.hitch_to_tee, atol=1e-12
+                    its.tracked.T_base_tee, mine.tracked.T_base_tee, atol=1e-12
                 )
-                assert theirs.solution[0].reachable == ours.solution[0].reachable
-            assert theirs.panel_jpeg == ours.panel_jpeg
-        assert (
-            ours.tracked.state == "tracking"
-        )  # the demo at 45 s: the hammer in view, tracked after a few frames
+                assert theirs.solution.usable == ours.solution.usable
+                assert (
+                    theirs.solution.base_target.tee_target == ours.solution.base_target.tee_target
+                )
+            assert its.panel_jpeg == mine.panel_jpeg
+        # the demo at 45 s: the hammer in view, tracked after a few frames
+        assert mine.tracked.state is TrackState.TRACKING
     finally:
         worker.stop()
 
 
 def test_a_dead_worker_is_restarted(robot, demo):
-    worker = CameraWorker().start().setup(*_side_args(robot, demo))
+    worker = CameraWorker(CAMERA_PIPELINE).start().setup(*_side_args(robot, demo))
     try:
         jobs = list(_jobs(demo, 45.0, 2))
-        assert worker.process(jobs[0]).index == jobs[0].index
+        assert worker.process(jobs[0]).estimate.index == jobs[0].index
         worker._process.kill()
         worker._process.join()
         with pytest.raises(RuntimeError, match="restarted"):
@@ -78,24 +84,24 @@ def test_a_dead_worker_is_restarted(robot, demo):
         with pytest.raises(RuntimeError, match="restarting"):  # not replaced in a tight loop
             worker.process(jobs[1])
         time.sleep(RESTART_BACKOFF_S[0] + 0.1)
-        assert worker.process(jobs[1]).index == jobs[1].index  # the new one works
+        assert worker.process(jobs[1]).estimate.index == jobs[1].index  # the new one works
     finally:
         worker.stop()
 
 
 def test_a_bad_frame_is_an_error_not_the_end(robot, demo):
-    worker = CameraWorker().start().setup(*_side_args(robot, demo))
+    worker = CameraWorker(CAMERA_PIPELINE).start().setup(*_side_args(robot, demo))
     try:
         with pytest.raises(RuntimeError):
             worker.process(CameraJob(0, 0.0, None, b"not a jpeg", None, change=1))
         good = next(_jobs(demo, 45.0, 1))
-        assert worker.process(good).index == good.index
+        assert worker.process(good).estimate.index == good.index
     finally:
         worker.stop()
 
 
 def test_stop_ends_an_idle_worker_and_never_restarts_it(robot, demo):
-    worker = CameraWorker().start().setup(*_side_args(robot, demo))
+    worker = CameraWorker(CAMERA_PIPELINE).start().setup(*_side_args(robot, demo))
     process = worker._process
     worker.stop()
     assert not process.is_alive()
@@ -123,13 +129,12 @@ def _may_leave_idle() -> bool:
 
 @needs_idle_policy
 def test_a_ready_worker_runs_at_idle_priority(robot, demo):
-    worker = CameraWorker().start().setup(*_side_args(robot, demo))
+    worker = CameraWorker(CAMERA_PIPELINE).start().setup(*_side_args(robot, demo))
     try:
-        assert (
-            os.getpriority(os.PRIO_PROCESS, worker._process.pid) == WORKER_NICE
-        )  # while it imports
+        # while it imports
+        assert os.getpriority(os.PRIO_PROCESS, worker._process.pid) == WORKER_NICE
         job = next(_jobs(demo, 45.0, 1))
-        assert worker.process(job).index == job.index
+        assert worker.process(job).estimate.index == job.index
         assert _policies(worker._process.pid) == {os.SCHED_IDLE}  # every thread, OpenCV's too
     finally:
         worker.stop()
@@ -152,13 +157,13 @@ def test_a_starved_worker_goes_back_to_its_nice_level(
             setscheduler(pid, policy, param)
 
         monkeypatch.setattr(worker_module.os, "sched_setscheduler", refuse_to_leave_idle)
-    worker = CameraWorker().start().setup(*_side_args(robot, demo))
+    worker = CameraWorker(CAMERA_PIPELINE).start().setup(*_side_args(robot, demo))
     try:
         jobs = list(_jobs(demo, 45.0, 2))
         first = worker._process.pid
-        assert worker.process(jobs[0]).index == jobs[0].index  # the result still counts
+        assert worker.process(jobs[0]).estimate.index == jobs[0].index  # the result still counts
         assert "idle priority" in caplog.text
-        assert worker.process(jobs[1]).index == jobs[1].index
+        assert worker.process(jobs[1]).estimate.index == jobs[1].index
         pid = worker._process.pid
         assert (
             pid == first
@@ -173,7 +178,7 @@ def test_a_starved_worker_goes_back_to_its_nice_level(
 def test_a_worker_starved_outright_is_replaced_by_a_niced_one(robot, demo, monkeypatch, caplog):
     """No result at all at idle priority (a machine busy on every core): the next worker is not
     idle."""
-    worker = CameraWorker().start().setup(*_side_args(robot, demo))
+    worker = CameraWorker(CAMERA_PIPELINE).start().setup(*_side_args(robot, demo))
     try:
         jobs = list(_jobs(demo, 45.0, 2))
         worker._await_ready()
@@ -184,7 +189,7 @@ def test_a_worker_starved_outright_is_replaced_by_a_niced_one(robot, demo, monke
         assert "no result at idle priority" in caplog.text
         monkeypatch.setattr(worker_module, "RESULT_TIMEOUT_S", 5.0)
         time.sleep(RESTART_BACKOFF_S[0] + 0.1)
-        assert worker.process(jobs[1]).index == jobs[1].index
+        assert worker.process(jobs[1]).estimate.index == jobs[1].index
         assert _policies(worker._process.pid) == {os.SCHED_OTHER}
         assert os.getpriority(os.PRIO_PROCESS, worker._process.pid) == WORKER_NICE
     finally:

@@ -204,9 +204,8 @@ def _assert_full_panel(text: str) -> None:
     for name in STAGE_NAMES:
         assert name in text, text
     assert _active_stage(text) is not None, text
-    assert re.match(r"Sensor link .+: \d+ Hz, age ", _line(text, "Sensor link")), (
-        text
-    )  # any state: it is shown
+    # any state: it is shown
+    assert re.match(r"Sensor link .+: \d+ Hz, age ", _line(text, "Sensor link")), text
     assert re.match(r"Camera .+, tag age ", _line(text, "Camera")), text
     assert _line(text, "Base forward"), text
 

@@ -26,12 +26,13 @@ import pytest
 import viser
 from waiting import wait_for
 
-from console.app import ConsoleApp
-from console.camera.intrinsics import load_tracking
-from console.camera.sources import SourceHealth
-from console.config import attachment_names, load_attachment, load_calibration, load_tolerances
+from console.app import TickLog
+from console.assembly import build_console
+from console.camera.sources import SourceHealth, SourceState
+from console.config import load_calibration
+from console.configs import load_console_configs
 from console.core.sensing import JointEstimator
-from console.description.shapes import load_robot_shape
+from console.core.stages import Stage
 from console.recording.replay import Replay
 from console.recording.session import read_session
 from console.recording.simulate import demo_path
@@ -126,11 +127,10 @@ class GatedCamera:
 
     def health(self) -> SourceHealth:
         if self._held is None:
-            return SourceHealth(self.name, "opening", 0, None)
+            return SourceHealth(self.name, SourceState.OPENING, 0, None)
         age = time.monotonic() - self._held.received_s
-        return SourceHealth(
-            self.name, "streaming" if age < 1.0 else "stalled", self._held.index + 1, age
-        )
+        state = SourceState.STREAMING if age < 1.0 else SourceState.STALLED
+        return SourceHealth(self.name, state, self._held.index + 1, age)
 
 
 def _free_port() -> int:
@@ -148,18 +148,15 @@ def live(robot, tmp_path):
     reader = SerialReader(relay.url, JointEstimator(robot, load_calibration(robot))).start()
     camera = GatedCamera(replay.camera)
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
-    attachments = {name: load_attachment(name) for name in attachment_names()}
-    app = ConsoleApp(
+    ticks = TickLog()
+    app = build_console(
         server,
-        robot,
-        load_robot_shape(),
-        attachments,
+        load_console_configs(),
         reader,
         camera,
         session.intrinsics,
-        load_tracking(),
-        load_tolerances(),
-        session_clock=replay.position_s,
+        clock=replay,
+        observer=ticks,
     ).start()
     try:
         yield app, relay, camera, reader
@@ -228,9 +225,9 @@ def test_camera_stalls_and_returns(live):
 def test_ticks_follow_the_100_hz_link_without_backlog(live):
     """A tick per sensor frame (or the latest, if one was slower), never a queue of old ones."""
     app, _, _, reader = live
-    assert wait_for(lambda: len(app.tick_log) > 50, timeout_s=20.0)
+    assert wait_for(lambda: len(app.observer.entries) > 50, timeout_s=20.0)
     time.sleep(2.0)
-    log = list(app.tick_log)[-150:]
+    log = list(app.observer.entries)[-150:]
     arrivals = np.array([a for a, _, _ in log])
     delays = np.array([s - a for a, _, s in log])
     assert np.all(np.diff(arrivals) >= 0)  # each tick takes a newer frame than the last
@@ -300,9 +297,8 @@ def test_serve_runs_live_and_reports_link_events(tmp_path):
     assert any("connected" in e and "disconnected" not in e for e in events)
     assert any("disconnected" in e for e in events), err
     assert "connected" in events[-1] and "disconnected" not in events[-1]  # back at the end
-    assert any(
-        "camera" in line and "ended" in line for line in err.splitlines()
-    )  # the file ran out: said so
+    # the file ran out: said so
+    assert any("camera" in line and "ended" in line for line in err.splitlines())
     assert "Traceback" not in err
     assert relay.back_from_console == b""
 
@@ -342,30 +338,30 @@ def test_a_new_change_starts_afresh_on_request_and_when_a_replay_goes_back(robot
     start."""
     from test_console_screenshots import stepped_console
 
-    with stepped_console(robot) as (app, link, camera):
+    with stepped_console() as (app, link, camera):
         for index, (at_s, _) in enumerate(camera.frames):
             camera.index, link.now = index, at_s
-            state = app.tick(at_s).state
-            if state.guidance.stage == "preparation":
+            state = app.step(at_s).state
+            if state.guidance.stage is Stage.PREPARATION:
                 break
         assert (
-            state.guidance.stage == "preparation"
-            and state.guidance.stage_times_s["initialization"] > 20.0
+            state.guidance.stage is Stage.PREPARATION
+            and state.guidance.stage_times_s[Stage.INITIALIZATION] > 20.0
         )
         app.request_new_change()
-        state = app.tick(link.now + 0.1).state
-        assert state.guidance.stage == "initialization"
-        assert state.guidance.stage_times_s["initialization"] == pytest.approx(0.0, abs=0.2)
+        state = app.step(link.now + 0.1).state
+        assert state.guidance.stage is Stage.INITIALIZATION
+        assert state.guidance.stage_times_s[Stage.INITIALIZATION] == pytest.approx(0.0, abs=0.2)
         for index, (at_s, _) in enumerate(camera.frames[index : index + 40], start=index):
             camera.index, link.now = index, at_s
-            state = app.tick(at_s).state
+            state = app.step(at_s).state
+        # the parked robot passes initialization again at once
+        assert state.guidance.stage is Stage.PREPARATION
+        camera.index = 0
+        link.seek(0.0)  # the replay loops: it says so
+        state = app.step(0.0).state
         assert (
-            state.guidance.stage == "preparation"
-        )  # the parked robot passes initialization again at once
-        camera.index, link.now = 0, 0.0  # the replay loops
-        state = app.tick(0.0).state
-        assert (
-            state.guidance.stage == "initialization"
+            state.guidance.stage is Stage.INITIALIZATION
             and sum(state.guidance.stage_times_s.values()) < 0.2
         )
 
@@ -382,47 +378,46 @@ def test_panel_numbers_refresh_at_a_readable_rate_and_changes_of_state_at_once(r
     wall = SimpleNamespace(now=1000.0)
     monkeypatch.setattr(console_view, "time", SimpleNamespace(monotonic=lambda: wall.now))
     step_s = 0.3 * console_view.PANEL_REFRESH_S
-    with stepped_console(robot) as (app, link, camera):
+    with stepped_console() as (app, link, camera):
         for index, (at_s, _) in enumerate(camera.frames):
             camera.index, link.now = index, at_s
-            state = app.tick(at_s).state
-            if state.guidance.stage == "preparation" and at_s > LIVE_FROM_S:
+            state = app.step(at_s).state
+            if state.guidance.stage is Stage.PREPARATION and at_s > LIVE_FROM_S:
                 break
         assert state.guidance.live
         shown = app.view.numbers.content
         states = []
-        for _ in range(
-            3
-        ):  # three ticks within the refresh time, on both clocks: the arm moves, the text waits
+        # three ticks within the refresh time, on both clocks: the arm moves, the text waits
+        for _ in range(3):
             link.now += step_s
             wall.now += step_s
-            states.append(app.tick(link.now).state)
-        assert states[-1].guidance.joint_deltas_rad != state.guidance.joint_deltas_rad
+            states.append(app.step(link.now).state)
+        deltas = state.guidance.measures.joint_deltas_rad
+        assert states[-1].guidance.measures.joint_deltas_rad != deltas
         assert app.view.numbers.content == shown
         link.now += step_s
         wall.now += step_s  # past the refresh time: the numbers are this tick's
-        state = app.tick(link.now).state
-        theta2 = math.degrees(state.guidance.joint_deltas_rad[1])
+        state = app.step(link.now).state
+        theta2 = math.degrees(state.guidance.measures.joint_deltas_rad[1])
         assert f"θ2 {theta2:.1f} °" in app.view.numbers.content != shown
         app.request_new_change()  # a new stage shows on its tick, inside the refresh time
         link.now += 0.01
         wall.now += 0.01
-        state = app.tick(link.now).state
-        assert state.guidance.stage == "initialization"
+        state = app.step(link.now).state
+        assert state.guidance.stage is Stage.INITIALIZATION
         assert state.guidance.instruction in app.view.instruction.content
         assert "**▶ initialization**" in app.view.stage_list.content
 
 
-@pytest.mark.filterwarnings(
-    "ignore:Queued a .* on a closed connection"
-)  # the panel, after the server went
+# the panel, after the server went
+@pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
 def test_ticks_draw_on_the_servers_loop_and_do_not_hang_once_it_stops(live):
     """Drawn on viser's event-loop thread: each tick's update is complete when the tick ends;
     with the server gone the ticks go on (the panel's state is kept) without waiting for a loop
     that will not run."""
     app, _, _, _ = live
-    assert wait_for(lambda: len(app.tick_log) > 20, timeout_s=20.0)
-    arrived, drawn, ended = app.tick_log[-1]
+    assert wait_for(lambda: len(app.observer.entries) > 20, timeout_s=20.0)
+    arrived, drawn, ended = app.observer.entries[-1]
     assert drawn is not None and arrived <= drawn <= ended
     loop_threads = []
     original = app.view.draw
@@ -434,11 +429,10 @@ def test_ticks_draw_on_the_servers_loop_and_do_not_hang_once_it_stops(live):
     app.view.draw = recording_draw
     assert wait_for(lambda: len(loop_threads) > 5, timeout_s=5.0)
     assert "console tick" not in loop_threads  # never on the tick's own thread
-    app.server.stop()
-    before = len(app.tick_log)
+    app.view.server.stop()
+    before = len(app.observer.entries)
     started = time.monotonic()
-    assert wait_for(
-        lambda: len(app.tick_log) > before + 20, timeout_s=5.0
-    )  # ~100 Hz still, no 1 s waits
+    # ~100 Hz still, no 1 s waits
+    assert wait_for(lambda: len(app.observer.entries) > before + 20, timeout_s=5.0)
     assert time.monotonic() - started < 2.0
-    assert all(d is None for _, d, _ in list(app.tick_log)[-10:])  # and none counted as drawn
+    assert all(d is None for _, d, _ in list(app.observer.entries)[-10:])  # and none counted as drawn

@@ -24,22 +24,13 @@ import viser
 from PIL import Image
 from viser_browser import SCREENSHOT_DIR, ViewCamera, browser_on, robot_blue_px
 
-from console.app import ConsoleApp
-from console.camera.intrinsics import load_tracking
-from console.camera.sources import CameraFrame, SourceHealth
-from console.config import (
-    attachment_names,
-    load_attachment,
-    load_calibration,
-    load_paper_times,
-    load_robot,
-    load_tolerances,
-)
-from console.core.sensing import JointEstimator
-from console.description.shapes import load_robot_shape
+from console.assembly import build_console
+from console.camera.sources import CameraFrame, SourceHealth, SourceState
+from console.configs import load_console_configs
+from console.core.stages import Stage
 from console.recording.session import read_session
 from console.recording.simulate import demo_path
-from console.sensors.reader import LinkHealth, SensorReading
+from console.sensors.source import LinkHealth, LinkState, SensorReading
 from console.sensors.wire import FrameParser, LinkCounters
 
 WIDTH, HEIGHT = 1400, 850
@@ -101,7 +92,7 @@ def _fraction_on(
 
 class SteppedLink:
     """The serial side at a chosen session time: the latest decoded frame, as a SerialReader would
-    give it."""
+    give it; and the session's clock (a replay's: ``seek`` is its jump)."""
 
     def __init__(self, session, estimator):
         parser, start = FrameParser(), session.start_ns
@@ -111,9 +102,17 @@ class SteppedLink:
                 self.states.append(((t - start) / 1e9, estimator.estimate(frame)))
         self.times = np.array([t for t, _ in self.states])
         self.now = 0.0
-        self.silent_from: float | None = (
-            None  # no frame arrives after this session time (None: they all do)
-        )
+        self.epoch = 0
+        # no frame arrives after this session time (None: they all do)
+        self.silent_from: float | None = None
+
+    def now_s(self) -> float:
+        return self.now
+
+    def seek(self, now_s: float) -> None:
+        """The replay jumps (a seek, a loop): the console starts a new change."""
+        self.now = now_s
+        self.epoch += 1
 
     def latest(self):
         last = self.now if self.silent_from is None else min(self.now, self.silent_from)
@@ -127,8 +126,8 @@ class SteppedLink:
         reading = self.latest()
         return LinkHealth(
             "recording",
-            True,
-            "connected",
+            LinkState.CONNECTED,
+            None,
             100.0,
             None if reading is None else reading.age_s,
             LinkCounters(),
@@ -151,7 +150,7 @@ class SteppedCamera:
         )
 
     def health(self):
-        return SourceHealth("recording", "streaming", self.index + 1, 0.0)
+        return SourceHealth("recording", SourceState.STREAMING, self.index + 1, 0.0)
 
 
 def _free_port() -> int:
@@ -175,28 +174,15 @@ def report_dir(tmp_path_factory):
 
 
 @contextmanager
-def stepped_console(robot, **app_options):
-    """The demo's ConsoleApp, stepped by hand: set ``camera.index`` and ``link.now``, then
-    ``app.tick``."""
+def stepped_console(report_dir=None):
+    """The demo's console, built as ``demo`` builds it but with the camera's work in-process and
+    stepped by hand: set ``camera.index`` and ``link.now``, then ``app.step``."""
     session = read_session(demo_path())
-    link, camera = (
-        SteppedLink(session, JointEstimator(robot, load_calibration(robot))),
-        SteppedCamera(session),
-    )
+    configs = load_console_configs()
+    link, camera = SteppedLink(session, configs.estimator), SteppedCamera(session)
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
-    attachments = {n: load_attachment(n) for n in attachment_names()}
-    app = ConsoleApp(
-        server,
-        robot,
-        load_robot_shape(),
-        attachments,
-        link,
-        camera,
-        session.intrinsics,
-        load_tracking(),
-        load_tolerances(),
-        session_clock=lambda: link.now,
-        **app_options,
+    app = build_console(
+        server, configs, link, camera, session.intrinsics, clock=link, report_dir=report_dir
     )
     try:
         yield app, link, camera
@@ -207,19 +193,15 @@ def stepped_console(robot, **app_options):
 @pytest.fixture(scope="module")
 def shots(report_dir):
     results = {}
-    with stepped_console(load_robot(), report_dir=report_dir, paper_times_s=load_paper_times()) as (
-        app,
-        link,
-        camera,
-    ):
-        with browser_on(app.server, width=WIDTH, height=HEIGHT) as page:
+    with stepped_console(report_dir=report_dir) as (app, link, camera):
+        with browser_on(app.view.server, width=WIDTH, height=HEIGHT) as page:
             moments = sorted(MOMENTS.items(), key=lambda item: item[1])
             for index, (at_s, _) in enumerate(camera.frames):
                 camera.index, link.now = index, at_s
                 link.silent_from = (
                     LINK_SILENT_S[0] if LINK_SILENT_S[0] <= at_s < LINK_SILENT_S[1] else None
                 )
-                state = app.tick(at_s).state
+                state = app.step(at_s).state
                 while moments and at_s >= moments[0][1]:
                     name, _ = moments.pop(0)
                     image = page.settled_screenshot()
@@ -253,8 +235,8 @@ def _purple(view: np.ndarray) -> np.ndarray:
 def test_each_stage_is_highlighted_in_turn(shots):
     for name in ("initialization", "preparation", "range_alignment", "angle_alignment"):
         shot = shots[name]
-        stage = name.replace("_", " ")
-        assert shot.state.guidance.stage == stage, (
+        stage = Stage(name.replace("_", " "))
+        assert shot.state.guidance.stage is stage, (
             name,
             shot.state.guidance.stage,
             shot.state.guidance.why_not_live,
@@ -262,7 +244,7 @@ def test_each_stage_is_highlighted_in_turn(shots):
         assert f"▶ {stage}" in shot.text
     times = shots["done"].state.guidance.stage_times_s
     assert (
-        shots["done"].state.guidance.stage == "done"
+        shots["done"].state.guidance.stage is Stage.DONE
         and "attachment change complete" in shots["done"].text
     )
     assert all(times[s] > 0 for s in times) and sum(times.values()) == pytest.approx(87.0, abs=15.0)
@@ -274,15 +256,13 @@ def test_initialization_draws_the_wireframe_and_the_figure_7_band(shots):
     white = view.min(axis=-1) > 220  # unlit white lines render at 226 through the tone mapping
     # the assistance wireframe is white where it was drawn (the robot's tracks may hide a little of
     # it)
-    assert (
-        _fraction_on(white, shot.camera, shot.lines["wireframe"]) > 0.4
-    )  # 0.52 here: the tracks hide the rest
+    # 0.52 here: the tracks hide the rest
+    assert _fraction_on(white, shot.camera, shot.lines["wireframe"]) > 0.4
     r, g, b = view[..., 0], view[..., 1], view[..., 2]
     band = (g > r + 25) & (g > b + 5) & (g > 60)  # the translucent green band over the dark floor
     assert band.sum() > 1200  # 2.4k px here: the recommended band is only 23 cm deep
-    assert (
-        _fraction_on(band, shot.camera, shot.lines["band"]) > 0.5
-    )  # where drawn (0.67: the attachment lies on it)
+    # where drawn (0.67: the attachment lies on it)
+    assert _fraction_on(band, shot.camera, shot.lines["band"]) > 0.5
 
 
 def test_preparation_spheres_are_where_the_planner_put_them(shots):
@@ -308,14 +288,13 @@ def test_alignment_draws_the_paths_and_the_turn_still_to_go(shots):
         shot = shots[name]
         view = _view_pixels(shot.png)
         r, g, b = view[..., 0], view[..., 1], view[..., 2]
-        cyan = (
-            (g > 185) & (b > 205) & (r < 150)
-        )  # {W}'s path (60, 200, 255) renders as (122, 205, 225)
+        # {W}'s path (60, 200, 255) renders as (122, 205, 225)
+        cyan = (g > 185) & (b > 205) & (r < 150)
         red = (r > 200) & (g < 90) & (b < 90)  # the collision ellipse
         assert _fraction_on(cyan, shot.camera, shot.lines["hitch"]) > 0.6, name
         assert _fraction_on(red, shot.camera, shot.lines["ellipse"]) > 0.6, name
         assert shot.lines["lift"] is not None and shot.lines["edge"] is not None
-        angle = math.degrees(shot.state.guidance.angle_left_rad)
+        angle = math.degrees(shot.state.guidance.measures.angle_left_rad)
         assert shot.turn_label == f"turn joint 4: {angle:.1f}°"
         assert "collision margin N/A" not in shots[name].text
 
@@ -329,7 +308,7 @@ def test_tag_loss_shows_na_and_the_last_guidance_greyed(shots):
     shot = shots["tag_lost"]
     assert not shot.state.guidance.live and "not in view" in shot.state.guidance.why_not_live
     assert "N/A" in shot.text and "guidance paused" in shot.text
-    assert shot.state.base_target is None  # nothing live to draw from ...
+    assert shot.state.solution is None  # nothing live to draw from ...
     view = _view_pixels(shot.png)
     white = view.min(axis=-1) > 220
     spread = view.max(axis=-1) - view.min(axis=-1)
@@ -337,9 +316,8 @@ def test_tag_loss_shows_na_and_the_last_guidance_greyed(shots):
     # ... so the wireframe is the last one, where it was, in grey: not white, not gone
     assert _fraction_on(grey, shot.camera, shot.lines["wireframe"]) > 0.4
     assert _fraction_on(white, shot.camera, shot.lines["wireframe"]) < 0.15
-    assert _purple(view).sum() < 20 and all(
-        shot.sphere_labels_shown
-    )  # the spheres greyed, still labelled
+    # the spheres greyed, still labelled
+    assert _purple(view).sum() < 20 and all(shot.sphere_labels_shown)
 
 
 def test_a_silent_link_greys_the_robot_at_its_last_pose(shots):
@@ -358,9 +336,8 @@ def test_a_silent_link_greys_the_robot_at_its_last_pose(shots):
     grey = _view_pixels(shot.png)
     spread = grey.max(axis=-1) - grey.min(axis=-1)
     assert ((spread < 20) & (grey.min(axis=-1) > 60)).sum() > 3000  # the grey robot
-    assert (
-        shot.frames_shown["W"] and shot.frames_shown["R"]
-    )  # its quick-hitch and reference tag, where they were
+    # its quick-hitch and reference tag, where they were
+    assert shot.frames_shown["W"] and shot.frames_shown["R"]
 
 
 def test_the_numbers_are_those_of_the_stage(shots):
@@ -376,9 +353,8 @@ def test_the_numbers_are_those_of_the_stage(shots):
 
 def test_the_end_shows_and_saves_the_table_3_comparison(shots, report_dir):
     text = shots["done"].text
-    assert (
-        "paper, without planning" in text and "250 s" in text and "135 s" in text
-    )  # the paper's totals
+    # the paper's totals
+    assert "paper, without planning" in text and "250 s" in text and "135 s" in text
     reports = list(report_dir.glob("attachment_change_*.md"))
     assert len(reports) == 1
     report = reports[0].read_text()

@@ -112,12 +112,10 @@ def test_cylinder_meshes_fit_their_stroke(robot):
     files = description_files()
     for cylinder in robot.cylinders:
         barrel, rod = meshes.barrel_length_m(cylinder), meshes.rod_length_m(cylinder)
-        assert (
-            barrel < cylinder.stroke_m[0] and rod < cylinder.stroke_m[0]
-        )  # retracted, nothing pokes through a pin
-        assert (
-            barrel + rod > cylinder.stroke_m[1] + 0.01
-        )  # extended, the rod is still in the barrel
+        # retracted, nothing pokes through a pin
+        assert barrel < cylinder.stroke_m[0] and rod < cylinder.stroke_m[0]
+        # extended, the rod is still in the barrel
+        assert barrel + rod > cylinder.stroke_m[1] + 0.01
         for part, length in (("barrel", barrel), ("rod", rod)):
             mesh = trimesh.load(
                 trimesh.util.wrap_as_stream(

@@ -175,9 +175,8 @@ def test_without_a_collision_the_whole_quarter_is_swept(robot, hammer):
     """Tilted far back, the coupling is never touched: the sweep runs to alpha = pi."""
     plan = solve_docking_point(robot, hammer, ArmPlanePose(0, 0, math.radians(130)))
     assert not plan.collision_limited and plan.collision_free
-    assert plan.approach_angle_rad == pytest.approx(
-        math.pi
-    )  # d only falls towards the end of the sweep
+    # d only falls towards the end of the sweep
+    assert plan.approach_angle_rad == pytest.approx(math.pi)
 
 
 def test_pose_that_is_not_finite_is_refused(robot, hammer):

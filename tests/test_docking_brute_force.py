@@ -114,9 +114,8 @@ def _check(robot, attachment, rz_t):
         # optimum on the collision boundary: the same contact, to the brute force's sampling of the
         # arc
         assert plan.approach_angle_rad == pytest.approx(contact, abs=2e-5)
-    assert plan.distance_error_m == pytest.approx(
-        d, abs=2e-5
-    )  # brute force samples alpha at 0.05 deg
+    # brute force samples alpha at 0.05 deg
+    assert plan.distance_error_m == pytest.approx(d, abs=2e-5)
 
 
 @pytest.mark.parametrize("rz_deg", [30, 50, 60, 73.5, 90, 110, 130, 160])

@@ -181,9 +181,8 @@ def test_violation_names_the_joint_and_the_amount(robot):
 
 
 def test_target_beyond_the_arm_is_out_of_reach(robot):
-    sol = inverse_kinematics(
-        robot, 4.0, 0.68, 0.0
-    )  # 3.485 m from joint 2; the arm stretches 2.235 m
+    # 3.485 m from joint 2; the arm stretches 2.235 m
+    sol = inverse_kinematics(robot, 4.0, 0.68, 0.0)
     (v,) = sol.violations
     assert v.joint is None and v.excess == pytest.approx(3.485 - 2.235)
     assert "out of the arm's reach: 1250 mm beyond" in v.message

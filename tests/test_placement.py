@@ -10,12 +10,14 @@ from hypothesis import strategies as st
 
 from console.core.kinematics import forward_kinematics, inverse_kinematics
 from console.core.placement import (
+    Band,
     base_target,
     docking_offset,
     placement_map,
     tee_x_intervals,
     widest,
 )
+from console.core.transforms import inverse_transform
 
 DEG = math.pi / 180
 
@@ -118,36 +120,35 @@ def test_base_target_puts_tee_in_the_middle_of_the_band(
     robot, hammer, base_x, base_y, base_yaw, tee_yaw, slew, tee_x, tee_y
 ):
     """{T} measured in {B} through the arm at any slew angle; the target {B*} docks it."""
-    world_tee = _tee_lying(RZ_T0, tee_yaw, (tee_x, tee_y, 0.485))
-    world_base = _pose(base_yaw, (base_x, base_y, 0.0))
-    tee_in_base = np.linalg.inv(world_base) @ world_tee
+    T_world_tee = _tee_lying(RZ_T0, tee_yaw, (tee_x, tee_y, 0.485))
+    T_world_base = _pose(base_yaw, (base_x, base_y, 0.0))
+    T_base_tee = inverse_transform(T_world_base) @ T_world_tee
     # As the console measures it: B_T_W(theta) . W_T_T, whatever the slew.
     q = np.array([slew, 1.2, -1.4, -0.5, robot.hitch.docking_angle_rad])
-    base_to_hitch = forward_kinematics(robot.arm, q)[5]
-    measured = base_to_hitch @ (np.linalg.inv(base_to_hitch) @ tee_in_base)
+    T_base_hitch = forward_kinematics(robot.arm, q)[5]
+    measured = T_base_hitch @ (inverse_transform(T_base_hitch) @ T_base_tee)
 
     target = base_target(robot, hammer, measured)
-    assert target.reachable and target.band == "recommended"
+    assert target.reachable and target.band is Band.RECOMMENDED
     lo, hi = target.band_x_m
     assert (lo + hi) / 2 == pytest.approx(target.tee_target.x_m)
-    tee_in_target = np.linalg.inv(target.target_in_base) @ tee_in_base
-    np.testing.assert_allclose(tee_in_target[:3, 3], [(lo + hi) / 2, 0.0, 0.485], atol=1e-9)
-    np.testing.assert_allclose(
-        tee_in_target[:3, 2], [0, -1, 0], atol=1e-9
-    )  # Z of {T} along -Y of {B*}
-    assert math.atan2(tee_in_target[2, 0], tee_in_target[0, 0]) == pytest.approx(RZ_T0, abs=1e-9)
+    T_target_tee = inverse_transform(target.T_base_target) @ T_base_tee
+    np.testing.assert_allclose(T_target_tee[:3, 3], [(lo + hi) / 2, 0.0, 0.485], atol=1e-9)
+    # Z of {T} along -Y of {B*}
+    np.testing.assert_allclose(T_target_tee[:3, 2], [0, -1, 0], atol=1e-9)
+    assert math.atan2(T_target_tee[2, 0], T_target_tee[0, 0]) == pytest.approx(RZ_T0, abs=1e-9)
     assert target.rz_t_rad == pytest.approx(RZ_T0, abs=1e-9)
     assert target.tilt_rad == pytest.approx(0.0, abs=1e-9)
     # the offsets are that pose, read as forward, sideways and yaw from the present base
     assert (target.forward_m, target.sideways_m) == pytest.approx(
-        tuple(target.target_in_base[:2, 3])
+        tuple(target.T_base_target[:2, 3])
     )
     assert target.yaw_rad == pytest.approx(
-        math.atan2(target.target_in_base[1, 0], target.target_in_base[0, 0])
+        math.atan2(target.T_base_target[1, 0], target.T_base_target[0, 0])
     )
     # the footprint is the base rectangle around {B*}
     corners_in_target = (
-        np.linalg.inv(target.target_in_base) @ np.c_[target.footprint_m, np.ones(4)].T
+        inverse_transform(target.T_base_target) @ np.c_[target.footprint_m, np.ones(4)].T
     ).T
     np.testing.assert_allclose(np.abs(corners_in_target[:, :2]), [[1.1, 0.6]] * 4, atol=1e-12)
 
@@ -173,7 +174,7 @@ def test_offsets_read_as_a_driver_would(robot, hammer):
 
 def test_attachment_out_of_reach_says_why(robot, hammer):
     target = base_target(robot, hammer, _tee_lying(RZ_T0, 0.0, (3.0, 0.0, 2.5)))
-    assert not target.reachable and target.target_in_base is None and target.forward_m is None
+    assert not target.reachable and target.T_base_target is None and target.forward_m is None
     assert "no base position can dock" in target.reason and "2.500 m" in target.reason
 
 
@@ -188,9 +189,8 @@ def test_standing_attachment_says_why(robot, hammer):
 def test_tilted_attachment_reports_the_tilt(robot, hammer):
     tee = _tee_lying(RZ_T0, 0.0, (3.0, 0.0, 0.485))
     c, s = math.cos(5 * DEG), math.sin(5 * DEG)
-    tee[:3, :3] = (
-        np.array([[1, 0, 0], [0, c, -s], [0, s, c]]) @ tee[:3, :3]
-    )  # rolled 5 deg about X of {B}
+    # rolled 5 deg about X of {B}
+    tee[:3, :3] = np.array([[1, 0, 0], [0, c, -s], [0, s, c]]) @ tee[:3, :3]
     target = base_target(robot, hammer, tee)
     assert target.reachable
     assert math.degrees(target.tilt_rad) == pytest.approx(5.0, abs=1e-9)

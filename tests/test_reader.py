@@ -14,7 +14,17 @@ from waiting import wait_for
 from console.config import load_calibration
 from console.core.sensing import JointEstimator
 from console.sensors.reader import PortError, SerialReader
-from console.sensors.simulator import Fault, PtySink, TcpSink, Trajectory, frames_for, play, stream
+from console.sensors.pty import PtySink
+from console.sensors.simulator import (
+    Fault,
+    FaultKind,
+    TcpSink,
+    Trajectory,
+    frames_for,
+    play,
+    stream,
+)
+from console.sensors.source import LinkState
 
 RATE_HZ = 100.0
 PREPARATION = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
@@ -52,9 +62,9 @@ def test_pty_stream_with_a_disconnect_and_reconnect(estimator, tmp_path):
     sink = PtySink(link)
     frames = frames_for(estimator, _trajectory(6.0), noise_m=2e-5, seed=3)
     faults = [
-        Fault("corrupt", 0.8, count=2),
-        Fault("gap", 1.2, count=5),
-        Fault("disconnect", 2.0, duration_s=1.5),
+        Fault(FaultKind.CORRUPT, 0.8, count=2),
+        Fault(FaultKind.GAP, 1.2, count=5),
+        Fault(FaultKind.DISCONNECT, 2.0, duration_s=1.5),
     ]
     with (
         SerialReader(str(link), estimator) as reader,
@@ -67,7 +77,7 @@ def test_pty_stream_with_a_disconnect_and_reconnect(estimator, tmp_path):
         # the port vanishes: the link says so and the reading ages
         assert wait_for(lambda: not reader.health().connected, timeout_s=4.0)
         down = reader.health()
-        assert down.state.startswith("disconnected: ") and down.reconnects == 0
+        assert down.state is LinkState.DISCONNECTED and down.reason and down.reconnects == 0
         time.sleep(0.6)
         assert reader.latest().age_s > 0.5
         # it comes back at the same path: reconnected, frames flow again
@@ -103,12 +113,11 @@ def test_tcp_socket_url(estimator):
     frames = frames_for(estimator, _trajectory(4.0))
     with (
         SerialReader(sink.url, estimator) as reader,
-        _Player(sink, stream(frames, [Fault("disconnect", 1.0, 1.5)])),
+        _Player(sink, stream(frames, [Fault(FaultKind.DISCONNECT, 1.0, 1.5)])),
     ):
         assert wait_for(lambda: reader.latest() is not None)
-        assert wait_for(
-            lambda: not reader.health().connected, timeout_s=3.0
-        )  # the board is off the network
+        # the board is off the network
+        assert wait_for(lambda: not reader.health().connected, timeout_s=3.0)
         time.sleep(0.5)
         assert not reader.health().connected and reader.latest().age_s > 0.5
         assert wait_for(
@@ -138,7 +147,7 @@ def test_stop_ends_the_thread_and_start_runs_again(estimator, tmp_path):
     reader = SerialReader(str(tmp_path / "ttyNONE"), estimator).start()
     assert reader.stop() is True
     reader.start()
-    assert wait_for(lambda: "No such file" in reader.health().state)
+    assert wait_for(lambda: "No such file" in (reader.health().reason or ""))
     assert reader.stop() is True
 
 
@@ -161,20 +170,26 @@ def test_a_port_that_opens_and_fails_is_not_reopened_in_a_tight_loop(estimator):
     done = threading.Event()
     thread = threading.Thread(target=refuse, daemon=True)
     thread.start()
+    seen = []
     with SerialReader(f"socket://127.0.0.1:{server.getsockname()[1]}", estimator) as reader:
-        time.sleep(2.0)
-        health = reader.health()
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:  # the link's state as the panel would show it, throughout
+            seen.append(reader.health())
+            time.sleep(0.01)
     done.set()
     thread.join(2)
     server.close()
-    assert not health.connected or health.last_frame_age_s is None
+    # said to be down, with the reason, and never a frame shown as if one had come
+    assert any(h.state is LinkState.DISCONNECTED and h.reason for h in seen)
+    assert seen[-1].state is not LinkState.STOPPED
+    assert all(h.last_frame_age_s is None and h.counters.frames == 0 for h in seen)
     assert 1 <= len(accepted) <= 8  # backoff 0.1, 0.2, 0.4, 0.8 s ...: a handful, not thousands
 
 
 def test_wrong_port_name_is_a_clear_state_not_a_crash(estimator, tmp_path):
     missing = tmp_path / "ttyUSB9"
     with SerialReader(str(missing), estimator) as reader:
-        assert wait_for(lambda: "No such file or directory" in reader.health().state)
+        assert wait_for(lambda: "No such file or directory" in (reader.health().reason or ""))
         health = reader.health()
         assert not health.connected and health.last_frame_age_s is None and reader.latest() is None
     with pytest.raises(PortError, match="not a serial port or URL: 'tcp://x'"):
@@ -188,12 +203,11 @@ def test_stall_shows_as_an_ageing_reading(estimator, tmp_path):
     frames = frames_for(estimator, _trajectory(3.0))
     with (
         SerialReader(str(sink.link), estimator) as reader,
-        _Player(sink, stream(frames, [Fault("stall", 0.5, 1.0)])),
+        _Player(sink, stream(frames, [Fault(FaultKind.STALL, 0.5, 1.0)])),
     ):
         assert wait_for(lambda: reader.latest() is not None)
-        assert wait_for(
-            lambda: reader.latest().age_s > 0.7, timeout_s=3.0
-        )  # still connected, but nothing new
+        # still connected, but nothing new
+        assert wait_for(lambda: reader.latest().age_s > 0.7, timeout_s=3.0)
         assert reader.health().connected
         assert wait_for(lambda: reader.latest().age_s < 0.2, timeout_s=3.0)
     sink.close()
@@ -215,7 +229,12 @@ def test_decode_a_file(estimator, tmp_path):
     path = tmp_path / "stream.bin"
     frames = frames_for(estimator, _trajectory(1.0))
     write_file(
-        path, stream(frames, [Fault("corrupt", 0.3, count=1), Fault("gap", 0.6, count=3)], seed=1)
+        path,
+        stream(
+            frames,
+            [Fault(FaultKind.CORRUPT, 0.3, count=1), Fault(FaultKind.GAP, 0.6, count=3)],
+            seed=1,
+        ),
     )
     done = _cli("decode", str(path), "--json")
     assert done.returncode == 0, done.stderr
@@ -282,9 +301,8 @@ def test_a_consumer_that_skipped_readings_learns_when_each_arrived(estimator, tm
     reader = SerialReader(str(sink.link), estimator).start()
     try:
         frames = frames_for(estimator, _trajectory(0.2))
-        assert wait_for(
-            lambda: reader.health().connected, timeout_s=5.0
-        )  # pyserial drops what came before
+        # pyserial drops what came before
+        assert wait_for(lambda: reader.health().connected, timeout_s=5.0)
         sink.write(encode_frame(frames[0]))
         assert wait_for(lambda: reader.latest() is not None, timeout_s=5.0)
         seen = reader.wait_for_reading(0, 1.0)

@@ -16,8 +16,8 @@ import pytest
 from mcap.reader import make_reader
 from waiting import wait_for
 
-from console.camera.intrinsics import load_tracking
-from console.config import attachment_names, load_attachment, load_calibration
+from console.camera.sources import SourceState
+from console.config import attachment_names, load_attachment, load_calibration, load_tracking
 from console.core.sensing import JointEstimator
 from console.recording import schemas
 from console.recording.recorder import Recorder
@@ -25,7 +25,8 @@ from console.recording.replay import Replay
 from console.recording.session import SessionWriter, read_session
 from console.recording.simulate import CAMERA, Timeline, simulate
 from console.sensors.reader import SerialReader
-from console.sensors.simulator import PtySink, Trajectory, frames_for, play, stream
+from console.sensors.pty import PtySink
+from console.sensors.simulator import Trajectory, frames_for, play, stream
 from console.sensors.wire import FrameParser
 
 SHORT = Timeline(
@@ -52,14 +53,12 @@ def test_simulation_is_deterministic_and_realistic(short_session, tmp_path):
     assert again.read_bytes() == path.read_bytes()
     session = read_session(path)
     counters = summary["counters"]
-    assert (
-        counters.corrupt >= 1 and counters.dropped >= 4
-    )  # the injected faults, seen by the real parser
+    # the injected faults, seen by the real parser
+    assert counters.corrupt >= 1 and counters.dropped >= 4
     assert summary["images"] == 40 and 0 < summary["attachment_poses"] < summary["images"]
     states = [m for _, m in session.messages[schemas.JOINTS]]
-    assert (
-        states[0]["contact_closed"] is False and states[-1]["contact_closed"] is True
-    )  # the hitch closes at the end
+    # the hitch closes at the end
+    assert states[0]["contact_closed"] is False and states[-1]["contact_closed"] is True
     times = [t for t, _ in session.messages[schemas.ATTACHMENT_POSE]]
     hidden = [t for t in times if 6.0 <= (t - session.start_ns) / 1e9 <= 6.5]
     assert hidden == []  # the tag's short loss: no attachment pose then
@@ -146,7 +145,7 @@ def test_record_then_replay_gives_back_the_same_bytes_and_frames(
     assert wait_for(lambda: recorder.reader.health().connected, timeout_s=5.0)
     with replay:
         total = len(original.messages[schemas.JOINTS])
-        assert wait_for(lambda: replay.camera.health().state == "ended", timeout_s=10.0)
+        assert wait_for(lambda: replay.camera.health().state is SourceState.ENDED, timeout_s=10.0)
         assert wait_for(lambda: recorder.reader.health().counters.frames >= total, timeout_s=5.0)
         recorder.stop()
     recorded = read_session(out)
@@ -173,7 +172,7 @@ def test_a_cut_off_file_replays_up_to_the_cut(short_session, estimator, tmp_path
         Replay(partial, tmp_path / "tty", speed=8.0) as replay,
         SerialReader(replay.serial_url, estimator) as reader,
     ):
-        assert wait_for(lambda: replay.camera.health().state == "ended", timeout_s=10.0)
+        assert wait_for(lambda: replay.camera.health().state is SourceState.ENDED, timeout_s=10.0)
         assert wait_for(lambda: reader.latest() is not None)
         assert replay.camera.latest().jpeg == partial.images[-1][1]
 
@@ -207,7 +206,7 @@ def test_replay_loops_and_seeks(short_session, tmp_path):
     path, _ = short_session
     with Replay(path, tmp_path / "tty", speed=8.0, loop=True) as replay:
         assert wait_for(lambda: replay.position_s() > replay.duration_s + 0.5, timeout_s=5.0)
-        assert replay.camera.health().state == "streaming"  # looping, not ended
+        assert replay.camera.health().state is SourceState.STREAMING  # looping, not ended
         replay.pause()
         replay.seek(2.0)
         assert replay.position_s() == pytest.approx(2.0) and replay.paused

@@ -31,9 +31,8 @@ def _lying(rz_t_deg, yaw_deg, position):
     """An attachment lying at rest (its {T} X at RZ_T0 in its vertical plane), turned by yaw about
     the vertical."""
     rz, yaw = math.radians(rz_t_deg), math.radians(yaw_deg)
-    along = np.array(
-        [math.cos(yaw), math.sin(yaw), 0.0]
-    )  # the floor direction of its rest frame's X
+    # the floor direction of its rest frame's X
+    along = np.array([math.cos(yaw), math.sin(yaw), 0.0])
     up = np.array([0.0, 0.0, 1.0])
     pose = np.eye(4)
     pose[:3, :3] = np.c_[
@@ -98,9 +97,8 @@ def _points(robot, joints_deg):
     q = np.radians(joints_deg)
     f = forward_kinematics(robot.arm, q)
     j3, j4, j5 = f[1, :3, 3], f[2, :3, 3], f[3, :3, 3]
-    quick_hitch = f[4] @ np.array(
-        [0.02, -0.15, 0.19, 1.0]
-    )  # the right guide plate, facing the camera
+    # the right guide plate, facing the camera
+    quick_hitch = f[4] @ np.array([0.02, -0.15, 0.19, 1.0])
     return {
         "middle_arm": 0.5 * (f[2, :3, 3] + f[3, :3, 3]),
         "fore_arm": f[3, :3, 3] + 0.45 * (f[4, :3, 3] - f[3, :3, 3]),
@@ -121,9 +119,8 @@ def renders():
         attachment = AttachmentDrawing(server, hammer)
         attachment.set_pose(_tee_pose())
         grabber = AttachmentDrawing(server, load_attachment("grabber"), root="/grabber")
-        grabber.set_pose(
-            GRABBER_POSE
-        )  # any attachment, at any pose: this one turned and further off
+        # any attachment, at any pose: this one turned and further off
+        grabber.set_pose(GRABBER_POSE)
         images = {}
         with browser_on(server, width=WIDTH, height=HEIGHT) as page:
             page.set_camera(CAMERA)
@@ -194,9 +191,8 @@ def test_grabber_is_drawn_at_its_own_pose(renders):
 
 def test_hammer_lies_at_its_pose(renders):
     _, images = renders
-    body = np.array(
-        [TEE_M[0] + 0.45, 0.0, TEE_M[2] - 0.315]
-    )  # the housing's centre, from assets/shapes
+    # the housing's centre, from assets/shapes
+    body = np.array([TEE_M[0] + 0.45, 0.0, TEE_M[2] - 0.315])
     side = body + [0.0, -0.151, 0.0]  # its face towards the camera
     pixel = CAMERA.project(side[None, :], WIDTH, HEIGHT)[0]
     for image in images.values():

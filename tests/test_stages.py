@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from conftest import RZ_T0
 
-from console.core.compensation import inverse_transform
 from console.core.docking import ArmPlanePose, solve_docking_point
 from console.core.kinematics import forward_kinematics, inverse_kinematics
 from console.core.placement import base_target
-from console.core.stages import STAGES, Snapshot, StageMachine, Tolerances
+from console.core.stages import STAGES, Stage, StageInputs, StageMachine, Tolerances
+from console.core.transforms import inverse_transform
 
 
 def _tee(x, y, yaw):
@@ -37,15 +37,15 @@ class Scene:
             ).joints_rad
         )
 
-    def snapshot(self, t, tee_in_base, joints, lock=False, stale=False, lost=False):
+    def snapshot(self, t, T_base_tee, joints, lock=False, stale=False, lost=False):
         hitch = forward_kinematics(self.robot.arm, joints)[5]
-        return Snapshot(
+        return StageInputs(
             t,
             None if stale else joints,
-            base_target(self.robot, self.hammer, tee_in_base),
+            base_target(self.robot, self.hammer, T_base_tee),
             self.plan,
             self.target,
-            None if lost else inverse_transform(hitch) @ tee_in_base,
+            None if lost else inverse_transform(hitch) @ T_base_tee,
             lock,
         )
 
@@ -62,42 +62,44 @@ def test_a_whole_change_goes_through_the_four_stages(robot, scene):
     machine = StageMachine(robot)
     far = _tee(scene.mid + 0.6, 0.4, math.radians(10))
     g = machine.update(scene.snapshot(0.0, far, STOWED))
-    assert g.stage == "initialization" and g.live and g.base_offsets[0] > 0.3
+    assert g.stage is Stage.INITIALIZATION and g.live and g.measures.base_offsets[0] > 0.3
     parked = _tee(scene.mid + 0.01, -0.01, math.radians(0.5))
-    assert machine.update(scene.snapshot(60.0, parked, STOWED)).stage == "preparation"
+    assert machine.update(scene.snapshot(60.0, parked, STOWED)).stage is Stage.PREPARATION
     g = machine.update(scene.snapshot(62.0, parked, STOWED))
-    assert g.joint_deltas_rad[1] == pytest.approx(scene.target[1] - STOWED[1], abs=1e-9)
-    assert machine.update(scene.snapshot(125.0, parked, scene.target)).stage == "range alignment"
+    assert g.measures.joint_deltas_rad[1] == pytest.approx(scene.target[1] - STOWED[1], abs=1e-9)
+    assert (
+        machine.update(scene.snapshot(125.0, parked, scene.target)).stage is Stage.RANGE_ALIGNMENT
+    )
     docked = scene.target.copy()
     docked[3] += robot.hitch.reserve_angle_rad  # joint 4 turned by the reserve: {W} on {T}
     g = machine.update(scene.snapshot(130.0, parked, docked))
-    assert g.stage == "angle alignment" and g.hitch_to_tee_m < 0.02
+    assert g.stage is Stage.ANGLE_ALIGNMENT and g.measures.hitch_tee_distance_m < 0.02
     # {T}'s X axis still 22.9 deg ahead of {W}'s (73.5 - 50.6): the lift and joint 4 close it
     # together
-    assert math.degrees(g.angle_left_rad) == pytest.approx(22.9, abs=0.2)
+    assert math.degrees(g.measures.angle_left_rad) == pytest.approx(22.9, abs=0.2)
     g = machine.update(scene.snapshot(135.0, parked, docked, lock=True))
-    assert g.stage == "done"
+    assert g.stage is Stage.DONE
+    # the paper's Table 3 with guidance
     assert g.stage_times_s == pytest.approx(
         {
-            "initialization": 60.0,
-            "preparation": 65.0,
-            "range alignment": 5.0,
-            "angle alignment": 5.0,
+            Stage.INITIALIZATION: 60.0,
+            Stage.PREPARATION: 65.0,
+            Stage.RANGE_ALIGNMENT: 5.0,
+            Stage.ANGLE_ALIGNMENT: 5.0,
         }
-    )  # the paper's Table 3 with guidance
+    )
 
 
 def test_hysteresis_and_going_back(robot, scene):
     tol = Tolerances()
     machine = StageMachine(robot, tol)
     machine.update(scene.snapshot(0.0, _tee(scene.mid, 0.0, 0.0), STOWED))
-    assert machine.stage == "preparation"
-    wobble = _tee(
-        scene.mid + 1.2 * tol.base_m, 0.0, 0.0
-    )  # outside the tolerance, inside the hysteresis
-    assert machine.update(scene.snapshot(1.0, wobble, STOWED)).stage == "preparation"
+    assert machine.stage is Stage.PREPARATION
+    # outside the tolerance, inside the hysteresis
+    wobble = _tee(scene.mid + 1.2 * tol.base_m, 0.0, 0.0)
+    assert machine.update(scene.snapshot(1.0, wobble, STOWED)).stage is Stage.PREPARATION
     away = _tee(scene.mid + 2.0 * tol.base_m, 0.0, 0.0)  # the operator drives away again
-    assert machine.update(scene.snapshot(2.0, away, STOWED)).stage == "initialization"
+    assert machine.update(scene.snapshot(2.0, away, STOWED)).stage is Stage.INITIALIZATION
 
 
 def test_stale_or_lost_data_freezes_the_stage_and_shows_no_numbers(robot, scene):
@@ -105,18 +107,14 @@ def test_stale_or_lost_data_freezes_the_stage_and_shows_no_numbers(robot, scene)
     machine.update(scene.snapshot(0.0, _tee(scene.mid, 0.0, 0.0), STOWED))
     stale = machine.update(scene.snapshot(1.0, _tee(scene.mid + 1.0, 0.0, 0.0), STOWED, stale=True))
     assert (
-        stale.stage == "preparation"
+        stale.stage is Stage.PREPARATION
         and not stale.live
         and stale.why_not_live == "sensor data is stale"
     )
-    assert (
-        stale.base_offsets is None
-        and stale.joint_deltas_rad is None
-        and stale.hitch_to_tee_m is None
-    )
+    assert stale.measures is None
     lost = machine.update(scene.snapshot(2.0, _tee(scene.mid, 0.0, 0.0), STOWED, lost=True))
     assert not lost.live and lost.why_not_live == "the attachment is not in view"
-    assert STAGES[0] == "initialization" and len(STAGES) == 5
+    assert STAGES[0] is Stage.INITIALIZATION and len(STAGES) == 5
 
 
 def test_tolerances_come_from_the_config(tmp_path):
@@ -135,18 +133,24 @@ def test_tolerances_come_from_the_config(tmp_path):
 def test_planner_ticks_from_measurements_to_guidance(robot, hammer):
     """Joints and the tracked attachment in {B} in, the wireframe, plan, joint targets and stage
     out."""
-    from console.core.planner import Planner
+    from console.core.planner import Planner, SolvedAttachment, solve_for_tee
+
+    def seen(T_base_tee):
+        return SolvedAttachment(
+            "breaker_hammer", T_base_tee, solve_for_tee(robot, hammer, T_base_tee)
+        )
 
     scene = Scene(robot, hammer)
-    planner = Planner(robot, {"breaker_hammer": hammer}, StageMachine(robot))
+    planner = Planner(robot, {"breaker_hammer": hammer}, Tolerances())
     tee = _tee(scene.mid + 0.5, 0.3, math.radians(8))
-    state = planner.tick(0.0, STOWED, 0.01, "breaker_hammer", tee, False)
-    np.testing.assert_allclose(state.tee_in_base, tee, atol=1e-9)
-    assert state.guidance.stage == "initialization" and state.guidance.live
-    assert state.base_target.reachable and state.target.reachable and state.plan is not None
-    assert state.guidance.base_offsets[0] == pytest.approx(state.base_target.forward_m)
+    state = planner.tick(0.0, STOWED, 0.01, seen(tee), False)
+    np.testing.assert_allclose(state.T_base_tee, tee, atol=1e-9)
+    assert state.guidance.stage is Stage.INITIALIZATION and state.guidance.live
+    solution = state.solution
+    assert solution.base_target.reachable and solution.ik.reachable and solution.plan is not None
+    assert state.guidance.measures.base_offsets[0] == pytest.approx(solution.base_target.forward_m)
     # stale joints: no numbers, the reason said, the stage kept
-    stale = planner.tick(1.0, STOWED, 2.0, "breaker_hammer", tee, False)
+    stale = planner.tick(1.0, STOWED, 2.0, seen(tee), False)
     assert (
         stale.joints_rad is None
         and not stale.guidance.live
@@ -155,5 +159,5 @@ def test_planner_ticks_from_measurements_to_guidance(robot, hammer):
     # an attachment out of reach: the reason is the planner's
     high = _tee(3.0, 0.0, 0.0)
     high[2, 3] = 2.6
-    out = planner.tick(2.0, STOWED, 0.01, "breaker_hammer", high, False)
+    out = planner.tick(2.0, STOWED, 0.01, seen(high), False)
     assert not out.guidance.live and "no base position can dock" in out.guidance.why_not_live

@@ -147,9 +147,8 @@ def test_every_stage_has_a_preset_and_an_unknown_one_is_refused():
     assert set(STAGE_PRESET) == set(STAGES) and set(STAGE_PRESET.values()) <= set(PRESETS)
     with pytest.raises(ValueError, match="unknown camera preset"):
         viewpoint("Fish eye", "initialization", np.eye(4), None)
-    assert (
-        viewpoint(ARM, "preparation", np.eye(4), None).look_at[0] > 0.0
-    )  # without {T}: ahead of the robot
+    # without {T}: ahead of the robot
+    assert viewpoint(ARM, "preparation", np.eye(4), None).look_at[0] > 0.0
 
 
 def test_timing_table_adds_up_to_the_papers_totals():

@@ -194,9 +194,8 @@ def test_physically_impossible_values_are_rejected_even_with_a_good_crc():
         _raw(status=0x0100),
     ):
         out, counters = parse(good + bad + good)
-        assert (
-            len(out) == 1 and counters.corrupt == 1 and counters.impossible == 1
-        )  # the second good one: a duplicate
+        # the second good one: a duplicate
+        assert len(out) == 1 and counters.corrupt == 1 and counters.impossible == 1
     for unknown in (_raw(version=2), _raw(kind=9)):  # a stream this receiver does not speak
         out, counters = parse(good + unknown)
         assert len(out) == 1 and counters.corrupt == 1 and counters.impossible == 0

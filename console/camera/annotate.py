@@ -21,7 +21,7 @@ JPEG_QUALITY = 80
 
 def _draw_axes(
     out: np.ndarray,
-    camera_to_tag: np.ndarray,
+    T_camera_tag: np.ndarray,
     length_m: float,
     camera: CameraIntrinsics,
     width: int,
@@ -29,9 +29,9 @@ def _draw_axes(
     """The tag's X (red), Y (green), Z (blue) axes (cv2.drawFrameAxes, without its warning at the
     image edge)."""
     points = np.array([[0, 0, 0], [length_m, 0, 0], [0, length_m, 0], [0, 0, length_m]], float)
-    rvec, _ = cv2.Rodrigues(camera_to_tag[:3, :3])
+    rvec, _ = cv2.Rodrigues(T_camera_tag[:3, :3])
     pixels, _ = cv2.projectPoints(
-        points, rvec, camera_to_tag[:3, 3], camera.matrix, camera.distortion
+        points, rvec, T_camera_tag[:3, 3], camera.matrix, camera.distortion
     )
     origin, *ends = [tuple(int(round(v)) for v in p) for p in pixels.reshape(-1, 2)]
     for end, colour in zip(ends, ((0, 0, 255), (0, 255, 0), (255, 0, 0))):
@@ -53,9 +53,9 @@ def annotated_image(
         colour = USED_BGR if o.tag_id in sighting.used_ids else UNUSED_BGR if known else UNKNOWN_BGR
         corners = np.round(o.corners_px).astype(np.int32).reshape(-1, 1, 2)
         cv2.polylines(out, [corners], True, colour, 2 * line, cv2.LINE_AA)
-        if o.tag_id in sighting.used_ids and o.camera_to_tag is not None:
+        if o.tag_id in sighting.used_ids and o.T_camera_tag is not None:
             size = registry.plates[o.tag_id][1].size_m
-            _draw_axes(out, o.camera_to_tag, 0.75 * size, camera, 2 * line)
+            _draw_axes(out, o.T_camera_tag, 0.75 * size, camera, 2 * line)
         name = registry.plates[o.tag_id][0] if known else "unknown"
         anchor = tuple(int(v) for v in o.corners_px.min(axis=0) - (0, 6 * line))
         cv2.putText(
@@ -69,11 +69,11 @@ def annotated_image(
             cv2.LINE_AA,
         )
     status = sighting.problem or (
-        f"{sighting.attachment} located" if sighting.hitch_to_tee is not None else ""
+        f"{sighting.attachment} located" if sighting.T_hitch_tee is not None else ""
     )
     if status:
         cv2.rectangle(out, (0, 0), (out.shape[1], 28 * line), (20, 20, 20), -1)
-        ok = sighting.hitch_to_tee is not None and sighting.problem is None
+        ok = sighting.T_hitch_tee is not None and sighting.problem is None
         cv2.putText(
             out,
             status,

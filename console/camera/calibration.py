@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from console.camera.intrinsics import CameraIntrinsics
-from console.camera.printables import charuco_board
+from console.camera.tag_drawing import charuco_board
 
 MIN_CORNERS = 8  # per view: fewer say little about the lens
 MIN_VIEWS = 4

@@ -29,13 +29,13 @@ class TagObservation:
 
     tag_id: int
     corners_px: np.ndarray  # (4, 2), subpixel
-    camera_to_tag: np.ndarray | None  # 4x4, C_T_tag
+    T_camera_tag: np.ndarray | None  # 4x4; None for an id of unknown size
     reprojection_px: float  # RMS of the chosen pose
-    ambiguity: (
-        float  # best / second-best reprojection error: near 1 means the pose may be the mirror one
-    )
+    # best / second-best reprojection error: near 1 means the pose may be the mirror one
+    ambiguity: float
     view_angle_rad: float  # between the tag's normal and the line of sight: near pi/2 is grazing
-    mirror: np.ndarray | None = None  # IPPE's other solution: a small tag far away may be this one
+    # IPPE's other solution, T_camera_tag too: a small tag far away may be this one
+    T_camera_mirror: np.ndarray | None = None
 
 
 # Edge refinement (see refine_corners): samples per edge; the profile across an
@@ -75,9 +75,8 @@ def refine_corners(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
     s = np.linspace(0.15, 0.85, _EDGE_SAMPLES)
     offsets = np.arange(-half, half + 1e-9, _PROFILE_STEP_PX)
     base = starts[:, None, :] + s[None, :, None] * along[:, None, :]  # (4, K, 2)
-    points = (
-        base[:, :, None, :] + offsets[None, None, :, None] * normal[:, None, None, :]
-    )  # (4, K, M, 2)
+    # (4, K, M, 2)
+    points = base[:, :, None, :] + offsets[None, None, :, None] * normal[:, None, None, :]
     flat = points.reshape(-1, 2).astype(np.float32)
     values = cv2.remap(
         gray,
@@ -140,7 +139,7 @@ def _transform(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
 def tag_pose(
     corners_px: np.ndarray, size_m: float, camera: CameraIntrinsics
 ) -> tuple[np.ndarray, float, float, np.ndarray | None] | None:
-    """(C_T_tag, RMS reprojection px, ambiguity, the mirror solution) from IPPE_SQUARE, or None if
+    """(T_camera_tag, RMS reprojection px, ambiguity, the mirror solution) from IPPE_SQUARE, or None if
     it fails.
 
     Ambiguity is 1 (fully ambiguous) when the second solution cannot be

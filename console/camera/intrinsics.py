@@ -48,48 +48,8 @@ def load_intrinsics(path: Path | None = None) -> CameraIntrinsics:
         table.number("rms_reprojection_px") if table.has("rms_reprojection_px") else 0.0,
     )
     table.done()
-    if root.has("tracking"):
-        root.table("tracking")  # read by load_tracking
     root.done()
     return intrinsics
-
-
-@dataclass(frozen=True)
-class TrackingSettings:
-    max_view_angle_rad: float
-    max_ambiguity: float
-    jump_m: float
-    jump_rad: float
-    confirm_frames: int
-    smoothing: float
-    lost_after_s: float
-    max_speed_m_s: float = 0.5
-    max_turn_rad_s: float = 0.35
-
-
-def load_tracking(path: Path | None = None) -> TrackingSettings:
-    import math
-
-    root = read_config_file(path or assets_dir() / "camera.toml")
-    table = root.table("tracking")
-    smoothing = table.number("smoothing", positive=True)
-    if smoothing > 1.0:
-        raise table.fail("smoothing", f"must be at most 1, got {smoothing}")
-    settings = TrackingSettings(
-        max_view_angle_rad=math.radians(table.number("max_view_angle_deg", positive=True)),
-        max_ambiguity=table.number("max_ambiguity", positive=True),
-        jump_m=table.number("jump_m", positive=True),
-        jump_rad=math.radians(table.number("jump_deg", positive=True)),
-        confirm_frames=table.integer("confirm_frames", minimum=1),
-        smoothing=smoothing,
-        lost_after_s=table.number("lost_after_s", positive=True),
-        max_speed_m_s=table.number("max_speed_m_s", positive=True),
-        max_turn_rad_s=math.radians(table.number("max_turn_deg_s", positive=True)),
-    )
-    table.done()
-    root.table("camera")  # read by load_intrinsics
-    root.done()
-    return settings
 
 
 def intrinsics_toml(camera: CameraIntrinsics, source: str) -> str:

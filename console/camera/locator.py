@@ -7,9 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from console.camera.detect import TagObservation, detect_tags, make_detector
-from console.camera.intrinsics import CameraIntrinsics, TrackingSettings
+from console.camera.intrinsics import CameraIntrinsics
 from console.core.model import Attachment, RobotModel
-from console.core.tracking import Sighting, TagPose, locate, tag_registry
+from console.core.tracking import Sighting, TagPose, TrackingSettings, locate, tag_registry
 
 
 @dataclass(frozen=True)
@@ -35,14 +35,14 @@ class AttachmentLocator:
     def look(self, image: np.ndarray) -> ImageReport:
         observations = detect_tags(image, self.camera, self.registry.sizes_m, self._detector)
         poses = [
-            TagPose(o.tag_id, o.camera_to_tag, o.view_angle_rad, o.ambiguity, o.mirror)
+            TagPose(o.tag_id, o.T_camera_tag, o.view_angle_rad, o.ambiguity, o.T_camera_mirror)
             for o in observations
-            if o.camera_to_tag is not None
+            if o.T_camera_tag is not None
         ]
         unknown = [
             TagPose(o.tag_id, None, float("nan"), float("nan"))
             for o in observations
-            if o.camera_to_tag is None
+            if o.T_camera_tag is None
         ]
         sighting = locate(
             self.robot,

@@ -14,29 +14,22 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from console.camera.synthetic import QUIET_ZONE, plate_image
+from console.camera.tag_drawing import (
+    CHARUCO_MARKER_M,
+    CHARUCO_SQUARE_M,
+    CHARUCO_SQUARES,
+    QUIET_ZONE,
+    charuco_board,
+    plate_image,
+)
 from console.config import assets_dir, attachment_names, load_attachment, load_robot
 
 DPI = 300
 MM_PER_INCH = 25.4
-# The ChArUco board for `calibrate`: 7 x 5 squares of 30 mm, on A4 landscape.
-CHARUCO_SQUARES = (7, 5)
-CHARUCO_SQUARE_M = 0.030
-CHARUCO_MARKER_M = 0.022
-CHARUCO_DICTIONARY = cv2.aruco.DICT_5X5_100
 
 
 def pixels(length_m: float) -> int:
     return int(round(length_m * 1000 / MM_PER_INCH * DPI))
-
-
-def charuco_board() -> cv2.aruco.CharucoBoard:
-    return cv2.aruco.CharucoBoard(
-        CHARUCO_SQUARES,
-        CHARUCO_SQUARE_M,
-        CHARUCO_MARKER_M,
-        cv2.aruco.getPredefinedDictionary(CHARUCO_DICTIONARY),
-    )
 
 
 def _caption(image: np.ndarray, lines: list[str]) -> np.ndarray:

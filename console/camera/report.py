@@ -3,18 +3,24 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from console.camera.locator import ImageReport
-from console.core.compensation import rpy_from_matrix
 from console.core.tracking import TagRegistry
 
 
-def pose_record(pose: np.ndarray) -> dict:
+def pose_record(T_a_b: np.ndarray) -> dict:
+    """A pose as position (m) and URDF roll, pitch, yaw (deg, about fixed X, Y, Z; pitch within
+    +-90)."""
+    with warnings.catch_warnings():  # at gimbal lock scipy puts the turn in yaw, and says so
+        warnings.simplefilter("ignore", UserWarning)
+        rpy = Rotation.from_matrix(T_a_b[:3, :3]).as_euler("xyz", degrees=True)
     return {
-        "xyz_m": [round(float(v), 5) for v in pose[:3, 3]],
-        "rpy_deg": [round(math.degrees(a), 3) for a in rpy_from_matrix(pose[:3, :3])],
+        "xyz_m": [round(float(v), 5) for v in T_a_b[:3, 3]],
+        "rpy_deg": [round(float(a), 3) for a in rpy],
     }
 
 
@@ -27,9 +33,9 @@ def image_record(
     for o in report.observations:
         part = registry.plates.get(o.tag_id, ("unknown",))[0]
         entry = {"id": o.tag_id, "part": part}
-        if o.camera_to_tag is not None:
+        if o.T_camera_tag is not None:
             entry.update(
-                pose_record(o.camera_to_tag),
+                pose_record(o.T_camera_tag),
                 view_angle_deg=round(math.degrees(o.view_angle_rad), 2),
                 ambiguity=round(o.ambiguity, 3),
                 reprojection_px=round(o.reprojection_px, 3),
@@ -38,8 +44,8 @@ def image_record(
     s = report.sighting
     tee = (
         None
-        if s.hitch_to_tee is None
-        else {"attachment": s.attachment, **pose_record(s.hitch_to_tee)}
+        if s.T_hitch_tee is None
+        else {"attachment": s.attachment, **pose_record(s.T_hitch_tee)}
     )
     return {
         "image": path,

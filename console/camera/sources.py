@@ -1,11 +1,12 @@
-"""Camera sources behind one interface: OpenCV capture (device, video file, RTSP URL) and recorded
-frames.
+"""Camera sources behind one interface: OpenCV capture (device, video file, RTSP URL), and the
+threaded base any source builds on (a recording's frames, console.recording.replay).
 
 Each runs on a thread of its own, so a camera that takes seconds to open or
 stops delivering never blocks the caller; ``latest()`` and ``health()`` are
 snapshots any thread may take. A source says what is wrong in ``health()``:
 opening, streaming, stalled (no new frame for a while), failed (with the
-reason; live sources retry with backoff) or ended (a file played out).
+reason; live sources retry with backoff) or ended (a file played out), as a
+:class:`SourceState` and, where there is one, the reason apart.
 """
 
 from __future__ import annotations
@@ -14,8 +15,9 @@ import functools
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
 from typing import Protocol
 
@@ -31,9 +33,8 @@ BACKOFF_S = (0.5, 5.0)
 
 @dataclass(frozen=True)
 class CameraFrame:
-    pixels: (
-        np.ndarray | None
-    )  # BGR; None when only ``jpeg`` holds it (decoded on first use of ``image``)
+    # BGR; None when only ``jpeg`` holds it (decoded on first use of ``image``)
+    pixels: np.ndarray | None
     received_s: float  # the source's clock (time.monotonic) when it arrived
     index: int  # 0, 1, 2, ... per source
     jpeg: bytes | None = (
@@ -52,12 +53,25 @@ class CameraFrame:
         return image
 
 
+class SourceState(StrEnum):
+    OPENING = "opening"
+    STREAMING = "streaming"
+    STALLED = "stalled"  # no new frame for STALL_AFTER_S
+    FAILED = "failed"  # with the reason; a live source retries with backoff
+    ENDED = "ended"  # a file or recording played out
+
+
 @dataclass(frozen=True)
 class SourceHealth:
     name: str
-    state: str  # "opening" | "streaming" | "stalled" | "failed: <why>" | "ended"
+    state: SourceState
     frames: int
     last_frame_age_s: float | None
+    reason: str | None = None  # why it failed
+
+    def __str__(self) -> str:
+        """As the panel and the log say it: "failed: <why>", "streaming", ..."""
+        return self.state if self.reason is None else f"{self.state}: {self.reason}"
 
 
 class CameraSource(Protocol):
@@ -80,8 +94,8 @@ def new_frames(source: CameraSource, stop: threading.Event, poll_s: float) -> It
             yield frame
 
 
-class _Threaded:
-    """What both sources share: the thread, the latest frame and the state."""
+class ThreadedSource:
+    """What every source shares: its own thread (``_run``), the latest frame and the state."""
 
     def __init__(self, name: str, clock: Callable[[], float]) -> None:
         self.name = name
@@ -91,7 +105,7 @@ class _Threaded:
         self._thread: threading.Thread | None = None
         self._latest: CameraFrame | None = None
         self._frames = 0
-        self._state = "opening"
+        self._state, self._reason = SourceState.OPENING, None
         self._started_s = clock()
 
     def start(self):
@@ -99,9 +113,8 @@ class _Threaded:
             raise RuntimeError(
                 f"camera {self.name} is still running (a read that does not return?)"
             )
-        self._stop = (
-            threading.Event()
-        )  # each run its own: a thread left blocked cannot be revived by a restart
+        # each run its own: a thread left blocked cannot be revived by a restart
+        self._stop = threading.Event()
         self._started_s = self._clock()
         self._thread = threading.Thread(
             target=self._guarded, args=(self._stop,), name=f"camera {self.name}", daemon=True
@@ -128,39 +141,40 @@ class _Threaded:
         now = self._clock()
         with self._lock:
             age = None if self._latest is None else now - self._latest.received_s
-            state = self._state
-        if state == "streaming" and age is not None and age > STALL_AFTER_S:
-            state = "stalled"
-        elif state == "opening" and now - self._started_s > FIRST_FRAME_S:
-            state = f"failed: no frame within {FIRST_FRAME_S:.0f} s of opening"
-        return SourceHealth(self.name, state, self._frames, age)
+            state, reason = self._state, self._reason
+        if state is SourceState.STREAMING and age is not None and age > STALL_AFTER_S:
+            state = SourceState.STALLED
+        elif state is SourceState.OPENING and now - self._started_s > FIRST_FRAME_S:
+            state, reason = SourceState.FAILED, f"no frame within {FIRST_FRAME_S:.0f} s of opening"
+        return SourceHealth(self.name, state, self._frames, age, reason)
 
     def _publish(self, image: np.ndarray | None, jpeg: bytes | None = None) -> None:
         with self._lock:
             self._latest = CameraFrame(image, self._clock(), self._frames, jpeg)
             self._frames += 1
-            self._state = "streaming"
+            self._state, self._reason = SourceState.STREAMING, None
 
-    def _set_state(self, state: str) -> None:
+    def _set_state(self, state: SourceState, reason: str | None = None) -> None:
         with self._lock:
-            changed, self._state = state != self._state, state
+            changed = (state, reason) != (self._state, self._reason)
+            self._state, self._reason = state, reason
         if changed:
-            (log.info if state in ("streaming", "ended") else log.warning)(
-                "camera %s: %s", self.name, state
-            )
+            said = state if reason is None else f"{state}: {reason}"
+            healthy = state in (SourceState.STREAMING, SourceState.ENDED)
+            (log.info if healthy else log.warning)("camera %s: %s", self.name, said)
 
     def _guarded(self, stop: threading.Event) -> None:
         try:
             self._run(stop)
         except Exception as exc:  # a bug shows as a failed camera, never as a frozen one
             log.exception("camera %s stopped", self.name)
-            self._set_state(f"failed: {type(exc).__name__}: {exc}")
+            self._set_state(SourceState.FAILED, f"{type(exc).__name__}: {exc}")
 
     def _run(self, stop: threading.Event) -> None:
         raise NotImplementedError
 
 
-class CaptureSource(_Threaded):
+class CaptureSource(ThreadedSource):
     """cv2.VideoCapture on a device index (int), a video file, or a stream URL (rtsp://, http://).
 
     A file plays at its own frame rate and ends; a device or URL that fails
@@ -177,12 +191,12 @@ class CaptureSource(_Threaded):
         wait = BACKOFF_S[0]
         while not stop.is_set():
             if self._is_file and not Path(self._spec).is_file():
-                self._set_state(f"failed: no such video file {self._spec}")
+                self._set_state(SourceState.FAILED, f"no such video file {self._spec}")
                 return
             capture = cv2.VideoCapture(self._spec)
             if not capture.isOpened():
                 capture.release()
-                self._set_state(f"failed: cannot open camera {self._spec}")
+                self._set_state(SourceState.FAILED, f"cannot open camera {self._spec}")
                 if self._is_file:
                     return
                 stop.wait(wait)
@@ -206,39 +220,13 @@ class CaptureSource(_Threaded):
             capture.release()
             if self._is_file:
                 if not stop.is_set():
-                    self._set_state(
-                        "ended" if got_any else f"failed: {self._spec} holds no readable frame"
-                    )
+                    if got_any:
+                        self._set_state(SourceState.ENDED)
+                    else:
+                        self._set_state(SourceState.FAILED, f"{self._spec} holds no readable frame")
                 return
-            self._set_state(f"failed: camera {self._spec} stopped delivering frames")
+            self._set_state(SourceState.FAILED, f"camera {self._spec} stopped delivering frames")
             if got_any:
                 wait = BACKOFF_S[0]
             stop.wait(wait)
             wait = min(2 * wait, BACKOFF_S[1])
-
-
-class RecordedFrames(_Threaded):
-    """Frames recorded earlier, played at their recorded times (a gap in them is a stall, as it was
-    then)."""
-
-    def __init__(
-        self,
-        frames: Sequence[tuple[float, np.ndarray]],
-        name: str = "recording",
-        clock: Callable[[], float] = time.monotonic,
-        speed: float = 1.0,
-    ) -> None:
-        super().__init__(name, clock)
-        self._recorded = list(frames)
-        self._speed = speed
-
-    def _run(self, stop: threading.Event) -> None:
-        if not self._recorded:
-            self._set_state("failed: the recording holds no camera frame")
-            return
-        start, first = self._clock(), self._recorded[0][0]
-        for at_s, image in self._recorded:
-            if stop.wait(max(0.0, start + (at_s - first) / self._speed - self._clock())):
-                return
-            self._publish(image)
-        self._set_state("ended")

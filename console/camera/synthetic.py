@@ -14,20 +14,27 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from console.camera.detect import DICTIONARY
 from console.camera.intrinsics import CameraIntrinsics
-from console.core.compensation import inverse_transform, mounted_transform
+from console.camera.tag_drawing import (
+    CHARUCO_SQUARE_M,
+    CHARUCO_SQUARES,
+    QUIET_ZONE,
+    charuco_board,
+    plate_image,
+)
+from console.core.compensation import frame_in_link
 from console.core.cylinders import link_frames
 from console.core.model import LINK_NAMES, Attachment, RobotModel
+from console.core.transforms import inverse_transform
 
-QUIET_ZONE = 0.2  # white border on each side, as a fraction of the tag's edge (the printed plates)
+UP = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True)
 class SceneTag:
     tag_id: int
     size_m: float  # the black square's edge
-    camera_to_tag: np.ndarray  # C_T_tag, OpenCV marker frame (Z out of the face)
+    T_camera_tag: np.ndarray  # the OpenCV marker frame (Z out of the face) in the camera
 
 
 @dataclass(frozen=True)
@@ -38,18 +45,6 @@ class Lighting:
     seed: int = 0
 
 
-def plate_image(tag_id: int, cell_px: int = 30) -> np.ndarray:
-    """The printed plate: the tag (with its black border) on a white quiet zone, grey levels."""
-    marker_px = 8 * cell_px  # 6 data cells and a black border cell on each side
-    marker = cv2.aruco.generateImageMarker(
-        cv2.aruco.getPredefinedDictionary(DICTIONARY), tag_id, marker_px, borderBits=1
-    )
-    margin = int(round(QUIET_ZONE * marker_px))
-    return cv2.copyMakeBorder(
-        marker, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=255
-    )
-
-
 def _background(camera: CameraIntrinsics, rng: np.random.Generator) -> np.ndarray:
     h, w = camera.height_px, camera.width_px
     rows = np.linspace(70.0, 150.0, h)[:, None]  # darker far away, lighter near the floor in front
@@ -58,6 +53,16 @@ def _background(camera: CameraIntrinsics, rng: np.random.Generator) -> np.ndarra
         rng.normal(0.0, 12.0, (h // 16 + 1, w // 16 + 1)), (w, h), interpolation=cv2.INTER_CUBIC
     )
     return image + blobs
+
+
+def _finish(image: np.ndarray, lighting: Lighting, rng: np.random.Generator) -> np.ndarray:
+    """The lighting applied (gain, blur, then noise), as 8-bit BGR."""
+    image = image * lighting.gain
+    if lighting.blur_px > 0:
+        image = cv2.GaussianBlur(image, (0, 0), lighting.blur_px)
+    if lighting.noise > 0:
+        image = image + rng.normal(0.0, lighting.noise, image.shape)
+    return cv2.cvtColor(np.clip(image, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
 
 
 # Tags are drawn at this many samples per pixel each way and averaged down: a
@@ -103,32 +108,24 @@ def render(
     distortion)."""
     rng = np.random.default_rng(lighting.seed)
     image = _background(camera, rng)
-    for tag in sorted(tags, key=lambda t: -t.camera_to_tag[2, 3]):  # far ones first
+    for tag in sorted(tags, key=lambda t: -t.T_camera_tag[2, 3]):  # far ones first
         half = tag.size_m * (0.5 + QUIET_ZONE)
         corners = np.array(
             [[-half, half, 0, 1], [half, half, 0, 1], [half, -half, 0, 1], [-half, -half, 0, 1]]
         )
-        in_camera = (tag.camera_to_tag @ corners.T).T[:, :3]
+        in_camera = (tag.T_camera_tag @ corners.T).T[:, :3]
         if (in_camera[:, 2] <= 0.05).any():
             continue  # behind the camera
         projected = (camera.matrix @ in_camera.T).T
-        shade = 0.75 + 0.25 * abs(
-            float(tag.camera_to_tag[2, 2])
-        )  # a plate facing the camera is lit fully
+        # a plate facing the camera is lit fully
+        shade = 0.75 + 0.25 * abs(float(tag.T_camera_tag[2, 2]))
         _draw_quad(image, plate_image(tag.tag_id), projected[:, :2] / projected[:, 2:], shade)
-    image *= lighting.gain
-    if lighting.blur_px > 0:
-        image = cv2.GaussianBlur(image, (0, 0), lighting.blur_px)
-    if lighting.noise > 0:
-        image = image + rng.normal(0.0, lighting.noise, image.shape)
-    gray = np.clip(image, 0, 255).astype(np.uint8)
-    return cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+    return _finish(image, lighting, rng)
 
 
-def look_at(
-    position: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])
-) -> np.ndarray:
-    """A camera's pose (OpenCV optical frame: Z along the view, X right, Y down) looking at a point."""
+def look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray = UP) -> np.ndarray:
+    """T_frame_camera: a camera at ``position`` looking at ``target`` (both in one frame), as an
+    OpenCV optical frame (Z along the view, X right, Y down)."""
     z = np.asarray(target, dtype=float) - np.asarray(position, dtype=float)
     z /= np.linalg.norm(z)
     x = np.cross(z, up)
@@ -143,40 +140,38 @@ def docking_scene(
     robot: RobotModel,
     joints_rad: np.ndarray,
     attachments: list[tuple[Attachment, np.ndarray]],
-    camera_in_base: np.ndarray,
+    T_base_camera: np.ndarray,
 ) -> list[SceneTag]:
-    """The tags a camera at ``camera_in_base`` (B_T_C) sees: {R} on the quick-hitch, each
-    attachment's tag."""
-    camera_from_base = inverse_transform(camera_in_base)
+    """The tags a camera at ``T_base_camera`` sees: {R} on the quick-hitch at ``joints_rad``, and
+    each attachment's tag, the attachments given as (attachment, T_base_tee)."""
+    T_camera_base = inverse_transform(T_base_camera)
     frames = link_frames(robot.arm, joints_rad)
     reference = robot.reference_tag
     tags = [
         SceneTag(
             reference.tag_id,
             reference.size_m,
-            camera_from_base
+            T_camera_base
             @ frames[LINK_NAMES.index(reference.frame.link)]
-            @ mounted_transform(reference.frame),
+            @ frame_in_link(reference.frame),
         )
     ]
-    for attachment, tee_in_base in attachments:
+    for attachment, T_base_tee in attachments:
         tags.append(
             SceneTag(
                 attachment.tag.tag_id,
                 attachment.tag.size_m,
-                camera_from_base @ tee_in_base @ mounted_transform(attachment.tag.frame),
+                T_camera_base @ T_base_tee @ frame_in_link(attachment.tag.frame),
             )
         )
     return tags
 
 
 def render_board(
-    camera: CameraIntrinsics, camera_to_board: np.ndarray, lighting: Lighting = Lighting()
+    camera: CameraIntrinsics, T_camera_board: np.ndarray, lighting: Lighting = Lighting()
 ) -> np.ndarray:
     """The ChArUco board (its corner 0 at the board frame's origin, X along its columns) as the
     camera sees it."""
-    from console.camera.printables import CHARUCO_SQUARE_M, CHARUCO_SQUARES, charuco_board
-
     columns, rows = CHARUCO_SQUARES
     px_per_square = 80
     board = charuco_board().generateImage(
@@ -185,14 +180,9 @@ def render_board(
     w, h = columns * CHARUCO_SQUARE_M, rows * CHARUCO_SQUARE_M
     # cv2's board frame: origin at the top-left corner, X right, Y down the image of the board
     corners = np.array([[0, 0, 0, 1], [w, 0, 0, 1], [w, h, 0, 1], [0, h, 0, 1]])
-    in_camera = (camera_to_board @ corners.T).T[:, :3]
+    in_camera = (T_camera_board @ corners.T).T[:, :3]
     projected = (camera.matrix @ in_camera.T).T
     rng = np.random.default_rng(lighting.seed)
     image = _background(camera, rng)
     _draw_quad(image, board, projected[:, :2] / projected[:, 2:], 1.0)
-    image *= lighting.gain
-    if lighting.blur_px > 0:
-        image = cv2.GaussianBlur(image, (0, 0), lighting.blur_px)
-    if lighting.noise > 0:
-        image = image + rng.normal(0.0, lighting.noise, image.shape)
-    return cv2.cvtColor(np.clip(image, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+    return _finish(image, lighting, rng)

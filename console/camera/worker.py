@@ -1,13 +1,14 @@
-"""The camera's side in a process of its own, at a lower priority than the console's sensor tick.
+"""A camera pipeline in a process of its own, at a lower priority than the console's sensor tick.
 
-The camera side (console.camera.side) is ~20 ms of work per frame, much of
-it Python holding the interpreter lock: in the console's process it would
-hold up the 100 Hz sensor tick (SPEC 7: frame in to scene update within
-5 ms), and it could not use a second core. Here it runs in a child process,
-one frame at a time. Its priority is lowered as soon as it is spawned, and
-this module imports nothing heavy, so OpenCV and the planning core load at
-that priority too: at start-up it leaves the cores to the browser loading
-the page.
+The camera's work (console.pipeline: the estimate, then the docking solve)
+is ~20 ms per frame, much of it Python holding the interpreter lock: in the
+console's process it would hold up the 100 Hz sensor tick (SPEC 7: frame in
+to scene update within 5 ms), and it could not use a second core. Here it
+runs in a child process, one frame at a time. The worker is told what to run
+by name (``module:Class``), and its priority is lowered as soon as it is
+spawned; this module imports nothing heavy, so OpenCV and the planning core
+load at that priority too: at start-up it leaves the cores to the browser
+loading the page.
 
 Once ready it runs at idle priority (SCHED_IDLE): on a shared core a niced
 process still keeps the core for its time slice when the tick's thread
@@ -20,52 +21,62 @@ tag is never starved for long.
 
 from __future__ import annotations
 
+import importlib
 import logging
 import multiprocessing
 import os
 import signal
 import time
+from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from console.camera.intrinsics import CameraIntrinsics, TrackingSettings
-    from console.camera.side import CameraJob, CameraResult
-    from console.core.model import Attachment, RobotModel
+from typing import Any
 
 log = logging.getLogger(__name__)
 # the camera side yields the core to the sensor tick (start-up, and where idle priority is not had)
 WORKER_NICE = 10
 # a frame this slow at idle priority (~25 ms of work): the cores are busy, idle priority starves it
 STARVED_S = 0.5
-READY_TIMEOUT_S = (
-    60.0  # spawning and importing OpenCV at low priority on a busy machine can take a while
-)
+# spawning and importing OpenCV at low priority on a busy machine can take a while
+READY_TIMEOUT_S = 60.0
 RESULT_TIMEOUT_S = 5.0  # a frame not worked out by then: the worker is stuck, and is replaced
 RESTART_BACKOFF_S = (1.0, 30.0)  # between replacements of a worker that keeps failing
-READY = "ready"
 
 
-def _serve(connection: Connection) -> None:
-    """The worker process: setup, "ready", then jobs in and results out, until the pipe closes or
+@dataclass(frozen=True)
+class Ready:
+    """The worker's answer to its setup: it runs."""
+
+
+@dataclass(frozen=True)
+class Failed:
+    """The worker's answer when its setup, or one frame, could not be worked out."""
+
+    message: str
+
+
+def _load(target: str) -> Any:
+    """The class ``module:Class`` names."""
+    module, name = target.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _serve(connection: Connection, target: str) -> None:
+    """The worker process: setup, Ready, then jobs in and results out, until the pipe closes or
     None comes."""
-    signal.signal(
-        signal.SIGINT, signal.SIG_IGN
-    )  # Ctrl-C is the console's to handle: it stops this worker
-    from console.camera.side import (
-        CameraSide,
-    )  # here: the heavy imports at the lower priority (see start)
-
+    # Ctrl-C is the console's to handle: it stops this worker
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
+        # here: the heavy imports at the lower priority (see start)
+        factory = _load(target)
         args = connection.recv()
         if args is None:
             return
-        side = CameraSide(*args)
-        connection.send(READY)
+        processor = factory(*args)
+        connection.send(Ready())
     except (EOFError, OSError):
         return
     except Exception as exc:  # a setup that cannot work: say why, once
-        connection.send(f"setup failed: {type(exc).__name__}: {exc}")
+        connection.send(Failed(f"setup failed: {type(exc).__name__}: {exc}"))
         return
     while True:
         try:
@@ -75,11 +86,9 @@ def _serve(connection: Connection) -> None:
         if job is None:
             return
         try:
-            result = side.process(job)
-        except (
-            Exception
-        ) as exc:  # one bad frame must not end the camera side: say what failed instead
-            result = f"{type(exc).__name__}: {exc}"
+            result = processor.process(job)
+        except Exception as exc:  # one bad frame must not end the worker: say what failed instead
+            result = Failed(f"{type(exc).__name__}: {exc}")
         try:
             connection.send(result)
         except (EOFError, OSError):
@@ -114,16 +123,17 @@ def _set_idle_priority(pid: int) -> bool:
 
 
 class CameraWorker:
-    """A CameraSide in a child process (spawned: the console's threads are not copied into it).
+    """A processor (``target``, as ``module:Class``, with ``process(job)``) in a child process,
+    spawned: the console's threads are not copied into it.
 
     ``start`` spawns the process at once, so that its imports overlap the
-    console's own start-up; ``setup`` then hands it the robot, attachments,
-    intrinsics and tracking settings. A worker that dies or hangs is
-    replaced, with a growing pause between replacements; once ``stop`` has
-    begun, none is.
+    console's own start-up; ``setup`` then hands it the arguments of
+    ``target``. A worker that dies or hangs is replaced, with a growing pause
+    between replacements; once ``stop`` has begun, none is.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, target: str) -> None:
+        self.target = target
         self._context = multiprocessing.get_context("spawn")
         self._connection: Connection | None = None
         self._process = None
@@ -138,7 +148,7 @@ class CameraWorker:
     def start(self) -> CameraWorker:
         ours, theirs = self._context.Pipe()
         self._process = self._context.Process(
-            target=_serve, args=(theirs,), name="console camera side", daemon=True
+            target=_serve, args=(theirs, self.target), name="console camera side", daemon=True
         )
         self._process.start()
         try:  # from the start, its interpreter's own start-up included
@@ -151,15 +161,9 @@ class CameraWorker:
             self._connection.send(self._args)
         return self
 
-    def setup(
-        self,
-        robot: RobotModel,
-        attachments: dict[str, Attachment],
-        intrinsics: CameraIntrinsics,
-        tracking: TrackingSettings,
-    ) -> CameraWorker:
-        """The camera side's arguments (console.camera.side.CameraSide's)."""
-        self._args = (robot, attachments, intrinsics, tracking)
+    def setup(self, *args: Any) -> CameraWorker:
+        """The target's arguments (picklable: they go to the worker process)."""
+        self._args = args
         if self._connection is None:
             return self.start()
         self._connection.send(self._args)
@@ -169,8 +173,8 @@ class CameraWorker:
         if not self._connection.poll(READY_TIMEOUT_S):
             raise TimeoutError(f"not ready within {READY_TIMEOUT_S:.0f} s")
         answer = self._connection.recv()
-        if answer != READY:
-            raise RuntimeError(str(answer))
+        if not isinstance(answer, Ready):
+            raise RuntimeError(answer.message if isinstance(answer, Failed) else repr(answer))
         self._ready = True
         if self._idle_allowed:
             self._idle = _set_idle_priority(self._process.pid)
@@ -186,9 +190,8 @@ class CameraWorker:
                 took_s,
                 WORKER_NICE,
             )
-        except (
-            OSError
-        ) as exc:  # unprivileged: leaving SCHED_IDLE needs a nice limit most systems do not give
+        except OSError as exc:
+            # unprivileged: leaving SCHED_IDLE needs a nice limit most systems do not give
             log.warning(
                 "camera side: a frame took %.1f s at idle priority, which it cannot leave (%s); "
                 "replacing it with a worker at nice %d",
@@ -199,7 +202,7 @@ class CameraWorker:
             self._kill()
             self._next_start_s = 0.0
 
-    def process(self, job: CameraJob) -> CameraResult:
+    def process(self, job: Any) -> Any:
         """Work out one frame; raises RuntimeError when it cannot (a dead worker is then replaced)."""
         if self._stopping:
             raise RuntimeError("the camera side is stopping")
@@ -218,12 +221,12 @@ class CameraWorker:
         except (EOFError, OSError, TimeoutError, RuntimeError) as exc:
             if self._stopping:
                 raise RuntimeError("the camera side is stopping") from None
-            if self._idle and isinstance(
-                exc, TimeoutError
-            ):  # starved outright: the next one runs niced
+            if self._idle and isinstance(exc, TimeoutError):
+                # starved outright: the next one runs niced
                 self._idle_allowed = False
                 log.warning(
-                    "camera side: no result at idle priority in %.0f s; the next worker runs at nice %d",
+                    "camera side: no result at idle priority in %.0f s; "
+                    "the next worker runs at nice %d",
                     RESULT_TIMEOUT_S,
                     WORKER_NICE,
                 )
@@ -236,8 +239,8 @@ class CameraWorker:
         took_s = time.monotonic() - sent_s
         if self._idle and took_s > STARVED_S:
             self._leave_idle_priority(took_s)
-        if isinstance(result, str):
-            raise RuntimeError(result)
+        if isinstance(result, Failed):
+            raise RuntimeError(result.message)
         return result
 
     def _kill(self) -> None:

@@ -14,10 +14,12 @@ import numpy as np
 
 from console.core.kinematics import forward_kinematics
 from console.core.model import JOINT_NAMES, LINK_NAMES, ArmGeometry, Cylinder, RobotModel
+from console.core.transforms import inverse_transform
 
 
 def link_frames(arm: ArmGeometry, joints_rad: np.ndarray) -> np.ndarray:
-    """B_T of every link in ``LINK_NAMES`` order ({B} itself, then {1}..{5}); shape (..., 6, 4, 4)."""
+    """T_base_link of every link in ``LINK_NAMES`` order ({B} itself, then {1}..{5}); shape
+    (..., 6, 4, 4)."""
     q = np.asarray(joints_rad, dtype=float)
     frames = np.empty(q.shape[:-1] + (len(LINK_NAMES), 4, 4))
     frames[..., 0, :, :] = np.eye(4)
@@ -113,11 +115,10 @@ def cylinder_triangle(robot: RobotModel, cylinder: Cylinder) -> CylinderTriangle
     index = JOINT_NAMES.index(cylinder.joint)
     parent, child = LINK_NAMES[index], LINK_NAMES[index + 1]
     zero = link_frames(robot.arm, np.zeros(5))
-    parent_to_child = (
-        np.linalg.inv(zero[index]) @ zero[index + 1]
-    )  # the joint's fixed part, theta = 0
+    # the joint's fixed part, theta = 0
+    T_parent_child = inverse_transform(zero[index]) @ zero[index + 1]
     pins = {cylinder.barrel_link: cylinder.barrel_pivot_m, cylinder.rod_link: cylinder.rod_pivot_m}
-    p = np.linalg.inv(parent_to_child) @ np.array([*pins[parent], 1.0])
+    p = inverse_transform(T_parent_child) @ np.array([*pins[parent], 1.0])
     c = np.array(pins[child])
     rho_p, rho_c = float(np.hypot(p[0], p[1])), float(np.hypot(c[0], c[1]))
     phase = math.atan2(p[1], p[0]) - math.atan2(c[1], c[0])

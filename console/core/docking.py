@@ -297,9 +297,8 @@ class Contact:
     """Where the sweep over alpha meets the collision ellipse."""
 
     alpha_rad: float | None  # first alpha in [pi/2, pi] where the edge arc touches; None: never
-    at_start: (
-        bool  # the arc already enters the ellipse at alpha = pi/2: no collision-free candidate
-    )
+    # the arc already enters the ellipse at alpha = pi/2: no collision-free candidate
+    at_start: bool
 
 
 # First samples of alpha when following the arc's ends: the far end (1.63 m

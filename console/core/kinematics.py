@@ -22,7 +22,8 @@ FRAME_NAMES: tuple[str, ...] = ("1", "2", "3", "4", "5", "W")
 
 
 def _rz_translate(theta: np.ndarray, x: float) -> np.ndarray:
-    """[[c, -s, 0, x], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]: the form of 2T3, 3T4, 4T5."""
+    """[[c, -s, 0, x], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]: the form of T_2_3, T_3_4 and
+    T_4_5 (the paper's 2_3T, 3_4T, 4_5T)."""
     c, s = np.cos(theta), np.sin(theta)
     t = np.zeros(theta.shape + (4, 4))
     t[..., 0, 0], t[..., 0, 1], t[..., 0, 3] = c, -s, x
@@ -31,15 +32,15 @@ def _rz_translate(theta: np.ndarray, x: float) -> np.ndarray:
     return t
 
 
-def base_to_joint1(arm: ArmGeometry, theta1: np.ndarray) -> np.ndarray:
-    """B_1T: slew about {B}'s Z, raised by l1."""
+def joint1_in_base(arm: ArmGeometry, theta1: np.ndarray) -> np.ndarray:
+    """T_base_1 (the paper's B_1T): slew about {B}'s Z, raised by l1."""
     t = _rz_translate(theta1, 0.0)
     t[..., 2, 3] = arm.l1_m
     return t
 
 
-def joint1_to_joint2(arm: ArmGeometry, theta2: np.ndarray) -> np.ndarray:
-    """1_2T: the arm plane is {1}'s X-Z plane; {2}'s Z axis is -Y of {1}."""
+def joint2_in_joint1(arm: ArmGeometry, theta2: np.ndarray) -> np.ndarray:
+    """T_1_2 (the paper's 1_2T): the arm plane is {1}'s X-Z plane; {2}'s Z axis is -Y of {1}."""
     c, s = np.cos(theta2), np.sin(theta2)
     t = np.zeros(theta2.shape + (4, 4))
     t[..., 0, 0], t[..., 0, 1], t[..., 0, 3] = c, -s, arm.l2_m
@@ -49,15 +50,15 @@ def joint1_to_joint2(arm: ArmGeometry, theta2: np.ndarray) -> np.ndarray:
     return t
 
 
-def joint5_to_hitch(arm: ArmGeometry, shape: tuple[int, ...]) -> np.ndarray:
-    """5_WT: the docking spot {W} at (wx, -wy, 0) in {5}, same orientation."""
+def hitch_in_joint5(arm: ArmGeometry, shape: tuple[int, ...]) -> np.ndarray:
+    """T_5_hitch (the paper's 5_WT): the docking spot {W} at (wx, -wy, 0) in {5}, same orientation."""
     t = np.broadcast_to(np.eye(4), shape + (4, 4)).copy()
     t[..., 0, 3], t[..., 1, 3] = arm.wx_m, -arm.wy_m
     return t
 
 
 def forward_kinematics(arm: ArmGeometry, joints_rad: np.ndarray) -> np.ndarray:
-    """Transforms B_iT of frames {1}..{5} and {W} for configurations of shape (..., 5).
+    """T_base_i (the paper's B_iT) of frames {1}..{5} and {W} for configurations of shape (..., 5).
 
     Returns shape (..., 6, 4, 4), frames in ``FRAME_NAMES`` order.
     """
@@ -65,12 +66,12 @@ def forward_kinematics(arm: ArmGeometry, joints_rad: np.ndarray) -> np.ndarray:
     if q.shape[-1] != 5:
         raise ValueError(f"joints must have 5 angles on the last axis, got shape {q.shape}")
     steps = (
-        base_to_joint1(arm, q[..., 0]),
-        joint1_to_joint2(arm, q[..., 1]),
+        joint1_in_base(arm, q[..., 0]),
+        joint2_in_joint1(arm, q[..., 1]),
         _rz_translate(q[..., 2], arm.l3_m),
         _rz_translate(q[..., 3], arm.l4_m),
         _rz_translate(q[..., 4], arm.l5_m),
-        joint5_to_hitch(arm, q.shape[:-1]),
+        hitch_in_joint5(arm, q.shape[:-1]),
     )
     frames = np.empty(q.shape[:-1] + (6, 4, 4))
     pose = steps[0]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
@@ -132,12 +133,19 @@ def widest(intervals: list[tuple[float, float]]) -> tuple[float, float] | None:
     return max(intervals, key=lambda iv: iv[1] - iv[0]) if intervals else None
 
 
+class Band(StrEnum):
+    """Which X_T band the base target is in the middle of."""
+
+    RECOMMENDED = "recommended"  # the camera sees {T} well (theta2 high enough)
+    FEASIBLE = "feasible"  # the change is possible, but no recommended band exists at this height
+
+
 @dataclass(frozen=True)
 class BaseTarget:
     """Where the base must be parked for a measured {T}, and how far it still is.
 
-    ``target_in_base`` is the target base frame {B*} expressed in the present
-    {B} (4x4); the offsets are that pose's forward (+X), sideways (+Y) and yaw
+    ``T_base_target`` is the target base frame {B*} in the present {B}
+    (4x4); the offsets are that pose's forward (+X), sideways (+Y) and yaw
     (about +Z) from the present pose. ``tee_target`` is {T} in the arm plane of
     {B*}. When no base position can dock, ``reachable`` is False, ``reason``
     says why and the pose fields are None.
@@ -148,10 +156,10 @@ class BaseTarget:
     tee_height_m: float  # Z_T: the floor does not let the base change it
     rz_t_rad: float | None  # {T}'s rotation about its Z axis, seen in {B*}'s arm plane
     tilt_rad: float  # {T}'s Z axis out of the floor plane: the base cannot correct this
-    band: str | None  # "recommended", or "feasible" when no recommended band exists
+    band: Band | None
     band_x_m: tuple[float, float] | None
     tee_target: ArmPlanePose | None
-    target_in_base: np.ndarray | None
+    T_base_target: np.ndarray | None
     forward_m: float | None
     sideways_m: float | None
     yaw_rad: float | None
@@ -164,7 +172,7 @@ def _unreachable(reason: str, height: float, rz: float | None, tilt: float) -> B
     )
 
 
-def base_target(robot: RobotModel, attachment: Attachment, tee_in_base: np.ndarray) -> BaseTarget:
+def base_target(robot: RobotModel, attachment: Attachment, T_base_tee: np.ndarray) -> BaseTarget:
     """Target base pose for a measured {T} in {B} (4x4), any slew angle, any yaw.
 
     The target {B*} puts {T} in its arm plane (y = 0) in the middle of the
@@ -172,7 +180,7 @@ def base_target(robot: RobotModel, attachment: Attachment, tee_in_base: np.ndarr
     direction of {W}'s Z axis (eq. 2), so {W} = {T} is possible there. {B*}
     stays on the floor ({B}'s X-Y plane), so Z_T does not change.
     """
-    tee = np.asarray(tee_in_base, dtype=float)
+    tee = np.asarray(T_base_tee, dtype=float)
     if tee.shape != (4, 4) or not np.isfinite(tee).all():
         raise ValueError(
             f"a measured {{T}} must be a finite 4x4 transform, got {tee.shape} {tee.tolist()}"
@@ -194,14 +202,14 @@ def base_target(robot: RobotModel, attachment: Attachment, tee_in_base: np.ndarr
     offset = docking_offset(robot, attachment, rz_t)
     band, kind = (
         widest(tee_x_intervals(robot, attachment, rz_t, height, recommended=True, offset=offset)),
-        "recommended",
+        Band.RECOMMENDED,
     )
     if band is None:
         band, kind = (
             widest(
                 tee_x_intervals(robot, attachment, rz_t, height, recommended=False, offset=offset)
             ),
-            "feasible",
+            Band.FEASIBLE,
         )
     if band is None:
         reason = (
@@ -234,9 +242,24 @@ def base_target(robot: RobotModel, attachment: Attachment, tee_in_base: np.ndarr
         band=kind,
         band_x_m=band,
         tee_target=ArmPlanePose(x_target, height, rz_t),
-        target_in_base=pose,
+        T_base_target=pose,
         forward_m=float(origin[0]),
         sideways_m=float(origin[1]),
         yaw_rad=yaw,
         footprint_m=(corners @ pose.T)[:, :3],
     )
+
+
+def tee_at_rest_in_world(attachment: Attachment) -> np.ndarray:
+    """T_world_tee: the attachment lying at rest in the console's world frame, which is anchored
+    at it: {T} over the origin at its rest height, its Z axis along the world's -Y (the Y of a
+    robot that faces +X to dock), turned RZ_T0 about it."""
+    rz = attachment.rest_rz_rad
+    T_world_tee = np.eye(4)
+    T_world_tee[:3, :3] = [
+        [math.cos(rz), -math.sin(rz), 0.0],
+        [0.0, 0.0, -1.0],
+        [math.sin(rz), math.cos(rz), 0.0],
+    ]
+    T_world_tee[:3, 3] = (0.0, 0.0, attachment.support_drop_m)
+    return T_world_tee

@@ -1,9 +1,11 @@
-"""One planning tick (SPEC 4): the latest joints and attachment pose in, one immutable console state
-out.
+"""Planning (SPEC 4): the docking solve for a tracked {T}, and one planning tick.
 
-sources -> estimator (joint angles, the attachment in {W}) -> this planner
-(the attachment in {B}, where to park, the docking plan and its joint
-angles, the stage) -> the view, which only draws what this returns.
+sources -> estimator (joint angles; the attachment's {T} in {B}, tracked)
+-> the docking solve (:func:`solve_for_tee`: where to park, the docking
+point, its joint angles; it depends on {T} in {B} alone, so it runs once per
+camera frame, off the sensor tick) -> the tick (:class:`Planner`: the stage
+and the numbers still to go, one immutable :class:`ConsoleState`) -> the
+view, which only draws what this returns.
 """
 
 from __future__ import annotations
@@ -12,59 +14,104 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from console.core.compensation import inverse_transform
 from console.core.docking import ArmPlanePose, DockingPlan, collision_margin, solve_docking_point
-from console.core.kinematics import IKSolution, forward_kinematics, inverse_kinematics
+from console.core.kinematics import FRAME_NAMES, IKSolution, forward_kinematics, inverse_kinematics
 from console.core.model import Attachment, RobotModel
 from console.core.placement import BaseTarget, base_target
-from console.core.stages import Guidance, Snapshot, StageMachine
+from console.core.stages import (
+    FROM_RANGE_ALIGNMENT,
+    Guidance,
+    StageInputs,
+    StageMachine,
+    Tolerances,
+)
+from console.core.transforms import inverse_transform
+
+
+@dataclass(frozen=True)
+class DockingSolution:
+    """For one {T} in {B}: where to park, the docking plan from there, and its joint angles."""
+
+    base_target: BaseTarget  # the assistance wireframe, or why no base position docks
+    plan: DockingPlan | None  # for {T} as seen from the parked base; None without a base target
+    ik: IKSolution | None  # joint angles for that plan
+
+    @property
+    def usable(self) -> bool:
+        """A base position docks and its joint angles are inside their ranges."""
+        return self.base_target.reachable and self.ik is not None and self.ik.reachable
+
+    @property
+    def why_not(self) -> str | None:
+        """What fails, when the plan (not the data) is what fails."""
+        if not self.base_target.reachable:
+            return self.base_target.reason
+        if self.ik is not None and not self.ik.reachable:
+            return "; ".join(v.message for v in self.ik.violations)
+        return None
+
+
+def solve_for_tee(
+    robot: RobotModel, attachment: Attachment, T_base_tee: np.ndarray
+) -> DockingSolution:
+    """The docking solve for {T} in {B}: the base target (where to park), the docking plan from
+    there (Algorithm 1), and its joint angles."""
+    plan = ik = None
+    target = base_target(robot, attachment, T_base_tee)
+    if target.reachable:
+        goal = target.tee_target
+        plan = solve_docking_point(robot, attachment, ArmPlanePose(goal.x_m, goal.z_m, goal.rz_rad))
+        ik = inverse_kinematics(robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad)
+    return DockingSolution(target, plan, ik)
+
+
+@dataclass(frozen=True)
+class SolvedAttachment:
+    """The attachment as the tick takes it: tracked, with the docking solution for that pose."""
+
+    name: str
+    T_base_tee: np.ndarray
+    solution: DockingSolution  # solve_for_tee of exactly this T_base_tee
 
 
 @dataclass(frozen=True)
 class ConsoleState:
-    """Everything the view draws for one tick; None wherever the data for it is missing or stale."""
+    """Everything the view draws for one tick; None wherever the data for it is missing or
+    stale."""
 
     time_s: float
     joints_rad: np.ndarray | None  # as measured (None: stale)
     attachment: str | None
-    tee_in_base: np.ndarray | None  # B_T_T (None: the attachment is not tracked)
-    base_target: BaseTarget | None  # the assistance wireframe
-    plan: DockingPlan | None  # for {T} as seen from the parked base
-    target: IKSolution | None  # joint angles for that plan
+    T_base_tee: np.ndarray | None  # None: the attachment is not tracked
+    solution: DockingSolution | None  # the plan in force: this tick's, or the one frozen
     guidance: Guidance
     collision_margin_m: float | None = (
-        None  # quick-hitch edge to the collision ellipse (<0: inside); None: not live
+        None  # edge to the collision ellipse (<0: inside); None: not live
     )
 
 
-# Once the quick-hitch meets the attachment, the attachment moves with it (it is lifted): from then
-# on the wireframe, the plan and the joint targets are those it had at rest.
-_ALIGNING = ("range alignment", "angle alignment", "done")
-
-
 class Planner:
-    """Keeps the stage machine; the rest is worked out afresh each tick, frozen once alignment
-    starts."""
+    """Keeps the stage machine and the plan frozen once the quick-hitch reaches the attachment."""
 
     def __init__(
-        self, robot: RobotModel, attachments: dict[str, Attachment], machine: StageMachine
+        self, robot: RobotModel, attachments: dict[str, Attachment], tolerances: Tolerances
     ) -> None:
-        self.robot, self.attachments, self.machine = robot, attachments, machine
-        self._frozen: tuple[BaseTarget, DockingPlan, IKSolution] | None = None
-        # The plan depends on {T} in {B} alone, which stands still between camera frames while the
-        # sensor ticks at 100 Hz: solved once per new {T}.
-        self._solved: tuple[str, bytes, tuple] | None = None
+        self.robot, self.attachments = robot, attachments
+        self.machine = StageMachine(robot, tolerances)
+        # From range alignment on the attachment moves with the quick-hitch (it is lifted): the
+        # wireframe, the plan and the joint targets are those it had at rest.
+        self._frozen: DockingSolution | None = None
 
     def tick(
         self,
         time_s: float,
         joints_rad: np.ndarray | None,
         joints_age_s: float | None,
-        attachment: str | None,
-        tee_in_base_now: np.ndarray | None,
+        seen: SolvedAttachment | None,
         lock_engaged: bool | None,
     ) -> ConsoleState:
-        """``tee_in_base_now`` is B_T_T as tracked (the camera's W_T_T through the joints, eq. 3)."""
+        """One tick: the joints as measured (and how old they are), the attachment as tracked and
+        solved, the lock switch."""
         stale = (
             joints_rad is None
             or joints_age_s is None
@@ -72,86 +119,48 @@ class Planner:
         )
         if stale or not np.isfinite(np.asarray(joints_rad, dtype=float)).all():
             joints_rad = None
-        tee = target = plan = ik = hitch_to_tee = None
-        if (
-            joints_rad is not None
-            and tee_in_base_now is not None
-            and attachment in self.attachments
-        ):
-            tee = tee_in_base_now
-            hitch_to_tee = (
-                inverse_transform(forward_kinematics(self.robot.arm, joints_rad)[5]) @ tee
-            )
-        if self.machine.stage in _ALIGNING and self._frozen is not None:
-            target, plan, ik = self._frozen
-        elif tee is not None:
-            target, plan, ik = self.solve(attachment, tee)
-        usable = (
-            target
-            if target is not None and target.reachable and ik is not None and ik.reachable
-            else None
-        )
+        if seen is not None and (joints_rad is None or seen.name not in self.attachments):
+            seen = None
+        T_hitch_tee = None
+        if seen is not None:
+            T_base_hitch = forward_kinematics(self.robot.arm, joints_rad)[FRAME_NAMES.index("W")]
+            T_hitch_tee = inverse_transform(T_base_hitch) @ seen.T_base_tee
+        solution = None
+        if self.machine.stage in FROM_RANGE_ALIGNMENT and self._frozen is not None:
+            solution = self._frozen
+        elif seen is not None:
+            solution = seen.solution
+        usable = solution is not None and solution.usable
         guidance = self.machine.update(
-            Snapshot(
+            StageInputs(
                 time_s,
                 joints_rad,
-                usable,
-                plan if usable else None,
-                np.array(ik.joints_rad) if usable else None,
-                hitch_to_tee if usable else None,
+                solution.base_target if usable else None,
+                solution.plan if usable else None,
+                np.array(solution.ik.joints_rad) if usable else None,
+                T_hitch_tee if usable else None,
                 lock_engaged,
             )
         )
-        if self.machine.stage in _ALIGNING:
-            if self._frozen is None and usable is not None:
-                self._frozen = (target, plan, ik)
+        if self.machine.stage in FROM_RANGE_ALIGNMENT:
+            if self._frozen is None and usable:
+                self._frozen = solution
         else:
             self._frozen = None
-        # when the plan, not the data, is what fails, say what fails
-        if not guidance.live and target is not None and not target.reachable:
-            guidance = replace(guidance, why_not_live=target.reason)
-        elif not guidance.live and ik is not None and not ik.reachable:
-            guidance = replace(guidance, why_not_live="; ".join(v.message for v in ik.violations))
+        if not guidance.live and solution is not None and solution.why_not is not None:
+            guidance = replace(guidance, why_not_live=solution.why_not)
         margin = None
-        if guidance.live and hitch_to_tee is not None:
-            seat = np.array(
-                [*self.robot.hitch.lower_seat_m, 0.0, 1.0]
-            )  # the quick-hitch edge, in {W}
-            margin = collision_margin(
-                self.attachments[attachment], (inverse_transform(hitch_to_tee) @ seat)[:2]
-            )
-        return ConsoleState(time_s, joints_rad, attachment, tee, target, plan, ik, guidance, margin)
-
-    def solve(self, attachment: str, tee: np.ndarray) -> Solution:
-        """Where to park, the docking plan and its joint angles for {T} in {B}; kept for the next
-        tick."""
-        key = (attachment, np.ascontiguousarray(tee).tobytes())
-        solved = self._solved  # once: the camera side may replace it meanwhile
-        if solved is not None and solved[:2] == key:
-            return solved[2]
-        solution = solve_for_tee(self.robot, self.attachments[attachment], tee)
-        self._solved = (*key, solution)
-        return solution
-
-    def accept(self, attachment: str, tee: np.ndarray, solution: Solution) -> None:
-        """A solution worked out elsewhere (the camera side solves each new {T} so that the tick
-        finds it done).
-
-        Safe from another thread than ``tick``: the kept result is replaced in one assignment.
-        """
-        self._solved = (attachment, np.ascontiguousarray(tee).tobytes(), solution)
-
-
-Solution = tuple[BaseTarget, DockingPlan | None, IKSolution | None]
-
-
-def solve_for_tee(robot: RobotModel, attachment: Attachment, tee: np.ndarray) -> Solution:
-    """For {T} in {B}: the base target (where to park), the docking plan from there, and its joint
-    angles."""
-    plan = ik = None
-    target = base_target(robot, attachment, tee)
-    if target.reachable:
-        goal = target.tee_target
-        plan = solve_docking_point(robot, attachment, ArmPlanePose(goal.x_m, goal.z_m, goal.rz_rad))
-        ik = inverse_kinematics(robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad)
-    return target, plan, ik
+        if guidance.live and T_hitch_tee is not None:
+            # the quick-hitch edge (its lower seat), in {W}, then in {T}
+            p_hitch_edge = np.array([*self.robot.hitch.lower_seat_m, 0.0, 1.0])
+            p_tee_edge = inverse_transform(T_hitch_tee) @ p_hitch_edge
+            margin = collision_margin(self.attachments[seen.name], p_tee_edge[:2])
+        return ConsoleState(
+            time_s,
+            joints_rad,
+            None if seen is None else seen.name,
+            None if seen is None else seen.T_base_tee,
+            solution,
+            guidance,
+            margin,
+        )

@@ -1,4 +1,4 @@
-"""The four stages of the change (SPEC 3): snapshot in, stage and guidance out.
+"""The four stages of the change (SPEC 3): what the console knows in, stage and guidance out.
 
 initialization (drive the base into the assistance wireframe), preparation
 (joints 3 and 4 onto their purple spheres, theta5 at the docking angle),
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
@@ -23,26 +24,42 @@ from console.core.model import RobotModel
 from console.core.numerics import wrap_angle
 from console.core.placement import BaseTarget
 
-STAGES: tuple[str, ...] = (
-    "initialization",
-    "preparation",
-    "range alignment",
-    "angle alignment",
-    "done",
-)
-INSTRUCTIONS = {
-    "initialization": "Drive the robot into the white wireframe",
-    "preparation": "Move joints 2-4 until joints 3 and 4 sit on the purple spheres; quick-hitch at the docking angle",
-    "range alignment": "Turn joint 4 only, counter-clockwise, until {W} reaches {T}",
-    "angle alignment": "Keep turning joint 4 until the quick-hitch closes",
-    "done": "Attachment change complete",
+
+class Stage(StrEnum):
+    """A stage of the change, in the order they come; its value is its name on the page and in
+    config and report files."""
+
+    INITIALIZATION = "initialization"
+    PREPARATION = "preparation"
+    RANGE_ALIGNMENT = "range alignment"
+    ANGLE_ALIGNMENT = "angle alignment"
+    DONE = "done"
+
+
+STAGES: tuple[Stage, ...] = tuple(Stage)
+TIMED_STAGES: tuple[Stage, ...] = STAGES[:-1]  # every stage but done: each one's time is kept
+# Joint 4 turns alone: the docking paths are what the operator follows.
+ALIGNING = frozenset({Stage.RANGE_ALIGNMENT, Stage.ANGLE_ALIGNMENT})
+# The quick-hitch has reached the attachment, which from now on moves with it (it is lifted): the
+# plan made for the attachment at rest holds, and joint 4 turns away from its preparation target.
+FROM_RANGE_ALIGNMENT = ALIGNING | {Stage.DONE}
+
+INSTRUCTIONS: dict[Stage, str] = {
+    Stage.INITIALIZATION: "Drive the robot into the white wireframe",
+    Stage.PREPARATION: (
+        "Move joints 2-4 until joints 3 and 4 sit on the purple spheres; "
+        "quick-hitch at the docking angle"
+    ),
+    Stage.RANGE_ALIGNMENT: "Turn joint 4 only, counter-clockwise, until {W} reaches {T}",
+    Stage.ANGLE_ALIGNMENT: "Keep turning joint 4 until the quick-hitch closes",
+    Stage.DONE: "Attachment change complete",
 }
 
 
 @dataclass(frozen=True)
 class Tolerances:
-    """When a goal counts as met (SPEC 3: a few cm, a few degrees), and the hysteresis to leave it
-    again."""
+    """When a goal counts as met (SPEC 3: a few cm, a few degrees), and the hysteresis to leave
+    it again."""
 
     base_m: float = 0.05
     base_yaw_rad: float = math.radians(3.0)
@@ -55,155 +72,139 @@ class Tolerances:
 
 
 @dataclass(frozen=True)
-class Snapshot:
+class StageInputs:
     """What the console knows at one tick."""
 
     time_s: float
     joints_rad: np.ndarray | None  # theta1..theta5; None when the sensor link is stale or down
-    base_target: (
-        BaseTarget | None
-    )  # where to park, for the attachment as now measured; None when lost
+    base_target: BaseTarget | None  # where to park, for {T} as now measured; None when lost
     plan: DockingPlan | None  # the docking plan for {T} in the target base pose
     target_joints_rad: np.ndarray | None  # IK of the plan
-    hitch_to_tee: np.ndarray | None  # W_T_T; None when the attachment is lost
+    T_hitch_tee: np.ndarray | None  # {T} in {W}; None when the attachment is lost
+    lock_engaged: bool | None
+
+
+@dataclass(frozen=True)
+class Measures:
+    """How far the robot still is from each stage's goal, in SI units: the panel's numbers."""
+
+    base_offsets: tuple[float, float, float]  # {B*} from {B}: forward m, sideways m, yaw rad
+    joint_deltas_rad: tuple[float, ...]  # target - current, theta1..theta5
+    sphere_errors_m: tuple[float, float]  # joint 3, joint 4 from their spheres
+    hitch_angle_rad: float  # theta5 from the docking angle
+    hitch_tee_distance_m: float  # |{W} - {T}|
+    angle_left_rad: float  # {T}'s X axis ahead of {W}'s (SPEC 3: the relative angle {W}/{T})
     lock_engaged: bool | None
 
 
 @dataclass(frozen=True)
 class Guidance:
-    stage: str
+    stage: Stage
     instruction: str
-    live: bool  # False: data stale or lost; the numbers below are None and the guidance greyed out
+    measures: Measures | None  # None: data stale or lost; the guidance is greyed out
     why_not_live: str | None
-    base_offsets: tuple[float, float, float] | None  # forward m, sideways m, yaw rad still to go
-    joint_deltas_rad: tuple[float, ...] | None  # target - current, theta1..theta5
-    sphere_errors_m: tuple[float, float] | None  # joint 3, joint 4 from their spheres
-    hitch_to_tee_m: float | None  # |{W} - {T}|
-    angle_left_rad: float | None  # {T}'s X axis ahead of {W}'s (SPEC 3: the relative angle {W}/{T})
-    stage_times_s: dict[str, float]  # time spent in each stage so far
+    stage_times_s: dict[Stage, float]  # time spent in each stage so far
+
+    @property
+    def live(self) -> bool:
+        return self.measures is not None
+
+
+def measure(robot: RobotModel, s: StageInputs) -> Measures | None:
+    """The numbers still to go, or None when any input they need is missing."""
+    if (
+        s.joints_rad is None
+        or s.base_target is None
+        or not s.base_target.reachable
+        or s.T_hitch_tee is None
+    ):
+        return None
+    frames = forward_kinematics(robot.arm, s.joints_rad)
+    target = forward_kinematics(robot.arm, s.target_joints_rad)
+    three, four = FRAME_NAMES.index("3"), FRAME_NAMES.index("4")
+    spheres = (
+        float(np.linalg.norm(frames[three, :3, 3] - target[three, :3, 3])),
+        float(np.linalg.norm(frames[four, :3, 3] - target[four, :3, 3])),
+    )
+    T_hitch_tee = s.T_hitch_tee
+    base = s.base_target
+    return Measures(
+        base_offsets=(base.forward_m, base.sideways_m, base.yaw_rad),
+        joint_deltas_rad=tuple(
+            float(wrap_angle(a - b)) for a, b in zip(s.target_joints_rad, s.joints_rad)
+        ),
+        sphere_errors_m=spheres,
+        hitch_angle_rad=float(wrap_angle(s.joints_rad[4] - robot.hitch.docking_angle_rad)),
+        hitch_tee_distance_m=float(np.linalg.norm(T_hitch_tee[:3, 3])),
+        # the relative angle of {W}'s and {T}'s X axes about their common Z (the arm-plane normal)
+        angle_left_rad=math.atan2(float(T_hitch_tee[1, 0]), float(T_hitch_tee[0, 0])),
+        lock_engaged=s.lock_engaged,
+    )
+
+
+def goal_met(stage: Stage, m: Measures, tolerances: Tolerances, slack: float) -> bool:
+    """Is the goal of ``stage`` met, with tolerances scaled by ``slack`` (1 to enter, the
+    hysteresis to keep)?"""
+    tol = tolerances
+    if stage is Stage.INITIALIZATION:
+        forward, sideways, yaw = m.base_offsets
+        return (
+            math.hypot(forward, sideways) <= tol.base_m * slack
+            and abs(yaw) <= tol.base_yaw_rad * slack
+        )
+    if stage is Stage.PREPARATION:
+        return (
+            max(m.sphere_errors_m) <= tol.sphere_m * slack
+            and abs(m.hitch_angle_rad) <= tol.hitch_angle_rad * slack
+        )
+    if stage is Stage.RANGE_ALIGNMENT:
+        return m.hitch_tee_distance_m <= tol.dock_m * slack
+    if stage is Stage.ANGLE_ALIGNMENT:
+        return m.lock_engaged is True or abs(m.angle_left_rad) <= tol.aligned_rad * slack
+    return True
 
 
 @dataclass
 class StageMachine:
     robot: RobotModel
     tolerances: Tolerances = field(default_factory=Tolerances)
-    stage: str = "initialization"
+    stage: Stage = Stage.INITIALIZATION
     _entered_s: float | None = None
-    _spent: dict[str, float] = field(default_factory=lambda: {s: 0.0 for s in STAGES[:-1]})
+    _spent: dict[Stage, float] = field(default_factory=lambda: dict.fromkeys(TIMED_STAGES, 0.0))
 
-    def _met(self, stage: str, m: dict, slack: float) -> bool:
-        """Is the goal of ``stage`` met, with tolerances scaled by ``slack`` (1 to enter, hysteresis
-        to keep)?"""
-        tol = self.tolerances
-        if stage == "initialization":
-            forward, sideways, yaw = m["base"]
-            return (
-                math.hypot(forward, sideways) <= tol.base_m * slack
-                and abs(yaw) <= tol.base_yaw_rad * slack
-            )
-        if stage == "preparation":
-            return (
-                max(m["spheres"]) <= tol.sphere_m * slack
-                and abs(m["hitch_angle"]) <= tol.hitch_angle_rad * slack
-            )
-        if stage == "range alignment":
-            return m["dock"] <= tol.dock_m * slack
-        if stage == "angle alignment":
-            return m["lock"] is True or abs(m["angle_left"]) <= tol.aligned_rad * slack
-        return True
-
-    def _measure(self, s: Snapshot) -> dict | None:
-        if (
-            s.joints_rad is None
-            or s.base_target is None
-            or not s.base_target.reachable
-            or s.hitch_to_tee is None
-        ):
-            return None
-        frames = forward_kinematics(self.robot.arm, s.joints_rad)
-        target = forward_kinematics(self.robot.arm, s.target_joints_rad)
-        spheres = (
-            float(
-                np.linalg.norm(
-                    frames[FRAME_NAMES.index("3"), :3, 3] - target[FRAME_NAMES.index("3"), :3, 3]
-                )
-            ),
-            float(
-                np.linalg.norm(
-                    frames[FRAME_NAMES.index("4"), :3, 3] - target[FRAME_NAMES.index("4"), :3, 3]
-                )
-            ),
-        )
-        w_t = s.hitch_to_tee
-        # the relative angle of {W}'s and {T}'s X axes about their common Z (the arm-plane normal)
-        angle_left = math.atan2(float(w_t[1, 0]), float(w_t[0, 0]))
-        return {
-            "base": (s.base_target.forward_m, s.base_target.sideways_m, s.base_target.yaw_rad),
-            "spheres": spheres,
-            "hitch_angle": float(wrap_angle(s.joints_rad[4] - self.robot.hitch.docking_angle_rad)),
-            "dock": float(np.linalg.norm(w_t[:3, 3])),
-            "angle_left": angle_left,
-            "lock": s.lock_engaged,
-            "deltas": tuple(
-                float(wrap_angle(a - b)) for a, b in zip(s.target_joints_rad, s.joints_rad)
-            ),
-        }
-
-    def update(self, s: Snapshot) -> Guidance:
+    def update(self, s: StageInputs) -> Guidance:
         if self._entered_s is None:
             self._entered_s = s.time_s
-        m = self._measure(s)
+        m = measure(self.robot, s)
         if m is not None:
             index = STAGES.index(self.stage)
-            # backwards: the first earlier goal lost by more than the hysteresis
-            for earlier in STAGES[:index] if self.stage != "done" else ():  # done stays done
-                if earlier == "range alignment":
-                    # lifting parts {W} and {T} by the distance error (SPEC 2.5): that is no step
-                    # back
+            # backwards: the first earlier goal lost by more than the hysteresis; done stays done
+            for earlier in STAGES[:index] if self.stage is not Stage.DONE else ():
+                if earlier is Stage.RANGE_ALIGNMENT:
+                    # lifting parts {W} and {T} by the distance error (SPEC 2.5): no step back
                     continue
-                if not self._met(earlier, m, self.tolerances.hysteresis):
+                if not goal_met(earlier, m, self.tolerances, self.tolerances.hysteresis):
                     self._enter(earlier, s.time_s)
                     break
             else:
-                while self.stage != "done" and self._met(self.stage, m, 1.0):
+                while self.stage is not Stage.DONE and goal_met(
+                    self.stage, m, self.tolerances, 1.0
+                ):
                     self._enter(STAGES[STAGES.index(self.stage) + 1], s.time_s)
         times = dict(self._spent)
-        if self.stage != "done":
+        if self.stage is not Stage.DONE:
             times[self.stage] += s.time_s - self._entered_s
+        why = None
         if m is None:
-            why = (
-                "sensor data is stale"
-                if s.joints_rad is None
-                else "the attachment is not in view"
-                if s.hitch_to_tee is None or s.base_target is None
-                else "no base position reaches the attachment"
-            )
-            return Guidance(
-                self.stage,
-                INSTRUCTIONS[self.stage],
-                False,
-                why,
-                None,
-                None,
-                None,
-                None,
-                None,
-                times,
-            )
-        return Guidance(
-            self.stage,
-            INSTRUCTIONS[self.stage],
-            True,
-            None,
-            m["base"],
-            m["deltas"],
-            m["spheres"],
-            m["dock"],
-            m["angle_left"],
-            times,
-        )
+            if s.joints_rad is None:
+                why = "sensor data is stale"
+            elif s.T_hitch_tee is None or s.base_target is None:
+                why = "the attachment is not in view"
+            else:
+                why = "no base position reaches the attachment"
+        return Guidance(self.stage, INSTRUCTIONS[self.stage], m, why, times)
 
-    def _enter(self, stage: str, now_s: float) -> None:
-        if self.stage != "done":
+    def _enter(self, stage: Stage, now_s: float) -> None:
+        if self.stage is not Stage.DONE:
             self._spent[self.stage] += now_s - self._entered_s
         self.stage, self._entered_s = stage, now_s

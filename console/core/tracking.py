@@ -1,23 +1,26 @@
 """Which tags are which, where the attachment is relative to the quick-hitch, and tracking it over
 frames.
 
-Pure: the camera adapter hands in tag poses (C_T_tag) with their quality;
-this says what they mean. The reference tag gives {R}; an attachment's tag
-says which attachment it is and, through its constant offset, where its {T}
-is. Eq. (3) then gives {T} in {W}, whatever the camera's mounting.
+Pure: the camera adapter hands in tag poses (T_camera_tag) with their
+quality; this says what they mean. The reference tag gives {R}; an
+attachment's tag says which attachment it is and, through its constant
+offset, where its {T} is. Eq. (3) then gives {T} in {W}, whatever the
+camera's mounting. The tracker then filters {T} over frames in whichever
+fixed frame it is given (the console tracks T_base_tee).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from enum import StrEnum
 
 import numpy as np
 
 from console.core.compensation import (
-    hitch_to_reference,
     inverse_transform,
-    part_from_tag,
+    part_in_camera,
+    reference_in_hitch,
     tee_in_hitch,
 )
 from console.core.model import Attachment, RobotModel, TagPlate
@@ -26,16 +29,30 @@ REFERENCE = "reference"  # the part name of {R}
 
 
 @dataclass(frozen=True)
+class TrackingSettings:
+    """Which tag poses are used and how the attachment's pose is filtered over frames
+    (``assets/console.toml`` [tracking])."""
+
+    max_view_angle_rad: float  # a tag seen more obliquely gives no pose
+    max_ambiguity: float  # IPPE's best/second-best error ratio above this: maybe the mirror pose
+    jump_m: float  # a pose farther than this from the track is an outlier ...
+    jump_rad: float
+    confirm_frames: int  # ... unless this many in a row agree on it
+    smoothing: float  # weight of each new pose in the running average, (0, 1]
+    lost_after_s: float  # no good pose for this long: lost
+    max_speed_m_s: float = 0.5  # how fast the tracked {T} may truly move (the robot driving)
+    max_turn_rad_s: float = 0.35
+
+
+@dataclass(frozen=True)
 class TagPose:
     """A tag as the camera saw it, in plain numbers."""
 
     tag_id: int
-    camera_to_tag: np.ndarray | None  # C_T_tag; None for an id of unknown size
+    T_camera_tag: np.ndarray | None  # None for an id of unknown size
     view_angle_rad: float  # 0 face on, pi/2 grazing
-    ambiguity: (
-        float  # IPPE's best/second-best reprojection error: near 1, the pose may be the mirror one
-    )
-    mirror: np.ndarray | None = None  # IPPE's other solution, C_T_tag
+    ambiguity: float  # IPPE's best/second-best reprojection error: near 1, maybe the mirror pose
+    T_camera_mirror: np.ndarray | None = None  # IPPE's other solution for the same tag
 
 
 @dataclass(frozen=True)
@@ -55,45 +72,43 @@ def tag_registry(robot: RobotModel, attachments: list[Attachment]) -> TagRegistr
         robot.reference_tag.tag_id: (REFERENCE, robot.reference_tag)
     }
     for attachment in attachments:
-        if attachment.tag.tag_id in plates:
-            raise ValueError(
-                f"tag id {attachment.tag.tag_id} of {attachment.name} is also {plates[attachment.tag.tag_id][0]}'s"
-            )
-        plates[attachment.tag.tag_id] = (attachment.name, attachment.tag)
+        tag_id = attachment.tag.tag_id
+        if tag_id in plates:
+            raise ValueError(f"tag id {tag_id} of {attachment.name} is also {plates[tag_id][0]}'s")
+        plates[tag_id] = (attachment.name, attachment.tag)
     return TagRegistry(plates)
 
 
 @dataclass(frozen=True)
 class Sighting:
-    """What one image says about the attachment.
+    """What one image says about the attachment, in {W}.
 
-    ``hitch_to_tee`` (W_T_T) is set when the reference tag and an attachment
-    tag were both usable; ``problem`` says why not, or what else to know.
+    ``T_hitch_tee`` is set when the reference tag and an attachment tag were
+    both usable; ``problem`` says why not, or what else to know.
     """
 
     attachment: str | None
-    hitch_to_tee: np.ndarray | None
-    others: tuple[tuple[str, np.ndarray], ...]  # further attachments in view, W_T_T each
+    T_hitch_tee: np.ndarray | None
+    others: tuple[tuple[str, np.ndarray], ...]  # further attachments in view, T_hitch_tee each
     unknown_ids: tuple[int, ...]
     rejected: tuple[str, ...]  # tags seen but not used, and why
     problem: str | None
-    # W_T_T had either tag's pose been IPPE's mirror solution: one image cannot always tell, frames
-    # can
+    # T_hitch_tee had either tag's pose been IPPE's mirror solution: one image cannot always
+    # tell, frames can
     alternatives: tuple[np.ndarray, ...] = ()
-    used_ids: tuple[
-        int, ...
-    ] = ()  # the tags this sighting rests on (the panel draws them apart from the rest)
-    hitch_to_camera: np.ndarray | None = (
-        None  # W_T_C through the reference tag: where the camera is, {C}
-    )
+    # the tags this sighting rests on (the panel draws them apart from the rest)
+    used_ids: tuple[int, ...] = ()
+    # {C} in {W} through the reference tag: where the camera is
+    T_hitch_camera: np.ndarray | None = None
 
 
 def _usable(pose: TagPose, max_view_angle_rad: float, max_ambiguity: float) -> str | None:
     # written as "not <= limit" so that NaN is refused too
-    if pose.camera_to_tag is None or not np.isfinite(pose.camera_to_tag).all():
+    if pose.T_camera_tag is None or not np.isfinite(pose.T_camera_tag).all():
         return f"tag {pose.tag_id} has no pose"
     if not pose.view_angle_rad <= max_view_angle_rad:
-        return f"tag {pose.tag_id} is seen at {math.degrees(pose.view_angle_rad):.0f} deg, too obliquely"
+        angle_deg = math.degrees(pose.view_angle_rad)
+        return f"tag {pose.tag_id} is seen at {angle_deg:.0f} deg, too obliquely"
     if not pose.ambiguity <= max_ambiguity:
         return f"tag {pose.tag_id}'s pose is ambiguous (mirror solution almost as good)"
     return None
@@ -121,12 +136,12 @@ def locate(
         if part == REFERENCE:
             reference = pose
         else:
-            mirrored = None if pose.mirror is None else part_from_tag(pose.mirror, plate)
-            seen.append((part, part_from_tag(pose.camera_to_tag, plate), mirrored))
-    camera = (
-        None
-        if reference is None
-        else hitch_to_reference(robot) @ inverse_transform(reference.camera_to_tag)
+            mirror = pose.T_camera_mirror
+            T_camera_mirrored = None if mirror is None else part_in_camera(mirror, plate)
+            seen.append((part, part_in_camera(pose.T_camera_tag, plate), T_camera_mirrored))
+    T_hitch_reference = reference_in_hitch(robot)
+    T_hitch_camera = (
+        None if reference is None else T_hitch_reference @ inverse_transform(reference.T_camera_tag)
     )
     if not seen:
         attachment_tags = [
@@ -138,7 +153,14 @@ def locate(
             problem = "no tag in view" if not tags else "no attachment tag in view"
         used = () if reference is None else (reference.tag_id,)
         return Sighting(
-            None, None, (), unknown, tuple(rejected), problem, used_ids=used, hitch_to_camera=camera
+            None,
+            None,
+            (),
+            unknown,
+            tuple(rejected),
+            problem,
+            used_ids=used,
+            T_hitch_camera=T_hitch_camera,
         )
     if reference is None:
         return Sighting(
@@ -150,20 +172,17 @@ def locate(
             "the reference tag on the quick-hitch is not in view",
             used_ids=tuple(tag_id_of(registry, name) for name, _, _ in seen),
         )
-    hitch_to_ref = hitch_to_reference(robot)
-    references = [reference.camera_to_tag] + (
-        [] if reference.mirror is None else [reference.mirror]
-    )
+    references = [reference.T_camera_tag]
+    if reference.T_camera_mirror is not None:
+        references.append(reference.T_camera_mirror)
     located = []
-    for name, camera_to_tee, mirrored in seen:
-        tees = [camera_to_tee] + ([] if mirrored is None else [mirrored])
-        poses = [
-            tee_in_hitch(hitch_to_ref, r, t) for r in references for t in tees
-        ]  # the first: both best
+    for name, T_camera_tee, T_camera_mirrored in seen:
+        tees = [T_camera_tee] + ([] if T_camera_mirrored is None else [T_camera_mirrored])
+        # the first: both tags' best poses
+        poses = [tee_in_hitch(T_hitch_reference, r, t) for r in references for t in tees]
         located.append((name, poses))
-    located.sort(
-        key=lambda item: float(np.linalg.norm(item[1][0][:3, 3]))
-    )  # the nearest to the quick-hitch first
+    # the nearest to the quick-hitch first
+    located.sort(key=lambda item: float(np.linalg.norm(item[1][0][:3, 3])))
     name, poses = located[0]
     problem = None
     if len(located) > 1:
@@ -171,7 +190,15 @@ def locate(
     others = tuple((other, other_poses[0]) for other, other_poses in located[1:])
     used = (reference.tag_id,) + tuple(tag_id_of(registry, n) for n, _ in located)
     return Sighting(
-        name, poses[0], others, unknown, tuple(rejected), problem, tuple(poses[1:]), used, camera
+        name,
+        poses[0],
+        others,
+        unknown,
+        tuple(rejected),
+        problem,
+        tuple(poses[1:]),
+        used,
+        T_hitch_camera,
     )
 
 
@@ -191,32 +218,60 @@ def _project_to_rotation(m: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class TeeCandidates:
+    """One image's poses of {T} for the tracker, in {B}: the best first, then those it would be
+    had either tag's pose been IPPE's mirror solution."""
+
+    attachment: str
+    T_base_tee: tuple[np.ndarray, ...]
+
+
+class TrackState(StrEnum):
+    WAITING = "waiting"  # never had a pose
+    TRACKING = "tracking"
+    LOST = "lost"  # had one, too old now
+
+
+@dataclass(frozen=True)
 class TrackedPose:
     """The attachment as the console shows it: the pose, its age, and whether it may be shown as
     live."""
 
-    state: str  # "tracking", "lost" (had one, too old now) or "waiting" (never had one)
+    state: TrackState
     attachment: str | None
-    hitch_to_tee: (
-        np.ndarray | None
-    )  # the filtered pose as sighted (the console tracks B_T_T), None unless tracking
+    T_base_tee: np.ndarray | None  # the filtered pose, None unless tracking
     age_s: float | None  # since the last good sighting
     outliers: int  # sightings rejected as jumps, in all
 
 
-class TeeTracker:
-    """Smooths W_T_T over frames and never shows a pose one frame alone vouches for.
+def aged(pose: TrackedPose, at_s: float, now_s: float, lost_after_s: float) -> TrackedPose:
+    """A track as a frame at ``at_s`` left it, aged to ``now_s``: lost once too old, as the
+    tracker itself would say at ``now_s``."""
+    if pose.age_s is None:
+        return pose
+    age = pose.age_s + max(0.0, now_s - at_s)
+    if pose.T_base_tee is not None and age > lost_after_s:
+        return replace(pose, state=TrackState.LOST, T_base_tee=None, age_s=age)
+    return replace(pose, age_s=age)
 
-    A track starts only once ``confirm_frames`` sightings in a row agree (with
-    the first of them, so a slow drift cannot creep in); each sighting offers
-    its best pose and the ones it would have with either tag's mirror IPPE
-    solution, and agreement may come through any of them, which is what
-    resolves a far tag's flip. While tracking, the candidate nearest the
-    track is blended in; a sighting with none near is an outlier, and the
-    track moves only once ``confirm_frames`` such sightings agree (the
-    attachment really moved). Seeing a different attachment is treated the
-    same way. A lost track starts afresh. Time is passed in, so this stays
-    pure and testable.
+
+WAITING = TrackedPose(TrackState.WAITING, None, None, None, 0)
+
+
+class TeeTracker:
+    """Smooths {T}'s pose over frames and never shows a pose one frame alone vouches for.
+
+    The poses are in one fixed frame (the console tracks T_base_tee: in {B}
+    the attachment stands still while the arm moves). A track starts only
+    once ``confirm_frames`` sightings in a row agree (with the first of them,
+    so a slow drift cannot creep in); each sighting offers its best pose and
+    the ones it would have with either tag's mirror IPPE solution, and
+    agreement may come through any of them, which is what resolves a far
+    tag's flip. While tracking, the candidate nearest the track is blended in;
+    a sighting with none near is an outlier, and the track moves only once
+    ``confirm_frames`` such sightings agree (the attachment really moved).
+    Seeing a different attachment is treated the same way. A lost track starts
+    afresh. Time is passed in, so this stays pure and testable.
     """
 
     def __init__(
@@ -242,18 +297,32 @@ class TeeTracker:
         self._hypotheses: list[np.ndarray] = []  # for each first candidate, its latest agreeing one
         self._outliers = 0
 
+    @classmethod
+    def from_settings(cls, settings: TrackingSettings) -> TeeTracker:
+        """The tracker the console runs: every setting of ``[tracking]``, the speeds included."""
+        return cls(
+            jump_m=settings.jump_m,
+            jump_rad=settings.jump_rad,
+            confirm_frames=settings.confirm_frames,
+            smoothing=settings.smoothing,
+            lost_after_s=settings.lost_after_s,
+            max_speed_m_s=settings.max_speed_m_s,
+            max_turn_rad_s=settings.max_turn_rad_s,
+        )
+
     def _near(self, a: np.ndarray, b: np.ndarray, dt_s: float = 0.0) -> bool:
         return (
             np.linalg.norm(a[:3, 3] - b[:3, 3]) <= self._jump_m + self._speed * dt_s
             and rotation_angle_rad(a[:3, :3].T @ b[:3, :3]) <= self._jump_rad + self._turn * dt_s
         )
 
-    def update(self, now_s: float, sighting: Sighting | None) -> TrackedPose:
+    def update(self, now_s: float, seen: TeeCandidates | None) -> TrackedPose:
+        """The track after one image: ``seen`` holds its candidates (None: it gave no pose)."""
         if self._pose is not None and now_s - self._last_good_s > self._lost_after:
             self._pose = None  # lost: the next track starts afresh
-        if sighting is not None and sighting.hitch_to_tee is not None:
-            candidates = [sighting.hitch_to_tee, *sighting.alternatives]
-            if self._pose is not None and sighting.attachment == self._attachment:
+        if seen is not None and seen.T_base_tee:
+            candidates = list(seen.T_base_tee)
+            if self._pose is not None and seen.attachment == self._attachment:
                 nearest = min(
                     candidates, key=lambda c: float(np.linalg.norm(c[:3, 3] - self._pose[:3, 3]))
                 )
@@ -263,15 +332,15 @@ class TeeTracker:
                     self._last_good_s = now_s
                     return self.current(now_s)
                 self._outliers += 1
-            self._confirm_pending(now_s, sighting.attachment, candidates)
+            self._confirm_pending(now_s, seen.attachment, candidates)
         return self.current(now_s)
 
     def _confirm_pending(self, now_s: float, attachment: str, candidates: list[np.ndarray]) -> None:
         if not self._pending or self._pending[0][1] != attachment:
             self._pending, self._hypotheses = [(now_s, attachment, candidates)], list(candidates)
             return
-        # each hypothesis follows, sighting by sighting, a candidate near its last one (allowing the
-        # time between)
+        # each hypothesis follows, sighting by sighting, a candidate near its last one (allowing
+        # the time between)
         dt = now_s - self._pending[-1][0]
         followed = []
         for hypothesis in self._hypotheses:
@@ -286,8 +355,8 @@ class TeeTracker:
         self._pending.append((now_s, attachment, candidates))
         self._hypotheses = followed
         if len(self._pending) >= self._confirm:
-            # several ways through agree: the primary's way first (IPPE's best solutions), else the
-            # first left
+            # several ways through agree: the primary's way first (IPPE's best solutions), else
+            # the first left
             self._pose, self._attachment = followed[0].copy(), attachment
             self._pending, self._hypotheses = [], []
             self._last_good_s = now_s
@@ -301,8 +370,10 @@ class TeeTracker:
 
     def current(self, now_s: float) -> TrackedPose:
         if self._last_good_s is None:
-            return TrackedPose("waiting", None, None, None, self._outliers)
+            return TrackedPose(TrackState.WAITING, None, None, None, self._outliers)
         age = now_s - self._last_good_s
         if self._pose is None or age > self._lost_after:
-            return TrackedPose("lost", self._attachment, None, age, self._outliers)
-        return TrackedPose("tracking", self._attachment, self._pose.copy(), age, self._outliers)
+            return TrackedPose(TrackState.LOST, self._attachment, None, age, self._outliers)
+        return TrackedPose(
+            TrackState.TRACKING, self._attachment, self._pose.copy(), age, self._outliers
+        )

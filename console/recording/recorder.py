@@ -8,13 +8,15 @@ import time
 
 import cv2
 
-from console.camera.intrinsics import CameraIntrinsics, TrackingSettings
+from console.camera.intrinsics import CameraIntrinsics
 from console.camera.locator import AttachmentLocator
 from console.camera.sources import CameraSource, new_frames
 from console.core.model import Attachment, RobotModel
 from console.core.sensing import JointEstimator
+from console.core.tracking import TrackingSettings
 from console.recording.session import SessionWriter
-from console.sensors.reader import SensorReading, SerialReader
+from console.sensors.reader import SerialReader
+from console.sensors.source import SensorReading
 
 JPEG_QUALITY = 85
 CAMERA_POLL_S = 0.01
@@ -38,9 +40,8 @@ class Recorder:
     ) -> None:
         self._writer = writer
         self._lock = threading.Lock()
-        self._offset_ns = (
-            time.time_ns() - time.monotonic_ns()
-        )  # the reader's monotonic clock to wall time
+        # the reader's monotonic clock to wall time
+        self._offset_ns = time.time_ns() - time.monotonic_ns()
         self.reader = SerialReader(
             serial_url, estimator, baudrate=baudrate, on_bytes=self._bytes, on_reading=self._reading
         )
@@ -77,8 +78,8 @@ class Recorder:
             time_ns = self._time_ns(frame.received_s)
             with self._lock:
                 self._writer.add_image(time_ns, jpeg)
-                if sighting.hitch_to_tee is not None:
-                    self._writer.add_attachment_pose(time_ns, sighting.hitch_to_tee)
+                if sighting.T_hitch_tee is not None:
+                    self._writer.add_attachment_pose(time_ns, sighting.T_hitch_tee)
             self.images += 1
 
     def start(self) -> Recorder:

@@ -12,14 +12,27 @@ import bisect
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
-from console.camera.sources import _Threaded
+from console.camera.sources import SourceState, ThreadedSource
 from console.recording.session import Session, read_session
-from console.sensors.simulator import PtySink
+from console.sensors.pty import PtySink
+
+SPEEDS = (0.25, 8.0, 0.25)  # slowest, fastest and the step between: what the controls offer
 
 
-class ReplayCamera(_Threaded):
+@dataclass(frozen=True)
+class PlaybackCapabilities:
+    """What a replay can do, for its controls (console.view.replay_controls)."""
+
+    duration_s: float  # the recording's length: the seek range
+    min_speed: float
+    max_speed: float
+    speed_step: float
+
+
+class ReplayCamera(ThreadedSource):
     """The camera side of a replay: a camera source whose frames the replay publishes."""
 
     def _run(self, stop: threading.Event) -> None:
@@ -31,7 +44,7 @@ class ReplayCamera(_Threaded):
         self._publish(None, jpeg)
 
     def ended(self) -> None:
-        self._set_state("ended")
+        self._set_state(SourceState.ENDED)
 
 
 class Replay:
@@ -64,19 +77,31 @@ class Replay:
         self._clock = clock
         self._lock = threading.Lock()
         self._speed, self._loop, self._paused = speed, loop, False
-        self._origin_wall, self._origin_s = (
-            clock(),
-            0.0,
-        )  # session time = origin_s + (wall - origin_wall) * speed
+        # session time = origin_s + (wall - origin_wall) * speed
+        self._origin_wall, self._origin_s = clock(), 0.0
+        self._epoch = 0  # seeks and loops so far: each jump in session time starts a new change
         self._next_serial = self._next_image = 0
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
 
-    # the controls
+    # the controls, and the session clock (console.app.SessionClock)
     def position_s(self) -> float:
         with self._lock:
             return self._position_locked()
+
+    def now_s(self) -> float:
+        """The session's time: the position in the recording."""
+        return self.position_s()
+
+    @property
+    def epoch(self) -> int:
+        """Changes at every seek and loop: the session's time jumped."""
+        return self._epoch
+
+    @property
+    def capabilities(self) -> PlaybackCapabilities:
+        return PlaybackCapabilities(self.duration_s, *SPEEDS)
 
     def _position_locked(self) -> float:
         if self._paused:
@@ -117,6 +142,7 @@ class Replay:
         position_s = min(max(0.0, position_s), self.duration_s)
         with self._lock:
             self._rebase(position_s)
+            self._epoch += 1
             self._next_serial = bisect.bisect_left([t for t, _ in self._serial], position_s)
             self._next_image = max(
                 0, bisect.bisect_right([t for t, _ in self._images], position_s) - 1

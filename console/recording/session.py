@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
+from scipy.spatial.transform import Rotation
 
 from console import __version__
 from console.camera.intrinsics import CameraIntrinsics
@@ -30,41 +31,8 @@ FLUSH_EVERY_NS = 500_000_000  # write what is buffered to the file at least this
 
 
 def _quaternion(rotation: np.ndarray) -> dict:
-    """x, y, z, w of a rotation matrix (Shepperd's method, stable for every rotation)."""
-    m = rotation
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    if trace > 0:
-        s = 2.0 * math.sqrt(trace + 1.0)
-        w, x, y, z = (
-            0.25 * s,
-            (m[2, 1] - m[1, 2]) / s,
-            (m[0, 2] - m[2, 0]) / s,
-            (m[1, 0] - m[0, 1]) / s,
-        )
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        w, x, y, z = (
-            (m[2, 1] - m[1, 2]) / s,
-            0.25 * s,
-            (m[0, 1] + m[1, 0]) / s,
-            (m[0, 2] + m[2, 0]) / s,
-        )
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        w, x, y, z = (
-            (m[0, 2] - m[2, 0]) / s,
-            (m[0, 1] + m[1, 0]) / s,
-            0.25 * s,
-            (m[1, 2] + m[2, 1]) / s,
-        )
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        w, x, y, z = (
-            (m[1, 0] - m[0, 1]) / s,
-            (m[0, 2] + m[2, 0]) / s,
-            (m[1, 2] + m[2, 1]) / s,
-            0.25 * s,
-        )
+    """x, y, z, w of a rotation matrix, as Foxglove's schemas hold it."""
+    x, y, z, w = Rotation.from_matrix(rotation).as_quat()
     return {"x": float(x), "y": float(y), "z": float(z), "w": float(w)}
 
 
@@ -171,6 +139,7 @@ class SessionWriter:
         )
 
     def add_transforms(self, time_ns: int, transforms: list[tuple[str, str, np.ndarray]]) -> None:
+        """(parent frame, child frame, T_parent_child) each."""
         self._add(
             schemas.TRANSFORMS,
             time_ns,
@@ -180,17 +149,18 @@ class SessionWriter:
                         "timestamp": schemas.stamp(time_ns),
                         "parent_frame_id": parent,
                         "child_frame_id": child,
-                        "translation": dict(zip("xyz", map(float, t[:3, 3]))),
-                        "rotation": _quaternion(t[:3, :3]),
+                        "translation": dict(zip("xyz", map(float, T_parent_child[:3, 3]))),
+                        "rotation": _quaternion(T_parent_child[:3, :3]),
                     }
-                    for parent, child, t in transforms
+                    for parent, child, T_parent_child in transforms
                 ]
             },
         )
 
     def add_attachment_pose(
-        self, time_ns: int, hitch_to_tee: np.ndarray, frame_id: str = "hitch_docking_spot"
+        self, time_ns: int, T_hitch_tee: np.ndarray, frame_id: str = "hitch_docking_spot"
     ) -> None:
+        """{T} in {W} (``frame_id``, the URDF's hitch_docking_spot), as the camera gives it."""
         self._add(
             schemas.ATTACHMENT_POSE,
             time_ns,
@@ -198,8 +168,8 @@ class SessionWriter:
                 "timestamp": schemas.stamp(time_ns),
                 "frame_id": frame_id,
                 "pose": {
-                    "position": dict(zip("xyz", map(float, hitch_to_tee[:3, 3]))),
-                    "orientation": _quaternion(hitch_to_tee[:3, :3]),
+                    "position": dict(zip("xyz", map(float, T_hitch_tee[:3, 3]))),
+                    "orientation": _quaternion(T_hitch_tee[:3, :3]),
                 },
             },
         )

@@ -19,21 +19,22 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from console.camera.intrinsics import CameraIntrinsics, load_tracking
+from console.camera.intrinsics import CameraIntrinsics
 from console.camera.locator import AttachmentLocator
-from console.camera.synthetic import Lighting, SceneTag, look_at, render
-from console.config import assets_dir, load_attachment, load_calibration, load_robot
-from console.core.compensation import inverse_transform, mounted_transform
+from console.camera.synthetic import Lighting, docking_scene, look_at, render
+from console.config import assets_dir, load_attachment, load_calibration, load_robot, load_tracking
 from console.core.cylinders import link_frames
 from console.core.docking import ArmPlanePose, docking_geometry, lift_path, solve_docking_point
 from console.core.kinematics import inverse_kinematics
 from console.core.model import LINK_NAMES
-from console.core.placement import base_target
+from console.core.placement import base_target, tee_at_rest_in_world
 from console.core.sensing import JointEstimator
+from console.core.transforms import inverse_transform
 from console.description.build import ROBOT_URDF, repo_root
 from console.recording.session import SessionWriter
-from console.sensors.simulator import Fault, Trajectory, frames_for, stream
+from console.sensors.simulator import Fault, FaultKind, Trajectory, frames_for, stream
 from console.sensors.wire import FrameParser
 
 START_NS = (
@@ -43,9 +44,8 @@ STOWED = np.radians([0.0, 130.0, -105.0, -95.0, 50.0])
 # The simulated camera: 640 x 360 (small files), on a stand left of the change area, seeing both
 # tags.
 CAMERA = CameraIntrinsics(640, 360, 500.0, 500.0, 320.0, 180.0, (0.0,) * 5)
-CAMERA_POSITION_M = np.array(
-    [0.9, 2.3, 1.0]
-)  # in the world: the attachment's {T} stands over the origin
+# in the world: the attachment's {T} stands over the origin
+CAMERA_POSITION_M = np.array([0.9, 2.3, 1.0])
 CAMERA_TARGET_M = np.array([-0.25, 0.0, 0.55])
 JPEG_QUALITY = 80
 
@@ -84,10 +84,11 @@ def _waypoints(t: np.ndarray, times: list[float], values: np.ndarray) -> np.ndar
 
 
 def _pose(x: float, y: float, yaw: float) -> np.ndarray:
-    t = np.eye(4)
-    t[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
-    t[:2, 3] = (x, y)
-    return t
+    """A base pose on the floor: at (x, y), turned ``yaw`` about Z."""
+    T_world_base = np.eye(4)
+    T_world_base[:3, :3] = Rotation.from_euler("z", yaw).as_matrix()
+    T_world_base[:2, 3] = (x, y)
+    return T_world_base
 
 
 def simulate(
@@ -104,14 +105,8 @@ def simulate(
 
     # The attachment lies still in the world; the world's X is where the robot will face.
     rz = hammer.rest_rz_rad
-    world_tee = np.eye(4)
-    world_tee[:3, :3] = [
-        [math.cos(rz), -math.sin(rz), 0],
-        [0, 0, -1],
-        [math.sin(rz), math.cos(rz), 0],
-    ]
-    world_tee[:3, 3] = (0.0, 0.0, hammer.support_drop_m)
-    parked = base_target(robot, hammer, world_tee)  # seen from a base at the world origin ...
+    T_world_tee = tee_at_rest_in_world(hammer)
+    parked = base_target(robot, hammer, T_world_tee)  # seen from a base at the world origin ...
     x_park = parked.tee_target.x_m  # ... the base must stand x_park behind {T}
 
     t = np.arange(0.0, timeline.total_s, 1.0 / serial_hz)
@@ -129,10 +124,9 @@ def simulate(
     base_xyyaw = _waypoints(t, [0.0, 0.45 * d, 0.75 * d, 0.9 * d, d], drive)
 
     # The plan for where the base really ends, then the operator's preparation and joint-4 turn.
-    world_base_end = _pose(*base_xyyaw[-1])
-    tee_in_base = inverse_transform(world_base_end) @ world_tee
+    T_base_tee = inverse_transform(_pose(*base_xyyaw[-1])) @ T_world_tee
     plan = solve_docking_point(
-        robot, hammer, ArmPlanePose(float(tee_in_base[0, 3]), float(tee_in_base[2, 3]), rz)
+        robot, hammer, ArmPlanePose(float(T_base_tee[0, 3]), float(T_base_tee[2, 3]), rz)
     )
     target = np.array(
         inverse_kinematics(robot, plan.joint4.x_m, plan.joint4.z_m, plan.joint4.rz_rad).joints_rad
@@ -170,15 +164,16 @@ def simulate(
         estimator, Trajectory(t, joints, contact, lock, pitch, roll), noise_m=2e-4, seed=seed
     )
     total = timeline.total_s
-    faults = [Fault("corrupt", float(rng.uniform(0.05, 0.95) * total), count=3) for _ in range(3)]
-    faults.append(Fault("gap", float(rng.uniform(0.1, 0.4) * total), count=4))
+    faults = [
+        Fault(FaultKind.CORRUPT, float(rng.uniform(0.05, 0.95) * total), count=3) for _ in range(3)
+    ]
+    faults.append(Fault(FaultKind.GAP, float(rng.uniform(0.1, 0.4) * total), count=4))
     chunks = [c for c in stream(frames, faults, seed=seed) if c.data]
 
     # The hammer's pose in the world as it is lifted about its support point.
     geometry = docking_geometry(robot, hammer, rz)
-    world_base = [_pose(*row) for row in base_xyyaw]
-    view = look_at(CAMERA_POSITION_M, CAMERA_TARGET_M)
-    world_to_camera = inverse_transform(view)
+    T_world_base = [_pose(*row) for row in base_xyyaw]
+    T_world_camera = look_at(CAMERA_POSITION_M, CAMERA_TARGET_M)
     locator = AttachmentLocator(
         robot, [hammer, load_attachment("grabber")], CAMERA, load_tracking()
     )
@@ -214,26 +209,15 @@ def simulate(
                 continue
             i = min(int(round(at_s * serial_hz)), t.size - 1)
             frames_now = link_frames(robot.arm, joints[i])
-            tags = [
-                SceneTag(
-                    robot.reference_tag.tag_id,
-                    robot.reference_tag.size_m,
-                    world_to_camera
-                    @ world_base[i]
-                    @ frames_now[LINK_NAMES.index("quick_hitch")]
-                    @ mounted_transform(robot.reference_tag.frame),
-                )
-            ]
+            T_base_world = inverse_transform(T_world_base[i])
             hidden = timeline.tag_hidden_s[0] <= at_s <= timeline.tag_hidden_s[1]
-            if not hidden:
-                tee_now = _lifted(world_tee, geometry, float(lift[i]))
-                tags.append(
-                    SceneTag(
-                        hammer.tag.tag_id,
-                        hammer.tag.size_m,
-                        world_to_camera @ tee_now @ mounted_transform(hammer.tag.frame),
-                    )
-                )
+            seen = [] if hidden else [(hammer, _lifted(T_world_tee, geometry, float(lift[i])))]
+            tags = docking_scene(
+                robot,
+                joints[i],
+                [(attachment, T_base_world @ T) for attachment, T in seen],
+                T_base_world @ T_world_camera,
+            )
             image = render(
                 CAMERA,
                 tags,
@@ -248,8 +232,8 @@ def simulate(
             writer.add_image(time_ns, jpeg.tobytes())
             image_count += 1
             sighting = locator.look(image).sighting
-            if sighting.hitch_to_tee is not None:
-                writer.add_attachment_pose(time_ns, sighting.hitch_to_tee)
+            if sighting.T_hitch_tee is not None:
+                writer.add_attachment_pose(time_ns, sighting.T_hitch_tee)
                 pose_count += 1
             writer.add_transforms(
                 time_ns,
@@ -257,7 +241,7 @@ def simulate(
                     (
                         LINK_NAMES[k - 1],
                         LINK_NAMES[k],
-                        np.linalg.inv(frames_now[k - 1]) @ frames_now[k],
+                        inverse_transform(frames_now[k - 1]) @ frames_now[k],
                     )
                     for k in range(1, len(LINK_NAMES))
                 ],
@@ -272,17 +256,17 @@ def simulate(
     }
 
 
-def _lifted(world_tee: np.ndarray, geometry, lift_rad: float) -> np.ndarray:
+def _lifted(T_world_tee: np.ndarray, geometry, lift_rad: float) -> np.ndarray:
     """{T} in the world after turning by lift_rad about the support point, in its arm plane."""
     if lift_rad == 0.0:
-        return world_tee
+        return T_world_tee
     tee_xz = lift_path(geometry, np.array(lift_rad))
     c, s = math.cos(lift_rad), math.sin(lift_rad)
     turn = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])  # about -Y of the world = {T}'s Z
-    out = world_tee.copy()
-    out[:3, :3] = turn @ world_tee[:3, :3]
-    out[0, 3], out[2, 3] = world_tee[0, 3] + tee_xz[0], world_tee[2, 3] + tee_xz[1]
-    return out
+    lifted = T_world_tee.copy()
+    lifted[:3, :3] = turn @ T_world_tee[:3, :3]
+    lifted[0, 3], lifted[2, 3] = T_world_tee[0, 3] + tee_xz[0], T_world_tee[2, 3] + tee_xz[1]
+    return lifted
 
 
 DEMO_RECORDING = "demo_session.mcap"

@@ -14,11 +14,12 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import serial
 
 from console.core.sensing import JointEstimator, JointState
+from console.sensors.source import LinkHealth, LinkState, SensorReading
 from console.sensors.wire import FrameParser, LinkCounters
 
 log = logging.getLogger(__name__)
@@ -52,30 +53,9 @@ def open_port(url: str, baudrate: int) -> serial.SerialBase:
     return serial.serial_for_url(url, baudrate=baudrate, timeout=READ_TIMEOUT_S)
 
 
-@dataclass(frozen=True)
-class LinkHealth:
-    """The sensor link as the panel shows it."""
-
-    url: str
-    connected: bool
-    state: str  # "connected", "connecting" or "disconnected: <why>"
-    rate_hz: float  # accepted frames per second over the last RATE_WINDOW_S
-    last_frame_age_s: float | None  # None before the first frame
-    counters: LinkCounters
-    reconnects: int
-
-
-@dataclass(frozen=True)
-class SensorReading:
-    """The latest joint state and how old it is at the moment it was taken."""
-
-    joints: JointState
-    received_s: float  # the reader's clock when the frame arrived
-    age_s: float
-
-
 class SerialReader:
-    """Reads frames on a thread of its own; ``latest()`` and ``health()`` are safe from any thread."""
+    """The live :class:`~console.sensors.source.SensorSource`: reads frames on a thread of its
+    own; ``latest()`` and ``health()`` are safe from any thread."""
 
     def __init__(
         self,
@@ -98,9 +78,8 @@ class SerialReader:
         )
         self._parser = FrameParser()
         self._lock = threading.Lock()
-        self._new_reading = threading.Condition(
-            self._lock
-        )  # a consumer can tick on each frame, not poll
+        # a consumer can tick on each frame, not poll
+        self._new_reading = threading.Condition(self._lock)
         self._published = 0  # readings published so far
         # (count, arrival) of the latest publishes: a consumer that skipped some can tell when each
         # came
@@ -111,8 +90,8 @@ class SerialReader:
         self._thread: threading.Thread | None = None
         self._latest: tuple[JointState, float] | None = None
         self._arrivals: collections.deque[float] = collections.deque()
-        self._connected = False
-        self._state = "connecting"
+        self._state: LinkState = LinkState.CONNECTING
+        self._reason: str | None = None
         self._reconnects = 0
         self._counters = LinkCounters()
         self._rate_since: float | None = None  # when frames began arriving on this connection
@@ -178,23 +157,25 @@ class SerialReader:
             )
             rate = len(self._arrivals) / span if span > 0.2 else 0.0
             age = None if self._latest is None else now - self._latest[1]
-            connected, state = self._connected, self._state
+            state, reason = self._state, self._reason
             if self._thread is not None and not self._thread.is_alive() and not self._stop.is_set():
-                connected, state = False, f"reader stopped: {self._crash or 'unknown error'}"
+                state, reason = LinkState.STOPPED, self._crash or "unknown error"
             return LinkHealth(
-                self.url, connected, state, rate, age, replace(self._counters), self._reconnects
+                self.url, state, reason, rate, age, replace(self._counters), self._reconnects
             )
 
     def _trim(self, now: float) -> None:
         while self._arrivals and self._arrivals[0] < now - RATE_WINDOW_S:
             self._arrivals.popleft()
 
-    def _set_state(self, connected: bool, state: str) -> None:
+    def _set_state(self, state: LinkState, reason: str | None = None) -> None:
         with self._lock:
-            changed = state != self._state
-            self._connected, self._state = connected, state
+            changed = (state, reason) != (self._state, self._reason)
+            self._state, self._reason = state, reason
         if changed:
-            (log.info if connected else log.warning)("sensor link %s: %s", self.url, state)
+            said = state if reason is None else f"{state}: {reason}"
+            level = log.info if state is LinkState.CONNECTED else log.warning
+            level("sensor link %s: %s", self.url, said)
 
     def _run(self) -> None:
         try:
@@ -204,7 +185,7 @@ class SerialReader:
         ) as exc:  # a bug must show as a stopped link, never as a live one going quiet
             self._crash = f"{type(exc).__name__}: {exc}"
             log.exception("sensor link %s: reader stopped", self.url)
-            self._set_state(False, f"reader stopped: {self._crash}")
+            self._set_state(LinkState.STOPPED, self._crash)
 
     def _connect_loop(self) -> None:
         wait = BACKOFF_S[0]
@@ -213,7 +194,7 @@ class SerialReader:
             try:
                 port = open_port(self.url, self._baudrate)
             except (serial.SerialException, OSError, ValueError) as exc:
-                self._set_state(False, f"disconnected: {exc}")
+                self._set_state(LinkState.DISCONNECTED, str(exc))
                 self._stop.wait(wait)
                 wait = min(2 * wait, BACKOFF_S[1])
                 continue
@@ -225,12 +206,12 @@ class SerialReader:
             with self._lock:
                 self._rate_since = None
                 self._arrivals.clear()
-            self._set_state(True, "connected")
+            self._set_state(LinkState.CONNECTED)
             try:
                 if self._read_until_stopped(port):
                     wait = BACKOFF_S[0]  # frames came: the next outage starts the backoff afresh
             except (serial.SerialException, OSError) as exc:
-                self._set_state(False, f"disconnected: {exc}")
+                self._set_state(LinkState.DISCONNECTED, str(exc))
             finally:
                 port.close()
             # a port that opens and fails at once must not be reopened in a tight loop

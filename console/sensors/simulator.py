@@ -11,37 +11,40 @@ goes to a file, a pseudo-terminal (as a serial device) or a TCP socket.
 from __future__ import annotations
 
 import math
-import os
 import random
 import socket
 import threading
 import time
-import tty
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
 
 from console.core.sensing import CYLINDER_ORDER, JointEstimator, SensorFrame
+from console.sensors.pty import PtySink
 from console.sensors.wire import encode_frame
+
+
+class FaultKind(StrEnum):
+    CORRUPT = "corrupt"  # flip ``count`` random bits in the next frame
+    GAP = "gap"  # skip the next ``count`` frames (the sequence jumps)
+    STALL = "stall"  # the board sends nothing for ``duration_s``, then goes on where it was
+    DISCONNECT = "disconnect"  # the link is gone for ``duration_s``; what the board sends is lost
 
 
 @dataclass(frozen=True)
 class Fault:
-    """Something to go wrong at ``at_s`` (trajectory time).
+    """Something to go wrong at ``at_s`` (trajectory time); see :class:`FaultKind`."""
 
-    corrupt: flip ``count`` random bits in the next frame; gap: skip the next
-    ``count`` frames (the sequence jumps); stall: the board sends nothing for
-    ``duration_s``, then goes on where it was; disconnect: the link is gone
-    for ``duration_s`` while the board goes on sending into it (those frames
-    are lost).
-    """
-
-    kind: str  # "corrupt" | "gap" | "stall" | "disconnect"
+    kind: FaultKind
     at_s: float
     duration_s: float = 0.0
     count: int = 1
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", FaultKind(self.kind))  # "gap" is read as FaultKind.GAP
 
 
 @dataclass(frozen=True)
@@ -150,7 +153,7 @@ class Chunk:
 
     at_s: float
     data: bytes = b""
-    event: str | None = None  # "stall" | "disconnect"
+    event: FaultKind | None = None  # a stall or a disconnect
     duration_s: float = 0.0
 
 
@@ -165,14 +168,12 @@ def stream(
     for frame in frames:
         while pending and pending[0].at_s <= frame.board_time_s:
             fault = pending.pop(0)
-            if fault.kind == "corrupt":
+            if fault.kind is FaultKind.CORRUPT:
                 flips += fault.count
-            elif fault.kind == "gap":
+            elif fault.kind is FaultKind.GAP:
                 skip += fault.count
-            elif fault.kind in ("stall", "disconnect"):
+            elif fault.kind in (FaultKind.STALL, FaultKind.DISCONNECT):
                 yield Chunk(frame.board_time_s, event=fault.kind, duration_s=fault.duration_s)
-            else:
-                raise ValueError(f"unknown fault kind {fault.kind!r}")
         if skip:
             skip -= 1
             continue
@@ -180,42 +181,6 @@ def stream(
         if flips:
             data, flips = corrupt(data, flips, rng), 0
         yield Chunk(frame.board_time_s, data)
-
-
-class PtySink:
-    """A pseudo-terminal the reader opens as a serial device, at a fixed path (a symlink, like
-    udev's)."""
-
-    def __init__(self, link: Path) -> None:
-        self.link = link
-        self._master: int | None = None
-        self._slave: int | None = None
-        self.open()
-
-    def open(self) -> None:
-        self._master, self._slave = os.openpty()
-        tty.setraw(
-            self._slave
-        )  # a serial line, not a terminal: no echo back to the board, no line editing
-        tmp = self.link.with_name(self.link.name + ".new")
-        tmp.unlink(missing_ok=True)
-        tmp.symlink_to(os.ttyname(self._slave))
-        tmp.replace(self.link)
-
-    def write(self, data: bytes) -> None:
-        if self._master is not None:
-            os.write(self._master, data)
-
-    def drop(self) -> None:
-        """The port vanishes: the device node goes away under the reader."""
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                os.close(fd)
-        self._master = self._slave = None
-        self.link.unlink(missing_ok=True)
-
-    def close(self) -> None:
-        self.drop()
 
 
 class TcpSink:
@@ -285,9 +250,9 @@ def play(
         due = start + (chunk.at_s - first + shift) / speed
         if stop.wait(max(0.0, due - time.monotonic())):
             return
-        if chunk.event == "stall":
+        if chunk.event is FaultKind.STALL:
             shift += chunk.duration_s
-        elif chunk.event == "disconnect":
+        elif chunk.event is FaultKind.DISCONNECT:
             sink.drop()
             link_back_at = chunk.at_s + chunk.duration_s
         elif chunk.at_s >= link_back_at:

@@ -12,6 +12,7 @@ import math
 import struct
 import zlib
 from dataclasses import dataclass, field
+from enum import Enum
 
 from cobs import cobs
 
@@ -70,24 +71,31 @@ class LinkCounters:
     resyncs: int = 0  # times the stream was regained after bytes had to be skipped
 
 
-def _decode(chunk: bytes) -> SensorFrame | None | str:
-    """A frame, or "impossible" for a true frame with impossible values, or None for a broken chunk."""
+class Rejected(Enum):
+    """Why a chunk between two delimiters is not a frame."""
+
+    BROKEN = "broken"  # bad stuffing, length, CRC, version or type
+    IMPOSSIBLE = "impossible"  # a true frame (its CRC holds) with physically impossible values
+
+
+def _decode(chunk: bytes) -> SensorFrame | Rejected:
+    """A frame, or why the chunk is none."""
     if len(chunk) != ENCODED_BYTES:
-        return None
+        return Rejected.BROKEN
     try:
         raw = cobs.decode(chunk)
     except cobs.DecodeError:
-        return None
+        return Rejected.BROKEN
     if (
         len(raw) != FRAME_BYTES
         or zlib.crc32(raw[: _BODY.size]) != _CRC.unpack_from(raw, _BODY.size)[0]
     ):
-        return None
+        return Rejected.BROKEN
     version, kind, sequence, time_us, d1, d2, d3, d4, slew, pitch, roll, switches, status = (
         _BODY.unpack_from(raw)
     )
     if version != VERSION or kind != TYPE_SENSOR_SAMPLE:
-        return None  # a stream this receiver does not speak: corrupt, not "impossible"
+        return Rejected.BROKEN  # a stream this receiver does not speak: not "impossible"
     displacements = (d1 / PER_UNIT, d2 / PER_UNIT, d3 / PER_UNIT, d4 / PER_UNIT)
     slew, pitch, roll = slew / PER_UNIT, pitch / PER_UNIT, roll / PER_UNIT
     low, high = DISPLACEMENT_RANGE_M
@@ -99,7 +107,7 @@ def _decode(chunk: bytes) -> SensorFrame | None | str:
         or switches & ~SWITCH_BITS
         or status & ~STATUS_KNOWN
     ):
-        return "impossible"
+        return Rejected.IMPOSSIBLE
     return SensorFrame(
         sequence,
         time_us / PER_UNIT,
@@ -150,7 +158,7 @@ class FrameParser:
             if not isinstance(frame, SensorFrame):
                 if self._started:
                     counters.corrupt += 1
-                    counters.impossible += frame == "impossible"
+                    counters.impossible += frame is Rejected.IMPOSSIBLE
                 # else: the tail of a frame the stream was joined in the middle of
                 self._started = self._lost = True
                 continue
@@ -190,9 +198,8 @@ class FrameParser:
             else:
                 gap = (frame.sequence - self._last_sequence - 1) & 0xFFFF
                 if self._period_s is not None:
-                    missing = (
-                        elapsed / self._period_s - 1.0
-                    )  # what the board's clock says went missing
+                    # what the board's clock says went missing
+                    missing = elapsed / self._period_s - 1.0
                     if gap > missing + max(10.0, 0.1 * missing):
                         counters.restarts += (
                             1  # far more numbers skipped than time passed: it restarted

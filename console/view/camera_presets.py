@@ -19,20 +19,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from console.core.stages import Stage
+
 FOLLOW = "Follow the stage"
 OVERVIEW, ARM, SIDE, TOP = "Overview", "Arm from the side", "Side of the arm plane", "Top"
 PRESETS = (FOLLOW, OVERVIEW, ARM, SIDE, TOP)
-STAGE_PRESET = {
-    "initialization": OVERVIEW,
-    "preparation": ARM,
-    "range alignment": SIDE,
-    "angle alignment": SIDE,
-    "done": ARM,
+STAGE_PRESET: dict[Stage, str] = {
+    Stage.INITIALIZATION: OVERVIEW,
+    Stage.PREPARATION: ARM,
+    Stage.RANGE_ALIGNMENT: SIDE,
+    Stage.ANGLE_ALIGNMENT: SIDE,
+    Stage.DONE: ARM,
 }
 UP = np.array([0.0, 0.0, 1.0])
-FOV_RAD = (
-    0.9  # vertical; narrower than viser's 75 degrees, which bends a 4 m robot at the page's edges
-)
+# vertical; narrower than viser's 75 degrees, which bends a 4 m robot at the page's edges
+FOV_RAD = 0.9
 FLOOR = np.array([1.0, 1.0, 0.0])
 
 
@@ -43,16 +44,16 @@ class Viewpoint:
 
 
 def viewpoint(
-    preset: str, stage: str, world_from_base: np.ndarray, tee_world_m: np.ndarray | None
+    preset: str, stage: Stage, T_world_base: np.ndarray, p_world_tee: np.ndarray | None
 ) -> Viewpoint:
     """The camera for ``preset`` (FOLLOW: the stage's own), for a base pose (best {B*}) and {T}."""
     if preset == FOLLOW:
         preset = STAGE_PRESET[stage]
-    base, forward, left = world_from_base[:3, 3], world_from_base[:3, 0], world_from_base[:3, 1]
+    base, forward, left = T_world_base[:3, 3], T_world_base[:3, 0], T_world_base[:3, 1]
     tee = (
         base + 2.8 * forward + 0.5 * UP
-        if tee_world_m is None
-        else np.asarray(tee_world_m, dtype=float)
+        if p_world_tee is None
+        else np.asarray(p_world_tee, dtype=float)
     )
     right = -left
     # the panel covers the right of the page: each view looks a little ahead of its subject's

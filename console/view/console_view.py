@@ -12,19 +12,24 @@ from __future__ import annotations
 import math
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import viser
+from viser import transforms as vtf
 
-from console.camera.annotate import JPEG_QUALITY
-from console.core.compensation import hitch_to_reference, inverse_transform
+from console.core.compensation import reference_in_hitch
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import Attachment, RobotModel
-from console.core.stages import STAGES
+from console.core.placement import tee_at_rest_in_world
+from console.core.planner import DockingSolution
+from console.core.stages import ALIGNING, FROM_RANGE_ALIGNMENT, STAGES, TIMED_STAGES, Stage
+from console.core.transforms import inverse_transform
 from console.description.shapes import RobotShape
 from console.description.urdf import HITCH_LINK, REFERENCE_TAG_LINK
 from console.reports import markdown_table, timing_table
 from console.snapshot import ConsoleSnapshot
+from console.view import viser_private
 from console.view.camera_presets import FOLLOW, FOV_RAD, PRESETS, UP, viewpoint
 from console.view.guidance_drawing import (
     GREY_RGB,
@@ -35,14 +40,14 @@ from console.view.guidance_drawing import (
     circle,
     segments,
 )
-from console.view.robot_drawing import AttachmentDrawing, RobotDrawing, _set_pose
+from console.view.replay_controls import Playback, ReplayControls
+from console.view.robot_drawing import AttachmentDrawing, RobotDrawing, set_pose
 from console.view.scene import configure_scene
 
 WIREFRAME_RGB = (255, 255, 255)  # the paper's white assistance wireframe
 SPHERE_RGB = (160, 60, 220)  # the paper's purple spheres
-SPHERE_RADIUS_M = (
-    0.09  # wider than the arm at joints 3 and 4, so a sphere shows around the joint it waits for
-)
+# wider than the arm at joints 3 and 4, so a sphere shows around the joint it waits for
+SPHERE_RADIUS_M = 0.09
 PATH_RGB = {
     "hitch": (60, 200, 255),
     "lift": (255, 220, 60),
@@ -57,16 +62,14 @@ TURN_RADIUS_M = 0.35
 # square to the arm plane, each line falls where it is in the plane, and nothing is in front of it.
 PATH_SIDE_OFFSET_M = 0.3
 FRAMES = ("B", "W", "T", "R", "C")
-REFRAME_M = (
-    0.3  # the parking place moving this far re-frames a following view (not every tracker wobble)
-)
+# the parking place moving this far re-frames a following view (not every tracker wobble)
+REFRAME_M = 0.3
 NA = "N/A"
 # The panel's numbers refresh 10 times a second: digits changing at the sensor's 100 Hz cannot be
 # read, and each text set costs the sensor tick. Whatever changes what the operator must do or trust
 # (the stage, live or stale, the instruction, the link's state and counts, a number becoming N/A)
 # shows on the tick it happens.
 PANEL_REFRESH_S = 0.1
-_ALIGNING = ("range alignment", "angle alignment")
 
 
 def _arm_plane(points_xz: np.ndarray) -> np.ndarray:
@@ -74,15 +77,23 @@ def _arm_plane(points_xz: np.ndarray) -> np.ndarray:
     return np.c_[points_xz[:, 0], np.zeros(len(points_xz)), points_xz[:, 1]]
 
 
-def _transform(t: np.ndarray, points: np.ndarray) -> np.ndarray:
-    return points @ t[:3, :3].T + t[:3, 3]
+def _transform(T_a_b: np.ndarray, p_b: np.ndarray) -> np.ndarray:
+    """Points (N, 3) of frame b in frame a."""
+    return p_b @ T_a_b[:3, :3].T + T_a_b[:3, 3]
 
 
 def _yaw(angle_rad: float) -> np.ndarray:
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    t = np.eye(4)
-    t[:2, :2] = [[c, -s], [s, c]]
-    return t
+    """A turn about Z, 4x4."""
+    return vtf.SE3.from_rotation(vtf.SO3.from_z_radians(angle_rad)).as_matrix()
+
+
+@dataclass(frozen=True)
+class HeldGuidance:
+    """The guidance of the last live tick: drawn greyed where it was while the data is lost."""
+
+    stage: Stage
+    solution: DockingSolution
+    T_base_tee: np.ndarray | None
 
 
 def _fmt(value: float | None, unit: str, scale: float = 1.0, digits: int = 1) -> str:
@@ -90,6 +101,8 @@ def _fmt(value: float | None, unit: str, scale: float = 1.0, digits: int = 1) ->
 
 
 class ConsoleView:
+    """The page: built once, then ``draw`` per snapshot; a replay's controls when given one."""
+
     def __init__(
         self,
         server: viser.ViserServer,
@@ -97,11 +110,13 @@ class ConsoleView:
         shape: RobotShape,
         attachments: dict[str, Attachment],
         paper_times_s: dict[str, dict[str, float]],
+        playback: Playback | None = None,
     ) -> None:
+        viser_private.check_viser_version()
         self.server, self.robot, self.paper_times_s = server, robot, paper_times_s
-        self.hitch_to_reference = hitch_to_reference(robot)
+        self.T_hitch_reference = reference_in_hitch(robot)
         configure_scene(server)
-        self.world_from_base = np.eye(4)
+        self.T_world_base = np.eye(4)
         self.robot_drawing = RobotDrawing(server, robot, shape, root="/world/robot")
         self.ghost = GhostRobot(server, "/world/guidance/ghost")
         self.attachments = {
@@ -133,16 +148,14 @@ class ConsoleView:
         self.wireframe = Polyline(scene, "/world/guidance/wireframe", WIREFRAME_RGB, thickness=0.04)
         self.band = FloorBand(scene, "/world/guidance/band")
         self.tee_marker = TeeMarker(scene, "/world/guidance/tee_marker")
-        # opaque: the translucent ghost arm encloses them, and three.js draws opaque before
-        # translucent
+        # opaque: the translucent ghost arm encloses them (three.js draws opaque before translucent)
         self.spheres = [
             scene.add_icosphere(
                 f"/world/guidance/joint{j}", radius=SPHERE_RADIUS_M, color=SPHERE_RGB, visible=False
             )
             for j in (3, 4)
         ]
-        # a label (a child of its sphere) is drawn over everything: a sphere the arm hides is still
-        # found
+        # a label (a child of its sphere) is drawn over everything: a sphere the arm hides shows
         self.sphere_labels = [
             scene.add_label(
                 f"/world/guidance/joint{j}/label",
@@ -172,31 +185,25 @@ class ConsoleView:
         self.link = gui.add_markdown("")
         self.preset = gui.add_dropdown("View", PRESETS, initial_value=FOLLOW)
         self.show_frames = gui.add_checkbox("Show frames {B} {W} {T} {R} {C}", initial_value=True)
+        # the camera's frames arrive as JPEG and are sent as they are (viser_private.set_jpeg)
         self.camera_image = gui.add_image(
-            np.zeros((90, 160, 3), np.uint8),
-            label="camera",
-            format="jpeg",
-            jpeg_quality=JPEG_QUALITY,
+            np.zeros((90, 160, 3), np.uint8), label="camera", format="jpeg"
         )
+        self.replay = None if playback is None else ReplayControls(gui, playback)
         self._image_index = -1
         self.drawn_s: float | None = None  # time.monotonic when the last tick's update was complete
         self._frames_shown: dict[str, bool | None] = {name: True for name in FRAMES}
-        self._stage: str | None = None
-        self._tee_world: np.ndarray | None = None
-        self._anchor: np.ndarray | None = None  # {B*} in the world: what the views are framed on
-        self._held: tuple | None = (
-            None  # (stage, target, plan, IK, {T} in {B}) of the last live tick
-        )
-        self._framed_on: tuple[str, np.ndarray | None] | None = (
-            None  # (stage, anchor) the browsers were last framed for
-        )
-        self._clients_ready: set[int] = (
-            set()
-        )  # clients whose own camera has arrived: theirs can be set
+        self._stage: Stage | None = None
+        self._p_world_tee: np.ndarray | None = None  # {T}'s origin in the world
+        self._T_world_target: np.ndarray | None = None  # {B*}: what the views are framed on
+        self._held: HeldGuidance | None = None
+        # (stage, {B*}'s origin) the browsers were last framed for
+        self._framed_on: tuple[Stage, np.ndarray | None] | None = None
+        # clients whose own camera has arrived: theirs can be set
+        self._clients_ready: set[int] = set()
         self._sphere_rgb: tuple[int, int, int] | None = None  # the spheres' colour as last set
-        self._panel_drawn: tuple[tuple, float, float] | None = (
-            None  # (shape, session s, monotonic s) last drawn
-        )
+        # (shape, session s, monotonic s) of the panel as last drawn
+        self._panel_drawn: tuple[tuple, float, float] | None = None
         self._lock = threading.Lock()
 
         @self.show_frames.on_update
@@ -225,8 +232,9 @@ class ConsoleView:
 
     def apply_viewpoint(self, only: viser.ClientHandle | None = None) -> None:
         """Point the browsers' cameras at the chosen preset (or the stage's, when following)."""
-        anchor = self._anchor if self._anchor is not None else self.world_from_base
-        view = viewpoint(str(self.preset.value), self._stage or STAGES[0], anchor, self._tee_world)
+        anchor = self._T_world_target if self._T_world_target is not None else self.T_world_base
+        stage = self._stage or STAGES[0]
+        view = viewpoint(str(self.preset.value), stage, anchor, self._p_world_tee)
         initial = self.server.initial_camera
         initial.position, initial.look_at, initial.up, initial.fov = (
             view.position,
@@ -255,6 +263,10 @@ class ConsoleView:
                 self._draw_scene(snapshot)
             if self._panel_due(snapshot):
                 self._draw_panel(snapshot)
+            image = snapshot.camera_image
+            if image is not None and image.index != self._image_index:  # once per camera frame
+                self._image_index = image.index
+                viser_private.set_jpeg(self.camera_image, image.jpeg)
             # the update is complete once the block closes: any window sent after this time holds it
             self.drawn_s = time.monotonic()
         # out now, not at the end of viser's 1/60 s message window: the scene follows the sensor
@@ -262,10 +274,8 @@ class ConsoleView:
         self.server.flush()
         self._stage = state.guidance.stage
         if self.preset.value == FOLLOW and self._needs_framing():
-            self._framed_on = (
-                self._stage,
-                None if self._anchor is None else self._anchor[:3, 3].copy(),
-            )
+            target = self._T_world_target
+            self._framed_on = (self._stage, None if target is None else target[:3, 3].copy())
             self.apply_viewpoint()
 
     def _panel_due(self, snapshot: ConsoleSnapshot) -> bool:
@@ -288,23 +298,11 @@ class ConsoleView:
         re-found)."""
         if self._framed_on is None or self._framed_on[0] != self._stage:
             return True
-        before, now = self._framed_on[1], None if self._anchor is None else self._anchor[:3, 3]
+        target = self._T_world_target
+        before, now = self._framed_on[1], None if target is None else target[:3, 3]
         if now is None:
             return False  # keep the view while the attachment is out of sight
         return before is None or float(np.linalg.norm(now - before)) > REFRAME_M
-
-    def show_camera_image(self, index: int, jpeg: bytes) -> None:
-        """The camera image with its detections, once per camera frame, as the camera side encoded
-        it.
-
-        viser's ``image`` setter takes pixels and encodes them here, in the console's process, on
-        the GIL the sensor tick needs; the image props' ``_data`` takes the encoded bytes as they
-        are (what the setter itself stores), so the JPEG made beside the detection goes out
-        untouched.
-        """
-        if index != self._image_index:
-            self._image_index = index
-            self.camera_image._data = jpeg
 
     def _show_frame(self, name: str, pose: np.ndarray | None) -> None:
         """Pose a frame (None: it moves with its node, or is unknown now) and show it if it is
@@ -312,7 +310,7 @@ class ConsoleView:
         known = pose is not None or self._carried.get(name) is not None
         shown = known and self.show_frames.value
         if pose is not None:
-            _set_pose(self.frame_nodes[name], pose)
+            set_pose(self.frame_nodes[name], pose)
         if shown != self._frames_shown[name]:
             self.frame_nodes[name].visible = shown
             self._frames_shown[name] = shown
@@ -321,75 +319,76 @@ class ConsoleView:
         state = snapshot.state
         if state.joints_rad is not None:
             self.robot_drawing.update(state.joints_rad)
-        self.robot_drawing.stale = (
-            state.joints_rad is None
-        )  # no data yet, or stale: grey at the last pose
-        if state.tee_in_base is not None and state.attachment in self.attachments:
+        # no data yet, or stale: grey at the last pose
+        self.robot_drawing.stale = state.joints_rad is None
+        if state.T_base_tee is not None and state.attachment in self.attachments:
             drawing = self.attachments[state.attachment]
-            world_tee = _rest_pose(drawing.attachment)
-            self.world_from_base = world_tee @ inverse_transform(state.tee_in_base)
+            T_world_tee = tee_at_rest_in_world(drawing.attachment)
+            self.T_world_base = T_world_tee @ inverse_transform(state.T_base_tee)
             for name, other in self.attachments.items():
                 other.visible = name == state.attachment
-            drawing.set_pose(world_tee)
-        self.robot_drawing.set_base_pose(self.world_from_base)
+            drawing.set_pose(T_world_tee)
+        self.robot_drawing.set_base_pose(self.T_world_base)
         live, stage = state.guidance.live, state.guidance.stage
-        base = self.world_from_base
+        T_world_base = self.T_world_base
         joints = (
             state.joints_rad if state.joints_rad is not None else self.robot_drawing.last_joints_rad
         )
-        fk = forward_kinematics(self.robot.arm, joints)
-        world_hitch = base @ fk[FRAME_NAMES.index("W")]
-        tee_world = None if state.tee_in_base is None else base @ state.tee_in_base
-        self._tee_world = None if tee_world is None else tee_world[:3, 3]
-        self._show_frame("B", None if self._carried["B"] else base)
-        self._show_frame("W", None if self._carried["W"] else world_hitch)
-        self._show_frame("T", tee_world)
-        self._show_frame("R", None if self._carried["R"] else world_hitch @ self.hitch_to_reference)
+        T_world_hitch = (
+            T_world_base @ forward_kinematics(self.robot.arm, joints)[FRAME_NAMES.index("W")]
+        )
+        T_base_tee = state.T_base_tee
+        self._p_world_tee = None if T_base_tee is None else (T_world_base @ T_base_tee)[:3, 3]
+        self._show_frame("B", None if self._carried["B"] else T_world_base)
+        self._show_frame("W", None if self._carried["W"] else T_world_hitch)
+        self._show_frame("T", None if T_base_tee is None else T_world_base @ T_base_tee)
         self._show_frame(
-            "C", None if snapshot.camera_in_base is None else base @ snapshot.camera_in_base
+            "R", None if self._carried["R"] else T_world_hitch @ self.T_hitch_reference
         )
+        T_base_camera = snapshot.T_base_camera
+        self._show_frame("C", None if T_base_camera is None else T_world_base @ T_base_camera)
 
-        target, plan, goal_ik, tee_in_base = (
-            state.base_target,
-            state.plan,
-            state.target,
-            state.tee_in_base,
-        )
-        if live:
-            self._held = (stage, target, plan, goal_ik, tee_in_base)
-        elif target is None and self._held is not None and self._held[0] == stage:
-            # The tag lost or the link stale: the last live guidance stays where it was, greyed (the
-            # world is anchored at the attachment, which has not moved), until the stage changes or
-            # the data returns.
-            _, target, plan, goal_ik, tee_in_base = self._held
-            held_tee = None if tee_in_base is None else base @ tee_in_base
-            self._tee_world = None if held_tee is None else held_tee[:3, 3]
-        show = target is not None and target.reachable
-        if show:
-            self._anchor = base @ target.target_in_base
-        self.wireframe.draw(
-            segments(_transform(base, target.footprint_m), closed=True) if show else None, live
-        )
-        initializing = show and stage == "initialization"
+        solution = state.solution
+        if live:  # live guidance rests on a usable solution
+            self._held = HeldGuidance(stage, solution, T_base_tee)
+        elif solution is None and self._held is not None and self._held.stage is stage:
+            # The tag lost or the link stale: the last live guidance stays where it was, greyed
+            # (the world is anchored at the attachment, which has not moved), until the stage
+            # changes or the data returns.
+            solution, held_tee = self._held.solution, self._held.T_base_tee
+            self._p_world_tee = None if held_tee is None else (T_world_base @ held_tee)[:3, 3]
+        target = None
+        if solution is not None and solution.base_target.reachable:
+            target = solution.base_target
+        plan, goal_ik = (None, None) if target is None else (solution.plan, solution.ik)
+        T_world_target = None if target is None else T_world_base @ target.T_base_target
+        if T_world_target is not None:
+            self._T_world_target = T_world_target
+        footprint = None if target is None else _transform(T_world_base, target.footprint_m)
+        self.wireframe.draw(None if footprint is None else segments(footprint, closed=True), live)
+        initializing = target is not None and stage is Stage.INITIALIZATION
         self.band.draw(
-            base @ _yaw(target.yaw_rad) if initializing else None,
+            T_world_base @ _yaw(target.yaw_rad) if initializing else None,
             target.band_x_m if initializing else None,
             live,
         )
-        self.tee_marker.draw(self._tee_world if stage == "initialization" else None, live)
+        self.tee_marker.draw(self._p_world_tee if stage is Stage.INITIALIZATION else None, live)
 
-        preparing = show and stage == "preparation" and goal_ik is not None and goal_ik.reachable
-        target_base = base @ target.target_in_base if show else None
+        preparing = (
+            target is not None
+            and stage is Stage.PREPARATION
+            and goal_ik is not None
+            and goal_ik.reachable
+        )
         goal_joints = np.array(goal_ik.joints_rad) if preparing else None
         if preparing:
             goal = forward_kinematics(self.robot.arm, goal_joints)
-            for sphere, label, frame_name in zip(self.spheres, self.sphere_labels, ("3", "4")):
+            for sphere, frame_name in zip(self.spheres, ("3", "4")):
                 centre = _transform(
-                    target_base, goal[FRAME_NAMES.index(frame_name), :3, 3][None, :]
+                    T_world_target, goal[FRAME_NAMES.index(frame_name), :3, 3][None, :]
                 )[0]
-                if not np.array_equal(
-                    centre, sphere.position
-                ):  # viser's own check costs the tick ~20 us
+                # viser's own check costs the tick ~20 us
+                if not np.array_equal(centre, sphere.position):
                     sphere.position = centre
         colour = SPHERE_RGB if live else GREY_RGB
         for sphere, label in zip(self.spheres, self.sphere_labels):
@@ -397,15 +396,13 @@ class ConsoleView:
             if colour != self._sphere_rgb:
                 sphere.color = colour
         self._sphere_rgb = colour
-        self.ghost.draw(
-            target_base if preparing and live else None, goal_joints
-        )  # a target, not a fact: live only
+        # a target, not a fact: live only
+        self.ghost.draw(T_world_target if preparing and live else None, goal_joints)
 
         paths = {name: None for name in self.paths}
-        aligning = show and stage in _ALIGNING and plan is not None
-        aside = (
-            None if target_base is None else -PATH_SIDE_OFFSET_M * target_base[:3, 1]
-        )  # to {B*}'s right
+        aligning = target is not None and stage in ALIGNING and plan is not None
+        # to {B*}'s right
+        aside = None if T_world_target is None else -PATH_SIDE_OFFSET_M * T_world_target[:3, 1]
         if aligning:
             for name, xz in (
                 ("hitch", plan.hitch_path_m),
@@ -413,19 +410,19 @@ class ConsoleView:
                 ("edge", plan.edge_arc_m),
                 ("ellipse", plan.collision_ellipse_m),
             ):
-                paths[name] = segments(
-                    _transform(target_base, _arm_plane(xz)) + aside, closed=name == "ellipse"
-                )
+                points = _transform(T_world_target, _arm_plane(xz)) + aside
+                paths[name] = segments(points, closed=name == "ellipse")
         for name, line_segments in paths.items():
             self.paths[name].draw(line_segments, live)
-        angle_left = state.guidance.angle_left_rad
-        turning = aligning and live and angle_left is not None
+        measures = state.guidance.measures
+        turning = aligning and measures is not None
         if turning:  # the joint-4 turn still to go: {W}'s X axis round to {T}'s
+            angle_left = measures.angle_left_rad
             arc = circle(
-                world_hitch[:3, 3] + aside,
+                T_world_hitch[:3, 3] + aside,
                 TURN_RADIUS_M,
-                world_hitch[:3, 2],
-                world_hitch[:3, 0],
+                T_world_hitch[:3, 2],
+                T_world_hitch[:3, 0],
                 angle_left,
                 32,
             )
@@ -439,51 +436,53 @@ class ConsoleView:
     def _draw_panel(self, snapshot: ConsoleSnapshot) -> None:
         state, link, camera = snapshot.state, snapshot.link, snapshot.camera
         g = state.guidance
-        if g.stage == "done":
+        if g.stage is Stage.DONE:
             table = markdown_table(timing_table(g.stage_times_s, self.paper_times_s))
             self.stage_list.content = f"**✔ attachment change complete**\n\n{table}"
         else:
             rows = []
-            for stage in STAGES[:-1]:
+            for stage in TIMED_STAGES:
                 seconds = g.stage_times_s.get(stage, 0.0)
-                mark = "**▶ " + stage + "**" if stage == g.stage else stage
+                mark = "**▶ " + stage + "**" if stage is g.stage else stage
                 rows.append(f"| {mark} | {seconds:.0f} s |")
             self.stage_list.content = "| stage | time |\n|---|---|\n" + "\n".join(rows)
         status = "" if g.live else f"\n\n⚠ **guidance paused: {g.why_not_live}**"
         self.instruction.content = f"### {g.instruction}{status}"
-        forward, sideways, yaw = g.base_offsets if g.base_offsets else (None, None, None)
-        deltas = g.joint_deltas_rad or (None,) * 5
-        spheres = g.sphere_errors_m or (None, None)
+        m = g.measures
+        forward, sideways, yaw = m.base_offsets if m else (None, None, None)
+        deltas = m.joint_deltas_rad if m else (None,) * 5
+        spheres = m.sphere_errors_m if m else (None, None)
+        deg = 180 / math.pi
         base_line = (
-            f"**Base** forward {_fmt(forward, 'mm', 1000, 0)}, sideways {_fmt(sideways, 'mm', 1000, 0)}, "
-            f"yaw {_fmt(yaw, '°', 180 / math.pi)}"
+            f"**Base** forward {_fmt(forward, 'mm', 1000, 0)}, "
+            f"sideways {_fmt(sideways, 'mm', 1000, 0)}, yaw {_fmt(yaw, '°', deg)}"
         )
         joint_lines = [
             "**Joints to go** "
-            + ", ".join(f"θ{i + 1} {_fmt(d, '°', 180 / math.pi)}" for i, d in enumerate(deltas)),
-            f"**Spheres** joint 3 {_fmt(spheres[0], 'mm', 1000, 0)}, joint 4 {_fmt(spheres[1], 'mm', 1000, 0)}",
+            + ", ".join(f"θ{i + 1} {_fmt(d, '°', deg)}" for i, d in enumerate(deltas)),
+            f"**Spheres** joint 3 {_fmt(spheres[0], 'mm', 1000, 0)}, "
+            f"joint 4 {_fmt(spheres[1], 'mm', 1000, 0)}",
         ]
         hitch_line = (
-            f"**{{W}}–{{T}}** {_fmt(g.hitch_to_tee_m, 'mm', 1000, 0)}, "
-            f"angle left {_fmt(g.angle_left_rad, '°', 180 / math.pi)}, "
+            f"**{{W}}–{{T}}** {_fmt(m and m.hitch_tee_distance_m, 'mm', 1000, 0)}, "
+            f"angle left {_fmt(m and m.angle_left_rad, '°', deg)}, "
             f"collision margin {_fmt(state.collision_margin_m, 'mm', 1000, 0)}"
         )
-        # From range alignment on, joint 4 turns away from the preparation target by design: its "to
-        # go" would grow as the operator does right, so the joints' and spheres' lines go once it is
-        # reached.
-        aligning = g.stage in (*_ALIGNING, "done")
+        # From range alignment on, joint 4 turns away from the preparation target by design: its
+        # "to go" would grow as the operator does right, so the joints' and spheres' lines go.
+        joints_done = g.stage in FROM_RANGE_ALIGNMENT
         self.numbers.content = "\n\n".join(
-            [base_line, *([] if aligning else joint_lines), hitch_line]
+            [base_line, *([] if joints_done else joint_lines), hitch_line]
         )
         if link is None:
             link_text = f"**Sensor link** {NA}"
         else:
             age = _fmt(link.last_frame_age_s, "s", 1.0, 2)
             link_text = (
-                f"**Sensor link** {link.state}: {link.rate_hz:.0f} Hz, age {age}, "
+                f"**Sensor link** {link}: {link.rate_hz:.0f} Hz, age {age}, "
                 f"corrupt {link.counters.corrupt}, dropped {link.counters.dropped}"
             )
-        camera_text = f"**Camera** {NA}" if camera is None else f"**Camera** {camera.state}"
+        camera_text = f"**Camera** {NA}" if camera is None else f"**Camera** {camera}"
         tag_text = f"tag age {_fmt(snapshot.tag_age_s, 's', 1.0, 2)}"
         self.link.content = f"{link_text}\n\n{camera_text}, {tag_text}"
 
@@ -494,44 +493,11 @@ def _panel_shape(snapshot: ConsoleSnapshot) -> tuple:
     (the rest read N/A)."""
     state, link, camera = snapshot.state, snapshot.link, snapshot.camera
     g = state.guidance
-    known = tuple(
-        v is not None
-        for v in (
-            g.base_offsets,
-            g.joint_deltas_rad,
-            g.sphere_errors_m,
-            g.hitch_to_tee_m,
-            g.angle_left_rad,
-            state.collision_margin_m,
-            snapshot.tag_age_s,
-        )
-    )
-    link_shape = (
-        None
-        if link is None
-        else (
-            link.state,
-            link.counters.corrupt,
-            link.counters.dropped,
-            link.last_frame_age_s is not None,
-        )
-    )
-    return (
-        g.stage,
-        g.live,
-        g.why_not_live,
-        g.instruction,
-        known,
-        link_shape,
-        None if camera is None else camera.state,
-    )
-
-
-def _rest_pose(attachment: Attachment) -> np.ndarray:
-    """The attachment lying at rest on the world's floor: {T} over the origin, facing a robot behind
-    -X."""
-    rz = attachment.rest_rz_rad
-    pose = np.eye(4)
-    pose[:3, :3] = [[math.cos(rz), -math.sin(rz), 0], [0, 0, -1], [math.sin(rz), math.cos(rz), 0]]
-    pose[:3, 3] = (0.0, 0.0, attachment.support_drop_m)
-    return pose
+    known = (g.live, state.collision_margin_m is not None, snapshot.tag_age_s is not None)
+    link_shape = None
+    if link is not None:
+        counters = link.counters
+        age_known = link.last_frame_age_s is not None
+        link_shape = (link.state, link.reason, counters.corrupt, counters.dropped, age_known)
+    camera_shape = None if camera is None else (camera.state, camera.reason)
+    return (g.stage, g.why_not_live, g.instruction, known, link_shape, camera_shape)

@@ -14,7 +14,7 @@ import numpy as np
 import viser
 
 from console.description.build import ROBOT_URDF, repo_root
-from console.view.robot_drawing import JointPoser, _set_pose, load_urdf
+from console.view.robot_drawing import JointPoser, load_urdf, set_pose
 
 GREY_RGB = (110, 110, 110)  # guidance drawn greyed out when the data is not live
 BAND_RGB = (80, 235, 140)  # the Figure 7 band: where {T} must lie ahead of the base
@@ -116,18 +116,18 @@ class FloorBand:
         self._shown: tuple | None = None
 
     def draw(
-        self, world_from_strip: np.ndarray | None, band_x_m: tuple[float, float] | None, live: bool
+        self, T_world_strip: np.ndarray | None, band_x_m: tuple[float, float] | None, live: bool
     ) -> None:
-        """``world_from_strip``: a floor frame at the live base's origin, X along the target
+        """``T_world_strip``: a floor frame at the live base's origin, X along the target
         heading."""
-        if world_from_strip is None or band_x_m is None:
+        if T_world_strip is None or band_x_m is None:
             self.mesh.visible = False
             self.middle.draw(None, live)
             return
         near, far = band_x_m
-        start = world_from_strip.copy()
-        start[:3, 3] += near * world_from_strip[:3, 0]
-        _set_pose(self.mesh, start)
+        start = T_world_strip.copy()
+        start[:3, 3] += near * T_world_strip[:3, 0]
+        set_pose(self.mesh, start)
         shown = (round(far - near, 6), live)
         if shown != self._shown:  # only what changed goes to the browsers
             self.mesh.scale = (far - near, 2 * BAND_HALF_WIDTH_M, 1.0)
@@ -137,7 +137,7 @@ class FloorBand:
         mid = 0.5 * (near + far)
         ends = (
             np.array([[mid, -BAND_HALF_WIDTH_M, 0.006, 1], [mid, BAND_HALF_WIDTH_M, 0.006, 1]])
-            @ world_from_strip.T
+            @ T_world_strip.T
         )
         self.middle.draw(segments(ends[:, :3]), live)
 
@@ -179,11 +179,11 @@ class GhostRobot:
         self._poser = JointPoser(self.urdf)
         self._joints: np.ndarray | None = None
 
-    def draw(self, world_from_base: np.ndarray | None, joints_rad: np.ndarray | None) -> None:
-        if world_from_base is None or joints_rad is None:
+    def draw(self, T_world_base: np.ndarray | None, joints_rad: np.ndarray | None) -> None:
+        if T_world_base is None or joints_rad is None:
             self.root.visible = False
             return
-        _set_pose(self.root, world_from_base)
+        set_pose(self.root, T_world_base)
         if self._joints is None or not np.array_equal(joints_rad, self._joints):
             self._poser.update(np.asarray(joints_rad, dtype=float))
             self._joints = np.array(joints_rad)

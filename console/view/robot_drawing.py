@@ -21,6 +21,7 @@ from console.core.model import Attachment, RobotModel
 from console.description import meshes
 from console.description.build import ROBOT_URDF, attachment_urdf_path, repo_root
 from console.description.shapes import RobotShape
+from console.view import viser_private
 
 
 def load_urdf(path: Path) -> yourdfpy.URDF:
@@ -34,7 +35,9 @@ def quaternion_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
     """The unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (Shepperd's method).
 
     Written out because viser.transforms.SO3.from_matrix costs ~80 us a call,
-    and the console poses a dozen nodes on every 100 Hz sensor tick.
+    and the console poses a dozen nodes on every 100 Hz sensor tick; a test
+    holds it to scipy's ``Rotation.as_quat``. The one quaternion conversion of
+    the console (recordings use scipy's).
     """
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (
         tuple(map(float, row)) for row in r[:3, :3]
@@ -56,12 +59,12 @@ def quaternion_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
     return q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm
 
 
-def _set_pose(handle: viser.SceneNodeHandle, transform: np.ndarray) -> None:
+def set_pose(handle: viser.SceneNodeHandle, T_parent_node: np.ndarray) -> None:
     """Pose a node, setting only what changed (viser's own check, np.allclose, costs ~15 us a call)."""
-    wxyz = quaternion_wxyz(transform)
+    wxyz = quaternion_wxyz(T_parent_node)
     if wxyz != tuple(handle.wxyz):
         handle.wxyz = wxyz
-    position = transform[:3, 3]
+    position = T_parent_node[:3, 3]
     if not np.array_equal(position, handle.position):
         handle.position = position
 
@@ -79,17 +82,16 @@ class JointPoser:
 
     def __init__(self, urdf: ViserUrdf) -> None:
         self._urdf = urdf
-        joints = getattr(urdf, "_joint_map_values", None)
-        frames = getattr(urdf, "_joint_frames", None)
+        joints = viser_private.joint_frames(urdf)
         names = list(urdf.get_actuated_joint_names())
         urdf.update_cfg(np.zeros(len(names)))  # every joint frame once, the fixed ones for good
         self._movable = None
-        if joints is not None and frames is not None and len(joints) == len(frames):
+        if joints is not None:
             # a revolute joint's child frame sits at its origin's translation whatever the angle
             # (set once, above); only its rotation, origin x axis(angle), changes: one quaternion
             # product per joint
             self._movable = []
-            for joint, frame in zip(joints, frames):
+            for joint, frame in joints:
                 if joint.type in ("revolute", "continuous") and joint.name in names:
                     origin = np.eye(4) if joint.origin is None else joint.origin
                     axis = np.asarray(joint.axis, float) / np.linalg.norm(joint.axis)
@@ -147,9 +149,8 @@ class RobotDrawing:
         self._last = np.zeros(5)
         self._drawn = False
         self.root = scene_target.scene.add_frame(root, show_axes=False)
-        urdf = load_urdf(
-            repo_root() / ROBOT_URDF
-        )  # one description for the live robot and its stale copy
+        # one description for the live robot and its stale copy
+        urdf = load_urdf(repo_root() / ROBOT_URDF)
         self.urdf = ViserUrdf(scene_target, urdf, root_node_name=root)
         self._poser = JointPoser(self.urdf)
         self._stale_root = scene_target.scene.add_frame(
@@ -186,9 +187,7 @@ class RobotDrawing:
     def link_node(self, link: str) -> str | None:
         """The scene node name of a URDF link's frame (to hang things on it that move with it), or
         None."""
-        for joint, frame in zip(
-            getattr(self.urdf, "_joint_map_values", ()), getattr(self.urdf, "_joint_frames", ())
-        ):
+        for joint, frame in viser_private.joint_frames(self.urdf) or ():
             if joint.child == link:
                 return frame.name
         return None
@@ -217,8 +216,8 @@ class RobotDrawing:
         self._cylinders.batched_wxyzs = np.array([quaternion_wxyz(frame) for frame in frames])
         self._cylinders.batched_positions = frames[:, :3, 3]
 
-    def set_base_pose(self, world_from_base: np.ndarray) -> None:
-        _set_pose(self.root, world_from_base)
+    def set_base_pose(self, T_world_base: np.ndarray) -> None:
+        set_pose(self.root, T_world_base)
 
     @property
     def stale(self) -> bool:
@@ -236,7 +235,7 @@ class RobotDrawing:
         # the live meshes one by one (ViserUrdf's list of them, not public API), not its visual
         # root: the frames {W} and {R} hang on the live links and stay, at the last pose;
         # show_visual where it is missing
-        live_meshes = getattr(self.urdf, "_meshes", None)
+        live_meshes = viser_private.mesh_nodes(self.urdf)
         if live_meshes:
             for mesh in live_meshes:
                 mesh.visible = not stale
@@ -268,8 +267,8 @@ class AttachmentDrawing:
             root_node_name=root,
         )
 
-    def set_pose(self, parent_from_tee: np.ndarray) -> None:
-        _set_pose(self.root, parent_from_tee)
+    def set_pose(self, T_parent_tee: np.ndarray) -> None:
+        set_pose(self.root, T_parent_tee)
 
     @property
     def visible(self) -> bool:

@@ -1,0 +1,35 @@
+"""Rigid transforms as 4x4 numpy arrays: the few operations the core needs, written out.
+
+Transforms are named T_a_b everywhere: the pose of frame b in frame a, so
+T_a_b @ p_b is the point in a, and T_a_b @ T_b_c = T_a_c. The core is numpy
+only; at the edges (recordings, the view) scipy's and viser's rotations are
+used, and a test holds these to scipy's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def rpy_matrix(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """URDF's rpy: R = Rz(yaw) Ry(pitch) Rx(roll), about fixed axes (scipy: "xyz" Euler)."""
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def inverse_transform(T_a_b: np.ndarray) -> np.ndarray:
+    """T_b_a: the inverse of a rigid 4x4 transform by its structure, (R, p) -> (R^T, -R^T p)."""
+    T_b_a = np.eye(4)
+    T_b_a[:3, :3] = T_a_b[:3, :3].T
+    T_b_a[:3, 3] = -T_a_b[:3, :3].T @ T_a_b[:3, 3]
+    return T_b_a

@@ -1,0 +1,68 @@
+"""viser's private API, used here and nowhere else, with a check of the version it was tested on.
+
+Three things the console needs that viser's public API does not give:
+
+- sending an image that is already JPEG (the camera's work encodes it, in its
+  own process): the public ``image`` setter takes pixels and would encode
+  them again in the console's process, on the interpreter lock the sensor
+  tick needs;
+- a ViserUrdf's joints with their scene nodes, to pose only the movable
+  joints per tick (``update_cfg`` re-poses every joint, ~2 ms a call);
+- a ViserUrdf's mesh nodes, to hide the live robot's meshes but not the
+  frames hung on its links.
+
+Each has a fallback or an equivalence test (tests/test_view_geometry.py),
+and the versions tested are pinned in pyproject.toml.
+"""
+
+from __future__ import annotations
+
+from importlib.metadata import version
+
+import viser
+from viser.extras import ViserUrdf
+
+TESTED_VISER = ((1, 1, 1), (1, 2, 0))  # at least the first, below the second
+
+
+class ViserVersionError(RuntimeError):
+    """The installed viser is not one this console was tested with."""
+
+
+def check_viser_version(installed: str | None = None) -> None:
+    """Raise ViserVersionError, saying which versions work, unless the installed viser is one."""
+    text = installed or version("viser")
+    try:
+        found = tuple(int(part) for part in text.split(".")[:3])
+    except ValueError:
+        found = ()
+    low, high = TESTED_VISER
+    if not low <= found < high:
+        raise ViserVersionError(
+            f"viser {text} is installed; this console is tested with viser >= "
+            f"{'.'.join(map(str, low))}, < {'.'.join(map(str, high))} (scripts/install.sh "
+            "installs it)"
+        )
+
+
+def set_jpeg(handle: viser.GuiImageHandle, jpeg: bytes) -> None:
+    """Show an encoded JPEG in an image handle made with ``format="jpeg"``, as it is: the image
+    props' ``_data`` is what the ``image`` setter itself stores after encoding."""
+    handle._data = jpeg
+
+
+def joint_frames(urdf: ViserUrdf) -> list[tuple[object, viser.SceneNodeHandle]] | None:
+    """(yourdfpy joint, the scene node of its child frame) for every joint; None where this
+    viser keeps them otherwise."""
+    joints = getattr(urdf, "_joint_map_values", None)
+    frames = getattr(urdf, "_joint_frames", None)
+    if joints is None or frames is None or len(joints) != len(frames):
+        return None
+    return list(zip(joints, frames))
+
+
+def mesh_nodes(urdf: ViserUrdf) -> list[viser.SceneNodeHandle] | None:
+    """The scene nodes of a ViserUrdf's visual meshes; None where this viser keeps them
+    otherwise."""
+    meshes = getattr(urdf, "_meshes", None)
+    return list(meshes) if meshes else None
