@@ -121,13 +121,8 @@ class ConsoleApp:
         report_dir: Path | None = None,
         observer: TickObserver | None = None,
     ) -> None:
-        self.configs, self.sensors, self.camera, self.view, self.clock = (
-            configs,
-            sensors,
-            camera,
-            view,
-            clock,
-        )
+        self.configs, self.sensors, self.camera = configs, sensors, camera
+        self.view, self.clock = view, clock
         self.report_dir = report_dir
         self.observer = observer or NoObserver()
         self.report_path: Path | None = None

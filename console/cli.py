@@ -300,7 +300,8 @@ def _run_plan(args: argparse.Namespace) -> int:
     else:
         print(f"attachment      {attachment.display_name} ({attachment.name})")
         print(
-            f"{{T}}             X_T {tee.x_m:.3f} m, Z_T {tee.z_m:.3f} m, RZ_T {args.rz_t_deg:.1f} deg"
+            f"{{T}}             X_T {tee.x_m:.3f} m, Z_T {tee.z_m:.3f} m, "
+            f"RZ_T {args.rz_t_deg:.1f} deg"
         )
         print(
             f"joint {{4}}       x {plan.joint4.x_m:.3f} m, z {plan.joint4.z_m:.3f} m, "
@@ -308,7 +309,8 @@ def _run_plan(args: argparse.Namespace) -> int:
         )
         if report["distance_error_m"] is not None:
             print(
-                f"distance error  {plan.distance_error_m * 1000:.1f} mm ({{W}} to {{T}} during angle alignment)"
+                f"distance error  {plan.distance_error_m * 1000:.1f} mm "
+                "({W} to {T} during angle alignment)"
             )
         if report["joints_deg"] is not None:
             angles = ", ".join(f"{n} {a:.1f}" for n, a in zip(JOINT_NAMES, report["joints_deg"]))
@@ -390,7 +392,8 @@ def _run_region(args: argparse.Namespace) -> int:
         return code
 
     print(
-        f"{attachment.display_name}, RZ_T {math.degrees(rz_t):.1f} deg; recommended means theta2 >= "
+        f"{attachment.display_name}, RZ_T {math.degrees(rz_t):.1f} deg; "
+        "recommended means theta2 >= "
         f"{math.degrees(robot.placement.recommended_min_theta2_rad):.0f} deg"
     )
     heights = [args.z] if args.z is not None else [round(z, 3) for z in region.z_t_m[::25]]
@@ -522,10 +525,12 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
     print(
-        f"{result.views_used} of {len(images)} views used (corners: {list(result.corners_per_view)})"
+        f"{result.views_used} of {len(images)} views used "
+        f"(corners: {list(result.corners_per_view)})"
     )
     print(
-        f"fx {camera.fx_px:.2f} fy {camera.fy_px:.2f} cx {camera.cx_px:.2f} cy {camera.cy_px:.2f} px, "
+        f"fx {camera.fx_px:.2f} fy {camera.fy_px:.2f} "
+        f"cx {camera.cx_px:.2f} cy {camera.cy_px:.2f} px, "
         f"distortion {[round(v, 5) for v in camera.distortion_coefficients]}"
     )
     print(f"RMS reprojection error {camera.rms_reprojection_px:.3f} px; written to {out}")
@@ -552,7 +557,8 @@ def _run_simulate(args: argparse.Namespace) -> int:
     counters = summary["counters"]
     print(
         f"wrote {args.out}: {summary['seconds']:.0f} s, {summary['serial_frames']} sensor frames "
-        f"({counters.corrupt} corrupt, {counters.dropped} dropped), {summary['images']} camera images, "
+        f"({counters.corrupt} corrupt, {counters.dropped} dropped), "
+        f"{summary['images']} camera images, "
         f"{summary['attachment_poses']} attachment poses, {summary['bytes'] / 1e6:.1f} MB"
     )
     return EXIT_OK

@@ -270,7 +270,8 @@ def _cylinder(name: str, table: TomlTable) -> Cylinder:
     if sides != {LINK_NAMES.index(joint_link), LINK_NAMES.index(joint_link) + 1}:
         raise table.fail(
             "rod_link",
-            f"{cylinder.barrel_link} and {cylinder.rod_link} are not the two sides of {cylinder.joint}",
+            f"{cylinder.barrel_link} and {cylinder.rod_link} are not the two sides of "
+            f"{cylinder.joint}",
         )
     if cylinder.rod_diameter_m >= cylinder.barrel_diameter_m:
         raise table.fail("rod_diameter_m", "must be smaller than barrel_diameter_m")

@@ -22,7 +22,7 @@ PAPER_COLUMNS = {
 def timing_table(
     stage_times_s: dict[str, float], paper_times_s: dict[str, dict[str, float]]
 ) -> list[list[str]]:
-    """Rows: a header, one row per stage, the total; this change's seconds, then each paper column."""
+    """Rows: a header, one per stage, the total; this change's seconds, then each paper column."""
     columns = list(paper_times_s)
     rows = [["stage", "this change"] + [PAPER_COLUMNS.get(c, c) for c in columns]]
     for stage in TIMED_STAGES:
@@ -62,7 +62,8 @@ def write_timing_report(
     ):  # two changes in one second: both kept
         n += 1
         path = folder / f"attachment_change_{stamp}_{n}.md"
-    title = f"# Attachment change, {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime(finished_at))}\n\n"
+    finished = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(finished_at))
+    title = f"# Attachment change, {finished}\n\n"
     body = f"Attachment: {attachment or 'unknown'}\n\n" + markdown_table(
         timing_table(stage_times_s, paper_times_s)
     )

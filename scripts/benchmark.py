@@ -42,7 +42,7 @@ from console.core.docking import (
     solve_docking_point,
 )
 from console.core.kinematics import inverse_kinematics, inverse_kinematics_batch
-from console.core.placement import placement_map
+from console.core.placement import placement_map, tee_at_rest_in_world
 from console.core.sensing import SensorFrame
 from console.sensors.wire import DELIMITER, FrameParser, encode_frame
 
@@ -149,15 +149,15 @@ def detection_times() -> tuple[float, float]:
 
     robot, hammer = load_robot(), load_attachment("breaker_hammer")
     camera = load_intrinsics()
-    rz = hammer.rest_rz_rad
-    tee = np.eye(4)
-    tee[:3, :3] = [[math.cos(rz), -math.sin(rz), 0], [0, 0, -1], [math.sin(rz), math.cos(rz), 0]]
-    tee[:3, 3] = (2.8, 0.0, 0.485)
+    T_base_tee = tee_at_rest_in_world(hammer)
+    T_base_tee[:3, 3] = (2.8, 0.0, 0.485)
     target = np.array([2.7, 0.15, 0.45])
     view = look_at(target + 2.5 * np.array([0.0, 1.0, 0.25]), target)
     q = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
     image = render(
-        camera, docking_scene(robot, q, [(hammer, tee)], view), Lighting(noise=2.0, blur_px=0.6)
+        camera,
+        docking_scene(robot, q, [(hammer, T_base_tee)], view),
+        Lighting(noise=2.0, blur_px=0.6),
     )
     sizes = {
         robot.reference_tag.tag_id: robot.reference_tag.size_m,

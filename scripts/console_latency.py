@@ -143,7 +143,8 @@ def _percentiles_ms(values: list[float]) -> tuple[float, float]:
 
 @contextlib.contextmanager
 def _websocket_sends():
-    """(start, end) time.monotonic of every websocket message the server sends while the block runs."""
+    """(start, end) time.monotonic of each websocket message the server sends while the block
+    runs."""
     sends: list[tuple[float, float]] = []
     original = ServerConnection.send
 

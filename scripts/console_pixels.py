@@ -69,7 +69,8 @@ VIEWPORT = (1280, 800)  # the page, as scripts/console_startup.py opens it
 CHANNEL_STEP = 30
 MIN_CHANGED = 40
 SAMPLER_JS = """() => {
-  const canvas = [...document.querySelectorAll("canvas")].sort((a, b) => b.width * b.height - a.width * a.height)[0];
+  const canvas = [...document.querySelectorAll("canvas")]
+    .sort((a, b) => b.width * b.height - a.width * a.height)[0];
   const small = document.createElement("canvas");
   small.width = 200; small.height = 125;
   const context = small.getContext("2d", {willReadFrequently: true});
@@ -82,9 +83,13 @@ SAMPLER_JS = """() => {
     if (last !== null) {
       let changed = 0;
       for (let i = 0; i < data.length; i += 4) {
-        if (Math.abs(data[i] - last[i]) + Math.abs(data[i + 1] - last[i + 1]) + Math.abs(data[i + 2] - last[i + 2]) > CHANNEL_STEP) changed++;
+        const step = Math.abs(data[i] - last[i]) + Math.abs(data[i + 1] - last[i + 1])
+          + Math.abs(data[i + 2] - last[i + 2]);
+        if (step > CHANNEL_STEP) changed++;
       }
-      if (changed >= MIN_CHANGED) window.__changes.push([performance.timeOrigin + performance.now(), changed]);
+      if (changed >= MIN_CHANGED) {
+        window.__changes.push([performance.timeOrigin + performance.now(), changed]);
+      }
     }
     last = data;
     window.__frames.push(performance.timeOrigin + performance.now());

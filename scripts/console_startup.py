@@ -31,7 +31,13 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # one place for the Chromium executable and its flags
-from viser_browser import CHROMIUM, CHROMIUM_FLAGS, drain_lines, robot_blue_px, stop_demo
+from viser_browser import (  # noqa: E402
+    CHROMIUM,
+    CHROMIUM_FLAGS,
+    drain_lines,
+    robot_blue_px,
+    stop_demo,
+)
 
 WIDTH, HEIGHT = 1280, 800
 ROBOT_MIN_PX = (
@@ -60,7 +66,8 @@ def _wait(
         if process.poll() is not None:
             time.sleep(0.2)  # the rest of its stderr
             raise RuntimeError(
-                f"the demo exited (code {process.returncode}) before {what}:\n{''.join(errors)[-3000:]}"
+                f"the demo exited (code {process.returncode}) before {what}:\n"
+                f"{''.join(errors)[-3000:]}"
             )
         if time.monotonic() > deadline:
             raise TimeoutError(f"no {what} in {TIMEOUT_S:.0f} s")
@@ -103,7 +110,10 @@ def demo_start_to_first_frame_s(port: int | None = None) -> dict:
             text=True,
         )
         try:
-            since = lambda: time.monotonic() - t0
+
+            def since() -> float:
+                return time.monotonic() - t0
+
             deadline = t0 + TIMEOUT_S
             printed, output, errors = threading.Event(), [], []
             threading.Thread(

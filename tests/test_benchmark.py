@@ -1,13 +1,60 @@
-"""The benchmark script runs and prints its one JSON line (figures are judged by a person, not
-here)."""
+"""The benchmark script runs and prints its one JSON line: every figure there, a finite number
+of its unit, the targets judged (the figures themselves are judged by a person, not here)."""
 
 import json
+import math
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 BENCHMARK = Path(__file__).resolve().parent.parent / "scripts" / "benchmark.py"
+sys.path.insert(0, str(BENCHMARK.parent))
+from benchmark import TARGETS  # noqa: E402
+
+# Plausible bounds per unit (a figure outside them is a unit slip, not a slow machine).
+UNIT_BOUNDS = {
+    "_us": (0.0, 1e7),
+    "_ms": (0.0, 60_000.0),
+    "_s": (0.0, 600.0),
+    "_fps": (1.0, 1e9),
+    "_mm": (0.0, 1000.0),
+    "_m": (0.0, 10.0),
+    "_per_s": (1.0, 10_000.0),
+}
+FIGURES = (
+    "docking_solve_median_us",
+    "placement_map_201_ms",
+    "ik_single_us",
+    "ik_batch_10k_ms",
+    "serial_parse_fps",
+    "tag_detect_pnp_1280x720_ms",
+    "sensor_to_update_sent_p50_ms",
+    "sensor_to_update_sent_p99_ms",
+    "sensor_to_update_sent_max_ms",
+    "sensor_to_client_p50_ms",
+    "sensor_to_client_p99_ms",
+    "sensor_to_pixels_p50_ms",
+    "sensor_to_pixels_p90_ms",
+    "browser_frame_render_p50_ms",
+    "demo_start_to_first_frame_s",
+    "demo_start_to_url_s",
+    "demo_start_to_connected_s",
+    "ticks_per_s",
+    "sensor_frames_per_s",
+    "baseline_algorithm1_loop_0p05deg_ms",
+    "baseline_joint4_error_mm",
+    "baseline_distance_error_m",
+    "exact_distance_error_m",
+    "baseline_split_and_crc_only_fps",
+    "baseline_cv2_apriltag_refinement_ms",
+    "baseline_viser_window_client_p50_ms",
+    "baseline_viser_window_client_p99_ms",
+)
+
+
+def _unit(key: str) -> str:
+    return next(unit for unit in sorted(UNIT_BOUNDS, key=len, reverse=True) if key.endswith(unit))
 
 
 def test_benchmark_prints_one_json_line():
@@ -23,21 +70,19 @@ def test_benchmark_prints_one_json_line():
     lines = done.stdout.strip().splitlines()
     assert len(lines) == 1
     figures = json.loads(lines[0])
-    for key in (
-        "docking_solve_median_us",
-        "placement_map_201_ms",
-        "ik_single_us",
-        "ik_batch_10k_ms",
-        "baseline_algorithm1_loop_0p05deg_ms",
-        "docking_speedup_vs_baseline",
-        "serial_parse_fps",
-        "baseline_split_and_crc_only_fps",
-        "tag_detect_pnp_1280x720_ms",
-    ):
-        assert figures[key] > 0
-    assert (
-        figures["sensor_to_update_sent_p99_ms"] > 0
-        and len(figures["sensor_to_update_sent_p99_each_run_ms"]) == 1
-    )
+    for key in FIGURES:
+        value = figures[key]
+        low, high = UNIT_BOUNDS[_unit(key)]
+        assert isinstance(value, int | float) and not isinstance(value, bool), (key, value)
+        assert math.isfinite(value) and low <= value <= high, (key, value)
+    # the runs' own p99s and the host's steal beside the pooled figure, one entry per run
+    assert len(figures["sensor_to_update_sent_p99_each_run_ms"]) == 1
+    assert len(figures["steal_ms_each_run"]) == 1
+    # every SPEC 7 target judged, as a yes or no
+    meets = figures["meets_spec7"]
+    assert set(TARGETS) <= set(meets) and all(isinstance(v, bool) for v in meets.values())
+    # per tick, transforms and texts only (the message types viser sent in the steady state)
+    assert figures["per_tick_sends_no_mesh"] is True
+    assert not any("Mesh" in kind for kind in figures["per_tick_message_types"])
     # the baseline solves the same problem: its answer is within its 0.05 deg step of the exact one
     assert figures["baseline_joint4_error_mm"] < 1.2

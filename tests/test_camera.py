@@ -25,7 +25,8 @@ from console.core.tracking import TeeCandidates, TeeTracker, TrackState, rotatio
 from console.core.transforms import inverse_transform, rpy_matrix
 
 PREPARATION = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
-TARGET = np.array([2.7, 0.15, 0.45])  # between the quick-hitch and the hammer's tag
+TARGET = np.array([2.7, 0.15, 0.45])
+CLEAN = Lighting()  # between the quick-hitch and the hammer's tag
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +52,7 @@ def truth(robot, tee):
     return inverse_transform(forward_kinematics(robot.arm, PREPARATION)[5]) @ tee
 
 
-def error_m(robot, setup, hammer, distance, azimuth, lighting=Lighting()):
+def error_m(robot, setup, hammer, distance, azimuth, lighting=CLEAN):
     camera, _, locator, _ = setup
     tee = tee_pose(hammer)
     image = render(
@@ -335,7 +336,7 @@ def test_tracker_never_shows_a_pose_one_frame_vouches_for(setup):
 
 
 def test_at_4_m_frames_resolve_what_one_image_cannot(robot, hammer, setup):
-    """Where a single far image may flip, the tracker over a second of frames holds the true pose."""
+    """Where one far image may flip, the tracker over a second of frames holds the true pose."""
     camera, tracking, locator, _ = setup
     tee = tee_pose(hammer)
     tracker = _tracker(tracking)
@@ -360,7 +361,8 @@ def test_at_4_m_frames_resolve_what_one_image_cannot(robot, hammer, setup):
     assert state.state is TrackState.TRACKING
     error = np.linalg.norm(state.T_base_tee[:3, 3] - tee[:3, 3])
     print(
-        f"\n4 m, 30 frames: tracked error {error * 1000:.1f} mm, worst single image {worst_single * 1000:.1f} mm"
+        f"\n4 m, 30 frames: tracked error {error * 1000:.1f} mm, "
+        f"worst single image {worst_single * 1000:.1f} mm"
     )
     assert error < 0.03
 

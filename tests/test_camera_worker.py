@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from console.camera import worker as worker_module
 from console.assembly import CAMERA_PIPELINE
+from console.camera import worker as worker_module
 from console.camera.estimator import CameraJob
 from console.camera.worker import RESTART_BACKOFF_S, WORKER_NICE, CameraWorker
 from console.config import attachment_names, load_attachment, load_tracking

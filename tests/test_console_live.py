@@ -248,7 +248,8 @@ def _write_video(path, session, seconds: float = 6.0) -> None:
 
 
 def test_serve_runs_live_and_reports_link_events(tmp_path):
-    """`serve` on a TCP serial server and a video file: URL printed, link events logged, clean stop."""
+    """`serve` on a TCP serial server and a video file: URL printed, link events logged, clean
+    stop."""
     session = read_session(demo_path())
     video = tmp_path / "camera.avi"
     _write_video(video, session)
@@ -352,7 +353,8 @@ def test_a_new_change_starts_afresh_on_request_and_when_a_replay_goes_back(robot
         state = app.step(link.now + 0.1).state
         assert state.guidance.stage is Stage.INITIALIZATION
         assert state.guidance.stage_times_s[Stage.INITIALIZATION] == pytest.approx(0.0, abs=0.2)
-        for index, (at_s, _) in enumerate(camera.frames[index : index + 40], start=index):
+        resumed = index
+        for index, (at_s, _) in enumerate(camera.frames[resumed : resumed + 40], start=resumed):
             camera.index, link.now = index, at_s
             state = app.step(at_s).state
         # the parked robot passes initialization again at once
@@ -435,4 +437,6 @@ def test_ticks_draw_on_the_servers_loop_and_do_not_hang_once_it_stops(live):
     # ~100 Hz still, no 1 s waits
     assert wait_for(lambda: len(app.observer.entries) > before + 20, timeout_s=5.0)
     assert time.monotonic() - started < 2.0
-    assert all(d is None for _, d, _ in list(app.observer.entries)[-10:])  # and none counted as drawn
+    assert all(
+        d is None for _, d, _ in list(app.observer.entries)[-10:]
+    )  # and none counted as drawn

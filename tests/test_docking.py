@@ -1,4 +1,5 @@
-"""The docking point of joint {4} (SPEC 2.5): the paper's Table 2, exact at the collision boundary."""
+"""The docking point of joint {4} (SPEC 2.5): the paper's Table 2, exact at the collision
+boundary."""
 
 import math
 
@@ -52,7 +53,7 @@ def test_table_2_distance_errors_at_the_printed_points(robot, hammer, point, exp
 
 
 def test_table_2_rows_sweep_towards_the_optimum(robot, hammer, plan):
-    """Rows 2-5 lie before the collision boundary, each with a larger error: row 1 is the optimum."""
+    """Rows 2-5 lie before the collision boundary, each with a larger error: row 1 is optimal."""
     errors = [distance_error(robot, hammer, ORIGIN, *p) for p, _ in TABLE_2]
     assert errors == sorted(errors)
     angles = [math.atan2(z, x) for (x, z), _ in TABLE_2[1:]]
@@ -80,7 +81,7 @@ def test_lift_stops_at_alignment_not_at_30_degrees(robot, hammer):
 
 
 def test_stopping_at_alignment_is_what_reproduces_row_1(robot, hammer):
-    """SPEC 2.5 step 4: lifting the full 30 deg at row 1 would give 0.157 m and make row 2 optimal."""
+    """SPEC 2.5 step 4: lifting the full 30 deg at row 1 would give 0.157 m, row 2 optimal."""
     g = docking_geometry(robot, hammer, RZ_T0)
     (row1, _), (row2, d2) = TABLE_2[0], TABLE_2[1]
     full_lift = np.linspace(-math.pi / 6, 0, 100_001)[None, :]

@@ -16,6 +16,8 @@ import pytest
 from console.core.docking import ArmPlanePose, solve_docking_point
 from console.core.model import hitch_vector
 
+STEP_RAD = math.radians(0.05)  # the brute force's sampling of alpha
+
 
 def _rot(angle):
     c, s = math.cos(angle), math.sin(angle)
@@ -55,7 +57,7 @@ class BruteForce:
         u, v = (c * dx + s * dz) / self.axes[0], (c * dz - s * dx) / self.axes[1]
         return np.min(u * u + v * v, axis=1) <= 1.0
 
-    def first_collision(self, step=math.radians(0.05)):
+    def first_collision(self, step=STEP_RAD):
         alphas = np.arange(math.pi / 2, math.pi + 1e-12, step)
         hits = np.flatnonzero(self.collides(alphas))
         if hits.size == 0:
@@ -131,7 +133,7 @@ def test_grabber_matches_brute_force(robot, rz_deg):
 
 
 def test_random_couplings_match_brute_force(robot, hammer):
-    """Couplings of other sizes and places: contacts by tangency and by either end of the edge arc."""
+    """Couplings of other sizes and places: contacts by tangency and by either end of the arc."""
     rng = np.random.default_rng(2026)
     for _ in range(12):
         attachment = dataclasses.replace(

@@ -1,4 +1,5 @@
-"""Where to park the base (SPEC 2.6): the Figure 7 map, the X_T bands and the assistance wireframe."""
+"""Where to park the base (SPEC 2.6): the Figure 7 map, the X_T bands and the assistance
+wireframe."""
 
 import math
 

@@ -1,4 +1,5 @@
-"""The serial reader end to end: a real pty and pyserial, a TCP socket, a vanishing port, bad names."""
+"""The serial reader end to end: a real pty and pyserial, a TCP socket, a vanishing port, bad
+names."""
 
 import json
 import select
@@ -13,8 +14,8 @@ from waiting import wait_for
 
 from console.config import load_calibration
 from console.core.sensing import JointEstimator
-from console.sensors.reader import PortError, SerialReader
 from console.sensors.pty import PtySink
+from console.sensors.reader import PortError, SerialReader
 from console.sensors.simulator import (
     Fault,
     FaultKind,
@@ -294,7 +295,7 @@ def test_trajectory_at_a_chosen_rate(estimator):
 
 
 def test_a_consumer_that_skipped_readings_learns_when_each_arrived(estimator, tmp_path):
-    """wait_for_reading skips to the newest; arrivals_after still says when every skipped one came."""
+    """wait_for_reading skips to the newest; arrivals_after says when each skipped one came."""
     from console.sensors.wire import encode_frame
 
     sink = PtySink(tmp_path / "tty")

@@ -24,8 +24,8 @@ from console.recording.recorder import Recorder
 from console.recording.replay import Replay
 from console.recording.session import SessionWriter, read_session
 from console.recording.simulate import CAMERA, Timeline, simulate
-from console.sensors.reader import SerialReader
 from console.sensors.pty import PtySink
+from console.sensors.reader import SerialReader
 from console.sensors.simulator import Trajectory, frames_for, play, stream
 from console.sensors.wire import FrameParser
 

@@ -1,4 +1,5 @@
-"""The view's own geometry: quaternions, the fast joint poser, the camera presets, the timing table."""
+"""The view's own geometry: quaternions, the fast joint poser, the camera presets, the timing
+table."""
 
 import math
 
@@ -8,6 +9,7 @@ import viser
 import viser.transforms as vtf
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 
 from console.config import load_paper_times, load_robot
 from console.core.cylinders import cylinder_poses
@@ -43,6 +45,8 @@ def test_quaternion_matches_viser_for_any_rotation(v):
     ours = quaternion_wxyz(matrix)
     assert ours[0] >= 0.0 and math.isclose(np.linalg.norm(ours), 1.0, abs_tol=1e-12)
     assert _same_rotation(ours, vtf.SO3.from_matrix(matrix).wxyz)
+    x, y, z, w = Rotation.from_matrix(matrix).as_quat()  # scipy's, as the recordings write it
+    assert _same_rotation(ours, (w, x, y, z))
 
 
 @pytest.mark.parametrize("angle", [0.0, math.pi, -math.pi / 2, math.pi - 1e-9])
@@ -207,3 +211,15 @@ def test_a_stale_robot_is_the_grey_copy_at_the_last_pose():
         assert (drawing._cylinders.batched_colors == drawing._cylinder_colours).all()
     finally:
         server.stop()
+
+
+def test_an_untested_viser_is_refused_clearly():
+    """viser's private API (console/view/viser_private.py) is used only with the versions tested."""
+    from console.view.viser_private import TESTED_VISER, ViserVersionError, check_viser_version
+
+    check_viser_version()  # the installed one: scripts/install.sh pins it
+    low, high = TESTED_VISER
+    check_viser_version(".".join(map(str, low)))
+    for version in (".".join(map(str, high)), "1.0.9", "2.0.0", "not-a-version"):
+        with pytest.raises(ViserVersionError, match=f"viser {version} is installed; .*tested"):
+            check_viser_version(version)

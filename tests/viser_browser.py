@@ -74,7 +74,7 @@ class Page:
         self.client.camera.look_at = camera.look_at
 
     def settled_screenshot(self, timeout_s: float = 60.0) -> bytes:
-        """A page screenshot once two consecutive ones are identical (meshes arrive asynchronously)."""
+        """A page screenshot once two in a row are identical (meshes arrive asynchronously)."""
         deadline = time.monotonic() + timeout_s
         previous = self.page.screenshot()
         while time.monotonic() < deadline:
@@ -86,7 +86,8 @@ class Page:
         raise TimeoutError("the page did not settle")
 
     def render(self, width: int, height: int) -> np.ndarray:
-        """The 3D view alone as (H, W, 3) uint8, rendered by the browser (deterministic, lossless)."""
+        """The 3D view alone as (H, W, 3) uint8, rendered by the browser (deterministic,
+        lossless)."""
         rgba = self.client.get_render(height, width, transport_format="png", timeout=60.0)
         return np.asarray(rgba)[..., :3]
 

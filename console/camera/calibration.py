@@ -47,7 +47,8 @@ def calibrate(images: list[np.ndarray]) -> CalibrationResult:
         counts.append(len(ids))
     if len(objects) < MIN_VIEWS:
         raise CalibrationError(
-            f"only {len(objects)} of {len(images)} images show the board well enough (>= {MIN_CORNERS} corners); "
+            f"only {len(objects)} of {len(images)} images show the board well enough "
+            f"(>= {MIN_CORNERS} corners); "
             f"need {MIN_VIEWS}: fill the frame, tilt the board, vary the distance"
         )
     height, width = images[0].shape[:2]

@@ -130,17 +130,18 @@ def make_detector() -> cv2.aruco.ArucoDetector:
 
 
 def _transform(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
-    t = np.eye(4)
-    t[:3, :3] = cv2.Rodrigues(rvec)[0]
-    t[:3, 3] = tvec.ravel()
-    return t
+    """T_camera_tag from solvePnP's rotation vector and translation."""
+    T_camera_tag = np.eye(4)
+    T_camera_tag[:3, :3] = cv2.Rodrigues(rvec)[0]
+    T_camera_tag[:3, 3] = tvec.ravel()
+    return T_camera_tag
 
 
 def tag_pose(
     corners_px: np.ndarray, size_m: float, camera: CameraIntrinsics
 ) -> tuple[np.ndarray, float, float, np.ndarray | None] | None:
-    """(T_camera_tag, RMS reprojection px, ambiguity, the mirror solution) from IPPE_SQUARE, or None if
-    it fails.
+    """(T_camera_tag, RMS reprojection px, ambiguity, the mirror solution) from IPPE_SQUARE, or
+    None if it fails.
 
     Ambiguity is 1 (fully ambiguous) when the second solution cannot be
     compared; a pose that is not finite is no pose.

@@ -64,8 +64,10 @@ def image_lines(record: dict) -> list[str]:
             x, y, z = tag["xyz_m"]
             r, p, w = tag["rpy_deg"]
             lines.append(
-                f"  tag {tag['id']:3d} {tag['part']:<16} in camera x {x:7.3f} y {y:7.3f} z {z:7.3f} m  "
-                f"roll {r:7.2f} pitch {p:7.2f} yaw {w:7.2f} deg  (seen at {tag['view_angle_deg']:.0f} deg)"
+                f"  tag {tag['id']:3d} {tag['part']:<16} "
+                f"in camera x {x:7.3f} y {y:7.3f} z {z:7.3f} m  "
+                f"roll {r:7.2f} pitch {p:7.2f} yaw {w:7.2f} deg  "
+                f"(seen at {tag['view_angle_deg']:.0f} deg)"
             )
         else:
             lines.append(f"  tag {tag['id']:3d} {tag['part']:<16} (not in the registry: ignored)")

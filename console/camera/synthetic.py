@@ -130,10 +130,10 @@ def look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray = UP) -> np
     z /= np.linalg.norm(z)
     x = np.cross(z, up)
     x /= np.linalg.norm(x)
-    pose = np.eye(4)
-    pose[:3, :3] = np.c_[x, np.cross(z, x), z]
-    pose[:3, 3] = position
-    return pose
+    T_frame_camera = np.eye(4)
+    T_frame_camera[:3, :3] = np.c_[x, np.cross(z, x), z]
+    T_frame_camera[:3, 3] = position
+    return T_frame_camera
 
 
 def docking_scene(

@@ -203,7 +203,7 @@ class CameraWorker:
             self._next_start_s = 0.0
 
     def process(self, job: Any) -> Any:
-        """Work out one frame; raises RuntimeError when it cannot (a dead worker is then replaced)."""
+        """Work out one frame; RuntimeError when it cannot (a dead worker is then replaced)."""
         if self._stopping:
             raise RuntimeError("the camera side is stopping")
         if self._connection is None:  # replaced after a failure: not before the pause is over

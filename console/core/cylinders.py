@@ -128,7 +128,8 @@ def cylinder_triangle(robot: RobotModel, cylinder: Cylinder) -> CylinderTriangle
     sides = {math.sin(a - phase) > 0.0 for a in np.linspace(joint.lower_rad, joint.upper_rad, 721)}
     if len(sides) > 1:
         raise ValueError(
-            f"cylinder {cylinder.name}: its pins pass through the joint axis line within {cylinder.joint}'s range, "
+            f"cylinder {cylinder.name}: its pins pass through the joint axis line within "
+            f"{cylinder.joint}'s range, "
             "so one length means two angles; move a pivot"
         )
     return CylinderTriangle(

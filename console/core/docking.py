@@ -41,7 +41,7 @@ _PATH_FRACTION.flags.writeable = False
 
 @dataclass(frozen=True)
 class ArmPlanePose:
-    """A frame in the arm plane of {B}: position (x, z) in metres, rotation about the plane normal."""
+    """A frame in the arm plane of {B}: position (x, z) in metres, turn about the plane normal."""
 
     x_m: float
     z_m: float
@@ -50,7 +50,7 @@ class ArmPlanePose:
 
 @dataclass(frozen=True)
 class DockingGeometry:
-    """Everything Algorithm 1 needs for one attachment at one resting angle, with {T} at the origin."""
+    """What Algorithm 1 needs for one attachment at one resting angle, with {T} at the origin."""
 
     hitch_radius_m: float  # r_W
     hitch_angle_rad: float  # beta
@@ -205,11 +205,6 @@ def joint4_candidate(g: DockingGeometry, alpha_rad: np.ndarray) -> np.ndarray:
     return g.hitch_radius_m * unit_vector(alpha_rad)
 
 
-def ellipse_points(g: DockingGeometry, theta_e: np.ndarray) -> np.ndarray:
-    """Boundary of the collision ellipse (eq. 5 as a plain rotation), shape (..., 2)."""
-    return np.stack(_ellipse_xy(g, theta_e), axis=-1)
-
-
 def _ellipse_xy(g: DockingGeometry, theta_e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     (a, b), (cx, cy) = g.ellipse_semi_axes_m, g.ellipse_centre_m
     c, s = math.cos(g.rz_t_rad), math.sin(g.rz_t_rad)
@@ -353,7 +348,8 @@ def first_contact(g: DockingGeometry) -> Contact:
 
 @dataclass(frozen=True)
 class DockingPlan:
-    """The optimal docking point and what the console draws for it; arrays (N, 2) are (x, z) in {B}."""
+    """The optimal docking point and what the console draws for it; arrays (N, 2) of (x, z) in
+    {B}."""
 
     tee: ArmPlanePose
     joint4: ArmPlanePose  # x4, z4 and RZ4

@@ -51,7 +51,7 @@ def joint2_in_joint1(arm: ArmGeometry, theta2: np.ndarray) -> np.ndarray:
 
 
 def hitch_in_joint5(arm: ArmGeometry, shape: tuple[int, ...]) -> np.ndarray:
-    """T_5_hitch (the paper's 5_WT): the docking spot {W} at (wx, -wy, 0) in {5}, same orientation."""
+    """T_5_hitch (the paper's 5_WT): {W} at (wx, -wy, 0) in {5}, same orientation."""
     t = np.broadcast_to(np.eye(4), shape + (4, 4)).copy()
     t[..., 0, 3], t[..., 1, 3] = arm.wx_m, -arm.wy_m
     return t
@@ -120,7 +120,10 @@ def _reach_violation(distance_m: float, arm: ArmGeometry) -> Violation:
     far, near = arm.l3_m + arm.l4_m, abs(arm.l3_m - arm.l4_m)
     if distance_m > far:
         excess = distance_m - far
-        text = f"target is out of the arm's reach: {excess * 1000:.0f} mm beyond the fully stretched arm"
+        text = (
+            f"target is out of the arm's reach: {excess * 1000:.0f} mm beyond the fully "
+            "stretched arm"
+        )
     else:
         excess = distance_m - near
         text = f"target is out of the arm's reach: {-excess * 1000:.0f} mm too close to joint 2"

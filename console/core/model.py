@@ -86,7 +86,7 @@ class MountedFrame:
 
 @dataclass(frozen=True)
 class TagPlate:
-    """A fiducial tag (AprilTag 36h11) on a part: its id, edge length and frame (Z out of its face)."""
+    """A fiducial tag (AprilTag 36h11) on a part: id, edge length and frame (Z out of its face)."""
 
     tag_id: int
     size_m: float
@@ -95,7 +95,7 @@ class TagPlate:
 
 @dataclass(frozen=True)
 class Cylinder:
-    """A hydraulic cylinder pinned between two links; pivots are 3D points in those links' frames."""
+    """A hydraulic cylinder pinned between two links; pivots are points in those links' frames."""
 
     name: str
     joint: str  # the joint it drives, a JOINT_NAMES entry

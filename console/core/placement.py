@@ -180,12 +180,13 @@ def base_target(robot: RobotModel, attachment: Attachment, T_base_tee: np.ndarra
     direction of {W}'s Z axis (eq. 2), so {W} = {T} is possible there. {B*}
     stays on the floor ({B}'s X-Y plane), so Z_T does not change.
     """
-    tee = np.asarray(T_base_tee, dtype=float)
-    if tee.shape != (4, 4) or not np.isfinite(tee).all():
+    T_base_tee = np.asarray(T_base_tee, dtype=float)
+    if T_base_tee.shape != (4, 4) or not np.isfinite(T_base_tee).all():
         raise ValueError(
-            f"a measured {{T}} must be a finite 4x4 transform, got {tee.shape} {tee.tolist()}"
+            f"a measured {{T}} must be a finite 4x4 transform, got {T_base_tee.shape} "
+            f"{T_base_tee.tolist()}"
         )
-    position, x_axis, z_axis = tee[:3, 3], tee[:3, 0], tee[:3, 2]
+    position, x_axis, z_axis = T_base_tee[:3, 3], T_base_tee[:3, 0], T_base_tee[:3, 2]
     height = float(position[2])
     horizontal = math.hypot(z_axis[0], z_axis[1])
     tilt = math.atan2(abs(z_axis[2]), horizontal)
@@ -220,10 +221,10 @@ def base_target(robot: RobotModel, attachment: Attachment, T_base_tee: np.ndarra
 
     x_target = 0.5 * (band[0] + band[1])
     origin = position[:2] - x_target * forward[:2]
-    pose = np.eye(4)
-    pose[:2, 0] = forward[:2]
-    pose[:2, 1] = (-math.sin(yaw), math.cos(yaw))
-    pose[:2, 3] = origin
+    T_base_target = np.eye(4)
+    T_base_target[:2, 0] = forward[:2]
+    T_base_target[:2, 1] = (-math.sin(yaw), math.cos(yaw))
+    T_base_target[:2, 3] = origin
     half_l, half_w = robot.placement.footprint_length_m / 2, robot.placement.footprint_width_m / 2
     corners = np.array(
         [
@@ -242,11 +243,11 @@ def base_target(robot: RobotModel, attachment: Attachment, T_base_tee: np.ndarra
         band=kind,
         band_x_m=band,
         tee_target=ArmPlanePose(x_target, height, rz_t),
-        T_base_target=pose,
+        T_base_target=T_base_target,
         forward_m=float(origin[0]),
         sideways_m=float(origin[1]),
         yaw_rad=yaw,
-        footprint_m=(corners @ pose.T)[:, :3],
+        footprint_m=(corners @ T_base_target.T)[:, :3],
     )
 
 

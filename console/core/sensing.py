@@ -141,8 +141,10 @@ class JointEstimator:
             if not low <= length <= high:
                 side, limit = ("beyond", high) if length > high else ("short of", low)
                 problems.append(
-                    f"{name} cylinder at {length * 1000:.1f} mm is {abs(length - limit) * 1000:.1f} mm "
-                    f"{side} its stroke ({low * 1000:.0f}-{high * 1000:.0f} mm): check the sensor or its calibration"
+                    f"{name} cylinder at {length * 1000:.1f} mm is "
+                    f"{abs(length - limit) * 1000:.1f} mm {side} its stroke "
+                    f"({low * 1000:.0f}-{high * 1000:.0f} mm): "
+                    "check the sensor or its calibration"
                 )
                 continue
             angle = joint_angle_rad(self.triangles[name], length)
@@ -153,8 +155,9 @@ class JointEstimator:
             joint = self.robot.joint_ranges[index]
             if joint.excess_rad(joints[index]) != 0.0:  # shown as measured, never clamped, but said
                 problems.append(
-                    f"{cylinder.joint} = {math.degrees(joints[index]):.1f} deg is outside its range "
-                    f"{math.degrees(joint.lower_rad):.0f} to {math.degrees(joint.upper_rad):.0f} deg"
+                    f"{cylinder.joint} = {math.degrees(joints[index]):.1f} deg is outside its "
+                    f"range {math.degrees(joint.lower_rad):.0f} to "
+                    f"{math.degrees(joint.upper_rad):.0f} deg"
                 )
         inclinometer_ok = not frame.status & STATUS_INCLINOMETER_FAULT
         if not inclinometer_ok:

@@ -1,4 +1,5 @@
-"""``python -m console.description [--check]``: write urdf/ and meshes/ from assets/, or check them."""
+"""``python -m console.description [--check]``: write urdf/ and meshes/ from assets/, or
+check them."""
 
 import argparse
 import sys

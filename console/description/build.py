@@ -121,9 +121,9 @@ def attachment_urdf_path(name: str) -> Path:
 
 def _attachment_files(attachment: Attachment, shape: RobotShape) -> dict[Path, bytes]:
     drawing = _Drawing(MESH_DIR / attachment.name, ROBOT_URDF.parent, defaultdict(list))
-    to_tee = meshes.rest_to_tee(attachment)
+    T_tee_rest = meshes.rest_in_tee(attachment)
     for part in load_attachment_shape(attachment.name, shape.materials):
-        drawing.add("tee", part.material, meshes.part_mesh(part).apply_transform(to_tee))
+        drawing.add("tee", part.material, meshes.part_mesh(part).apply_transform(T_tee_rest))
     drawing.add("tee", shape.pin_material, meshes.shafts(attachment))
     drawing.add(
         "quick_coupling",
@@ -162,7 +162,8 @@ def _same_mesh(a: bytes, b: bytes) -> bool:
 
 
 def stale_files(root: Path | None = None) -> list[Path]:
-    """Description files that are missing, differ from what the config makes, or are no longer made."""
+    """Description files that are missing, differ from what the config makes, or are no longer
+    made."""
     root = root or repo_root()
     wanted = description_files()
     stale = []

@@ -142,7 +142,7 @@ def barrel(cylinder: Cylinder, sections: int) -> trimesh.Trimesh:
 
 
 def rod(cylinder: Cylinder, sections: int) -> trimesh.Trimesh:
-    """The piston rod along +X from its pin at the origin (the view points it at the barrel's pin)."""
+    """The piston rod along +X from its pin at the origin (the view points it at the barrel)."""
     length = rod_length_m(cylinder)
     transform = _placed((length / 2, 0, 0), _AXIS_ROTATION["x"])
     return trimesh.creation.cylinder(
@@ -217,7 +217,7 @@ def quick_coupling(attachment: Attachment, length_m: float = 0.12) -> trimesh.Tr
     return block.apply_translation((*attachment.coupling_centre_m, 0.0))
 
 
-def rest_to_tee(attachment: Attachment) -> np.ndarray:
-    """Turns the shape file's rest frame (X along the floor, Y up) into {T}: rotation by -RZ_T0
+def rest_in_tee(attachment: Attachment) -> np.ndarray:
+    """T_tee_rest: the shape file's rest frame (X along the floor, Y up) in {T}, a turn by -RZ_T0
     about Z."""
     return trimesh.transformations.rotation_matrix(-attachment.rest_rz_rad, [0, 0, 1])

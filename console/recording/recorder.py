@@ -23,7 +23,7 @@ CAMERA_POLL_S = 0.01
 
 
 class Recorder:
-    """Taps a serial link and a camera into a :class:`SessionWriter`; ``stop()`` finishes the file."""
+    """Taps a serial link and a camera into a :class:`SessionWriter`; ``stop()`` ends the file."""
 
     def __init__(
         self,

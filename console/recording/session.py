@@ -37,7 +37,7 @@ def _quaternion(rotation: np.ndarray) -> dict:
 
 
 class SessionWriter:
-    """One recording: call the ``add_*`` methods in time order, then ``finish()`` (or use ``with``)."""
+    """One recording: the ``add_*`` methods in time order, then ``finish()`` (or ``with``)."""
 
     def __init__(
         self,

@@ -1,1 +1,1 @@
-"""Adapters for the robot's sensor link: the wire format, the serial reader, the stream simulator."""
+"""Adapters for the robot's sensor link: the wire format, the serial reader, the simulator."""

@@ -45,7 +45,8 @@ def frame_line(state: JointState) -> str:
         else f"{math.degrees(state.pitch_rad):.2f}/{math.degrees(state.roll_rad):.2f}"
     )
     line = (
-        f"#{state.sequence:5d} t {state.board_time_s:11.6f} s  joints deg {joints}  cylinders mm {cylinders}  "
+        f"#{state.sequence:5d} t {state.board_time_s:11.6f} s  joints deg {joints}  "
+        f"cylinders mm {cylinders}  "
         f"pitch/roll deg {tilt}  contact {_switch(state.contact_closed, 'closed', 'open')}  "
         f"lock {_switch(state.lock_engaged, 'engaged', 'open')}"
     )
@@ -59,6 +60,7 @@ def summary_record(counters: LinkCounters) -> dict:
 def summary_line(counters: LinkCounters) -> str:
     c = counters
     return (
-        f"frames {c.frames}, corrupt {c.corrupt} (impossible values {c.impossible}), dropped {c.dropped}, "
+        f"frames {c.frames}, corrupt {c.corrupt} (impossible values {c.impossible}), "
+        f"dropped {c.dropped}, "
         f"duplicates {c.duplicates}, restarts {c.restarts}, resyncs {c.resyncs}, bytes {c.bytes}"
     )

@@ -183,7 +183,7 @@ class FrameParser:
         self._started = self._skipping = False
 
     def _accept(self, frame: SensorFrame) -> bool:
-        """Sequence bookkeeping; False for a frame not to pass on (a duplicate or a stale replay)."""
+        """Sequence bookkeeping; False for a frame not to pass on (a duplicate, a stale replay)."""
         counters = self.counters
         if self._last_sequence is not None:
             elapsed = frame.board_time_s - self._last_time_s

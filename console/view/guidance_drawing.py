@@ -164,7 +164,7 @@ class TeeMarker:
 
 
 class GhostRobot:
-    """The robot, translucent, at the target base pose and the target joint angles (no cylinders)."""
+    """The robot, translucent, at the target base pose and joint angles (no cylinders)."""
 
     def __init__(self, server: viser.ViserServer, root: str) -> None:
         from viser.extras import ViserUrdf

@@ -60,7 +60,7 @@ def quaternion_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def set_pose(handle: viser.SceneNodeHandle, T_parent_node: np.ndarray) -> None:
-    """Pose a node, setting only what changed (viser's own check, np.allclose, costs ~15 us a call)."""
+    """Pose a node, setting only what changed (viser's own check, np.allclose, costs ~15 us)."""
     wxyz = quaternion_wxyz(T_parent_node)
     if wxyz != tuple(handle.wxyz):
         handle.wxyz = wxyz
@@ -225,7 +225,7 @@ class RobotDrawing:
 
     @stale.setter
     def stale(self, stale: bool) -> None:
-        """Grey the robot at its last pose (True) or show it live (False); sends only on a change."""
+        """Grey the robot at its last pose (True) or show it live (False); sent only on a change."""
         if stale == self._stale:
             return
         self._stale = stale

@@ -1,0 +1,36 @@
+"""The core's own rotation and rigid-transform helpers against scipy's (the core is numpy only)."""
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from console.core.transforms import inverse_transform, rpy_matrix
+
+ANGLE = st.floats(-math.pi, math.pi)
+
+
+@settings(max_examples=300, deadline=None)
+@given(roll=ANGLE, pitch=ANGLE, yaw=ANGLE)
+def test_rpy_is_scipys_fixed_axis_euler(roll, pitch, yaw):
+    """URDF's rpy: about fixed X, then Y, then Z, which scipy calls extrinsic "xyz"."""
+    expected = Rotation.from_euler("xyz", [roll, pitch, yaw]).as_matrix()
+    np.testing.assert_allclose(rpy_matrix(roll, pitch, yaw), expected, atol=1e-12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    rotation=st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(
+        lambda v: np.linalg.norm(v) > 1e-3
+    ),
+    translation=st.lists(st.floats(-10.0, 10.0), min_size=3, max_size=3),
+)
+def test_the_rigid_inverse_is_the_inverse(rotation, translation):
+    T_a_b = np.eye(4)
+    T_a_b[:3, :3] = Rotation.from_quat(rotation).as_matrix()
+    T_a_b[:3, 3] = translation
+    T_b_a = inverse_transform(T_a_b)
+    np.testing.assert_allclose(T_b_a, np.linalg.inv(T_a_b), atol=1e-9)
+    np.testing.assert_allclose(T_a_b @ T_b_a, np.eye(4), atol=1e-12)
