@@ -18,9 +18,11 @@ and the versions tested are pinned in pyproject.toml.
 from __future__ import annotations
 
 from importlib.metadata import version
+from typing import TYPE_CHECKING
 
-import viser
-from viser.extras import ViserUrdf
+if TYPE_CHECKING:  # the check runs before the server starts: it must not wait for trimesh
+    import viser
+    from viser.extras import ViserUrdf
 
 TESTED_VISER = ((1, 1, 1), (1, 2, 0))  # at least the first, below the second
 
