@@ -141,9 +141,8 @@ class CameraStage:
     def _work_out(self, frame: CameraFrame, at_s: float, stop: threading.Event | None) -> None:
         try:
             update = self.processor.process(self._job(frame, at_s))
-        except (
-            RuntimeError
-        ) as exc:  # a bad frame, a worker being replaced: the tag ages, and says so
+        except RuntimeError as exc:
+            # a bad frame, a worker being replaced: the tag ages, and the panel says so
             if stop is None or not stop.is_set():
                 log.warning("camera frame %d could not be worked out: %s", frame.index, exc)
             return

@@ -40,9 +40,8 @@ from viser_browser import (  # noqa: E402
 )
 
 WIDTH, HEIGHT = 1280, 800
-ROBOT_MIN_PX = (
-    1000  # the arm far away is ~3000 px; the axes gizmo's blue Z alone ~110 (masked anyway)
-)
+# the arm far away is ~3000 px; the axes gizmo's blue Z alone ~110 (masked anyway)
+ROBOT_MIN_PX = 1000
 POLL_S = 0.1
 TIMEOUT_S = 120.0
 

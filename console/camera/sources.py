@@ -37,9 +37,8 @@ class CameraFrame:
     pixels: np.ndarray | None
     received_s: float  # the source's clock (time.monotonic) when it arrived
     index: int  # 0, 1, 2, ... per source
-    jpeg: bytes | None = (
-        None  # the compressed image as it came, where it came compressed (a recording)
-    )
+    # the compressed image as it came, where it came compressed (a recording)
+    jpeg: bytes | None = None
 
     @functools.cached_property
     def image(self) -> np.ndarray:

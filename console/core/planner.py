@@ -85,9 +85,8 @@ class ConsoleState:
     T_base_tee: np.ndarray | None  # None: the attachment is not tracked
     solution: DockingSolution | None  # the plan in force: this tick's, or the one frozen
     guidance: Guidance
-    collision_margin_m: float | None = (
-        None  # edge to the collision ellipse (<0: inside); None: not live
-    )
+    # edge to the collision ellipse (<0: inside); None: not live
+    collision_margin_m: float | None = None
 
 
 class Planner:

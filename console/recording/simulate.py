@@ -37,9 +37,8 @@ from console.recording.session import SessionWriter
 from console.sensors.simulator import Fault, FaultKind, Trajectory, frames_for, stream
 from console.sensors.wire import FrameParser
 
-START_NS = (
-    1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z: fixed, so a seed always gives the same file
-)
+# 2026-01-01T00:00:00Z: fixed, so a seed always gives the same file
+START_NS = 1_767_225_600_000_000_000
 STOWED = np.radians([0.0, 130.0, -105.0, -95.0, 50.0])
 # The simulated camera: 640 x 360 (small files), on a stand left of the change area, seeing both
 # tags.

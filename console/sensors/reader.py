@@ -27,9 +27,8 @@ log = logging.getLogger(__name__)
 RATE_WINDOW_S = 2.0  # the frame rate shown is over this much recent time
 BACKOFF_S = (0.1, 2.0)  # first and longest wait between reconnection attempts
 READ_TIMEOUT_S = 0.05
-PUBLISHED_KEPT = (
-    64  # arrivals kept for arrivals_after: well over the readings of one slow tick at 100 Hz
-)
+# arrivals kept for arrivals_after: well over the readings of one slow tick at 100 Hz
+PUBLISHED_KEPT = 64
 
 
 class PortError(ValueError):
@@ -73,9 +72,8 @@ class SerialReader:
         self._baudrate = baudrate
         self._clock = clock
         self._on_reading = on_reading
-        self._on_bytes = (
-            on_bytes  # every chunk as the port delivered it, with its arrival time (the recorder's)
-        )
+        # every chunk as the port delivered it, with its arrival time (the recorder's)
+        self._on_bytes = on_bytes
         self._parser = FrameParser()
         self._lock = threading.Lock()
         # a consumer can tick on each frame, not poll
@@ -180,9 +178,8 @@ class SerialReader:
     def _run(self) -> None:
         try:
             self._connect_loop()
-        except (
-            Exception
-        ) as exc:  # a bug must show as a stopped link, never as a live one going quiet
+        except Exception as exc:
+            # a bug must show as a stopped link, never as a live one going quiet
             self._crash = f"{type(exc).__name__}: {exc}"
             log.exception("sensor link %s: reader stopped", self.url)
             self._set_state(LinkState.STOPPED, self._crash)

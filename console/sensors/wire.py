@@ -128,9 +128,8 @@ class FrameParser:
     counters: LinkCounters = field(default_factory=LinkCounters)
     _buffer: bytearray = field(default_factory=bytearray)
     _started: bool = False  # the first chunk has been seen (it may be the tail of a frame)
-    _skipping: bool = (
-        False  # dropped an overlong run: the rest of it, up to the next delimiter, goes too
-    )
+    # dropped an overlong run: the rest of it, up to the next delimiter, goes too
+    _skipping: bool = False
     _lost: bool = False  # bytes were thrown away since the last good frame
     _last_sequence: int | None = None
     _last_time_s: float = -1.0
@@ -189,9 +188,8 @@ class FrameParser:
             elapsed = frame.board_time_s - self._last_time_s
             behind = (self._last_sequence - frame.sequence) & 0xFFFF
             if -REPLAY_WINDOW_S <= elapsed <= 0.0 and behind < 0x8000:
-                counters.duplicates += (
-                    1  # the same or a recent frame again (a replay after a reconnect)
-                )
+                # the same or a recent frame again (a replay after a reconnect)
+                counters.duplicates += 1
                 return False
             if elapsed < 0.0:
                 counters.restarts += 1  # the board's clock went back: a new run of sequence numbers
@@ -201,9 +199,8 @@ class FrameParser:
                     # what the board's clock says went missing
                     missing = elapsed / self._period_s - 1.0
                     if gap > missing + max(10.0, 0.1 * missing):
-                        counters.restarts += (
-                            1  # far more numbers skipped than time passed: it restarted
-                        )
+                        # far more numbers skipped than time passed: it restarted
+                        counters.restarts += 1
                         gap = 0
                     else:  # an outage longer than the sequence counter: add its full turns
                         gap += 0x10000 * max(0, round((missing - gap) / 0x10000))

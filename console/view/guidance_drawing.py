@@ -19,9 +19,8 @@ from console.view.robot_drawing import JointPoser, load_urdf, set_pose
 GREY_RGB = (110, 110, 110)  # guidance drawn greyed out when the data is not live
 BAND_RGB = (80, 235, 140)  # the Figure 7 band: where {T} must lie ahead of the base
 BAND_OPACITY = 0.5
-BAND_HALF_WIDTH_M = (
-    0.9  # visual only: wide enough to show on both sides of an attachment lying in it
-)
+# visual only: wide enough to show on both sides of an attachment lying in it
+BAND_HALF_WIDTH_M = 0.9
 TEE_MARKER_RGB = (255, 90, 170)
 TEE_MARKER_RADIUS_M = 0.3  # larger than the attachment's width, so the ring shows around it
 TEE_POST_ABOVE_M = 0.6  # the post rises this far above {T}, over the attachment
