@@ -48,22 +48,25 @@ def camera_at(distance_m, azimuth_deg, elevation=0.25):
     return look_at(TARGET + distance_m * np.array([math.sin(a), math.cos(a), elevation]), TARGET)
 
 
-def truth(robot, tee):
-    return inverse_transform(forward_kinematics(robot.arm, PREPARATION)[5]) @ tee
+def truth(robot, T_base_tee):
+    """T_hitch_tee at the preparation pose."""
+    return inverse_transform(forward_kinematics(robot.arm, PREPARATION)[5]) @ T_base_tee
 
 
 def error_m(robot, setup, hammer, distance, azimuth, lighting=CLEAN):
     camera, _, locator, _ = setup
-    tee = tee_pose(hammer)
+    T_base_tee = tee_pose(hammer)
     image = render(
         camera,
-        docking_scene(robot, PREPARATION, [(hammer, tee)], camera_at(distance, azimuth)),
+        docking_scene(robot, PREPARATION, [(hammer, T_base_tee)], camera_at(distance, azimuth)),
         lighting,
     )
     sighting = locator.look(image).sighting
     if sighting.T_hitch_tee is None:
         return math.inf, sighting
-    return float(np.linalg.norm(sighting.T_hitch_tee[:3, 3] - truth(robot, tee)[:3, 3])), sighting
+    return float(
+        np.linalg.norm(sighting.T_hitch_tee[:3, 3] - truth(robot, T_base_tee)[:3, 3])
+    ), sighting
 
 
 @pytest.mark.parametrize(
@@ -125,15 +128,17 @@ def test_single_tag_pose_over_1_to_4_m(setup):
     ):
         errors = []
         for k in range(12):
-            pose = np.eye(4)
-            pose[:3, :3] = rpy_matrix(
+            T_camera_tag = np.eye(4)
+            T_camera_tag[:3, :3] = rpy_matrix(
                 math.pi + rng.uniform(-0.9, 0.9), rng.uniform(-0.6, 0.6), rng.uniform(-3, 3)
             )
-            pose[:3, 3] = (rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), distance)
+            T_camera_tag[:3, 3] = (rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), distance)
             (seen,) = detect_tags(
-                render(camera, [SceneTag(1, 0.15, pose)], Lighting(seed=k)), camera, {1: 0.15}
+                render(camera, [SceneTag(1, 0.15, T_camera_tag)], Lighting(seed=k)),
+                camera,
+                {1: 0.15},
             )
-            errors.append(np.linalg.norm(seen.T_camera_tag[:3, 3] - pose[:3, 3]) * 1000)
+            errors.append(np.linalg.norm(seen.T_camera_tag[:3, 3] - T_camera_tag[:3, 3]) * 1000)
         figures[distance] = (float(np.median(errors)), float(np.max(errors)))
         assert figures[distance][0] <= bound_median_mm and figures[distance][1] <= bound_worst_mm
     print("\nsingle tag median/worst mm:", {d: f"{m:.1f}/{w:.1f}" for d, (m, w) in figures.items()})
@@ -143,29 +148,31 @@ def test_compensation_cancels_a_wrong_camera_mounting(robot, hammer, setup):
     """Knocked 3 deg and 5 cm off where it is thought to be, the camera still gives {T} to the
     centimetre."""
     camera, _, locator, _ = setup
-    tee = tee_pose(hammer)
-    mount = camera_at(2.5, -10)  # where the camera is believed to be
-    knock = np.eye(4)
-    knock[:3, :3] = rpy_matrix(math.radians(3.0), math.radians(-2.0), math.radians(2.0))
-    knock[:3, 3] = (0.05, -0.03, 0.02)
-    real_camera = mount @ knock
-    image = render(camera, docking_scene(robot, PREPARATION, [(hammer, tee)], real_camera))
+    T_base_tee = tee_pose(hammer)
+    T_base_mount = camera_at(2.5, -10)  # where the camera is believed to be
+    T_mount_camera = np.eye(4)  # the knock
+    T_mount_camera[:3, :3] = rpy_matrix(math.radians(3.0), math.radians(-2.0), math.radians(2.0))
+    T_mount_camera[:3, 3] = (0.05, -0.03, 0.02)
+    T_base_camera = T_base_mount @ T_mount_camera
+    image = render(camera, docking_scene(robot, PREPARATION, [(hammer, T_base_tee)], T_base_camera))
     report = locator.look(image)
-    compensated = tee_in_base(robot, PREPARATION, report.sighting.T_hitch_tee)
+    T_base_compensated = tee_in_base(robot, PREPARATION, report.sighting.T_hitch_tee)
     (tag,) = [o for o in report.observations if o.tag_id == hammer.tag.tag_id]
     # trusting the mount
-    naive = mount @ tag.T_camera_tag @ inverse_transform(frame_in_link(hammer.tag.frame))
-    error_compensated = np.linalg.norm(compensated[:3, 3] - tee[:3, 3])
-    error_naive = np.linalg.norm(naive[:3, 3] - tee[:3, 3])
+    T_base_naive = (
+        T_base_mount @ tag.T_camera_tag @ inverse_transform(frame_in_link(hammer.tag.frame))
+    )
+    error_compensated = np.linalg.norm(T_base_compensated[:3, 3] - T_base_tee[:3, 3])
+    error_naive = np.linalg.norm(T_base_naive[:3, 3] - T_base_tee[:3, 3])
     assert error_compensated < 0.01 and error_naive > 0.08
-    assert rotation_angle_rad(compensated[:3, :3].T @ tee[:3, :3]) < math.radians(1.0)
+    assert rotation_angle_rad(T_base_compensated[:3, :3].T @ T_base_tee[:3, :3]) < math.radians(1.0)
 
 
 def test_what_the_camera_sees_decides_what_it_says(robot, hammer, setup):
     camera, _, locator, grabber = setup
-    tee = tee_pose(hammer)
-    view = camera_at(2.0, 0)
-    scene = docking_scene(robot, PREPARATION, [(hammer, tee)], view)
+    T_base_tee = tee_pose(hammer)
+    T_base_camera = camera_at(2.0, 0)
+    scene = docking_scene(robot, PREPARATION, [(hammer, T_base_tee)], T_base_camera)
     reference, hammer_tag = scene
 
     def look(tags):
@@ -186,11 +193,13 @@ def test_what_the_camera_sees_decides_what_it_says(robot, hammer, setup):
     assert with_stranger.T_hitch_tee is not None
     # two attachments: the one nearer the quick-hitch is the one to dock
     far_grabber = tee_pose(grabber, x=3.5, y=-0.6)
-    both = docking_scene(robot, PREPARATION, [(hammer, tee), (grabber, far_grabber)], view)
+    both = docking_scene(
+        robot, PREPARATION, [(hammer, T_base_tee), (grabber, far_grabber)], T_base_camera
+    )
     two = look(both)
     assert two.attachment == "breaker_hammer" and [name for name, _ in two.others] == ["grabber"]
     assert two.problem == "2 attachments in view: guiding to the nearest, breaker_hammer"
-    assert np.linalg.norm(two.T_hitch_tee[:3, 3] - truth(robot, tee)[:3, 3]) < 0.01
+    assert np.linalg.norm(two.T_hitch_tee[:3, 3] - truth(robot, T_base_tee)[:3, 3]) < 0.01
 
 
 def _shift(x, y):
@@ -203,12 +212,12 @@ def test_grazing_tags_are_not_used(robot, hammer, setup):
     """Both tags found, but seen too obliquely for a pose: refused, each with its reason; from a
     less oblique side the same scene gives {T}."""
     camera, tracking, locator, _ = setup
-    tee = tee_pose(hammer)
+    T_base_tee = tee_pose(hammer)
 
     def look(azimuth_deg):
-        view = camera_at(2.0, azimuth_deg, elevation=0.1)
+        T_base_camera = camera_at(2.0, azimuth_deg, elevation=0.1)
         return locator.look(
-            render(camera, docking_scene(robot, PREPARATION, [(hammer, tee)], view))
+            render(camera, docking_scene(robot, PREPARATION, [(hammer, T_base_tee)], T_base_camera))
         )
 
     grazing = look(78.0)
@@ -338,28 +347,30 @@ def test_tracker_never_shows_a_pose_one_frame_vouches_for(setup):
 def test_at_4_m_frames_resolve_what_one_image_cannot(robot, hammer, setup):
     """Where one far image may flip, the tracker over a second of frames holds the true pose."""
     camera, tracking, locator, _ = setup
-    tee = tee_pose(hammer)
+    T_base_tee = tee_pose(hammer)
     tracker = _tracker(tracking)
     worst_single, state = 0.0, None
     for i in range(30):
         jitter = np.radians([0.0, 0.0, 0.05 * math.sin(i)])
-        view = camera_at(4.0, 10 + 3 * math.sin(i / 3)) @ np.block(
+        T_base_camera = camera_at(4.0, 10 + 3 * math.sin(i / 3)) @ np.block(
             [[rpy_matrix(*jitter), np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]]
         )
         image = render(
             camera,
-            docking_scene(robot, PREPARATION, [(hammer, tee)], view),
+            docking_scene(robot, PREPARATION, [(hammer, T_base_tee)], T_base_camera),
             Lighting(noise=3.0, blur_px=0.8, gain=0.8, seed=i),
         )
         sighting = locator.look(image).sighting
         if sighting.T_hitch_tee is not None:
             worst_single = max(
                 worst_single,
-                float(np.linalg.norm(sighting.T_hitch_tee[:3, 3] - truth(robot, tee)[:3, 3])),
+                float(
+                    np.linalg.norm(sighting.T_hitch_tee[:3, 3] - truth(robot, T_base_tee)[:3, 3])
+                ),
             )
         state = tracker.update(i / 30, _in_base(robot, sighting))
     assert state.state is TrackState.TRACKING
-    error = np.linalg.norm(state.T_base_tee[:3, 3] - tee[:3, 3])
+    error = np.linalg.norm(state.T_base_tee[:3, 3] - T_base_tee[:3, 3])
     print(
         f"\n4 m, 30 frames: tracked error {error * 1000:.1f} mm, "
         f"worst single image {worst_single * 1000:.1f} mm"
@@ -371,11 +382,12 @@ def test_tag_corner_order_matches_opencv(setup):
     """The corners we give solvePnP are in cv2.aruco's order: a tag rendered face on comes back face
     on."""
     camera = setup[0]
-    pose = np.eye(4)
-    pose[:3, :3] = rpy_matrix(math.pi, 0.0, 0.0)
-    pose[:3, 3] = (0.0, 0.0, 1.5)
-    (seen,) = detect_tags(render(camera, [SceneTag(0, 0.15, pose)]), camera, {0: 0.15})
-    assert rotation_angle_rad(seen.T_camera_tag[:3, :3].T @ pose[:3, :3]) < math.radians(1.0)
+    T_camera_tag = np.eye(4)
+    T_camera_tag[:3, :3] = rpy_matrix(math.pi, 0.0, 0.0)
+    T_camera_tag[:3, 3] = (0.0, 0.0, 1.5)
+    (seen,) = detect_tags(render(camera, [SceneTag(0, 0.15, T_camera_tag)]), camera, {0: 0.15})
+    rotation = seen.T_camera_tag[:3, :3].T @ T_camera_tag[:3, :3]
+    assert rotation_angle_rad(rotation) < math.radians(1.0)
     assert tag_corners_m(0.15).shape == (4, 3)
 
 
@@ -393,13 +405,17 @@ def test_calibration_recovers_the_intrinsics(tmp_path):
     rng = np.random.default_rng(1)
     paths = []
     for k in range(10):
-        pose = np.eye(4)
-        pose[:3, :3] = rpy_matrix(
+        T_camera_board = np.eye(4)
+        T_camera_board[:3, :3] = rpy_matrix(
             rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3)
         )
-        pose[:3, 3] = (rng.uniform(-0.15, 0.0), rng.uniform(-0.1, 0.0), rng.uniform(0.35, 0.6))
+        T_camera_board[:3, 3] = (
+            rng.uniform(-0.15, 0.0),
+            rng.uniform(-0.1, 0.0),
+            rng.uniform(0.35, 0.6),
+        )
         path = tmp_path / f"view{k}.png"
-        cv2.imwrite(str(path), render_board(truth, pose, Lighting(noise=1.0, seed=k)))
+        cv2.imwrite(str(path), render_board(truth, T_camera_board, Lighting(noise=1.0, seed=k)))
         paths.append(str(path))
     out = tmp_path / "camera.toml"
     assert main(["calibrate", *paths, "--out", str(out)]) == 0

@@ -34,3 +34,12 @@ def test_the_rigid_inverse_is_the_inverse(rotation, translation):
     T_b_a = inverse_transform(T_a_b)
     np.testing.assert_allclose(T_b_a, np.linalg.inv(T_a_b), atol=1e-9)
     np.testing.assert_allclose(T_a_b @ T_b_a, np.eye(4), atol=1e-12)
+
+
+@settings(max_examples=100, deadline=None)
+@given(angle=st.floats(-10.0, 10.0))
+def test_the_arm_planes_rotation_is_scipys_turn_about_z(angle):
+    from console.core.docking import rotation_2d
+
+    expected = Rotation.from_euler("z", angle).as_matrix()[:2, :2]
+    np.testing.assert_allclose(rotation_2d(angle), expected, atol=1e-12)
