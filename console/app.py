@@ -24,7 +24,7 @@ from typing import Protocol
 
 import numpy as np
 
-from console.configs import ConsoleConfigs
+from console.config import ConsoleConfigs
 from console.core.planner import ConsoleState, Planner
 from console.core.stages import Stage
 from console.pipeline import CameraStage, attachment_at, solved_attachment

@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from console.camera.intrinsics import CameraIntrinsics
     from console.camera.sources import CameraSource
     from console.camera.worker import CameraWorker
-    from console.configs import ConsoleConfigs
+    from console.config import ConsoleConfigs
     from console.sensors.source import SensorSource
     from console.view.replay_controls import Playback
 

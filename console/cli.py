@@ -31,7 +31,7 @@ if TYPE_CHECKING:  # the heavy modules load only for the commands that need them
     from console.camera.intrinsics import CameraIntrinsics
     from console.camera.sources import CameraSource
     from console.camera.worker import CameraWorker
-    from console.configs import ConsoleConfigs
+    from console.config import ConsoleConfigs
     from console.recording.replay import Replay
     from console.sensors.source import SensorSource
 
@@ -620,7 +620,7 @@ def _run_record(args: argparse.Namespace) -> int:
 
 def _console_configs() -> ConsoleConfigs:
     """What demo and serve read from assets/, or a UsageError naming the bad value."""
-    from console.configs import load_console_configs
+    from console.config import load_console_configs
 
     try:
         return load_console_configs()

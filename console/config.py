@@ -20,7 +20,7 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from console.core.model import (
     JOINT_NAMES,
@@ -35,9 +35,12 @@ from console.core.model import (
     RobotModel,
     TagPlate,
 )
-from console.core.sensing import Calibration, CylinderCalibration
+from console.core.sensing import Calibration, CylinderCalibration, JointEstimator
 from console.core.stages import TIMED_STAGES, Tolerances
 from console.core.tracking import TrackingSettings
+
+if TYPE_CHECKING:
+    from console.description.shapes import RobotShape
 
 ASSETS_ENV = "DEMOLITION_CONSOLE_ASSETS"
 
@@ -466,3 +469,35 @@ def _tracking(table: TomlTable) -> TrackingSettings:
     )
     table.done()
     return settings
+
+
+@dataclass(frozen=True)
+class ConsoleConfigs:
+    """Everything the console reads from ``assets/``, loaded once and checked (for ``demo``,
+    ``serve``, the benchmark scripts and the tests)."""
+
+    robot: RobotModel
+    attachments: dict[str, Attachment]  # every attachment type with a config file, by name
+    estimator: JointEstimator  # sensor frames to joint angles, with this machine's calibration
+    shape: RobotShape  # what the robot looks like
+    tracking: TrackingSettings
+    tolerances: Tolerances
+    paper_times_s: dict[str, dict[str, float]]  # the paper's Table 3: column -> stage -> seconds
+
+
+def load_console_configs() -> ConsoleConfigs:
+    """Read ``assets/``; raises ConfigError naming the bad value."""
+    # here, not at the top: the shapes' loader reads its files through this module
+    from console.description.shapes import load_robot_shape
+
+    robot = load_robot()
+    settings = load_console_settings()
+    return ConsoleConfigs(
+        robot=robot,
+        attachments={name: load_attachment(name) for name in attachment_names()},
+        estimator=JointEstimator(robot, load_calibration(robot)),
+        shape=load_robot_shape(),
+        tracking=settings.tracking,
+        tolerances=settings.tolerances,
+        paper_times_s=settings.paper_times_s,
+    )

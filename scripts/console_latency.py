@@ -41,7 +41,7 @@ from websockets.sync.client import connect
 
 from console.app import TickLog, tune_process_for_ticks
 from console.assembly import build_console, start_camera_worker
-from console.configs import load_console_configs
+from console.config import load_console_configs
 from console.recording.replay import Replay
 from console.recording.session import read_session
 from console.recording.simulate import demo_path

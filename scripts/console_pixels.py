@@ -41,7 +41,7 @@ from console.app import tune_process_for_ticks  # noqa: E402
 from console.assembly import build_console  # noqa: E402
 from console.camera.intrinsics import load_intrinsics  # noqa: E402
 from console.camera.sources import CameraFrame, SourceHealth, SourceState  # noqa: E402
-from console.configs import load_console_configs  # noqa: E402
+from console.config import load_console_configs  # noqa: E402
 from console.core.sensing import JointEstimator  # noqa: E402
 from console.sensors.pty import PtySink  # noqa: E402
 from console.sensors.reader import SerialReader  # noqa: E402

@@ -29,8 +29,7 @@ from waiting import wait_for
 from console.app import TickLog
 from console.assembly import build_console
 from console.camera.sources import SourceHealth, SourceState
-from console.config import load_calibration
-from console.configs import load_console_configs
+from console.config import load_calibration, load_console_configs
 from console.core.sensing import JointEstimator
 from console.core.stages import Stage
 from console.recording.replay import Replay

@@ -26,7 +26,7 @@ from viser_browser import SCREENSHOT_DIR, ViewCamera, browser_on, robot_blue_px
 
 from console.assembly import build_console
 from console.camera.sources import CameraFrame, SourceHealth, SourceState
-from console.configs import load_console_configs
+from console.config import load_console_configs
 from console.core.stages import Stage
 from console.recording.session import read_session
 from console.recording.simulate import demo_path
