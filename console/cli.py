@@ -76,6 +76,43 @@ def _distance(text: str) -> float:
     return value
 
 
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 1 to 65535, got {port}")
+    return port
+
+
+def check_listen_address(host: str, port: int) -> None:
+    """UsageError unless ``host:port`` can be listened on now: a name that does not resolve, an
+    address not of this machine, or a port another program holds is said so at once (viser
+    would move to the next free port without a word, or retry a bad address for ever)."""
+    import errno
+    import socket
+
+    try:
+        addresses = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise UsageError(f"cannot listen on {host}:{port}: unknown host ({exc})") from None
+    for family, kind, protocol, _, address in addresses:
+        with socket.socket(family, kind, protocol) as probe:
+            # as the server will bind: an address in TIME_WAIT is not "in use"
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                probe.bind(address)
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    why = f"port {port} is in use (another console, or another program)"
+                elif exc.errno == errno.EADDRNOTAVAIL:
+                    why = f"{host} is not an address of this machine"
+                else:
+                    why = exc.strerror or str(exc)
+                raise UsageError(f"cannot listen on {host}:{port}: {why}") from None
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="demolition-console", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
@@ -239,7 +276,7 @@ def _build_parser() -> argparse.ArgumentParser:
 def _console_options(command: argparse.ArgumentParser) -> None:
     """What ``demo`` and ``serve`` share: where to listen, where reports go, how long to run."""
     command.add_argument(
-        "--port", type=int, default=8080, metavar="P", help="HTTP port (default: %(default)s)"
+        "--port", type=_port, default=8080, metavar="P", help="HTTP port (default: %(default)s)"
     )
     command.add_argument(
         "--host",
@@ -653,6 +690,7 @@ def _open_server(
         check_viser_version()
     except ViserVersionError as exc:
         raise UsageError(str(exc)) from None
+    check_listen_address(args.host, args.port)
     try:
         server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     except OSError as exc:
@@ -660,6 +698,8 @@ def _open_server(
             f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}"
         ) from None
     stack.callback(server.stop)
+    if server.get_port() != args.port:  # taken between the check and the server: viser moved on
+        raise UsageError(f"cannot listen on {args.host}:{args.port}: port {args.port} is in use")
     print(f"demolition console ({what}): open http://{args.host}:{server.get_port()}/", flush=True)
     return server
 

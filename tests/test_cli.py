@@ -204,3 +204,47 @@ def test_demo_command_serves_the_shipped_recording(tmp_path):
         timeout=60,
     )
     assert bad.returncode == 2 and "no recording at" in bad.stderr
+
+
+@pytest.mark.parametrize(
+    ("option", "said"),
+    [
+        (["--port", "99999"], "a port is 1 to 65535, got 99999"),
+        (["--port", "-1"], "a port is 1 to 65535, got -1"),
+        (["--host", "256.1.1.1"], "cannot listen on 256.1.1.1:8080: unknown host"),
+        (["--host", "no-such-host.invalid"], "cannot listen on no-such-host.invalid:8080: unknown"),
+        (["--host", "192.0.2.1"], "192.0.2.1 is not an address of this machine"),
+    ],
+)
+def test_a_bad_address_is_refused_at_once(option, said):
+    """A bad --host or --port: exit 2 with one line, within seconds (viser would retry for ever)."""
+    import time
+
+    started = time.monotonic()
+    done = subprocess.run(
+        [sys.executable, "-m", "console", "demo", "--seconds", "5", *option],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2 and said in done.stderr and done.stderr.count("\n") == 1
+    assert "open http" not in done.stdout
+    assert time.monotonic() - started < 15.0
+
+
+def test_a_port_in_use_is_an_error_not_another_port():
+    """viser moves to the next free port by itself: the station's usual URL would then show
+    whatever holds the port. The console says the port is taken instead."""
+    import socket
+
+    with socket.create_server(("127.0.0.1", 0)) as holder:
+        port = holder.getsockname()[1]
+        done = subprocess.run(
+            [sys.executable, "-m", "console", "demo", "--seconds", "5", "--port", str(port)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert done.returncode == 2, done.stderr
+    assert f"cannot listen on 127.0.0.1:{port}: port {port} is in use" in done.stderr
+    assert done.stderr.count("\n") == 1 and "open http" not in done.stdout
