@@ -29,7 +29,7 @@ from console.description.shapes import RobotShape
 from console.description.urdf import HITCH_LINK, REFERENCE_TAG_LINK
 from console.reports import markdown_table, timing_table
 from console.snapshot import ConsoleSnapshot
-from console.view import viser_private
+from console.view import liveness, viser_private
 from console.view.camera_presets import FOLLOW, FOV_RAD, PRESETS, UP, viewpoint
 from console.view.guidance_drawing import (
     GREY_RGB,
@@ -190,6 +190,10 @@ class ConsoleView:
             np.zeros((90, 160, 3), np.uint8), label="camera", format="jpeg"
         )
         self.replay = None if playback is None else ReplayControls(gui, playback)
+        # the page's "console lost" alarm, held off by a beat from here (console/view/liveness.py)
+        self._beat = 0
+        self._beat_s = time.monotonic()
+        self.liveness = gui.add_html(liveness.beat_sheet(self._beat))
         self._image_index = -1
         self.drawn_s: float | None = None  # time.monotonic when the last tick's update was complete
         self._frames_shown: dict[str, bool | None] = {name: True for name in FRAMES}
@@ -263,6 +267,10 @@ class ConsoleView:
                 self._draw_scene(snapshot)
             if self._panel_due(snapshot):
                 self._draw_panel(snapshot)
+            now_s = time.monotonic()
+            if now_s - self._beat_s >= liveness.BEAT_S:  # the console is here: no alarm yet
+                self._beat, self._beat_s = self._beat + 1, now_s
+                self.liveness.content = liveness.beat_sheet(self._beat)
             image = snapshot.camera_image
             if image is not None and image.index != self._image_index:  # once per camera frame
                 self._image_index = image.index
