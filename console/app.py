@@ -267,8 +267,9 @@ class ConsoleApp:
             except Exception:  # the page must keep running and say so, not freeze
                 log.exception("console tick failed")
             ended = time.monotonic()
-            # every frame since the last tick, those a slow tick skipped too (they waited longest)
-            arrivals = self.sensors.arrivals_after(count) if newer > count else []
+            # every frame this tick took in, those a slow tick skipped too (they waited longest);
+            # not those that came while it ran: the next tick shows them
+            arrivals = self.sensors.arrivals_after(count, newer) if newer > count else []
             self.observer.tick_done(arrivals, self.drawn_s, ended)
             count = newer
 

@@ -322,6 +322,8 @@ def test_a_consumer_that_skipped_readings_learns_when_each_arrived(estimator, tm
             a < w for a, w in zip(arrivals, written[1:])
         )
         assert reader.arrivals_after(newest) == []
+        # bounded above too: what came after a consumer took its reading is not counted as shown
+        assert reader.arrivals_after(seen, seen + 2) == arrivals[:2]
     finally:
         reader.stop()
         sink.close()

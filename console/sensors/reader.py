@@ -138,12 +138,16 @@ class SerialReader:
             self._new_reading.wait_for(lambda: self._published > after, timeout_s)
             return self._published
 
-    def arrivals_after(self, after: int) -> list[float]:
-        """When each reading published after the first ``after`` arrived (the reader's clock),
-        oldest first; the latest PUBLISHED_KEPT at most. A consumer that skipped to the newest
-        reading learns what it skipped."""
+    def arrivals_after(self, after: int, upto: int | None = None) -> list[float]:
+        """When each reading published after the first ``after`` (and up to the first ``upto``)
+        arrived (the reader's clock), oldest first; the latest PUBLISHED_KEPT at most. A consumer
+        that skipped to the newest reading learns what it skipped."""
         with self._lock:
-            return [at for count, at in self._published_at if count > after]
+            return [
+                at
+                for count, at in self._published_at
+                if count > after and (upto is None or count <= upto)
+            ]
 
     def health(self) -> LinkHealth:
         now = self._clock()
