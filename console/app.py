@@ -138,7 +138,7 @@ class ConsoleApp:
                 target=camera.run, args=(self._stop,), name="console camera", daemon=True
             ),
         ]
-        view.new_change.on_click(lambda _event: self.request_new_change())
+        view.pages.on_new_change(self.request_new_change)
 
     def _planner(self) -> Planner:
         return Planner(self.configs.robot, self.configs.attachments, self.configs.tolerances)

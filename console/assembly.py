@@ -21,6 +21,7 @@ if TYPE_CHECKING:
     from console.camera.worker import CameraWorker
     from console.config import ConsoleConfigs
     from console.sensors.source import SensorSource
+    from console.station import Station
     from console.view.replay_controls import Playback
 
 # What the camera's worker process runs, by name: it imports the pipeline itself, at its priority.
@@ -46,12 +47,15 @@ def build_console(
     playback: Playback | None = None,
     report_dir: Path | None = None,
     observer: TickObserver | None = None,
+    station: Station | None = None,
 ) -> ConsoleApp:
     """The console on these sources: the camera's work in ``worker`` (or in-process without
     one), the session's time from ``clock`` (the monotonic clock without one), a replay's
-    controls for ``playback``; not started (``ConsoleApp.start``, or ``step`` by hand)."""
+    controls for ``playback``, the operator chosen by ``station`` (one with a fresh operator
+    code without one); not started (``ConsoleApp.start``, or ``step`` by hand)."""
     from console.app import ConsoleApp, LiveClock
     from console.pipeline import CameraPipeline, CameraStage, InProcessCamera
+    from console.station import Station, new_operator_code
     from console.view.console_view import ConsoleView
 
     pipeline_args = (configs.robot, configs.attachments, intrinsics, configs.tracking)
@@ -66,6 +70,7 @@ def build_console(
         configs.shape,
         configs.attachments,
         configs.paper_times_s,
+        station or Station(new_operator_code()),
         playback=playback,
     )
     return ConsoleApp(

@@ -34,6 +34,7 @@ if TYPE_CHECKING:  # the heavy modules load only for the commands that need them
     from console.config import ConsoleConfigs
     from console.recording.replay import Replay
     from console.sensors.source import SensorSource
+    from console.station import Station
 
 EXIT_OK, EXIT_UNREACHABLE, EXIT_USAGE = 0, 1, 2
 DEFAULT_ATTACHMENT = "breaker_hammer"
@@ -74,6 +75,12 @@ def _distance(text: str) -> float:
             f"{text} m is farther than {MAX_DISTANCE_M:.0f} m from the robot"
         )
     return value
+
+
+def _operator_code(text: str) -> str:
+    if not (text.isdigit() and len(text) >= 4):
+        raise argparse.ArgumentTypeError("an operator code is 4 or more digits")
+    return text
 
 
 def _port(text: str) -> int:
@@ -296,6 +303,12 @@ def _console_options(command: argparse.ArgumentParser) -> None:
         type=_finite,
         metavar="S",
         help="stop after S seconds (default: run until Ctrl-C)",
+    )
+    command.add_argument(
+        "--operator-code",
+        type=_operator_code,
+        metavar="CODE",
+        help="the code a page takes control with (default: a new one, printed at start-up)",
     )
 
 
@@ -679,11 +692,12 @@ def _log_to_stderr() -> None:
 
 def _open_server(
     args: argparse.Namespace, what: str, stack: contextlib.ExitStack
-) -> viser.ViserServer:
-    """The web server first, and its URL printed: the browser loads the page while the console
-    starts."""
+) -> tuple[viser.ViserServer, Station]:
+    """The web server first, and its URL and the operator code printed: the browser loads the
+    page while the console starts."""
     import viser
 
+    from console.station import Station, new_operator_code
     from console.view.viser_private import ViserVersionError, check_viser_version
 
     try:
@@ -700,8 +714,14 @@ def _open_server(
     stack.callback(server.stop)
     if server.get_port() != args.port:  # taken between the check and the server: viser moved on
         raise UsageError(f"cannot listen on {args.host}:{args.port}: port {args.port} is in use")
+    station = Station(args.operator_code or new_operator_code())
     print(f"demolition console ({what}): open http://{args.host}:{server.get_port()}/", flush=True)
-    return server
+    print(
+        f"operator code {station.operator_code}: a page takes control with it (the first page "
+        "from this machine is the operator without it)",
+        flush=True,
+    )
+    return server, station
 
 
 def _camera_worker(stack: contextlib.ExitStack) -> CameraWorker:
@@ -722,6 +742,7 @@ def _run_console(
     camera: CameraSource,
     intrinsics: CameraIntrinsics,
     configs: ConsoleConfigs,
+    station: Station,
     replay: Replay | None = None,
 ) -> None:
     """Serve the console on a sensor source and a camera until Ctrl-C or ``--seconds``; a
@@ -739,6 +760,7 @@ def _run_console(
         clock=replay,
         playback=replay,
         report_dir=args.report_dir,
+        station=station,
     )
     tune_process_for_ticks()
     app.start()
@@ -763,7 +785,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:  # whatever was started is stopped, on every way out
         worker = _camera_worker(stack)
         configs = _console_configs()
-        server = _open_server(args, f"demo of {path.name}", stack)
+        server, station = _open_server(args, f"demo of {path.name}", stack)
         session = read_session(path)
         try:
             intrinsics = session.intrinsics
@@ -786,6 +808,7 @@ def _run_demo(args: argparse.Namespace) -> int:
             replay.camera,
             intrinsics,
             configs,
+            station,
             replay=replay,
         )
     return EXIT_OK
@@ -806,14 +829,14 @@ def _run_serve(args: argparse.Namespace) -> int:
         raise UsageError(f"cannot read {args.intrinsics}: {exc.strerror or exc}") from None
     with contextlib.ExitStack() as stack:  # whatever was started is stopped, on every way out
         worker = _camera_worker(stack)
-        server = _open_server(args, f"live: {args.serial}, camera {args.camera}", stack)
+        server, station = _open_server(args, f"live: {args.serial}, camera {args.camera}", stack)
         _log_to_stderr()
         # the console only reads: the reader never writes to the port, the camera is only captured
         reader.start()
         stack.callback(reader.stop)
         camera = CaptureSource(int(args.camera) if args.camera.isdigit() else args.camera).start()
         stack.callback(camera.stop)
-        _run_console(args, stack, server, worker, reader, camera, intrinsics, configs)
+        _run_console(args, stack, server, worker, reader, camera, intrinsics, configs, station)
     return EXIT_OK
 
 

@@ -194,7 +194,9 @@ def stepped_console(report_dir=None):
 def shots(report_dir):
     results = {}
     with stepped_console(report_dir=report_dir) as (app, link, camera):
-        with browser_on(app.view.server, width=WIDTH, height=HEIGHT) as page:
+        with browser_on(
+            app.view.server, width=WIDTH, height=HEIGHT, keep_alive=app.view.beat
+        ) as page:
             moments = sorted(MOMENTS.items(), key=lambda item: item[1])
             for index, (at_s, _) in enumerate(camera.frames):
                 camera.index, link.now = index, at_s
@@ -213,7 +215,7 @@ def shots(report_dir):
                         page.page.inner_text("body"),
                         _browser_camera(page),
                         [sphere.position.copy() for sphere in view.spheres],
-                        dict(view._frames_shown),
+                        dict(view.pages.page(page.client.client_id).frames_shown),
                         _drawn_lines(view),
                         [label.visible for label in view.sphere_labels],
                         view.turn_label.text if view.turn_label.visible else None,

@@ -94,12 +94,27 @@ class Page:
 
 @contextmanager
 def browser_on(
-    server: viser.ViserServer, width: int = 1280, height: int = 800, timeout_s: float = 90.0
+    server: viser.ViserServer,
+    width: int = 1280,
+    height: int = 800,
+    timeout_s: float = 90.0,
+    keep_alive=None,
 ) -> Iterator[Page]:
+    """A page on ``server``. ``keep_alive``, called every 0.2 s while the page is open, keeps a
+    stepped console beating between its steps (it beats only when stepped, and the page says
+    "console lost" after console.view.liveness.LOST_AFTER_S of silence)."""
     from playwright.sync_api import sync_playwright
 
     clients: list[viser.ClientHandle] = []
     camera_seen = threading.Event()
+    closed = threading.Event()
+
+    def beat() -> None:
+        while not closed.wait(0.2):
+            keep_alive()
+
+    if keep_alive is not None:
+        threading.Thread(target=beat, name="keep alive", daemon=True).start()
 
     @server.on_client_connect
     def _(client: viser.ClientHandle) -> None:
@@ -125,6 +140,7 @@ def browser_on(
             _close_software_webgl_notice(page)
             yield Page(page, clients[-1])
         finally:
+            closed.set()
             browser.close()
 
 

@@ -10,7 +10,6 @@ robot drives up.
 from __future__ import annotations
 
 import math
-import threading
 import time
 from dataclasses import dataclass
 
@@ -29,8 +28,9 @@ from console.description.shapes import RobotShape
 from console.description.urdf import HITCH_LINK, REFERENCE_TAG_LINK
 from console.reports import markdown_table, timing_table
 from console.snapshot import ConsoleSnapshot
+from console.station import Station
 from console.view import liveness, viser_private
-from console.view.camera_presets import FOLLOW, FOV_RAD, PRESETS, UP, viewpoint
+from console.view.camera_presets import FOLLOW, FOV_RAD, UP, Viewpoint, viewpoint
 from console.view.guidance_drawing import (
     GREY_RGB,
     FloorBand,
@@ -40,8 +40,9 @@ from console.view.guidance_drawing import (
     circle,
     segments,
 )
-from console.view.replay_controls import Playback, ReplayControls
-from console.view.robot_drawing import AttachmentDrawing, RobotDrawing, set_pose
+from console.view.pages import ORDER, Page, Pages
+from console.view.replay_controls import Playback
+from console.view.robot_drawing import AttachmentDrawing, RobotDrawing
 from console.view.scene import configure_scene
 
 WIREFRAME_RGB = (255, 255, 255)  # the paper's white assistance wireframe
@@ -61,7 +62,6 @@ TURN_RADIUS_M = 0.35
 # this far to the robot's right instead, the side the alignment view looks from: seen from there,
 # square to the arm plane, each line falls where it is in the plane, and nothing is in front of it.
 PATH_SIDE_OFFSET_M = 0.3
-FRAMES = ("B", "W", "T", "R", "C")
 # the parking place moving this far re-frames a following view (not every tracker wobble)
 REFRAME_M = 0.3
 NA = "N/A"
@@ -101,7 +101,9 @@ def _fmt(value: float | None, unit: str, scale: float = 1.0, digits: int = 1) ->
 
 
 class ConsoleView:
-    """The page: built once, then ``draw`` per snapshot; a replay's controls when given one."""
+    """The page: built once, then ``draw`` per snapshot. What every page shows is drawn once for
+    all; each page's own view, frames and role are ``pages`` (console/view/pages.py); a
+    replay's controls go to the operator's page."""
 
     def __init__(
         self,
@@ -110,6 +112,7 @@ class ConsoleView:
         shape: RobotShape,
         attachments: dict[str, Attachment],
         paper_times_s: dict[str, dict[str, float]],
+        station: Station,
         playback: Playback | None = None,
     ) -> None:
         viser_private.check_viser_version()
@@ -128,22 +131,10 @@ class ConsoleView:
         scene = server.scene
         # {B}, {W} and {R} hang on the robot's own nodes and move with them at no cost per tick;
         # {T} and {C} are posed where the camera puts them
-        self._carried = {
+        carried = {
             "B": "/world/robot",
             "W": self.robot_drawing.link_node(HITCH_LINK),
             "R": self.robot_drawing.link_node(REFERENCE_TAG_LINK),
-        }
-        self.frame_nodes = {
-            name: scene.add_frame(
-                f"{self._carried.get(name) or '/world/frames'}/frame_{name}",
-                axes_length=0.25,
-                axes_radius=0.01,
-            )
-            for name in FRAMES
-        }
-        self.frame_labels = {
-            name: scene.add_label(f"{node.name}/label", f"{{{name}}}", font_screen_scale=0.8)
-            for name, node in self.frame_nodes.items()
         }
         self.wireframe = Polyline(scene, "/world/guidance/wireframe", WIREFRAME_RGB, thickness=0.04)
         self.band = FloorBand(scene, "/world/guidance/band")
@@ -176,86 +167,46 @@ class ConsoleView:
         )
 
         gui = server.gui
-        self.stage_list = gui.add_markdown("")
-        self.new_change = gui.add_button(
-            "Start a new change", hint="Stage times from zero, from initialization"
-        )
-        self.instruction = gui.add_markdown("")
-        self.numbers = gui.add_markdown("")
-        self.link = gui.add_markdown("")
-        self.preset = gui.add_dropdown("View", PRESETS, initial_value=FOLLOW)
-        self.show_frames = gui.add_checkbox("Show frames {B} {W} {T} {R} {C}", initial_value=True)
+        self.stage_list = gui.add_markdown("", order=ORDER["stages"])
+        self.instruction = gui.add_markdown("", order=ORDER["instruction"])
+        self.numbers = gui.add_markdown("", order=ORDER["numbers"])
+        self.link = gui.add_markdown("", order=ORDER["link"])
         # the camera's frames arrive as JPEG and are sent as they are (viser_private.set_jpeg)
         self.camera_image = gui.add_image(
-            np.zeros((90, 160, 3), np.uint8), label="camera", format="jpeg"
+            np.zeros((90, 160, 3), np.uint8), label="camera", format="jpeg", order=ORDER["camera"]
         )
-        self.replay = None if playback is None else ReplayControls(gui, playback)
         # the page's "console lost" alarm, held off by a beat from here (console/view/liveness.py)
         self._beat = 0
         self._beat_s = time.monotonic()
-        self.liveness = gui.add_html(liveness.beat_sheet(self._beat))
+        self.liveness = gui.add_html(liveness.beat_sheet(self._beat), order=ORDER["liveness"])
         self._image_index = -1
         self.drawn_s: float | None = None  # time.monotonic when the last tick's update was complete
-        self._frames_shown: dict[str, bool | None] = {name: True for name in FRAMES}
         self._stage: Stage | None = None
         self._p_world_tee: np.ndarray | None = None  # {T}'s origin in the world
         self._T_world_target: np.ndarray | None = None  # {B*}: what the views are framed on
         self._held: HeldGuidance | None = None
-        # (stage, {B*}'s origin) the browsers were last framed for
-        self._framed_on: tuple[Stage, np.ndarray | None] | None = None
-        # clients whose own camera has arrived: theirs can be set
-        self._clients_ready: set[int] = set()
         self._sphere_rgb: tuple[int, int, int] | None = None  # the spheres' colour as last set
         # (shape, session s, monotonic s) of the panel as last drawn
         self._panel_drawn: tuple[tuple, float, float] | None = None
-        self._lock = threading.Lock()
+        # (stage, {B*}'s origin) the camera a new page starts with was last framed for
+        self._initial_framed_on: tuple[Stage, np.ndarray | None] | None = None
+        self.pages = Pages(server, station, carried, playback, self.apply_viewpoint)
 
-        @self.show_frames.on_update
-        def _(_event) -> None:
-            # the next tick sets each frame's visibility: only it knows which are known now
-            self._frames_shown = dict.fromkeys(FRAMES)
-
-        @self.preset.on_update
-        def _(_event) -> None:
-            self.apply_viewpoint()
-
-        @server.on_client_connect
-        def _(client: viser.ClientHandle) -> None:
-            @client.camera.on_update
-            def _(_camera) -> None:
-                with self._lock:
-                    first = client.client_id not in self._clients_ready
-                    self._clients_ready.add(client.client_id)
-                if first:  # a browser that joins (or reconnects) starts from the view of the moment
-                    self.apply_viewpoint(only=client)
-
-        @server.on_client_disconnect
-        def _(client: viser.ClientHandle) -> None:
-            with self._lock:
-                self._clients_ready.discard(client.client_id)
-
-    def apply_viewpoint(self, only: viser.ClientHandle | None = None) -> None:
-        """Point the browsers' cameras at the chosen preset (or the stage's, when following)."""
+    def _viewpoint(self, preset: str) -> Viewpoint:
         anchor = self._T_world_target if self._T_world_target is not None else self.T_world_base
-        stage = self._stage or STAGES[0]
-        view = viewpoint(str(self.preset.value), stage, anchor, self._p_world_tee)
-        initial = self.server.initial_camera
-        initial.position, initial.look_at, initial.up, initial.fov = (
-            view.position,
-            view.look_at,
-            UP,
-            FOV_RAD,
-        )
-        clients = [only] if only is not None else list(self.server.get_clients().values())
-        for client in clients:
-            with self._lock:
-                if client.client_id not in self._clients_ready:
-                    continue
-            with client.atomic():
-                client.camera.fov = FOV_RAD
-                client.camera.up_direction = UP
-                client.camera.position = view.position
-                client.camera.look_at = view.look_at
+        return viewpoint(preset, self._stage or STAGES[0], anchor, self._p_world_tee)
+
+    def apply_viewpoint(self, page: Page) -> None:
+        """Point one page's camera at its preset (or the stage's, when it follows the stage)."""
+        view = self._viewpoint(str(page.preset.value))
+        target = self._T_world_target
+        page.framed_on = (self._stage, None if target is None else target[:3, 3].copy())
+        client = page.client
+        with client.atomic():
+            client.camera.fov = FOV_RAD
+            client.camera.up_direction = UP
+            client.camera.position = view.position
+            client.camera.look_at = view.look_at
 
     def draw(self, snapshot: ConsoleSnapshot) -> None:
         state = snapshot.state
@@ -267,10 +218,7 @@ class ConsoleView:
                 self._draw_scene(snapshot)
             if self._panel_due(snapshot):
                 self._draw_panel(snapshot)
-            now_s = time.monotonic()
-            if now_s - self._beat_s >= liveness.BEAT_S:  # the console is here: no alarm yet
-                self._beat, self._beat_s = self._beat + 1, now_s
-                self.liveness.content = liveness.beat_sheet(self._beat)
+            self.beat()
             image = snapshot.camera_image
             if image is not None and image.index != self._image_index:  # once per camera frame
                 self._image_index = image.index
@@ -281,10 +229,23 @@ class ConsoleView:
         # frame within milliseconds (SPEC 7)
         self.server.flush()
         self._stage = state.guidance.stage
-        if self.preset.value == FOLLOW and self._needs_framing():
+        if self._needs_framing(self._initial_framed_on):  # a new page starts following the stage
             target = self._T_world_target
-            self._framed_on = (self._stage, None if target is None else target[:3, 3].copy())
-            self.apply_viewpoint()
+            self._initial_framed_on = (self._stage, None if target is None else target[:3, 3])
+            view, initial = self._viewpoint(FOLLOW), self.server.initial_camera
+            initial.position, initial.look_at = view.position, view.look_at
+            initial.up, initial.fov = UP, FOV_RAD
+        for page in self.pages.all():
+            if page.preset.value == FOLLOW and self._needs_framing(page.framed_on):
+                self.apply_viewpoint(page)
+
+    def beat(self) -> None:
+        """Tell the pages the console is here (they alarm when this stops): each tick's draw
+        does, at most every liveness.BEAT_S."""
+        now_s = time.monotonic()
+        if now_s - self._beat_s >= liveness.BEAT_S:
+            self._beat, self._beat_s = self._beat + 1, now_s
+            self.liveness.content = liveness.beat_sheet(self._beat)
 
     def _panel_due(self, snapshot: ConsoleSnapshot) -> bool:
         """Redraw the panel: its shape changed, or PANEL_REFRESH_S passed on the session's clock
@@ -301,27 +262,16 @@ class ConsoleView:
         self._panel_drawn = (shape, session_s, now_s)
         return True
 
-    def _needs_framing(self) -> bool:
+    def _needs_framing(self, framed_on: tuple[Stage | None, np.ndarray | None] | None) -> bool:
         """A new stage, or the parking place first known or moved (the attachment was moved or
-        re-found)."""
-        if self._framed_on is None or self._framed_on[0] != self._stage:
+        re-found), since a view was framed ``framed_on``."""
+        if framed_on is None or framed_on[0] != self._stage:
             return True
         target = self._T_world_target
-        before, now = self._framed_on[1], None if target is None else target[:3, 3]
+        before, now = framed_on[1], None if target is None else target[:3, 3]
         if now is None:
             return False  # keep the view while the attachment is out of sight
         return before is None or float(np.linalg.norm(now - before)) > REFRAME_M
-
-    def _show_frame(self, name: str, pose: np.ndarray | None) -> None:
-        """Pose a frame (None: it moves with its node, or is unknown now) and show it if it is
-        known."""
-        known = pose is not None or self._carried.get(name) is not None
-        shown = known and self.show_frames.value
-        if pose is not None:
-            set_pose(self.frame_nodes[name], pose)
-        if shown != self._frames_shown[name]:
-            self.frame_nodes[name].visible = shown
-            self._frames_shown[name] = shown
 
     def _draw_scene(self, snapshot: ConsoleSnapshot) -> None:
         state = snapshot.state
@@ -347,14 +297,16 @@ class ConsoleView:
         )
         T_base_tee = state.T_base_tee
         self._p_world_tee = None if T_base_tee is None else (T_world_base @ T_base_tee)[:3, 3]
-        self._show_frame("B", None if self._carried["B"] else T_world_base)
-        self._show_frame("W", None if self._carried["W"] else T_world_hitch)
-        self._show_frame("T", None if T_base_tee is None else T_world_base @ T_base_tee)
-        self._show_frame(
-            "R", None if self._carried["R"] else T_world_hitch @ self.T_hitch_reference
-        )
         T_base_camera = snapshot.T_base_camera
-        self._show_frame("C", None if T_base_camera is None else T_world_base @ T_base_camera)
+        self.pages.draw_frames(
+            {
+                "B": T_world_base,
+                "W": T_world_hitch,
+                "R": T_world_hitch @ self.T_hitch_reference,
+                "T": None if T_base_tee is None else T_world_base @ T_base_tee,
+                "C": None if T_base_camera is None else T_world_base @ T_base_camera,
+            }
+        )
 
         solution = state.solution
         if live:  # live guidance rests on a usable solution

@@ -9,7 +9,11 @@ Three things the console needs that viser's public API does not give:
 - a ViserUrdf's joints with their scene nodes, to pose only the movable
   joints per tick (``update_cfg`` re-poses every joint, ~2 ms a call);
 - a ViserUrdf's mesh nodes, to hide the live robot's meshes but not the
-  frames hung on its links.
+  frames hung on its links;
+- the address a page connects from: the station's own pages may become the
+  operator without a code (console/station.py);
+- the ids of GUI elements and every GUI update a page sends, to log a page
+  that sends updates for another page's controls.
 
 Each has a fallback or an equivalence test (tests/test_view_geometry.py),
 and the versions tested are pinned in pyproject.toml.
@@ -17,6 +21,7 @@ and the versions tested are pinned in pyproject.toml.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from importlib.metadata import version
 from typing import TYPE_CHECKING
 
@@ -68,3 +73,28 @@ def mesh_nodes(urdf: ViserUrdf) -> list[viser.SceneNodeHandle] | None:
     otherwise."""
     meshes = getattr(urdf, "_meshes", None)
     return list(meshes) if meshes else None
+
+
+def client_address(server: viser.ViserServer, client_id: int) -> str | None:
+    """The IP address a page's websocket comes from; None where this viser keeps its
+    connections otherwise (or the page has gone)."""
+    connections = getattr(getattr(server, "_websock_server", None), "_live_connections", None)
+    connection = None if connections is None else connections.get(client_id)
+    address = getattr(connection, "remote_address", None)
+    return None if not address else str(address[0])
+
+
+def gui_uuid(handle: object) -> str:
+    """The id viser's messages name a GUI element by."""
+    return handle._impl.uuid  # type: ignore[attr-defined]
+
+
+def on_gui_update(server: viser.ViserServer, callback: Callable[[int, str], None]) -> None:
+    """``callback(client_id, uuid)`` for every GUI update any page sends, before viser routes it
+    (a page can only change its own elements and the server's: this sees the others too)."""
+    from viser import _messages
+
+    server._websock_server.register_handler(
+        _messages.GuiUpdateMessage,
+        lambda client_id, message: callback(int(client_id), str(message.uuid)),
+    )
