@@ -12,7 +12,9 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import re
+import socket
 import sys
 import time
 from collections.abc import Sequence
@@ -98,7 +100,6 @@ def check_listen_address(host: str, port: int) -> None:
     address not of this machine, or a port another program holds is said so at once (viser
     would move to the next free port without a word, or retry a bad address for ever)."""
     import errno
-    import socket
 
     try:
         addresses = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
@@ -303,6 +304,12 @@ def _console_options(command: argparse.ArgumentParser) -> None:
         type=_finite,
         metavar="S",
         help="stop after S seconds (default: run until Ctrl-C)",
+    )
+    command.add_argument(
+        "--token",
+        metavar="TOKEN",
+        help="the access token pages must carry (default: $DEMOLITION_CONSOLE_TOKEN, or a new one "
+        "printed in the URL when --host is not this machine only)",
     )
     command.add_argument(
         "--operator-code",
@@ -697,14 +704,32 @@ def _open_server(
     page while the console starts."""
     import viser
 
-    from console.station import Station, new_operator_code
-    from console.view.viser_private import ViserVersionError, check_viser_version
+    from console.station import (
+        TOKEN_ENV,
+        Access,
+        Station,
+        needs_token,
+        new_operator_code,
+        new_token,
+    )
+    from console.view.viser_private import (
+        ViserVersionError,
+        check_viser_version,
+        guard_connections,
+    )
 
     try:
         check_viser_version()
     except ViserVersionError as exc:
         raise UsageError(str(exc)) from None
     check_listen_address(args.host, args.port)
+    token = (
+        args.token or os.environ.get(TOKEN_ENV) or (new_token() if needs_token(args.host) else None)
+    )
+    try:
+        access = None if token is None else Access(token)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     try:
         server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     except OSError as exc:
@@ -714,8 +739,12 @@ def _open_server(
     stack.callback(server.stop)
     if server.get_port() != args.port:  # taken between the check and the server: viser moved on
         raise UsageError(f"cannot listen on {args.host}:{args.port}: port {args.port} is in use")
+    if access is not None:  # before the first page can connect: nothing goes to one without it
+        guard_connections(server, access.allows)
     station = Station(args.operator_code or new_operator_code())
-    print(f"demolition console ({what}): open http://{args.host}:{server.get_port()}/", flush=True)
+    host = socket.gethostname() if args.host in ("0.0.0.0", "::", "") else args.host
+    url = f"http://{host}:{args.port}/" if access is None else access.page_url(host, args.port)
+    print(f"demolition console ({what}): open {url}", flush=True)
     print(
         f"operator code {station.operator_code}: a page takes control with it (the first page "
         "from this machine is the operator without it)",

@@ -117,3 +117,49 @@ class Station:
                 "ignored %s from page %s: only the operator changes the session", what, page
             )
         return allowed
+
+
+# Access (SPEC 9): bound to loopback, the console is the station's alone and needs no token; bound
+# to any other address, every page's websocket must carry the token, as ws://host:port/access/TOKEN
+# (viser's page takes its websocket's address from ?websocket=). Without it nothing is sent and the
+# connection is closed.
+TOKEN_ENV = "DEMOLITION_CONSOLE_TOKEN"
+ACCESS_PATH = "/access/"
+
+
+def needs_token(host: str) -> bool:
+    """Is the console reachable from other machines when it listens on ``host``?"""
+    if host in ("localhost", "localhost.localdomain"):
+        return False
+    return not is_loopback(host)
+
+
+def new_token() -> str:
+    return secrets.token_urlsafe(18)
+
+
+class Access:
+    """The access token every page's websocket must carry."""
+
+    def __init__(self, token: str) -> None:
+        if not token or any(c in token for c in "/?#% "):
+            raise ValueError("an access token is a non-empty word without / ? # % or spaces")
+        self.token = token
+
+    @property
+    def websocket_path(self) -> str:
+        return ACCESS_PATH + self.token
+
+    def allows(self, path: str, address: str | None) -> bool:
+        """May a websocket opened on ``path`` connect? Refusals are logged, never the token."""
+        given = path.partition("?")[0]
+        allowed = given.startswith(ACCESS_PATH) and hmac.compare_digest(
+            given[len(ACCESS_PATH) :].encode(), self.token.encode()
+        )
+        if not allowed:
+            log.warning("refused a page from %s: no valid access token", address)
+        return allowed
+
+    def page_url(self, host: str, port: int) -> str:
+        """The URL that opens the console's page with the token in its websocket's address."""
+        return f"http://{host}:{port}/?websocket=ws://{host}:{port}{self.websocket_path}"

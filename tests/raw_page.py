@@ -62,7 +62,17 @@ class RawPage:
             self.closed.set()
 
     def send(self, message: dict) -> None:
-        self.socket.send(msgspec.msgpack.encode(message))
+        """Send a message; one to a connection the server closed is dropped (``closed`` says)."""
+        try:
+            self.socket.send(msgspec.msgpack.encode(message))
+        except ConnectionClosed:
+            self.closed.set()
+
+    @property
+    def close_reason(self) -> str | None:
+        """What the server said when it closed the connection (None: still open)."""
+        code = self.socket.close_code
+        return None if code is None else f"{code} {self.socket.close_reason}"
 
     def update(self, uuid: str, **updates) -> None:
         self.send({"type": "GuiUpdateMessage", "uuid": uuid, "updates": updates})

@@ -248,3 +248,79 @@ def test_a_port_in_use_is_an_error_not_another_port():
     assert done.returncode == 2, done.stderr
     assert f"cannot listen on 127.0.0.1:{port}: port {port} is in use" in done.stderr
     assert done.stderr.count("\n") == 1 and "open http" not in done.stdout
+
+
+def _demo_until_served(*options: str) -> tuple[subprocess.Popen, str]:
+    """A demo subprocess and the URL it printed, once it serves."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "console", "demo", "--seconds", "60", *options],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    for line in process.stdout:
+        if "open http" in line:
+            return process, line.split("open ", 1)[1].strip()
+    raise RuntimeError("the demo never said where to open it")
+
+
+@pytest.mark.parametrize("options", [["--token", "s3cr3t-t0ken"], ["--host", "0.0.0.0"]])
+def test_pages_need_the_access_token_when_asked_or_reachable_from_the_network(options):
+    """With --token, or bound to more than this machine, a websocket without the token gets
+    nothing and is closed; with it, the page gets the scene."""
+    import socket
+    import time
+    from urllib.parse import parse_qs, urlparse
+
+    from raw_page import RawPage
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    process, url = _demo_until_served("--port", str(port), *options)
+    try:
+        websocket = urlparse(parse_qs(urlparse(url).query)["websocket"][0])
+        assert websocket.path.startswith("/access/") and len(websocket.path) > len("/access/8")
+        if "--token" in options:
+            assert websocket.path == "/access/s3cr3t-t0ken"
+        for path in ("/", "/access/wrong", websocket.path + "x"):
+            refused = RawPage(port, path)
+            assert refused.closed.wait(5.0), path
+            assert refused.received == [] and "access token required" in refused.close_reason
+        allowed = RawPage(port, websocket.path)
+        deadline = time.monotonic() + 20.0
+        while not allowed.messages("SceneNodeUpdateMessage") and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert allowed.messages("SceneNodeUpdateMessage") and not allowed.closed.is_set()
+        allowed.close()
+    finally:
+        process.terminate()
+        process.wait(10)
+
+
+def test_on_this_machine_only_no_token_is_needed():
+    from raw_page import RawPage
+
+    with __import__("socket").socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    process, url = _demo_until_served("--port", str(port))
+    try:
+        assert url == f"http://127.0.0.1:{port}/"
+        page = RawPage(port)
+        assert wait_for_messages(page)
+        page.close()
+    finally:
+        process.terminate()
+        process.wait(10)
+
+
+def wait_for_messages(page, timeout_s: float = 20.0) -> bool:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if page.messages("SceneNodeUpdateMessage"):
+            return not page.closed.is_set()
+        time.sleep(0.1)
+    return False

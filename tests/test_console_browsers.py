@@ -44,6 +44,8 @@ from viser_browser import (
 )
 from waiting import wait_for
 
+from console.station import Access
+
 REPO = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 1280, 800
 ROBOT_MIN_PX = 1000  # the arm far away is ~3000 px; the gizmo alone ~110
@@ -64,6 +66,7 @@ TIMEOUT_S = 60.0
 # browser renders in software and handles every tick's update; three took ~30 s just to connect, two
 # take ~17 s.
 WATCHERS = 2
+TOKEN = "station-7-token"
 
 
 @dataclass
@@ -85,7 +88,9 @@ def _free_port() -> int:
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory) -> Iterator[Demo]:
     port = _free_port()
-    url = f"http://127.0.0.1:{port}/"
+    # with an access token, as a console reachable from the network runs: every page here opens
+    # the URL the console prints, the token in its websocket's address
+    url = Access(TOKEN).page_url("127.0.0.1", port)
     # sys.executable is .venv/bin/python when the suite runs as the README says; the timing report
     # the demo writes when the change completes goes to a temporary folder, not the repository's
     # reports/
@@ -103,6 +108,8 @@ def demo(tmp_path_factory) -> Iterator[Demo]:
             "120",
             "--report-dir",
             str(tmp_path_factory.mktemp("reports")),
+            "--token",
+            TOKEN,
         ],
         cwd=REPO,
         stdout=subprocess.PIPE,
@@ -283,3 +290,19 @@ def test_the_demo_logged_no_errors(demo):
     assert demo.process.poll() is None, "the demo exited while browsers watched"
     errors = "".join(demo.stderr)
     assert "Traceback" not in errors and "console tick failed" not in errors, errors[-3000:]
+
+
+def test_a_page_without_the_token_gets_nothing(demo, browser):
+    """The page itself loads (it is viser's, and holds nothing of the session), but its
+    websocket is refused: no panel, no scene, never "Connected"."""
+    context = browser.new_context(viewport={"width": WIDTH, "height": HEIGHT})
+    try:
+        page = context.new_page()
+        page.goto(demo.url.split("?")[0], timeout=TIMEOUT_S * 1000)
+        time.sleep(5.0)
+        text = page.inner_text("body")
+        assert "Connected" not in text
+        assert not any(part in text for part in PANEL_PARTS), text
+        assert robot_blue_px(page.screenshot()) < ROBOT_MIN_PX
+    finally:
+        context.close()

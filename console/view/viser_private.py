@@ -98,3 +98,20 @@ def on_gui_update(server: viser.ViserServer, callback: Callable[[int, str], None
         _messages.GuiUpdateMessage,
         lambda client_id, message: callback(int(client_id), str(message.uuid)),
     )
+
+
+def guard_connections(server: viser.ViserServer, allow: Callable[[str, str | None], bool]) -> None:
+    """Close every websocket ``allow(path, address)`` refuses, before anything is sent on it: the
+    check runs among viser's own connection callbacks, which it awaits before it starts sending
+    (public viser sees a page only once it has had the whole scene)."""
+    infra = server._websock_server
+
+    async def check(connection_handle) -> None:
+        connection = infra._live_connections.get(connection_handle.client_id)
+        if connection is None:
+            return
+        address = connection.remote_address[0] if connection.remote_address else None
+        if not allow(connection.request.path, None if address is None else str(address)):
+            await connection.close(1008, "access token required")
+
+    infra.on_client_connect(check)
