@@ -65,13 +65,25 @@ class SessionClock(Protocol):
     def epoch(self) -> int:
         """Changes when the session's time jumps (a replay's seek or loop): a new change."""
 
+    @property
+    def paused(self) -> bool:
+        """The session's time stands still (a paused replay): the console shows it as it was."""
+
+    def running_s(self) -> float:
+        """The clock the session's data is stamped with and the ticks age it by: time.monotonic
+        live; a replay's stands still while paused, so nothing goes stale in a pause."""
+
 
 class LiveClock:
-    """The live robot's session: the monotonic clock, which never jumps."""
+    """The live robot's session: the monotonic clock, which never jumps or pauses."""
 
     epoch = 0
+    paused = False
 
     def now_s(self) -> float:
+        return time.monotonic()
+
+    def running_s(self) -> float:
         return time.monotonic()
 
 
@@ -80,8 +92,9 @@ class TickObserver(Protocol):
 
     def tick_done(self, arrivals_s: Sequence[float], drawn_s: float | None, ended_s: float) -> None:
         """``arrivals_s``: when each sensor frame this tick took in arrived, the ones a slow tick
-        skipped too; ``drawn_s``: when its update was complete (None: the draw failed or timed
-        out); all time.monotonic seconds."""
+        skipped too (on the sensors' clock: a replay's running clock, time.monotonic until its
+        first pause); ``drawn_s``: when its update was complete (None: the draw failed or timed
+        out); ``drawn_s`` and ``ended_s`` time.monotonic seconds."""
 
 
 class NoObserver:
@@ -119,11 +132,12 @@ class ConsoleApp:
         clock: SessionClock,
         *,
         report_dir: Path | None = None,
+        report_source: str = "the live robot",
         observer: TickObserver | None = None,
     ) -> None:
         self.configs, self.sensors, self.camera = configs, sensors, camera
         self.view, self.clock = view, clock
-        self.report_dir = report_dir
+        self.report_dir, self.report_source = report_dir, report_source
         self.observer = observer or NoObserver()
         self.report_path: Path | None = None
         self.state: ConsoleState | None = None
@@ -155,13 +169,15 @@ class ConsoleApp:
             return
         self._reset_requested.clear()
         jumped, self._epoch = epoch != self._epoch, epoch
+        if jumped:  # the link's counts are the current play's: a seek or a loop starts them afresh
+            self.sensors.restart_counts()
         self.planner = self._planner()
         self.camera.new_change()
         self.state = None
         log.info("new attachment change%s", " (the replay jumped)" if jumped else "")
 
     def tick(self, now_s: float) -> ConsoleSnapshot:
-        """One planning step at ``now_s`` (the camera's clock: time.monotonic live)."""
+        """One planning step at ``now_s`` (the session's running clock: time.monotonic live)."""
         self._start_change_if_due()
         lost_after_s = self.configs.tracking.lost_after_s
         reading = self.sensors.latest()
@@ -188,6 +204,7 @@ class ConsoleApp:
             tracked.age_s,
             estimate.T_base_camera if camera_recent else None,
             None if estimate is None else PanelImage(estimate.index, estimate.panel_jpeg),
+            self.clock.paused,
         )
         if state.guidance.stage is Stage.DONE and (
             self.state is None or self.state.guidance.stage is not Stage.DONE
@@ -248,6 +265,7 @@ class ConsoleApp:
                 state.guidance.stage_times_s,
                 self.configs.paper_times_s,
                 state.attachment,
+                source=self.report_source,
             )
             log.info("attachment change complete: timing report %s", self.report_path)
         except OSError as exc:  # the console goes on; the panel keeps the table
@@ -263,7 +281,8 @@ class ConsoleApp:
             last = time.monotonic()
             self.drawn_s = None
             try:
-                self._draw_on_loop(self.tick(time.monotonic()))
+                # the session's running clock: the one its sensor and camera data carry
+                self._draw_on_loop(self.tick(self.clock.running_s()))
             except Exception:  # the page must keep running and say so, not freeze
                 log.exception("console tick failed")
             ended = time.monotonic()

@@ -46,6 +46,7 @@ def build_console(
     clock: SessionClock | None = None,
     playback: Playback | None = None,
     report_dir: Path | None = None,
+    report_source: str = "the live robot",
     observer: TickObserver | None = None,
     station: Station | None = None,
 ) -> ConsoleApp:
@@ -80,5 +81,6 @@ def build_console(
         view,
         clock or LiveClock(),
         report_dir=report_dir,
+        report_source=report_source,
         observer=observer,
     )

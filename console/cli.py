@@ -247,7 +247,7 @@ def _build_parser() -> argparse.ArgumentParser:
         type=_finite,
         default=1.0,
         metavar="S",
-        help="replay speed (default: %(default)s)",
+        help="replay speed, times real time: 0.25 to 8 (default: %(default)s)",
     )
     _console_options(demo)
     demo.set_defaults(run=_run_demo)
@@ -295,9 +295,9 @@ def _console_options(command: argparse.ArgumentParser) -> None:
     command.add_argument(
         "--report-dir",
         type=Path,
-        default=Path("reports"),
         metavar="DIR",
-        help="where each completed change's timing report goes (default: %(default)s)",
+        help="where each completed change's timing report goes "
+        "(default: $XDG_STATE_HOME/demolition-console/reports, or ~/.local/state/...)",
     )
     command.add_argument(
         "--seconds",
@@ -772,12 +772,14 @@ def _run_console(
     intrinsics: CameraIntrinsics,
     configs: ConsoleConfigs,
     station: Station,
+    source: str,
     replay: Replay | None = None,
 ) -> None:
     """Serve the console on a sensor source and a camera until Ctrl-C or ``--seconds``; a
     replay is the session's clock and has its controls in the panel."""
     from console.app import tune_process_for_ticks
     from console.assembly import build_console
+    from console.reports import default_report_dir
 
     app = build_console(
         server,
@@ -788,7 +790,8 @@ def _run_console(
         worker=worker,
         clock=replay,
         playback=replay,
-        report_dir=args.report_dir,
+        report_dir=args.report_dir or default_report_dir(),
+        report_source=source,
         station=station,
     )
     tune_process_for_ticks()
@@ -801,16 +804,18 @@ def _run_console(
 def _run_demo(args: argparse.Namespace) -> int:
     import tempfile
 
-    from console.recording.replay import Replay
+    from console.recording.replay import SPEEDS, Replay
     from console.recording.session import read_session
     from console.recording.simulate import demo_path
+    from console.reports import replay_source
     from console.sensors.reader import SerialReader
 
     path = args.recording or demo_path()
     if not path.is_file():
         raise UsageError(f"no recording at {path}")
-    if not args.speed > 0:
-        raise UsageError("--speed must be positive")
+    low, high, _ = SPEEDS
+    if not low <= args.speed <= high:  # the speeds the replay's controls offer
+        raise UsageError(f"--speed must be from {low:g} to {high:g}, not {args.speed:g}")
     with contextlib.ExitStack() as stack:  # whatever was started is stopped, on every way out
         worker = _camera_worker(stack)
         configs = _console_configs()
@@ -826,7 +831,7 @@ def _run_demo(args: argparse.Namespace) -> int:
         folder = stack.enter_context(tempfile.TemporaryDirectory())
         replay = Replay(session, Path(folder) / "ttyREPLAY", speed=args.speed, loop=True).start()
         stack.callback(replay.stop)
-        reader = SerialReader(replay.serial_url, configs.estimator).start()
+        reader = SerialReader(replay.serial_url, configs.estimator, clock=replay.running_s).start()
         stack.callback(reader.stop)
         _run_console(
             args,
@@ -838,6 +843,7 @@ def _run_demo(args: argparse.Namespace) -> int:
             intrinsics,
             configs,
             station,
+            replay_source(path),
             replay=replay,
         )
     return EXIT_OK
@@ -846,6 +852,7 @@ def _run_demo(args: argparse.Namespace) -> int:
 def _run_serve(args: argparse.Namespace) -> int:
     from console.camera.intrinsics import load_intrinsics
     from console.camera.sources import CaptureSource
+    from console.reports import live_source
     from console.sensors.reader import PortError, SerialReader
 
     configs = _console_configs()
@@ -865,7 +872,10 @@ def _run_serve(args: argparse.Namespace) -> int:
         stack.callback(reader.stop)
         camera = CaptureSource(int(args.camera) if args.camera.isdigit() else args.camera).start()
         stack.callback(camera.stop)
-        _run_console(args, stack, server, worker, reader, camera, intrinsics, configs, station)
+        source = live_source(args.serial, args.camera)
+        _run_console(
+            args, stack, server, worker, reader, camera, intrinsics, configs, station, source
+        )
     return EXIT_OK
 
 

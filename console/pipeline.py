@@ -167,7 +167,7 @@ class CameraStage:
 
 
 def attachment_at(update: CameraUpdate | None, now_s: float, lost_after_s: float) -> TrackedPose:
-    """The track as the latest camera frame left it, aged to ``now_s``."""
+    """The track as the latest camera frame left it, aged to ``now_s`` (its camera's clock)."""
     if update is None:
         return WAITING
     estimate = update.estimate

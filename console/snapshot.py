@@ -29,3 +29,4 @@ class ConsoleSnapshot:
     tag_age_s: float | None  # since the attachment was last seen; None: never
     T_base_camera: np.ndarray | None  # {C} through the reference tag; None unless seen lately
     camera_image: PanelImage | None  # None before the first camera frame
+    paused: bool = False  # a paused replay: the session as it was, neither live nor stale

@@ -168,7 +168,7 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
     with tempfile.TemporaryDirectory() as folder, _websocket_sends() as sends:
         replay = Replay(session, Path(folder) / "tty", speed=1.0, loop=True).start()
         replay.seek(START_AT_S)
-        reader = SerialReader(replay.serial_url, configs.estimator).start()
+        reader = SerialReader(replay.serial_url, configs.estimator, clock=replay.running_s).start()
         with contextlib.redirect_stdout(
             sys.stderr
         ):  # viser's banner: stdout is the benchmark's JSON line

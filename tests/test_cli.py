@@ -214,10 +214,14 @@ def test_demo_command_serves_the_shipped_recording(tmp_path):
         (["--host", "256.1.1.1"], "cannot listen on 256.1.1.1:8080: unknown host"),
         (["--host", "no-such-host.invalid"], "cannot listen on no-such-host.invalid:8080: unknown"),
         (["--host", "192.0.2.1"], "192.0.2.1 is not an address of this machine"),
+        # the speeds the replay's controls offer, no other (1e308 spun the replay)
+        (["--speed", "1e308"], "--speed must be from 0.25 to 8, not 1e+308"),
+        (["--speed", "0.1"], "--speed must be from 0.25 to 8, not 0.1"),
     ],
 )
 def test_a_bad_address_is_refused_at_once(option, said):
-    """A bad --host or --port: exit 2 with one line, within seconds (viser would retry for ever)."""
+    """A bad --host, --port or --speed: exit 2 with one line, within seconds (viser would retry
+    for ever)."""
     import time
 
     started = time.monotonic()

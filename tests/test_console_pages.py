@@ -140,7 +140,7 @@ def replaying(tmp_path):
     replay = Replay(session, tmp_path / "tty", speed=1.0, loop=True).start()
     replay.seek(40.0)
     configs = load_console_configs()
-    reader = SerialReader(replay.serial_url, configs.estimator).start()
+    reader = SerialReader(replay.serial_url, configs.estimator, clock=replay.running_s).start()
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     app = build_console(
         server,

@@ -13,6 +13,7 @@ Table 3 comparison in the panel and in the report file.
 """
 
 import io
+import json
 import math
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -30,6 +31,7 @@ from console.config import load_console_configs
 from console.core.stages import Stage
 from console.recording.session import read_session
 from console.recording.simulate import demo_path
+from console.reports import replay_source
 from console.sensors.source import LinkHealth, LinkState, SensorReading
 from console.sensors.wire import FrameParser, LinkCounters
 
@@ -103,6 +105,8 @@ class SteppedLink:
         self.times = np.array([t for t, _ in self.states])
         self.now = 0.0
         self.epoch = 0
+        self.paused = False  # a paused replay: the session's time stands still
+        self.count_restarts = 0  # how often the console restarted the link's counts
         # no frame arrives after this session time (None: they all do)
         self.silent_from: float | None = None
 
@@ -113,6 +117,9 @@ class SteppedLink:
         """The replay jumps (a seek, a loop): the console starts a new change."""
         self.now = now_s
         self.epoch += 1
+
+    def restart_counts(self) -> None:
+        self.count_restarts += 1
 
     def latest(self):
         last = self.now if self.silent_from is None else min(self.now, self.silent_from)
@@ -182,7 +189,14 @@ def stepped_console(report_dir=None):
     link, camera = SteppedLink(session, configs.estimator), SteppedCamera(session)
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     app = build_console(
-        server, configs, link, camera, session.intrinsics, clock=link, report_dir=report_dir
+        server,
+        configs,
+        link,
+        camera,
+        session.intrinsics,
+        clock=link,
+        report_dir=report_dir,
+        report_source=replay_source(demo_path()),
     )
     try:
         yield app, link, camera
@@ -362,4 +376,7 @@ def test_the_end_shows_and_saves_the_table_3_comparison(shots, report_dir):
     report = reports[0].read_text()
     times = shots["done"].state.guidance.stage_times_s
     assert f"| total | {sum(times.values()):.0f} s | 250 s | 135 s |" in report
-    assert reports[0].with_suffix(".json").is_file()
+    # seen on a replay, and which: not to be taken for a change on the robot
+    assert f"Seen on: a replay of the recording {demo_path().name} ({demo_path()})" in report
+    data = json.loads(reports[0].with_suffix(".json").read_text())
+    assert data["source"] == replay_source(demo_path())

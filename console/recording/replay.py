@@ -73,10 +73,12 @@ class Replay:
         )
         self._sink = PtySink(link)
         self.serial_url = str(link)
-        self.camera = ReplayCamera("replay", clock)
         self._clock = clock
         self._lock = threading.Lock()
         self._speed, self._loop, self._paused = speed, loop, False
+        # the running clock: ``clock`` less the time spent paused (see running_s)
+        self._paused_total_s, self._paused_at = 0.0, 0.0
+        self.camera = ReplayCamera("replay", self.running_s)
         # session time = origin_s + (wall - origin_wall) * speed
         self._origin_wall, self._origin_s = clock(), 0.0
         self._epoch = 0  # seeks and loops so far: each jump in session time starts a new change
@@ -99,6 +101,21 @@ class Replay:
         """Changes at every seek and loop: the session's time jumped."""
         return self._epoch
 
+    def running_s(self) -> float:
+        """The clock the replay's data is stamped and aged with: ``clock`` (time.monotonic), but
+        standing still while paused.
+
+        Its camera frames carry it, and the console's reader and ticks read
+        it too (``SerialReader(clock=replay.running_s)``): a paused replay is
+        the session frozen as it was, not a robot and a camera gone silent,
+        and after the pause nothing is older than it was at the pause. Never
+        paused, it is ``clock`` itself.
+        """
+        with self._lock:
+            now = self._clock()
+            held = self._paused_total_s + (now - self._paused_at if self._paused else 0.0)
+            return now - held
+
     @property
     def capabilities(self) -> PlaybackCapabilities:
         return PlaybackCapabilities(self.duration_s, *SPEEDS)
@@ -113,11 +130,15 @@ class Replay:
 
     def pause(self) -> None:
         with self._lock:
+            if self._paused:
+                return
             self._rebase(self._position_locked())
-            self._paused = True
+            self._paused, self._paused_at = True, self._clock()
 
     def resume(self) -> None:
         with self._lock:
+            if self._paused:
+                self._paused_total_s += self._clock() - self._paused_at
             self._rebase(self._origin_s)
             self._paused = False
         self._wake.set()
@@ -127,8 +148,9 @@ class Replay:
         return self._paused
 
     def set_speed(self, speed: float) -> None:
-        if not speed > 0:
-            raise ValueError(f"speed must be positive, got {speed}")
+        low, high, _ = SPEEDS
+        if not low <= speed <= high:  # NaN too
+            raise ValueError(f"the replay plays {low:g} to {high:g} times real time, not {speed}")
         with self._lock:
             self._rebase(self._position_locked())
             self._speed = speed
@@ -143,7 +165,9 @@ class Replay:
         with self._lock:
             self._rebase(position_s)
             self._epoch += 1
-            self._next_serial = bisect.bisect_left([t for t, _ in self._serial], position_s)
+            # from the chunk before the position: the robot as it was there, also when paused
+            after = bisect.bisect_left([t for t, _ in self._serial], position_s)
+            self._next_serial = max(0, after - 1)
             self._next_image = max(
                 0, bisect.bisect_right([t for t, _ in self._images], position_s) - 1
             )

@@ -75,6 +75,7 @@ class SerialReader:
         # every chunk as the port delivered it, with its arrival time (the recorder's)
         self._on_bytes = on_bytes
         self._parser = FrameParser()
+        self._count_afresh = threading.Event()  # set by restart_counts, done on the reader's thread
         self._lock = threading.Lock()
         # a consumer can tick on each frame, not poll
         self._new_reading = threading.Condition(self._lock)
@@ -137,6 +138,11 @@ class SerialReader:
         with self._new_reading:
             self._new_reading.wait_for(lambda: self._published > after, timeout_s)
             return self._published
+
+    def restart_counts(self) -> None:
+        """The stream starts afresh (a replay sought or looped): count its frames, the corrupt
+        and the dropped ones from zero, and do not count the jump itself as frames dropped."""
+        self._count_afresh.set()
 
     def arrivals_after(self, after: int, upto: int | None = None) -> list[float]:
         """When each reading published after the first ``after`` (and up to the first ``upto``)
@@ -232,6 +238,9 @@ class SerialReader:
                     self._on_bytes(now, data)
                 except Exception:
                     log.exception("sensor link %s: on_bytes callback failed", self.url)
+            if self._count_afresh.is_set():
+                self._count_afresh.clear()
+                self._parser = FrameParser()  # no sequence to continue, no counts, no buffer
             frames = self._parser.feed(data)
             latest = None
             states = []

@@ -64,6 +64,9 @@ class SensorSource(Protocol):
         """Block until more than ``after`` readings have come, or ``timeout_s`` passes; the count
         now (a consumer slower than the link skips to the newest reading: no backlog)."""
 
+    def restart_counts(self) -> None:
+        """The stream starts afresh (a replay's seek or loop): its counts from zero."""
+
     def arrivals_after(self, after: int, upto: int | None = None) -> list[float]:
         """When each reading after the first ``after`` (up to the first ``upto``) arrived, oldest
         first (the skipped ones too, as far back as the source keeps them)."""

@@ -44,6 +44,7 @@ from console.view.pages import ORDER, Page, Pages
 from console.view.replay_controls import Playback
 from console.view.robot_drawing import AttachmentDrawing, RobotDrawing
 from console.view.scene import configure_scene
+from console.view.session_time import clock_text
 
 WIREFRAME_RGB = (255, 255, 255)  # the paper's white assistance wireframe
 SPHERE_RGB = (160, 60, 220)  # the paper's purple spheres
@@ -219,6 +220,7 @@ class ConsoleView:
             if self._panel_due(snapshot):
                 self._draw_panel(snapshot)
             self.beat()
+            self.pages.follow_playback()
             image = snapshot.camera_image
             if image is not None and image.index != self._image_index:  # once per camera frame
                 self._image_index = image.index
@@ -406,7 +408,12 @@ class ConsoleView:
                 mark = "**▶ " + stage + "**" if stage is g.stage else stage
                 rows.append(f"| {mark} | {seconds:.0f} s |")
             self.stage_list.content = "| stage | time |\n|---|---|\n" + "\n".join(rows)
-        status = "" if g.live else f"\n\n⚠ **guidance paused: {g.why_not_live}**"
+        if snapshot.paused:  # the session as it was: neither live nor stale
+            status = f"\n\n⏸ **replay paused at {clock_text(state.time_s)}**"
+        elif not g.live:
+            status = f"\n\n⚠ **guidance paused: {g.why_not_live}**"
+        else:
+            status = ""
         self.instruction.content = f"### {g.instruction}{status}"
         m = g.measures
         forward, sideways, yaw = m.base_offsets if m else (None, None, None)
@@ -436,13 +443,24 @@ class ConsoleView:
         )
         if link is None:
             link_text = f"**Sensor link** {NA}"
+        elif snapshot.paused:
+            counters = link.counters
+            link_text = (
+                f"**Sensor link** replay paused, corrupt {counters.corrupt}, "
+                f"dropped {counters.dropped}"
+            )
         else:
             age = _fmt(link.last_frame_age_s, "s", 1.0, 2)
             link_text = (
                 f"**Sensor link** {link}: {link.rate_hz:.0f} Hz, age {age}, "
                 f"corrupt {link.counters.corrupt}, dropped {link.counters.dropped}"
             )
-        camera_text = f"**Camera** {NA}" if camera is None else f"**Camera** {camera}"
+        if camera is None:
+            camera_text = f"**Camera** {NA}"
+        elif snapshot.paused:  # no new frames because none are played, not a stalled camera
+            camera_text = "**Camera** replay paused"
+        else:
+            camera_text = f"**Camera** {camera}"
         tag_text = f"tag age {_fmt(snapshot.tag_age_s, 's', 1.0, 2)}"
         self.link.content = f"{link_text}\n\n{camera_text}, {tag_text}"
 
@@ -460,4 +478,12 @@ def _panel_shape(snapshot: ConsoleSnapshot) -> tuple:
         age_known = link.last_frame_age_s is not None
         link_shape = (link.state, link.reason, counters.corrupt, counters.dropped, age_known)
     camera_shape = None if camera is None else (camera.state, camera.reason)
-    return (g.stage, g.why_not_live, g.instruction, known, link_shape, camera_shape)
+    return (
+        g.stage,
+        g.why_not_live,
+        g.instruction,
+        known,
+        link_shape,
+        camera_shape,
+        snapshot.paused,
+    )

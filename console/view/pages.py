@@ -218,11 +218,14 @@ class Pages:
                 )
                 page.controls.append(page.replay.folder)
             return
+        if self.playback is not None:  # where the replay is, without its controls
+            page.replay = ReplayControls(gui, self.playback, order=ORDER["replay"], controls=False)
+            page.controls.append(page.replay.folder)
         code = gui.add_text("Operator code", initial_value="", order=ORDER["control"])
         take = gui.add_button(
             "Take control", hint="With the code the console printed", order=ORDER["control"] + 0.1
         )
-        page.controls = [code, take]
+        page.controls += [code, take]
 
         @take.on_click
         def _(event: viser.GuiEvent) -> None:
@@ -235,6 +238,12 @@ class Pages:
             other = None if previous is None else self.page(previous)
             if other is not None:
                 self._set_role(other, Role.OBSERVER)
+
+    def follow_playback(self) -> None:
+        """Each page's replay position up to date (about once a second)."""
+        for page in self.all():
+            if page.replay is not None:
+                page.replay.follow()
 
     def draw_frames(self, poses: dict[str, np.ndarray | None]) -> None:
         """Pose and show each page's frames: ``poses`` holds each frame in the world (None:
