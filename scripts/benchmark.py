@@ -7,7 +7,8 @@ solve replaces, and how far its answer lands from the exact one), and for the
 serial parser, splitting the stream at delimiters and checking CRCs alone,
 and for the tags, cv2's own APRILTAG corner refinement (as accurate as ours).
 The console's rows come from scripts/console_latency.py (the demo pipeline at
-100 Hz with a websocket client in a process of its own; its latencies are
+100 Hz with websocket clients in a process of their own, one page, then 3
+and 10 pages at once for the "viewers" figures; its latencies are
 percentiles over every frame of BENCHMARK_LATENCY_RUNS runs, default 3, with
 each run's p99 and the host's steal time beside them; baseline: viser's default 1/60 s message
 window instead of a flush per tick) and
@@ -57,7 +58,9 @@ TARGETS = {
     "sensor_to_update_sent_p99_ms": 5.0,
     "sensor_to_pixels_p90_ms": 100.0,
     "demo_start_to_first_frame_s": 5.0,
+    "ten_viewers_sensor_to_sent_p99_ms": 5.0,  # to every viewer
 }
+VIEWERS = (1, 3, 10)  # pages reading at once: the sweep's, 1 the baseline of the others
 PARSE_FRAMES = 50_000
 # runs of the console's 100 Hz pipeline
 LATENCY_RUNS = int(os.environ.get("BENCHMARK_LATENCY_RUNS", "3"))
@@ -210,7 +213,33 @@ def console_figures() -> dict:
         "per_tick_sends_no_mesh": no_mesh,
         "baseline_viser_window_client_p50_ms": windowed["received_ms"][0],
         "baseline_viser_window_client_p99_ms": windowed["received_ms"][1],
+        "viewers": viewer_figures(ours),
     }
+
+
+def viewer_figures(one_viewer: dict) -> dict:
+    """For 1, 3 and 10 pages reading at once (one client process, a thread each, on the other
+    core): sensor frame in -> sent on every page's websocket, and at every page; how far the
+    slowest page lags and whether it misses updates; bytes per tick per page. The one-page run
+    is the latency runs' first, the baseline of the others."""
+    import console_latency
+
+    figures = {}
+    for viewers in VIEWERS:
+        run = one_viewer if viewers == 1 else console_latency.run(viewers=viewers)
+        figures[str(viewers)] = {
+            "pages_connected": run["pages_connected"],
+            "sensor_to_sent_p50_ms": run["sent_ms"][0],
+            "sensor_to_sent_p99_ms": run["sent_ms"][1],
+            "sensor_to_client_p99_ms": run["received_ms"][1],
+            "page_lag_p99_ms": run["page_lag_ms"][1],
+            "slowest_page_updates_per_tick": run["slowest_page_updates_per_tick"],
+            "ticks_per_s": run["ticks_per_s"],
+            "sensor_frames_per_s": run["sensor_frames_per_s"],
+            "bytes_per_tick_per_viewer": run["bytes_per_tick"],
+            "steal_ms": run["steal_ms"],
+        }
+    return figures
 
 
 def main() -> None:
@@ -264,6 +293,8 @@ def measure() -> dict:
     figures["sensor_to_update_sent_p99_ms"] = console["sensor_to_update_sent_p99_ms"]
     figures["sensor_to_pixels_p90_ms"] = pixels["sensor_to_pixels_p90_ms"]
     figures["demo_start_to_first_frame_s"] = startup["demo_start_to_first_frame_s"]
+    ten = console["viewers"]["10"]
+    figures["ten_viewers_sensor_to_sent_p99_ms"] = ten["sensor_to_sent_p99_ms"]
     meets = {
         k: figures[k] is not None and figures[k] <= TARGETS[k]
         for k in TARGETS
@@ -273,6 +304,14 @@ def measure() -> dict:
     # no backlog: a tick for (nearly) every frame of the 100 Hz link; per tick no mesh goes out
     meets["no_backlog_at_100_hz"] = console["no_backlog_every_run"]
     meets["per_tick_only_transforms_and_texts"] = console["per_tick_sends_no_mesh"]
+    # every page connected keeps up: an update for (nearly) every tick, at every page, and the
+    # console keeps its tick for every frame
+    meets["no_viewer_falls_behind"] = all(
+        v["pages_connected"] == int(n)
+        and v["slowest_page_updates_per_tick"] >= 0.95
+        and v["ticks_per_s"] >= 0.95 * v["sensor_frames_per_s"]
+        for n, v in console["viewers"].items()
+    )
     return {
         **figures,
         **{k: v for k, v in console.items() if k not in figures},

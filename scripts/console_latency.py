@@ -52,16 +52,9 @@ WARMUP_S = 3.0  # the first scene (meshes) arrives and settles
 MEASURE_S = 10.0
 
 
-def client_main(port: int, seconds: float, out: str) -> None:
-    """The client process: every window's arrival time, size and message types, for ``seconds``, to
-    ``out``."""
-    # off the console's core, as a browser would be (the mask inherited from a pinned console is
-    # that core)
-    others = set(range(os.cpu_count() or 1)) - {int(os.environ.get("CONSOLE_CORE", "-1"))}
-    if others:
-        os.sched_setaffinity(0, others)
+def _page(port: int, seconds: float, windows: list) -> None:
+    """One page: every window's arrival time, size, message types and serialisation time."""
     decompress = zstandard.ZstdDecompressor()
-    windows = []
     end = time.monotonic() + seconds
     with connect(
         f"ws://127.0.0.1:{port}",
@@ -100,13 +93,34 @@ def client_main(port: int, seconds: float, out: str) -> None:
             windows.append(
                 (at, len(data), [m["type"] for m in inner["messages"]], inner["timestampSec"])
             )
-    Path(out).write_text(json.dumps(windows))
 
 
-def _start_client(port: int, seconds: float, out: Path) -> subprocess.Popen:
+def client_main(port: int, seconds: float, out: str, viewers: int = 1) -> None:
+    """The client process: ``viewers`` pages, each reading every window for ``seconds``; their
+    windows (one list per page) to ``out``."""
+    import threading
+
+    # off the console's core, as a browser would be (the mask inherited from a pinned console is
+    # that core)
+    others = set(range(os.cpu_count() or 1)) - {int(os.environ.get("CONSOLE_CORE", "-1"))}
+    if others:
+        os.sched_setaffinity(0, others)
+    pages: list[list] = [[] for _ in range(viewers)]
+    threads = [
+        threading.Thread(target=_page, args=(port, seconds, windows), daemon=True)
+        for windows in pages
+    ]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    Path(out).write_text(json.dumps(pages))
+
+
+def _start_client(port: int, seconds: float, out: Path, viewers: int) -> subprocess.Popen:
     core = max(os.sched_getaffinity(0)) if len(os.sched_getaffinity(0)) == 1 else -1
     return subprocess.Popen(
-        [sys.executable, __file__, "--client", str(port), str(seconds), str(out)],
+        [sys.executable, __file__, "--client", str(port), str(seconds), str(out), str(viewers)],
         env={**os.environ, "CONSOLE_CORE": str(core)},
     )
 
@@ -143,9 +157,9 @@ def _percentiles_ms(values: list[float]) -> tuple[float, float]:
 
 @contextlib.contextmanager
 def _websocket_sends():
-    """(start, end) time.monotonic of each websocket message the server sends while the block
-    runs."""
-    sends: list[tuple[float, float]] = []
+    """(connection, start, end) of each websocket message the server sends while the block runs:
+    the connection's id, and time.monotonic seconds."""
+    sends: list[tuple[int, float, float]] = []
     original = ServerConnection.send
 
     async def timed_send(self, message, *args, **kwargs):
@@ -153,7 +167,7 @@ def _websocket_sends():
         try:
             return await original(self, message, *args, **kwargs)
         finally:
-            sends.append((start, time.monotonic()))
+            sends.append((id(self), start, time.monotonic()))
 
     ServerConnection.send = timed_send
     try:
@@ -162,7 +176,8 @@ def _websocket_sends():
         ServerConnection.send = original
 
 
-def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
+def run(flush_each_tick: bool = True, camera_process: bool = True, viewers: int = 1) -> dict:
+    """One run of the demo's pipeline with ``viewers`` pages reading; its figures."""
     session = read_session(demo_path())
     configs = load_console_configs()
     with tempfile.TemporaryDirectory() as folder, _websocket_sends() as sends:
@@ -190,7 +205,9 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
                 observer=ticks,
             )
             windows_file = Path(folder) / "windows.json"
-            client = _start_client(server.get_port(), WARMUP_S + MEASURE_S + 1.0, windows_file)
+            client = _start_client(
+                server.get_port(), WARMUP_S + MEASURE_S + 1.0, windows_file, viewers
+            )
             tune_process_for_ticks()  # as the demo and serve commands do
             app.start()
             time.sleep(WARMUP_S)
@@ -203,7 +220,7 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
             steal_after = _steal_ticks(core)
             frames = reader.health().counters.frames - frames_before
             client.wait(timeout=30)
-            all_windows = [tuple(w) for w in json.loads(windows_file.read_text())]
+            all_pages = [[tuple(w) for w in page] for page in json.loads(windows_file.read_text())]
         finally:
             if client is not None:
                 client.kill()
@@ -217,42 +234,62 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
     frame_log = [
         t for t in ticks.entries if begin <= t[0] and t[2] <= end
     ]  # every frame, skipped ones too
-    windows = [w for w in all_windows if begin <= w[0] <= end]
-    # frame in -> the end of the send of the first window that left after the update showing it was
-    # complete; a frame whose update never completed (a failed or timed-out draw) counts until its
-    # tick gave up
-    send_starts = [start for start, _ in sends]
+    ticks_drawn = len({d for _, d, _ in frame_log})
+    # frame in -> the end of the send, on every page's connection, of the first window that left
+    # after the update showing it was complete (the last page's counts); a frame whose update
+    # never completed (a failed or timed-out draw) counts until its tick gave up
+    by_connection: dict[int, list[tuple[float, float]]] = {}
+    for connection, start, finish in sends:
+        by_connection.setdefault(connection, []).append((start, finish))
+    connections = [c for c in by_connection.values() if any(begin <= t <= end for t, _ in c)]
+    starts = [[start for start, _ in connection] for connection in connections]
     to_sent = []
     for arrived, drawn, ended in frame_log:
-        i = len(sends) if drawn is None else bisect.bisect_left(send_starts, drawn)
-        to_sent.append(sends[i][1] - arrived if i < len(sends) else ended - arrived)
-    # frame in -> the first window at the client that the server serialised (its timestampSec, the
-    # same monotonic clock) after the update showing the frame was complete
-    moving = sorted(
-        (serialised, at)
-        for at, _, kinds, serialised in windows
-        if any(k.startswith("Set") for k in kinds)
-    )
-    serialised_at = [m[0] for m in moving]
-    to_client = []
-    for arrived, drawn, _ in frame_log:
-        i = bisect.bisect_left(serialised_at, drawn) if drawn is not None else len(moving)
-        if i < len(moving):
-            to_client.append(moving[i][1] - arrived)
-    types = Counter(t for w in windows for t in w[2])  # message types sent in the steady state
-    first_scene = sum(w[1] for w in all_windows if w[0] < begin)
+        latest = arrived
+        for connection, connection_starts in zip(connections, starts, strict=True):
+            i = len(connection) if drawn is None else bisect.bisect_left(connection_starts, drawn)
+            latest = max(latest, connection[i][1] if i < len(connection) else ended)
+        to_sent.append(latest - arrived)
+    # frame in -> the first window at each page that the server serialised (its timestampSec,
+    # the same monotonic clock) after the update showing the frame was complete
+    to_client, lag, updates_per_tick, bytes_per_tick = [], [], [], []
+    for page in all_pages:
+        windows = [w for w in page if begin <= w[0] <= end]
+        moving = sorted(
+            (serialised, at)
+            for at, _, kinds, serialised in windows
+            if any(k.startswith("Set") for k in kinds)
+        )
+        serialised_at = [m[0] for m in moving]
+        for arrived, drawn, _ in frame_log:
+            i = bisect.bisect_left(serialised_at, drawn) if drawn is not None else len(moving)
+            if i < len(moving):
+                to_client.append(moving[i][1] - arrived)
+        # how long each window waited between the server serialising it and the page having it:
+        # a page that falls behind sees this grow
+        lag.extend(at - serialised for serialised, at in moving)
+        updates_per_tick.append(len(moving) / max(1, ticks_drawn))
+        bytes_per_tick.append(sum(w[1] for w in windows) / max(1, ticks_drawn))
+    first = all_pages[0] if all_pages else []
+    types = Counter(t for w in first if begin <= w[0] <= end for t in w[2])
+    first_scene = sum(w[1] for w in first if w[0] < begin)
     return {
-        "ticks_per_s": round(len({d for _, d, _ in frame_log}) / (end - begin), 1),
+        "viewers": viewers,
+        "pages_connected": len(connections),
+        "ticks_per_s": round(ticks_drawn / (end - begin), 1),
         "sensor_frames_per_s": round(frames / (end - begin), 1),
-        # frame in -> the update's window sent on the server's websocket
+        # frame in -> the update's window sent on every page's websocket
         "sent_ms": _percentiles_ms(to_sent),
         "sent_s": to_sent,  # each frame's, for pooling runs
         "received_s": to_client,
-        # frame in -> the window with it at the client process
+        # frame in -> the window with it at the client process (every page's)
         "received_ms": _percentiles_ms(to_client),
-        "bytes_per_tick": round(
-            sum(w[1] for w in windows) / max(1, len({d for _, d, _ in frame_log})), 0
-        ),
+        # serialised -> at the page, every page's windows
+        "page_lag_ms": _percentiles_ms(lag),
+        # scene updates each page got per tick drawn: the slowest page's (1.0: not one missed)
+        "slowest_page_updates_per_tick": round(min(updates_per_tick, default=0.0), 3),
+        "bytes_per_tick": round(float(np.mean(bytes_per_tick)) if bytes_per_tick else 0.0, 0),
+        "bytes_per_tick_per_viewer": [round(b) for b in bytes_per_tick],
         "first_scene_bytes": first_scene,
         "message_types": sorted(types),
         # what the hypervisor took from the console's core (or the machine) while measuring, ms
@@ -264,7 +301,10 @@ def run(flush_each_tick: bool = True, camera_process: bool = True) -> dict:
 
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--client"]:
-        client_main(int(sys.argv[2]), float(sys.argv[3]), sys.argv[4])
+        client_main(int(sys.argv[2]), float(sys.argv[3]), sys.argv[4], int(sys.argv[5]))
+    elif sys.argv[1:2] == ["--viewers"]:  # one run with that many pages
+        figures = run(viewers=int(sys.argv[2]))
+        print(json.dumps({k: v for k, v in figures.items() if k not in ("sent_s", "received_s")}))
     else:
         runs = {"console": run(), "baseline_viser_window": run(flush_each_tick=False)}
         print(

@@ -28,6 +28,8 @@ class RawPage:
             compression=None,
         )
         self.received: list[dict] = []
+        # (time.monotonic at arrival, bytes, whether it moved the scene) of each window
+        self.windows: list[tuple[float, int, bool]] = []
         self.closed = threading.Event()
         self._lock = threading.Lock()
         self._decompress = zstandard.ZstdDecompressor()
@@ -56,8 +58,10 @@ class RawPage:
                 window = msgspec.msgpack.decode(
                     self._decompress.decompress(data[16 : 16 + compressed], max_output_size=size)
                 )
+                moved = any(m["type"].startswith("Set") for m in window["messages"])
                 with self._lock:
                     self.received.extend(window["messages"])
+                    self.windows.append((time.monotonic(), len(data), moved))
         except (ConnectionClosed, OSError):
             self.closed.set()
 

@@ -1,0 +1,109 @@
+"""Several pages reading at once (SPEC 7, 10 viewers; the benchmark's small version): every page
+is sent every scene update, none falls behind, each costs the same bytes per tick, and the
+console keeps one tick per sensor frame.
+
+Five hand-made websocket pages read the demo replaying at 100 Hz for a few
+seconds. The latency figures (sensor frame in -> sent to every page, for 1, 3
+and 10 pages) are scripts/benchmark.py's "viewers"; here only what must hold
+on any machine: nothing is dropped or left queued for a page.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import numpy as np
+import pytest
+import viser
+from raw_page import RawPage
+from waiting import wait_for
+
+from console.app import TickLog
+from console.assembly import build_console
+from console.config import load_console_configs
+from console.recording.replay import Replay
+from console.recording.session import read_session
+from console.recording.simulate import demo_path
+from console.sensors.reader import SerialReader
+from console.view import viser_private
+
+PAGES = 5
+MEASURE_S = 3.0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture()
+def loaded(tmp_path):
+    session = read_session(demo_path())
+    replay = Replay(session, tmp_path / "tty", speed=1.0, loop=True).start()
+    replay.seek(40.0)
+    configs = load_console_configs()
+    reader = SerialReader(replay.serial_url, configs.estimator, clock=replay.running_s).start()
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    ticks = TickLog()
+    app = build_console(
+        server,
+        configs,
+        reader,
+        replay.camera,
+        session.intrinsics,
+        clock=replay,
+        playback=replay,
+        observer=ticks,
+    ).start()
+    pages = [RawPage(server.get_port()) for _ in range(PAGES)]
+    try:
+        yield app, replay, reader, ticks, pages
+    finally:
+        for page in pages:
+            page.close()
+        app.stop()
+        reader.stop()
+        replay.stop()
+        server.stop()
+
+
+def test_every_page_gets_every_update_and_none_falls_behind(loaded):
+    app, replay, reader, ticks, pages = loaded
+    assert wait_for(lambda: len(app.view.server.get_clients()) == PAGES, 20.0)
+    assert wait_for(lambda: app.state is not None and app.state.joints_rad is not None, 20.0)
+    time.sleep(1.0)  # the first scene (the meshes) has gone out to every page
+    begin, frames_before = time.monotonic(), reader.health().counters.frames
+    time.sleep(MEASURE_S)
+    end, frames = time.monotonic(), reader.health().counters.frames - frames_before
+    drawn = len({d for _, d, e in ticks.entries if begin <= e <= end and d is not None})
+    # one tick per sensor frame, with five pages reading (no backlog)
+    assert drawn >= 0.9 * frames > 0
+    for page in pages:
+        windows = [w for w in page.windows if begin <= w[0] <= end]
+        moved = sum(1 for w in windows if w[2])
+        # the scene moved on this page about once a tick: windows merge ticks only if the page
+        # was behind, and then it would show far fewer
+        assert moved >= 0.8 * drawn, (moved, drawn)
+    per_tick = [sum(w[1] for w in p.windows if begin <= w[0] <= end) / drawn for p in pages]
+    assert max(per_tick) <= 1.2 * min(per_tick)  # the same traffic for every page
+    assert float(np.mean(per_tick)) < 20_000  # transforms and texts, not meshes, per tick
+
+    # paused, nothing left queued for any page: each has the robot where the console drew it
+    replay.pause()
+    time.sleep(0.5)
+    frames = viser_private.joint_frames(app.view.robot_drawing.urdf)
+    settled = {frame.name: tuple(float(v) for v in frame.wxyz) for _, frame in frames}
+
+    def has_latest(page: RawPage) -> bool:
+        """The page's last orientation of each joint the replay moved is the console's."""
+        last = {}
+        for message in page.messages("SetOrientationMessage"):
+            last[message["name"]] = tuple(message["wxyz"])
+        moved = [name for name in settled if name in last]
+        return len(moved) >= 3 and all(
+            np.allclose(last[name], settled[name], atol=1e-9) for name in moved
+        )
+
+    assert wait_for(lambda: all(has_latest(page) for page in pages), 3.0)
