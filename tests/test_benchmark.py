@@ -50,6 +50,15 @@ FIGURES = (
     "baseline_cv2_apriltag_refinement_ms",
     "baseline_viser_window_client_p50_ms",
     "baseline_viser_window_client_p99_ms",
+    "ten_viewers_sensor_to_sent_p99_ms",
+)
+VIEWER_FIGURES = (
+    "sensor_to_sent_p50_ms",
+    "sensor_to_sent_p99_ms",
+    "sensor_to_client_p99_ms",
+    "page_lag_p99_ms",
+    "ticks_per_s",
+    "sensor_frames_per_s",
 )
 
 
@@ -84,5 +93,16 @@ def test_benchmark_prints_one_json_line():
     # per tick, transforms and texts only (the message types viser sent in the steady state)
     assert figures["per_tick_sends_no_mesh"] is True
     assert not any("Mesh" in kind for kind in figures["per_tick_message_types"])
+    # 1, 3 and 10 pages at once: every page connected and fed, the same bytes for each
+    viewers = figures["viewers"]
+    assert sorted(viewers, key=int) == ["1", "3", "10"]
+    for count, run in viewers.items():
+        assert run["pages_connected"] == int(count)
+        for key in VIEWER_FIGURES:
+            low, high = UNIT_BOUNDS[_unit(key)]
+            assert math.isfinite(run[key]) and low <= run[key] <= high, (count, key, run[key])
+        assert 0.5 < run["slowest_page_updates_per_tick"] < 1.5, (count, run)
+        assert 100 < run["bytes_per_tick_per_viewer"] < 20_000, (count, run)
+    assert figures["ten_viewers_sensor_to_sent_p99_ms"] == viewers["10"]["sensor_to_sent_p99_ms"]
     # the baseline solves the same problem: its answer is within its 0.05 deg step of the exact one
     assert figures["baseline_joint4_error_mm"] < 1.2

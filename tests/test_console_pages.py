@@ -21,7 +21,7 @@ import pytest
 import viser
 from raw_page import RawPage
 from test_console_screenshots import stepped_console
-from viser_browser import CHROMIUM, CHROMIUM_FLAGS
+from viser_browser import CHROMIUM, CHROMIUM_FLAGS, SCREENSHOT_DIR
 from waiting import wait_for
 
 from console.assembly import build_console
@@ -103,6 +103,9 @@ def test_each_page_has_its_own_view_and_an_observer_changes_nothing():
             assert "Start a new change" not in second.inner_text("body")  # nothing to change with
             time.sleep(1.0)
             step(2)
+            # kept to be looked at: the operator's panel, and the observer's without its controls
+            (SCREENSHOT_DIR / "console_operator.png").write_bytes(first.screenshot())
+            (SCREENSHOT_DIR / "console_observer.png").write_bytes(second.screenshot())
             theirs = _camera(observer)
             # the operator's page picks the top view and hides its frames: its own choices
             first.get_by_label("View").click()
