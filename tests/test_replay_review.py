@@ -80,7 +80,7 @@ def test_pause_freezes_the_session_as_it_was(replaying, caplog):  # noqa: F811
         state, instruction = app.state, app.view.instruction.content
         numbers = app.view.numbers.content
         at = replay.position_s()
-        assert f"replay paused at {clock_text(at)}" in instruction
+        assert f"Replay paused at {clock_text(at)}" in instruction
         # far longer than data takes to turn stale (SPEC 5: lost after 1 s): it stays as it was
         time.sleep(2.5)
         assert app.state.guidance.live, app.state.guidance.why_not_live
@@ -95,7 +95,7 @@ def test_pause_freezes_the_session_as_it_was(replaying, caplog):  # noqa: F811
         operator.update(_value_uuid(operator, "GuiButtonMessage", "Play"), value=True)
         assert wait_for(lambda: not replay.paused and app.state.time_s > at + 0.5, 5.0)
         assert wait_for(lambda: app.state.guidance.live, 3.0), app.state.guidance.why_not_live
-        assert "replay paused" not in app.view.instruction.content
+        assert "Replay paused" not in app.view.instruction.content
         stage = app.state.guidance.stage
         assert app.state.guidance.stage_times_s[stage] > state.guidance.stage_times_s[stage]
         assert "ignored" not in caplog.text  # the operator's own controls: none refused
@@ -119,9 +119,11 @@ def test_the_position_follows_playback_and_a_typed_time_seeks_there(replaying): 
         go_to = operator.element("GuiTextMessage", "Go to (mm:ss)")
         go = operator.element("GuiButtonMessage", "Go")
         length = clock_text(replay.duration_s)
+        # every value the slider offers is a moment of the recording (its end rounded down)
+        assert _value(operator, seek, "max") == math.floor(replay.duration_s)
         marks = _value(operator, seek, "_marks")
         assert marks[0]["label"] == "00:00" and marks[-1]["label"] == clock_text(
-            math.ceil(replay.duration_s)
+            math.floor(replay.duration_s)
         )
 
         def follows(page: RawPage) -> bool:

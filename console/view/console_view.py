@@ -409,7 +409,8 @@ class ConsoleView:
                 rows.append(f"| {mark} | {seconds:.0f} s |")
             self.stage_list.content = "| stage | time |\n|---|---|\n" + "\n".join(rows)
         if snapshot.paused:  # the session as it was: neither live nor stale
-            status = f"\n\n⏸ **replay paused at {clock_text(state.time_s)}**"
+            # no pause glyph: the station's fonts may not have it (a box in headless Chromium)
+            status = f"\n\n**Replay paused at {clock_text(state.time_s)}**"
         elif not g.live:
             status = f"\n\n⚠ **guidance paused: {g.why_not_live}**"
         else:

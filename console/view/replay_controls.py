@@ -29,7 +29,7 @@ log = logging.getLogger(__name__)
 FOLLOW_S = 1.0  # how often the position is brought up to date on the page: a second is its unit
 # after the operator moves the seek slider, it stops following for this long (no tug of war)
 HANDS_OFF_S = 2.0
-SEEK_MARKS = 4  # labelled marks along the seek slider besides its ends (mm:ss)
+SEEK_MARKS = 1  # labelled marks along the seek slider besides its ends (mm:ss; more crowd it)
 
 
 class Playback(Protocol):
@@ -95,7 +95,8 @@ class ReplayControls:
                 step=can.speed_step,
                 initial_value=min(max(float(playback.speed), can.min_speed), can.max_speed),
             )
-            duration = float(math.ceil(can.duration_s))
+            # whole seconds within the recording: every value the slider offers is one to go to
+            duration = float(math.floor(can.duration_s))
             at = [round(duration * i / (SEEK_MARKS + 1)) for i in range(SEEK_MARKS + 2)]
             marks = tuple((float(t), clock_text(t)) for t in at)
             self.seek = gui.add_slider(
@@ -195,8 +196,8 @@ class ReplayControls:
         )
 
     def _slider_value(self) -> float:
-        end = math.ceil(self.capabilities.duration_s)
-        return float(min(round(self.playback.position_s()), end))
+        end = math.floor(self.capabilities.duration_s)
+        return float(min(math.floor(self.playback.position_s()), end))  # as the text reads it
 
     def follow(self, force: bool = False) -> None:
         """Bring the position (text and slider) up to date, at most every FOLLOW_S unless
