@@ -76,11 +76,17 @@ def test_pause_freezes_the_session_as_it_was(replaying, caplog):  # noqa: F811
         assert wait_for(lambda: app.state is not None and app.state.guidance.live, 30.0)
         operator.update(pause, value=True)
         assert wait_for(lambda: replay.paused, 5.0)
-        time.sleep(0.3)  # the tick after the pause has drawn
-        state, instruction = app.state, app.view.instruction.content
-        numbers = app.view.numbers.content
         at = replay.position_s()
-        assert f"Replay paused at {clock_text(at)}" in instruction
+        # a tick after the pause has drawn it (on a busy machine it may take a while)
+        assert wait_for(
+            lambda: (
+                app.state.time_s == at
+                and f"Replay paused at {clock_text(at)}" in app.view.instruction.content
+            ),
+            5.0,
+        )
+        time.sleep(0.3)  # and the panel's numbers of that moment
+        state, numbers = app.state, app.view.numbers.content
         # far longer than data takes to turn stale (SPEC 5: lost after 1 s): it stays as it was
         time.sleep(2.5)
         assert app.state.guidance.live, app.state.guidance.why_not_live
