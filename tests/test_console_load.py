@@ -10,63 +10,31 @@ on any machine: nothing is dropped or left queued for a page.
 
 from __future__ import annotations
 
-import socket
 import time
 
 import numpy as np
 import pytest
-import viser
 from raw_page import RawPage
+from replaying import replaying_console
 from waiting import wait_for
 
 from console.app import TickLog
-from console.assembly import build_console
-from console.config import load_console_configs
-from console.recording.replay import Replay
-from console.recording.session import read_session
-from console.recording.simulate import demo_path
-from console.sensors.reader import SerialReader
 from console.view import viser_private
 
 PAGES = 5
 MEASURE_S = 3.0
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture()
 def loaded(tmp_path):
-    session = read_session(demo_path())
-    replay = Replay(session, tmp_path / "tty", speed=1.0, loop=True).start()
-    replay.seek(40.0)
-    configs = load_console_configs()
-    reader = SerialReader(replay.serial_url, configs.estimator, clock=replay.running_s).start()
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     ticks = TickLog()
-    app = build_console(
-        server,
-        configs,
-        reader,
-        replay.camera,
-        session.intrinsics,
-        clock=replay,
-        playback=replay,
-        observer=ticks,
-    ).start()
-    pages = [RawPage(server.get_port()) for _ in range(PAGES)]
-    try:
-        yield app, replay, reader, ticks, pages
-    finally:
-        for page in pages:
-            page.close()
-        app.stop()
-        reader.stop()
-        replay.stop()
-        server.stop()
+    with replaying_console(tmp_path, observer=ticks) as (app, replay, reader, server):
+        pages = [RawPage(server.get_port()) for _ in range(PAGES)]
+        try:
+            yield app, replay, reader, ticks, pages
+        finally:
+            for page in pages:
+                page.close()
 
 
 def test_every_page_gets_every_update_and_none_falls_behind(loaded):

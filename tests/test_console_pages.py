@@ -20,16 +20,12 @@ import numpy as np
 import pytest
 import viser
 from raw_page import RawPage
+from replaying import replaying_console
 from test_console_screenshots import stepped_console
 from viser_browser import CHROMIUM, CHROMIUM_FLAGS, SCREENSHOT_DIR
 from waiting import wait_for
 
-from console.assembly import build_console
-from console.config import load_console_configs
-from console.recording.replay import SPEEDS, Replay
-from console.recording.session import read_session
-from console.recording.simulate import demo_path
-from console.sensors.reader import SerialReader
+from console.recording.replay import SPEEDS
 from console.station import Role, Station
 from console.view.camera_presets import TOP
 
@@ -139,29 +135,8 @@ def test_each_page_has_its_own_view_and_an_observer_changes_nothing():
 @pytest.fixture()
 def replaying(tmp_path):
     """The demo replaying in real time, with its controls, on its threads."""
-    session = read_session(demo_path())
-    replay = Replay(session, tmp_path / "tty", speed=1.0, loop=True).start()
-    replay.seek(40.0)
-    configs = load_console_configs()
-    reader = SerialReader(replay.serial_url, configs.estimator, clock=replay.running_s).start()
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
-    app = build_console(
-        server,
-        configs,
-        reader,
-        replay.camera,
-        session.intrinsics,
-        clock=replay,
-        playback=replay,
-        station=Station(CODE),
-    ).start()
-    try:
+    with replaying_console(tmp_path, station=Station(CODE)) as (app, replay, _reader, server):
         yield app, replay, server
-    finally:
-        app.stop()
-        reader.stop()
-        replay.stop()
-        server.stop()
 
 
 def test_only_the_operator_changes_the_session_whatever_a_page_sends(replaying, caplog):

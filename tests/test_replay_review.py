@@ -14,18 +14,14 @@ import time
 from pathlib import Path
 
 import pytest
-import viser
 from raw_page import RawPage
+from replaying import replaying_console
 from test_console_pages import replaying  # noqa: F401 (a fixture)
 from waiting import wait_for
 
-from console.assembly import build_console
-from console.config import load_console_configs
-from console.recording.replay import Replay
 from console.recording.session import read_session
 from console.recording.simulate import Timeline, simulate
 from console.reports import default_report_dir
-from console.sensors.reader import SerialReader
 from console.sensors.wire import FrameParser
 from console.view.session_time import clock_text, parse_clock_text
 
@@ -191,20 +187,7 @@ def test_the_link_counts_are_the_current_plays(tmp_path):
     recorded = FrameParser()
     for _, data in session.serial:
         recorded.feed(data)
-    configs = load_console_configs()
-    replay = Replay(session, tmp_path / "tty", speed=8.0, loop=True).start()
-    reader = SerialReader(replay.serial_url, configs.estimator, clock=replay.running_s).start()
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
-    app = build_console(
-        server,
-        configs,
-        reader,
-        replay.camera,
-        session.intrinsics,
-        clock=replay,
-        playback=replay,
-    ).start()
-    try:
+    with replaying_console(tmp_path, session, speed=8.0, start_s=0.0) as (app, replay, reader, _):
         assert wait_for(lambda: replay.epoch >= 4, 30.0)  # four loops
         time.sleep(0.5)
         counters = reader.health().counters
@@ -212,22 +195,9 @@ def test_the_link_counts_are_the_current_plays(tmp_path):
         assert counters.dropped <= recorded.counters.dropped
         assert counters.corrupt <= recorded.counters.corrupt
         assert counters.restarts == 0  # the jump back to the start is no board restarting
-        assert f"dropped {counters.dropped}" in app.view.link.content or wait_for(
+        assert wait_for(
             lambda: f"dropped {reader.health().counters.dropped}" in app.view.link.content, 2.0
         )
-    finally:
-        app.stop()
-        reader.stop()
-        replay.stop()
-        server.stop()
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_reports_go_to_the_users_state_folder_by_default(monkeypatch, tmp_path):
