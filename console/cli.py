@@ -53,8 +53,11 @@ MAX_DISTANCE_M = 100.0
 class _Parser(argparse.ArgumentParser):
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        # argparse takes "-1e-3" for an option unless told that it is a number.
-        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+        # argparse takes "-1e-3" (or "-inf") for an option unless told that it is a number: then
+        # the argument's own type says what is wrong with it
+        self._negative_number_matcher = re.compile(
+            r"^-((\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|inf|infinity|nan)$", re.IGNORECASE
+        )
 
     def error(self, message: str) -> NoReturn:
         raise UsageError(message)
@@ -77,6 +80,36 @@ def _distance(text: str) -> float:
             f"{text} m is farther than {MAX_DISTANCE_M:.0f} m from the robot"
         )
     return value
+
+
+# one turn either way (the paper's 73.5 deg is also -286.5): beyond it a typing slip, not a pose
+RZ_RANGE_DEG = (-360.0, 360.0)
+
+
+def _angle_deg(text: str) -> float:
+    """RZ_T in degrees, within RZ_RANGE_DEG."""
+    value = _finite(text)
+    low, high = RZ_RANGE_DEG
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"RZ_T is {low:g} to {high:g} degrees, got {text}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"a seed is 0 or more, got {value}")
+    return value
+
+
+def _png_path(text: str) -> Path:
+    path = Path(text)
+    if path.suffix.lower() != ".png":
+        raise argparse.ArgumentTypeError(f"the map is a PNG: name the file *.png, not {text!r}")
+    return path
 
 
 def _operator_code(text: str) -> str:
@@ -133,9 +166,9 @@ def _build_parser() -> argparse.ArgumentParser:
     plan.add_argument("z_t", type=_distance, metavar="Z_T", help="{T} above the base, metres")
     plan.add_argument(
         "rz_t_deg",
-        type=_finite,
+        type=_angle_deg,
         metavar="RZ_T_DEG",
-        help="{T}'s rotation about its Z axis, degrees",
+        help="{T}'s rotation about its Z axis, degrees (-360 to 360)",
     )
     plan.add_argument(
         "--attachment",
@@ -148,14 +181,17 @@ def _build_parser() -> argparse.ArgumentParser:
     region = commands.add_parser("region", help="where to park the base: the paper's Figure 7 map")
     region.add_argument(
         "--rz",
-        type=_finite,
+        type=_angle_deg,
         metavar="DEG",
-        help="RZ_T in degrees (default: the attachment's rest pose)",
+        help="RZ_T in degrees, -360 to 360 (default: the attachment's rest pose)",
     )
     region.add_argument(
-        "--z", type=_distance, metavar="Z_T", help="report the X_T intervals at this height, metres"
+        "--z",
+        type=_distance,
+        metavar="Z_T",
+        help="report the X_T intervals at this height, metres (within the map's Z_T range)",
     )
-    region.add_argument("--png", type=Path, metavar="FILE", help="write the map as a PNG")
+    region.add_argument("--png", type=_png_path, metavar="FILE.png", help="write the map as a PNG")
     region.add_argument(
         "--attachment",
         default=DEFAULT_ATTACHMENT,
@@ -211,9 +247,9 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     simulate.add_argument(
         "--seed",
-        type=int,
+        type=_seed,
         default=1,
-        help="the same seed makes the same file (default: %(default)s)",
+        help="0 or more; the same seed makes the same file (default: %(default)s)",
     )
     simulate.set_defaults(run=_run_simulate)
 
@@ -388,6 +424,12 @@ def _run_region(args: argparse.Namespace) -> int:
     from console.region_plot import save_region_png
 
     robot, attachment = _load(args.attachment)
+    z_low, z_high = robot.placement.z_t_range_m
+    if args.z is not None and not z_low <= args.z <= z_high:
+        raise UsageError(
+            f"--z {args.z:g} m is outside the map: Z_T is {z_low:g} to {z_high:g} m "
+            "(robot.toml placement.z_t_range_m)"
+        )
     rz_t = math.radians(args.rz) if args.rz is not None else attachment.rest_rz_rad
     region = placement_map(robot, attachment, rz_t)
 
@@ -420,8 +462,9 @@ def _run_region(args: argparse.Namespace) -> int:
                 recommended_min_theta2_rad=robot.placement.recommended_min_theta2_rad,
                 marked_height=marked,
             )
-        except OSError as exc:
-            raise UsageError(f"cannot write {args.png}: {exc.strerror or exc}") from None
+        except (OSError, ValueError) as exc:  # a folder that is not there, a format refused
+            why = getattr(exc, "strerror", None) or exc
+            raise UsageError(f"cannot write {args.png}: {why}") from None
 
     # With --z the answer may be "no base position reaches it": exit 1, like plan.
     code = (
@@ -492,9 +535,14 @@ def _run_decode(args: argparse.Namespace) -> int:
     path = Path(args.source)
     try:
         if path.is_file():
-            with path.open("rb") as f:
-                while chunk := f.read(65536):
-                    emit(chunk)
+            try:
+                with path.open("rb") as f:
+                    while chunk := f.read(65536):
+                        emit(chunk)
+            except BrokenPipeError:  # the output's reader went: main stops quietly
+                raise
+            except OSError as exc:  # a file that cannot be read (/proc/self/mem, a bad disk)
+                raise UsageError(f"cannot read {path}: {exc.strerror or exc}") from None
         else:
             try:
                 check_url(args.source)
@@ -553,9 +601,15 @@ def _read_image(path: str):
     import cv2
     import numpy as np
 
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except (OSError, ValueError):  # missing, a folder, unreadable
+        return None
+    if data.size == 0:  # empty, or /dev/null: imdecode asserts on an empty buffer
+        return None
     try:  # imdecode: no OpenCV warning on stderr for a file that is not an image
-        return cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_COLOR)
-    except OSError:
+        return cv2.imdecode(data, cv2.IMREAD_COLOR)
+    except cv2.error:
         return None
 
 
@@ -805,7 +859,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     import tempfile
 
     from console.recording.replay import SPEEDS, Replay
-    from console.recording.session import read_session
+    from console.recording.session import read_session, recording_problem
     from console.recording.simulate import demo_path
     from console.reports import replay_source
     from console.sensors.reader import SerialReader
@@ -813,6 +867,9 @@ def _run_demo(args: argparse.Namespace) -> int:
     path = args.recording or demo_path()
     if not path.is_file():
         raise UsageError(f"no recording at {path}")
+    problem = recording_problem(path)  # before the server: no URL printed for a wrong file
+    if problem is not None:
+        raise UsageError(problem)
     low, high, _ = SPEEDS
     if not low <= args.speed <= high:  # the speeds the replay's controls offer
         raise UsageError(f"--speed must be from {low:g} to {high:g}, not {args.speed:g}")
@@ -887,6 +944,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as exc:
         print(f"demolition-console: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:
+        # the reader went (`decode ... | head -1`): stop quietly, as Unix tools do; the rest of
+        # the output goes nowhere instead of raising again at exit (Python's documented recipe)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -45,6 +45,11 @@ if TYPE_CHECKING:
 ASSETS_ENV = "DEMOLITION_CONSOLE_ASSETS"
 
 
+# No quantity in the configs (metres, degrees, seconds, pixels, hertz) comes near a million
+# units: anything larger is a slip, and would overflow the maths that squares it.
+MAX_MAGNITUDE = 1e6
+
+
 class ConfigError(ValueError):
     """A config file is missing, malformed, or has a bad value; the message names the key."""
 
@@ -92,12 +97,16 @@ class TomlTable:
             raise self.fail(key, f"must be a non-empty string, got {value!r}")
         return value
 
-    def integer(self, key: str, minimum: int | None = None) -> int:
+    def integer(
+        self, key: str, minimum: int | None = None, maximum: int = int(MAX_MAGNITUDE)
+    ) -> int:
         value = self._raw(key)
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(key, f"must be an integer, got {value!r}")
         if minimum is not None and value < minimum:
             raise self.fail(key, f"must be >= {minimum}, got {value}")
+        if value > maximum:
+            raise self.fail(key, f"must be <= {maximum}, got {value}")
         return value
 
     def number(self, key: str, *, positive: bool = False) -> float:
@@ -158,6 +167,8 @@ class TomlTable:
             raise self.fail(key, f"must be a number, got {value!r}")
         if not math.isfinite(value):
             raise self.fail(key, f"must be finite, got {value!r}")
+        if abs(value) > MAX_MAGNITUDE:  # its squares and products would overflow the maths
+            raise self.fail(key, f"must be within ±{MAX_MAGNITUDE:g}, got {value!r}")
         if positive and value <= 0:
             raise self.fail(key, f"must be > 0, got {value!r}")
         return float(value)
@@ -174,8 +185,14 @@ def read_config_file(path: Path) -> TomlTable:
             data = tomllib.load(f)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such config file") from None
+    except UnicodeDecodeError as exc:  # TOML is UTF-8: a binary file, or another encoding
+        raise ConfigError(
+            f"{path.name}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at {exc.start})"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path.name}: not valid TOML: {exc}") from None
+    except OSError as exc:  # a folder, no permission, a device that fails
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
     return TomlTable(data, "", path.name)
 
 
@@ -223,7 +240,8 @@ def load_robot(path: Path | None = None) -> RobotModel:
     settings = PlacementSettings(
         x_t_range_m=placement.pair("x_t_range_m", ordered=True),
         z_t_range_m=placement.pair("z_t_range_m", ordered=True),
-        grid_points=placement.integer("grid_points", minimum=2),
+        # 2001 x 2001 cells (1 mm over the 2 m map) at most: more is memory, not accuracy
+        grid_points=placement.integer("grid_points", minimum=2, maximum=2001),
         recommended_min_theta2_rad=math.radians(placement.number("recommended_min_theta2_deg")),
         footprint_length_m=placement.number("footprint_length_m", positive=True),
         footprint_width_m=placement.number("footprint_width_m", positive=True),

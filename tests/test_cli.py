@@ -104,6 +104,17 @@ def test_infinite_distance_error_is_null_in_json():
         ["region", "--png", "/no/such/folder/map.png"],
         ["fly"],
         [],
+        # outside the problem: refused with the range, not answered
+        ["plan", "2.8", "0.485", "-1e308"],
+        ["plan", "2.8", "0.485", "361"],
+        ["plan", "2.8", "-inf", "73.5"],
+        ["plan", "2.8", "0.485", "-nan"],
+        ["region", "--z", "5"],
+        ["region", "--z", "-0.1"],
+        ["region", "--rz", "400"],
+        ["region", "--png", "out.txt"],
+        ["simulate", "--seed", "-5", "--out", "x.mcap"],
+        ["simulate", "--seed", "1.5", "--out", "x.mcap"],
     ],
 )
 def test_bad_arguments_get_one_line_and_exit_2(capsys, argv):
@@ -120,8 +131,10 @@ def test_region_at_a_height(capsys):
     assert report["recommended_x"] == pytest.approx([2.68, 2.91], abs=5e-3)
     assert report["feasible_x"][0] == pytest.approx(report["recommended_x"][0])
     assert report["feasible_x"][1] > report["recommended_x"][1]
-    code, out, _ = run(capsys, "region", "--z", "3.0", "--json")
-    assert code == 1  # no base position reaches it
+    # the top of the map (Z_T 0 to 2 m): no base position reaches it; above the map, the height
+    # is refused (test_the_error_names_the_range)
+    code, out, _ = run(capsys, "region", "--z", "2.0", "--json")
+    assert code == 1
     assert json.loads(out)["feasible_x"] is None and json.loads(out)["recommended_x"] is None
 
 
@@ -204,6 +217,16 @@ def test_demo_command_serves_the_shipped_recording(tmp_path):
         timeout=60,
     )
     assert bad.returncode == 2 and "no recording at" in bad.stderr
+    # a file that is not a recording: refused before the server starts (no URL printed)
+    readme = Path(__file__).parents[1] / "README.md"
+    wrong = subprocess.run(
+        [sys.executable, "-m", "console", "demo", "--recording", str(readme), "--seconds", "5"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert wrong.returncode == 2 and f"{readme} is not a recording" in wrong.stderr
+    assert "open http" not in wrong.stdout and wrong.stderr.count("\n") == 1
 
 
 @pytest.mark.parametrize(
@@ -328,3 +351,53 @@ def wait_for_messages(page, timeout_s: float = 20.0) -> bool:
             return not page.closed.is_set()
         time.sleep(0.1)
     return False
+
+
+@pytest.mark.parametrize(
+    ("argv", "said"),
+    [
+        (["plan", "2.8", "0.485", "-1e308"], "RZ_T is -360 to 360 degrees, got -1e308"),
+        (["plan", "2.8", "-inf", "73.5"], "argument Z_T: not a finite number: '-inf'"),
+        (["region", "--z", "5"], "Z_T is 0 to 2 m"),
+        (["region", "--rz", "400"], "RZ_T is -360 to 360 degrees, got 400"),
+        (["region", "--png", "out.txt"], "name the file *.png"),
+        (["simulate", "--seed", "-5", "--out", "x.mcap"], "a seed is 0 or more, got -5"),
+    ],
+)
+def test_the_error_names_the_range(capsys, argv, said):
+    code, _, err = run(capsys, *argv)
+    assert code == 2 and said in err
+
+
+def test_a_negative_angle_within_range_is_an_angle(capsys):
+    code, out, err = run(capsys, "plan", "2.8", "0.485", "-73.5")
+    assert code in (0, 1) and "RZ_T -73.5" in out, err
+
+
+@pytest.mark.parametrize("content", [b"", b"\x00\x01not an image", None])
+def test_locate_answers_each_image_on_its_own(capsys, tmp_path, content):
+    """An empty file, /dev/null or garbage among the images: that one is said unreadable, and the
+    image after it is still located."""
+    from console.recording.session import read_session
+    from console.recording.simulate import demo_path
+
+    bad = Path("/dev/null") if content is None else tmp_path / "bad.png"
+    if content is not None:
+        bad.write_bytes(content)
+    good = tmp_path / "good.jpg"
+    session = read_session(demo_path())
+    at_70_s = next(jpeg for t, jpeg in session.images if t - session.start_ns >= 70e9)
+    good.write_bytes(at_70_s)  # range alignment: both tags in view
+    code, out, err = run(capsys, "locate", str(bad), str(good), "--json")
+    records = [json.loads(line) for line in out.splitlines()]
+    assert [r["image"] for r in records] == [str(bad), str(good)], err
+    assert records[0]["problem"] == "cannot read this file as an image"
+    assert records[1]["tee_in_hitch"] is not None
+    assert code == 1  # not every image located
+
+
+def test_calibrate_names_the_image_it_cannot_read(capsys, tmp_path):
+    empty = tmp_path / "empty.png"
+    empty.write_bytes(b"")
+    code, _, err = run(capsys, "calibrate", str(empty), "/dev/null")
+    assert code == 2 and f"cannot read {empty} as an image" in err

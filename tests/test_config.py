@@ -2,6 +2,8 @@
 
 import math
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -74,6 +76,9 @@ def _edit(path: Path, old: str, new: str) -> None:
         ("max_lift_deg = 30.0", "max_lift_deg = 95.0", "docking.max_lift_deg: must be < 90"),
         ("grid_points = 201", "grid_points = 1.5", "placement.grid_points: must be an integer"),
         ("[docking]", "[dokcing]", "docking: missing"),
+        # so large that the maths overflows (an OverflowError traceback once)
+        ("l3_m = 0.820", "l3_m = 1e300", "links.l3_m: must be within ±1e+06, got 1e+300"),
+        ("grid_points = 201", "grid_points = 100000", "placement.grid_points: must be <= 2001"),
     ],
 )
 def test_bad_robot_value_is_named(assets_copy, old, new, named):
@@ -82,6 +87,48 @@ def test_bad_robot_value_is_named(assets_copy, old, new, named):
     with pytest.raises(ConfigError, match="robot.toml") as err:
         load_robot(path)
     assert named in str(err.value)
+
+
+@pytest.mark.parametrize("name", ["robot.toml", "attachments/breaker_hammer.toml", "camera.toml"])
+def test_a_config_that_is_not_utf8_is_named_through_the_cli(assets_copy, name, monkeypatch):
+    """A stray byte (a file saved in another encoding, or not text at all): one line naming the
+    file, exit 2, from the command that reads it."""
+    path = assets_copy / name
+    path.write_bytes(b"\xff\xfe" + path.read_bytes())
+    monkeypatch.setenv("DEMOLITION_CONSOLE_ASSETS", str(assets_copy))
+    argv = ["locate", "/dev/null"] if name == "camera.toml" else ["plan", "2.8", "0.485", "73.5"]
+    done = subprocess.run(
+        [sys.executable, "-m", "console", *argv], capture_output=True, text=True, timeout=60
+    )
+    short = Path(name).name
+    assert done.returncode == 2, done.stderr
+    assert done.stderr == f"demolition-console: error: {short}: not UTF-8 text (byte 0xff at 0)\n"
+
+
+def test_serve_with_a_binary_intrinsics_file_is_one_line(tmp_path):
+    binary = tmp_path / "camera.bin"
+    binary.write_bytes(bytes(range(256)))
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "console",
+            "serve",
+            "--serial",
+            "loop://",
+            "--camera",
+            "0",
+            "--intrinsics",
+            str(binary),
+            "--seconds",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert "camera.bin: not UTF-8 text" in done.stderr
 
 
 def test_robot_config_that_is_not_toml(assets_copy):

@@ -327,3 +327,26 @@ def test_a_consumer_that_skipped_readings_learns_when_each_arrived(estimator, tm
     finally:
         reader.stop()
         sink.close()
+
+
+def test_decode_into_a_closed_pipe_stops_quietly(estimator, tmp_path):
+    """`decode ... | head -1`: the reader goes after one line; no traceback (as Unix tools)."""
+    from console.sensors.simulator import write_file
+
+    path = tmp_path / "stream.bin"
+    write_file(path, stream(frames_for(estimator, _trajectory(2.0))))
+    done = subprocess.run(
+        f"{sys.executable} -m console decode {path} | head -1",
+        shell=True,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0 and done.stdout.count("\n") == 1
+    assert done.stderr == "", done.stderr
+
+
+def test_decode_of_a_file_that_cannot_be_read_is_one_line(tmp_path):
+    done = _cli("decode", "/proc/self/mem")
+    assert done.returncode == 2 and done.stderr.count("\n") == 1
+    assert "cannot read /proc/self/mem" in done.stderr and "Traceback" not in done.stderr

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 from mcap.stream_reader import StreamReader
-from mcap.writer import Writer
+from mcap.writer import MCAP0_MAGIC, Writer
 from scipy.spatial.transform import Rotation
 
 from console import __version__
@@ -219,6 +219,19 @@ class Session:
     def start_ns(self) -> int:
         times = [m[0][0] for m in self.messages.values() if m]
         return min(times) if times else 0
+
+
+def recording_problem(path: Path) -> str | None:
+    """Why ``path`` cannot be a recording, from its first bytes (None: it opens as an MCAP file
+    does): checked before a console starts serving it."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(len(MCAP0_MAGIC))
+    except OSError as exc:
+        return f"cannot read {path}: {exc.strerror or exc}"
+    if head != MCAP0_MAGIC:
+        return f"{path} is not a recording: an MCAP file (from record or simulate) starts otherwise"
+    return None
 
 
 def read_session(path: Path) -> Session:
