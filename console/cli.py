@@ -112,6 +112,37 @@ def _png_path(text: str) -> Path:
     return path
 
 
+BAUD_RANGE = (50, 4_000_000)  # pyserial's standard rates span this; custom ones lie within
+
+
+def _baud(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    low, high = BAUD_RANGE
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"a baud rate is {low} to {high}, got {value}")
+    return value
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"a count is 1 or more, got {value}")
+    return value
+
+
+def _seconds(text: str) -> float:
+    value = _finite(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"a duration is more than 0 s, got {text}")
+    return value
+
+
 def _operator_code(text: str) -> str:
     if not (text.isdigit() and len(text) >= 4):
         raise argparse.ArgumentTypeError("an operator code is 4 or more digits")
@@ -210,11 +241,16 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     decode.add_argument("--json", action="store_true", help="one JSON object per line")
     decode.add_argument(
-        "--baud", type=int, default=115200, help="serial baud rate (default: %(default)s)"
+        "--baud",
+        type=_baud,
+        default=115200,
+        help="serial baud rate, 50 to 4000000 (default: %(default)s)",
     )
-    decode.add_argument("--count", type=int, metavar="N", help="stop after N frames (serial)")
     decode.add_argument(
-        "--seconds", type=_finite, metavar="S", help="stop after S seconds (serial)"
+        "--count", type=_count, metavar="N", help="stop after N frames, 1 or more (serial)"
+    )
+    decode.add_argument(
+        "--seconds", type=_seconds, metavar="S", help="stop after S seconds, > 0 (serial)"
     )
     decode.set_defaults(run=_run_decode)
 
@@ -268,9 +304,12 @@ def _build_parser() -> argparse.ArgumentParser:
     record.add_argument(
         "--out", type=Path, required=True, metavar="FILE", help="the MCAP file to write"
     )
-    record.add_argument("--seconds", type=_finite, metavar="S", help="stop after S seconds")
+    record.add_argument("--seconds", type=_seconds, metavar="S", help="stop after S seconds, > 0")
     record.add_argument(
-        "--baud", type=int, default=115200, help="serial baud rate (default: %(default)s)"
+        "--baud",
+        type=_baud,
+        default=115200,
+        help="serial baud rate, 50 to 4000000 (default: %(default)s)",
     )
     record.set_defaults(run=_run_record)
 
@@ -304,7 +343,10 @@ def _build_parser() -> argparse.ArgumentParser:
         help="a camera index, a video file or a stream URL",
     )
     serve.add_argument(
-        "--baud", type=int, default=115200, help="serial baud rate (default: %(default)s)"
+        "--baud",
+        type=_baud,
+        default=115200,
+        help="serial baud rate, 50 to 4000000 (default: %(default)s)",
     )
     serve.add_argument(
         "--intrinsics",
@@ -337,9 +379,9 @@ def _console_options(command: argparse.ArgumentParser) -> None:
     )
     command.add_argument(
         "--seconds",
-        type=_finite,
+        type=_seconds,
         metavar="S",
-        help="stop after S seconds (default: run until Ctrl-C)",
+        help="stop after S seconds, > 0 (default: run until Ctrl-C)",
     )
     command.add_argument(
         "--token",

@@ -115,6 +115,12 @@ def test_infinite_distance_error_is_null_in_json():
         ["region", "--png", "out.txt"],
         ["simulate", "--seed", "-5", "--out", "x.mcap"],
         ["simulate", "--seed", "1.5", "--out", "x.mcap"],
+        ["decode", "loop://", "--count", "-1"],
+        ["decode", "loop://", "--seconds", "-1"],
+        ["decode", "loop://", "--baud", "0"],
+        ["serve", "--serial", "loop://", "--camera", "0", "--baud", "12"],
+        ["record", "--serial", "loop://", "--camera", "0", "--out", "x.mcap", "--baud", "-9600"],
+        ["demo", "--seconds", "0"],
     ],
 )
 def test_bad_arguments_get_one_line_and_exit_2(capsys, argv):
@@ -362,6 +368,9 @@ def wait_for_messages(page, timeout_s: float = 20.0) -> bool:
         (["region", "--rz", "400"], "RZ_T is -360 to 360 degrees, got 400"),
         (["region", "--png", "out.txt"], "name the file *.png"),
         (["simulate", "--seed", "-5", "--out", "x.mcap"], "a seed is 0 or more, got -5"),
+        (["serve", "--serial", "x", "--camera", "0", "--baud", "0"], "a baud rate is 50 to"),
+        (["decode", "loop://", "--count", "0"], "a count is 1 or more, got 0"),
+        (["demo", "--seconds", "-1"], "a duration is more than 0 s, got -1"),
     ],
 )
 def test_the_error_names_the_range(capsys, argv, said):
