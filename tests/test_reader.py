@@ -350,3 +350,24 @@ def test_decode_of_a_file_that_cannot_be_read_is_one_line(tmp_path):
     done = _cli("decode", "/proc/self/mem")
     assert done.returncode == 2 and done.stderr.count("\n") == 1
     assert "cannot read /proc/self/mem" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_a_port_not_there_yet_is_retried_and_each_try_said(estimator, tmp_path, caplog):
+    """The robot switched on later: the reader keeps trying, with backoff, a log line each time;
+    then the port appears and frames come."""
+    import logging
+
+    caplog.set_level(logging.WARNING, logger="console.sensors.reader")
+    link = tmp_path / "ttyLATER"
+    with SerialReader(str(link), estimator) as reader:
+        assert wait_for(lambda: caplog.text.count("trying again in") >= 3, 5.0)
+        tries = [r.getMessage() for r in caplog.records if "cannot open" in r.getMessage()]
+        assert all(str(link) in t and "No such file" in t for t in tries)
+        assert reader.health().state is LinkState.DISCONNECTED
+        sink = PtySink(link)
+        try:
+            with _Player(sink, stream(frames_for(estimator, _trajectory(2.0)))):
+                assert wait_for(lambda: reader.latest() is not None, 10.0)
+                assert reader.health().state is LinkState.CONNECTED
+        finally:
+            sink.close()

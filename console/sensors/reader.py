@@ -176,11 +176,12 @@ class SerialReader:
         while self._arrivals and self._arrivals[0] < now - RATE_WINDOW_S:
             self._arrivals.popleft()
 
-    def _set_state(self, state: LinkState, reason: str | None = None) -> None:
+    def _set_state(self, state: LinkState, reason: str | None = None, said: bool = False) -> None:
+        """The link's state; logged when it changes (``said``: the caller logs it itself)."""
         with self._lock:
             changed = (state, reason) != (self._state, self._reason)
             self._state, self._reason = state, reason
-        if changed:
+        if changed and not said:
             said = state if reason is None else f"{state}: {reason}"
             level = log.info if state is LinkState.CONNECTED else log.warning
             level("sensor link %s: %s", self.url, said)
@@ -201,7 +202,12 @@ class SerialReader:
             try:
                 port = open_port(self.url, self._baudrate)
             except (serial.SerialException, OSError, ValueError) as exc:
-                self._set_state(LinkState.DISCONNECTED, str(exc))
+                # a port not there yet (the robot switched on later) is retried, and each try
+                # is said: a log that goes quiet reads as a link that is fine
+                self._set_state(LinkState.DISCONNECTED, str(exc), said=True)
+                log.warning(
+                    "sensor link %s: cannot open: %s; trying again in %.1f s", self.url, exc, wait
+                )
                 self._stop.wait(wait)
                 wait = min(2 * wait, BACKOFF_S[1])
                 continue
