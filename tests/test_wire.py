@@ -5,6 +5,7 @@ import math
 import struct
 import zlib
 
+import pytest
 from cobs import cobs
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -137,13 +138,58 @@ def test_replay_after_a_reconnect_is_dropped_not_a_restart():
 
 
 def test_outage_longer_than_the_sequence_counter():
-    before, after = (
+    """Counted in full once the frame after the outage is vouched for by the next one (a frame
+    whose time jumped alone is a fault: test_one_frame_with_an_absurd_time_is_a_fault)."""
+    before, after, next_one = (
         frame(seq=100, t=1.00),
         frame(seq=(101 + 70_000) & 0xFFFF, t=1.00 + 70_001 * 0.01),
+        frame(seq=(102 + 70_000) & 0xFFFF, t=1.00 + 70_002 * 0.01),
     )
     steady = [frame(seq=90 + i, t=0.90 + i / 100) for i in range(10)]
-    out, counters = parse(b"".join(encode_frame(f) for f in steady + [before, after]))
+    out, counters = parse(b"".join(encode_frame(f) for f in steady + [before, after, next_one]))
     assert counters.dropped == 70_000 and counters.restarts == 0
+    assert out[-2:] == [after, next_one]  # both passed on, in order
+
+
+# a million seconds, and (within float rounding) the top of the 64-bit microsecond counter
+@pytest.mark.parametrize("absurd_s", [1e6, (2**64 - 10**6) / 1e6])
+def test_one_frame_with_an_absurd_time_is_a_fault(absurd_s):
+    """One CRC-valid frame whose board time jumps by a million seconds (or the counter's top),
+    the stream going on as before: one fault, not 10^8 to 10^18 frames dropped."""
+    steady = run(20)
+    absurd = frame(seq=20, t=absurd_s)
+    after = [frame(seq=21 + i, t=0.21 + i / 100) for i in range(10)]
+    out, counters = parse(b"".join(encode_frame(f) for f in steady + [absurd] + after))
+    assert counters.dropped == 0 and counters.restarts == 0
+    assert counters.corrupt == 1 and counters.impossible == 1
+    assert absurd not in out and len(out) == 30
+
+
+def test_a_board_restart_within_seconds_of_boot_is_a_restart_not_duplicates():
+    """The board boots, runs 1.5 s, restarts: sequence and clock from 0 again, new readings. Not
+    a replay of what came before (that is the same frames again, to the bit)."""
+    first = run(150)
+    again = [
+        frame(seq=i, t=i / 100, displacement=((300_000 + 50 * i) / 1e6, 0.2, 0.3, 0.05))
+        for i in range(100)
+    ]
+    out, counters = parse(b"".join(encode_frame(f) for f in first + again))
+    assert counters.restarts == 1 and counters.duplicates == 0 and counters.dropped == 0
+    assert len(out) == 250
+
+
+def test_a_clock_step_back_with_the_sequence_reset_is_a_restart():
+    steady = [frame(seq=5_000 + i, t=50.0 + i / 100) for i in range(50)]
+    reset = [frame(seq=i, t=49.8 + i / 100, displacement=(0.4, 0.2, 0.3, 0.05)) for i in range(20)]
+    out, counters = parse(b"".join(encode_frame(f) for f in steady + reset))
+    assert counters.restarts == 1 and counters.duplicates == 0 and len(out) == 70
+
+
+def test_a_replay_after_a_reconnect_is_dropped_as_duplicates():
+    frames = run(100)
+    out, counters = parse(b"".join(encode_frame(f) for f in frames + frames[60:] + run(20, 100)))
+    assert counters.duplicates == 40 and counters.restarts == 0 and counters.dropped == 0
+    assert [f.sequence for f in out] == list(range(120))
 
 
 def test_restart_with_a_later_clock_is_still_a_restart():

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import struct
 import zlib
+from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -26,9 +27,13 @@ _CRC = struct.Struct("<I")
 FRAME_BYTES = _BODY.size + _CRC.size  # 47 before stuffing
 ENCODED_BYTES = FRAME_BYTES + 1  # COBS adds one byte to a frame this short
 MAX_CHUNK_BYTES = 4 * ENCODED_BYTES  # longer without a delimiter: garbage, drop it
-# A frame from up to this far back in board time is a replay (sent again after
-# a reconnect) and is dropped; from farther back, the board has restarted.
+# A frame from up to this far back in board time that is one already taken in,
+# to the bit, is a replay (sent again after a reconnect) and is dropped; any
+# other frame from the past means the board restarted.
 REPLAY_WINDOW_S = 2.0
+# A frame after which the next one continues within this (board time) vouches for
+# its own time: one that jumped and the next did not was a fault.
+FOLLOW_S = 1.0
 
 # The integer fields count micro-units (um, urad, us).
 PER_UNIT = 1_000_000
@@ -134,6 +139,11 @@ class FrameParser:
     _last_sequence: int | None = None
     _last_time_s: float = -1.0
     _period_s: float | None = None  # the board's frame period, learnt from consecutive frames
+    # a frame whose board time jumped past what its sequence number says, until the next one
+    _suspect: SensorFrame | None = None
+    # the frames taken in over the last REPLAY_WINDOW_S of board time, by sequence number
+    _recent: dict[int, SensorFrame] = field(default_factory=dict)
+    _recent_order: deque[SensorFrame] = field(default_factory=deque)
 
     def feed(self, data: bytes) -> list[SensorFrame]:
         counters = self.counters
@@ -162,8 +172,7 @@ class FrameParser:
                 self._started = self._lost = True
                 continue
             self._started = True
-            if self._accept(frame):
-                frames.append(frame)
+            frames.extend(self._take(frame))
         del buffer[:start]
         if len(buffer) > MAX_CHUNK_BYTES:  # no delimiter for too long: noise, or a wrong baud rate
             buffer.clear()
@@ -181,37 +190,89 @@ class FrameParser:
         self._buffer.clear()
         self._started = self._skipping = False
 
-    def _accept(self, frame: SensorFrame) -> bool:
-        """Sequence bookkeeping; False for a frame not to pass on (a duplicate, a stale replay)."""
+    def _take(self, frame: SensorFrame) -> list[SensorFrame]:
+        """The frames to pass on now that ``frame`` came: none, it, or a held one and it."""
+        suspect, self._suspect = self._suspect, None
+        if suspect is None:
+            return self._classify(frame)
+        if self._continues(frame, suspect):  # the jump was real: a long outage
+            return [self._accept(suspect, self._outage_gap(suspect)), *self._take(frame)]
+        # one frame whose board time no outage explains, the next back on the old count: a fault
+        # (CRC-valid, its time impossible), and its sequence number was seen, not dropped
+        self.counters.corrupt += 1
+        self.counters.impossible += 1
+        return self._classify(frame, seen_between=1)
+
+    def _classify(self, frame: SensorFrame, seen_between: int = 0) -> list[SensorFrame]:
+        """Sequence bookkeeping against the last frame taken in: pass it on, drop it (a
+        replay), or hold it (its time jumped further than its sequence number says)."""
         counters = self.counters
-        if self._last_sequence is not None:
+        if self._last_sequence is None:
+            return [self._accept(frame, 0)]
+        elapsed = frame.board_time_s - self._last_time_s
+        ahead = (frame.sequence - self._last_sequence) & 0xFFFF
+        if elapsed < 0.0 or (elapsed == 0.0 and not 0 < ahead < 0x8000):
+            if elapsed >= -REPLAY_WINDOW_S and self._recent.get(frame.sequence) == frame:
+                counters.duplicates += 1  # the same frame again (a replay after a reconnect)
+                return []
+            # back in time, not a frame seen: the board restarted (its sequence reset, or its
+            # clock stepped back), within seconds of boot too
+            counters.restarts += 1
+            self._rebase()
+            return [self._accept(frame, 0)]
+        gap = (frame.sequence - self._last_sequence - 1) & 0xFFFF
+        if self._period_s is not None:
+            missing = elapsed / self._period_s - 1.0  # what the board's clock says went missing
+            tolerance = max(10.0, 0.1 * missing)
+            if gap > missing + tolerance:
+                # far more numbers skipped than time passed: it restarted
+                counters.restarts += 1
+                self._rebase()
+                return [self._accept(frame, 0)]
+            if missing - gap > tolerance:
+                # more time than numbers: an outage longer than the counter's turn, or one frame
+                # with a wrong time; the next frame says which
+                self._suspect = frame
+                return []
+        elif gap == 0:
+            self._period_s = elapsed
+        return [self._accept(frame, max(0, gap - seen_between))]
+
+    def _continues(self, frame: SensorFrame, previous: SensorFrame) -> bool:
+        """``frame`` follows ``previous`` closely, in its sequence and in board time."""
+        ahead = (frame.sequence - previous.sequence) & 0xFFFF
+        return 0 < ahead < 0x8000 and 0.0 < frame.board_time_s - previous.board_time_s <= FOLLOW_S
+
+    def _outage_gap(self, frame: SensorFrame) -> int:
+        """Frames missing before ``frame``, its sequence counter's full turns included."""
+        gap = (frame.sequence - self._last_sequence - 1) & 0xFFFF
+        missing = (frame.board_time_s - self._last_time_s) / self._period_s - 1.0
+        return gap + 0x10000 * max(0, round((missing - gap) / 0x10000))
+
+    def _rebase(self) -> None:
+        """A new run of the board's counts: no frame before it can come again as a replay."""
+        self._recent.clear()
+        self._recent_order.clear()
+
+    def _accept(self, frame: SensorFrame, dropped: int) -> SensorFrame:
+        counters = self.counters
+        counters.dropped += dropped
+        if self._last_sequence is not None and self._period_s is not None and dropped == 0:
             elapsed = frame.board_time_s - self._last_time_s
-            behind = (self._last_sequence - frame.sequence) & 0xFFFF
-            if -REPLAY_WINDOW_S <= elapsed <= 0.0 and behind < 0x8000:
-                # the same or a recent frame again (a replay after a reconnect)
-                counters.duplicates += 1
-                return False
-            if elapsed < 0.0:
-                counters.restarts += 1  # the board's clock went back: a new run of sequence numbers
-            else:
-                gap = (frame.sequence - self._last_sequence - 1) & 0xFFFF
-                if self._period_s is not None:
-                    # what the board's clock says went missing
-                    missing = elapsed / self._period_s - 1.0
-                    if gap > missing + max(10.0, 0.1 * missing):
-                        # far more numbers skipped than time passed: it restarted
-                        counters.restarts += 1
-                        gap = 0
-                    else:  # an outage longer than the sequence counter: add its full turns
-                        gap += 0x10000 * max(0, round((missing - gap) / 0x10000))
-                elif gap == 0 and elapsed > 0.0:
-                    self._period_s = elapsed
-                counters.dropped += gap
-                if gap == 0 and elapsed > 0.0 and self._period_s is not None:
-                    self._period_s += 0.05 * (elapsed - self._period_s)
+            if 0.0 < elapsed < 2.0 * self._period_s:  # consecutive: the period, tracked
+                self._period_s += 0.05 * (elapsed - self._period_s)
         self._last_sequence, self._last_time_s = frame.sequence, frame.board_time_s
+        # the frames of the replay window, to tell a frame sent again from a new one
+        self._recent[frame.sequence] = frame
+        self._recent_order.append(frame)
+        while self._recent_order and (
+            frame.board_time_s - self._recent_order[0].board_time_s > REPLAY_WINDOW_S
+        ):
+            old = self._recent_order.popleft()
+            if self._recent.get(old.sequence) is old:
+                del self._recent[old.sequence]
         counters.frames += 1
         if self._lost:
             counters.resyncs += 1
             self._lost = False
-        return True
+        return frame
