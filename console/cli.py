@@ -237,7 +237,7 @@ def _build_parser() -> argparse.ArgumentParser:
     decode.add_argument(
         "source",
         metavar="SOURCE",
-        help="a file, a device path, or socket://, rfc2217://, loop:// URL",
+        help="a file, a device path, or a socket://host:port (or hwgrep://, loop://) URL",
     )
     decode.add_argument("--json", action="store_true", help="one JSON object per line")
     decode.add_argument(
@@ -334,7 +334,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "--serial",
         required=True,
         metavar="URL",
-        help="a device path or pyserial URL (socket://, rfc2217://)",
+        help="a device path or a socket://host:port URL (hwgrep:// too; not rfc2217://)",
     )
     serve.add_argument(
         "--camera",

@@ -371,3 +371,73 @@ def test_a_port_not_there_yet_is_retried_and_each_try_said(estimator, tmp_path, 
                 assert reader.health().state is LinkState.CONNECTED
         finally:
             sink.close()
+
+
+def test_nothing_goes_out_on_any_kind_of_port(estimator, tmp_path):
+    """A device (a pty: its other end is what the robot's side would receive) and socket:// (a
+    serial server's TCP port): the reader takes frames in and not one byte comes out."""
+    import os
+    import socket
+
+    data = b"".join(chunk.data for chunk in stream(frames_for(estimator, _trajectory(1.0))))
+    # a device: the pty's other end holds whatever the reader would send
+    master, slave = os.openpty()
+    import tty
+
+    tty.setraw(slave)
+    device = os.ttyname(slave)
+    # a serial server: a TCP listener that sends the stream and keeps what it is sent
+    server = socket.create_server(("127.0.0.1", 0))
+    received = bytearray()
+    done = threading.Event()
+
+    def serve() -> None:
+        conn, _ = server.accept()
+        conn.sendall(data)
+        conn.settimeout(0.1)
+        while not done.is_set():
+            try:
+                chunk = conn.recv(4096)
+            except TimeoutError:
+                continue
+            if not chunk:
+                break
+            received.extend(chunk)
+        conn.close()
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    url = f"socket://127.0.0.1:{server.getsockname()[1]}"
+    with SerialReader(url, estimator) as by_socket, SerialReader(device, estimator) as by_device:
+        # once open (opening a port flushes what waited in it)
+        assert wait_for(lambda: by_device.health().state is LinkState.CONNECTED, 10.0)
+        os.write(master, data)
+        assert wait_for(lambda: by_socket.health().counters.frames > 50, 10.0)
+        assert wait_for(lambda: by_device.health().counters.frames > 50, 10.0)
+        time.sleep(0.3)
+    done.set()
+    thread.join(2.0)
+    server.close()
+    readable, _, _ = select.select([master], [], [], 0.2)
+    sent_to_device = os.read(master, 4096) if readable else b""
+    os.close(master)
+    os.close(slave)
+    assert bytes(received) == b"" and sent_to_device == b""
+
+
+@pytest.mark.parametrize(
+    ("url", "said"),
+    [
+        ("rfc2217://127.0.0.1:2217", "RFC 2217 negotiates the port's settings"),
+        ("spy://127.0.0.1:2217", "this console opens a device path, or socket://"),
+        (
+            "alt:///dev/ttyS0?class=PosixPollSerial",
+            "this console opens a device path, or socket://",
+        ),
+    ],
+)
+def test_a_url_whose_protocol_sends_bytes_is_refused(estimator, url, said):
+    with pytest.raises(PortError, match=said):
+        SerialReader(url, estimator)
+    done = _cli("decode", url)
+    assert done.returncode == 2 and said in done.stderr and done.stderr.count("\n") == 1

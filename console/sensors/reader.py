@@ -1,9 +1,13 @@
 """The serial link to the robot: read the sensor stream off the caller's thread, reconnect, report
 health.
 
-Built on pyserial's ``serial_for_url``, so a device path, ``socket://``,
-``rfc2217://`` and ``loop://`` all work. The reader only ever reads: nothing
-is written to the port. The latest joint state and the link's health are
+Built on pyserial's ``serial_for_url``: a device path, ``socket://`` (a
+serial server's raw TCP port), ``hwgrep://`` (a device found by its name) and
+``loop://`` (tests) work. The reader only ever reads: nothing is written to
+the port. ``rfc2217://`` is refused: the protocol itself sends telnet option
+negotiation (the port settings) to the terminal server, towards the robot's
+side, and the console sends nothing there; ``spy://`` and ``alt://`` wrap
+the above and add nothing a station needs. The latest joint state and the link's health are
 published as immutable snapshots that any thread may take at any time.
 """
 
@@ -35,8 +39,25 @@ class PortError(ValueError):
     """A serial URL that can never work (unknown protocol, malformed)."""
 
 
+# pyserial URL schemes the console opens: none of them sends a byte when only read
+READ_ONLY_SCHEMES = ("socket", "hwgrep", "loop")
+
+
 def check_url(url: str) -> None:
-    """Raise :class:`PortError` with a clear message for a URL that can never work."""
+    """Raise :class:`PortError` with a clear message for a URL that can never work, or one
+    whose protocol would send bytes towards the robot."""
+    scheme = url.split("://", 1)[0].lower() if "://" in url else None
+    if scheme == "rfc2217":
+        raise PortError(
+            f"not opened: {url!r}: RFC 2217 negotiates the port's settings with the terminal "
+            "server, sending bytes towards the robot, and this console sends nothing there; "
+            "use the server's raw TCP port: socket://host:port"
+        )
+    if scheme is not None and scheme not in READ_ONLY_SCHEMES:
+        opens = ", ".join(s + "://" for s in READ_ONLY_SCHEMES)
+        raise PortError(
+            f"not a serial port or URL: {url!r} (this console opens a device path, or {opens})"
+        )
     try:
         port = serial.serial_for_url(url, do_not_open=True)
         # do_not_open skips the protocol's own URL parsing (socket://host:port etc.): run it now
