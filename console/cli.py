@@ -554,7 +554,7 @@ def _run_decode(args: argparse.Namespace) -> int:
     from console.config import load_calibration
     from console.core.sensing import JointEstimator
     from console.sensors import report
-    from console.sensors.reader import PortError, check_url, open_port
+    from console.sensors.reader import PortError, check_url, open_port, read_chunk
     from console.sensors.wire import FrameParser
 
     robot = _load(DEFAULT_ATTACHMENT)[0]
@@ -598,7 +598,7 @@ def _run_decode(args: argparse.Namespace) -> int:
                     deadline is None or time.monotonic() < deadline
                 ):
                     try:
-                        data = port.read(max(1, port.in_waiting))
+                        data = read_chunk(port)
                     except OSError as exc:
                         print(f"demolition-console: link lost: {exc}", file=sys.stderr)
                         break

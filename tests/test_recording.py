@@ -261,3 +261,49 @@ def test_record_command_ends_cleanly_on_ctrl_c(estimator, tmp_path):
     assert session.complete  # summary and index written on Ctrl-C
     assert len(session.serial) > 10 and len(session.images) > 5
     assert FrameParser().feed(b"".join(d for _, d in session.serial))
+
+
+def test_a_socket_stream_is_recorded_in_blocks_not_bytes(robot, short_session, estimator, tmp_path):
+    """socket:// says only 0 or 1 byte waiting: read so, 10 s of a 4.9 kB/s stream was 48,902
+    one-byte messages. Read what is there: about one message per chunk the server sent."""
+    import socket
+
+    from console.recording.replay import ReplayCamera
+
+    path, _ = short_session
+    original = read_session(path)
+    chunks = [data for _, data in original.serial][:300]
+    server = socket.create_server(("127.0.0.1", 0))
+
+    def serve() -> None:
+        conn, _ = server.accept()
+        time.sleep(0.3)  # the reader has the port open: nothing is flushed away
+        for data in chunks:
+            conn.sendall(data)
+            time.sleep(0.003)
+        time.sleep(0.5)
+        conn.close()
+
+    threading.Thread(target=serve, daemon=True).start()
+    out = tmp_path / "socket.mcap"
+    camera = ReplayCamera("none", time.monotonic).start()
+    recorder = Recorder(
+        SessionWriter(out, robot=robot.name, attachment="breaker_hammer"),
+        f"socket://127.0.0.1:{server.getsockname()[1]}",
+        camera,
+        robot=robot,
+        estimator=estimator,
+        attachments=[load_attachment(n) for n in attachment_names()],
+        intrinsics=CAMERA,
+        tracking=load_tracking(),
+    ).start()
+    sent = sum(len(c) for c in chunks)
+    try:
+        assert wait_for(lambda: recorder.reader.health().counters.bytes >= sent, 20.0)
+    finally:
+        recorder.stop()
+        camera.stop()
+        server.close()
+    recorded = read_session(out)
+    assert b"".join(d for _, d in recorded.serial) == b"".join(chunks)  # every byte, in order
+    assert len(recorded.serial) <= 2 * len(chunks), (len(recorded.serial), len(chunks), sent)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import select
 import threading
 import time
 from collections.abc import Callable
@@ -31,6 +32,7 @@ log = logging.getLogger(__name__)
 RATE_WINDOW_S = 2.0  # the frame rate shown is over this much recent time
 BACKOFF_S = (0.1, 2.0)  # first and longest wait between reconnection attempts
 READ_TIMEOUT_S = 0.05
+READ_BLOCK_BYTES = 65536  # at most per read: far more than a 100 Hz link delivers in a tick
 # arrivals kept for arrivals_after: well over the readings of one slow tick at 100 Hz
 PUBLISHED_KEPT = 64
 
@@ -69,8 +71,24 @@ def check_url(url: str) -> None:
 
 
 def open_port(url: str, baudrate: int) -> serial.SerialBase:
-    """Open for reading; raises serial.SerialException with the OS's reason."""
-    return serial.serial_for_url(url, baudrate=baudrate, timeout=READ_TIMEOUT_S)
+    """Open for reading; raises serial.SerialException with the OS's reason.
+
+    A socket is opened non-blocking: its ``in_waiting`` says only 0 or 1, so
+    ``read_chunk`` waits for it with select and then takes all that is there.
+    """
+    timeout = 0 if url.lower().startswith("socket://") else READ_TIMEOUT_S
+    return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout)
+
+
+def read_chunk(port: serial.SerialBase) -> bytes:
+    """What the port holds now, in one read (b"" after READ_TIMEOUT_S with nothing): a device
+    says how much waits; a socket (opened non-blocking) is waited for, then read up to
+    READ_BLOCK_BYTES. One byte per call would be one recorded message per byte."""
+    if port.timeout == 0:
+        ready, _, _ = select.select([port], [], [], READ_TIMEOUT_S)
+        # select said readable: a read with nothing is the far end gone (pyserial raises)
+        return port.read(READ_BLOCK_BYTES) if ready else b""
+    return port.read(max(1, port.in_waiting))
 
 
 class SerialReader:
@@ -256,7 +274,7 @@ class SerialReader:
         """Read until stopped or the port fails (raises); True if any frame was accepted."""
         got_frames = False
         while not self._stop.is_set():
-            data = port.read(max(1, port.in_waiting))
+            data = read_chunk(port)
             if not data:
                 continue
             now = self._clock()
