@@ -205,6 +205,7 @@ class ConsoleApp:
             estimate.T_base_camera if camera_recent else None,
             None if estimate is None else PanelImage(estimate.index, estimate.panel_jpeg),
             self.clock.paused,
+            reading is None or reading.age_s > self.configs.tolerances.stale_after_s,
         )
         if state.guidance.stage is Stage.DONE and (
             self.state is None or self.state.guidance.stage is not Stage.DONE

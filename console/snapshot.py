@@ -30,3 +30,5 @@ class ConsoleSnapshot:
     T_base_camera: np.ndarray | None  # {C} through the reference tag; None unless seen lately
     camera_image: PanelImage | None  # None before the first camera frame
     paused: bool = False  # a paused replay: the session as it was, neither live nor stale
+    # no sensor frame for longer than the tolerance (or none yet): its rate is not shown as live
+    sensors_stale: bool = False

@@ -512,3 +512,41 @@ def test_the_estimate_keeps_each_pose_in_its_own_frame(robot, hammer, setup):
         update = pipeline.process(CameraJob(i, 0.25 * i, image, None, PREPARATION, change=1))
     expected = solve_for_tee(robot, hammer, update.estimate.tracked.T_base_tee)
     assert update.solution.base_target.tee_target == expected.base_target.tee_target
+
+
+def _sighting(located: bool, problem: str | None = None):
+    from console.core.tracking import Sighting
+
+    pose = np.eye(4) if located else None
+    return Sighting("breaker_hammer" if located else None, pose, (), (), (), problem)
+
+
+def _tracked(state):
+    from console.core.tracking import TrackedPose
+
+    pose = np.eye(4) if state.value == "tracking" else None
+    age = None if state.value == "waiting" else 0.1
+    return TrackedPose(state, "breaker_hammer", pose, age, 0)
+
+
+@pytest.mark.parametrize(
+    ("located", "state", "fresh", "said", "good"),
+    [
+        (True, "tracking", True, "breaker_hammer located", True),
+        (False, "tracking", True, "breaker_hammer located (held)", True),
+        (True, "waiting", True, "breaker_hammer seen, confirming", False),
+        (True, "lost", True, "breaker_hammer seen, confirming", False),
+        (True, "tracking", False, "breaker_hammer seen; sensor data stale: not placed", False),
+        (False, "lost", True, "the attachment is not in view", False),
+        (False, "waiting", True, "", False),
+    ],
+)
+def test_the_image_says_what_the_panel_says(located, state, fresh, said, good):
+    """One source of truth: the image's banner is the tracked attachment's state (the panel's),
+    not "located" from the image alone while the panel says it is not in view."""
+    from console.camera.annotate import banner
+    from console.core.tracking import TrackState
+
+    assert banner(_sighting(located), _tracked(TrackState(state)), fresh) == (said, good)
+    problem = "the reference tag on the quick-hitch is not in view"
+    assert banner(_sighting(False, problem), _tracked(TrackState(state)), fresh) == (problem, False)

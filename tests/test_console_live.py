@@ -196,6 +196,8 @@ def test_serial_link_drops_and_returns(live):
     panel = _panel(app)
     assert "guidance paused: sensor data is stale" in panel
     assert "θ2 N/A" in panel and "forward N/A" in panel  # not the last numbers, shown as if live
+    assert wait_for(lambda: "Hz" not in app.view.link.content, 2.0), app.view.link.content
+    assert "last frame" in app.view.link.content  # the rate of frames that do not come: not shown
     assert _ticks_on(app, 0.5)  # the page keeps updating (ages, states) while the link is down
 
     relay.up()
@@ -440,3 +442,57 @@ def test_ticks_draw_on_the_servers_loop_and_do_not_hang_once_it_stops(live):
     assert all(
         d is None for _, d, _ in list(app.observer.entries)[-10:]
     )  # and none counted as drawn
+
+
+def test_garbage_on_the_link_ages_the_data_by_the_clock(tmp_path):
+    """Bytes keep coming but no frame: the link's age grows with wall time (not with ticks or
+    chunks), the panel says stale within the tolerance and shows no rate, the corrupt count
+    climbs."""
+    from console.recording.replay import ReplayCamera
+    from console.sensors.pty import PtySink
+    from console.sensors.simulator import Trajectory, frames_for, stream
+
+    configs = load_console_configs()
+    sink = PtySink(tmp_path / "tty")
+    reader = SerialReader(str(sink.link), configs.estimator).start()
+    camera = ReplayCamera("none", time.monotonic).start()
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    app = build_console(
+        server, configs, reader, camera, read_session(demo_path()).intrinsics
+    ).start()
+    stop = threading.Event()
+    try:
+        assert wait_for(lambda: reader.health().state.value == "connected", 5.0)
+        t = np.arange(0.0, 0.5, 0.01)
+        pose = np.tile(np.radians([0, 87.3, -99.6, -58.6, 103.5]), (t.size, 1))
+        for chunk in stream(frames_for(configs.estimator, Trajectory(t, pose))):
+            sink.write(chunk.data)
+            time.sleep(0.01)
+        assert wait_for(lambda: app.state is not None and app.state.joints_rad is not None, 5.0)
+        rng = np.random.default_rng(0)
+
+        def garbage() -> None:
+            while not stop.is_set():
+                sink.write(rng.integers(1, 256, 200, dtype=np.uint8).tobytes() + b"\x00")
+                time.sleep(0.005)
+
+        threading.Thread(target=garbage, daemon=True).start()
+        started = time.monotonic()
+        ages = []
+        for _ in range(8):
+            time.sleep(0.25)
+            ages.append((time.monotonic() - started, reader.health().last_frame_age_s))
+        # the age keeps up with the clock: within a tick of it, never standing still
+        assert all(age >= elapsed - 0.1 for elapsed, age in ages), ages
+        assert all(b[1] > a[1] for a, b in zip(ages, ages[1:], strict=False)), ages
+        link = app.view.link.content
+        assert "**stale**" in link and "Hz" not in link, link
+        assert app.state.guidance.why_not_live == "sensor data is stale"
+        assert reader.health().counters.corrupt > 20
+    finally:
+        stop.set()
+        app.stop()
+        reader.stop()
+        camera.stop()
+        server.stop()
+        sink.close()

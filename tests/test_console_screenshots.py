@@ -344,6 +344,9 @@ def test_a_silent_link_greys_the_robot_at_its_last_pose(shots):
     assert (
         shot.state.joints_rad is None and "θ2 N/A" in shot.text and "guidance paused" in shot.text
     )
+    # the link, open but silent, says stale, with no rate of frames that do not come
+    link_line = next(line for line in shot.text.splitlines() if line.startswith("Sensor link"))
+    assert "connected, stale: no frame for 1." in link_line and "Hz" not in link_line, link_line
     # the robot is still drawn where it last was, but grey: none of its blue shows, as it does when
     # live
     assert robot_blue_px(live.png) > 3000 and robot_blue_px(shot.png) < 0.05 * robot_blue_px(

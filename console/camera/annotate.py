@@ -12,7 +12,7 @@ import numpy as np
 
 from console.camera.detect import TagObservation
 from console.camera.intrinsics import CameraIntrinsics
-from console.core.tracking import Sighting, TagRegistry
+from console.core.tracking import WAITING, Sighting, TagRegistry, TrackedPose, TrackState
 
 PANEL_WIDTH_PX = 640  # wide enough to read the tag ids, small enough to send at the camera's rate
 USED_BGR, UNUSED_BGR, UNKNOWN_BGR = (60, 220, 60), (0, 160, 255), (60, 60, 255)
@@ -38,14 +38,32 @@ def _draw_axes(
         cv2.line(out, origin, end, colour, width, cv2.LINE_AA)
 
 
+def banner(sighting: Sighting, tracked: TrackedPose, joints_fresh: bool) -> tuple[str, bool]:
+    """The image's status line, and whether it is good news: what the console makes of the
+    attachment (the tracked pose, as the panel says it), not what this image alone shows."""
+    if sighting.problem is not None:
+        return sighting.problem, False
+    if sighting.T_hitch_tee is not None and not joints_fresh:
+        return f"{sighting.attachment} seen; sensor data stale: not placed", False
+    if tracked.state is TrackState.TRACKING:
+        held = sighting.T_hitch_tee is None  # not in this frame: the track holds it a moment
+        return f"{tracked.attachment} located" + (" (held)" if held else ""), True
+    if sighting.T_hitch_tee is not None:  # the tracker waits for frames that agree
+        return f"{sighting.attachment} seen, confirming", False
+    return ("the attachment is not in view" if tracked.state is TrackState.LOST else ""), False
+
+
 def annotated_image(
     image_bgr: np.ndarray,
     observations: tuple[TagObservation, ...],
     sighting: Sighting,
     registry: TagRegistry,
     camera: CameraIntrinsics,
+    tracked: TrackedPose = WAITING,
+    joints_fresh: bool = True,
 ) -> np.ndarray:
-    """A copy of the image with the detections drawn, at most PANEL_WIDTH_PX wide, as RGB."""
+    """A copy of the image with the detections drawn, at most PANEL_WIDTH_PX wide, as RGB; its
+    status line says what the console makes of the attachment (``tracked``)."""
     out = image_bgr.copy() if image_bgr.ndim == 3 else cv2.cvtColor(image_bgr, cv2.COLOR_GRAY2BGR)
     line = max(1, round(out.shape[1] / PANEL_WIDTH_PX))  # about 2 px wide once scaled down
     for o in observations:
@@ -68,12 +86,9 @@ def annotated_image(
             line,
             cv2.LINE_AA,
         )
-    status = sighting.problem or (
-        f"{sighting.attachment} located" if sighting.T_hitch_tee is not None else ""
-    )
+    status, ok = banner(sighting, tracked, joints_fresh)
     if status:
         cv2.rectangle(out, (0, 0), (out.shape[1], 28 * line), (20, 20, 20), -1)
-        ok = sighting.T_hitch_tee is not None and sighting.problem is None
         cv2.putText(
             out,
             status,

@@ -104,7 +104,13 @@ class CameraEstimator:
         tracked = self._tracker_for(job.change).update(job.at_s, seen)
         panel = panel_jpeg(
             annotated_image(
-                image, report.observations, sighting, self.locator.registry, self.intrinsics
+                image,
+                report.observations,
+                sighting,
+                self.locator.registry,
+                self.intrinsics,
+                tracked,
+                joints is not None and bool(np.isfinite(joints).all()),
             )
         )
         return CameraEstimate(

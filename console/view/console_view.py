@@ -27,6 +27,7 @@ from console.core.transforms import inverse_transform
 from console.description.shapes import RobotShape
 from console.description.urdf import HITCH_LINK, REFERENCE_TAG_LINK
 from console.reports import markdown_table, timing_table
+from console.sensors.source import LinkState
 from console.snapshot import ConsoleSnapshot
 from console.station import Station
 from console.view import liveness, viser_private
@@ -452,10 +453,13 @@ class ConsoleView:
             )
         else:
             age = _fmt(link.last_frame_age_s, "s", 1.0, 2)
-            link_text = (
-                f"**Sensor link** {link}: {link.rate_hz:.0f} Hz, age {age}, "
-                f"corrupt {link.counters.corrupt}, dropped {link.counters.dropped}"
-            )
+            counts = f"corrupt {link.counters.corrupt}, dropped {link.counters.dropped}"
+            if not snapshot.sensors_stale:
+                link_text = f"**Sensor link** {link}: {link.rate_hz:.0f} Hz, age {age}, {counts}"
+            elif link.state is LinkState.CONNECTED:  # open, but silent: the data is stale
+                link_text = f"**Sensor link** connected, **stale**: no frame for {age}, {counts}"
+            else:  # down: the rate of frames that no longer come is not shown
+                link_text = f"**Sensor link** {link}: last frame {age} ago, {counts}"
         if camera is None:
             camera_text = f"**Camera** {NA}"
         elif snapshot.paused:  # no new frames because none are played, not a stalled camera
@@ -477,7 +481,14 @@ def _panel_shape(snapshot: ConsoleSnapshot) -> tuple:
     if link is not None:
         counters = link.counters
         age_known = link.last_frame_age_s is not None
-        link_shape = (link.state, link.reason, counters.corrupt, counters.dropped, age_known)
+        link_shape = (
+            link.state,
+            link.reason,
+            counters.corrupt,
+            counters.dropped,
+            age_known,
+            snapshot.sensors_stale,
+        )
     camera_shape = None if camera is None else (camera.state, camera.reason)
     return (
         g.stage,
