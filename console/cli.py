@@ -185,13 +185,34 @@ def check_listen_address(host: str, port: int) -> None:
                 raise UsageError(f"cannot listen on {host}:{port}: {why}") from None
 
 
+LOG_LEVELS = ("debug", "info", "warning", "error")
+# the long-running commands say what their links, camera and reports do; the others only trouble
+CHATTY = ("demo", "serve", "record")
+
+
+def _logging_options() -> argparse.ArgumentParser:
+    """``--log-level`` for every command (logs go to stderr; stdout is the command's output)."""
+    options = argparse.ArgumentParser(add_help=False)
+    options.add_argument(
+        "--log-level",
+        choices=LOG_LEVELS,
+        metavar="LEVEL",
+        help="debug, info, warning or error (default: info for demo, serve and record, "
+        "warning for the rest)",
+    )
+    return options
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="demolition-console", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    logs = _logging_options()
 
     plan = commands.add_parser(
-        "plan", help="docking point of joint {4} and the joint angles for a {T} pose"
+        "plan",
+        parents=[logs],
+        help="docking point of joint {4} and the joint angles for a {T} pose",
     )
     plan.add_argument("x_t", type=_distance, metavar="X_T", help="{T} ahead of the base, metres")
     plan.add_argument("z_t", type=_distance, metavar="Z_T", help="{T} above the base, metres")
@@ -209,7 +230,11 @@ def _build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--json", action="store_true", help="print one JSON object")
     plan.set_defaults(run=_run_plan)
 
-    region = commands.add_parser("region", help="where to park the base: the paper's Figure 7 map")
+    region = commands.add_parser(
+        "region",
+        parents=[logs],
+        help="where to park the base: the paper's Figure 7 map",
+    )
     region.add_argument(
         "--rz",
         type=_angle_deg,
@@ -232,7 +257,9 @@ def _build_parser() -> argparse.ArgumentParser:
     region.set_defaults(run=_run_region)
 
     decode = commands.add_parser(
-        "decode", help="decode the robot's sensor stream: a file of raw bytes or a serial URL"
+        "decode",
+        parents=[logs],
+        help="decode the robot's sensor stream: a file of raw bytes or a serial URL",
     )
     decode.add_argument(
         "source",
@@ -255,14 +282,18 @@ def _build_parser() -> argparse.ArgumentParser:
     decode.set_defaults(run=_run_decode)
 
     locate = commands.add_parser(
-        "locate", help="the tags in camera images, and the attachment's {T} in {W}"
+        "locate",
+        parents=[logs],
+        help="the tags in camera images, and the attachment's {T} in {W}",
     )
     locate.add_argument("images", nargs="+", metavar="IMAGE", help="image files (png, jpg, ...)")
     locate.add_argument("--json", action="store_true", help="one JSON object per image")
     locate.set_defaults(run=_run_locate)
 
     calibrate = commands.add_parser(
-        "calibrate", help="camera intrinsics from images of the printed ChArUco board"
+        "calibrate",
+        parents=[logs],
+        help="camera intrinsics from images of the printed ChArUco board",
     )
     calibrate.add_argument(
         "images",
@@ -276,7 +307,9 @@ def _build_parser() -> argparse.ArgumentParser:
     calibrate.set_defaults(run=_run_calibrate)
 
     simulate = commands.add_parser(
-        "simulate", help="make a recording of a simulated guided attachment change"
+        "simulate",
+        parents=[logs],
+        help="make a recording of a simulated guided attachment change",
     )
     simulate.add_argument(
         "--out", type=Path, required=True, metavar="FILE", help="the MCAP file to write"
@@ -290,7 +323,9 @@ def _build_parser() -> argparse.ArgumentParser:
     simulate.set_defaults(run=_run_simulate)
 
     record = commands.add_parser(
-        "record", help="record the robot's serial stream and the camera, until Ctrl-C"
+        "record",
+        parents=[logs],
+        help="record the robot's serial stream and the camera, until Ctrl-C",
     )
     record.add_argument(
         "--serial", required=True, metavar="URL", help="a device path or pyserial URL"
@@ -313,7 +348,11 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     record.set_defaults(run=_run_record)
 
-    demo = commands.add_parser("demo", help="the console on a recorded session (no robot needed)")
+    demo = commands.add_parser(
+        "demo",
+        parents=[logs],
+        help="the console on a recorded session (no robot needed)",
+    )
     demo.add_argument(
         "--recording", type=Path, metavar="FILE", help="an MCAP session (default: the shipped demo)"
     )
@@ -328,7 +367,9 @@ def _build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(run=_run_demo)
 
     serve = commands.add_parser(
-        "serve", help="the console on the live robot: its serial stream and the camera"
+        "serve",
+        parents=[logs],
+        help="the console on the live robot: its serial stream and the camera",
     )
     serve.add_argument(
         "--serial",
@@ -781,16 +822,18 @@ def _console_configs() -> ConsoleConfigs:
         raise UsageError(str(exc)) from None
 
 
-def _log_to_stderr() -> None:
-    """Link, camera and report events as log lines (the panel shows the same as states)."""
+def _log_to_stderr(level: str) -> None:
+    """Link, camera and report events as log lines on stderr (the panel shows the same as
+    states), at ``level`` and above."""
     import logging
 
     logging.basicConfig(
-        level=logging.INFO,
+        level=level.upper(),
         stream=sys.stderr,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    logging.getLogger("websockets").setLevel(logging.WARNING)
+    # the web server's connection lines only when asked for everything
+    logging.getLogger("websockets").setLevel(logging.DEBUG if level == "debug" else logging.WARNING)
 
 
 def _open_server(
@@ -926,7 +969,6 @@ def _run_demo(args: argparse.Namespace) -> int:
             raise UsageError(f"{path} holds no usable camera calibration ({exc!r})") from None
         if intrinsics is None:
             raise UsageError(f"{path} holds no camera calibration")
-        _log_to_stderr()
         folder = stack.enter_context(tempfile.TemporaryDirectory())
         replay = Replay(session, Path(folder) / "ttyREPLAY", speed=args.speed, loop=True).start()
         stack.callback(replay.stop)
@@ -965,7 +1007,6 @@ def _run_serve(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:  # whatever was started is stopped, on every way out
         worker = _camera_worker(stack)
         server, station = _open_server(args, f"live: {args.serial}, camera {args.camera}", stack)
-        _log_to_stderr()
         # the console only reads: the reader never writes to the port, the camera is only captured
         reader.start()
         stack.callback(reader.stop)
@@ -982,6 +1023,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _build_parser()
     try:
         args = parser.parse_args(argv)
+        level = args.log_level or ("info" if args.command in CHATTY else "warning")
+        _log_to_stderr(level)
         return args.run(args)
     except UsageError as exc:
         print(f"demolition-console: error: {exc}", file=sys.stderr)

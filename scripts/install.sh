@@ -1,24 +1,41 @@
 #!/usr/bin/env bash
-# Installs what a fresh machine needs: Debian's chromium (screenshot tests)
-# and liburdfdom-tools (check_urdf) where they are missing, then a project
-# virtual environment (.venv, or $VENV) holding the console and its test
-# tools. Safe to run again.
+# Installs the console into a project virtual environment (.venv, or $VENV): what running it
+# needs, nothing else. With --test (the README's test command), also what the tests need:
+# Debian's chromium (screenshot tests) and liburdfdom-tools (check_urdf) where missing, with
+# sudo where not root, and the test extras. Safe to run again: pip runs only when pyproject.toml
+# changed since the last install of that kind.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-missing=()
-command -v chromium >/dev/null 2>&1 || missing+=(chromium)
-command -v check_urdf >/dev/null 2>&1 || missing+=(liburdfdom-tools)
-if [ ${#missing[@]} -gt 0 ]; then
-  sudo=""
-  [ "$(id -u)" -eq 0 ] || sudo="sudo"
-  echo "installing with apt: ${missing[*]}"
-  $sudo apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "${missing[@]}" >/dev/null
+test_tools=false
+[ "${1:-}" = "--test" ] && test_tools=true
+
+if $test_tools; then
+  missing=()
+  command -v chromium >/dev/null 2>&1 || missing+=(chromium)
+  command -v check_urdf >/dev/null 2>&1 || missing+=(liburdfdom-tools)
+  if [ ${#missing[@]} -gt 0 ]; then
+    sudo=""
+    [ "$(id -u)" -eq 0 ] || sudo="sudo"
+    echo "installing with apt: ${missing[*]}"
+    $sudo apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "${missing[@]}" >/dev/null
+  fi
 fi
 
 venv="${VENV:-.venv}"
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
 fi
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e '.[test]'
+extras="."
+$test_tools && extras=".[test]"
+# a stamp of what was installed: pyproject.toml's content and the extras
+stamp="$venv/.installed-$(sha256sum pyproject.toml | cut -c1-16)"
+installed=false
+[ -f "$stamp-test" ] && installed=true  # the test install holds all the running one needs
+! $test_tools && [ -f "$stamp-run" ] && installed=true
+[ -x "$venv/bin/demolition-console" ] || installed=false
+if ! $installed; then
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$extras"
+  touch "$stamp-$($test_tools && echo test || echo run)"
+fi

@@ -3,7 +3,7 @@
 # format, then runs the whole test suite. Extra arguments go to pytest (`scripts/test.sh -k docking`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/install.sh
+bash scripts/install.sh --test
 venv="${VENV:-.venv}"
 "$venv/bin/ruff" check .
 "$venv/bin/ruff" format --check .

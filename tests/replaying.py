@@ -36,6 +36,7 @@ def replaying_console(
     start_s: float = 40.0,
     station: Station | None = None,
     observer: TickObserver | None = None,
+    report_dir: Path | None = None,
 ) -> Iterator[tuple[ConsoleApp, Replay, SerialReader, viser.ViserServer]]:
     """The console on ``session`` (default: the demo) looping from ``start_s``; everything
     stopped on the way out."""
@@ -56,6 +57,7 @@ def replaying_console(
         playback=replay,
         station=station,
         observer=observer,
+        report_dir=report_dir,
     ).start()
     try:
         yield app, replay, reader, server

@@ -410,3 +410,33 @@ def test_calibrate_names_the_image_it_cannot_read(capsys, tmp_path):
     empty.write_bytes(b"")
     code, _, err = run(capsys, "calibrate", str(empty), "/dev/null")
     assert code == 2 and f"cannot read {empty} as an image" in err
+
+
+def test_every_command_takes_a_log_level():
+    import argparse
+
+    from console.cli import _build_parser
+
+    parser = _build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, command in commands.choices.items():
+        args = command.parse_args(
+            {
+                "plan": ["2.8", "0.485", "73.5"],
+                "locate": ["x.png"],
+                "calibrate": ["x.png"],
+                "decode": ["x"],
+                "simulate": ["--out", "x.mcap"],
+                "record": ["--serial", "x", "--camera", "0", "--out", "x.mcap"],
+                "serve": ["--serial", "x", "--camera", "0"],
+            }.get(name, [])
+            + ["--log-level", "debug"]
+        )
+        assert args.log_level == "debug", name
+    done = subprocess.run(
+        [sys.executable, "-m", "console", "plan", "2.8", "0.485", "73.5", "--log-level", "loud"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2 and "--log-level" in done.stderr and "loud" in done.stderr

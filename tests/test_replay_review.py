@@ -209,3 +209,24 @@ def test_reports_go_to_the_users_state_folder_by_default(monkeypatch, tmp_path):
     assert default_report_dir() == home_state / "demolition-console" / "reports"
     ignored = (Path(__file__).parents[1] / ".gitignore").read_text().splitlines()
     assert "reports/" in ignored  # one written with --report-dir reports stays out of git too
+
+
+def test_a_replayed_change_completes_at_the_top_speed(tmp_path):
+    """The demo at 8 times real time, a page watching: the change the recording completes is
+    completed on the console too (its report written) before the replay loops."""
+    from console.recording.replay import SPEEDS
+
+    reports = tmp_path / "reports"
+    with replaying_console(tmp_path, speed=SPEEDS[1], start_s=0.0, report_dir=reports) as (
+        app,
+        replay,
+        _reader,
+        server,
+    ):
+        page = RawPage(server.get_port())
+        try:
+            assert wait_for(lambda: replay.epoch >= 1, 60.0)  # the first loop has ended
+            done = list(reports.glob("attachment_change_*.json"))
+            assert len(done) == 1, (done, app.state and app.state.guidance)
+        finally:
+            page.close()
