@@ -308,3 +308,21 @@ def test_no_corrupted_frame_is_ever_accepted(changes, pieces):
     sequences = [f.sequence for f in out]
     assert sequences == sorted(sequences) and len(set(sequences)) == len(sequences)
     assert counters.frames == len(out)
+
+
+def test_a_stream_started_afresh_takes_the_old_ones_tail_as_its_start():
+    """After a replay's seek the reader counts afresh, but the old stream's last frames may still
+    come before the new one: that one break is the new start, not a drop or a restart. A break
+    later on is counted again."""
+    from console.sensors.wire import FrameParser
+
+    old_tail = [frame(seq=3_000 + i, t=30.0 + i / 100) for i in range(3)]
+    new = [frame(seq=7_000 + i, t=70.0 + i / 100) for i in range(60)]
+    later = [frame(seq=7_065 + i, t=70.65 + i / 100) for i in range(5)]  # 5 frames lost
+    parser = FrameParser(rebase_within=50)
+    out = parser.feed(b"".join(encode_frame(f) for f in old_tail + new + later))
+    assert len(out) == 68
+    assert parser.counters.dropped == 5 and parser.counters.restarts == 0
+    back = FrameParser(rebase_within=50)  # a loop: the new play starts earlier in time
+    back.feed(b"".join(encode_frame(f) for f in new[-3:] + old_tail + new[:10]))
+    assert back.counters.restarts == 0 and back.counters.dropped > 0  # 30.02 s -> 70.0 s counted

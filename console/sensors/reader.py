@@ -32,6 +32,8 @@ log = logging.getLogger(__name__)
 RATE_WINDOW_S = 2.0  # the frame rate shown is over this much recent time
 BACKOFF_S = (0.1, 2.0)  # first and longest wait between reconnection attempts
 READ_TIMEOUT_S = 0.05
+# after restart_counts, the first break in the stream within this many frames is its new start
+REBASE_FRAMES = 50
 READ_BLOCK_BYTES = 65536  # at most per read: far more than a 100 Hz link delivers in a tick
 # arrivals kept for arrivals_after: well over the readings of one slow tick at 100 Hz
 PUBLISHED_KEPT = 64
@@ -285,7 +287,9 @@ class SerialReader:
                     log.exception("sensor link %s: on_bytes callback failed", self.url)
             if self._count_afresh.is_set():
                 self._count_afresh.clear()
-                self._parser = FrameParser()  # no sequence to continue, no counts, no buffer
+                # no sequence to continue, no counts, no buffer; the old stream's last bytes
+                # may still come before the new one: that one break is no drop or restart
+                self._parser = FrameParser(rebase_within=REBASE_FRAMES)
             frames = self._parser.feed(data)
             latest = None
             states = []

@@ -144,6 +144,9 @@ class FrameParser:
     # the frames taken in over the last REPLAY_WINDOW_S of board time, by sequence number
     _recent: dict[int, SensorFrame] = field(default_factory=dict)
     _recent_order: deque[SensorFrame] = field(default_factory=deque)
+    # frames during which the first break in sequence or time starts the count afresh,
+    # uncounted: a stream that starts again (a replay's seek) may still deliver the old one's tail
+    rebase_within: int = 0
 
     def feed(self, data: bytes) -> list[SensorFrame]:
         counters = self.counters
@@ -211,6 +214,12 @@ class FrameParser:
             return [self._accept(frame, 0)]
         elapsed = frame.board_time_s - self._last_time_s
         ahead = (frame.sequence - self._last_sequence) & 0xFFFF
+        if self.rebase_within > 0:
+            self.rebase_within -= 1
+            if not (ahead == 1 and elapsed > 0.0):  # the old stream's tail, then the new one
+                self.rebase_within = 0
+                self._rebase()
+                return [self._accept(frame, 0)]
         if elapsed < 0.0 or (elapsed == 0.0 and not 0 < ahead < 0x8000):
             if elapsed >= -REPLAY_WINDOW_S and self._recent.get(frame.sequence) == frame:
                 counters.duplicates += 1  # the same frame again (a replay after a reconnect)
