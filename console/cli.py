@@ -16,6 +16,7 @@ import os
 import re
 import socket
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -34,11 +35,13 @@ if TYPE_CHECKING:  # the heavy modules load only for the commands that need them
     from console.camera.sources import CameraSource
     from console.camera.worker import CameraWorker
     from console.config import ConsoleConfigs
+    from console.recording.index import RecordingIndex
     from console.recording.replay import Replay
     from console.sensors.source import SensorSource
     from console.station import Station
 
 EXIT_OK, EXIT_UNREACHABLE, EXIT_USAGE = 0, 1, 2
+EXIT_FAILED = 1  # a command that started but could not finish its work (record: a full disk)
 DEFAULT_ATTACHMENT = "breaker_hammer"
 
 
@@ -133,6 +136,13 @@ def _count(text: str) -> int:
         raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"a count is 1 or more, got {value}")
+    return value
+
+
+def _minutes(text: str) -> float:
+    value = _finite(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"a duration is more than 0 minutes, got {text}")
     return value
 
 
@@ -281,6 +291,15 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     decode.set_defaults(run=_run_decode)
 
+    info = commands.add_parser(
+        "info",
+        parents=[logs],
+        help="what a recording holds: length, start, topics, finished or cut off, robot",
+    )
+    info.add_argument("recording", type=Path, metavar="FILE", help="an MCAP session recording")
+    info.add_argument("--json", action="store_true", help="one JSON object")
+    info.set_defaults(run=_run_info)
+
     locate = commands.add_parser(
         "locate",
         parents=[logs],
@@ -340,6 +359,13 @@ def _build_parser() -> argparse.ArgumentParser:
         "--out", type=Path, required=True, metavar="FILE", help="the MCAP file to write"
     )
     record.add_argument("--seconds", type=_seconds, metavar="S", help="stop after S seconds, > 0")
+    record.add_argument(
+        "--split-minutes",
+        type=_minutes,
+        metavar="N",
+        help="a new file every N minutes, > 0: FILE's name with each file's UTC start time "
+        "(shift.mcap: shift_20261216T080000Z.mcap, ...), each finished and indexed",
+    )
     record.add_argument(
         "--baud",
         type=_baud,
@@ -591,6 +617,27 @@ def _run_region(args: argparse.Namespace) -> int:
     return code
 
 
+def _run_info(args: argparse.Namespace) -> int:
+    from console.recording.index import RecordingError, open_index
+    from console.recording.info import info_lines, info_record
+    from console.recording.session import recording_problem
+
+    path = args.recording
+    if not path.is_file():
+        raise UsageError(f"no recording at {path}")
+    problem = recording_problem(path)
+    if problem is not None:
+        raise UsageError(problem)
+    try:
+        record = info_record(open_index(path))
+    except RecordingError as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        raise UsageError(f"cannot read {path}: {exc.strerror or exc}") from None
+    print(json.dumps(record) if args.json else "\n".join(info_lines(record)))
+    return EXIT_OK
+
+
 def _run_decode(args: argparse.Namespace) -> int:
     from console.config import load_calibration
     from console.core.sensing import JointEstimator
@@ -731,12 +778,14 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _run_until(seconds: float | None) -> None:
-    """Wait for Ctrl-C, or for ``seconds`` if given."""
+def _run_until(seconds: float | None, failed: threading.Event | None = None) -> None:
+    """Wait for Ctrl-C, for ``seconds`` if given, or for ``failed`` to be set."""
     deadline = None if seconds is None else time.monotonic() + seconds
+    failed = failed or threading.Event()
     try:
         while deadline is None or time.monotonic() < deadline:
-            time.sleep(0.2)
+            if failed.wait(0.2):
+                return
     except KeyboardInterrupt:
         pass
 
@@ -766,7 +815,7 @@ def _run_record(args: argparse.Namespace) -> int:
     from console.core.sensing import JointEstimator
     from console.description.build import ROBOT_URDF, repo_root
     from console.recording.recorder import Recorder
-    from console.recording.session import SessionWriter
+    from console.recording.session import SessionWriter, SplitSessionWriter
     from console.sensors.reader import PortError, check_url
 
     robot = _load(DEFAULT_ATTACHMENT)[0]
@@ -775,12 +824,19 @@ def _run_record(args: argparse.Namespace) -> int:
         attachments = [load_attachment(name) for name in attachment_names()]
         estimator = JointEstimator(robot, load_calibration(robot))
         intrinsics, tracking = load_intrinsics(), load_tracking()
-        writer = SessionWriter(
-            args.out,
-            robot=robot.name,
-            attachment="",
-            urdf=(repo_root() / ROBOT_URDF).read_bytes(),
-            extra_metadata={"software": f"demolition-console {__version__}", "simulated": "false"},
+        session = {
+            "robot": robot.name,
+            "attachment": "",
+            "urdf": (repo_root() / ROBOT_URDF).read_bytes(),
+            "extra_metadata": {
+                "software": f"demolition-console {__version__}",
+                "simulated": "false",
+            },
+        }
+        writer = (
+            SessionWriter(args.out, **session)
+            if args.split_minutes is None
+            else SplitSessionWriter(args.out, args.split_minutes * 60.0, time.time_ns(), **session)
         )
     except (ConfigError, PortError) as exc:
         raise UsageError(str(exc)) from None
@@ -798,17 +854,28 @@ def _run_record(args: argparse.Namespace) -> int:
         tracking=tracking,
         baudrate=args.baud,
     ).start()
-    print(f"recording to {args.out}; Ctrl-C to stop", flush=True)
+    print(f"recording to {writer.path}; Ctrl-C to stop", flush=True)
     try:
-        _run_until(args.seconds)
+        _run_until(args.seconds, recorder.failed)
     finally:
         recorder.stop()  # writes the summary and index: the file is complete
         camera.stop()
     health = recorder.reader.health()
+    files = getattr(writer, "paths", [writer.path])
     print(
-        f"stopped: {health.counters.frames} sensor frames, {recorder.images} camera images; "
-        f"link {health}; camera {camera.health()}"
+        f"stopped: {health.counters.frames} sensor frames, {recorder.images} camera images "
+        f"({recorder.images_missed} missed), {recorder.poses} attachment poses in "
+        f"{len(files)} file{'s' if len(files) != 1 else ''}; link {health}; "
+        f"camera {camera.health()}"
     )
+    if recorder.failure is not None:
+        print(
+            f"demolition-console: error: recording stopped early: cannot write {writer.path}: "
+            f"{recorder.failure.strerror or recorder.failure}; what was written reads as a file "
+            "cut off",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
     return EXIT_OK
 
 
@@ -944,33 +1011,25 @@ def _run_demo(args: argparse.Namespace) -> int:
     import tempfile
 
     from console.recording.replay import SPEEDS, Replay
-    from console.recording.session import read_session, recording_problem
     from console.recording.simulate import demo_path
     from console.reports import replay_source
     from console.sensors.reader import SerialReader
 
     path = args.recording or demo_path()
-    if not path.is_file():
-        raise UsageError(f"no recording at {path}")
-    problem = recording_problem(path)  # before the server: no URL printed for a wrong file
-    if problem is not None:
-        raise UsageError(problem)
     low, high, _ = SPEEDS
     if not low <= args.speed <= high:  # the speeds the replay's controls offer
         raise UsageError(f"--speed must be from {low:g} to {high:g}, not {args.speed:g}")
+    # the file's index, before the server: no URL printed for a wrong file; the payloads are
+    # read as the replay plays them
+    index, intrinsics = _open_recording(path)
     with contextlib.ExitStack() as stack:  # whatever was started is stopped, on every way out
         worker = _camera_worker(stack)
         configs = _console_configs()
         server, station = _open_server(args, f"demo of {path.name}", stack)
-        session = read_session(path)
-        try:
-            intrinsics = session.intrinsics
-        except (IndexError, KeyError, TypeError) as exc:
-            raise UsageError(f"{path} holds no usable camera calibration ({exc!r})") from None
-        if intrinsics is None:
-            raise UsageError(f"{path} holds no camera calibration")
         folder = stack.enter_context(tempfile.TemporaryDirectory())
-        replay = Replay(session, Path(folder) / "ttyREPLAY", speed=args.speed, loop=True).start()
+        replay = Replay(
+            path, Path(folder) / "ttyREPLAY", speed=args.speed, loop=True, index=index
+        ).start()
         stack.callback(replay.stop)
         reader = SerialReader(replay.serial_url, configs.estimator, clock=replay.running_s).start()
         stack.callback(reader.stop)
@@ -988,6 +1047,45 @@ def _run_demo(args: argparse.Namespace) -> int:
             replay=replay,
         )
     return EXIT_OK
+
+
+def _open_recording(path: Path) -> tuple[RecordingIndex, CameraIntrinsics]:
+    """The index of a recording to replay and its camera's intrinsics, or a UsageError saying
+    why it cannot be replayed; a file cut off is said in the log (and the panel)."""
+    import logging
+
+    from console.recording.index import RecordingError, open_index
+    from console.recording.session import recording_intrinsics, recording_problem
+    from console.view.session_time import clock_text
+
+    if not path.is_file():
+        raise UsageError(f"no recording at {path}")
+    problem = recording_problem(path)
+    if problem is not None:
+        raise UsageError(problem)
+    try:
+        index = open_index(path)
+        intrinsics = recording_intrinsics(index)
+    except RecordingError as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        raise UsageError(f"cannot read {path}: {exc.strerror or exc}") from None
+    except (IndexError, KeyError, TypeError, ValueError) as exc:
+        raise UsageError(f"{path} holds no usable camera calibration ({exc!r})") from None
+    if intrinsics is None:
+        raise UsageError(f"{path} holds no camera calibration")
+    if index.cut is not None:
+        cut = index.cut
+        last = (cut.last_message_ns or index.start_ns) - index.start_ns
+        logging.getLogger("console.recording").warning(
+            "%s was cut off (the recorder never finished it): it plays up to %s; "
+            "readable to byte %d of %d",
+            path,
+            clock_text(last / 1e9),
+            cut.at_byte,
+            cut.size_bytes,
+        )
+    return index, intrinsics
 
 
 def _run_serve(args: argparse.Namespace) -> int:

@@ -181,7 +181,7 @@ def run(flush_each_tick: bool = True, camera_process: bool = True, viewers: int 
     session = read_session(demo_path())
     configs = load_console_configs()
     with tempfile.TemporaryDirectory() as folder, _websocket_sends() as sends:
-        replay = Replay(session, Path(folder) / "tty", speed=1.0, loop=True).start()
+        replay = Replay(demo_path(), Path(folder) / "tty", speed=1.0, loop=True).start()
         replay.seek(START_AT_S)
         reader = SerialReader(replay.serial_url, configs.estimator, clock=replay.running_s).start()
         with contextlib.redirect_stdout(

@@ -15,7 +15,7 @@ from console.app import ConsoleApp, TickObserver
 from console.assembly import build_console
 from console.config import load_console_configs
 from console.recording.replay import Replay
-from console.recording.session import Session, read_session
+from console.recording.session import recording_intrinsics
 from console.recording.simulate import demo_path
 from console.sensors.reader import SerialReader
 from console.station import Station
@@ -30,7 +30,7 @@ def free_port() -> int:
 @contextmanager
 def replaying_console(
     folder: Path,
-    session: Session | None = None,
+    recording: Path | None = None,
     *,
     speed: float = 1.0,
     start_s: float = 40.0,
@@ -38,11 +38,10 @@ def replaying_console(
     observer: TickObserver | None = None,
     report_dir: Path | None = None,
 ) -> Iterator[tuple[ConsoleApp, Replay, SerialReader, viser.ViserServer]]:
-    """The console on ``session`` (default: the demo) looping from ``start_s``; everything
-    stopped on the way out."""
-    session = session or read_session(demo_path())
+    """The console on the recording at ``recording`` (default: the demo) looping from
+    ``start_s``; everything stopped on the way out."""
     configs = load_console_configs()
-    replay = Replay(session, folder / "tty", speed=speed, loop=True).start()
+    replay = Replay(recording or demo_path(), folder / "tty", speed=speed, loop=True).start()
     if start_s:
         replay.seek(start_s)
     reader = SerialReader(replay.serial_url, configs.estimator, clock=replay.running_s).start()
@@ -52,7 +51,7 @@ def replaying_console(
         configs,
         reader,
         replay.camera,
-        session.intrinsics,
+        recording_intrinsics(replay.index),
         clock=replay,
         playback=replay,
         station=station,

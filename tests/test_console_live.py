@@ -141,7 +141,7 @@ def _free_port() -> int:
 @pytest.fixture()
 def live(robot, tmp_path):
     session = read_session(demo_path())
-    replay = Replay(session, tmp_path / "tty", speed=1.0, loop=True).start()
+    replay = Replay(demo_path(), tmp_path / "tty", speed=1.0, loop=True).start()
     replay.seek(LIVE_FROM_S)
     relay = Relay(replay.serial_url)
     estimator = JointEstimator(robot, load_calibration(robot))
@@ -255,7 +255,7 @@ def test_serve_runs_live_and_reports_link_events(tmp_path):
     session = read_session(demo_path())
     video = tmp_path / "camera.avi"
     _write_video(video, session)
-    replay = Replay(session, tmp_path / "tty", speed=1.0, loop=True).start()
+    replay = Replay(demo_path(), tmp_path / "tty", speed=1.0, loop=True).start()
     replay.seek(LIVE_FROM_S)
     relay = Relay(replay.serial_url)
     port = _free_port()

@@ -13,6 +13,7 @@ import time
 import cv2
 import numpy as np
 import pytest
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 from waiting import wait_for
 
@@ -70,8 +71,26 @@ def test_the_file_opens_with_the_mcap_reader(short_session):
         reader = make_reader(f)
         summary = reader.get_summary()
         topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
-        assert topics == {topic: name for topic, (name, _) in schemas.SCHEMAS.items()}
-        assert all(c.message_encoding == "json" for c in summary.channels.values())
+        assert topics == {
+            **{topic: name for topic, (name, _) in schemas.SCHEMAS.items()},
+            schemas.IMAGE: "foxglove.CompressedImage",
+        }
+        # the images in protobuf (the JPEG's bytes as they are), the rest JSON
+        encodings = {c.topic: c.message_encoding for c in summary.channels.values()}
+        assert encodings.pop(schemas.IMAGE) == "protobuf"
+        assert set(encodings.values()) == {"json"}
+        # the file's own schema decodes an image, as Foxglove does with it: no class of ours
+        (image_channel,) = [c for c in summary.channels.values() if c.topic == schemas.IMAGE]
+        schema = summary.schemas[image_channel.schema_id]
+        pool = descriptor_pool.DescriptorPool()
+        for file in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+            pool.Add(file)
+        image_class = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+        _, _, message = next(reader.iter_messages(topics=[schemas.IMAGE]))
+        image = image_class.FromString(message.data)
+        assert image.format == "jpeg" and image.frame_id == "camera"
+        assert image.data[:2] == b"\xff\xd8"  # a JPEG, as it was
+        assert image.timestamp.ToNanoseconds() == message.log_time
         counts = summary.statistics.channel_message_counts
         by_topic = {summary.channels[i].topic: n for i, n in counts.items()}
         assert (
@@ -101,7 +120,7 @@ def test_replay_timing(short_session, tmp_path, speed):
     start = session.start_ns
     expected = [(t - start) / 1e9 / speed for t, _ in session.serial][: int(40 * speed)]
     arrivals: list[float] = []
-    with Replay(session, tmp_path / "tty", speed=speed) as replay:
+    with Replay(path, tmp_path / "tty", speed=speed) as replay:
         began = time.monotonic()
         fd = os.open(replay.serial_url, os.O_RDONLY | os.O_NOCTTY)
         try:
@@ -130,7 +149,7 @@ def test_record_then_replay_gives_back_the_same_bytes_and_frames(
     attachments = [load_attachment(n) for n in attachment_names()]
     # the pty exists from here, but the replay plays only once the recorder listens: pyserial drops
     # whatever was waiting in a port when it opens it
-    replay = Replay(original, tmp_path / "tty", speed=4.0)
+    replay = Replay(path, tmp_path / "tty", speed=4.0)
     writer = SessionWriter(out, robot=robot.name, attachment="breaker_hammer")
     recorder = Recorder(
         writer,
@@ -169,7 +188,7 @@ def test_a_cut_off_file_replays_up_to_the_cut(short_session, estimator, tmp_path
     frames = FrameParser().feed(serial)
     assert frames and frames[0].sequence == 0
     with (
-        Replay(partial, tmp_path / "tty", speed=8.0) as replay,
+        Replay(cut, tmp_path / "tty", speed=8.0) as replay,
         SerialReader(replay.serial_url, estimator) as reader,
     ):
         assert wait_for(lambda: replay.camera.health().state is SourceState.ENDED, timeout_s=10.0)

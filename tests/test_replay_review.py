@@ -187,7 +187,7 @@ def test_the_link_counts_are_the_current_plays(tmp_path):
     recorded = FrameParser()
     for _, data in session.serial:
         recorded.feed(data)
-    with replaying_console(tmp_path, session, speed=8.0, start_s=0.0) as (app, replay, reader, _):
+    with replaying_console(tmp_path, path, speed=8.0, start_s=0.0) as (app, replay, reader, _):
         assert wait_for(lambda: replay.epoch >= 4, 30.0)  # four loops
         time.sleep(0.5)
         counters = reader.health().counters

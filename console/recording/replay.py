@@ -8,7 +8,8 @@ lands, as a port reopened mid-stream would.
 
 from __future__ import annotations
 
-import bisect
+import collections
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -16,10 +17,20 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from console.camera.sources import SourceState, ThreadedSource
-from console.recording.session import Session, read_session
+from console.recording import encoding, schemas
+from console.recording.index import Item, RecordingIndex, messages, open_index
 from console.sensors.pty import PtySink
 
+log = logging.getLogger(__name__)
+
 SPEEDS = (0.25, 8.0, 0.25)  # slowest, fastest and the step between: what the controls offer
+# Read-ahead: at most this many bytes of decoded payloads wait to be played (about 4 s of a
+# 30 Hz 1280x720 camera at 1x, half a second at 8x): what bounds memory, whatever the length.
+READ_AHEAD_BYTES = 32 * 1024 * 1024
+# A seek reads from this much before its position: the serial chunk and the image current
+# there are played at once (the robot and the camera as they were, also when paused).
+SEEK_LOOKBACK_S = 1.0
+PLAYED = (schemas.SERIAL, schemas.IMAGE)
 
 
 @dataclass(frozen=True)
@@ -30,6 +41,127 @@ class PlaybackCapabilities:
     min_speed: float
     max_speed: float
     speed_step: float
+    # where a file the recorder never finished ends (None: finished): it plays up to there
+    cut_off_at_s: float | None = None
+
+
+@dataclass(frozen=True)
+class _Entry:
+    at_s: float  # session time: since the recording's first message
+    is_image: bool
+    payload: bytes  # serial bytes, or a JPEG
+
+
+class _ReadAhead:
+    """The played topics from ``position_s`` on, read and decoded on a thread of its own, at most
+    READ_AHEAD_BYTES ahead of what was taken. It opens with the serial chunk before the position
+    and the image at or before it (SEEK_LOOKBACK_S back at most): what a seek shows at once."""
+
+    def __init__(self, index: RecordingIndex, position_s: float, wake: Callable[[], None]) -> None:
+        self._index, self._position_s, self._wake = index, position_s, wake
+        self._entries: collections.deque[_Entry] = collections.deque()
+        self._bytes = 0
+        self._room = threading.Condition()
+        self._cancelled = self._done = False
+        self.skipped = 0  # messages that could not be decoded (each logged)
+        self._thread = threading.Thread(target=self._run, name="replay read-ahead", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        start_ns = self._index.start_ns
+        from_ns = start_ns + int(max(0.0, self._position_s - SEEK_LOOKBACK_S) * 1e9)
+        before: dict[bool, _Entry] = {}  # the last serial chunk, and image, before the position
+        primed = False
+        try:
+            with self._index.path.open("rb") as f:
+                for item in messages(f, self._index, PLAYED, from_ns):
+                    entry = self._decode(item, start_ns)
+                    if entry is None:
+                        continue
+                    if not primed:
+                        if entry.at_s < self._position_s or (
+                            entry.is_image and entry.at_s <= self._position_s
+                        ):
+                            before[entry.is_image] = entry
+                            continue
+                        primed = True
+                        if not self._put_all(before):
+                            return
+                    if not self._put(entry):
+                        return
+                if not primed:
+                    self._put_all(before)
+        except (OSError, ValueError, EOFError) as exc:  # the file went or changed under the replay
+            log.error("replay of %s: cannot read on: %s", self._index.path, exc)
+        finally:
+            with self._room:
+                self._done = True
+            self._wake()
+
+    def _decode(self, item: Item, start_ns: int) -> _Entry | None:
+        is_image = item.topic == schemas.IMAGE
+        try:
+            payload = (
+                encoding.image_jpeg(item.encoding, item.data)
+                if is_image
+                else encoding.serial_bytes(item.encoding, item.data)
+            )
+        except ValueError as exc:
+            self.skipped += 1
+            log.warning(
+                "replay: the %s message at %d ns is unreadable: %s",
+                item.topic,
+                item.log_time_ns,
+                exc,
+            )
+            return None
+        return _Entry((item.log_time_ns - start_ns) / 1e9, is_image, payload)
+
+    def _put_all(self, held: dict[bool, _Entry]) -> bool:
+        return all(self._put(e) for e in sorted(held.values(), key=lambda e: e.at_s))
+
+    def _put(self, entry: _Entry) -> bool:
+        """False: cancelled (a seek or a stop came)."""
+        with self._room:
+            while self._bytes > READ_AHEAD_BYTES and not self._cancelled:
+                self._room.wait(0.5)
+            if self._cancelled:
+                return False
+            was_empty = not self._entries
+            self._entries.append(entry)
+            self._bytes += len(entry.payload)
+        if was_empty:
+            self._wake()
+        return True
+
+    def peek(self) -> _Entry | None:
+        """The next entry, where it is read already (never waits)."""
+        with self._room:
+            return self._entries[0] if self._entries else None
+
+    def pop(self) -> _Entry:
+        with self._room:
+            entry = self._entries.popleft()
+            self._bytes -= len(entry.payload)
+            self._room.notify()
+            return entry
+
+    @property
+    def exhausted(self) -> bool:
+        """Read to the end, and all of it taken."""
+        with self._room:
+            return self._done and not self._entries
+
+    @property
+    def buffered_bytes(self) -> int:
+        return self._bytes
+
+    def cancel(self) -> None:
+        with self._room:
+            self._cancelled = True
+            self._entries.clear()
+            self._bytes = 0
+            self._room.notify_all()
 
 
 class ReplayCamera(ThreadedSource):
@@ -48,28 +180,35 @@ class ReplayCamera(ThreadedSource):
 
 
 class Replay:
-    """A recording playing in real time (times ``speed``): ``serial_url`` for a SerialReader,
-    ``camera`` a source."""
+    """A recording playing in real time (times ``speed``) from its file: ``serial_url`` for a
+    SerialReader, ``camera`` a source.
+
+    It reads only the chunks it plays, a bounded read-ahead at a time
+    (:class:`_ReadAhead`), so it starts at once and its memory does not grow
+    with the file; a seek starts a new read-ahead through the file's index.
+    ``index`` may be given where the caller opened it already (RecordingError,
+    OSError: console.recording.index.open_index).
+    """
 
     def __init__(
         self,
-        path_or_session: Path | Session,
+        path: Path,
         link: Path,
         *,
         speed: float = 1.0,
         loop: bool = False,
         clock: Callable[[], float] = time.monotonic,
+        index: RecordingIndex | None = None,
     ) -> None:
-        self.session = (
-            path_or_session
-            if isinstance(path_or_session, Session)
-            else read_session(path_or_session)
-        )
-        start = self.session.start_ns
-        self._serial = [((t - start) / 1e9, data) for t, data in self.session.serial]
-        self._images = [((t - start) / 1e9, jpeg) for t, jpeg in self.session.images]
-        self.duration_s = max(
-            [0.0] + [t for t, _ in self._serial[-1:]] + [t for t, _ in self._images[-1:]]
+        self.index = index if index is not None else open_index(path)
+        self.duration_s = max(0.0, self.index.duration_s)
+        cut = self.index.cut
+        self.cut_off_at_s = (
+            None
+            if cut is None
+            else max(
+                0.0, ((cut.last_message_ns or self.index.start_ns) - self.index.start_ns) / 1e9
+            )
         )
         self._sink = PtySink(link)
         self.serial_url = str(link)
@@ -82,9 +221,9 @@ class Replay:
         # session time = origin_s + (wall - origin_wall) * speed
         self._origin_wall, self._origin_s = clock(), 0.0
         self._epoch = 0  # seeks and loops so far: each jump in session time starts a new change
-        self._next_serial = self._next_image = 0
         self._stop = threading.Event()
         self._wake = threading.Event()
+        self._feed: _ReadAhead | None = None
         self._thread: threading.Thread | None = None
 
     # the controls, and the session clock (console.app.SessionClock)
@@ -118,7 +257,7 @@ class Replay:
 
     @property
     def capabilities(self) -> PlaybackCapabilities:
-        return PlaybackCapabilities(self.duration_s, *SPEEDS)
+        return PlaybackCapabilities(self.duration_s, *SPEEDS, cut_off_at_s=self.cut_off_at_s)
 
     def _position_locked(self) -> float:
         if self._paused:
@@ -166,18 +305,27 @@ class Replay:
             self._rebase(position_s)
             self._epoch += 1
             # from the chunk before the position: the robot as it was there, also when paused
-            after = bisect.bisect_left([t for t, _ in self._serial], position_s)
-            self._next_serial = max(0, after - 1)
-            self._next_image = max(
-                0, bisect.bisect_right([t for t, _ in self._images], position_s) - 1
-            )
+            self._restart_feed(position_s)
         self._wake.set()
+
+    def _restart_feed(self, position_s: float) -> None:
+        if self._feed is not None:
+            self._feed.cancel()
+        self._feed = _ReadAhead(self.index, position_s, self._wake.set)
+
+    @property
+    def read_ahead_bytes(self) -> int:
+        """What the read-ahead holds now (bounded by READ_AHEAD_BYTES, plus one message)."""
+        feed = self._feed
+        return 0 if feed is None else feed.buffered_bytes
 
     # the thread
     def start(self) -> Replay:
         self.camera.start()
         with self._lock:
             self._rebase(self._origin_s)
+            if self._feed is None:
+                self._restart_feed(self._origin_s)
         self._thread = threading.Thread(target=self._run, name="replay", daemon=True)
         self._thread.start()
         return self
@@ -187,6 +335,8 @@ class Replay:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(2.0)
+        if self._feed is not None:
+            self._feed.cancel()
         self.camera.stop()
         self._sink.close()
 
@@ -200,19 +350,16 @@ class Replay:
         while not self._stop.is_set():
             with self._lock:
                 now = self._position_locked()
-                serial, image = self._next_serial, self._next_image
-                due = []
-                while serial < len(self._serial) and self._serial[serial][0] <= now:
-                    due.append(self._serial[serial][1])
-                    serial += 1
-                shown = None
-                while image < len(self._images) and self._images[image][0] <= now:
-                    shown = self._images[image][1]
-                    image += 1
-                self._next_serial, self._next_image = serial, image
-                at_end = serial >= len(self._serial) and image >= len(self._images)
-                upcoming = [self._serial[serial][0]] if serial < len(self._serial) else []
-                upcoming += [self._images[image][0]] if image < len(self._images) else []
+                feed = self._feed
+                due, shown = [], None
+                while (entry := feed.peek()) is not None and entry.at_s <= now:
+                    feed.pop()
+                    if entry.is_image:
+                        shown = entry.payload
+                    else:
+                        due.append(entry.payload)
+                upcoming = entry.at_s if entry is not None else None
+                at_end = entry is None and feed.exhausted
                 paused, speed = self._paused, self._speed
             if due:
                 self._sink.write(b"".join(due))
@@ -228,8 +375,8 @@ class Replay:
                 continue
             wait = (
                 0.05
-                if paused or not upcoming
-                else min(0.05, max(0.0, (min(upcoming) - now) / speed))
+                if paused or upcoming is None  # paused, or the read-ahead is still reading
+                else min(0.05, max(0.0, (upcoming - now) / speed))
             )
             self._wake.wait(wait)
             self._wake.clear()

@@ -1,7 +1,7 @@
 """The channels of a session recording and their JSON schemas (foxglove's where one fits).
 
-Foxglove Studio opens the file and shows the camera (foxglove.CompressedImage
-with foxglove.CameraCalibration), the attachment's pose
+Foxglove Studio opens the file and shows the camera (foxglove.CompressedImage,
+in protobuf: console.recording.encoding; with foxglove.CameraCalibration), the attachment's pose
 (foxglove.PoseInFrame) and the robot's frames (foxglove.FrameTransforms);
 the raw serial bytes and the decoded joint states use this console's own
 schemas, since foxglove has none for them.
@@ -22,6 +22,8 @@ _TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"
 _VECTOR = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
 _QUATERNION = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
 
+# the topics in JSON, each with its schema's name and JSON schema; IMAGE is protobuf
+# (console.recording.encoding)
 SCHEMAS: dict[str, tuple[str, dict]] = {
     SERIAL: (
         "console.SerialBytes",
@@ -30,19 +32,6 @@ SCHEMAS: dict[str, tuple[str, dict]] = {
             "title": "console.SerialBytes",
             "description": "Bytes as the serial port delivered them (docs/wire_format.md), base64",
             "properties": {"data": {"type": "string", "contentEncoding": "base64"}},
-        },
-    ),
-    IMAGE: (
-        "foxglove.CompressedImage",
-        {
-            "type": "object",
-            "title": "foxglove.CompressedImage",
-            "properties": {
-                "timestamp": _TIME,
-                "frame_id": {"type": "string"},
-                "data": {"type": "string", "contentEncoding": "base64"},
-                "format": {"type": "string"},
-            },
         },
     ),
     CALIBRATION: (

@@ -1,14 +1,18 @@
-"""Write and read session recordings: MCAP through the ``mcap`` package, JSON messages, zstd chunks.
+"""Write and read session recordings: MCAP through the ``mcap`` package, zstd chunks; camera
+images in protobuf, the rest in JSON (console.recording.encoding).
 
-Chunks are small (32 KiB before compression: a few seconds of serial bytes,
-or one camera image) and flushed to the file as they complete, so a crash
-loses little; the reader reads record by record and stops at a cut-off end,
-so such a file still plays up to the cut.
+The chunk in progress is written to the file every half second of log time
+(and whenever it reaches 4 MiB), so a crash or a full disk loses at most
+that much; a file cut off so reads up to its last whole chunk
+(console.recording.index). A long recording can be split into files by
+duration (:class:`SplitSessionWriter`), each a finished, indexed file that
+plays on its own.
 """
 
 from __future__ import annotations
 
 import base64
+import datetime
 import json
 import math
 from collections import defaultdict
@@ -16,7 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from mcap.stream_reader import StreamReader
 from mcap.writer import MCAP0_MAGIC, Writer
 from scipy.spatial.transform import Rotation
 
@@ -24,10 +27,13 @@ from console import __version__
 from console.camera.intrinsics import CameraIntrinsics
 from console.core.model import JOINT_NAMES
 from console.core.sensing import JointState
-from console.recording import schemas
+from console.recording import encoding, schemas
+from console.recording.index import RecordingError, RecordingIndex, messages, open_index
 
-CHUNK_BYTES = 32 * 1024  # small chunks: each reaches the file soon (crash safety)
-FLUSH_EVERY_NS = 500_000_000  # write what is buffered to the file at least this often (log time)
+# a chunk is written when it reaches this size or FLUSH_EVERY_NS of log time, whichever first:
+# ~8 chunks a second with a 30 Hz 1280x720 camera, one every half second without
+CHUNK_BYTES = 4 * 1024 * 1024
+FLUSH_EVERY_NS = 500_000_000  # what a crash or a full disk may lose at most (log time)
 
 
 def _quaternion(rotation: np.ndarray) -> dict:
@@ -47,9 +53,12 @@ class SessionWriter:
         attachment: str,
         urdf: bytes | None = None,
         extra_metadata: dict[str, str] | None = None,
+        exclusive: bool = False,
     ) -> None:
+        """``exclusive``: refuse (FileExistsError) to overwrite ``path``."""
         self.path = path
-        self._file = path.open("wb")
+        self._file = path.open("xb" if exclusive else "wb")
+        self.failure: OSError | None = None  # the write that failed (a full disk): nothing more
         self._writer = Writer(self._file, chunk_size=CHUNK_BYTES)
         self._writer.start(profile="", library=f"demolition-console {__version__}")
         self._channels = {}
@@ -57,7 +66,13 @@ class SessionWriter:
             schema_id = self._writer.register_schema(
                 schemas.SCHEMAS[topic][0], "jsonschema", schemas.schema_bytes(topic)
             )
-            self._channels[topic] = self._writer.register_channel(topic, "json", schema_id)
+            self._channels[topic] = self._writer.register_channel(topic, encoding.JSON, schema_id)
+        image_schema = self._writer.register_schema(
+            encoding.IMAGE_SCHEMA_NAME, "protobuf", encoding.IMAGE_SCHEMA
+        )
+        self._channels[schemas.IMAGE] = self._writer.register_channel(
+            schemas.IMAGE, encoding.PROTOBUF, image_schema
+        )
         self._writer.add_metadata(
             "session",
             {
@@ -74,32 +89,30 @@ class SessionWriter:
         self._finished = False
 
     def _add(self, topic: str, time_ns: int, message: dict) -> None:
-        self._writer.add_message(
-            self._channels[topic],
-            time_ns,
-            json.dumps(message).encode(),
-            time_ns,
-            self._sequence[topic],
-        )
-        self._sequence[topic] += 1
-        if time_ns - self._flushed_ns >= FLUSH_EVERY_NS:
-            self._file.flush()  # the chunks completed so far reach the OS
-            self._flushed_ns = time_ns
+        self._add_bytes(topic, time_ns, json.dumps(message).encode())
+
+    def _add_bytes(self, topic: str, time_ns: int, data: bytes) -> None:
+        """OSError where the file cannot take it (a full disk): then, and from then on, the file
+        ends where its last whole chunk did, readable as a cut-off file is."""
+        if self.failure is not None:
+            raise self.failure
+        try:
+            self._writer.add_message(
+                self._channels[topic], time_ns, data, time_ns, self._sequence[topic]
+            )
+            self._sequence[topic] += 1
+            if time_ns - self._flushed_ns >= FLUSH_EVERY_NS:
+                self._writer.flush()  # the chunk in progress and all before it reach the OS
+                self._flushed_ns = time_ns
+        except OSError as exc:
+            self.failure = exc
+            raise
 
     def add_serial(self, time_ns: int, data: bytes) -> None:
         self._add(schemas.SERIAL, time_ns, {"data": base64.b64encode(data).decode()})
 
     def add_image(self, time_ns: int, jpeg: bytes, frame_id: str = "camera") -> None:
-        self._add(
-            schemas.IMAGE,
-            time_ns,
-            {
-                "timestamp": schemas.stamp(time_ns),
-                "frame_id": frame_id,
-                "data": base64.b64encode(jpeg).decode(),
-                "format": "jpeg",
-            },
-        )
+        self._add_bytes(schemas.IMAGE, time_ns, encoding.encode_image(time_ns, jpeg, frame_id))
 
     def add_calibration(
         self, time_ns: int, camera: CameraIntrinsics, frame_id: str = "camera"
@@ -175,10 +188,22 @@ class SessionWriter:
         )
 
     def finish(self) -> None:
-        if not self._finished:
-            self._finished = True
-            self._writer.finish()  # the summary and the index: a finished file seeks
-            self._file.close()
+        """The summary and the index written (a finished file seeks), the file closed. After a
+        failed write, only closed: the file stays as it was, cut off."""
+        if self._finished:
+            return
+        self._finished = True
+        try:
+            if self.failure is None:
+                self._writer.finish()
+        except OSError as exc:
+            self.failure = exc
+            raise
+        finally:
+            try:
+                self._file.close()
+            except OSError as exc:  # the last buffered bytes could not be written either
+                self.failure = self.failure or exc
 
     def __enter__(self) -> SessionWriter:
         return self
@@ -187,38 +212,118 @@ class SessionWriter:
         self.finish()
 
 
+class SplitSessionWriter:
+    """A recording in files of ``split_s`` of log time each, as :class:`SessionWriter` takes it:
+    each file finished (summary, index) as the next begins, each with the session's metadata and
+    the camera's calibration, so it plays on its own. ``out`` names them: ``shift.mcap`` gives
+    ``shift_20261216T080000Z.mcap``, ``shift_20261216T083000Z.mcap``, ... (UTC, the log time of
+    the file's start), which sort in time."""
+
+    def __init__(self, out: Path, split_s: float, start_ns: int, **writer_kwargs) -> None:
+        if not split_s > 0:
+            raise ValueError(f"a split is longer than 0 s, not {split_s}")
+        self._out, self._split_ns, self._kwargs = out, int(split_s * 1e9), writer_kwargs
+        self._calibration: tuple[CameraIntrinsics, str] | None = None
+        self.paths: list[Path] = []
+        self._open(start_ns)
+
+    def _open(self, start_ns: int) -> None:
+        stamp = datetime.datetime.fromtimestamp(start_ns / 1e9, datetime.UTC)
+        name = f"{self._out.stem}_{stamp:%Y%m%dT%H%M%S}Z"
+        path = self._out.with_name(f"{name}{self._out.suffix}")
+        number = 1
+        while path.exists() or path in self.paths:  # never over an earlier file
+            path, number = self._out.with_name(f"{name}_{number}{self._out.suffix}"), number + 1
+        self._writer = SessionWriter(path, exclusive=True, **self._kwargs)
+        self._file_start_ns = start_ns
+        self.paths.append(path)
+        if self._calibration is not None:
+            self._writer.add_calibration(start_ns, *self._calibration)
+
+    @property
+    def path(self) -> Path:
+        """The file being written."""
+        return self._writer.path
+
+    @property
+    def failure(self) -> OSError | None:
+        return self._writer.failure
+
+    def _at(self, time_ns: int) -> SessionWriter:
+        if time_ns - self._file_start_ns >= self._split_ns:
+            self._writer.finish()
+            self._open(
+                self._file_start_ns
+                + (time_ns - self._file_start_ns) // self._split_ns * self._split_ns
+            )
+        return self._writer
+
+    def add_serial(self, time_ns: int, data: bytes) -> None:
+        self._at(time_ns).add_serial(time_ns, data)
+
+    def add_image(self, time_ns: int, jpeg: bytes, frame_id: str = "camera") -> None:
+        self._at(time_ns).add_image(time_ns, jpeg, frame_id)
+
+    def add_calibration(
+        self, time_ns: int, camera: CameraIntrinsics, frame_id: str = "camera"
+    ) -> None:
+        self._calibration = (camera, frame_id)
+        self._at(time_ns).add_calibration(time_ns, camera, frame_id)
+
+    def add_joint_state(self, time_ns: int, state: JointState) -> None:
+        self._at(time_ns).add_joint_state(time_ns, state)
+
+    def add_transforms(self, time_ns: int, transforms: list[tuple[str, str, np.ndarray]]) -> None:
+        self._at(time_ns).add_transforms(time_ns, transforms)
+
+    def add_attachment_pose(
+        self, time_ns: int, T_hitch_tee: np.ndarray, frame_id: str = "hitch_docking_spot"
+    ) -> None:
+        self._at(time_ns).add_attachment_pose(time_ns, T_hitch_tee, frame_id)
+
+    def finish(self) -> None:
+        self._writer.finish()
+
+    def __enter__(self) -> SplitSessionWriter:
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.finish()
+
+
 @dataclass
 class Session:
-    """A recording read back: per topic, (log time ns, message) in time order."""
+    """A recording read back whole (a short one: tests and tools; the console replays any length
+    from the file, console.recording.replay): per topic, (log time ns, message) in time order."""
 
     messages: dict[str, list[tuple[int, dict]]] = field(default_factory=lambda: defaultdict(list))
+    serial: list[tuple[int, bytes]] = field(default_factory=list)
+    images: list[tuple[int, bytes]] = field(default_factory=list)  # JPEG each
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     attachments: dict[str, bytes] = field(default_factory=dict)
     complete: bool = False  # False: the file was cut off (a crash); what came before is all here
-
-    @property
-    def serial(self) -> list[tuple[int, bytes]]:
-        return [(t, base64.b64decode(m["data"])) for t, m in self.messages[schemas.SERIAL]]
-
-    @property
-    def images(self) -> list[tuple[int, bytes]]:
-        return [(t, base64.b64decode(m["data"])) for t, m in self.messages[schemas.IMAGE]]
 
     @property
     def intrinsics(self) -> CameraIntrinsics | None:
         """The camera's intrinsics as the recording's first calibration message holds them (None:
         it has none); KeyError, IndexError or TypeError where that message is malformed."""
         calibrations = self.messages[schemas.CALIBRATION]
-        if not calibrations:
-            return None
-        c = calibrations[0][1]
-        k = c["K"]
-        return CameraIntrinsics(c["width"], c["height"], k[0], k[4], k[2], k[5], tuple(c["D"]))
+        return intrinsics_of(calibrations[0][1]) if calibrations else None
 
     @property
     def start_ns(self) -> int:
         times = [m[0][0] for m in self.messages.values() if m]
+        times += [m[0][0] for m in (self.serial, self.images) if m]
         return min(times) if times else 0
+
+
+def intrinsics_of(calibration: dict) -> CameraIntrinsics:
+    """The intrinsics a foxglove.CameraCalibration message holds; KeyError, IndexError or
+    TypeError where it is malformed."""
+    k = calibration["K"]
+    return CameraIntrinsics(
+        calibration["width"], calibration["height"], k[0], k[4], k[2], k[5], tuple(calibration["D"])
+    )
 
 
 def recording_problem(path: Path) -> str | None:
@@ -234,28 +339,39 @@ def recording_problem(path: Path) -> str | None:
     return None
 
 
+def recording_intrinsics(index: RecordingIndex) -> CameraIntrinsics | None:
+    """The camera's intrinsics from the recording's first calibration message (None: it has
+    none), read through the index; KeyError, IndexError, TypeError or ValueError where that
+    message is malformed."""
+    with index.path.open("rb") as f:
+        for item in messages(f, index, [schemas.CALIBRATION]):
+            return intrinsics_of(encoding.json_message(item.data))
+    return None
+
+
 def read_session(path: Path) -> Session:
-    """Read every record up to the end of the file, or up to where it was cut off."""
-    session = Session()
-    channels: dict[int, str] = {}
+    """Every message of ``path`` in memory, decoded: up to the end of the file, or up to where
+    it was cut off. RecordingError where it is not a recording."""
+    index = open_index(path)
+    session = Session(
+        metadata=index.metadata, attachments=index.attachments, complete=index.complete
+    )
+    topics = {c.topic for c in index.channels.values()}
     with path.open("rb") as f:
-        try:
-            for record in StreamReader(f, skip_magic=False).records:
-                kind = type(record).__name__
-                if kind == "Channel":
-                    channels[record.id] = record.topic
-                elif kind == "Message" and record.channel_id in channels:
-                    session.messages[channels[record.channel_id]].append(
-                        (record.log_time, json.loads(record.data))
-                    )
-                elif kind == "Metadata":
-                    session.metadata[record.name] = dict(record.metadata)
-                elif kind == "Attachment":
-                    session.attachments[record.name] = bytes(record.data)
-                elif kind == "Footer":
-                    session.complete = True
-        except Exception:  # a cut-off record or chunk: keep what was whole
-            session.complete = False
-    for items in session.messages.values():
-        items.sort(key=lambda item: item[0])
+        for item in messages(f, index, topics):
+            if item.topic == schemas.IMAGE:
+                session.images.append(
+                    (item.log_time_ns, encoding.image_jpeg(item.encoding, item.data))
+                )
+            elif item.topic == schemas.SERIAL:
+                session.serial.append(
+                    (item.log_time_ns, encoding.serial_bytes(item.encoding, item.data))
+                )
+            else:
+                session.messages[item.topic].append(
+                    (item.log_time_ns, encoding.json_message(item.data))
+                )
     return session
+
+
+__all__ = ["RecordingError", "Session", "SessionWriter", "SplitSessionWriter", "read_session"]

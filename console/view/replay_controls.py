@@ -84,6 +84,15 @@ class ReplayControls:
         self.folder = gui.add_folder("Replay", order=order)
         with self.folder:
             self.position = gui.add_markdown(self._position_line())
+            # a file the recorder never finished: said to every page, the observers' too
+            self.cut_note = (
+                None
+                if can.cut_off_at_s is None
+                else gui.add_markdown(
+                    f"⚠ **Cut off** at {clock_text(can.cut_off_at_s)}: the recorder never "
+                    "finished this file; it plays up to there"
+                )
+            )
             if not controls:
                 self.handles: tuple = ()
                 return
