@@ -15,7 +15,12 @@ window instead of a flush per tick) and
 scripts/console_startup.py (demo start to the first frame with the robot in
 headless Chromium) and scripts/console_pixels.py (a sensor frame written to
 the link to the page's pixels changing, in headless Chromium), both run
-first and unpinned: the console and the browser are two programs.
+first and unpinned: the console and the browser are two programs. The
+"recording" rows come from scripts/recording_scale.py (a recording of
+BENCHMARK_RECORDING_MINUTES, default 60, at 30 Hz 1280x720 generated in a
+temporary directory: start to the first frame, peak memory, seeks, the
+recorder's CPU; baseline: the whole file read into memory first, on a
+2-minute file), also unpinned.
 
     .venv/bin/python scripts/benchmark.py
 """
@@ -255,8 +260,11 @@ def measure() -> dict:
 
     # Start-up and pixels first and unpinned: the console and the browser are two programs, each
     # with a core.
+    import recording_scale
+
     startup = console_startup.demo_start_to_first_frame_s()
     pixels = console_pixels.measure()
+    recording = recording_scale.measure()
     core = pin_to_one_core()
     robot, hammer = load_robot(), load_attachment("breaker_hammer")
     tee = ArmPlanePose(2.8, 0.485, hammer.rest_rz_rad)
@@ -326,6 +334,7 @@ def measure() -> dict:
         "baseline_split_and_crc_only_fps": round(split_fps),
         "baseline_cv2_apriltag_refinement_ms": round(apriltag_ms, 1),
         "meets_spec7": meets,
+        "recording": recording,
         "pinned_core": core,
     }
 

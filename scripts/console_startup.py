@@ -73,9 +73,22 @@ def _wait(
         time.sleep(0.01)
 
 
-def demo_start_to_first_frame_s(port: int | None = None) -> dict:
-    """Seconds from starting `demo` to the first page screenshot with the robot drawn, and the steps
-    between."""
+def peak_rss_mb(pid: int) -> float | None:
+    """The process's peak resident memory so far (Linux's VmHWM), in MB."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return None
+    for line in status.splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return None
+
+
+def demo_start_to_first_frame_s(port: int | None = None, recording: Path | None = None) -> dict:
+    """Seconds from starting `demo` (on ``recording``, default the shipped one) to the first page
+    screenshot with the robot drawn, and the steps between; the console process's peak resident
+    memory by then (``demo_peak_rss_mb``: the camera's worker process apart)."""
     from playwright.sync_api import sync_playwright
 
     port = port or _free_port()
@@ -102,6 +115,7 @@ def demo_start_to_first_frame_s(port: int | None = None) -> dict:
                 "60",
                 "--report-dir",
                 reports.name,
+                *(["--recording", str(recording)] if recording is not None else []),
             ],
             cwd=REPO,
             stdout=subprocess.PIPE,
@@ -140,6 +154,9 @@ def demo_start_to_first_frame_s(port: int | None = None) -> dict:
                     figures["demo_start_to_connected_s"] = since()
                 if robot_blue_px(png) > ROBOT_MIN_PX:
                     figures["demo_start_to_first_frame_s"] = since()
+                    rss = peak_rss_mb(process.pid)
+                    if rss is not None:
+                        figures["demo_peak_rss_mb"] = rss
                     break
                 if time.monotonic() > deadline:
                     raise TimeoutError(f"the robot was not drawn in {TIMEOUT_S:.0f} s")

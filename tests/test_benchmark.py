@@ -21,6 +21,7 @@ UNIT_BOUNDS = {
     "_mm": (0.0, 1000.0),
     "_m": (0.0, 10.0),
     "_per_s": (1.0, 10_000.0),
+    "_mb": (1.0, 100_000.0),
 }
 FIGURES = (
     "docking_solve_median_us",
@@ -52,6 +53,18 @@ FIGURES = (
     "baseline_viser_window_client_p99_ms",
     "ten_viewers_sensor_to_sent_p99_ms",
 )
+RECORDING_FIGURES = (
+    "demo_start_to_first_frame_s",
+    "short_file_demo_start_to_first_frame_s",
+    "shipped_demo_start_to_first_frame_s",
+    "demo_peak_rss_mb",
+    "replay_open_to_first_image_s",
+    "replay_peak_rss_mb",
+    "seek_median_ms",
+    "seek_max_ms",
+    "baseline_load_s",
+    "baseline_peak_rss_mb",
+)
 VIEWER_FIGURES = (
     "sensor_to_sent_p50_ms",
     "sensor_to_sent_p99_ms",
@@ -73,7 +86,13 @@ def test_benchmark_prints_one_json_line():
         capture_output=True,
         text=True,
         timeout=300,
-        env={**os.environ, "BENCHMARK_LATENCY_RUNS": "1"},
+        # and half a minute of recording (the script's own default is an hour) recorded for 3 s
+        env={
+            **os.environ,
+            "BENCHMARK_LATENCY_RUNS": "1",
+            "BENCHMARK_RECORDING_MINUTES": "0.5",
+            "BENCHMARK_RECORD_SECONDS": "3",
+        },
     )
     assert done.returncode == 0, done.stderr
     lines = done.stdout.strip().splitlines()
@@ -106,3 +125,25 @@ def test_benchmark_prints_one_json_line():
     assert figures["ten_viewers_sensor_to_sent_p99_ms"] == viewers["10"]["sensor_to_sent_p99_ms"]
     # the baseline solves the same problem: its answer is within its 0.05 deg step of the exact one
     assert figures["baseline_joint4_error_mm"] < 1.2
+    # recordings at scale: a 30 Hz 1280x720 file generated, replayed, seeked, a recorder run
+    recording = figures["recording"]
+    assert recording["minutes"] == 0.5 and recording["images"] == 900
+    for key in RECORDING_FIGURES:
+        low, high = UNIT_BOUNDS[_unit(key)]
+        value = recording[key]
+        assert isinstance(value, int | float) and math.isfinite(value), (key, value)
+        assert low <= value <= high, (key, value)
+    assert len(recording["seek_each_ms"]) == 10
+    assert recording["recorder"]["file_complete"] is True
+    assert recording["recorder"]["images_per_s"] > 20  # the camera's 30 Hz, on a busy machine
+    assert set(recording["meets_issue15"]) == {
+        "first_frame_s",
+        "peak_rss_mb",
+        "seek_ms",
+        "record_cpu_fraction_of_one_core",
+        "recorder_missed_no_frame",
+    }
+    # the JSON and protobuf images hold the same JPEG: within a few bytes of each other stored
+    sizes = recording["encoding_per_image"]
+    assert abs(sizes["protobuf_bytes"] - sizes["jpeg_bytes"]) < 64
+    assert sizes["json_base64_bytes"] > 1.3 * sizes["jpeg_bytes"]

@@ -21,6 +21,7 @@ from console.camera.sources import SourceState
 from console.config import attachment_names, load_attachment, load_calibration, load_tracking
 from console.core.sensing import JointEstimator
 from console.recording import schemas
+from console.recording.index import open_index
 from console.recording.recorder import Recorder
 from console.recording.replay import Replay
 from console.recording.session import SessionWriter, read_session
@@ -326,3 +327,60 @@ def test_a_socket_stream_is_recorded_in_blocks_not_bytes(robot, short_session, e
     recorded = read_session(out)
     assert b"".join(d for _, d in recorded.serial) == b"".join(chunks)  # every byte, in order
     assert len(recorded.serial) <= 2 * len(chunks), (len(recorded.serial), len(chunks), sent)
+
+
+def test_a_full_disk_stops_the_recording_with_the_reason_and_leaves_it_readable(
+    estimator, tmp_path
+):
+    """The file may grow to 400 kB only (RLIMIT_FSIZE: the kernel's 'File too large', as a full
+    disk's 'No space left'): `record` stops by itself, says why, exits 1; what it wrote reads
+    as a file cut off, its serial bytes the board's from the start."""
+    import resource
+
+    limit = 400_000
+    video = tmp_path / "camera.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (320, 240))
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        writer.write(rng.integers(0, 255, (240, 320, 3), dtype=np.uint8))  # ~30 kB each
+    writer.release()
+    sink = PtySink(tmp_path / "ttyROBOT")
+    t = np.arange(0.0, 20.0, 0.01)
+    frames = frames_for(
+        estimator, Trajectory(t, np.tile(np.radians([0, 87.3, -99.6, -58.6, 103.5]), (t.size, 1)))
+    )
+    sent = stream(frames)
+    stop = threading.Event()
+    board = threading.Thread(target=play, args=(sink, sent, stop), daemon=True)
+    out = tmp_path / "full.mcap"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "console", "record", "--serial", str(sink.link)]
+        + ["--camera", str(video), "--out", str(out), "--seconds", "30"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)),
+    )
+    try:
+        assert process.stdout.readline().startswith("recording to")
+        board.start()
+        stdout, stderr = process.communicate(timeout=25)  # well before its 30 s
+    finally:
+        stop.set()
+        if board.is_alive():
+            board.join(5)
+        sink.close()
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 1, stderr
+    assert "recording stopped: cannot write" in stderr and "File too large" in stderr
+    (line,) = [x for x in stderr.splitlines() if x.startswith("demolition-console: error:")]
+    assert "recording stopped early" in line and "reads as a file cut off" in line
+    assert "Traceback" not in stderr
+    assert stdout.startswith("stopped: ")
+    index = open_index(out)
+    assert not index.complete and index.size_bytes <= limit
+    session = read_session(out)
+    assert len(session.images) >= 1
+    recorded = b"".join(d for _, d in session.serial)
+    assert recorded and FrameParser().feed(recorded)  # whole frames, decodable

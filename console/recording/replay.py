@@ -57,8 +57,15 @@ class _ReadAhead:
     READ_AHEAD_BYTES ahead of what was taken. It opens with the serial chunk before the position
     and the image at or before it (SEEK_LOOKBACK_S back at most): what a seek shows at once."""
 
-    def __init__(self, index: RecordingIndex, position_s: float, wake: Callable[[], None]) -> None:
+    def __init__(
+        self,
+        index: RecordingIndex,
+        position_s: float,
+        wake: Callable[[], None],
+        limit_bytes: int = READ_AHEAD_BYTES,
+    ) -> None:
         self._index, self._position_s, self._wake = index, position_s, wake
+        self._limit_bytes = limit_bytes
         self._entries: collections.deque[_Entry] = collections.deque()
         self._bytes = 0
         self._room = threading.Condition()
@@ -123,7 +130,7 @@ class _ReadAhead:
     def _put(self, entry: _Entry) -> bool:
         """False: cancelled (a seek or a stop came)."""
         with self._room:
-            while self._bytes > READ_AHEAD_BYTES and not self._cancelled:
+            while self._bytes > self._limit_bytes and not self._cancelled:
                 self._room.wait(0.5)
             if self._cancelled:
                 return False
@@ -199,8 +206,10 @@ class Replay:
         loop: bool = False,
         clock: Callable[[], float] = time.monotonic,
         index: RecordingIndex | None = None,
+        read_ahead_bytes: int = READ_AHEAD_BYTES,
     ) -> None:
         self.index = index if index is not None else open_index(path)
+        self._read_ahead_bytes = read_ahead_bytes
         self.duration_s = max(0.0, self.index.duration_s)
         cut = self.index.cut
         self.cut_off_at_s = (
@@ -311,11 +320,11 @@ class Replay:
     def _restart_feed(self, position_s: float) -> None:
         if self._feed is not None:
             self._feed.cancel()
-        self._feed = _ReadAhead(self.index, position_s, self._wake.set)
+        self._feed = _ReadAhead(self.index, position_s, self._wake.set, self._read_ahead_bytes)
 
     @property
     def read_ahead_bytes(self) -> int:
-        """What the read-ahead holds now (bounded by READ_AHEAD_BYTES, plus one message)."""
+        """What the read-ahead holds now (bounded by ``read_ahead_bytes``, plus one message)."""
         feed = self._feed
         return 0 if feed is None else feed.buffered_bytes
 
