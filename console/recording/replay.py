@@ -356,6 +356,7 @@ class Replay:
         self.stop()
 
     def _run(self) -> None:
+        played = False  # anything played since the last loop: a file with nothing does not spin
         while not self._stop.is_set():
             with self._lock:
                 now = self._position_locked()
@@ -374,9 +375,11 @@ class Replay:
                 self._sink.write(b"".join(due))
             if shown is not None:
                 self.camera.show(shown)
+            played = played or bool(due) or shown is not None
             if at_end:
-                if self._loop:
+                if self._loop and played:
                     self.seek(0.0)
+                    played = False
                     continue
                 self.camera.ended()
                 self._wake.wait(0.1)
