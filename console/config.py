@@ -22,11 +22,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from console.core.directions import AXES
 from console.core.model import (
     JOINT_NAMES,
     LINK_NAMES,
     ArmGeometry,
     Attachment,
+    ControlWords,
     Cylinder,
     JointRange,
     MountedFrame,
@@ -258,6 +260,7 @@ def load_robot(path: Path | None = None) -> RobotModel:
     tag_table = root.table("reference_tag")
     reference_tag = _tag_plate(tag_table, LINK_NAMES)
     tag_table.done()
+    controls = _controls(root.table("controls"))
     root.done()
 
     return RobotModel(
@@ -270,7 +273,27 @@ def load_robot(path: Path | None = None) -> RobotModel:
         cylinders=cylinders,
         camera_mount=camera_mount,
         reference_tag=reference_tag,
+        controls=controls,
     )
+
+
+def _controls(table: TomlTable) -> dict[str, ControlWords]:
+    """[controls]: each axis's control (name, and the words for its value growing and
+    shrinking), every axis once."""
+    controls = {}
+    for axis, entry in table.tables():
+        if axis not in AXES:
+            raise table.fail(axis, f"is not an axis: one of {', '.join(AXES)}")
+        words = ControlWords(entry.text("name"), entry.text("increasing"), entry.text("decreasing"))
+        if words.increasing == words.decreasing:
+            raise entry.fail("decreasing", f"is the same word as increasing ({words.increasing!r})")
+        entry.done()
+        controls[axis] = words
+    missing = [axis for axis in AXES if axis not in controls]
+    if missing:
+        raise table.fail(missing[0], "is missing: every axis has its control")
+    table.done()
+    return controls
 
 
 def _cylinder(name: str, table: TomlTable) -> Cylinder:
@@ -456,6 +479,9 @@ def _tolerances(table: TomlTable) -> Tolerances:
     hysteresis = table.number("hysteresis", positive=True)
     if hysteresis < 1.0:
         raise table.fail("hysteresis", f"must be at least 1, got {hysteresis}")
+    near = table.number("near", positive=True)
+    if near <= 1.0:
+        raise table.fail("near", f"must be more than 1 (tolerances), got {near}")
     tolerances = Tolerances(
         base_m=table.number("base_m", positive=True),
         base_yaw_rad=math.radians(table.number("base_yaw_deg", positive=True)),
@@ -465,6 +491,7 @@ def _tolerances(table: TomlTable) -> Tolerances:
         aligned_rad=math.radians(table.number("aligned_deg", positive=True)),
         hysteresis=hysteresis,
         stale_after_s=table.number("stale_after_s", positive=True),
+        near_factor=near,
     )
     table.done()
     return tolerances

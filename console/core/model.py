@@ -7,7 +7,7 @@ config files under ``assets/``; ``console.config`` reads them into these types.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 JOINT_NAMES: tuple[str, ...] = ("theta1", "theta2", "theta3", "theta4", "theta5")
 # The links of the robot, each carrying one frame of SPEC 2.1: base_link is
@@ -121,6 +121,16 @@ class PlacementSettings:
 
 
 @dataclass(frozen=True)
+class ControlWords:
+    """A control as the operator knows it: its name, and the words for the two ways to move it
+    (``increasing``: the axis's value growing, SPEC 2.1's sign)."""
+
+    name: str
+    increasing: str
+    decreasing: str
+
+
+@dataclass(frozen=True)
 class RobotModel:
     """The whole robot model the planning core needs."""
 
@@ -133,6 +143,8 @@ class RobotModel:
     cylinders: tuple[Cylinder, ...]
     camera_mount: MountedFrame  # {C}
     reference_tag: TagPlate  # {R}
+    # each axis's control as the operator knows it (console.core.directions), by axis name
+    controls: dict[str, ControlWords] = field(default_factory=dict)
 
     def joint_range(self, name: str) -> JointRange:
         return self.joint_ranges[JOINT_NAMES.index(name)]

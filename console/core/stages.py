@@ -18,6 +18,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from console.core.directions import Move, joint4_turn_to_tee_rad, joint_tolerances_rad, stage_moves
 from console.core.docking import DockingPlan
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import RobotModel
@@ -69,6 +70,8 @@ class Tolerances:
     aligned_rad: float = math.radians(2.0)
     hysteresis: float = 1.5
     stale_after_s: float = 0.5
+    # a move within this many tolerances is near (amber on the page), beyond it far
+    near_factor: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -95,6 +98,12 @@ class Measures:
     hitch_tee_distance_m: float  # |{W} - {T}|
     angle_left_rad: float  # {T}'s X axis ahead of {W}'s (SPEC 3: the relative angle {W}/{T})
     lock_engaged: bool | None
+    # per joint, the turn that moves what it places by the sphere tolerance (directions.py)
+    joint_tolerances_rad: tuple[float, ...] = (math.inf,) * 5
+    # theta4's turn carrying {W} round to {T} (range alignment), and the turn that moves {W} by
+    # the docking tolerance
+    joint4_to_tee_rad: float = 0.0
+    joint4_dock_rad: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -104,13 +113,18 @@ class Guidance:
     measures: Measures | None  # None: data stale or lost; the guidance is greyed out
     why_not_live: str | None
     stage_times_s: dict[Stage, float]  # time spent in each stage so far
+    # what is still to go in the operator's words, the main move first (directions.py); () when
+    # not live
+    moves: tuple[Move, ...] = ()
 
     @property
     def live(self) -> bool:
         return self.measures is not None
 
 
-def measure(robot: RobotModel, s: StageInputs) -> Measures | None:
+def measure(
+    robot: RobotModel, s: StageInputs, tolerances: Tolerances = Tolerances()
+) -> Measures | None:
     """The numbers still to go, or None when any input they need is missing."""
     if (
         s.joints_rad is None
@@ -128,6 +142,9 @@ def measure(robot: RobotModel, s: StageInputs) -> Measures | None:
     )
     T_hitch_tee = s.T_hitch_tee
     base = s.base_target
+    hitch_radius_m = float(
+        np.linalg.norm(frames[FRAME_NAMES.index("W"), :3, 3] - frames[four, :3, 3])
+    )
     return Measures(
         base_offsets=(base.forward_m, base.sideways_m, base.yaw_rad),
         joint_deltas_rad=tuple(
@@ -139,6 +156,11 @@ def measure(robot: RobotModel, s: StageInputs) -> Measures | None:
         # the relative angle of {W}'s and {T}'s X axes about their common Z (the arm-plane normal)
         angle_left_rad=math.atan2(float(T_hitch_tee[1, 0]), float(T_hitch_tee[0, 0])),
         lock_engaged=s.lock_engaged,
+        joint_tolerances_rad=joint_tolerances_rad(
+            robot, s.target_joints_rad, tolerances.sphere_m, tolerances.hitch_angle_rad
+        ),
+        joint4_to_tee_rad=joint4_turn_to_tee_rad(robot, s.joints_rad, T_hitch_tee),
+        joint4_dock_rad=tolerances.dock_m / max(hitch_radius_m, 1e-3),
     )
 
 
@@ -175,7 +197,7 @@ class StageMachine:
     def update(self, s: StageInputs) -> Guidance:
         if self._entered_s is None:
             self._entered_s = s.time_s
-        m = measure(self.robot, s)
+        m = measure(self.robot, s, self.tolerances)
         if m is not None:
             index = STAGES.index(self.stage)
             # backwards: the first earlier goal lost by more than the hysteresis; done stays done
@@ -202,7 +224,10 @@ class StageMachine:
                 why = "the attachment is not in view"
             else:
                 why = "no base position reaches the attachment"
-        return Guidance(self.stage, INSTRUCTIONS[self.stage], m, why, times)
+        moves = (
+            () if m is None else stage_moves(self.stage, m, self.robot.controls, self.tolerances)
+        )
+        return Guidance(self.stage, INSTRUCTIONS[self.stage], m, why, times, moves)
 
     def _enter(self, stage: Stage, now_s: float) -> None:
         if self.stage is not Stage.DONE:

@@ -1,0 +1,174 @@
+"""What the operator must still do, in the words of the machine's controls: "drive forward 34 mm",
+"boom up 4.1°", "fore arm out 12°" (issue 16; SPEC 3's quantities, signed).
+
+Pure functions of a stage's measures. Each quantity still to go becomes a
+:class:`Move`: the control (the name on the remote, from the robot config),
+the way to move it (the config's word for the value growing or shrinking),
+how far (SI, never negative), and how close that is to the stage's
+tolerance: on target, near (within ``near_factor`` tolerances) or far. The
+stage's main move (the goal's item furthest from its tolerance) comes first.
+
+Signs (SPEC 2.1): the base offsets are the target pose {B*} seen from the
+present base {B}: +X forward, +Y left, yaw counter-clockwise seen from
+above; a joint's move is target minus present. Joint 4's turn in the
+alignment stages is measured, not planned: in range alignment, the turn
+about joint 4's axis that carries {W}'s origin round to {T}'s; in angle
+alignment, the turn that makes {W}'s X axis parallel to {T}'s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from console.core.kinematics import FRAME_NAMES, forward_kinematics
+from console.core.model import JOINT_NAMES, ControlWords, RobotModel
+
+if TYPE_CHECKING:  # stages builds on this module
+    from console.core.stages import Measures, Stage, Tolerances
+
+BASE_AXES = ("forward", "sideways", "yaw")
+AXES = BASE_AXES + JOINT_NAMES  # every axis a control moves
+
+
+class Closeness(StrEnum):
+    """How far a move still is, against its stage's tolerance; the word says it without the
+    colour."""
+
+    ON_TARGET = "on target"
+    NEAR = "near"
+    FAR = "far"
+
+
+class Unit(StrEnum):
+    METRE = "m"
+    RADIAN = "rad"
+
+
+@dataclass(frozen=True)
+class Move:
+    axis: str  # "forward", "sideways", "yaw", "theta1".."theta5"
+    control: str  # the control's name: "drive", "boom"
+    direction: str  # the word for the way: "forward", "up"
+    amount: float  # how far, >= 0, in ``unit``
+    unit: Unit
+    signed: float  # the same, signed: target - present (SI)
+    tolerance: float  # the stage's tolerance for this axis, in ``unit``
+    closeness: Closeness
+
+    @property
+    def ratio(self) -> float:
+        """How many tolerances still to go."""
+        return self.amount / self.tolerance
+
+    def text(self) -> str:
+        """As the panel says it: "boom up 4.1°", "drive back 34 mm"."""
+        if self.unit is Unit.METRE:
+            value = f"{self.amount * 1000:.0f} mm"
+        else:
+            value = f"{math.degrees(self.amount):.1f}°"
+        return f"{self.control} {self.direction} {value}"
+
+
+def closeness(amount: float, tolerance: float, near_factor: float) -> Closeness:
+    if amount <= tolerance:
+        return Closeness.ON_TARGET
+    if amount <= tolerance * near_factor:
+        return Closeness.NEAR
+    return Closeness.FAR
+
+
+def move(
+    axis: str,
+    signed: float,
+    unit: Unit,
+    tolerance: float,
+    words: dict[str, ControlWords],
+    near_factor: float,
+) -> Move:
+    control = words[axis]
+    return Move(
+        axis=axis,
+        control=control.name,
+        direction=control.increasing if signed >= 0 else control.decreasing,
+        amount=abs(signed),
+        unit=unit,
+        signed=signed,
+        tolerance=tolerance,
+        closeness=closeness(abs(signed), tolerance, near_factor),
+    )
+
+
+def joint_tolerances_rad(
+    robot: RobotModel, target_joints_rad: np.ndarray, sphere_m: float, hitch_angle_rad: float
+) -> tuple[float, ...]:
+    """Per joint, the turn that moves the point it must place by the sphere tolerance at the
+    target pose: theta1 the joint-4 sphere about the slew axis, theta2 the joint-4 sphere about
+    joint 2, theta3 about joint 3, theta4 {W} about joint 4; theta5's is the hitch angle's own."""
+    frames = forward_kinematics(robot.arm, np.asarray(target_joints_rad, float))
+    p = {name: frames[FRAME_NAMES.index(name), :3, 3] for name in ("2", "3", "4", "W")}
+    reach = float(np.hypot(p["4"][0], p["4"][1]))
+    levers = (
+        reach,
+        float(np.linalg.norm(p["4"] - p["2"])),
+        float(np.linalg.norm(p["4"] - p["3"])),
+        float(np.linalg.norm(p["W"] - p["4"])),
+    )
+    # a lever under a millimetre (a joint on its own axis): any turn keeps the point in place
+    return tuple(sphere_m / max(lever, 1e-3) for lever in levers) + (hitch_angle_rad,)
+
+
+def joint4_turn_to_tee_rad(
+    robot: RobotModel, joints_rad: np.ndarray, T_hitch_tee: np.ndarray
+) -> float:
+    """The turn of theta4 that carries {W}'s origin round joint 4's axis to {T}'s (range
+    alignment): the angle from {W} to {T} about {4}'s Z, both seen from joint 4."""
+    frames = forward_kinematics(robot.arm, np.asarray(joints_rad, float))
+    T_4_hitch = np.linalg.inv(frames[FRAME_NAMES.index("4")]) @ frames[FRAME_NAMES.index("W")]
+    p_4_tee = (T_4_hitch @ T_hitch_tee)[:3, 3]
+    p_4_hitch = T_4_hitch[:3, 3]
+    # theta4 turns {4} (and {W} with it) about {4}'s Z: {T}, fixed in the world, seen from {4}
+    # turns back by the same angle, so the turn that brings {W} onto {T} is their angle apart
+    angle = math.atan2(p_4_tee[1], p_4_tee[0]) - math.atan2(p_4_hitch[1], p_4_hitch[0])
+    return math.remainder(angle, math.tau)
+
+
+def stage_moves(
+    stage: Stage, m: Measures, words: dict[str, ControlWords], tolerances: Tolerances
+) -> tuple[Move, ...]:
+    """The moves still to go in ``stage``, the main one first, then the goal's others by how
+    many tolerances they still are, then the rest (preparation: slew and fore arm, which the
+    goal does not judge but the plan sets)."""
+    near, tol = tolerances.near_factor, tolerances
+    if stage == "initialization":
+        forward, sideways, yaw = m.base_offsets
+        goal = [
+            move("forward", forward, Unit.METRE, tol.base_m, words, near),
+            move("sideways", sideways, Unit.METRE, tol.base_m, words, near),
+            move("yaw", yaw, Unit.RADIAN, tol.base_yaw_rad, words, near),
+        ]
+        rest: list[Move] = []
+    elif stage == "preparation":
+        joint = [
+            move(name, delta, Unit.RADIAN, tolerance, words, near)
+            for name, delta, tolerance in zip(
+                JOINT_NAMES, m.joint_deltas_rad, m.joint_tolerances_rad
+            )
+        ]
+        # joints 3 and 4 onto their spheres (theta2, theta3), the quick-hitch angle (theta5)
+        goal, rest = [joint[1], joint[2], joint[4]], [joint[0], joint[3]]
+    elif stage == "range alignment":
+        goal = [move("theta4", m.joint4_to_tee_rad, Unit.RADIAN, m.joint4_dock_rad, words, near)]
+        rest = []
+    elif stage == "angle alignment":
+        goal = [move("theta4", m.angle_left_rad, Unit.RADIAN, tol.aligned_rad, words, near)]
+        rest = []
+    else:
+        return ()
+    goal.sort(key=lambda mv: mv.ratio, reverse=True)
+    rest.sort(key=lambda mv: mv.ratio, reverse=True)
+    return tuple(goal + rest)

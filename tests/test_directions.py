@@ -1,0 +1,158 @@
+"""The guidance in the operator's words (console.core.directions): every move's direction is the
+way that shrinks it (the robot driven a step the shown way, and the error measured again), the
+main move is the goal's furthest, the closeness bands follow the stage's tolerances, and the
+words come from the robot config."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from test_stages import STOWED, Scene, _tee
+
+from console.core.directions import AXES, Closeness, Unit, closeness
+from console.core.stages import Stage, StageMachine, Tolerances
+from console.core.transforms import inverse_transform
+
+STEP_M, STEP_RAD = 0.01, math.radians(0.5)
+
+
+@pytest.fixture()
+def scene(robot, hammer):
+    return Scene(robot, hammer)
+
+
+def _moves(robot, scene, stage, T_base_tee, joints):
+    machine = StageMachine(robot, stage=stage)
+    guidance = machine.update(scene.snapshot(0.0, T_base_tee, joints))
+    assert guidance.live and guidance.stage is stage
+    return guidance.moves
+
+
+def _sign(robot, move) -> float:
+    """+1 where the move's word is its control's word for the axis growing."""
+    words = robot.controls[move.axis]
+    assert move.direction in (words.increasing, words.decreasing)
+    return 1.0 if move.direction == words.increasing else -1.0
+
+
+def _base_step(axis: str, signed: float) -> np.ndarray:
+    """The present base moved by ``signed`` along ``axis`` (forward, sideways: m; yaw: rad)."""
+    step = np.eye(4)
+    if axis == "forward":
+        step[0, 3] = signed
+    elif axis == "sideways":
+        step[1, 3] = signed
+    else:
+        c, s = math.cos(signed), math.sin(signed)
+        step[:2, :2] = [[c, -s], [s, c]]
+    return step
+
+
+def _amount(moves, axis: str) -> float:
+    (move,) = [m for m in moves if m.axis == axis]
+    return move.amount
+
+
+def test_every_base_move_shrinks_when_driven_the_shown_way(robot, scene):
+    far = _tee(scene.mid + 0.6, 0.4, math.radians(10))
+    moves = _moves(robot, scene, Stage.INITIALIZATION, far, STOWED)
+    assert [m.axis for m in moves][0] == "forward"  # 0.6 m is 12 tolerances, the most
+    assert {m.axis for m in moves} == {"forward", "sideways", "yaw"}
+    for move in moves:
+        step = STEP_M if move.unit is Unit.METRE else STEP_RAD
+        moved = inverse_transform(_base_step(move.axis, _sign(robot, move) * step)) @ far
+        after = _moves(robot, scene, Stage.INITIALIZATION, moved, STOWED)
+        assert _amount(after, move.axis) < move.amount - 0.5 * step, move
+        # and the other way it grows: the sign is not a coincidence of the step's size
+        moved = inverse_transform(_base_step(move.axis, -_sign(robot, move) * step)) @ far
+        after = _moves(robot, scene, Stage.INITIALIZATION, moved, STOWED)
+        assert _amount(after, move.axis) > move.amount, move
+    texts = [m.text() for m in moves]
+    assert texts[0].startswith("drive forward ") and texts[0].endswith(" mm")
+
+
+def test_every_joint_move_shrinks_when_turned_the_shown_way(robot, scene):
+    parked = _tee(scene.mid + 0.01, -0.01, math.radians(0.5))
+    moves = _moves(robot, scene, Stage.PREPARATION, parked, STOWED)
+    assert [m.axis for m in moves][:3] != [] and moves[0].axis in ("theta2", "theta3", "theta5")
+    assert {m.axis for m in moves} == {"theta1", "theta2", "theta3", "theta4", "theta5"}
+    for move in moves:
+        if move.closeness is Closeness.ON_TARGET and move.amount < STEP_RAD:
+            continue  # slew: on target already, a step would overshoot
+        joints = STOWED.copy()
+        joints[AXES.index(move.axis) - 3] += _sign(robot, move) * STEP_RAD
+        after = _moves(robot, scene, Stage.PREPARATION, parked, joints)
+        assert _amount(after, move.axis) == pytest.approx(move.amount - STEP_RAD, abs=1e-9)
+    boom = next(m for m in moves if m.axis == "theta2")
+    # stowed at 130 deg, the boom must come down to the plan's angle
+    assert boom.direction == "down" and boom.text().startswith("boom down ")
+
+
+def test_joint4_in_range_alignment_turns_hitch_onto_the_tee(robot, scene):
+    parked = _tee(scene.mid, 0.0, 0.0)
+    moves = _moves(robot, scene, Stage.RANGE_ALIGNMENT, parked, scene.target)
+    (move,) = moves
+    assert move.axis == "theta4" and move.unit is Unit.RADIAN
+    # the plan keeps the reserve angle for this turn (Algorithm 1): that is what is left
+    assert move.amount == pytest.approx(robot.hitch.reserve_angle_rad, abs=math.radians(0.5))
+    joints = scene.target.copy()
+    distances = []
+    for _ in range(3):
+        joints[3] += _sign(robot, move) * move.amount / 3
+        g = StageMachine(robot, stage=Stage.RANGE_ALIGNMENT).update(
+            scene.snapshot(0.0, parked, joints)
+        )
+        distances.append(g.measures.hitch_tee_distance_m)
+    assert distances == sorted(distances, reverse=True) and distances[-1] < 0.005
+
+
+def test_joint4_in_angle_alignment_turns_the_axes_parallel(robot, scene):
+    parked = _tee(scene.mid, 0.0, 0.0)
+    docked = scene.target.copy()
+    docked[3] += robot.hitch.reserve_angle_rad
+    (move,) = _moves(robot, scene, Stage.ANGLE_ALIGNMENT, parked, docked)
+    assert move.axis == "theta4" and math.degrees(move.amount) == pytest.approx(22.9, abs=0.2)
+    turned = docked.copy()
+    turned[3] += _sign(robot, move) * STEP_RAD
+    after = _moves(robot, scene, Stage.ANGLE_ALIGNMENT, parked, turned)
+    assert _amount(after, "theta4") == pytest.approx(move.amount - STEP_RAD, abs=1e-9)
+
+
+def test_closeness_follows_the_tolerance_and_its_near_factor(robot, scene):
+    assert closeness(0.02, 0.05, 3.0) is Closeness.ON_TARGET
+    assert closeness(0.05, 0.05, 3.0) is Closeness.ON_TARGET
+    assert closeness(0.10, 0.05, 3.0) is Closeness.NEAR
+    assert closeness(0.16, 0.05, 3.0) is Closeness.FAR
+    near = _tee(scene.mid + 0.1, 0.0, 0.0)  # 0.1 m forward: 2 tolerances
+    for factor, expected in ((3.0, Closeness.NEAR), (1.5, Closeness.FAR)):
+        machine = StageMachine(robot, dataclasses.replace(Tolerances(), near_factor=factor))
+        moves = machine.update(scene.snapshot(0.0, near, STOWED)).moves
+        forward = next(m for m in moves if m.axis == "forward")
+        assert forward.closeness is expected and forward.ratio == pytest.approx(2.0, abs=0.05)
+
+
+def test_no_moves_while_the_guidance_is_not_live(robot, scene):
+    machine = StageMachine(robot)
+    g = machine.update(scene.snapshot(0.0, _tee(3.0, 0.0, 0.0), STOWED, stale=True))
+    assert not g.live and g.moves == ()
+
+
+def test_the_words_are_the_robot_configs(robot, tmp_path):
+    from console.config import ConfigError, assets_dir, load_robot
+
+    assert robot.controls["theta2"].name == "boom"
+    text = (assets_dir() / "robot.toml").read_text()
+    renamed = text.replace('name = "boom"', 'name = "lift arm"')
+    (tmp_path / "robot.toml").write_text(renamed)
+    assert load_robot(tmp_path / "robot.toml").controls["theta2"].name == "lift arm"
+    broken = text.replace(
+        'increasing = "up"\ndecreasing = "down"', 'increasing = "up"\ndecreasing = "up"', 1
+    )
+    (tmp_path / "robot.toml").write_text(broken)
+    with pytest.raises(ConfigError, match="decreasing"):
+        load_robot(tmp_path / "robot.toml")
+    missing = text.replace("[controls.theta5]", "[controls_unused]")
+    (tmp_path / "robot.toml").write_text(missing)
+    with pytest.raises(ConfigError):
+        load_robot(tmp_path / "robot.toml")
