@@ -73,6 +73,7 @@ def build_console(
         configs.paper_times_s,
         station or Station(new_operator_code()),
         playback=playback,
+        tolerances=configs.tolerances,
     )
     return ConsoleApp(
         configs,

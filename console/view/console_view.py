@@ -18,11 +18,19 @@ import viser
 from viser import transforms as vtf
 
 from console.core.compensation import reference_in_hitch
+from console.core.directions import Closeness, Move, closeness
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import Attachment, RobotModel
 from console.core.placement import tee_at_rest_in_world
 from console.core.planner import DockingSolution
-from console.core.stages import ALIGNING, FROM_RANGE_ALIGNMENT, STAGES, TIMED_STAGES, Stage
+from console.core.stages import (
+    ALIGNING,
+    FROM_RANGE_ALIGNMENT,
+    STAGES,
+    TIMED_STAGES,
+    Stage,
+    Tolerances,
+)
 from console.core.transforms import inverse_transform
 from console.description.shapes import RobotShape
 from console.description.urdf import HITCH_LINK, REFERENCE_TAG_LINK
@@ -41,6 +49,11 @@ from console.view.guidance_drawing import (
     circle,
     segments,
 )
+from console.view.guidance_panel import (
+    legend_html,
+    moves_html,
+    timeline_html,
+)
 from console.view.pages import ORDER, Page, Pages
 from console.view.replay_controls import Playback
 from console.view.robot_drawing import AttachmentDrawing, RobotDrawing
@@ -54,10 +67,20 @@ SPHERE_RADIUS_M = 0.09
 PATH_RGB = {
     "hitch": (60, 200, 255),
     "lift": (255, 220, 60),
-    "edge": (255, 140, 40),
+    "edge": (255, 120, 230),  # magenta: apart from the orange quick-hitch
     "ellipse": (255, 60, 60),
 }
-TURN_RGB = (255, 255, 120)
+TURN_RGB = (190, 255, 110)  # lime: apart from the yellow lift path beside it
+# A ring round each joint target, in the arm plane, wider than the arm: it shows when the joint
+# sits on the target (the sphere is then inside the arm), green on target, amber near.
+RING_RADIUS_M = 0.17
+TARGET_RGB = {
+    Closeness.ON_TARGET: (40, 200, 90),
+    Closeness.NEAR: (240, 170, 20),
+    Closeness.FAR: SPHERE_RGB,
+}
+CONVERGENCE_S = 30.0  # the convergence plot's span
+CONVERGENCE_EVERY_S = 0.5  # how often it is sent (its points come at the panel's 10 Hz)
 TURN_RADIUS_M = 0.35
 # The alignment paths lie in the arm plane, inside the quick-hitch and the attachment (whose side
 # faces are within 0.2 m of it, assets/shapes), which would hide them. They are drawn on a plane
@@ -116,9 +139,15 @@ class ConsoleView:
         paper_times_s: dict[str, dict[str, float]],
         station: Station,
         playback: Playback | None = None,
+        tolerances: Tolerances | None = None,
     ) -> None:
         viser_private.check_viser_version()
         self.server, self.robot, self.paper_times_s = server, robot, paper_times_s
+        self.tolerances = tolerances or Tolerances()  # the stages' (assets/console.toml)
+        # per axis, the words at the light bar's ends: (decreasing, increasing)
+        self._bar_words = {
+            axis: (words.decreasing, words.increasing) for axis, words in robot.controls.items()
+        }
         self.T_hitch_reference = reference_in_hitch(robot)
         configure_scene(server)
         self.T_world_base = np.eye(4)
@@ -159,6 +188,13 @@ class ConsoleView:
             )
             for j in (3, 4)
         ]
+        self.rings = [
+            {
+                kind: Polyline(scene, f"/world/guidance/ring{j}_{kind}", rgb, thickness=0.03)
+                for kind, rgb in TARGET_RGB.items()
+            }
+            for j in (3, 4)
+        ]
         self.paths = {
             name: Polyline(scene, f"/world/guidance/{name}", rgb, thickness=0.02)
             for name, rgb in PATH_RGB.items()
@@ -170,7 +206,47 @@ class ConsoleView:
 
         gui = server.gui
         self.stage_list = gui.add_markdown("", order=ORDER["stages"])
+        self.timeline = gui.add_html("", order=ORDER["timeline"])
         self.instruction = gui.add_markdown("", order=ORDER["instruction"])
+        # the moves in the machine's words, the main one large with its light bar
+        self.guidance = gui.add_html("", order=ORDER["guidance"])
+        self.convergence = gui.add_uplot(
+            (np.zeros(2), np.zeros(2)),
+            (
+                viser.uplot.Series(label="s"),
+                viser.uplot.Series(label="main move, tolerances to go", stroke="#1f9d55", width=2),
+            ),
+            title="Main move, last 30 s (1 = on target)",
+            scales={"x": {"time": False}, "y": {"distr": 3}},  # log: closing from far to 1
+            height=130,
+            aspect=2.0,
+            order=ORDER["convergence"],
+            visible=False,
+        )
+        self._trace: list[
+            tuple[float, float]
+        ] = []  # (session s, tolerances to go) of the main move
+        self._trace_stage: Stage | None = None
+        self._trace_sent_s = -math.inf
+        self._last_moves: tuple[Move, ...] = ()  # the last live moves: shown greyed when not live
+        self._moves_stage: Stage | None = None  # the stage they and the trace are of
+        with gui.add_folder("Legend", order=ORDER["legend"], expand_by_default=False):
+            gui.add_html(
+                legend_html(
+                    [
+                        ("where to park the base (white wireframe)", WIREFRAME_RGB),
+                        ("joint 3 and 4 targets: far / near / on target", SPHERE_RGB),
+                        ("... near", TARGET_RGB[Closeness.NEAR]),
+                        ("... on target", TARGET_RGB[Closeness.ON_TARGET]),
+                        ("{W}'s path to {T}", PATH_RGB["hitch"]),
+                        ("{T}'s lift path", PATH_RGB["lift"]),
+                        ("quick-hitch edge sweep", PATH_RGB["edge"]),
+                        ("collision ellipse (hydraulic coupling)", PATH_RGB["ellipse"]),
+                        ("joint 4 turn still to go", TURN_RGB),
+                        ("guidance held, not live", GREY_RGB),
+                    ]
+                )
+            )
         self.numbers = gui.add_markdown("", order=ORDER["numbers"])
         self.link = gui.add_markdown("", order=ORDER["link"])
         # the camera's frames arrive as JPEG and are sent as they are (viser_private.set_jpeg)
@@ -187,7 +263,7 @@ class ConsoleView:
         self._p_world_tee: np.ndarray | None = None  # {T}'s origin in the world
         self._T_world_target: np.ndarray | None = None  # {B*}: what the views are framed on
         self._held: HeldGuidance | None = None
-        self._sphere_rgb: tuple[int, int, int] | None = None  # the spheres' colour as last set
+        self._sphere_rgb: list[tuple[int, int, int] | None] = [None, None]  # as last set, each
         # (shape, session s, monotonic s) of the panel as last drawn
         self._panel_drawn: tuple[tuple, float, float] | None = None
         # (stage, {B*}'s origin) the camera a new page starts with was last framed for
@@ -353,12 +429,32 @@ class ConsoleView:
                 # viser's own check costs the tick ~20 us
                 if not np.array_equal(centre, sphere.position):
                     sphere.position = centre
-        colour = SPHERE_RGB if live else GREY_RGB
-        for sphere, label in zip(self.spheres, self.sphere_labels):
+        measures = state.guidance.measures
+        tol = self.tolerances
+        for k, (sphere, label, rings) in enumerate(
+            zip(self.spheres, self.sphere_labels, self.rings)
+        ):
             sphere.visible = label.visible = preparing
-            if colour != self._sphere_rgb:
+            near = (
+                Closeness.FAR
+                if measures is None
+                else closeness(measures.sphere_errors_m[k], tol.sphere_m, tol.near_factor)
+            )
+            colour = TARGET_RGB[near] if live else GREY_RGB
+            if colour != self._sphere_rgb[k]:
                 sphere.color = colour
-        self._sphere_rgb = colour
+                self._sphere_rgb[k] = colour
+                label.text = f"joint {k + 3} target" + (
+                    f" ({near})" if live and near is not Closeness.FAR else ""
+                )
+            ring = None
+            if preparing:
+                ring = segments(
+                    circle(sphere.position, RING_RADIUS_M, T_world_target[:3, 1]), closed=True
+                )
+            shown = near if live else Closeness.FAR  # held: the one ring, greyed
+            for kind, polyline in rings.items():
+                polyline.draw(ring if kind is shown else None, live)
         # a target, not a fact: live only
         self.ghost.draw(T_world_target if preparing and live else None, goal_joints)
 
@@ -377,7 +473,6 @@ class ConsoleView:
                 paths[name] = segments(points, closed=name == "ellipse")
         for name, line_segments in paths.items():
             self.paths[name].draw(line_segments, live)
-        measures = state.guidance.measures
         turning = aligning and measures is not None
         if turning:  # the joint-4 turn still to go: {W}'s X axis round to {T}'s
             angle_left = measures.angle_left_rad
@@ -395,6 +490,40 @@ class ConsoleView:
         else:
             self.turn.draw(None, live)
         self.turn_label.visible = turning
+
+    def _draw_guidance(self, snapshot: ConsoleSnapshot) -> None:
+        """The moves in the machine's words (the last live ones greyed while the data is lost, in
+        the same stage), the stage timeline, and the main move's convergence."""
+        g = snapshot.state.guidance
+        if g.stage is not self._moves_stage:
+            self._moves_stage, self._last_moves = g.stage, ()
+            self._trace.clear()
+        if g.live:
+            self._last_moves = g.moves
+        if g.stage is Stage.DONE:
+            self.guidance.content = (
+                '<div style="padding:0 12px;font-size:1.9em;font-weight:700;color:rgb(60,205,110)">'
+                "✔ docked and locked</div>"
+            )
+        else:
+            self.guidance.content = moves_html(
+                g.moves if g.live else self._last_moves, self._bar_words, g.live, g.why_not_live
+            )
+        self.timeline.content = timeline_html(g.stage_times_s, g.stage)
+        now_s = snapshot.state.time_s
+        if g.live and g.moves:
+            self._trace.append((now_s, max(g.moves[0].ratio, 1e-3)))
+        while self._trace and self._trace[0][0] < now_s - CONVERGENCE_S:
+            self._trace.pop(0)
+        wall_s = time.monotonic()
+        if wall_s - self._trace_sent_s >= CONVERGENCE_EVERY_S:
+            self._trace_sent_s = wall_s
+            shown = len(self._trace) >= 2
+            if shown:
+                trace = np.array(self._trace)
+                self.convergence.data = (trace[:, 0] - now_s, trace[:, 1])
+            if self.convergence.visible != shown:
+                self.convergence.visible = shown
 
     def _draw_panel(self, snapshot: ConsoleSnapshot) -> None:
         state, link, camera = snapshot.state, snapshot.link, snapshot.camera
@@ -417,6 +546,7 @@ class ConsoleView:
         else:
             status = ""
         self.instruction.content = f"### {g.instruction}{status}"
+        self._draw_guidance(snapshot)
         m = g.measures
         forward, sideways, yaw = m.base_offsets if m else (None, None, None)
         deltas = m.joint_deltas_rad if m else (None,) * 5
@@ -470,6 +600,11 @@ class ConsoleView:
         self.link.content = f"{link_text}\n\n{camera_text}, {tag_text}"
 
 
+def _main_move_shape(snapshot: ConsoleSnapshot) -> tuple | None:
+    moves = snapshot.state.guidance.moves
+    return None if not moves else (moves[0].axis, moves[0].direction, moves[0].closeness)
+
+
 def _panel_shape(snapshot: ConsoleSnapshot) -> tuple:
     """What the panel must show on the tick it changes: stage, live or not and why, the
     instruction, the link's state and counts, the camera's state, and which numbers are known
@@ -498,4 +633,5 @@ def _panel_shape(snapshot: ConsoleSnapshot) -> tuple:
         link_shape,
         camera_shape,
         snapshot.paused,
+        _main_move_shape(snapshot),  # the main move's axis, way or closeness: on its tick
     )

@@ -16,7 +16,8 @@ import viser
 from console.description.build import ROBOT_URDF, repo_root
 from console.view.robot_drawing import JointPoser, load_urdf, set_pose
 
-GREY_RGB = (110, 110, 110)  # guidance drawn greyed out when the data is not live
+# guidance drawn greyed out when the data is not live: a slate, apart from the floor grid's greys
+GREY_RGB = (150, 140, 185)
 BAND_RGB = (80, 235, 140)  # the Figure 7 band: where {T} must lie ahead of the base
 BAND_OPACITY = 0.5
 # visual only: wide enough to show on both sides of an attachment lying in it

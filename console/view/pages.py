@@ -30,11 +30,15 @@ from console.view.robot_drawing import set_pose
 log = logging.getLogger(__name__)
 FRAMES = ("B", "W", "T", "R", "C")
 # Where each part stands in the panel (viser orders the page's and the session's parts together).
+LABEL_ANCHOR = {"W": "bottom-left", "R": "top-right", "T": "top-left", "C": "bottom-right"}
 ORDER = {
     "role": 1.0,
     "stages": 2.0,
     "control": 3.0,
+    "timeline": 2.5,
     "instruction": 4.0,
+    "guidance": 4.5,
+    "convergence": 4.7,
     "numbers": 5.0,
     "link": 6.0,
     "view": 7.0,
@@ -42,6 +46,7 @@ ORDER = {
     "camera": 9.0,
     "replay": 10.0,
     "hand back": 11.0,
+    "legend": 12.0,
     "liveness": 100.0,
 }
 ROLE_TEXT = {
@@ -130,7 +135,14 @@ class Pages:
                 axes_radius=0.01,
                 visible=False,
             )
-            scene.add_label(f"{node.name}/label", f"{{{name}}}", font_screen_scale=0.8)
+            # each frame's label in its own corner of its origin: {W}, {R} and {T} meet at the
+            # hitch, and their labels would lie on each other
+            scene.add_label(
+                f"{node.name}/label",
+                f"{{{name}}}",
+                font_screen_scale=0.8,
+                anchor=LABEL_ANCHOR.get(name, "bottom-left"),
+            )
             frame_nodes[name] = node
         page = Page(
             client,
