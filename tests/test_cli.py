@@ -429,6 +429,7 @@ def test_every_command_takes_a_log_level():
                 "simulate": ["--out", "x.mcap"],
                 "record": ["--serial", "x", "--camera", "0", "--out", "x.mcap"],
                 "serve": ["--serial", "x", "--camera", "0"],
+                "info": ["x.mcap"],
             }.get(name, [])
             + ["--log-level", "debug"]
         )

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from test_stages import STOWED, Scene, _tee
 
-from console.core.directions import AXES, Closeness, Unit, closeness
-from console.core.stages import Stage, StageMachine, Tolerances
+from console.core.directions import AXES, Closeness, Unit, closeness, stage_moves
+from console.core.stages import Stage, StageMachine, Tolerances, measure
 from console.core.transforms import inverse_transform
 
 STEP_M, STEP_RAD = 0.01, math.radians(0.5)
@@ -156,3 +156,22 @@ def test_the_words_are_the_robot_configs(robot, tmp_path):
     (tmp_path / "robot.toml").write_text(missing)
     with pytest.raises(ConfigError):
         load_robot(tmp_path / "robot.toml")
+
+
+def test_boom_and_arm_are_judged_by_the_spheres_they_place(robot, scene):
+    """Preparation's goal is the spheres: a boom 1 deg off moves joint 3 by 14 mm, on target,
+    though the same turn moves joint 4 by 35 mm; on the plan, every move is on target."""
+    parked = _tee(scene.mid, 0.0, 0.0)
+
+    def preparation_moves(joints):
+        m = measure(robot, scene.snapshot(0.0, parked, joints))
+        return m, stage_moves(Stage.PREPARATION, m, robot.controls, Tolerances())
+
+    _, moves = preparation_moves(scene.target)
+    assert all(m.closeness is Closeness.ON_TARGET for m in moves), moves
+    off = scene.target.copy()
+    off[1] += math.radians(1.0)
+    m, moves = preparation_moves(off)
+    boom = next(mv for mv in moves if mv.axis == "theta2")
+    assert boom.ratio == pytest.approx(m.sphere_errors_m[0] / Tolerances().sphere_m)
+    assert boom.closeness is Closeness.ON_TARGET and boom.ratio < 0.6

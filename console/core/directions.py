@@ -57,13 +57,8 @@ class Move:
     amount: float  # how far, >= 0, in ``unit``
     unit: Unit
     signed: float  # the same, signed: target - present (SI)
-    tolerance: float  # the stage's tolerance for this axis, in ``unit``
+    ratio: float  # how many of the stage's tolerances still to go (<= 1: on target)
     closeness: Closeness
-
-    @property
-    def ratio(self) -> float:
-        """How many tolerances still to go."""
-        return self.amount / self.tolerance
 
     def text(self) -> str:
         """As the panel says it: "boom up 4.1°", "drive back 34 mm"."""
@@ -89,8 +84,12 @@ def move(
     tolerance: float,
     words: dict[str, ControlWords],
     near_factor: float,
+    ratio: float | None = None,
 ) -> Move:
+    """``signed`` to go on ``axis``, judged against ``tolerance`` (its unit), or by ``ratio``
+    where what the goal judges is not the axis itself (a joint placing a sphere)."""
     control = words[axis]
+    ratio = abs(signed) / tolerance if ratio is None else ratio
     return Move(
         axis=axis,
         control=control.name,
@@ -98,8 +97,8 @@ def move(
         amount=abs(signed),
         unit=unit,
         signed=signed,
-        tolerance=tolerance,
-        closeness=closeness(abs(signed), tolerance, near_factor),
+        ratio=ratio,
+        closeness=closeness(ratio, 1.0, near_factor),
     )
 
 
@@ -153,10 +152,13 @@ def stage_moves(
         ]
         rest: list[Move] = []
     elif stage == "preparation":
+        # the boom places joint 3 on its sphere, the arm then joint 4 on its own: each is judged
+        # by its sphere, as the goal is (the others by the turn that moves what they place)
+        by_sphere = {1: m.sphere_errors_m[0] / tol.sphere_m, 2: m.sphere_errors_m[1] / tol.sphere_m}
         joint = [
-            move(name, delta, Unit.RADIAN, tolerance, words, near)
-            for name, delta, tolerance in zip(
-                JOINT_NAMES, m.joint_deltas_rad, m.joint_tolerances_rad
+            move(name, delta, Unit.RADIAN, tolerance, words, near, by_sphere.get(i))
+            for i, (name, delta, tolerance) in enumerate(
+                zip(JOINT_NAMES, m.joint_deltas_rad, m.joint_tolerances_rad)
             )
         ]
         # joints 3 and 4 onto their spheres (theta2, theta3), the quick-hitch angle (theta5)
