@@ -1,0 +1,117 @@
+"""The guidance at a glance, in a real headless Chromium (issue 16): a joint sitting on its target
+keeps its target in sight (a ring wider than the arm, green) while the other's is amber, the
+numbers in the machine's words with their marks, and the stage, the instruction and the main
+move on screen without scrolling at 1920x1080, 1280x720 and 768x1024. The images are kept in
+tests/screenshots/ to be looked at."""
+
+import dataclasses
+import io
+import math
+
+import numpy as np
+import pytest
+from PIL import Image
+from test_console_screenshots import SCREENSHOT_DIR, _browser_camera, stepped_console
+from viser_browser import browser_on
+
+from console.core.directions import Closeness
+
+PREPARED_AT_S = 62.0  # the demo's preparation, both spheres ~33 mm from their targets
+SIZES = ((1920, 1080), (1280, 720), (768, 1024))
+# what an operator must see without scrolling: the stage, the instruction, the main move
+ON_SCREEN = ("▶ preparation", "Move joints 2-4", "arm out 2.5°")
+
+
+def _bottom_px(page, text: str) -> float | None:
+    """Where the innermost element whose text starts with ``text`` ends on the screen (px from
+    the top of the viewport; None: no such element, or not shown)."""
+    return page.evaluate(
+        """(text) => {
+            const hits = [...document.querySelectorAll('body *')].filter(
+                (e) => e.children.length === 0 || [...e.childNodes].some(
+                    (n) => n.nodeType === 3 && n.textContent.trim().length > 0))
+              .filter((e) => (e.textContent || '').trim().startsWith(text));
+            const shown = hits.map((e) => e.getBoundingClientRect())
+              .filter((r) => r.width > 0 && r.height > 0);
+            return shown.length ? Math.max(...shown.map((r) => r.bottom)) : null;
+        }""",
+        text,
+    )
+
+
+def _hold(link, joints_rad):
+    """From now on the link reads ``joints_rad`` (the rest of its latest frame as it was): the
+    recording's later frames are dropped."""
+    upto = int(np.searchsorted(link.times, link.now, side="right"))
+    _, state = link.states[upto - 1]
+    held = dataclasses.replace(state, joints_rad=tuple(float(a) for a in joints_rad))
+    link.states = link.states[:upto] + [(link.now, held)]
+    link.times = np.append(link.times[:upto], link.now)
+
+
+@pytest.fixture(scope="module")
+def joint3_on_target():
+    """The demo's console in preparation with the boom on its plan (joint 3 on its sphere) and
+    the arm 2.5 degrees off (joint 4 not on its own): one screenshot per page size."""
+    shots = {}
+    with stepped_console() as (app, link, camera):
+        for index, (at_s, _) in enumerate(camera.frames):
+            if at_s > PREPARED_AT_S:
+                break
+            camera.index, link.now = index, at_s
+            app.step(at_s)
+        target = np.array(app.state.solution.ik.joints_rad)
+        joints = target.copy()
+        joints[2] -= math.radians(2.5)
+        _hold(link, joints)
+        state = app.step(link.now).state
+        for width, height in SIZES:
+            with browser_on(
+                app.view.server, width=width, height=height, keep_alive=app.view.beat
+            ) as page:
+                app.step(link.now)
+                png = page.settled_screenshot()
+                (SCREENSHOT_DIR / f"guidance_joint_on_target_{width}x{height}.png").write_bytes(png)
+                shots[(width, height)] = (
+                    png,
+                    page.page.inner_text("body"),
+                    _browser_camera(page),
+                    {text: _bottom_px(page.page, text) for text in ON_SCREEN},
+                )
+        spheres = [s.position.copy() for s in app.view.spheres]
+    return state, shots, spheres
+
+
+def _rgb(png: bytes) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+
+
+def test_a_joint_on_its_target_shows_a_green_ring_the_other_amber(joint3_on_target):
+    state, shots, spheres = joint3_on_target
+    moves = {m.axis: m for m in state.guidance.moves}
+    assert moves["theta2"].closeness is Closeness.ON_TARGET  # the boom placed joint 3
+    assert moves["theta3"].closeness is not Closeness.ON_TARGET
+    assert moves["theta3"].text().startswith("arm out 2.5°")
+    png, text, camera, _ = shots[(1920, 1080)]
+    image = _rgb(png)
+    r, g, b = image[..., 0], image[..., 1], image[..., 2]
+    green = (g > 150) & (g > r + 60) & (g > b + 40)
+    amber = (r > 190) & (g > 120) & (g < r - 30) & (b < 90)
+    height, width = image.shape[:2]
+    found = []
+    for centre, mask in zip(spheres, (green, amber)):
+        u, v = camera.project(np.asarray(centre)[None, :], width, height)[0]
+        patch = mask[max(0, int(v) - 40) : int(v) + 41, max(0, int(u) - 40) : int(u) + 41]
+        found.append(int(patch.sum()))
+    # each ring shows round its target, in its colour: the joint inside does not hide it
+    assert found[0] > 60 and found[1] > 60, found
+    assert "✔ on target" in text and "boom" in text and "arm out 2.5°" in text
+
+
+@pytest.mark.parametrize("size", SIZES)
+def test_the_stage_and_the_main_move_need_no_scrolling(joint3_on_target, size):
+    _, shots, _ = joint3_on_target
+    _, _, _, bottoms = shots[size]
+    width, height = size
+    for text, bottom in bottoms.items():
+        assert bottom is not None and bottom <= height, (size, text, bottom)
