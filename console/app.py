@@ -176,6 +176,12 @@ class ConsoleApp:
         self.state = None
         log.info("new attachment change%s", " (the replay jumped)" if jumped else "")
 
+    def stage(self) -> Stage | None:
+        """The change's stage as the last tick left it (None before the first): read by the
+        camera's thread for the guidance it draws on the image."""
+        state = self.state
+        return None if state is None else state.guidance.stage
+
     def tick(self, now_s: float) -> ConsoleSnapshot:
         """One planning step at ``now_s`` (the session's running clock: time.monotonic live)."""
         self._start_change_if_due()
@@ -203,7 +209,7 @@ class ConsoleApp:
             self.camera.camera.health(),
             tracked.age_s,
             estimate.T_base_camera if camera_recent else None,
-            None if estimate is None else PanelImage(estimate.index, estimate.panel_jpeg),
+            None if update is None else PanelImage(estimate.index, update.panel_jpeg),
             self.clock.paused,
             reading is None or reading.age_s > self.configs.tolerances.stale_after_s,
         )

@@ -75,7 +75,7 @@ def build_console(
         playback=playback,
         tolerances=configs.tolerances,
     )
-    return ConsoleApp(
+    app = ConsoleApp(
         configs,
         sensors,
         stage,
@@ -85,3 +85,5 @@ def build_console(
         report_source=report_source,
         observer=observer,
     )
+    stage.stage = app.stage  # the camera draws the stage's guidance on its image
+    return app

@@ -4,8 +4,10 @@ One camera frame flows through two named stages, off the 100 Hz sensor tick:
 
     CameraSource.latest()                        (console/camera/sources.py, replay.py)
       -> CameraJob: the frame, the joints of its moment, the attachment change it belongs to
-      -> estimate: tags, {T} in {B} tracked, the annotated image    (camera/estimator.py)
+      -> estimate: tags, {T} in {B} tracked, {C} in {B}             (camera/estimator.py)
       -> solve: where to park, the docking point, its joint angles  (core/planner.py)
+      -> annotate: the detections and the stage's guidance drawn    (camera/annotate.py,
+         on the image, as JPEG for the panel                         camera/overlay.py)
       -> CameraUpdate, kept by the CameraStage as the latest        (here)
       -> the tick (console/app.py) takes the latest with each sensor reading
 
@@ -22,16 +24,20 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
+from console.camera.annotate import annotated_image, panel_jpeg
 from console.camera.estimator import CameraEstimate, CameraEstimator, CameraJob
 from console.camera.intrinsics import CameraIntrinsics
+from console.camera.overlay import draw_guidance
 from console.camera.sources import CameraFrame, CameraSource, new_frames
 from console.core.model import Attachment, RobotModel
 from console.core.planner import DockingSolution, SolvedAttachment, solve_for_tee
+from console.core.stages import Stage
 from console.core.tracking import WAITING, TrackedPose, TrackingSettings, aged
 from console.sensors.source import SensorSource
 
@@ -41,14 +47,18 @@ CAMERA_POLL_S = 0.005  # how often the camera stage looks for a new camera frame
 
 @dataclass(frozen=True)
 class CameraUpdate:
-    """A camera frame worked out: its estimate, and the docking solution for the {T} it tracks."""
+    """A camera frame worked out: its estimate, the docking solution for the {T} it tracks, and
+    the panel's image."""
 
     estimate: CameraEstimate
     solution: DockingSolution | None  # for estimate.tracked.T_base_tee; None unless tracking
+    # the image with the detections and the job's stage's guidance drawn, as the panel shows it
+    panel_jpeg: bytes
 
 
 class CameraPipeline:
-    """The two stages, one frame at a time: estimate, then the docking solve. No threads."""
+    """The three stages, one frame at a time: estimate, the docking solve, the panel's image.
+    No threads."""
 
     def __init__(
         self,
@@ -57,17 +67,41 @@ class CameraPipeline:
         intrinsics: CameraIntrinsics,
         tracking: TrackingSettings,
     ) -> None:
-        self.robot, self.attachments = robot, attachments
+        self.robot, self.attachments, self.intrinsics = robot, attachments, intrinsics
         self.estimator = CameraEstimator(robot, attachments, intrinsics, tracking)
 
     def process(self, job: CameraJob) -> CameraUpdate:
-        estimate = self.estimator.estimate(job)
+        estimate, image = self.estimator.see(job)
         tracked = estimate.tracked
         solution = None
         if tracked.T_base_tee is not None and tracked.attachment in self.attachments:
             attachment = self.attachments[tracked.attachment]
             solution = solve_for_tee(self.robot, attachment, tracked.T_base_tee)
-        return CameraUpdate(estimate, solution)
+
+        def guidance(out: np.ndarray, line: int) -> None:
+            if job.stage is not None and estimate.T_base_camera is not None:
+                draw_guidance(
+                    out,
+                    self.intrinsics,
+                    estimate.T_base_camera,
+                    self.robot,
+                    job.stage,
+                    solution,
+                    tracked.T_base_tee,
+                    line,
+                )
+
+        panel = annotated_image(
+            image,
+            estimate.tags,
+            estimate.sighting,
+            self.estimator.locator.registry,
+            self.intrinsics,
+            tracked,
+            estimate.joints_fresh,
+            guidance,
+        )
+        return CameraUpdate(estimate, solution, panel_jpeg(panel))
 
 
 class CameraProcessor(Protocol):
@@ -110,9 +144,13 @@ class CameraStage:
         processor: CameraProcessor,
         *,
         stale_after_s: float,
+        stage: Callable[[], Stage | None] = lambda: None,
     ) -> None:
+        """``stage()``: the change's stage as the console has it now (its guidance is drawn on
+        the image)."""
         self.camera, self.sensors, self.processor = camera, sensors, processor
         self.stale_after_s = stale_after_s  # older joints put no {T} in {B}
+        self.stage = stage
         self._lock = threading.Lock()
         self._change = 0
         self._latest: CameraUpdate | None = None
@@ -136,7 +174,7 @@ class CameraStage:
             change = self._change
         # a recording's frame goes as its JPEG (30x smaller to send to a worker, decoded there)
         image = None if frame.jpeg is not None else frame.image
-        return CameraJob(frame.index, at_s, image, frame.jpeg, joints, change)
+        return CameraJob(frame.index, at_s, image, frame.jpeg, joints, change, self.stage())
 
     def _work_out(self, frame: CameraFrame, at_s: float, stop: threading.Event | None) -> None:
         try:

@@ -65,7 +65,7 @@ def test_worker_results_equal_in_process_results(robot, demo):
                 assert (
                     theirs.solution.base_target.tee_target == ours.solution.base_target.tee_target
                 )
-            assert its.panel_jpeg == mine.panel_jpeg
+            assert theirs.panel_jpeg == ours.panel_jpeg
         # the demo at 45 s: the hammer in view, tracked after a few frames
         assert mine.tracked.state is TrackState.TRACKING
     finally:

@@ -7,6 +7,8 @@ id nobody registered. The top line says what the image gives, or why not.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
 
@@ -61,11 +63,15 @@ def annotated_image(
     camera: CameraIntrinsics,
     tracked: TrackedPose = WAITING,
     joints_fresh: bool = True,
+    guidance: Callable[[np.ndarray, int], None] | None = None,
 ) -> np.ndarray:
     """A copy of the image with the detections drawn, at most PANEL_WIDTH_PX wide, as RGB; its
-    status line says what the console makes of the attachment (``tracked``)."""
+    status line says what the console makes of the attachment (``tracked``). ``guidance(out,
+    line)`` draws the stage's guidance on the full image first (console.camera.overlay)."""
     out = image_bgr.copy() if image_bgr.ndim == 3 else cv2.cvtColor(image_bgr, cv2.COLOR_GRAY2BGR)
     line = max(1, round(out.shape[1] / PANEL_WIDTH_PX))  # about 2 px wide once scaled down
+    if guidance is not None:  # under the detections: the tags stay readable
+        guidance(out, line)
     for o in observations:
         known = o.tag_id in registry.plates
         colour = USED_BGR if o.tag_id in sighting.used_ids else UNUSED_BGR if known else UNKNOWN_BGR

@@ -1,9 +1,9 @@
 """The camera's estimate: one camera frame to the tags, the attachment's {T} in {B} tracked over
-frames, and the annotated image for the panel. Nothing of the plan.
+frames, and {C} in {B}. Nothing of the plan.
 
 Per camera frame: detect and locate the tags ({T} in {W}, eq. 3), put {T}
-in {B} through the joints of the frame's moment, track it there, and draw the
-detections on the image for the panel. Pure of threads and I/O; the
+in {B} through the joints of the frame's moment, and track it there (the
+pipeline then draws the panel's image, console.pipeline). Pure of threads and I/O; the
 console's camera pipeline (console.pipeline) runs it, in a process of its own
 (console.camera.worker) or, for the stepped tests, in-process.
 """
@@ -15,13 +15,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from console.camera.annotate import annotated_image, panel_jpeg
 from console.camera.detect import TagObservation
 from console.camera.intrinsics import CameraIntrinsics
 from console.camera.locator import AttachmentLocator
 from console.core.compensation import tee_in_base
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import Attachment, RobotModel
+from console.core.stages import Stage
 from console.core.tracking import (
     Sighting,
     TeeCandidates,
@@ -41,6 +41,7 @@ class CameraJob:
     jpeg: bytes | None
     joints_rad: np.ndarray | None  # theta1..theta5 at the frame (None: no fresh sensor data)
     change: int  # which attachment change the frame belongs to: a new one starts the track afresh
+    stage: Stage | None = None  # the change's stage as the console last had it: its guidance
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,7 @@ class CameraEstimate:
     sighting: Sighting  # {T} in {W} from this image alone (T_hitch_tee), or why not
     tracked: TrackedPose  # {T} in {B}, filtered over frames (T_base_tee), as at ``at_s``
     T_base_camera: np.ndarray | None  # {C} in {B} through the reference tag and the joints
-    panel_jpeg: bytes  # the image with the detections drawn, as the panel shows it
+    joints_fresh: bool  # the frame came with fresh, finite joints (else nothing is placed in {B})
 
 
 class CameraEstimator:
@@ -81,6 +82,10 @@ class CameraEstimator:
         return self._tracker
 
     def estimate(self, job: CameraJob) -> CameraEstimate:
+        return self.see(job)[0]
+
+    def see(self, job: CameraJob) -> tuple[CameraEstimate, np.ndarray]:
+        """The estimate, and the frame's image (BGR) it was made from."""
         image = job.image
         if image is None:
             image = cv2.imdecode(np.frombuffer(job.jpeg, np.uint8), cv2.IMREAD_COLOR)
@@ -102,18 +107,7 @@ class CameraEstimator:
                 T_base_hitch = forward_kinematics(self.robot.arm, joints)[FRAME_NAMES.index("W")]
                 T_base_camera = T_base_hitch @ sighting.T_hitch_camera
         tracked = self._tracker_for(job.change).update(job.at_s, seen)
-        panel = panel_jpeg(
-            annotated_image(
-                image,
-                report.observations,
-                sighting,
-                self.locator.registry,
-                self.intrinsics,
-                tracked,
-                joints is not None and bool(np.isfinite(joints).all()),
-            )
-        )
-        return CameraEstimate(
+        estimate = CameraEstimate(
             job.index,
             job.at_s,
             job.change,
@@ -121,5 +115,6 @@ class CameraEstimator:
             sighting,
             tracked,
             T_base_camera,
-            panel,
+            joints is not None and bool(np.isfinite(joints).all()),
         )
+        return estimate, image
