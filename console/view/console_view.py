@@ -40,6 +40,7 @@ from console.snapshot import ConsoleSnapshot
 from console.station import Station
 from console.view import liveness, viser_private
 from console.view.camera_presets import FOLLOW, FOV_RAD, UP, Viewpoint, viewpoint
+from console.view.cues import Cue, CueState, cue_html, cue_state, cues
 from console.view.guidance_drawing import (
     GREY_RGB,
     FloorBand,
@@ -79,6 +80,7 @@ TARGET_RGB = {
     Closeness.NEAR: (240, 170, 20),
     Closeness.FAR: SPHERE_RGB,
 }
+CUE_PRIORITY = (Cue.WARNING, Cue.LOCKED, Cue.STAGE_DONE)  # the one played when several come
 CONVERGENCE_S = 30.0  # the convergence plot's span
 CONVERGENCE_EVERY_S = 0.5  # how often it is sent (its points come at the panel's 10 Hz)
 TURN_RADIUS_M = 0.35
@@ -269,6 +271,8 @@ class ConsoleView:
         # (stage, {B*}'s origin) the camera a new page starts with was last framed for
         self._initial_framed_on: tuple[Stage, np.ndarray | None] | None = None
         self.pages = Pages(server, station, carried, playback, self.apply_viewpoint)
+        self._cue_state: CueState | None = None  # as the last tick left it
+        self._cues_sent = 0  # each cue's image is new: its handler runs again
 
     def _viewpoint(self, preset: str) -> Viewpoint:
         anchor = self._T_world_target if self._T_world_target is not None else self.T_world_base
@@ -297,6 +301,7 @@ class ConsoleView:
             if self._panel_due(snapshot):
                 self._draw_panel(snapshot)
             self.beat()
+            self._sound(snapshot)
             self.pages.follow_playback()
             image = snapshot.camera_image
             if image is not None and image.index != self._image_index:  # once per camera frame
@@ -317,6 +322,26 @@ class ConsoleView:
         for page in self.pages.all():
             if page.preset.value == FOLLOW and self._needs_framing(page.framed_on):
                 self.apply_viewpoint(page)
+
+    def _sound(self, snapshot: ConsoleSnapshot) -> None:
+        """The cue of this tick's change, if any, to every page that has sound on (the most
+        urgent, where several come at once). A paused replay plays none: nothing happens."""
+        g, link = snapshot.state.guidance, snapshot.link
+        lock = None if g.measures is None else g.measures.lock_engaged
+        if lock is None and self._cue_state is not None:  # unknown a while: as it was
+            lock = self._cue_state.locked
+        now = cue_state(
+            g.stage, g.live or snapshot.paused, lock, None if link is None else link.state
+        )
+        found = cues(self._cue_state, now)
+        self._cue_state = now
+        if not found or snapshot.paused:
+            return
+        cue = min(found, key=CUE_PRIORITY.index)
+        self._cues_sent += 1
+        for page in self.pages.all():
+            if page.sound_on.value:
+                page.sound.content = cue_html(cue, self._cues_sent)
 
     def beat(self) -> None:
         """Tell the pages the console is here (they alarm when this stops): each tick's draw

@@ -24,6 +24,7 @@ from console.core.stages import Stage
 from console.station import Role, Station
 from console.view import viser_private
 from console.view.camera_presets import FOLLOW, PRESETS
+from console.view.cues import player_html
 from console.view.replay_controls import Playback, ReplayControls
 from console.view.robot_drawing import set_pose
 
@@ -46,6 +47,7 @@ ORDER = {
     "camera": 9.0,
     "replay": 10.0,
     "hand back": 11.0,
+    "sound": 11.5,
     "legend": 12.0,
     "liveness": 100.0,
 }
@@ -65,6 +67,8 @@ class Page:
     show_frames: viser.GuiCheckboxHandle
     role_text: viser.GuiMarkdownHandle
     frame_nodes: dict[str, viser.FrameHandle]
+    sound_on: viser.GuiCheckboxHandle  # this page's sound cues, on or off (console/view/cues.py)
+    sound: viser.GuiHtmlHandle  # the player and its status line; a cue is a new content
     # the frames' visibility as last set (None: to be set by the next tick)
     frames_shown: dict[str, bool | None] = field(default_factory=lambda: dict.fromkeys(FRAMES))
     controls: list = field(default_factory=list)  # the role's controls, removed when it changes
@@ -153,7 +157,19 @@ class Pages:
             ),
             role_text=gui.add_markdown(ROLE_TEXT[role], order=ORDER["role"]),
             frame_nodes=frame_nodes,
+            sound_on=gui.add_checkbox(
+                "Sound cues",
+                initial_value=True,
+                hint="A tone when a stage completes and when the hitch locks; a buzz when the "
+                "guidance stops being live",
+                order=ORDER["sound"],
+            ),
+            sound=gui.add_html(player_html(True), order=ORDER["sound"] + 0.1),
         )
+
+        @page.sound_on.on_update
+        def _(_event) -> None:
+            page.sound.content = player_html(bool(page.sound_on.value))
 
         @page.preset.on_update
         def _(_event) -> None:
