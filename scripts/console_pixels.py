@@ -35,7 +35,7 @@ import viser
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # one place for the Chromium executable and its flags
-from viser_browser import browser_on, robot_blue_px  # noqa: E402
+from viser_browser import browser_on, canvas_rect, robot_blue_px  # noqa: E402
 
 from console.app import tune_process_for_ticks  # noqa: E402
 from console.assembly import build_console  # noqa: E402
@@ -165,7 +165,7 @@ class Board:
 
 def _wait_for_robot(page, timeout_s: float = 90.0) -> None:
     deadline = time.monotonic() + timeout_s
-    while robot_blue_px(page.page.screenshot()) < ROBOT_MIN_PX:
+    while robot_blue_px(page.page.screenshot(), canvas_rect(page.page)[0]) < ROBOT_MIN_PX:
         if time.monotonic() > deadline:
             Path(tempfile.gettempdir(), "console_pixels_timeout.png").write_bytes(
                 page.page.screenshot()

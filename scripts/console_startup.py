@@ -34,6 +34,7 @@ sys.path.insert(0, str(REPO / "tests"))  # one place for the Chromium executable
 from viser_browser import (  # noqa: E402
     CHROMIUM,
     CHROMIUM_FLAGS,
+    canvas_rect,
     drain_lines,
     robot_blue_px,
     stop_demo,
@@ -152,7 +153,7 @@ def demo_start_to_first_frame_s(port: int | None = None, recording: Path | None 
                     "document.body.innerText.includes('Connected')"
                 ):
                     figures["demo_start_to_connected_s"] = since()
-                if robot_blue_px(png) > ROBOT_MIN_PX:
+                if robot_blue_px(png, canvas_rect(page)[0]) > ROBOT_MIN_PX:
                     figures["demo_start_to_first_frame_s"] = since()
                     rss = peak_rss_mb(process.pid)
                     if rss is not None:

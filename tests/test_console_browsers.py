@@ -37,6 +37,7 @@ from viser_browser import (
     CHROMIUM,
     CHROMIUM_FLAGS,
     SCREENSHOT_DIR,
+    canvas_rect,
     drain_lines,
     robot_blue_px,
     stop_demo,
@@ -187,7 +188,7 @@ def _robot_screenshot(page, timeout_s: float = TIMEOUT_S) -> tuple[bytes, int]:
     deadline = time.monotonic() + timeout_s
     while True:
         png = page.screenshot()
-        count = robot_blue_px(png)
+        count = robot_blue_px(png, canvas_rect(page)[0])
         if count > ROBOT_MIN_PX or time.monotonic() > deadline:
             return png, count
         time.sleep(0.1)
@@ -303,6 +304,6 @@ def test_a_page_without_the_token_gets_nothing(demo, browser):
         text = page.inner_text("body")
         assert "Connected" not in text
         assert not any(part in text for part in PANEL_PARTS), text
-        assert robot_blue_px(page.screenshot()) < ROBOT_MIN_PX
+        assert robot_blue_px(page.screenshot(), canvas_rect(page)[0]) < ROBOT_MIN_PX
     finally:
         context.close()

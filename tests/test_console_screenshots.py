@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import viser
 from PIL import Image
-from viser_browser import SCREENSHOT_DIR, ViewCamera, browser_on, robot_blue_px
+from viser_browser import SCREENSHOT_DIR, ViewCamera, browser_on, canvas_rect, robot_blue_px
 
 from console.assembly import build_console
 from console.camera.sources import CameraFrame, SourceHealth, SourceState
@@ -63,6 +63,14 @@ class Shot:
     lines: dict  # guidance lines as drawn, (N, 2, 3) world segments each (None: not shown)
     sphere_labels_shown: list
     turn_label: str | None  # the joint-4 turn still to go, as labelled in the scene
+    # the 3D canvas on the page, (left, top, width, height) px: the camera window docks at the
+    # page's left, and the canvas is what is beside it
+    canvas: tuple[int, int, int, int] = (0, 0, WIDTH, HEIGHT)
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Pixels of world points in the screenshot's crop of the canvas (_view_pixels)."""
+        left, top, width, height = self.canvas
+        return self.camera.project(points, width, height) + (0, top)
 
 
 def _drawn_lines(view) -> dict:
@@ -75,13 +83,13 @@ def _drawn_lines(view) -> dict:
 
 
 def _fraction_on(
-    mask: np.ndarray, camera: ViewCamera, line_segments: np.ndarray, per_segment: int = 12
+    mask: np.ndarray, shot: "Shot", line_segments: np.ndarray, per_segment: int = 12
 ) -> float:
     """Of points spread along drawn segments, the fraction with a mask pixel within 3 px of their
     projection."""
     t = np.linspace(0.0, 1.0, per_segment)[None, :, None]
     points = (line_segments[:, :1] * (1 - t) + line_segments[:, 1:] * t).reshape(-1, 3)
-    uv = np.round(camera.project(points, WIDTH, HEIGHT)).astype(int)
+    uv = np.round(shot.project(points)).astype(int)
     inside = (
         (uv[:, 0] >= 3)
         & (uv[:, 0] < mask.shape[1] - 3)
@@ -233,14 +241,18 @@ def shots(report_dir):
                         _drawn_lines(view),
                         [label.visible for label in view.sphere_labels],
                         view.turn_label.text if view.turn_label.visible else None,
+                        canvas_rect(page.page),
                     )
                 if not moments:
                     break
     return results
 
 
-def _view_pixels(png: bytes) -> np.ndarray:
-    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)[:, :PANEL_LEFT_PX]
+def _view_pixels(shot: "Shot") -> np.ndarray:
+    """The 3D view's pixels: the canvas, left of the GUI panel (its columns from the canvas's
+    left edge)."""
+    image = np.asarray(Image.open(io.BytesIO(shot.png)).convert("RGB")).astype(int)
+    return image[:, shot.canvas[0] : PANEL_LEFT_PX]
 
 
 def _purple(view: np.ndarray) -> np.ndarray:
@@ -268,28 +280,28 @@ def test_each_stage_is_highlighted_in_turn(shots):
 
 def test_initialization_draws_the_wireframe_and_the_figure_7_band(shots):
     shot = shots["initialization"]
-    view = _view_pixels(shot.png)
+    view = _view_pixels(shot)
     white = view.min(axis=-1) > 220  # unlit white lines render at 226 through the tone mapping
     # the assistance wireframe is white where it was drawn (the robot's tracks may hide a little of
     # it)
     # 0.52 here: the tracks hide the rest
-    assert _fraction_on(white, shot.camera, shot.lines["wireframe"]) > 0.4
+    assert _fraction_on(white, shot, shot.lines["wireframe"]) > 0.4
     r, g, b = view[..., 0], view[..., 1], view[..., 2]
     band = (g > r + 25) & (g > b + 5) & (g > 60)  # the translucent green band over the dark floor
     assert band.sum() > 1200  # 2.4k px here: the recommended band is only 23 cm deep
     # where drawn (0.67: the attachment lies on it)
-    assert _fraction_on(band, shot.camera, shot.lines["band"]) > 0.5
+    assert _fraction_on(band, shot, shot.lines["band"]) > 0.5
 
 
 def test_preparation_spheres_are_where_the_planner_put_them(shots):
     shot = shots["preparation"]
-    view = _view_pixels(shot.png)
+    view = _view_pixels(shot)
     purple = _purple(view)
     assert purple.sum() > 150
     patches = []
     for centre in shot.spheres_m:
-        u, v = shot.camera.project(np.asarray(centre)[None, :], WIDTH, HEIGHT)[0]
-        assert 0 <= u < PANEL_LEFT_PX and 0 <= v < HEIGHT, (u, v)  # both in the stage's view
+        u, v = shot.project(np.asarray(centre)[None, :])[0]
+        assert 0 <= u < purple.shape[1] and 0 <= v < HEIGHT, (u, v)  # both in the stage's view
         patches.append(
             purple[max(0, int(v) - 12) : int(v) + 13, max(0, int(u) - 12) : int(u) + 13].mean()
         )
@@ -302,13 +314,13 @@ def test_preparation_spheres_are_where_the_planner_put_them(shots):
 def test_alignment_draws_the_paths_and_the_turn_still_to_go(shots):
     for name in ("range_alignment", "angle_alignment"):
         shot = shots[name]
-        view = _view_pixels(shot.png)
+        view = _view_pixels(shot)
         r, g, b = view[..., 0], view[..., 1], view[..., 2]
         # {W}'s path (60, 200, 255) renders as (122, 205, 225)
         cyan = (g > 185) & (b > 205) & (r < 150)
         red = (r > 200) & (g < 90) & (b < 90)  # the collision ellipse
-        assert _fraction_on(cyan, shot.camera, shot.lines["hitch"]) > 0.6, name
-        assert _fraction_on(red, shot.camera, shot.lines["ellipse"]) > 0.6, name
+        assert _fraction_on(cyan, shot, shot.lines["hitch"]) > 0.6, name
+        assert _fraction_on(red, shot, shot.lines["ellipse"]) > 0.6, name
         assert shot.lines["lift"] is not None and shot.lines["edge"] is not None
         angle = math.degrees(shot.state.guidance.measures.angle_left_rad)
         assert shot.turn_label == f"turn joint 4: {angle:.1f}°"
@@ -325,13 +337,13 @@ def test_tag_loss_shows_na_and_the_last_guidance_greyed(shots):
     assert not shot.state.guidance.live and "not in view" in shot.state.guidance.why_not_live
     assert "N/A" in shot.text and "guidance paused" in shot.text
     assert shot.state.solution is None  # nothing live to draw from ...
-    view = _view_pixels(shot.png)
+    view = _view_pixels(shot)
     white = view.min(axis=-1) > 220
     spread = view.max(axis=-1) - view.min(axis=-1)
     grey = (spread < 25) & (view.min(axis=-1) > 85) & (view.max(axis=-1) < 190)
     # ... so the wireframe is the last one, where it was, in grey: not white, not gone
-    assert _fraction_on(grey, shot.camera, shot.lines["wireframe"]) > 0.4
-    assert _fraction_on(white, shot.camera, shot.lines["wireframe"]) < 0.15
+    assert _fraction_on(grey, shot, shot.lines["wireframe"]) > 0.4
+    assert _fraction_on(white, shot, shot.lines["wireframe"]) < 0.15
     # the spheres greyed, still labelled
     assert _purple(view).sum() < 20 and all(shot.sphere_labels_shown)
 
@@ -349,10 +361,9 @@ def test_a_silent_link_greys_the_robot_at_its_last_pose(shots):
     assert "connected, stale: no frame for 1." in link_line and "Hz" not in link_line, link_line
     # the robot is still drawn where it last was, but grey: none of its blue shows, as it does when
     # live
-    assert robot_blue_px(live.png) > 3000 and robot_blue_px(shot.png) < 0.05 * robot_blue_px(
-        live.png
-    )
-    grey = _view_pixels(shot.png)
+    live_blue = robot_blue_px(live.png, live.canvas[0])
+    assert live_blue > 3000 and robot_blue_px(shot.png, shot.canvas[0]) < 0.05 * live_blue
+    grey = _view_pixels(shot)
     spread = grey.max(axis=-1) - grey.min(axis=-1)
     assert ((spread < 20) & (grey.min(axis=-1) > 60)).sum() > 3000  # the grey robot
     # its quick-hitch and reference tag, where they were

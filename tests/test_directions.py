@@ -75,7 +75,8 @@ def test_every_base_move_shrinks_when_driven_the_shown_way(robot, scene):
 def test_every_joint_move_shrinks_when_turned_the_shown_way(robot, scene):
     parked = _tee(scene.mid + 0.01, -0.01, math.radians(0.5))
     moves = _moves(robot, scene, Stage.PREPARATION, parked, STOWED)
-    assert [m.axis for m in moves][:3] != [] and moves[0].axis in ("theta2", "theta3", "theta5")
+    # the boom first: it places joint 3, on which joint 4 hangs
+    assert moves[0].axis == "theta2"
     assert {m.axis for m in moves} == {"theta1", "theta2", "theta3", "theta4", "theta5"}
     for move in moves:
         if move.closeness is Closeness.ON_TARGET and move.amount < STEP_RAD:
@@ -173,5 +174,6 @@ def test_boom_and_arm_are_judged_by_the_spheres_they_place(robot, scene):
     off[1] += math.radians(1.0)
     m, moves = preparation_moves(off)
     boom = next(mv for mv in moves if mv.axis == "theta2")
-    assert boom.ratio == pytest.approx(m.sphere_errors_m[0] / Tolerances().sphere_m)
+    # the arc the boom turns joint 3 through, against the chord to its sphere: the same to 1e-4
+    assert boom.ratio == pytest.approx(m.sphere_errors_m[0] / Tolerances().sphere_m, rel=1e-4)
     assert boom.closeness is Closeness.ON_TARGET and boom.ratio < 0.6

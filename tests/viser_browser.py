@@ -180,21 +180,32 @@ GIZMO = (
 )  # the axes widget, bottom left (its blue Z is not the robot)
 
 
-def view_pixels(png: bytes) -> np.ndarray:
-    """The 3D view of a page screenshot as (H, W, 3) ints: left of the panel, the axes widget
-    blanked."""
+def canvas_rect(page) -> tuple[int, int, int, int]:
+    """The 3D canvas's (left, top, width, height) on a page, px ((0, 0, 0, 0): none yet). The
+    camera window docks at a wide page's left: the canvas is what is beside it."""
+    rect = page.evaluate(
+        "(() => { const c = document.querySelector(\"canvas[data-engine^='three.js']\");"
+        " if (!c) return [0, 0, 0, 0]; const r = c.getBoundingClientRect();"
+        " return [r.left, r.top, r.width, r.height]; })()"
+    )
+    return tuple(int(round(v)) for v in rect)
+
+
+def view_pixels(png: bytes, left_px: int = 0) -> np.ndarray:
+    """The 3D view of a page screenshot as (H, W, 3) ints: from the canvas's left edge
+    (``left_px``) to the panel, the axes widget blanked."""
     from PIL import Image
 
     rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
-    view = rgb[:, : rgb.shape[1] - PANEL_PX].copy()
+    view = rgb[:, left_px : rgb.shape[1] - PANEL_PX].copy()
     view[GIZMO] = 0
     return view
 
 
-def robot_blue_px(png: bytes) -> int:
-    """Robot-blue pixels in the 3D view of a page screenshot (the arm and the base are blue; floor
-    and panel not)."""
-    view = view_pixels(png)
+def robot_blue_px(png: bytes, left_px: int = 0) -> int:
+    """Robot-blue pixels in the 3D view of a page screenshot (the arm and the base are blue; floor,
+    panel and the camera window not), the canvas starting at ``left_px``."""
+    view = view_pixels(png, left_px)
     r, b = view[..., 0], view[..., 2]
     return int(((b > r + 40) & (b > 120)).sum())
 

@@ -67,7 +67,7 @@ def _px(p: np.ndarray) -> tuple[int, int]:
 def _label(out: np.ndarray, text: str, at: np.ndarray, colour, line: int) -> None:
     origin = (_px(at)[0] + 8 * line, _px(at)[1] - 8 * line)
     cv2.putText(
-        out, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.6 * line, (0, 0, 0), 3 * line, cv2.LINE_AA
+        out, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.6 * line, (0, 0, 0), line + 1, cv2.LINE_AA
     )
     cv2.putText(out, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.6 * line, colour, line, cv2.LINE_AA)
 

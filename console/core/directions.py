@@ -105,15 +105,16 @@ def move(
 def joint_tolerances_rad(
     robot: RobotModel, target_joints_rad: np.ndarray, sphere_m: float, hitch_angle_rad: float
 ) -> tuple[float, ...]:
-    """Per joint, the turn that moves the point it must place by the sphere tolerance at the
-    target pose: theta1 the joint-4 sphere about the slew axis, theta2 the joint-4 sphere about
-    joint 2, theta3 about joint 3, theta4 {W} about joint 4; theta5's is the hitch angle's own."""
+    """Per joint, the turn that moves the point it places by the sphere tolerance at the target
+    pose: theta1 the joint-4 sphere about the slew axis, theta2 joint 3 about joint 2 (its
+    sphere: it is all that places it), theta3 joint 4 about joint 3 (what it adds to that
+    sphere's error), theta4 {W} about joint 4; theta5's is the hitch angle's own."""
     frames = forward_kinematics(robot.arm, np.asarray(target_joints_rad, float))
     p = {name: frames[FRAME_NAMES.index(name), :3, 3] for name in ("2", "3", "4", "W")}
     reach = float(np.hypot(p["4"][0], p["4"][1]))
     levers = (
         reach,
-        float(np.linalg.norm(p["4"] - p["2"])),
+        float(np.linalg.norm(p["3"] - p["2"])),
         float(np.linalg.norm(p["4"] - p["3"])),
         float(np.linalg.norm(p["W"] - p["4"])),
     )
@@ -152,17 +153,20 @@ def stage_moves(
         ]
         rest: list[Move] = []
     elif stage == "preparation":
-        # the boom places joint 3 on its sphere, the arm then joint 4 on its own: each is judged
-        # by its sphere, as the goal is (the others by the turn that moves what they place)
-        by_sphere = {1: m.sphere_errors_m[0] / tol.sphere_m, 2: m.sphere_errors_m[1] / tol.sphere_m}
         joint = [
-            move(name, delta, Unit.RADIAN, tolerance, words, near, by_sphere.get(i))
-            for i, (name, delta, tolerance) in enumerate(
-                zip(JOINT_NAMES, m.joint_deltas_rad, m.joint_tolerances_rad)
+            move(name, delta, Unit.RADIAN, tolerance, words, near)
+            for name, delta, tolerance in zip(
+                JOINT_NAMES, m.joint_deltas_rad, m.joint_tolerances_rad
             )
         ]
-        # joints 3 and 4 onto their spheres (theta2, theta3), the quick-hitch angle (theta5)
-        goal, rest = [joint[1], joint[2], joint[4]], [joint[0], joint[3]]
+        # The goal's joints in the order they place things: the boom places joint 3, the arm
+        # then joint 4, the tool tilt the quick-hitch. The first not on target is the one to
+        # move now (the arm's error waits for the boom's: joint 4 hangs on joint 3).
+        chain = [joint[1], joint[2], joint[4]]
+        pending = [mv for mv in chain if mv.closeness is not Closeness.ON_TARGET]
+        done = [mv for mv in chain if mv.closeness is Closeness.ON_TARGET]
+        rest = sorted([joint[0], joint[3]], key=lambda mv: mv.ratio, reverse=True)
+        return tuple(pending + done + rest)
     elif stage == "range alignment":
         goal = [move("theta4", m.joint4_to_tee_rad, Unit.RADIAN, m.joint4_dock_rad, words, near)]
         rest = []

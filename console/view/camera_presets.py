@@ -10,7 +10,10 @@ side view square to the arm plane, close to {T}, where the quick-hitch's
 turn about joint 4 is seen without foreshortening. All but the top view look
 from the robot's right (-Y of {B*}), where the screen's right is the robot's
 forward. The distances are chosen to frame this robot (about 4 m long, arm
-up to 3 m high) on a 1400 x 850 page at FOV_RAD, left of the panel.
+up to 3 m high) on a 1400 x 850 page at FOV_RAD, left of the panel;
+:func:`fit_to_page` moves them back and aside for a page of another shape
+(a portrait tablet, a small screen), so that what they frame stays clear of
+the panel.
 """
 
 from __future__ import annotations
@@ -73,3 +76,39 @@ def viewpoint(
         centre = middle + 0.8 * right  # the screen's right is the robot's right from above
         return Viewpoint(centre + 8.0 * UP - 1.5 * forward, centre)
     raise ValueError(f"unknown camera preset {preset!r}; one of {', '.join(PRESETS)}")
+
+
+# The page the presets are framed for, and the panel's width over it (viser's, with its margin).
+DESIGN_PAGE_PX = (1400, 850)
+PANEL_PX = 340
+
+
+def visible_aspect(width_px: int, height_px: int, panel_px: int = PANEL_PX) -> float:
+    """Width over height of the part of the page the panel leaves (at least 40 % of its width:
+    a panel over more of it is folded or moved by the operator)."""
+    return max(width_px - panel_px, 0.4 * width_px) / height_px
+
+
+def fit_to_page(
+    view: Viewpoint, width_px: int, height_px: int, fov_rad: float = FOV_RAD
+) -> Viewpoint:
+    """``view`` for a page of ``width_px`` x ``height_px``: moved back along its line of sight
+    by as much as the part left of the panel is narrower than on the design page (never
+    closer), and aside, so that its subject stays centred in that part."""
+    design = visible_aspect(*DESIGN_PAGE_PX)
+    actual = visible_aspect(width_px, height_px)
+    back = max(1.0, design / actual)
+    sight = view.look_at - view.position
+    distance = float(np.linalg.norm(sight))
+    position = view.look_at - back * sight
+    # how much further right of the page's middle the panel's edge is than on the design page,
+    # in half-widths of the page: the view turns aside by as much
+    shift = min(PANEL_PX, 0.6 * width_px) / width_px - PANEL_PX / DESIGN_PAGE_PX[0]
+    right = np.cross(sight / distance, UP)
+    norm = float(np.linalg.norm(right))
+    if norm < 1e-6:  # looking straight down: no sideways to turn to
+        return Viewpoint(position, view.look_at)
+    right /= norm
+    half_width_m = back * distance * np.tan(fov_rad / 2) * width_px / height_px
+    aside = shift * half_width_m * right
+    return Viewpoint(position + aside, view.look_at + aside)

@@ -39,7 +39,14 @@ from console.sensors.source import LinkState
 from console.snapshot import ConsoleSnapshot
 from console.station import Station
 from console.view import liveness, viser_private
-from console.view.camera_presets import FOLLOW, FOV_RAD, UP, Viewpoint, viewpoint
+from console.view.camera_presets import (
+    FOLLOW,
+    FOV_RAD,
+    UP,
+    Viewpoint,
+    fit_to_page,
+    viewpoint,
+)
 from console.view.cues import Cue, CueState, cue_html, cue_state, cues
 from console.view.guidance_drawing import (
     GREY_RGB,
@@ -55,7 +62,7 @@ from console.view.guidance_panel import (
     moves_html,
     timeline_html,
 )
-from console.view.pages import ORDER, Page, Pages
+from console.view.pages import ORDER, Page, Pages, place_camera
 from console.view.replay_controls import Playback
 from console.view.robot_drawing import AttachmentDrawing, RobotDrawing
 from console.view.scene import configure_scene
@@ -251,10 +258,6 @@ class ConsoleView:
             )
         self.numbers = gui.add_markdown("", order=ORDER["numbers"])
         self.link = gui.add_markdown("", order=ORDER["link"])
-        # the camera's frames arrive as JPEG and are sent as they are (viser_private.set_jpeg)
-        self.camera_image = gui.add_image(
-            np.zeros((90, 160, 3), np.uint8), label="camera", format="jpeg", order=ORDER["camera"]
-        )
         # the page's "console lost" alarm, held off by a beat from here (console/view/liveness.py)
         self._beat = 0
         self._beat_s = time.monotonic()
@@ -281,6 +284,10 @@ class ConsoleView:
     def apply_viewpoint(self, page: Page) -> None:
         """Point one page's camera at its preset (or the stage's, when it follows the stage)."""
         view = self._viewpoint(str(page.preset.value))
+        size = viser_private.page_size_px(page.client)
+        page.framed_size = size
+        if size is not None:  # framed for the page's own shape, clear of the panel
+            view = fit_to_page(view, *size)
         target = self._T_world_target
         page.framed_on = (self._stage, None if target is None else target[:3, 3].copy())
         client = page.client
@@ -306,7 +313,8 @@ class ConsoleView:
             image = snapshot.camera_image
             if image is not None and image.index != self._image_index:  # once per camera frame
                 self._image_index = image.index
-                viser_private.set_jpeg(self.camera_image, image.jpeg)
+                for page in self.pages.all():
+                    viser_private.set_jpeg(page.camera_image, image.jpeg)
             # the update is complete once the block closes: any window sent after this time holds it
             self.drawn_s = time.monotonic()
         # out now, not at the end of viser's 1/60 s message window: the scene follows the sensor
@@ -320,7 +328,13 @@ class ConsoleView:
             initial.position, initial.look_at = view.position, view.look_at
             initial.up, initial.fov = UP, FOV_RAD
         for page in self.pages.all():
-            if page.preset.value == FOLLOW and self._needs_framing(page.framed_on):
+            following = page.preset.value == FOLLOW and self._needs_framing(page.framed_on)
+            # a page whose shape became known or changed (a window resized, a tablet turned)
+            size = viser_private.page_size_px(page.client)
+            resized = size != page.framed_size
+            if resized and size is not None:  # the camera window where the page's shape wants it
+                place_camera(page, *size)
+            if following or resized:
                 self.apply_viewpoint(page)
 
     def _sound(self, snapshot: ConsoleSnapshot) -> None:

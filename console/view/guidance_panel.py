@@ -24,6 +24,7 @@ CLOSENESS_RGB = {
 }
 STALE_RGB = (140, 140, 150)
 PAD = "padding:0 12px"  # where the panel's markdown sits
+CSS_CLASS = "demolition-guidance"  # what a page's large type enlarges (console/view/pages.py)
 MARK = {Closeness.ON_TARGET: "✔ on target", Closeness.NEAR: "● near", Closeness.FAR: ""}
 # the light bar's scale: a move of r tolerances fills r / (r + BAR_KNEE) of its half: the
 # tolerance is a fifth of it, and far moves still differ
@@ -110,7 +111,7 @@ def moves_html(
             f'<div style="color:{_css(STALE_RGB)}">numbers held: '
             f"{html.escape(why_not_live or 'not live')}</div>"
         )
-    return f'<div style="{PAD}">{"".join(parts)}</div>'
+    return f'<div class="{CSS_CLASS}" style="{PAD}">{"".join(parts)}</div>'
 
 
 def timeline_html(stage_times_s: dict[Stage, float], stage: Stage) -> str:

@@ -31,6 +31,14 @@ from console.view.robot_drawing import set_pose
 log = logging.getLogger(__name__)
 FRAMES = ("B", "W", "T", "R", "C")
 # Where each part stands in the panel (viser orders the page's and the session's parts together).
+# Large type (a screen read from 2 m): the guidance's text half as large again, the panel wider
+LARGE_TYPE_CSS = "<style>.demolition-guidance{font-size:150%}</style>"
+PANEL_PX, LARGE_PANEL_PX = 320, 480  # viser's own width for the panel, and the large one
+# The camera window: docked at the page's left, this share of the page's width (within the
+# bounds, px), where the page is wide enough to keep the 3D view beside it; folded to its title
+# bar on a narrow or portrait page (a tablet), where the operator opens it.
+CAMERA_SHARE, CAMERA_PX = 0.3, (380, 640)
+CAMERA_DOCK_MIN_PAGE_PX = 1200
 LABEL_ANCHOR = {"W": "bottom-left", "R": "top-right", "T": "top-left", "C": "bottom-right"}
 ORDER = {
     "role": 1.0,
@@ -69,9 +77,18 @@ class Page:
     frame_nodes: dict[str, viser.FrameHandle]
     sound_on: viser.GuiCheckboxHandle  # this page's sound cues, on or off (console/view/cues.py)
     sound: viser.GuiHtmlHandle  # the player and its status line; a cue is a new content
+    large_type: viser.GuiCheckboxHandle  # the guidance in large type, the panel wider
+    style: viser.GuiHtmlHandle  # this page's own style sheet (large type)
+    # the camera with the guidance drawn on it, in a window of its own (viser's movable panel)
+    camera_panel: viser.PanelHandle
+    camera_image: viser.GuiImageHandle
+    # the camera window's width docked at the page's left (0: floating, folded; None: not placed)
+    camera_dock_px: float | None = None
     # the frames' visibility as last set (None: to be set by the next tick)
     frames_shown: dict[str, bool | None] = field(default_factory=lambda: dict.fromkeys(FRAMES))
     controls: list = field(default_factory=list)  # the role's controls, removed when it changes
+    # the page's canvas size its view was last framed for (None: not known then)
+    framed_size: tuple[int, int] | None = None
     replay: ReplayControls | None = None
     framed_on: tuple[Stage, np.ndarray | None] | None = None  # (stage, {B*}) last framed for
 
@@ -165,7 +182,22 @@ class Pages:
                 order=ORDER["sound"],
             ),
             sound=gui.add_html(player_html(True), order=ORDER["sound"] + 0.1),
+            large_type=gui.add_checkbox(
+                "Large type",
+                initial_value=False,
+                hint="The guidance in large type and the panel wider: a screen read from a "
+                "distance",
+                order=ORDER["sound"] + 0.2,
+            ),
+            style=gui.add_html("", order=ORDER["sound"] + 0.3),
+            **_camera_window(gui),
         )
+
+        @page.large_type.on_update
+        def _(_event) -> None:
+            large = bool(page.large_type.value)
+            page.style.content = LARGE_TYPE_CSS if large else ""
+            client.gui.main_panel.set_width(LARGE_PANEL_PX if large else PANEL_PX)
 
         @page.sound_on.on_update
         def _(_event) -> None:
@@ -288,3 +320,38 @@ class Pages:
                 if shown != page.frames_shown[name]:
                     node.visible = shown
                     page.frames_shown[name] = shown
+
+
+def _camera_window(gui: viser.GuiApi) -> dict:
+    """A page's camera window: a movable panel holding the camera image (the operator moves,
+    resizes, docks or folds it with viser's own handles)."""
+    panel = gui.add_panel(order=ORDER["camera"])
+    with panel.add_tab("Camera, with the guidance"):
+        image = gui.add_image(np.zeros((90, 160, 3), np.uint8), format="jpeg")
+    return {"camera_panel": panel, "camera_image": image}
+
+
+def camera_dock_px(page_width_px: float, page_height_px: float) -> float:
+    """How wide the camera window docks at the left of a page this size (0: it floats, folded,
+    on a narrow or portrait page)."""
+    if page_width_px < CAMERA_DOCK_MIN_PAGE_PX or page_width_px <= page_height_px:
+        return 0.0
+    low, high = CAMERA_PX
+    return float(round(min(max(CAMERA_SHARE * page_width_px, low), high)))
+
+
+def place_camera(page: Page, canvas_width_px: int, canvas_height_px: int) -> None:
+    """The camera window placed for the page's shape, from its 3D canvas's size (the page less
+    the window where it is docked), when the shape calls for another place than it has."""
+    docked = page.camera_dock_px or 0.0
+    wanted = camera_dock_px(canvas_width_px + docked, canvas_height_px)
+    if wanted == page.camera_dock_px:
+        return
+    page.camera_dock_px = wanted
+    if wanted > 0:
+        page.camera_panel.dock_left()
+        page.camera_panel.set_width(wanted)
+    else:
+        width = float(min(CAMERA_PX[0], canvas_width_px + docked - 24))
+        page.camera_panel.float(x=12, y=-12, width=width)
+        page.camera_panel.minimize()
