@@ -23,7 +23,14 @@ import numpy as np
 import pytest
 import viser
 from PIL import Image
-from viser_browser import SCREENSHOT_DIR, ViewCamera, browser_on, canvas_rect, robot_blue_px
+from viser_browser import (
+    CAMERA_WINDOW,
+    SCREENSHOT_DIR,
+    ViewCamera,
+    browser_on,
+    canvas_rect,
+    robot_blue_px,
+)
 
 from console.assembly import build_console
 from console.camera.sources import CameraFrame, SourceHealth, SourceState
@@ -252,7 +259,9 @@ def _view_pixels(shot: "Shot") -> np.ndarray:
     """The 3D view's pixels: the canvas, left of the GUI panel (its columns from the canvas's
     left edge)."""
     image = np.asarray(Image.open(io.BytesIO(shot.png)).convert("RGB")).astype(int)
-    return image[:, shot.canvas[0] : PANEL_LEFT_PX]
+    view = image[:, shot.canvas[0] : PANEL_LEFT_PX].copy()
+    view[CAMERA_WINDOW] = 0  # the camera window floats there: its image is no part of the scene
+    return view
 
 
 def _purple(view: np.ndarray) -> np.ndarray:

@@ -232,50 +232,35 @@ def test_views_are_framed_for_the_pages_shape():
     import math
 
     from console.view.camera_presets import (
-        DESIGN_PAGE_PX,
+        DESIGN_ASPECT,
+        DESIGN_SHARE,
         FOV_RAD,
-        PANEL_PX,
         UP,
         Viewpoint,
         fit_to_page,
-        visible_aspect,
+        panel_share,
     )
 
     view = Viewpoint(np.array([0.0, -6.0, 2.0]), np.array([0.5, 0.0, 1.0]))
-    same = fit_to_page(view, *DESIGN_PAGE_PX)
+    same = fit_to_page(view, DESIGN_ASPECT)
     np.testing.assert_allclose(same.position, view.position, atol=1e-12)
     np.testing.assert_allclose(same.look_at, view.look_at, atol=1e-12)
 
-    def subject_ndc_x(v: Viewpoint, width: int, height: int) -> float:
-        """Where the original subject falls across the page, -1 (left edge) to 1."""
+    def subject_ndc_x(v: Viewpoint, aspect: float) -> float:
+        """Where the original subject falls across the canvas, -1 (left edge) to 1."""
         forward = (v.look_at - v.position) / np.linalg.norm(v.look_at - v.position)
         right = np.cross(forward, UP)
         right /= np.linalg.norm(right)
         p = view.look_at - v.position
-        return float((p @ right) / (p @ forward) / (math.tan(FOV_RAD / 2) * width / height))
+        return float((p @ right) / (p @ forward) / (math.tan(FOV_RAD / 2) * aspect))
 
-    def visible_width_m(v: Viewpoint, width: int, height: int) -> float:
+    def visible_width_m(v: Viewpoint, aspect: float) -> float:
         distance = float(np.linalg.norm(view.look_at - v.position))
-        return 2 * distance * math.tan(FOV_RAD / 2) * visible_aspect(width, height)
+        return 2 * distance * math.tan(FOV_RAD / 2) * aspect * (1 - panel_share(aspect))
 
-    design_x = subject_ndc_x(view, *DESIGN_PAGE_PX)
-    for width, height in ((768, 1024), (1024, 768), (1280, 720)):
-        fitted = fit_to_page(view, width, height)
-        # the panel's edge in page units: the subject sits left of the page's middle by as much
-        # more than on the design page
-        shift = min(PANEL_PX, 0.6 * width) / width - PANEL_PX / DESIGN_PAGE_PX[0]
-        assert subject_ndc_x(fitted, width, height) == pytest.approx(design_x - shift, abs=0.02)
-        assert visible_width_m(fitted, width, height) >= 0.99 * visible_width_m(
-            view, *DESIGN_PAGE_PX
-        )
-
-
-def test_the_camera_window_docks_on_a_wide_page_and_floats_on_a_tablet():
-    from console.view.pages import CAMERA_PX, camera_dock_px
-
-    assert camera_dock_px(1920, 1080) == 576  # 30 % of the page
-    assert camera_dock_px(1400, 850) == 420
-    assert camera_dock_px(1280, 720) == 384
-    assert camera_dock_px(3840, 2160) == CAMERA_PX[1]  # at most 640 px
-    assert camera_dock_px(1024, 768) == 0  # too narrow: it floats
-    assert camera_dock_px(768, 1024) == 0  # portrait: it floats
+    for aspect in (768 / 1024, 1024 / 768, 1280 / 720, 980 / 850):
+        fitted = fit_to_page(view, aspect)
+        # the subject sits left of the middle by as much more as the panel covers
+        expected = -(panel_share(aspect) - DESIGN_SHARE)
+        assert subject_ndc_x(fitted, aspect) == pytest.approx(expected, abs=0.02), aspect
+        assert visible_width_m(fitted, aspect) >= 0.99 * visible_width_m(view, DESIGN_ASPECT)

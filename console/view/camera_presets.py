@@ -78,37 +78,41 @@ def viewpoint(
     raise ValueError(f"unknown camera preset {preset!r}; one of {', '.join(PRESETS)}")
 
 
-# The page the presets are framed for, and the panel's width over it (viser's, with its margin).
+# The page the presets are framed for, and the panel's width over it (viser's, with its margin),
+# CSS px. The server knows a page's canvas only by its shape: viser reports its drawing buffer,
+# which the device's pixel ratio and viser's own resolution scaling multiply. A station's page is
+# taken to be PAGE_HEIGHT_PX tall (720 to 1080 on the screens tried) to put the panel's width in
+# proportion.
 DESIGN_PAGE_PX = (1400, 850)
 PANEL_PX = 340
+PAGE_HEIGHT_PX = 900
 
 
-def visible_aspect(width_px: int, height_px: int, panel_px: int = PANEL_PX) -> float:
-    """Width over height of the part of the page the panel leaves (at least 40 % of its width:
-    a panel over more of it is folded or moved by the operator)."""
-    return max(width_px - panel_px, 0.4 * width_px) / height_px
+def panel_share(aspect: float) -> float:
+    """The share of a canvas of this shape (width / height) the panel covers."""
+    return min(0.6, PANEL_PX / (aspect * PAGE_HEIGHT_PX))
 
 
-def fit_to_page(
-    view: Viewpoint, width_px: int, height_px: int, fov_rad: float = FOV_RAD
-) -> Viewpoint:
-    """``view`` for a page of ``width_px`` x ``height_px``: moved back along its line of sight
-    by as much as the part left of the panel is narrower than on the design page (never
-    closer), and aside, so that its subject stays centred in that part."""
-    design = visible_aspect(*DESIGN_PAGE_PX)
-    actual = visible_aspect(width_px, height_px)
-    back = max(1.0, design / actual)
+DESIGN_ASPECT = DESIGN_PAGE_PX[0] / DESIGN_PAGE_PX[1]
+DESIGN_SHARE = panel_share(DESIGN_ASPECT)  # as the presets were framed
+
+
+def fit_to_page(view: Viewpoint, aspect: float, fov_rad: float = FOV_RAD) -> Viewpoint:
+    """``view`` for a canvas of ``aspect`` (width / height): moved back along its line of sight
+    by as much as the part the panel leaves is narrower than on the design page (never closer),
+    and aside, so that its subject stays centred in that part."""
+    share = panel_share(aspect)
+    design = DESIGN_ASPECT * (1 - DESIGN_SHARE)
+    back = max(1.0, design / (aspect * (1 - share)))
     sight = view.look_at - view.position
     distance = float(np.linalg.norm(sight))
     position = view.look_at - back * sight
-    # how much further right of the page's middle the panel's edge is than on the design page,
-    # in half-widths of the page: the view turns aside by as much
-    shift = min(PANEL_PX, 0.6 * width_px) / width_px - PANEL_PX / DESIGN_PAGE_PX[0]
     right = np.cross(sight / distance, UP)
     norm = float(np.linalg.norm(right))
     if norm < 1e-6:  # looking straight down: no sideways to turn to
         return Viewpoint(position, view.look_at)
     right /= norm
-    half_width_m = back * distance * np.tan(fov_rad / 2) * width_px / height_px
-    aside = shift * half_width_m * right
+    # the view turns aside by as much as the panel's edge is further in than on the design page
+    half_width_m = back * distance * np.tan(fov_rad / 2) * aspect
+    aside = (share - DESIGN_SHARE) * half_width_m * right
     return Viewpoint(position + aside, view.look_at + aside)

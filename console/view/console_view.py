@@ -284,10 +284,10 @@ class ConsoleView:
     def apply_viewpoint(self, page: Page) -> None:
         """Point one page's camera at its preset (or the stage's, when it follows the stage)."""
         view = self._viewpoint(str(page.preset.value))
-        size = viser_private.page_size_px(page.client)
-        page.framed_size = size
-        if size is not None:  # framed for the page's own shape, clear of the panel
-            view = fit_to_page(view, *size)
+        aspect = viser_private.page_aspect(page.client)
+        page.framed_aspect = aspect
+        if aspect is not None:  # framed for the page's own shape, clear of the panel
+            view = fit_to_page(view, aspect)
         target = self._T_world_target
         page.framed_on = (self._stage, None if target is None else target[:3, 3].copy())
         client = page.client
@@ -330,10 +330,12 @@ class ConsoleView:
         for page in self.pages.all():
             following = page.preset.value == FOLLOW and self._needs_framing(page.framed_on)
             # a page whose shape became known or changed (a window resized, a tablet turned)
-            size = viser_private.page_size_px(page.client)
-            resized = size != page.framed_size
-            if resized and size is not None:  # the camera window where the page's shape wants it
-                place_camera(page, *size)
+            aspect = viser_private.page_aspect(page.client)
+            resized = aspect is not None and (
+                page.framed_aspect is None or abs(aspect - page.framed_aspect) > 0.02
+            )
+            if not page.camera_placed:
+                place_camera(page)  # once: then it is where the operator puts it
             if following or resized:
                 self.apply_viewpoint(page)
 

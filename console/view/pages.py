@@ -34,11 +34,10 @@ FRAMES = ("B", "W", "T", "R", "C")
 # Large type (a screen read from 2 m): the guidance's text half as large again, the panel wider
 LARGE_TYPE_CSS = "<style>.demolition-guidance{font-size:150%}</style>"
 PANEL_PX, LARGE_PANEL_PX = 320, 480  # viser's own width for the panel, and the large one
-# The camera window: docked at the page's left, this share of the page's width (within the
-# bounds, px), where the page is wide enough to keep the 3D view beside it; folded to its title
-# bar on a narrow or portrait page (a tablet), where the operator opens it.
-CAMERA_SHARE, CAMERA_PX = 0.3, (380, 640)
-CAMERA_DOCK_MIN_PAGE_PX = 1200
+# The camera window to start with: floating at the page's top left, this wide (its image 16:9
+# under a title bar), larger than the old panel thumbnail's 300 px; the operator makes it larger,
+# docks it or folds it with viser's own handles.
+CAMERA_PX, CAMERA_MARGIN_PX = 420, 12
 LABEL_ANCHOR = {"W": "bottom-left", "R": "top-right", "T": "top-left", "C": "bottom-right"}
 ORDER = {
     "role": 1.0,
@@ -82,13 +81,12 @@ class Page:
     # the camera with the guidance drawn on it, in a window of its own (viser's movable panel)
     camera_panel: viser.PanelHandle
     camera_image: viser.GuiImageHandle
-    # the camera window's width docked at the page's left (0: floating, folded; None: not placed)
-    camera_dock_px: float | None = None
+    camera_placed: bool = False  # put where it starts, once the page is there
     # the frames' visibility as last set (None: to be set by the next tick)
     frames_shown: dict[str, bool | None] = field(default_factory=lambda: dict.fromkeys(FRAMES))
     controls: list = field(default_factory=list)  # the role's controls, removed when it changes
-    # the page's canvas size its view was last framed for (None: not known then)
-    framed_size: tuple[int, int] | None = None
+    # the page's canvas shape (width / height) its view was last framed for (None: not known)
+    framed_aspect: float | None = None
     replay: ReplayControls | None = None
     framed_on: tuple[Stage, np.ndarray | None] | None = None  # (stage, {B*}) last framed for
 
@@ -331,27 +329,9 @@ def _camera_window(gui: viser.GuiApi) -> dict:
     return {"camera_panel": panel, "camera_image": image}
 
 
-def camera_dock_px(page_width_px: float, page_height_px: float) -> float:
-    """How wide the camera window docks at the left of a page this size (0: it floats, folded,
-    on a narrow or portrait page)."""
-    if page_width_px < CAMERA_DOCK_MIN_PAGE_PX or page_width_px <= page_height_px:
-        return 0.0
-    low, high = CAMERA_PX
-    return float(round(min(max(CAMERA_SHARE * page_width_px, low), high)))
-
-
-def place_camera(page: Page, canvas_width_px: int, canvas_height_px: int) -> None:
-    """The camera window placed for the page's shape, from its 3D canvas's size (the page less
-    the window where it is docked), when the shape calls for another place than it has."""
-    docked = page.camera_dock_px or 0.0
-    wanted = camera_dock_px(canvas_width_px + docked, canvas_height_px)
-    if wanted == page.camera_dock_px:
-        return
-    page.camera_dock_px = wanted
-    if wanted > 0:
-        page.camera_panel.dock_left()
-        page.camera_panel.set_width(wanted)
-    else:
-        width = float(min(CAMERA_PX[0], canvas_width_px + docked - 24))
-        page.camera_panel.float(x=12, y=-12, width=width)
-        page.camera_panel.minimize()
+def place_camera(page: Page) -> None:
+    """The camera window at the page's top left, CAMERA_PX wide, where the stages' views leave
+    sky or far floor (the server knows a page only by its shape: see camera_presets); then it is
+    the operator's to move, resize, dock or fold."""
+    page.camera_placed = True
+    page.camera_panel.float(x=CAMERA_MARGIN_PX, y=CAMERA_MARGIN_PX, width=float(CAMERA_PX))

@@ -14,7 +14,7 @@ Three things the console needs that viser's public API does not give:
   operator without a code (console/station.py);
 - the ids of GUI elements and every GUI update a page sends, to log a page
   that sends updates for another page's controls;
-- a page's canvas size before its first camera message (the public handle
+- a page's canvas shape before its first camera message (the public handle
   asserts then), to frame its views for its shape.
 
 Each has a fallback or an equivalence test (tests/test_view_geometry.py),
@@ -119,11 +119,13 @@ def guard_connections(server: viser.ViserServer, allow: Callable[[str, str | Non
     infra.on_client_connect(check)
 
 
-def page_size_px(client: viser.ClientHandle) -> tuple[int, int] | None:
-    """The page's 3D canvas, (width, height) in CSS pixels, as its last camera message said
-    (None: no camera message yet; the public ``client.camera.image_width`` asserts then)."""
+def page_aspect(client: viser.ClientHandle) -> float | None:
+    """The page's 3D canvas shape, width / height, as its last camera message said (None: no
+    camera message yet; the public ``client.camera.aspect`` asserts then). Only the shape: the
+    sizes viser reports are its drawing buffer's, scaled by the device pixel ratio and by its
+    own resolution scaling."""
     state = getattr(client.camera, "_state", None)
     if state is None or getattr(state, "update_timestamp", 0.0) == 0.0:
         return None
     width, height = int(state.image_width), int(state.image_height)
-    return (width, height) if width > 0 and height > 0 else None
+    return width / height if width > 0 and height > 0 else None
