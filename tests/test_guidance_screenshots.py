@@ -79,7 +79,9 @@ def joint3_on_target():
                     {text: _bottom_px(page.page, text) for text in ON_SCREEN},
                 )
         spheres = [s.position.copy() for s in app.view.spheres]
-    return state, shots, spheres
+        # the base stands in its wireframe: drawn green, the white one hidden
+        parked = (app.view.wireframe_on._live.visible, app.view.wireframe._live.visible)
+    return state, shots, spheres, parked
 
 
 def _rgb(png: bytes) -> np.ndarray:
@@ -87,7 +89,8 @@ def _rgb(png: bytes) -> np.ndarray:
 
 
 def test_a_joint_on_its_target_shows_a_green_ring_the_other_amber(joint3_on_target):
-    state, shots, spheres = joint3_on_target
+    state, shots, spheres, parked = joint3_on_target
+    assert parked == (True, False)
     moves = {m.axis: m for m in state.guidance.moves}
     assert moves["theta2"].closeness is Closeness.ON_TARGET  # the boom placed joint 3
     assert moves["theta3"].closeness is not Closeness.ON_TARGET
@@ -110,7 +113,7 @@ def test_a_joint_on_its_target_shows_a_green_ring_the_other_amber(joint3_on_targ
 
 @pytest.mark.parametrize("size", SIZES)
 def test_the_stage_and_the_main_move_need_no_scrolling(joint3_on_target, size):
-    _, shots, _ = joint3_on_target
+    _, shots, _, _ = joint3_on_target
     _, _, _, bottoms = shots[size]
     width, height = size
     for text, bottom in bottoms.items():

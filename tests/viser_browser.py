@@ -174,8 +174,8 @@ def save_png(pixels: np.ndarray, name: str) -> Path:
 
 # For the demo run as a subprocess (tests/test_console_browsers.py, scripts/console_startup.py).
 PANEL_PX = 350  # the GUI panel on the right of a 1280-wide page: not the 3D view
-# the camera window as it starts (console/view/pages.py: 420 px wide at 12 px from the top left,
-# a 16:9 image under its title bar)
+# the camera window as it starts (console/view/console_view.py: 420 px wide, 12 px from the top
+# left, a 16:9 image under its title bar)
 CAMERA_WINDOW = (slice(0, 12 + 60 + 240 + 16), slice(0, 12 + 420 + 8))
 GIZMO = (
     slice(-100, None),

@@ -33,6 +33,7 @@ TARGET_BGR = (220, 60, 160)
 PATH_BGR = (255, 200, 60)
 TEE_BGR = (170, 90, 255)
 TARGET_RADIUS_M = 0.09  # the 3D scene's spheres
+LABEL_SCALE = 0.8  # Hershey's scale, per stroke unit
 
 
 def project(
@@ -65,11 +66,13 @@ def _px(p: np.ndarray) -> tuple[int, int]:
 
 
 def _label(out: np.ndarray, text: str, at: np.ndarray, colour, line: int) -> None:
+    # large enough to read in the camera window (the panel image is 640 px wide, shown at ~420)
     origin = (_px(at)[0] + 8 * line, _px(at)[1] - 8 * line)
+    scale = LABEL_SCALE * line
     cv2.putText(
-        out, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.6 * line, (0, 0, 0), line + 1, cv2.LINE_AA
+        out, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 2 * line + 2, cv2.LINE_AA
     )
-    cv2.putText(out, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.6 * line, colour, line, cv2.LINE_AA)
+    cv2.putText(out, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, 2 * line, cv2.LINE_AA)
 
 
 def arm_plane_points(T_base_target: np.ndarray, points_xz: np.ndarray) -> np.ndarray:

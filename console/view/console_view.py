@@ -62,7 +62,7 @@ from console.view.guidance_panel import (
     moves_html,
     timeline_html,
 )
-from console.view.pages import ORDER, Page, Pages, place_camera
+from console.view.pages import ORDER, Page, Pages
 from console.view.replay_controls import Playback
 from console.view.robot_drawing import AttachmentDrawing, RobotDrawing
 from console.view.scene import configure_scene
@@ -87,6 +87,7 @@ TARGET_RGB = {
     Closeness.NEAR: (240, 170, 20),
     Closeness.FAR: SPHERE_RGB,
 }
+CAMERA_PX, CAMERA_MARGIN_PX = 420, 12  # the camera window to start with (16:9 under its title)
 CUE_PRIORITY = (Cue.WARNING, Cue.LOCKED, Cue.STAGE_DONE)  # the one played when several come
 CONVERGENCE_S = 30.0  # the convergence plot's span
 CONVERGENCE_EVERY_S = 0.5  # how often it is sent (its points come at the panel's 10 Hz)
@@ -177,6 +178,10 @@ class ConsoleView:
             "R": self.robot_drawing.link_node(REFERENCE_TAG_LINK),
         }
         self.wireframe = Polyline(scene, "/world/guidance/wireframe", WIREFRAME_RGB, thickness=0.04)
+        # the same, green, once the base stands in it within the stage's tolerance
+        self.wireframe_on = Polyline(
+            scene, "/world/guidance/wireframe_on", TARGET_RGB[Closeness.ON_TARGET], thickness=0.04
+        )
         self.band = FloorBand(scene, "/world/guidance/band")
         self.tee_marker = TeeMarker(scene, "/world/guidance/tee_marker")
         # opaque: the translucent ghost arm encloses them (three.js draws opaque before translucent)
@@ -262,6 +267,16 @@ class ConsoleView:
         self._beat = 0
         self._beat_s = time.monotonic()
         self.liveness = gui.add_html(liveness.beat_sheet(self._beat), order=ORDER["liveness"])
+        # The camera, with the guidance drawn on it, in a window of its own (viser's movable
+        # panel): at the top left to start with, where the stages' views leave sky or far floor,
+        # larger than the old panel thumbnail's 300 px; each operator moves, resizes, docks or
+        # folds it on their page with its own handles. One image for every page: one broadcast
+        # per camera frame (a window per page cost ten sends a frame with ten pages). The frames
+        # arrive as JPEG and are sent as they are (viser_private.set_jpeg).
+        self.camera_panel = gui.add_panel(order=ORDER["camera"])
+        with self.camera_panel.add_tab("Camera, with the guidance"):
+            self.camera_image = gui.add_image(np.zeros((90, 160, 3), np.uint8), format="jpeg")
+        self.camera_panel.float(x=CAMERA_MARGIN_PX, y=CAMERA_MARGIN_PX, width=float(CAMERA_PX))
         self._image_index = -1
         self.drawn_s: float | None = None  # time.monotonic when the last tick's update was complete
         self._stage: Stage | None = None
@@ -313,8 +328,7 @@ class ConsoleView:
             image = snapshot.camera_image
             if image is not None and image.index != self._image_index:  # once per camera frame
                 self._image_index = image.index
-                for page in self.pages.all():
-                    viser_private.set_jpeg(page.camera_image, image.jpeg)
+                viser_private.set_jpeg(self.camera_image, image.jpeg)
             # the update is complete once the block closes: any window sent after this time holds it
             self.drawn_s = time.monotonic()
         # out now, not at the end of viser's 1/60 s message window: the scene follows the sensor
@@ -334,8 +348,6 @@ class ConsoleView:
             resized = aspect is not None and (
                 page.framed_aspect is None or abs(aspect - page.framed_aspect) > 0.02
             )
-            if not page.camera_placed:
-                place_camera(page)  # once: then it is where the operator puts it
             if following or resized:
                 self.apply_viewpoint(page)
 
@@ -445,7 +457,15 @@ class ConsoleView:
         if T_world_target is not None:
             self._T_world_target = T_world_target
         footprint = None if target is None else _transform(T_world_base, target.footprint_m)
-        self.wireframe.draw(None if footprint is None else segments(footprint, closed=True), live)
+        outline = None if footprint is None else segments(footprint, closed=True)
+        m = state.guidance.measures
+        parked = (
+            m is not None
+            and math.hypot(*m.base_offsets[:2]) <= self.tolerances.base_m
+            and abs(m.base_offsets[2]) <= self.tolerances.base_yaw_rad
+        )
+        self.wireframe.draw(None if parked and live else outline, live)
+        self.wireframe_on.draw(outline if parked and live else None, live)
         initializing = target is not None and stage is Stage.INITIALIZATION
         self.band.draw(
             T_world_base @ _yaw(target.yaw_rad) if initializing else None,

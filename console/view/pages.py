@@ -34,10 +34,6 @@ FRAMES = ("B", "W", "T", "R", "C")
 # Large type (a screen read from 2 m): the guidance's text half as large again, the panel wider
 LARGE_TYPE_CSS = "<style>.demolition-guidance{font-size:150%}</style>"
 PANEL_PX, LARGE_PANEL_PX = 320, 480  # viser's own width for the panel, and the large one
-# The camera window to start with: floating at the page's top left, this wide (its image 16:9
-# under a title bar), larger than the old panel thumbnail's 300 px; the operator makes it larger,
-# docks it or folds it with viser's own handles.
-CAMERA_PX, CAMERA_MARGIN_PX = 420, 12
 LABEL_ANCHOR = {"W": "bottom-left", "R": "top-right", "T": "top-left", "C": "bottom-right"}
 ORDER = {
     "role": 1.0,
@@ -78,10 +74,6 @@ class Page:
     sound: viser.GuiHtmlHandle  # the player and its status line; a cue is a new content
     large_type: viser.GuiCheckboxHandle  # the guidance in large type, the panel wider
     style: viser.GuiHtmlHandle  # this page's own style sheet (large type)
-    # the camera with the guidance drawn on it, in a window of its own (viser's movable panel)
-    camera_panel: viser.PanelHandle
-    camera_image: viser.GuiImageHandle
-    camera_placed: bool = False  # put where it starts, once the page is there
     # the frames' visibility as last set (None: to be set by the next tick)
     frames_shown: dict[str, bool | None] = field(default_factory=lambda: dict.fromkeys(FRAMES))
     controls: list = field(default_factory=list)  # the role's controls, removed when it changes
@@ -188,7 +180,6 @@ class Pages:
                 order=ORDER["sound"] + 0.2,
             ),
             style=gui.add_html("", order=ORDER["sound"] + 0.3),
-            **_camera_window(gui),
         )
 
         @page.large_type.on_update
@@ -318,20 +309,3 @@ class Pages:
                 if shown != page.frames_shown[name]:
                     node.visible = shown
                     page.frames_shown[name] = shown
-
-
-def _camera_window(gui: viser.GuiApi) -> dict:
-    """A page's camera window: a movable panel holding the camera image (the operator moves,
-    resizes, docks or folds it with viser's own handles)."""
-    panel = gui.add_panel(order=ORDER["camera"])
-    with panel.add_tab("Camera, with the guidance"):
-        image = gui.add_image(np.zeros((90, 160, 3), np.uint8), format="jpeg")
-    return {"camera_panel": panel, "camera_image": image}
-
-
-def place_camera(page: Page) -> None:
-    """The camera window at the page's top left, CAMERA_PX wide, where the stages' views leave
-    sky or far floor (the server knows a page only by its shape: see camera_presets); then it is
-    the operator's to move, resize, dock or fold."""
-    page.camera_placed = True
-    page.camera_panel.float(x=CAMERA_MARGIN_PX, y=CAMERA_MARGIN_PX, width=float(CAMERA_PX))
