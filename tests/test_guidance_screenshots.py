@@ -22,6 +22,13 @@ SIZES = ((1920, 1080), (1280, 720), (768, 1024))
 ON_SCREEN = ("▶ preparation", "Move joints 2-4", "arm out 2.5°")
 
 
+def _guidance_font_px(page) -> float:
+    """The computed font size of the panel's guidance block, px."""
+    return page.evaluate(
+        "parseFloat(getComputedStyle(document.querySelector('.demolition-guidance')).fontSize)"
+    )
+
+
 def _bottom_px(page, text: str) -> float | None:
     """Where the innermost element whose text starts with ``text`` ends on the screen (px from
     the top of the viewport; None: no such element, or not shown)."""
@@ -54,6 +61,7 @@ def joint3_on_target():
     """The demo's console in preparation with the boom on its plan (joint 3 on its sphere) and
     the arm 2.5 degrees off (joint 4 not on its own): one screenshot per page size."""
     shots = {}
+    large_type = [None, None]  # the guidance's font size (px) before and after
     with stepped_console() as (app, link, camera):
         for index, (at_s, _) in enumerate(camera.frames):
             if at_s > PREPARED_AT_S:
@@ -78,10 +86,18 @@ def joint3_on_target():
                     _browser_camera(page),
                     {text: _bottom_px(page.page, text) for text in ON_SCREEN},
                 )
+                if (width, height) == (1280, 720):  # this page switches to large type
+                    large_type[0] = _guidance_font_px(page.page)
+                    (mine,) = app.view.pages.all()
+                    mine.large_type.value = True
+                    page.page.wait_for_timeout(1000)
+                    large_type[1] = _guidance_font_px(page.page)
+                    png = page.settled_screenshot()
+                    (SCREENSHOT_DIR / "guidance_large_type_1280x720.png").write_bytes(png)
         spheres = [s.position.copy() for s in app.view.spheres]
         # the base stands in its wireframe: drawn green, the white one hidden
         parked = (app.view.wireframe_on._live.visible, app.view.wireframe._live.visible)
-    return state, shots, spheres, parked
+    return state, shots, spheres, parked, large_type
 
 
 def _rgb(png: bytes) -> np.ndarray:
@@ -89,7 +105,7 @@ def _rgb(png: bytes) -> np.ndarray:
 
 
 def test_a_joint_on_its_target_shows_a_green_ring_the_other_amber(joint3_on_target):
-    state, shots, spheres, parked = joint3_on_target
+    state, shots, spheres, parked, _ = joint3_on_target
     assert parked == (True, False)
     moves = {m.axis: m for m in state.guidance.moves}
     assert moves["theta2"].closeness is Closeness.ON_TARGET  # the boom placed joint 3
@@ -113,8 +129,13 @@ def test_a_joint_on_its_target_shows_a_green_ring_the_other_amber(joint3_on_targ
 
 @pytest.mark.parametrize("size", SIZES)
 def test_the_stage_and_the_main_move_need_no_scrolling(joint3_on_target, size):
-    _, shots, _, _ = joint3_on_target
+    _, shots, _, _, _ = joint3_on_target
     _, _, _, bottoms = shots[size]
     width, height = size
     for text, bottom in bottoms.items():
         assert bottom is not None and bottom <= height, (size, text, bottom)
+
+
+def test_large_type_enlarges_the_guidance_on_that_page(joint3_on_target):
+    *_, (before, after) = joint3_on_target
+    assert after == pytest.approx(1.5 * before, rel=0.02), (before, after)

@@ -58,6 +58,7 @@ from console.view.guidance_drawing import (
     segments,
 )
 from console.view.guidance_panel import (
+    STYLE_SHEET,
     legend_html,
     moves_html,
     timeline_html,
@@ -222,7 +223,9 @@ class ConsoleView:
         self.stage_list = gui.add_markdown("", order=ORDER["stages"])
         self.timeline = gui.add_html("", order=ORDER["timeline"])
         self.instruction = gui.add_markdown("", order=ORDER["instruction"])
-        # the moves in the machine's words, the main one large with its light bar
+        # the moves in the machine's words, the main one large with its light bar; their style
+        # sheet sent once
+        gui.add_html(STYLE_SHEET, order=ORDER["guidance"] - 0.01)
         self.guidance = gui.add_html("", order=ORDER["guidance"])
         self.convergence = gui.add_uplot(
             (np.zeros(2), np.zeros(2)),
@@ -562,15 +565,18 @@ class ConsoleView:
         if g.live:
             self._last_moves = g.moves
         if g.stage is Stage.DONE:
-            self.guidance.content = (
+            guidance = (
                 '<div style="padding:0 12px;font-size:1.9em;font-weight:700;color:rgb(60,205,110)">'
                 "✔ docked and locked</div>"
             )
         else:
-            self.guidance.content = moves_html(
+            guidance = moves_html(
                 g.moves if g.live else self._last_moves, self._bar_words, g.live, g.why_not_live
             )
-        self.timeline.content = timeline_html(g.stage_times_s, g.stage)
+        # sent only when they change: each is a message to every page (the timeline's seconds
+        # change once a second, the moves' digits as the robot moves)
+        _set_content(self.guidance, guidance)
+        _set_content(self.timeline, timeline_html(g.stage_times_s, g.stage))
         now_s = snapshot.state.time_s
         if g.live and g.moves:
             self._trace.append((now_s, max(g.moves[0].ratio, 1e-3)))
@@ -659,6 +665,11 @@ class ConsoleView:
             camera_text = f"**Camera** {camera}"
         tag_text = f"tag age {_fmt(snapshot.tag_age_s, 's', 1.0, 2)}"
         self.link.content = f"{link_text}\n\n{camera_text}, {tag_text}"
+
+
+def _set_content(handle: viser.GuiHtmlHandle, content: str) -> None:
+    if handle.content != content:
+        handle.content = content
 
 
 def _main_move_shape(snapshot: ConsoleSnapshot) -> tuple | None:

@@ -41,6 +41,34 @@ def _css(rgb: tuple[int, int, int]) -> str:
     return f"rgb({rgb[0]},{rgb[1]},{rgb[2]})"
 
 
+# What every update shares, sent once (STYLE_SHEET, in an element of its own): each update then
+# carries only what changes, its classes and numbers (it goes to every page ten times a second).
+_CLASS = {Closeness.ON_TARGET: "dg-on", Closeness.NEAR: "dg-near", Closeness.FAR: "dg-far"}
+STYLE_SHEET = (
+    "<style>"
+    + "".join(f".{_CLASS[c]}{{color:{_css(rgb)}}}" for c, rgb in CLOSENESS_RGB.items())
+    + f".dg-stale{{color:{_css(STALE_RGB)}}}"
+    + ".dg-stale .dg-fill{background:"
+    + _css(STALE_RGB)
+    + "}"
+    + "".join(
+        f".{_CLASS[c]} .dg-fill{{background:{_css(rgb)}}}" for c, rgb in CLOSENESS_RGB.items()
+    )
+    + ".dg-main{font-size:1.9em;font-weight:700;line-height:1.25}"
+    + ".dg-move{font-size:1.05em;font-weight:500;line-height:1.25}"
+    + ".dg-mark{font-size:0.6em;font-weight:500}"
+    + ".dg-bar{position:relative;height:22px;border-radius:4px;background:#3a3a3e;"
+    "margin-top:4px}"
+    + ".dg-tol{position:absolute;top:0;bottom:0;background:rgba(60,205,110,0.45)}"
+    + ".dg-fill{position:absolute;top:3px;bottom:3px;border-radius:3px;color:#111;"
+    "font-size:12px;line-height:16px;text-align:center;overflow:hidden}"
+    + ".dg-mid{position:absolute;left:50%;top:0;bottom:0;width:2px;margin-left:-1px;"
+    "background:#eee}"
+    + ".dg-ends{display:flex;justify-content:space-between;font-size:11px;color:#aaa;"
+    "margin-bottom:6px}" + "</style>"
+)
+
+
 def bar_fill(move: Move) -> float:
     """How much of the bar's half the move fills, 0 to 1 (signed: + towards its increasing
     word's end)."""
@@ -52,7 +80,7 @@ def light_bar_html(move: Move, words: tuple[str, str], live: bool = True) -> str
     """A bar centred on the target, its green middle the tolerance, filled from the middle
     towards the way to move, chevrons in the fill; its ends say which way is which
     (``words``: the decreasing and the increasing word)."""
-    rgb = CLOSENESS_RGB[move.closeness] if live else STALE_RGB
+    kind = _CLASS[move.closeness] if live else "dg-stale"
     fill = bar_fill(move)
     tolerance = 1.0 / (1.0 + BAR_KNEE)  # of the half-bar
     width_pct = abs(fill) * 50.0
@@ -61,29 +89,22 @@ def light_bar_html(move: Move, words: tuple[str, str], live: bool = True) -> str
     chevrons = chevron * max(1, min(3, int(abs(fill) * 4)))
     low, high = (html.escape(w) for w in words)
     return (
-        '<div style="margin:4px 0 2px 0">'
-        '<div style="position:relative;height:22px;border-radius:4px;background:#3a3a3e">'
-        f'<div style="position:absolute;left:{50 - tolerance * 50:.2f}%;'
-        f'width:{tolerance * 100:.2f}%;top:0;bottom:0;background:rgba(60,205,110,0.45)"></div>'
-        f'<div style="position:absolute;left:{left_pct:.2f}%;width:{width_pct:.2f}%;top:3px;'
-        f"bottom:3px;border-radius:3px;background:{_css(rgb)};color:#111;font-size:12px;"
-        f'line-height:16px;text-align:center;overflow:hidden">{chevrons}</div>'
-        '<div style="position:absolute;left:50%;top:0;bottom:0;width:2px;margin-left:-1px;'
-        'background:#eee"></div></div>'
-        '<div style="display:flex;justify-content:space-between;font-size:11px;color:#aaa">'
-        f"<span>◀ {low}</span><span>target</span><span>{high} ▶</span></div></div>"
+        f'<div class="dg-bar {kind}">'
+        f'<div class="dg-tol" style="left:{50 - tolerance * 50:.2f}%;'
+        f'width:{tolerance * 100:.2f}%"></div>'
+        f'<div class="dg-fill" style="left:{left_pct:.2f}%;width:{width_pct:.2f}%">'
+        f'{chevrons}</div><div class="dg-mid"></div></div>'
+        f'<div class="dg-ends"><span>◀ {low}</span><span>target</span><span>{high} ▶</span>'
+        "</div>"
     )
 
 
-def _move_line(move: Move, live: bool, size_em: float, bold: bool) -> str:
-    rgb = CLOSENESS_RGB[move.closeness] if live else STALE_RGB
+def _move_line(move: Move, live: bool, main: bool) -> str:
+    kind = _CLASS[move.closeness] if live else "dg-stale"
     mark = MARK[move.closeness] if live else "stale"
-    weight = "700" if bold else "500"
-    note = f' <span style="font-size:0.6em;font-weight:500">{mark}</span>' if mark else ""
-    return (
-        f'<div style="font-size:{size_em}em;font-weight:{weight};color:{_css(rgb)};'
-        f'line-height:1.25">{html.escape(move.text())}{note}</div>'
-    )
+    note = f' <span class="dg-mark">{mark}</span>' if mark else ""
+    size = "dg-main" if main else "dg-move"
+    return f'<div class="{size} {kind}">{html.escape(move.text())}{note}</div>'
 
 
 def moves_html(
@@ -101,15 +122,11 @@ def moves_html(
             f'<div style="{PAD};color:{_css(STALE_RGB)};font-size:1.1em">no numbers: {reason}</div>'
         )
     main, rest = moves[0], moves[1:]
-    parts = [
-        _move_line(main, live, 1.9, bold=True),
-        light_bar_html(main, words[main.axis], live),
-    ]
-    parts += [_move_line(m, live, 1.05, bold=False) for m in rest]
+    parts = [_move_line(main, live, True), light_bar_html(main, words[main.axis], live)]
+    parts += [_move_line(m, live, False) for m in rest]
     if not live:
         parts.append(
-            f'<div style="color:{_css(STALE_RGB)}">numbers held: '
-            f"{html.escape(why_not_live or 'not live')}</div>"
+            f'<div class="dg-stale">numbers held: {html.escape(why_not_live or "not live")}</div>'
         )
     return f'<div class="{CSS_CLASS}" style="{PAD}">{"".join(parts)}</div>'
 
