@@ -562,6 +562,7 @@ class ConsoleView:
         if g.stage is not self._moves_stage:
             self._moves_stage, self._last_moves = g.stage, ()
             self._trace.clear()
+            self._trace_sent_s = -math.inf  # the plot of the stage left goes at once
         if g.live:
             self._last_moves = g.moves
         if g.stage is Stage.DONE:
