@@ -6,22 +6,20 @@ looked at."""
 
 import numpy as np
 import pytest
-from test_console_screenshots import LINK_SILENT_S, SCREENSHOT_DIR, stepped_console
+from test_console_screenshots import (
+    LINK_SILENT_S,
+    SCREENSHOT_DIR,
+    _browser_camera,
+    stepped_console,
+)
 from test_guidance_screenshots import _bottom_px
-from viser_browser import ViewCamera, browser_on, canvas_rect
+from viser_browser import browser_on, canvas_rect
 
 from console.core.stages import Stage
 
 SIZES = ((1920, 1080), (1280, 720), (768, 1024))
 MOMENTS = {"initialization": 28.0, "link_stale": 48.0, "range_alignment": 70.0}
 PANEL_PX = 340  # the GUI panel over the canvas's right, with its margin
-
-
-def _camera(page) -> ViewCamera:
-    camera = page.client.camera
-    return ViewCamera(
-        tuple(camera.position), tuple(camera.look_at), tuple(camera.up_direction), float(camera.fov)
-    )
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +60,7 @@ def layouts():
                         "text": page.page.inner_text("body"),
                         "bottoms": {t: _bottom_px(page.page, t) for t in texts},
                         "canvas": canvas_rect(page.page),
-                        "camera": _camera(page),
+                        "camera": _browser_camera(page),
                         "tee": None if view._p_world_tee is None else view._p_world_tee.copy(),
                         "wireframe": view.wireframe._points,
                     }

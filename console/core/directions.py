@@ -84,12 +84,10 @@ def move(
     tolerance: float,
     words: dict[str, ControlWords],
     near_factor: float,
-    ratio: float | None = None,
 ) -> Move:
-    """``signed`` to go on ``axis``, judged against ``tolerance`` (its unit), or by ``ratio``
-    where what the goal judges is not the axis itself (a joint placing a sphere)."""
+    """``signed`` to go on ``axis``, judged against ``tolerance`` (its unit)."""
     control = words[axis]
-    ratio = abs(signed) / tolerance if ratio is None else ratio
+    ratio = abs(signed) / tolerance
     return Move(
         axis=axis,
         control=control.name,
