@@ -98,11 +98,15 @@ def _angle_deg(text: str) -> float:
     return value
 
 
-def _seed(text: str) -> int:
+def _whole(text: str) -> int:
     try:
-        value = int(text)
+        return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+
+
+def _seed(text: str) -> int:
+    value = _whole(text)
     if value < 0:
         raise argparse.ArgumentTypeError(f"a seed is 0 or more, got {value}")
     return value
@@ -119,10 +123,7 @@ BAUD_RANGE = (50, 4_000_000)  # pyserial's standard rates span this; custom ones
 
 
 def _baud(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    value = _whole(text)
     low, high = BAUD_RANGE
     if not low <= value <= high:
         raise argparse.ArgumentTypeError(f"a baud rate is {low} to {high}, got {value}")
@@ -130,10 +131,7 @@ def _baud(text: str) -> int:
 
 
 def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    value = _whole(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"a count is 1 or more, got {value}")
     return value

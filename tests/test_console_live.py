@@ -193,8 +193,9 @@ def test_serial_link_drops_and_returns(live):
     )
     assert wait_for(lambda: not app.state.guidance.live, timeout_s=5.0)
     assert app.state.guidance.why_not_live == "sensor data is stale"
+    # the tick's state is set before its drawing, which runs on viser's loop a moment after
+    assert wait_for(lambda: "guidance paused: sensor data is stale" in _panel(app), 1.0)
     panel = _panel(app)
-    assert "guidance paused: sensor data is stale" in panel
     assert "θ2 N/A" in panel and "forward N/A" in panel  # not the last numbers, shown as if live
     assert wait_for(lambda: "Hz" not in app.view.link.content, 2.0), app.view.link.content
     assert "last frame" in app.view.link.content  # the rate of frames that do not come: not shown

@@ -190,6 +190,15 @@ def _browser_camera(page) -> ViewCamera:
     )
 
 
+def stepped_frames(app, link, camera):
+    """The demo's camera frames in turn, the console stepped to each (the link silent within
+    LINK_SILENT_S): (session time, console state) each."""
+    for index, (at_s, _) in enumerate(camera.frames):
+        camera.index, link.now = index, at_s
+        link.silent_from = LINK_SILENT_S[0] if LINK_SILENT_S[0] <= at_s < LINK_SILENT_S[1] else None
+        yield at_s, app.step(at_s).state
+
+
 @pytest.fixture(scope="module")
 def report_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("reports")
@@ -227,12 +236,7 @@ def shots(report_dir):
             app.view.server, width=WIDTH, height=HEIGHT, keep_alive=app.view.beat
         ) as page:
             moments = sorted(MOMENTS.items(), key=lambda item: item[1])
-            for index, (at_s, _) in enumerate(camera.frames):
-                camera.index, link.now = index, at_s
-                link.silent_from = (
-                    LINK_SILENT_S[0] if LINK_SILENT_S[0] <= at_s < LINK_SILENT_S[1] else None
-                )
-                state = app.step(at_s).state
+            for at_s, state in stepped_frames(app, link, camera):
                 while moments and at_s >= moments[0][1]:
                     name, _ = moments.pop(0)
                     image = page.settled_screenshot()

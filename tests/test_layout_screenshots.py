@@ -7,10 +7,10 @@ looked at."""
 import numpy as np
 import pytest
 from test_console_screenshots import (
-    LINK_SILENT_S,
     SCREENSHOT_DIR,
     _browser_camera,
     stepped_console,
+    stepped_frames,
 )
 from test_guidance_screenshots import _bottom_px
 from viser_browser import browser_on, canvas_rect
@@ -35,12 +35,7 @@ def layouts():
                 app.view.server, width=width, height=height, keep_alive=app.view.beat
             ) as page:
                 moments = sorted(MOMENTS.items(), key=lambda item: item[1])
-                for index, (at_s, _) in enumerate(camera.frames):
-                    camera.index, link.now = index, at_s
-                    link.silent_from = (
-                        LINK_SILENT_S[0] if LINK_SILENT_S[0] <= at_s < LINK_SILENT_S[1] else None
-                    )
-                    app.step(at_s)
+                for at_s, _ in stepped_frames(app, link, camera):
                     if not moments or at_s < moments[0][1]:
                         continue
                     name, _ = moments.pop(0)

@@ -245,10 +245,6 @@ class SplitSessionWriter:
         """The file being written."""
         return self._writer.path
 
-    @property
-    def failure(self) -> OSError | None:
-        return self._writer.failure
-
     def _at(self, time_ns: int) -> SessionWriter:
         if time_ns - self._file_start_ns >= self._split_ns:
             self._writer.finish()
