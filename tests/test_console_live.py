@@ -184,8 +184,11 @@ def test_serial_link_drops_and_returns(live):
     assert wait_for(lambda: app.state is not None and app.state.guidance.live, timeout_s=20.0), (
         _panel(app)
     )
+    # the tick's state is set before its drawing, which runs on viser's loop a moment after
+    assert wait_for(lambda: re.search(r"θ2 -?\d+\.\d °", app.view.numbers.content), 2.0), _panel(
+        app
+    )
     assert "Sensor link** connected" in app.view.link.content
-    assert re.search(r"θ2 -?\d+\.\d °", app.view.numbers.content)
 
     relay.down()
     assert wait_for(lambda: "disconnected" in app.view.link.content, timeout_s=10.0), (
@@ -203,7 +206,8 @@ def test_serial_link_drops_and_returns(live):
 
     relay.up()
     assert wait_for(lambda: app.state.guidance.live, timeout_s=20.0), _panel(app)
-    assert "Sensor link** connected" in app.view.link.content and reader.health().reconnects >= 1
+    assert wait_for(lambda: "Sensor link** connected" in app.view.link.content, 2.0), _panel(app)
+    assert reader.health().reconnects >= 1
     assert relay.back_from_console == b""  # nothing is ever sent to the robot
 
 
@@ -218,11 +222,11 @@ def test_camera_stalls_and_returns(live):
     )
     assert wait_for(lambda: not app.state.guidance.live, timeout_s=5.0)
     assert "not in view" in app.state.guidance.why_not_live
-    assert "{W}–{T}** N/A" in app.view.numbers.content
+    assert wait_for(lambda: "{W}–{T}** N/A" in app.view.numbers.content, 2.0), _panel(app)
     assert _ticks_on(app, 0.5)
     camera.open = True
     assert wait_for(lambda: app.state.guidance.live, timeout_s=10.0), _panel(app)
-    assert "Camera** streaming" in app.view.link.content
+    assert wait_for(lambda: "Camera** streaming" in app.view.link.content, 2.0), _panel(app)
 
 
 def test_ticks_follow_the_100_hz_link_without_backlog(live):
