@@ -708,7 +708,9 @@ def _run_locate(args: argparse.Namespace) -> int:
     robot = _load(DEFAULT_ATTACHMENT)[0]
     try:
         attachments = [load_attachment(name) for name in attachment_names()]
-        locator = AttachmentLocator(robot, attachments, load_intrinsics(), load_tracking())
+        locator = AttachmentLocator(
+            robot, attachments, load_intrinsics(), load_tracking(), stream=False
+        )
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     located = 0

@@ -504,6 +504,7 @@ def _tracking(table: TomlTable) -> TrackingSettings:
     settings = TrackingSettings(
         max_view_angle_rad=math.radians(table.number("max_view_angle_deg", positive=True)),
         max_ambiguity=table.number("max_ambiguity", positive=True),
+        mirror_apart_rad=math.radians(table.number("mirror_apart_deg", positive=True)),
         jump_m=table.number("jump_m", positive=True),
         jump_rad=math.radians(table.number("jump_deg", positive=True)),
         confirm_frames=table.integer("confirm_frames", minimum=1),

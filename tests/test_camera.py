@@ -33,7 +33,8 @@ CLEAN = Lighting()  # between the quick-hitch and the hammer's tag
 def setup(robot, hammer):
     camera, tracking = load_intrinsics(), load_tracking()
     grabber = load_attachment("grabber")
-    return camera, tracking, AttachmentLocator(robot, [hammer, grabber], camera, tracking), grabber
+    locator = AttachmentLocator(robot, [hammer, grabber], camera, tracking, stream=False)
+    return camera, tracking, locator, grabber
 
 
 def tee_pose(attachment, x=2.8, y=0.0, z=None):

@@ -1,5 +1,11 @@
-"""Fiducial tags in a camera image: AprilTag 36h11 through cv2.aruco, each tag's pose by
-IPPE_SQUARE.
+"""Fiducial tags in a camera image: AprilTag 36h11 through cv2.aruco, corners refined to a few
+hundredths of a pixel, each tag's pose by IPPE_SQUARE.
+
+Corners: the detector's, then the edges' lines (refine_corners), then for a
+small tag the whole print fitted (console.camera.photometric), where a blur
+spans its cells. Searched around the tags of the last frame when there were
+any (a region of interest), the whole frame when one is lost and every few
+frames, so that a tag coming into view is found.
 
 A tag's frame is OpenCV's marker frame: origin at the tag's centre, X to the
 right and Y up as printed, Z out of its face towards the camera.
@@ -13,6 +19,7 @@ import cv2
 import numpy as np
 
 from console.camera.intrinsics import CameraIntrinsics
+from console.camera.photometric import PatternModel, fit_pattern
 
 DICTIONARY = cv2.aruco.DICT_APRILTAG_36h11
 
@@ -36,80 +43,147 @@ class TagObservation:
     view_angle_rad: float  # between the tag's normal and the line of sight: near pi/2 is grazing
     # IPPE's other solution, T_camera_tag too: a small tag far away may be this one
     T_camera_mirror: np.ndarray | None = None
+    # the rotation between the two solutions: near 0 (face on) they are one pose, whatever the
+    # ratio of their errors says
+    mirror_apart_rad: float = float("nan")
+    blur_px: float = float("nan")  # the blur the print's fit found (nan: not fitted)
 
 
 # Edge refinement (see refine_corners): samples per edge; the profile across an
 # edge reaches this far each side, but never past 40 % of a tag cell (where the
-# next, inner edge begins); its step; the most a corner may move, and the
-# largest RMS distance of an edge's points from its fitted line (px).
-_EDGE_SAMPLES = 16
-_PROFILE_HALF_PX = 2.5
+# next, inner edge begins); its step; how often the profile is centred afresh on
+# the edge found; the most a corner may move, and the largest RMS distance of an
+# edge's points from its fitted line (px); the least contrast across an edge (grey levels).
+_EDGE_SAMPLES = 24
+_PROFILE_HALF_PX = 5.0
+_MIN_PROFILE_HALF_PX = 1.5  # a sharp edge's window: its pixel and the next each side
 _PROFILE_STEP_PX = 0.125
+_CENTRING_PASSES = 4
 _MAX_CORNER_MOVE_PX = 3.0
 _MAX_EDGE_RESIDUAL_PX = 0.25
+_MIN_EDGE_CONTRAST = 20.0
+
+
+def edge_points(
+    gray: np.ndarray, starts: np.ndarray, ends: np.ndarray, half_px: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where each edge from ``starts[i]`` to ``ends[i]`` (N, 2) crosses _EDGE_SAMPLES pixel rows
+    (an edge nearer upright) or columns (nearer level): the points (N, K, 2) and whether each
+    was found (N, K).
+
+    Each crossing is the centroid of the intensity's gradient along the row,
+    the row's pixels joined by straight lines: the centroid of the step, which
+    a pixel's mean over its square keeps, so it is unbiased at any angle and
+    wherever the edge falls within a pixel. The row is sampled on a fixed grid
+    of eighths of a pixel, so that the joins at the pixels' centres are
+    sampled exactly, and never resampled across rows (bilinear profiles across
+    the edge, and a halfway crossing on them, are off by up to 0.08 px on a
+    sharp edge). The window reaches ``half_px`` each side, across the edge,
+    and is centred afresh on each crossing found: centred, a symmetric blur
+    cuts it evenly.
+    """
+    h, w = gray.shape
+    image = gray.astype(np.float64)
+    along = ends - starts
+    upright = np.abs(along[:, 1]) >= np.abs(along[:, 0])  # (N,): crossings along rows
+    s = np.linspace(0.15, 0.85, _EDGE_SAMPLES)
+    base = starts[:, None, :] + s[None, :, None] * along[:, None, :]  # (N, K, 2)
+    run_axis = np.where(upright, 0, 1)[:, None]  # the coordinate along the row (x for a row)
+    fixed_axis = 1 - run_axis
+    fixed = np.round(np.take_along_axis(base, fixed_axis[..., None], axis=2)[..., 0])
+    a_run = np.take_along_axis(along, run_axis, axis=1)  # (N, 1)
+    a_fixed = np.take_along_axis(along, fixed_axis, axis=1)
+    s_run = np.take_along_axis(starts, run_axis, axis=1)
+    s_fixed = np.take_along_axis(starts, fixed_axis, axis=1)
+    crossing = s_run + (fixed - s_fixed) * a_run / a_fixed  # (N, K): the line's, to start
+    # along the row, the window is longer than across the edge by 1 / cos of the edge's slant
+    stretch = np.linalg.norm(along, axis=1, keepdims=True) / np.abs(a_fixed)  # (N, 1)
+    reach = half_px * stretch  # (N, 1)
+    steps = int(np.ceil(float(reach.max()) / _PROFILE_STEP_PX))
+    grid = np.arange(-steps, steps + 1) * _PROFILE_STEP_PX  # (M,)
+    limit_run = np.where(upright, w, h)[:, None, None]
+    limit_fixed = np.where(upright, h, w)[:, None]
+    found = (fixed >= 1) & (fixed < limit_fixed - 1)
+    fixed_i = np.clip(fixed, 0, limit_fixed - 1).astype(int)
+    start_crossing = crossing.copy()
+    for n in range(_CENTRING_PASSES):
+        # the eighth-pixel grid's point nearest the crossing, and the samples either side
+        at = np.round(crossing / _PROFILE_STEP_PX)[..., None] * _PROFILE_STEP_PX + grid
+        within = np.abs(at - crossing[..., None]) <= reach[..., None]  # (N, K, M)
+        left = np.floor(at).astype(int)
+        fraction = at - left
+        inside = (left >= 0) & (left + 1 < limit_run)
+        left = np.clip(left, 0, limit_run - 2)
+        rows = np.where(upright[:, None, None], fixed_i[..., None], left)
+        columns = np.where(upright[:, None, None], left, fixed_i[..., None])
+        rows_next = np.where(upright[:, None, None], rows, rows + 1)
+        columns_next = np.where(upright[:, None, None], columns + 1, columns)
+        values = (1 - fraction) * image[rows, columns] + fraction * image[rows_next, columns_next]
+        gradient = np.diff(values, axis=2) * (within[..., 1:] & within[..., :-1])
+        middles = 0.5 * (at[..., 1:] + at[..., :-1])
+        step = gradient.sum(axis=2)  # the contrast across the edge, signed
+        ok = (inside | ~within).all(axis=2) & (np.abs(step) > _MIN_EDGE_CONTRAST)
+        new = (gradient * middles).sum(axis=2) / np.where(ok, step, 1.0)
+        ok &= np.abs(new - crossing) < reach  # a centroid outside its window is no edge
+        if n == 0:
+            # the window narrowed to what the edge's blur needs (4 sigma each side): the
+            # samples far out carry only the image's noise, weighted by their distance
+            spread = (gradient * (middles - new[..., None]) ** 2).sum(axis=2) / np.where(
+                ok, step, 1.0
+            )
+            sigma = np.sqrt(np.clip(spread, 0.0, None)) / stretch  # across the edge, px
+            typical = np.array(
+                [np.median(sigma[i][ok[i]]) if ok[i].any() else half_px for i in range(len(ok))]
+            )
+            reach = np.clip(4.0 * typical, _MIN_PROFILE_HALF_PX, half_px)[:, None] * stretch
+        crossing = np.where(ok, new, crossing)
+        found &= ok
+    found &= np.abs(crossing - start_crossing) <= _MAX_CORNER_MOVE_PX
+    points = np.empty(base.shape)
+    np.put_along_axis(points, run_axis[..., None].repeat(_EDGE_SAMPLES, 1), crossing[..., None], 2)
+    np.put_along_axis(points, fixed_axis[..., None].repeat(_EDGE_SAMPLES, 1), fixed[..., None], 2)
+    return points, found
+
+
+def _fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(a point, the unit direction) of the total-least-squares line, or None if the points
+    stray from it."""
+    centre = points.mean(axis=0)
+    _, sv, vt = np.linalg.svd(points - centre)
+    residual = sv[1] / np.sqrt(len(points))  # RMS distance from the line
+    return (centre, vt[0]) if residual <= _MAX_EDGE_RESIDUAL_PX else None
+
+
+def edge_lines(
+    gray: np.ndarray, corners_px: np.ndarray
+) -> list[tuple[np.ndarray, np.ndarray] | None]:
+    """The tag's four edges (edge i from corner i to corner i + 1) as fitted lines, (a point,
+    the unit direction) each, or None where an edge was not found cleanly."""
+    c = corners_px.astype(np.float64)
+    starts, ends = c, np.roll(c, -1, axis=0)
+    length = np.linalg.norm(ends - starts, axis=1)
+    if not np.isfinite(length).all() or length.min() < 8.0:
+        return [None] * 4
+    half = min(_PROFILE_HALF_PX, 0.4 * float(length.min()) / 8.0)  # 8 cells across the black square
+    points, found = edge_points(gray, starts, ends, half)
+    return [
+        _fit_line(points[i][found[i]]) if found[i].sum() >= _EDGE_SAMPLES // 2 else None
+        for i in range(4)
+    ]
 
 
 def refine_corners(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
-    """Corners as the intersections of lines fitted to each edge's subpixel crossings.
+    """Corners as the intersections of lines fitted to each edge's subpixel points (edge_points).
 
     cv2's SUBPIX refinement is made for X-corners; on a tag's L-shaped corners
     it pulls them inwards by a few tenths of a pixel, which at 3 m is
     centimetres of depth. Its APRILTAG refinement fits the edges properly but
-    costs ~0.15 s a frame. This fits them in one remap: profiles across each
-    edge, on each the point where the intensity crosses halfway between the
-    dark tag and the light quiet zone (exact for a symmetric blur, and under
-    bilinear sampling, unlike a gradient peak, which a pixel-wide flat top
-    leaves undecided), a line through those points, and the lines'
-    intersections. A corner keeps cv2's value unless both of its edges fit
-    their lines closely.
+    costs ~0.15 s a frame. This fits them in a few remaps. A corner keeps the
+    detector's value unless both of its edges fit their lines closely.
     """
     c = corners_px.astype(np.float64)
-    starts, ends = c, np.roll(c, -1, axis=0)
-    along = ends - starts
-    length = np.linalg.norm(along, axis=1, keepdims=True)
-    if not np.isfinite(length).all() or length.min() < 8.0:
-        return c
-    tangent = along / length
-    normal = np.c_[-tangent[:, 1], tangent[:, 0]]
-    half = min(_PROFILE_HALF_PX, 0.4 * float(length.min()) / 8.0)  # 8 cells across the black square
-    s = np.linspace(0.15, 0.85, _EDGE_SAMPLES)
-    offsets = np.arange(-half, half + 1e-9, _PROFILE_STEP_PX)
-    base = starts[:, None, :] + s[None, :, None] * along[:, None, :]  # (4, K, 2)
-    # (4, K, M, 2)
-    points = base[:, :, None, :] + offsets[None, None, :, None] * normal[:, None, None, :]
-    flat = points.reshape(-1, 2).astype(np.float32)
-    values = cv2.remap(
-        gray,
-        flat[:, 0].reshape(1, -1),
-        flat[:, 1].reshape(1, -1),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    )
-    profiles = values.reshape(points.shape[:3]).astype(np.float64)
-    m = profiles.shape[2]
-    levels = 0.5 * (profiles.min(axis=2) + profiles.max(axis=2))  # (4, K)
-    above = profiles > levels[..., None]
-    crossing = np.argmax(above != above[..., :1], axis=2)  # first sample past the halfway level
-    ok = (crossing > 0) & (profiles.max(axis=2) - profiles.min(axis=2) > 20.0)
-    k = np.clip(crossing, 1, m - 1)
-    v0 = np.take_along_axis(profiles, (k - 1)[..., None], axis=2)[..., 0]
-    v1 = np.take_along_axis(profiles, k[..., None], axis=2)[..., 0]
-    fraction = np.where(
-        np.abs(v1 - v0) > 1e-9, (levels - v0) / np.where(v1 == v0, 1.0, v1 - v0), 0.5
-    )
-    offset = offsets[0] + (k - 1 + np.clip(fraction, 0.0, 1.0)) * _PROFILE_STEP_PX
-    edge_points = base + offset[..., None] * normal[:, None, :]  # (4, K, 2)
+    fits = edge_lines(gray, c)
     refined = c.copy()
-    fits = []
-    for i in range(4):
-        pts = edge_points[i][ok[i]]
-        if len(pts) < _EDGE_SAMPLES // 2:
-            fits.append(None)
-            continue
-        centre = pts.mean(axis=0)
-        _, sv, vt = np.linalg.svd(pts - centre)
-        residual = sv[1] / np.sqrt(len(pts))  # RMS distance from the line
-        fits.append((centre, vt[0]) if residual <= _MAX_EDGE_RESIDUAL_PX else None)
     for i in range(4):  # corner i joins edge i - 1 (into it) and edge i (out of it)
         if fits[i - 1] is None or fits[i] is None:
             continue
@@ -123,10 +197,107 @@ def refine_corners(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
     return refined
 
 
+# Below this many pixels per tag cell the edge profiles (at most 40 % of a cell each side) are
+# narrower than a blur of 1.5 px spans, and the white data cells inside the black border pull
+# the edges outwards (1 % of the distance at 4 m): such a tag's whole print is fitted instead.
+# Above it the edges are unbiased and ten times cheaper.
+FIT_BELOW_CELL_PX = 8.0
+
+
 def make_detector() -> cv2.aruco.ArucoDetector:
     parameters = cv2.aruco.DetectorParameters()
-    parameters.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    # the corners are refined here (refine_corners, fit_pattern): cv2's own would be undone
+    parameters.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
+    # two threshold windows (3 and 13 px) instead of three: the third (23 px) found no tag in
+    # the tests' scenes that these missed, and costs a third of the search
+    parameters.adaptiveThreshWinSizeMax = 13
     return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(DICTIONARY), parameters)
+
+
+class TagDetector:
+    """cv2's 36h11 search, over the whole frame or around the tags it found last.
+
+    One per camera stream: it remembers where the tags were. A frame is
+    searched around them (each tag's box grown by ``margin`` of its size and
+    ``motion_px``) while every tag of the last frame is found again there;
+    the whole frame is searched when one is missing, and every
+    ``full_every`` frames, so that a tag coming into view is found.
+    """
+
+    def __init__(self, full_every: int = 10, margin: float = 0.5, motion_px: float = 40.0) -> None:
+        self.full_every, self.margin, self.motion_px = full_every, margin, motion_px
+        self._aruco = make_detector()
+        self._last: dict[int, np.ndarray] = {}
+        self._since_full = 0
+        self._models: dict[int, PatternModel] = {}
+        self.full_searches = 0  # counted, for the benchmark
+
+    def model(self, tag_id: int) -> PatternModel:
+        if tag_id not in self._models:
+            marker = cv2.aruco.generateImageMarker(
+                cv2.aruco.getPredefinedDictionary(DICTIONARY), tag_id, 8, borderBits=1
+            )
+            self._models[tag_id] = PatternModel((marker > 127).astype(np.float64))
+        return self._models[tag_id]
+
+    def _search(self, gray: np.ndarray, x0: int = 0, y0: int = 0) -> dict[int, np.ndarray]:
+        corners, ids, _ = self._aruco.detectMarkers(gray)
+        found = {}
+        for tag_corners, tag_id in zip(corners, [] if ids is None else ids.ravel()):
+            found[int(tag_id)] = tag_corners.reshape(4, 2).astype(np.float64) + (x0, y0)
+        return found
+
+    def _regions(self, shape: tuple[int, int]) -> list[tuple[int, int, int, int]]:
+        """Boxes (x0, y0, x1, y1) around the last tags, overlapping ones merged."""
+        h, w = shape
+        boxes = []
+        for corners in self._last.values():
+            size = float(np.ptp(corners, axis=0).max())
+            grow = self.margin * size + self.motion_px
+            lo, hi = corners.min(axis=0) - grow, corners.max(axis=0) + grow
+            boxes.append(
+                [
+                    max(0, int(lo[0])),
+                    max(0, int(lo[1])),
+                    min(w, int(hi[0]) + 1),
+                    min(h, int(hi[1]) + 1),
+                ]
+            )
+        merged = True
+        while merged and len(boxes) > 1:
+            merged = False
+            for i in range(len(boxes)):
+                for j in range(i + 1, len(boxes)):
+                    a, b = boxes[i], boxes[j]
+                    if a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]:
+                        boxes[i] = [
+                            min(a[0], b[0]),
+                            min(a[1], b[1]),
+                            max(a[2], b[2]),
+                            max(a[3], b[3]),
+                        ]
+                        del boxes[j]
+                        merged = True
+                        break
+                if merged:
+                    break
+        return [tuple(b) for b in boxes]
+
+    def find(self, gray: np.ndarray) -> dict[int, np.ndarray]:
+        """Tag id -> its four corners as cv2 found them (px, the frame's), unrefined."""
+        found: dict[int, np.ndarray] = {}
+        if self._last and self._since_full < self.full_every:
+            for x0, y0, x1, y1 in self._regions(gray.shape):
+                found.update(self._search(gray[y0:y1, x0:x1], x0, y0))
+            if set(self._last) <= set(found):
+                self._since_full += 1
+                self._last = found
+                return found
+        self.full_searches += 1
+        self._since_full = 0
+        found = self._search(gray)
+        self._last = found
+        return found
 
 
 def _transform(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
@@ -172,34 +343,54 @@ def tag_pose(
     return poses[best], float(errors[best]), ambiguity, mirror
 
 
+def rotation_between_rad(T_a: np.ndarray, T_b: np.ndarray) -> float:
+    """The angle of the rotation that takes one pose's orientation to the other's."""
+    cosine = (float(np.trace(T_a[:3, :3].T @ T_b[:3, :3])) - 1.0) / 2.0
+    return float(np.arccos(np.clip(cosine, -1.0, 1.0)))
+
+
+def corners_of(gray: np.ndarray, tag_id: int, found_px: np.ndarray, detector: TagDetector):
+    """(corners, the blur px the print's fit found or nan): the edges' lines, and for a small
+    tag the fit of its whole print from them."""
+    corners = refine_corners(gray, found_px)
+    cell_px = float(np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1).min()) / 8.0
+    if cell_px < FIT_BELOW_CELL_PX:
+        fit = fit_pattern(gray, corners, detector.model(tag_id))
+        if fit is not None:
+            return fit.corners_px, fit.blur_px
+    return corners, float("nan")
+
+
 def detect_tags(
     image: np.ndarray,
     camera: CameraIntrinsics,
     sizes_m: dict[int, float],
-    detector: cv2.aruco.ArucoDetector | None = None,
+    detector: TagDetector | None = None,
 ) -> list[TagObservation]:
     """Every 36h11 tag in the image; those whose id has a size get a pose."""
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    corners, ids, _ = (detector or make_detector()).detectMarkers(gray)
+    detector = detector or TagDetector()
     observations = []
-    for tag_corners, tag_id in zip(corners, [] if ids is None else ids.ravel()):
-        points = refine_corners(gray, tag_corners.reshape(4, 2))
-        size = sizes_m.get(int(tag_id))
+    for tag_id, found_px in sorted(detector.find(gray).items()):
+        size = sizes_m.get(tag_id)
         if size is None:
+            points = refine_corners(gray, found_px)
             observations.append(
-                TagObservation(int(tag_id), points, None, float("nan"), float("nan"), float("nan"))
+                TagObservation(tag_id, points, None, float("nan"), float("nan"), float("nan"))
             )
             continue
+        points, blur = corners_of(gray, tag_id, found_px, detector)
         solved = tag_pose(points, size, camera)
         if solved is None:
             observations.append(
-                TagObservation(int(tag_id), points, None, float("nan"), 1.0, float("nan"))
+                TagObservation(tag_id, points, None, float("nan"), 1.0, float("nan"), blur_px=blur)
             )
             continue
         pose, error, ambiguity, mirror = solved
         to_tag = pose[:3, 3] / np.linalg.norm(pose[:3, 3])
         view = float(np.arccos(np.clip(-(pose[:3, 2] @ to_tag), -1.0, 1.0)))
+        apart = float("nan") if mirror is None else rotation_between_rad(pose, mirror)
         observations.append(
-            TagObservation(int(tag_id), points, pose, error, ambiguity, view, mirror)
+            TagObservation(tag_id, points, pose, error, ambiguity, view, mirror, apart, blur)
         )
     return observations

@@ -35,6 +35,8 @@ class TrackingSettings:
 
     max_view_angle_rad: float  # a tag seen more obliquely gives no pose
     max_ambiguity: float  # IPPE's best/second-best error ratio above this: maybe the mirror pose
+    # ... when the two differ by more than this; closer (a tag face on) they are one pose
+    mirror_apart_rad: float
     jump_m: float  # a pose farther than this from the track is an outlier ...
     jump_rad: float
     confirm_frames: int  # ... unless this many in a row agree on it
@@ -53,6 +55,7 @@ class TagPose:
     view_angle_rad: float  # 0 face on, pi/2 grazing
     ambiguity: float  # IPPE's best/second-best reprojection error: near 1, maybe the mirror pose
     T_camera_mirror: np.ndarray | None = None  # IPPE's other solution for the same tag
+    mirror_apart_rad: float = float("nan")  # the rotation between the two solutions
 
 
 @dataclass(frozen=True)
@@ -102,14 +105,18 @@ class Sighting:
     T_hitch_camera: np.ndarray | None = None
 
 
-def _usable(pose: TagPose, max_view_angle_rad: float, max_ambiguity: float) -> str | None:
+def _usable(
+    pose: TagPose, max_view_angle_rad: float, max_ambiguity: float, mirror_apart_rad: float
+) -> str | None:
     # written as "not <= limit" so that NaN is refused too
     if pose.T_camera_tag is None or not np.isfinite(pose.T_camera_tag).all():
         return f"tag {pose.tag_id} has no pose"
     if not pose.view_angle_rad <= max_view_angle_rad:
         angle_deg = math.degrees(pose.view_angle_rad)
         return f"tag {pose.tag_id} is seen at {angle_deg:.0f} deg, too obliquely"
-    if not pose.ambiguity <= max_ambiguity:
+    # ambiguous only if the mirror solution is almost as good and another pose: face on, the two
+    # coincide and their errors' ratio says nothing (a NaN angle counts as apart)
+    if not pose.ambiguity <= max_ambiguity and not pose.mirror_apart_rad <= mirror_apart_rad:
         return f"tag {pose.tag_id}'s pose is ambiguous (mirror solution almost as good)"
     return None
 
@@ -121,6 +128,7 @@ def locate(
     *,
     max_view_angle_rad: float,
     max_ambiguity: float,
+    mirror_apart_rad: float = 0.0,
 ) -> Sighting:
     """{T} in {W} from one image's tags (eq. 3), or why it cannot be had."""
     unknown = tuple(sorted(t.tag_id for t in tags if t.tag_id not in registry.plates))
@@ -128,7 +136,7 @@ def locate(
     for pose in tags:
         if pose.tag_id not in registry.plates:
             continue
-        reason = _usable(pose, max_view_angle_rad, max_ambiguity)
+        reason = _usable(pose, max_view_angle_rad, max_ambiguity, mirror_apart_rad)
         if reason:
             rejected.append(reason)
             continue

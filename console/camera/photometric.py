@@ -1,0 +1,178 @@
+"""A tag's corners from its whole picture: the printed pattern, blurred, fitted to the image.
+
+Edges alone (console.camera.detect.refine_corners) are exact on a sharp
+image, but a blur wider than a tag cell mixes the black border with the
+white data cells inside it, and every edge detector then moves the border
+outwards: at 4 m and a blur of 1.5 px that is 1 % of the distance. Since the
+tag's id says exactly what is printed, the fit renders that print through
+the homography of the four corners, area-sampled as pixels integrate light
+and blurred by a Gaussian, and moves the corners, the blur, the contrast and
+the brightness until the rendering matches the image (Gauss-Newton, the
+Jacobian from the rendering's gradient). The blur is then part of the model,
+not a bias of the answer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+# The model reaches this far into the white quiet zone around the black square (cells): the
+# printed plates have 1.6 (tag_drawing.QUIET_ZONE x 8); beyond is whatever is behind the plate.
+MODEL_QUIET_CELLS = 1.0
+_SUPERSAMPLING = 4  # rendering samples per pixel each way, averaged: a pixel's area
+_ITERATIONS = 5
+_CONVERGED_PX = 0.005  # a step that moves no corner farther than this ends the fit
+_MAX_MOVE_PX = 3.0  # from the starting corners: farther, the fit has found something else
+_MAX_BLUR_PX = 4.0  # sigma; a tag blurred more than this keeps its starting corners
+_MIN_CELL_PX = 2.5  # a tag this small has too few pixels per cell to fit
+
+
+@dataclass(frozen=True)
+class PatternFit:
+    corners_px: np.ndarray  # (4, 2), the detector's order
+    blur_px: float  # the Gaussian sigma the image shows beyond the pixels' own area
+    rms: float  # grey levels, of the fitted pixels
+    pixels: int
+
+
+def _homography(corners_px: np.ndarray) -> np.ndarray:
+    """Cell coordinates (column, row; the black square from 0 to 8, row 0 at the top as printed)
+    to pixels."""
+    cells = np.array([[0.0, 0.0], [8.0, 0.0], [8.0, 8.0], [0.0, 8.0]], np.float32)
+    return cv2.getPerspectiveTransform(cells, corners_px.astype(np.float32)).astype(np.float64)
+
+
+def _apply(H: np.ndarray, points: np.ndarray) -> np.ndarray:
+    p = points @ H[:, :2].T + H[:, 2]
+    return p[:, :2] / p[:, 2:]
+
+
+class PatternModel:
+    """A tag's print (8 x 8 cells and the quiet zone), as a picture fine enough to render from."""
+
+    def __init__(self, cells: np.ndarray, px_per_cell: int = 24) -> None:
+        q = MODEL_QUIET_CELLS
+        self.px_per_cell = px_per_cell
+        margin = int(round((q + 2.0) * px_per_cell))  # white beyond the model's reach, for the blur
+        picture = np.kron(cells.astype(np.float32), np.ones((px_per_cell, px_per_cell), np.float32))
+        self.picture = cv2.copyMakeBorder(
+            picture, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=1.0
+        )
+        self.margin_cells = margin / px_per_cell
+
+    def render(self, H: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+        """The print (0 black, 1 white) as the pixels of ``box`` (x0, y0, x1, y1) see it, each
+        the mean over its area."""
+        x0, y0, x1, y1 = box
+        s, r = _SUPERSAMPLING, self.px_per_cell
+        # picture pixel j covers cell coordinates [j / r - margin, (j + 1) / r - margin): its
+        # centre is at cell (j + 0.5) / r - margin
+        picture_from_cell = np.array(
+            [
+                [r, 0.0, r * self.margin_cells - 0.5],
+                [0.0, r, r * self.margin_cells - 0.5],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+        # fine pixel k of the box: its centre at image x0 - 0.5 + (k + 0.5) / s
+        image_from_fine = np.array(
+            [[1.0 / s, 0.0, x0 - 0.5 + 0.5 / s], [0.0, 1.0 / s, y0 - 0.5 + 0.5 / s], [0, 0, 1]]
+        )
+        fine_to_picture = picture_from_cell @ np.linalg.inv(H) @ image_from_fine
+        size = (s * (x1 - x0), s * (y1 - y0))
+        fine = cv2.warpPerspective(
+            self.picture,
+            fine_to_picture,
+            size,
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=1.0,
+        )
+        return cv2.resize(fine, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA).astype(np.float64)
+
+
+def _blurred(picture: np.ndarray, variance: float) -> np.ndarray:
+    if variance <= 1e-4:
+        return picture
+    sigma = float(np.sqrt(variance))
+    return cv2.GaussianBlur(picture, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+
+
+def fit_pattern(
+    gray: np.ndarray, corners_px: np.ndarray, model: PatternModel, blur_px: float = 0.7
+) -> PatternFit | None:
+    """The corners (and the blur) at which the rendered print best matches the image, from
+    starting corners within a pixel or two; None where it cannot be fitted."""
+    start = corners_px.astype(np.float64)
+    corners = start.copy()
+    sides = np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)
+    if not np.isfinite(sides).all() or sides.min() / 8.0 < _MIN_CELL_PX:
+        return None
+    h, w = gray.shape
+    q = MODEL_QUIET_CELLS
+    outline = np.array([[-q, -q], [8 + q, -q], [8 + q, 8 + q], [-q, 8 + q]])
+    reach = _apply(_homography(corners), outline)
+    pad = int(np.ceil(2 * _MAX_BLUR_PX)) + 1  # the blur's reach beyond the fitted pixels
+    x0, y0 = np.floor(reach.min(axis=0)).astype(int) - pad
+    x1, y1 = np.ceil(reach.max(axis=0)).astype(int) + pad
+    if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
+        return None  # the print is cut by the image's border
+    box = (int(x0), int(y0), int(x1), int(y1))
+    image = gray[y0:y1, x0:x1].astype(np.float64)
+    v, u = np.mgrid[y0:y1, x0:x1].astype(np.float64)
+    pixels = np.c_[u.ravel(), v.ravel()]
+    variance = blur_px**2
+    contrast = brightness = None
+    rms = np.inf
+    # how the print moves in the image per unit move of each corner coordinate: from the
+    # starting corners once (the fit moves them by tenths of a pixel, which changes these by less
+    # than a thousandth)
+    H = _homography(corners)
+    at_cells = _apply(np.linalg.inv(H), pixels)
+    inside = np.all((at_cells > -q + 0.05) & (at_cells < 8 + q - 0.05), axis=1)
+    cells_in = at_cells[inside]
+    moved_from = _apply(H, cells_in)
+    shifts = []
+    for k in range(8):
+        nudged = corners.copy()
+        nudged.flat[k] += 1e-3
+        shifts.append((_apply(_homography(nudged), cells_in) - moved_from) / 1e-3)
+    target = image.ravel()[inside]
+    for _ in range(_ITERATIONS):
+        H = _homography(corners)
+        picture = model.render(H, box)
+        blurred = _blurred(picture, variance)
+        if contrast is None:  # the grey levels of black and white, by least squares
+            design = np.c_[blurred.ravel()[inside], np.ones(len(target))]
+            contrast, brightness = np.linalg.lstsq(design, target, rcond=None)[0]
+            if not contrast > 10.0:
+                return None
+        modelled = brightness + contrast * blurred
+        residual = target - modelled.ravel()[inside]
+        rms = float(np.sqrt(np.mean(residual**2)))
+        gy, gx = np.gradient(modelled)
+        gx, gy = gx.ravel()[inside], gy.ravel()[inside]
+        J = np.empty((len(target), 11))
+        for k, shift in enumerate(shifts):  # d(model)/d(corner) = -gradient . shift
+            J[:, k] = -(gx * shift[:, 0] + gy * shift[:, 1])
+        # the heat equation: d(blurred)/d(variance) = laplacian / 2
+        J[:, 8] = 0.5 * contrast * cv2.Laplacian(blurred, cv2.CV_64F, ksize=1).ravel()[inside]
+        J[:, 9] = blurred.ravel()[inside]
+        J[:, 10] = 1.0
+        normal = J.T @ J
+        normal[np.diag_indices_from(normal)] *= 1.0 + 1e-6
+        try:
+            step = np.linalg.solve(normal, J.T @ residual)
+        except np.linalg.LinAlgError:
+            return None
+        corners = corners + step[:8].reshape(4, 2)
+        variance = float(np.clip(variance + step[8], 0.0, _MAX_BLUR_PX**2))
+        contrast, brightness = contrast + step[9], brightness + step[10]
+        if not np.isfinite(corners).all() or np.abs(corners - start).max() > _MAX_MOVE_PX:
+            return None
+        if np.abs(step[:8]).max() < _CONVERGED_PX:
+            break
+    return PatternFit(corners, float(np.sqrt(variance)), rms, len(target))

@@ -1,0 +1,249 @@
+"""Tag corners to hundredths of a pixel, and poses from them (issue 17): edges found wherever they
+fall within a pixel, face-on tags posed and not refused, no distance bias under blur, and the
+search around the last frame's tags.
+
+The scenes are rendered here, not by the console's synthetic camera: an edge
+by the exact area of a half-plane over each pixel, a tag by ray casting
+(tests/exact_scenes.py).
+"""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+from exact_scenes import Faults, Tag, facing, render
+
+from console.camera.detect import (
+    TagDetector,
+    detect_tags,
+    edge_lines,
+    rotation_between_rad,
+    tag_corners_m,
+)
+from console.camera.intrinsics import load_intrinsics
+from console.camera.locator import AttachmentLocator
+from console.config import load_tracking
+from console.core.tracking import TagPose, locate, tag_registry
+
+SIDE_PX = 100.0  # the test square's edge: 12.5 px a cell, as a 0.15 m tag at 1.2 m
+
+
+def _covered(t: np.ndarray, normal: np.ndarray, n: int = 100) -> np.ndarray:
+    """The share of each pixel's square {|x|, |y| <= 1/2} where normal . (x, y) < t: exact to
+    ~1e-5 by integrating the straight cut across x."""
+    c, s = normal
+    x = (np.arange(n) + 0.5) / n - 0.5
+    if abs(s) < 1e-9:
+        return np.clip(t / abs(c) + 0.5, 0, 1)
+    cut = (t[..., None] - c * x) / s
+    return (np.clip(cut + 0.5, 0, 1) if s > 0 else np.clip(0.5 - cut, 0, 1)).mean(-1)
+
+
+def dark_square(centre, angle_rad, blur_px):
+    """A dark square on a light ground, each pixel the mean of its square's light, then blurred
+    (grey levels, not yet quantised); and its corners."""
+    h, w = 240, 320
+    v, u = np.mgrid[0:h, 0:w].astype(float)
+    inside = np.ones((h, w))
+    for k in range(4):
+        a = angle_rad + k * math.pi / 2
+        normal = np.array([math.cos(a), math.sin(a)])
+        t = SIDE_PX / 2 - (normal[0] * (u - centre[0]) + normal[1] * (v - centre[1]))
+        # exact away from the corners, where only one edge cuts a pixel (the edges are sampled
+        # from 15 % to 85 % of their length)
+        inside *= _covered(t, normal)
+    image = 210.0 - 170.0 * inside
+    if blur_px > 0:
+        image = cv2.GaussianBlur(image, (0, 0), blur_px)
+    rotation = np.array(
+        [[math.cos(angle_rad), -math.sin(angle_rad)], [math.sin(angle_rad), math.cos(angle_rad)]]
+    )
+    half = SIDE_PX / 2
+    square = np.array([[-half, -half], [half, -half], [half, half], [-half, half]])
+    return image, np.asarray(centre) + square @ rotation.T
+
+
+def sensor(image, noise, seed):
+    """What a sensor reads: the light with its noise, in 8 bits."""
+    noisy = image + np.random.default_rng(seed).normal(0.0, noise, image.shape)
+    return np.clip(np.round(noisy), 0, 255).astype(np.uint8)
+
+
+def edge_errors_px(image, corners, start):
+    """Each fitted edge's signed distance (outwards) from the true edge at 15 % and 85 % of its
+    length, the ends of its sampled span: (4, 2)."""
+    errors = []
+    for i, fit in enumerate(edge_lines(image, start)):
+        assert fit is not None, f"edge {i} not found"
+        point, direction = fit
+        a, b = corners[i], corners[(i + 1) % 4]
+        outward = np.array([(b - a)[1], -(b - a)[0]]) / np.linalg.norm(b - a)
+        if outward @ (a - corners.mean(axis=0)) < 0:
+            outward = -outward
+        row = []
+        for f in (0.15, 0.85):
+            on_true = a + f * (b - a)
+            # where the fitted line crosses the true edge's normal there
+            along = ((on_true - point) @ outward) / (direction @ outward + 1e-300)
+            across = np.array([-direction[1], direction[0]])
+            distance = (point - on_true) @ across / (outward @ across)
+            row.append(distance if np.isfinite(along) else np.nan)
+        errors.append(row)
+    return np.array(errors)
+
+
+# the bound per blur (sigma, px): 0.01 px for sharp and lightly blurred edges; from a blur of
+# 1 px the 8-bit steps of an exactly level edge, the same in every row, leave up to 0.015 px
+# (measured: 0.0115 px at 1 px, 0.014 at 1.5 px), and a small tag, where a blur matters most, is
+# fitted whole (test_no_distance_bias_under_blur)
+EDGE_BOUND_PX = {0.0: 0.01, 0.5: 0.01, 1.0: 0.02, 1.5: 0.02}
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 1.0, -1.0, 5.0, -5.0, 45.0])
+@pytest.mark.parametrize("blur_px", list(EDGE_BOUND_PX))
+def test_edges_are_found_without_bias_wherever_they_fall_within_a_pixel(angle_deg, blur_px):
+    """An edge swept through eighths of a pixel, from starting corners half a pixel off (the
+    detector's), in 8 bits without noise: its line within EDGE_BOUND_PX of the truth at every
+    position. With a sensor's noise of 1 grey level one frame scatters about that (printed)."""
+    rng = np.random.default_rng(int(angle_deg * 10 + blur_px * 100) % 2**31)
+    worst, scatter = 0.0, []
+    for k in range(8):
+        centre = np.array([160.0, 120.0]) + k / 8 + np.array([0.0, 0.37 * k % 1])
+        light, corners = dark_square(centre, math.radians(angle_deg), blur_px)
+        start = corners + rng.uniform(-0.5, 0.5, corners.shape)
+        worst = max(worst, np.abs(edge_errors_px(sensor(light, 0.0, 0), corners, start)).max())
+        noisy = [edge_errors_px(sensor(light, 1.0, s), corners, start) for s in range(3)]
+        scatter.append(np.abs(noisy).max())
+    print(
+        f"\n{angle_deg:+.0f} deg, blur {blur_px} px: worst {worst:.4f} px,"
+        f" with noise {max(scatter):.4f} px"
+    )
+    assert worst <= EDGE_BOUND_PX[blur_px]
+
+
+@pytest.fixture(scope="module")
+def camera():
+    return load_intrinsics()
+
+
+def _face_on_views(distance_m, count, rng):
+    """Tags nearly square to the camera: turned by up to 2 degrees, off the axis by up to 5 cm."""
+    for _ in range(count):
+        T_camera_tag = facing(distance_m, rng.uniform(-2, 2), rng.uniform(-2, 2))
+        T_camera_tag[:3, 3] += (rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), 0.0)
+        yield T_camera_tag
+
+
+def test_face_on_rotation_within_a_degree_at_2_m(camera):
+    rng = np.random.default_rng(2)
+    errors = []
+    for k, T_camera_tag in enumerate(_face_on_views(2.0, 8, rng)):
+        image = render(camera, [Tag(1, 0.15, T_camera_tag)], Faults(seed=k))
+        (seen,) = detect_tags(image, camera, {1: 0.15})
+        errors.append(math.degrees(rotation_between_rad(seen.T_camera_tag, T_camera_tag)))
+    print(f"\nface on at 2 m, rotation error: {np.round(errors, 2)} deg")
+    assert max(errors) <= 1.0
+
+
+@pytest.mark.parametrize("distance_m", [1.0, 2.0, 3.0])
+def test_face_on_views_give_a_pose(camera, robot, hammer, distance_m):
+    """The reference tag and the hammer's tag side by side, both face on: both used, {T} found
+    (IPPE's two solutions coincide face on: their error ratio is no reason to refuse)."""
+    tracking = load_tracking()
+    locator = AttachmentLocator(robot, [hammer], camera, tracking, stream=False)
+    rng = np.random.default_rng(int(distance_m))
+    for k in range(3):
+        reference, attachment = _face_on_views(distance_m, 2, rng)
+        reference[0, 3] -= 0.12
+        attachment[0, 3] += 0.12
+        image = render(camera, [Tag(0, 0.15, reference), Tag(1, 0.15, attachment)], Faults(seed=k))
+        sighting = locator.look(image).sighting
+        assert sighting.T_hitch_tee is not None, (sighting.problem, sighting.rejected)
+        assert not sighting.rejected
+
+
+def test_ambiguity_is_refused_only_when_the_two_poses_differ(robot, hammer):
+    """Refused: the mirror solution nearly as good and 25 degrees away. Used: the two a degree
+    apart (a tag face on), or the mirror clearly worse."""
+    tag = hammer.tag.tag_id
+    face_on = TagPose(tag, np.eye(4), 0.1, ambiguity=0.97, mirror_apart_rad=math.radians(1.0))
+    mirrored = TagPose(tag, np.eye(4), 0.6, ambiguity=0.97, mirror_apart_rad=math.radians(25.0))
+    clear = TagPose(tag, np.eye(4), 0.6, ambiguity=0.2, mirror_apart_rad=math.radians(25.0))
+    registry = tag_registry(robot, [hammer])
+    settings = load_tracking()
+
+    def refusals(pose):
+        return locate(
+            robot,
+            registry,
+            [pose],
+            max_view_angle_rad=settings.max_view_angle_rad,
+            max_ambiguity=settings.max_ambiguity,
+            mirror_apart_rad=settings.mirror_apart_rad,
+        ).rejected
+
+    assert refusals(face_on) == ()
+    assert refusals(clear) == ()
+    assert "ambiguous" in refusals(mirrored)[0]
+
+
+@pytest.mark.parametrize("distance_m", [1.0, 2.0, 3.0, 4.0])
+def test_no_distance_bias_under_blur(camera, distance_m):
+    """A blur of 1.5 px (a lens slightly out of focus) moves no tag's distance by 0.3 %: the
+    print's fit models the blur that mixes the black border with the white cells inside it."""
+    rng = np.random.default_rng(10 + int(distance_m))
+    biases = []
+    for k, T_camera_tag in enumerate(_face_on_views(distance_m, 4, rng)):
+        image = render(camera, [Tag(1, 0.15, T_camera_tag)], Faults(blur_px=1.5, seed=k))
+        (seen,) = detect_tags(image, camera, {1: 0.15})
+        truth = np.linalg.norm(T_camera_tag[:3, 3])
+        biases.append((np.linalg.norm(seen.T_camera_tag[:3, 3]) - truth) / truth * 100)
+    print(f"\n{distance_m} m, blur 1.5 px: distance off by {np.round(biases, 3)} %")
+    assert np.abs(biases).max() <= 0.3
+
+
+def _corners_px(camera, T_camera_tag, size_m=0.15):
+    projected, _ = cv2.projectPoints(
+        tag_corners_m(size_m),
+        cv2.Rodrigues(T_camera_tag[:3, :3])[0],
+        T_camera_tag[:3, 3],
+        camera.matrix,
+        camera.distortion,
+    )
+    return projected.reshape(4, 2)
+
+
+def test_the_search_follows_the_tags_and_finds_new_ones(camera):
+    """Frames are searched around the last tags; a tag lost there, or a new one, is found by the
+    whole-frame search (at once, or within ``full_every`` frames)."""
+    detector = TagDetector(full_every=5)
+    sizes = {0: 0.15, 1: 0.15}
+    reference = facing(2.0, 10.0, 20.0)
+    reference[0, 3] = -0.3
+    searches = []
+    for k in range(8):  # the tag moves 6 px a frame: always found in its region
+        pose = reference.copy()
+        pose[0, 3] += 0.012 * k
+        (seen,) = detect_tags(render(camera, [Tag(0, 0.15, pose)]), camera, sizes, detector)
+        assert np.abs(seen.corners_px - _corners_px(camera, pose)).max() < 0.05
+        searches.append(detector.full_searches)
+    assert searches == [1, 1, 1, 1, 1, 1, 2, 2]  # the first, then every 5 frames past it
+    other = facing(2.5, -5.0, -30.0)
+    other[0, 3] = 0.5
+    found_at = None
+    for k in range(6):  # a second tag comes into view: found by the next whole-frame search
+        image = render(camera, [Tag(0, 0.15, reference), Tag(1, 0.15, other)], Faults(seed=k))
+        ids = [o.tag_id for o in detect_tags(image, camera, sizes, detector)]
+        if 1 in ids:
+            found_at = k
+            break
+    assert found_at is not None and found_at < 5
+    # the tag jumps out of its region (the camera knocked): the region misses it, the whole
+    # frame is searched at once
+    jumped = reference.copy()
+    jumped[:2, 3] = (0.45, 0.2)
+    before = detector.full_searches
+    image = render(camera, [Tag(0, 0.15, jumped), Tag(1, 0.15, other)])
+    assert sorted(o.tag_id for o in detect_tags(image, camera, sizes, detector)) == [0, 1]
+    assert detector.full_searches == before + 1
