@@ -20,7 +20,10 @@ first and unpinned: the console and the browser are two programs. The
 BENCHMARK_RECORDING_MINUTES, default 60, at 30 Hz 1280x720 generated in a
 temporary directory: start to the first frame, peak memory, seeks, the
 recorder's CPU; baseline: the whole file read into memory first, on a
-2-minute file), also unpinned.
+2-minute file), also unpinned. The "camera" rows come from
+scripts/camera_accuracy.py (one tag ray-cast at BENCHMARK_CAMERA_DISTANCES_M,
+default 1,2,3,4 m, under four conditions: the console's pose errors and time
+per frame beside pupil-apriltags', the peer, on the same frames, one thread each).
 
     .venv/bin/python scripts/benchmark.py
 """
@@ -70,6 +73,8 @@ PARSE_FRAMES = 50_000
 # runs of the console's 100 Hz pipeline
 LATENCY_RUNS = int(os.environ.get("BENCHMARK_LATENCY_RUNS", "3"))
 BASELINE_STEP_RAD = math.radians(0.05)
+# the camera's accuracy against a peer (camera_accuracy.py), at these distances (m)
+CAMERA_DISTANCES_M = os.environ.get("BENCHMARK_CAMERA_DISTANCES_M", "1,2,3,4")
 
 
 def pin_to_one_core() -> int | None:
@@ -146,12 +151,13 @@ def parse_rates() -> tuple[float, float]:
     )
 
 
-def detection_times() -> tuple[float, float]:
-    """(ms for tag detection + PnP of one 1280 x 720 frame with both tags, ms with cv2's APRILTAG
-    refinement)."""
+def detection_times() -> tuple[float, float, float]:
+    """(ms for tag detection + PnP of one 1280 x 720 frame with both tags, the whole frame
+    searched; the same around the last frame's tags (a stream's usual frame); ms with cv2's
+    APRILTAG refinement), on one thread, the image decoded."""
     import cv2
 
-    from console.camera.detect import DICTIONARY, detect_tags, make_detector
+    from console.camera.detect import DICTIONARY, TagDetector, detect_tags
     from console.camera.intrinsics import load_intrinsics
     from console.camera.synthetic import Lighting, docking_scene, look_at, render
 
@@ -171,15 +177,21 @@ def detection_times() -> tuple[float, float]:
         robot.reference_tag.tag_id: robot.reference_tag.size_m,
         hammer.tag.tag_id: hammer.tag.size_m,
     }
-    detector = make_detector()
-    ours = median_seconds(lambda: detect_tags(image, camera, sizes, detector), repeats=40)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    whole = TagDetector(full_every=0)
+    ours = median_seconds(lambda: detect_tags(image, camera, sizes, whole), repeats=40)
+    stream = TagDetector(full_every=10**9)
+    detect_tags(image, camera, sizes, stream)
+    around = median_seconds(lambda: detect_tags(image, camera, sizes, stream), repeats=40)
     parameters = cv2.aruco.DetectorParameters()
     parameters.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG
     apriltag = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(DICTIONARY), parameters)
     baseline = median_seconds(
         lambda: apriltag.detectMarkers(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)), repeats=5
     )
-    return ours * 1e3, baseline * 1e3
+    cv2.setNumThreads(threads)
+    return ours * 1e3, around * 1e3, baseline * 1e3
 
 
 def console_figures() -> dict:
@@ -288,7 +300,12 @@ def measure() -> dict:
     baseline_gap_m = g.hitch_radius_m * abs(alpha - exact.approach_angle_rad)
 
     parse_fps, split_fps = parse_rates()
-    detect_ms, apriltag_ms = detection_times()
+    detect_ms, detect_roi_ms, apriltag_ms = detection_times()
+    import camera_accuracy
+
+    camera = camera_accuracy.run(
+        distances_m=tuple(float(d) for d in CAMERA_DISTANCES_M.split(",")),
+    )
     figures = {
         "docking_solve_median_us": round(solve * 1e6, 1),
         "placement_map_201_ms": round(region * 1e3, 2),
@@ -296,6 +313,7 @@ def measure() -> dict:
         "ik_batch_10k_ms": round(ik_batch * 1e3, 3),
         "serial_parse_fps": round(parse_fps),
         "tag_detect_pnp_1280x720_ms": round(detect_ms, 2),
+        "tag_detect_pnp_around_last_tags_ms": round(detect_roi_ms, 2),
     }
     console = console_figures()
     figures["sensor_to_update_sent_p99_ms"] = console["sensor_to_update_sent_p99_ms"]
@@ -335,6 +353,7 @@ def measure() -> dict:
         "baseline_cv2_apriltag_refinement_ms": round(apriltag_ms, 1),
         "meets_spec7": meets,
         "recording": recording,
+        "camera": camera,
         "pinned_core": core,
     }
 

@@ -30,6 +30,7 @@ FIGURES = (
     "ik_batch_10k_ms",
     "serial_parse_fps",
     "tag_detect_pnp_1280x720_ms",
+    "tag_detect_pnp_around_last_tags_ms",
     "sensor_to_update_sent_p50_ms",
     "sensor_to_update_sent_p99_ms",
     "sensor_to_update_sent_max_ms",
@@ -92,6 +93,7 @@ def test_benchmark_prints_one_json_line():
             "BENCHMARK_LATENCY_RUNS": "1",
             "BENCHMARK_RECORDING_MINUTES": "0.5",
             "BENCHMARK_RECORD_SECONDS": "3",
+            "BENCHMARK_CAMERA_DISTANCES_M": "2",
         },
     )
     assert done.returncode == 0, done.stderr
@@ -143,6 +145,13 @@ def test_benchmark_prints_one_json_line():
         "record_cpu_fraction_of_one_core",
         "recorder_missed_no_frame",
     }
+    # the camera beside its peer on the same frames: both posed every clean frame
+    camera = figures["camera"]
+    assert camera["frames"] == 12 and camera["peer"].startswith("pupil-apriltags")
+    for who in ("ours", "peer"):
+        clean = camera["accuracy"]["clean"][who]["2m"]
+        assert clean["position_mm"]["missed"] == 0 and clean["position_mm"]["worst"] < 50
+        assert clean["rotation_deg"]["worst"] < 10  # the frames' conventions agree
     # the JSON and protobuf images hold the same JPEG: within a few bytes of each other stored
     sizes = recording["encoding_per_image"]
     assert abs(sizes["protobuf_bytes"] - sizes["jpeg_bytes"]) < 64
