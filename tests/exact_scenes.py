@@ -63,8 +63,8 @@ def _rays(camera: CameraIntrinsics, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     points = np.c_[u.ravel(), v.ravel()].astype(np.float64).reshape(-1, 1, 2)
     if np.any(camera.distortion):
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
-        normalised = cv2.undistortPointsIter(
-            points, camera.matrix, camera.distortion, None, None, criteria
+        normalised = cv2.undistortPoints(
+            points, camera.matrix, camera.distortion, None, None, criteria=criteria
         )
     else:
         normalised = cv2.undistortPoints(points, camera.matrix, np.zeros(5))

@@ -7,6 +7,7 @@ by the exact area of a half-plane over each pixel, a tag by ray casting
 (tests/exact_scenes.py).
 """
 
+import dataclasses
 import math
 
 import cv2
@@ -18,6 +19,7 @@ from console.camera.detect import (
     TagDetector,
     detect_tags,
     edge_lines,
+    refine_corners,
     rotation_between_rad,
     tag_corners_m,
 )
@@ -247,3 +249,89 @@ def test_the_search_follows_the_tags_and_finds_new_ones(camera):
     image = render(camera, [Tag(0, 0.15, jumped), Tag(1, 0.15, other)])
     assert sorted(o.tag_id for o in detect_tags(image, camera, sizes, detector)) == [0, 1]
     assert detector.full_searches == before + 1
+
+
+WIDE_LENS = dict(k1=-0.28, k2=0.09)  # a wide industrial lens: 30 px of barrel at the corners
+
+
+@pytest.fixture(scope="module")
+def wide_camera(camera):
+    return dataclasses.replace(
+        camera, distortion_coefficients=(WIDE_LENS["k1"], WIDE_LENS["k2"], 0.0, 0.0, 0.0)
+    )
+
+
+def test_lens_distortion_is_taken_out_of_the_edges(wide_camera):
+    """Through a barrel-distorting lens a tag near the image's corner has curved edges: its points
+    are undistorted before the lines are fitted, so the corners land where the lens put them
+    (against 0.08-0.17 px when the curve is fitted as a straight line)."""
+    rng = np.random.default_rng(7)
+    ours, straight = [], []
+    for k in range(4):
+        T_camera_tag = facing(1.6 + 0.4 * k, rng.uniform(-15, 15), rng.uniform(-25, 25))
+        T_camera_tag[:2, 3] = (0.55 + 0.15 * k, 0.3 + 0.08 * k)  # towards the bottom right
+        image = render(wide_camera, [Tag(1, 0.15, T_camera_tag)], Faults(seed=k))
+        (seen,) = detect_tags(image, wide_camera, {1: 0.15})
+        truth = _corners_px(wide_camera, T_camera_tag)
+        ours.append(np.abs(seen.corners_px - truth).max())
+        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        straight.append(np.abs(refine_corners(gray, seen.corners_px) - truth).max())
+        position_mm = np.linalg.norm(seen.T_camera_tag[:3, 3] - T_camera_tag[:3, 3]) * 1e3
+        assert position_mm < 2.0 + 1.5 * k, position_mm
+    print(f"\nwide lens: corners off by {np.round(ours, 3)} px, straight {np.round(straight, 3)}")
+    assert max(ours) < 0.05
+    assert max(straight) > 3 * max(ours)
+
+
+# A real camera's faults at 2.5 m, each with its bound on one 0.15 m tag's position (mm, the
+# worst of four views turned by up to 40 degrees); the README's camera section lists them.
+CONDITIONS = {
+    "motion blur 6 px": (Faults(motion_px=6.0, motion_deg=10.0, noise=1.0), 5.0),
+    "dim (30 %) and noise 4": (Faults(gain=0.3, noise=4.0), 3.0),
+    "JPEG 60": (Faults(noise=1.0, jpeg_quality=60), 2.0),
+    "blur 1.5 px, noise 2, JPEG 80": (Faults(blur_px=1.5, noise=2.0, jpeg_quality=80), 3.0),
+}
+
+
+@pytest.mark.parametrize("condition", list(CONDITIONS))
+def test_accuracy_under_a_real_cameras_faults(camera, condition):
+    faults, bound_mm = CONDITIONS[condition]
+    rng = np.random.default_rng(len(condition))
+    errors = []
+    for k in range(4):
+        T_camera_tag = facing(2.5, rng.uniform(-20, 20), rng.uniform(-40, 40))
+        T_camera_tag[:2, 3] = rng.uniform(-0.3, 0.3, 2)
+        image = render(camera, [Tag(1, 0.15, T_camera_tag)], dataclasses.replace(faults, seed=k))
+        (seen,) = detect_tags(image, camera, {1: 0.15})
+        errors.append(np.linalg.norm(seen.T_camera_tag[:3, 3] - T_camera_tag[:3, 3]) * 1e3)
+    print(f"\n{condition}: position error {np.round(errors, 2)} mm")
+    assert max(errors) <= bound_mm
+
+
+def test_a_tag_partly_hidden_by_the_arm_gives_no_wrong_pose(camera):
+    """The arm across a corner of the tag: the tag is not found, or found where it is; never a
+    pose off by more than a centimetre."""
+    T_camera_tag = facing(2.0, 10.0, 25.0)
+    corners = _corners_px(camera, T_camera_tag)
+    outcomes = []
+    for reach in (0.1, 0.25, 0.4):  # how far across the tag the arm reaches
+        tip = corners[1] + reach * (corners[3] - corners[1])
+        side = np.array([-(corners[3] - corners[1])[1], (corners[3] - corners[1])[0]])
+        side = 400 * side / np.linalg.norm(side)
+        arm = np.array(
+            [
+                tip + side,
+                tip - side,
+                tip - side + (tip - corners[3]) * 3,
+                tip + side + (tip - corners[3]) * 3,
+            ]
+        )
+        image = render(camera, [Tag(1, 0.15, T_camera_tag)], occluder=arm)
+        seen = [o for o in detect_tags(image, camera, {1: 0.15}) if o.T_camera_tag is not None]
+        if seen:
+            error_mm = np.linalg.norm(seen[0].T_camera_tag[:3, 3] - T_camera_tag[:3, 3]) * 1e3
+            assert error_mm < 10.0, (reach, error_mm)
+            outcomes.append(f"{reach}: {error_mm:.1f} mm")
+        else:
+            outcomes.append(f"{reach}: not found")
+    print("\narm across the tag:", outcomes)

@@ -154,11 +154,43 @@ def _fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     return (centre, vt[0]) if residual <= _MAX_EDGE_RESIDUAL_PX else None
 
 
+def _undistorted(points_px: np.ndarray, lens: CameraIntrinsics) -> np.ndarray:
+    """Pixel positions (N, 2) as a lens without distortion would have put them."""
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-9)
+    ideal = cv2.undistortPoints(
+        points_px.reshape(-1, 1, 2).astype(np.float64),
+        lens.matrix,
+        lens.distortion,
+        None,
+        None,
+        lens.matrix,
+        criteria=criteria,
+    )
+    return ideal.reshape(-1, 2)
+
+
+def _distorted(points_px: np.ndarray, lens: CameraIntrinsics) -> np.ndarray:
+    """Ideal (undistorted) pixel positions (N, 2) where the lens really puts them."""
+    rays = np.c_[
+        (points_px - [lens.cx_px, lens.cy_px]) / [lens.fx_px, lens.fy_px], np.ones(len(points_px))
+    ]
+    projected, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), lens.matrix, lens.distortion)
+    return projected.reshape(-1, 2)
+
+
+def _distorts(lens: CameraIntrinsics | None) -> bool:
+    return lens is not None and bool(np.any(lens.distortion != 0.0))
+
+
 def edge_lines(
-    gray: np.ndarray, corners_px: np.ndarray
+    gray: np.ndarray, corners_px: np.ndarray, lens: CameraIntrinsics | None = None
 ) -> list[tuple[np.ndarray, np.ndarray] | None]:
     """The tag's four edges (edge i from corner i to corner i + 1) as fitted lines, (a point,
-    the unit direction) each, or None where an edge was not found cleanly."""
+    the unit direction) each, or None where an edge was not found cleanly.
+
+    Through a lens with distortion a straight edge is curved in the image: its
+    points are then undistorted before the line is fitted, and the lines are in
+    undistorted pixels (as the lens's pinhole would see them)."""
     c = corners_px.astype(np.float64)
     starts, ends = c, np.roll(c, -1, axis=0)
     length = np.linalg.norm(ends - starts, axis=1)
@@ -166,23 +198,28 @@ def edge_lines(
         return [None] * 4
     half = min(_PROFILE_HALF_PX, 0.4 * float(length.min()) / 8.0)  # 8 cells across the black square
     points, found = edge_points(gray, starts, ends, half)
+    if _distorts(lens):
+        points = _undistorted(points.reshape(-1, 2), lens).reshape(points.shape)
     return [
         _fit_line(points[i][found[i]]) if found[i].sum() >= _EDGE_SAMPLES // 2 else None
         for i in range(4)
     ]
 
 
-def refine_corners(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
-    """Corners as the intersections of lines fitted to each edge's subpixel points (edge_points).
+def refine_corners(
+    gray: np.ndarray, corners_px: np.ndarray, lens: CameraIntrinsics | None = None
+) -> np.ndarray:
+    """Corners as the intersections of lines fitted to each edge's subpixel points (edge_points),
+    in image pixels (through ``lens``'s distortion, if it has any).
 
     cv2's SUBPIX refinement is made for X-corners; on a tag's L-shaped corners
     it pulls them inwards by a few tenths of a pixel, which at 3 m is
     centimetres of depth. Its APRILTAG refinement fits the edges properly but
-    costs ~0.15 s a frame. This fits them in a few remaps. A corner keeps the
-    detector's value unless both of its edges fit their lines closely.
+    costs ~0.15 s a frame. This fits them from a few hundred pixels. A corner
+    keeps the detector's value unless both of its edges fit their lines closely.
     """
     c = corners_px.astype(np.float64)
-    fits = edge_lines(gray, c)
+    fits = edge_lines(gray, c, lens)
     refined = c.copy()
     for i in range(4):  # corner i joins edge i - 1 (into it) and edge i (out of it)
         if fits[i - 1] is None or fits[i] is None:
@@ -192,9 +229,27 @@ def refine_corners(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
         if abs(np.linalg.det(matrix)) < 1e-6:
             continue
         corner = p + np.linalg.solve(matrix, q - p)[0] * d
+        if _distorts(lens):
+            corner = _distorted(corner[None], lens)[0]
         if np.isfinite(corner).all() and np.linalg.norm(corner - c[i]) <= _MAX_CORNER_MOVE_PX:
             refined[i] = corner
     return refined
+
+
+# Through a lens with distortion the print's fit (a homography in the image) is used only where
+# the lens bends the tag's outline by less than this (px) off the homography of its corners:
+# a small, far tag, where the fit matters, nearly always.
+_FIT_MAX_BEND_PX = 0.03
+
+
+def _bend_px(corners_px: np.ndarray, lens: CameraIntrinsics) -> float:
+    """How far the lens puts the tag's edge midpoints off the straight lines between its
+    corners: what a homography in the image cannot follow."""
+    ideal = _undistorted(corners_px, lens)
+    middles_ideal = 0.5 * (ideal + np.roll(ideal, -1, axis=0))
+    middles = _distorted(middles_ideal, lens)
+    chords = 0.5 * (corners_px + np.roll(corners_px, -1, axis=0))
+    return float(np.linalg.norm(middles - chords, axis=1).max())
 
 
 # Below this many pixels per tag cell the edge profiles (at most 40 % of a cell each side) are
@@ -349,12 +404,19 @@ def rotation_between_rad(T_a: np.ndarray, T_b: np.ndarray) -> float:
     return float(np.arccos(np.clip(cosine, -1.0, 1.0)))
 
 
-def corners_of(gray: np.ndarray, tag_id: int, found_px: np.ndarray, detector: TagDetector):
+def corners_of(
+    gray: np.ndarray,
+    tag_id: int,
+    found_px: np.ndarray,
+    detector: TagDetector,
+    lens: CameraIntrinsics | None = None,
+):
     """(corners, the blur px the print's fit found or nan): the edges' lines, and for a small
     tag the fit of its whole print from them."""
-    corners = refine_corners(gray, found_px)
+    corners = refine_corners(gray, found_px, lens)
     cell_px = float(np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1).min()) / 8.0
-    if cell_px < FIT_BELOW_CELL_PX:
+    straight = not _distorts(lens) or _bend_px(corners, lens) <= _FIT_MAX_BEND_PX
+    if cell_px < FIT_BELOW_CELL_PX and straight:
         fit = fit_pattern(gray, corners, detector.model(tag_id))
         if fit is not None:
             return fit.corners_px, fit.blur_px
@@ -374,12 +436,12 @@ def detect_tags(
     for tag_id, found_px in sorted(detector.find(gray).items()):
         size = sizes_m.get(tag_id)
         if size is None:
-            points = refine_corners(gray, found_px)
+            points = refine_corners(gray, found_px, camera)
             observations.append(
                 TagObservation(tag_id, points, None, float("nan"), float("nan"), float("nan"))
             )
             continue
-        points, blur = corners_of(gray, tag_id, found_px, detector)
+        points, blur = corners_of(gray, tag_id, found_px, detector, camera)
         solved = tag_pose(points, size, camera)
         if solved is None:
             observations.append(
