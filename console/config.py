@@ -398,6 +398,14 @@ def load_attachment_file(path: Path) -> Attachment:
     # the tag sits on the attachment itself
     tag = _tag_plate(tag_table, fixed_link=name, id_key="id")
     tag_table.done()
+    extra = []
+    if root.has("extra_tags"):
+        for table in root.table_list("extra_tags"):
+            extra.append(_tag_plate(table, fixed_link=name, id_key="id"))
+            table.done()
+    ids = [plate.tag_id for plate in (tag, *extra)]
+    if len(set(ids)) != len(ids):
+        raise root.fail("extra_tags", f"tag ids must differ, got {ids}")
     root.done()
 
     return Attachment(
@@ -412,6 +420,7 @@ def load_attachment_file(path: Path) -> Attachment:
         shaft_diameter_m=shaft_diameter,
         shaft_length_m=shaft_length,
         tag=tag,
+        extra_tags=tuple(extra),
     )
 
 

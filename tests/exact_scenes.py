@@ -131,6 +131,8 @@ def render(
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
     image = _background(u, v)
     for tag in tags:
+        if float(tag.T_camera_tag[:3, 2] @ tag.T_camera_tag[:3, 3]) >= 0.0:
+            continue  # its face turned away: the plate's back
         box = _tag_box(camera, tag)
         if box is None:
             continue

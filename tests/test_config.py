@@ -171,3 +171,33 @@ def test_assets_folder_override(tmp_path, monkeypatch):
     monkeypatch.setenv("DEMOLITION_CONSOLE_ASSETS", str(tmp_path))
     with pytest.raises(ConfigError, match="no robot.toml"):
         assets_dir()
+
+
+EXTRA_TAGS = """
+[[extra_tags]]
+id = 7
+size_m = 0.120
+position_m = [0.25, -0.35, -0.154]
+rpy_deg = [180.0, 0.0, 0.0]
+
+[[extra_tags]]
+id = {second}
+size_m = 0.150
+position_m = [-0.30, -0.30, 0.05]
+rpy_deg = [90.0, 0.0, 90.0]
+"""
+
+
+def test_an_attachment_may_carry_a_bundle_of_tags(assets_copy):
+    """[[extra_tags]]: more tags on the same part, each with its pose in {T}; ids must differ."""
+    path = assets_copy / "attachments" / "breaker_hammer.toml"
+    original = path.read_text()
+    path.write_text(original + EXTRA_TAGS.format(second=8))
+    hammer = load_attachment("breaker_hammer", assets_copy)
+    assert [p.tag_id for p in hammer.tags] == [1, 7, 8]
+    assert hammer.tag.tag_id == 1  # the first names the attachment
+    assert hammer.extra_tags[0].size_m == 0.120
+    assert all(p.frame.link == "breaker_hammer" for p in hammer.tags)
+    path.write_text(original + EXTRA_TAGS.format(second=1))
+    with pytest.raises(ConfigError, match="extra_tags: tag ids must differ"):
+        load_attachment("breaker_hammer", assets_copy)

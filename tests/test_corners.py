@@ -335,3 +335,70 @@ def test_a_tag_partly_hidden_by_the_arm_gives_no_wrong_pose(camera):
         else:
             outcomes.append(f"{reach}: not found")
     print("\narm across the tag:", outcomes)
+
+
+def _bundle_hammer(hammer):
+    """The hammer with two more tags: one beside its own on the same face, one on a face at
+    right angles to it."""
+    from console.core.model import MountedFrame, TagPlate
+
+    side = hammer.tag.frame
+    beside = TagPlate(
+        7, 0.15, MountedFrame(side.link, (0.25, -0.35, side.position_m[2]), side.rpy_rad)
+    )
+    square = TagPlate(
+        8, 0.15, MountedFrame(side.link, (-0.30, -0.30, 0.05), (math.pi / 2, 0.0, math.pi / 2))
+    )
+    return dataclasses.replace(hammer, extra_tags=(beside, square))
+
+
+def _bundle_scene(camera, attachment, T_camera_tee, hidden=()):
+    from console.core.compensation import frame_in_link
+
+    return [
+        Tag(p.tag_id, p.size_m, T_camera_tee @ frame_in_link(p.frame))
+        for p in attachment.tags
+        if p.tag_id not in hidden
+    ]
+
+
+def test_a_bundle_of_tags_is_one_pose(camera, hammer):
+    """All visible corners of the part in one PnP, each tag weighted by how finely it is seen:
+    its naming tag hidden, the others give the pose; with two tags in view, no mirror and
+    closer to the truth than the naming tag alone; a tag seen nearly edge-on does not pull it
+    off."""
+    from console.camera.bundles import part_pose
+    from console.core.compensation import frame_in_link
+
+    bundle = _bundle_hammer(hammer)
+    plates = {p.tag_id: p for p in bundle.tags}
+    settings = load_tracking()
+    rng = np.random.default_rng(3)
+    together, alone, used = [], [], []
+    for k in range(4):
+        T_camera_main = facing(4.0, rng.uniform(-25, 25), rng.uniform(-35, 35))
+        T_camera_tee = T_camera_main @ np.linalg.inv(frame_in_link(bundle.tag.frame))
+        hidden = (bundle.tag.tag_id,) if k == 0 else ()
+        scene = _bundle_scene(camera, bundle, T_camera_tee, hidden)
+        image = render(camera, scene, Faults(noise=2.0, seed=k))
+        seen = detect_tags(image, camera, {p.tag_id: p.size_m for p in bundle.tags})
+        pose = part_pose(seen, plates, bundle.tag, camera, settings.max_view_angle_rad)
+        assert pose is not None and pose.tag_id == bundle.tag.tag_id
+        usable = [o for o in seen if o.view_angle_rad <= settings.max_view_angle_rad]
+        used.append(len(usable))
+        if len(usable) > 1:
+            assert pose.ambiguity == 0.0 and pose.T_camera_mirror is None
+        error = np.linalg.norm(pose.T_camera_tag[:3, 3] - T_camera_main[:3, 3]) * 1e3
+        together.append(error)
+        assert math.degrees(rotation_between_rad(pose.T_camera_tag, T_camera_main)) < 1.0
+        naming = [o for o in seen if o.tag_id == bundle.tag.tag_id]
+        if naming and len(usable) > 1:
+            own = np.linalg.norm(naming[0].T_camera_tag[:3, 3] - T_camera_main[:3, 3]) * 1e3
+            alone.append((error, own))
+    print(
+        f"\nbundle at 4 m ({used} usable tags): {np.round(together, 2)} mm;"
+        f" (bundle, naming tag alone): {np.round(alone, 2)} mm"
+    )
+    assert used[0] == 1 and min(used[1:]) == 2
+    assert max(together) < 3.0
+    assert alone and all(bundle_mm <= own_mm for bundle_mm, own_mm in alone)

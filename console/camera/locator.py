@@ -6,10 +6,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from console.camera.bundles import part_pose
 from console.camera.detect import TagDetector, TagObservation, detect_tags
 from console.camera.intrinsics import CameraIntrinsics
 from console.core.model import Attachment, RobotModel
-from console.core.tracking import Sighting, TagPose, TrackingSettings, locate, tag_registry
+from console.core.tracking import (
+    REFERENCE,
+    Sighting,
+    TagPose,
+    TrackingSettings,
+    locate,
+    tag_id_of,
+    tag_registry,
+)
 
 
 @dataclass(frozen=True)
@@ -40,29 +49,51 @@ class AttachmentLocator:
 
     def look(self, image: np.ndarray) -> ImageReport:
         observations = detect_tags(image, self.camera, self.registry.sizes_m, self.detector)
-        poses = [
-            TagPose(
-                o.tag_id,
-                o.T_camera_tag,
-                o.view_angle_rad,
-                o.ambiguity,
-                o.T_camera_mirror,
-                o.mirror_apart_rad,
-            )
-            for o in observations
-            if o.T_camera_tag is not None
-        ]
-        unknown = [
-            TagPose(o.tag_id, None, float("nan"), float("nan"))
-            for o in observations
-            if o.T_camera_tag is None
-        ]
-        sighting = locate(
+        return ImageReport(tuple(observations), self.sighting(observations))
+
+    def sighting(self, observations: list[TagObservation]) -> Sighting:
+        """What the tags of one image say: an attachment's tags posed as one (bundles.part_pose),
+        the reference tag and unknown ids as they are."""
+        poses: list[TagPose] = []
+        by_part: dict[str, list[TagObservation]] = {}
+        for o in observations:
+            part = self.registry.plates.get(o.tag_id, (None,))[0]
+            if o.T_camera_tag is None:
+                poses.append(TagPose(o.tag_id, None, float("nan"), float("nan")))
+            elif part is None or part == REFERENCE:
+                poses.append(_tag_pose(o))
+            else:
+                by_part.setdefault(part, []).append(o)
+        plates = {tag_id: plate for tag_id, (_, plate) in self.registry.plates.items()}
+        for part, seen in by_part.items():
+            main = plates[tag_id_of(self.registry, part)]
+            together = part_pose(seen, plates, main, self.camera, self.tracking.max_view_angle_rad)
+            if together is None:
+                poses += [_tag_pose(o) for o in seen]  # none usable: each says why
+                continue
+            poses.append(together)
+            # the tags left out (seen too obliquely) still say so
+            poses += [
+                _tag_pose(o)
+                for o in seen
+                if not o.view_angle_rad <= self.tracking.max_view_angle_rad
+            ]
+        return locate(
             self.robot,
             self.registry,
-            poses + unknown,
+            poses,
             max_view_angle_rad=self.tracking.max_view_angle_rad,
             max_ambiguity=self.tracking.max_ambiguity,
             mirror_apart_rad=self.tracking.mirror_apart_rad,
         )
-        return ImageReport(tuple(observations), sighting)
+
+
+def _tag_pose(o: TagObservation) -> TagPose:
+    return TagPose(
+        o.tag_id,
+        o.T_camera_tag,
+        o.view_angle_rad,
+        o.ambiguity,
+        o.T_camera_mirror,
+        o.mirror_apart_rad,
+    )

@@ -116,6 +116,8 @@ def render(
         in_camera = (tag.T_camera_tag @ corners.T).T[:, :3]
         if (in_camera[:, 2] <= 0.05).any():
             continue  # behind the camera
+        if float(tag.T_camera_tag[:3, 2] @ tag.T_camera_tag[:3, 3]) >= 0.0:
+            continue  # its face turned away: the camera sees the plate's back
         projected = (camera.matrix @ in_camera.T).T
         # a plate facing the camera is lit fully
         shade = 0.75 + 0.25 * abs(float(tag.T_camera_tag[2, 2]))
@@ -143,7 +145,8 @@ def docking_scene(
     T_base_camera: np.ndarray,
 ) -> list[SceneTag]:
     """The tags a camera at ``T_base_camera`` sees: {R} on the quick-hitch at ``joints_rad``, and
-    each attachment's tag, the attachments given as (attachment, T_base_tee)."""
+    each attachment's tags, the attachments given as (attachment, T_base_tee). (render leaves out
+    a tag whose face is turned away.)"""
     T_camera_base = inverse_transform(T_base_camera)
     frames = link_frames(robot.arm, joints_rad)
     reference = robot.reference_tag
@@ -157,13 +160,14 @@ def docking_scene(
         )
     ]
     for attachment, T_base_tee in attachments:
-        tags.append(
-            SceneTag(
-                attachment.tag.tag_id,
-                attachment.tag.size_m,
-                T_camera_base @ T_base_tee @ frame_in_link(attachment.tag.frame),
+        for plate in attachment.tags:
+            tags.append(
+                SceneTag(
+                    plate.tag_id,
+                    plate.size_m,
+                    T_camera_base @ T_base_tee @ frame_in_link(plate.frame),
+                )
             )
-        )
     return tags
 
 

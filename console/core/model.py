@@ -173,7 +173,14 @@ class Attachment:
     lower_shaft_m: tuple[float, float]  # in {T}'s X-Y plane; the upper shaft is on {T}'s Z axis
     shaft_diameter_m: float
     shaft_length_m: float
-    tag: TagPlate  # the positioning tag; its frame's link is the attachment's {T}
+    tag: TagPlate  # the positioning tag, which names it; its frame's link is the attachment's {T}
+    # more tags on the same rigid part (a bundle): all visible corners go into one pose
+    extra_tags: tuple[TagPlate, ...] = ()
+
+    @property
+    def tags(self) -> tuple[TagPlate, ...]:
+        """Every tag on the attachment, the naming one first."""
+        return (self.tag, *self.extra_tags)
 
     @property
     def support_run_m(self) -> float:

@@ -60,8 +60,8 @@ class TagPose:
 
 @dataclass(frozen=True)
 class TagRegistry:
-    """Tag id to (part, plate): the reference tag on the quick-hitch and one tag per attachment
-    type."""
+    """Tag id to (part, plate): the reference tag on the quick-hitch and each attachment's tags
+    (the first of them names it)."""
 
     plates: dict[int, tuple[str, TagPlate]]
 
@@ -75,10 +75,13 @@ def tag_registry(robot: RobotModel, attachments: list[Attachment]) -> TagRegistr
         robot.reference_tag.tag_id: (REFERENCE, robot.reference_tag)
     }
     for attachment in attachments:
-        tag_id = attachment.tag.tag_id
-        if tag_id in plates:
-            raise ValueError(f"tag id {tag_id} of {attachment.name} is also {plates[tag_id][0]}'s")
-        plates[tag_id] = (attachment.name, attachment.tag)
+        for plate in attachment.tags:
+            tag_id = plate.tag_id
+            if tag_id in plates:
+                raise ValueError(
+                    f"tag id {tag_id} of {attachment.name} is also {plates[tag_id][0]}'s"
+                )
+            plates[tag_id] = (attachment.name, plate)
     return TagRegistry(plates)
 
 

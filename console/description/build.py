@@ -15,6 +15,7 @@ import numpy as np
 import trimesh
 
 from console.config import attachment_names, load_attachment, load_robot
+from console.core.compensation import frame_in_link
 from console.core.model import Attachment, RobotModel
 from console.description import meshes
 from console.description.shapes import RobotShape, load_attachment_shape, load_robot_shape
@@ -135,6 +136,9 @@ def _attachment_files(attachment: Attachment, shape: RobotShape) -> dict[Path, b
     white, black = meshes.tag_plate(attachment.tag)
     drawing.add("tag", "tag_white", white)
     drawing.add("tag", "tag_black", black)
+    for plate in attachment.extra_tags:  # the rest of the bundle, drawn on {T} where it sits
+        for material, mesh in zip(("tag_white", "tag_black"), meshes.tag_plate(plate)):
+            drawing.add("tee", material, mesh.apply_transform(frame_in_link(plate.frame)))
     files, visuals = drawing.files_and_visuals()
     files[attachment_urdf_path(attachment.name)] = attachment_urdf(
         attachment, visuals, shape.materials
