@@ -260,6 +260,15 @@ def load_robot(path: Path | None = None) -> RobotModel:
     tag_table = root.table("reference_tag")
     reference_tag = _tag_plate(tag_table, LINK_NAMES)
     tag_table.done()
+    extra = []
+    if root.has("reference_extra_tags"):
+        for table in root.table_list("reference_extra_tags"):
+            # on {R}'s own link: the bundle is one rigid part
+            extra.append(_tag_plate(table, fixed_link=reference_tag.frame.link))
+            table.done()
+    ids = [plate.tag_id for plate in (reference_tag, *extra)]
+    if len(set(ids)) != len(ids):
+        raise root.fail("reference_extra_tags", f"tag ids must differ, got {ids}")
     controls = _controls(root.table("controls"))
     root.done()
 
@@ -274,6 +283,7 @@ def load_robot(path: Path | None = None) -> RobotModel:
         camera_mount=camera_mount,
         reference_tag=reference_tag,
         controls=controls,
+        reference_extra_tags=tuple(extra),
     )
 
 

@@ -402,3 +402,38 @@ def test_a_bundle_of_tags_is_one_pose(camera, hammer):
     assert used[0] == 1 and min(used[1:]) == 2
     assert max(together) < 3.0
     assert alone and all(bundle_mm <= own_mm for bundle_mm, own_mm in alone)
+
+
+def test_the_quick_hitch_bundle_stands_in_for_a_hidden_reference_tag(camera, robot, hammer):
+    """A second tag on the quick-hitch (robot.toml [[reference_extra_tags]]): with {R}'s own tag
+    hidden, the other gives {R}, and {T} in {W} (eq. 3) is as good as with {R}'s."""
+    from console.camera.synthetic import docking_scene, look_at
+    from console.core.kinematics import forward_kinematics
+    from console.core.model import MountedFrame, TagPlate
+    from console.core.placement import tee_at_rest_in_world
+    from console.core.transforms import inverse_transform
+
+    reference = robot.reference_tag.frame
+    second = TagPlate(
+        9, 0.15, MountedFrame(reference.link, (0.30, -0.13, -0.19), reference.rpy_rad)
+    )
+    bundled = dataclasses.replace(robot, reference_extra_tags=(second,))
+    joints = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
+    T_base_tee = tee_at_rest_in_world(hammer)
+    T_base_tee[:3, 3] = (2.8, 0.0, hammer.support_drop_m)
+    target = np.array([2.7, 0.15, 0.45])
+    T_base_camera = look_at(target + 2.2 * np.array([0.0, 1.0, 0.25]), target)
+    truth = inverse_transform(forward_kinematics(robot.arm, joints)[5]) @ T_base_tee
+    locator = AttachmentLocator(bundled, [hammer], camera, load_tracking(), stream=False)
+    errors = {}
+    for hidden in ((), (robot.reference_tag.tag_id,)):
+        scene = [
+            Tag(t.tag_id, t.size_m, t.T_camera_tag)
+            for t in docking_scene(bundled, joints, [(hammer, T_base_tee)], T_base_camera)
+            if t.tag_id not in hidden
+        ]
+        sighting = locator.look(render(camera, scene, Faults(noise=1.0))).sighting
+        assert sighting.T_hitch_tee is not None, (hidden, sighting.problem, sighting.rejected)
+        errors[hidden] = np.linalg.norm(sighting.T_hitch_tee[:3, 3] - truth[:3, 3]) * 1e3
+    print(f"\n{{T}} in {{W}} error, mm: {errors}")
+    assert max(errors.values()) < 5.0

@@ -11,7 +11,6 @@ from console.camera.detect import TagDetector, TagObservation, detect_tags
 from console.camera.intrinsics import CameraIntrinsics
 from console.core.model import Attachment, RobotModel
 from console.core.tracking import (
-    REFERENCE,
     Sighting,
     TagPose,
     TrackingSettings,
@@ -52,17 +51,18 @@ class AttachmentLocator:
         return ImageReport(tuple(observations), self.sighting(observations))
 
     def sighting(self, observations: list[TagObservation]) -> Sighting:
-        """What the tags of one image say: an attachment's tags posed as one (bundles.part_pose),
-        the reference tag and unknown ids as they are."""
+        """What the tags of one image say: each part's tags posed as one (bundles.part_pose), the
+        quick-hitch's said as {R}'s, an attachment's as its naming tag's; unknown ids as they
+        are."""
         poses: list[TagPose] = []
         by_part: dict[str, list[TagObservation]] = {}
         for o in observations:
             part = self.registry.plates.get(o.tag_id, (None,))[0]
             if o.T_camera_tag is None:
                 poses.append(TagPose(o.tag_id, None, float("nan"), float("nan")))
-            elif part is None or part == REFERENCE:
+            elif part is None:
                 poses.append(_tag_pose(o))
-            else:
+            else:  # an attachment's tags, or the quick-hitch's ({R} and the rest of its bundle)
                 by_part.setdefault(part, []).append(o)
         plates = {tag_id: plate for tag_id, (_, plate) in self.registry.plates.items()}
         for part, seen in by_part.items():

@@ -92,6 +92,7 @@ def printable_files() -> dict[Path, bytes]:
     robot = load_robot()
     files = {Path("print/charuco_board.png"): board_sheet()}
     tags = [(robot.reference_tag, "reference tag {R}, quick-hitch")]
+    tags += [(plate, "quick-hitch, with {R}") for plate in robot.reference_extra_tags]
     tags += [(plate, name) for name in attachment_names() for plate in load_attachment(name).tags]
     for tag, part in tags:
         files[Path(f"print/tag_{tag.tag_id:02d}.png")] = tag_sheet(tag.tag_id, tag.size_m, part)

@@ -144,20 +144,18 @@ def docking_scene(
     attachments: list[tuple[Attachment, np.ndarray]],
     T_base_camera: np.ndarray,
 ) -> list[SceneTag]:
-    """The tags a camera at ``T_base_camera`` sees: {R} on the quick-hitch at ``joints_rad``, and
+    """The tags a camera at ``T_base_camera`` sees: the quick-hitch's ({R}'s) at ``joints_rad``, and
     each attachment's tags, the attachments given as (attachment, T_base_tee). (render leaves out
     a tag whose face is turned away.)"""
     T_camera_base = inverse_transform(T_base_camera)
     frames = link_frames(robot.arm, joints_rad)
-    reference = robot.reference_tag
     tags = [
         SceneTag(
-            reference.tag_id,
-            reference.size_m,
-            T_camera_base
-            @ frames[LINK_NAMES.index(reference.frame.link)]
-            @ frame_in_link(reference.frame),
+            plate.tag_id,
+            plate.size_m,
+            T_camera_base @ frames[LINK_NAMES.index(plate.frame.link)] @ frame_in_link(plate.frame),
         )
+        for plate in robot.reference_tags
     ]
     for attachment, T_base_tee in attachments:
         for plate in attachment.tags:

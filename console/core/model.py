@@ -145,6 +145,14 @@ class RobotModel:
     reference_tag: TagPlate  # {R}
     # each axis's control as the operator knows it (console.core.directions), by axis name
     controls: dict[str, ControlWords] = field(default_factory=dict)
+    # more tags on the quick-hitch, each on a link of the arm that moves with it (a bundle with
+    # {R}'s: posed as one, said as {R}'s pose)
+    reference_extra_tags: tuple[TagPlate, ...] = ()
+
+    @property
+    def reference_tags(self) -> tuple[TagPlate, ...]:
+        """{R}'s tag first, then the rest of the quick-hitch's."""
+        return (self.reference_tag, *self.reference_extra_tags)
 
     def joint_range(self, name: str) -> JointRange:
         return self.joint_ranges[JOINT_NAMES.index(name)]

@@ -72,7 +72,7 @@ class TagRegistry:
 
 def tag_registry(robot: RobotModel, attachments: list[Attachment]) -> TagRegistry:
     plates: dict[int, tuple[str, TagPlate]] = {
-        robot.reference_tag.tag_id: (REFERENCE, robot.reference_tag)
+        plate.tag_id: (REFERENCE, plate) for plate in robot.reference_tags
     }
     for attachment in attachments:
         for plate in attachment.tags:

@@ -102,6 +102,11 @@ def _robot_files(robot: RobotModel, shape: RobotShape) -> dict[Path, bytes]:
     white, black = meshes.tag_plate(robot.reference_tag)
     drawing.add(REFERENCE_TAG_LINK, "tag_white", white)
     drawing.add(REFERENCE_TAG_LINK, "tag_black", black)
+    for plate in robot.reference_extra_tags:  # the rest of the quick-hitch's bundle, on its link
+        for material, mesh in zip(("tag_white", "tag_black"), meshes.tag_plate(plate)):
+            drawing.add(
+                plate.frame.link, material, mesh.apply_transform(frame_in_link(plate.frame))
+            )
     drawing.add(CAMERA_LINK, "camera", meshes.camera_housing())
 
     files, visuals = drawing.files_and_visuals()

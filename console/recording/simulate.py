@@ -90,18 +90,27 @@ def _pose(x: float, y: float, yaw: float) -> np.ndarray:
     return T_world_base
 
 
-def simulate(
-    out: Path,
-    seed: int = 1,
-    timeline: Timeline = Timeline(),
-    camera_fps: float = 4.0,
-    serial_hz: float = 100.0,
-) -> dict:
-    """Write a simulated session to ``out``; returns a summary (durations, frame counts)."""
-    rng = np.random.default_rng(seed)
-    robot, hammer = load_robot(), load_attachment("breaker_hammer")
-    estimator = JointEstimator(robot, load_calibration(robot))
+@dataclass(frozen=True)
+class ChangeMotion:
+    """How the simulated change moves, sampled at the sensor rate: the base in the world, the
+    joints, the hammer's lift about its support point, the switches and the inclinometer."""
 
+    t: np.ndarray  # s
+    base_xyyaw: np.ndarray  # (N, 3): x, y (m), yaw (rad) of {B} in the world
+    joints_rad: np.ndarray  # (N, 5)
+    lift_rad: np.ndarray
+    contact: np.ndarray
+    lock: np.ndarray
+    pitch_rad: np.ndarray
+    roll_rad: np.ndarray
+    T_world_tee: np.ndarray  # the hammer at rest, before it is lifted
+    stage_starts_s: tuple[float, float, float, float]  # initialization .. angle alignment
+
+
+def change_motion(
+    robot, hammer, timeline: Timeline, serial_hz: float, rng: np.random.Generator
+) -> ChangeMotion:
+    """The operator's change as the simulator plays it (the random draws in simulate's order)."""
     # The attachment lies still in the world; the world's X is where the robot will face.
     rz = hammer.rest_rz_rad
     T_world_tee = tee_at_rest_in_world(hammer)
@@ -157,6 +166,36 @@ def simulate(
     lock = t >= a1 + 0.5
     pitch = np.full(t.size, math.radians(0.4)) + rng.normal(0, 2e-4, t.size)
     roll = np.full(t.size, math.radians(-0.3)) + rng.normal(0, 2e-4, t.size)
+
+    return ChangeMotion(
+        t,
+        base_xyyaw,
+        joints,
+        lift,
+        contact,
+        lock,
+        pitch,
+        roll,
+        T_world_tee,
+        (0.0, p0, p1, r1),
+    )
+
+
+def simulate(
+    out: Path,
+    seed: int = 1,
+    timeline: Timeline = Timeline(),
+    camera_fps: float = 4.0,
+    serial_hz: float = 100.0,
+) -> dict:
+    """Write a simulated session to ``out``; returns a summary (durations, frame counts)."""
+    rng = np.random.default_rng(seed)
+    robot, hammer = load_robot(), load_attachment("breaker_hammer")
+    estimator = JointEstimator(robot, load_calibration(robot))
+    motion = change_motion(robot, hammer, timeline, serial_hz, rng)
+    t, joints, base_xyyaw, lift = motion.t, motion.joints_rad, motion.base_xyyaw, motion.lift_rad
+    contact, lock, pitch, roll = motion.contact, motion.lock, motion.pitch_rad, motion.roll_rad
+    rz, T_world_tee = hammer.rest_rz_rad, motion.T_world_tee
 
     # The sensor stream, with faults, as the port would deliver it.
     frames = frames_for(
