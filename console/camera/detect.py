@@ -83,7 +83,6 @@ def edge_points(
     cuts it evenly.
     """
     h, w = gray.shape
-    image = gray.astype(np.float64)
     along = ends - starts
     upright = np.abs(along[:, 1]) >= np.abs(along[:, 0])  # (N,): crossings along rows
     s = np.linspace(0.15, 0.85, _EDGE_SAMPLES)
@@ -118,7 +117,7 @@ def edge_points(
         columns = np.where(upright[:, None, None], left, fixed_i[..., None])
         rows_next = np.where(upright[:, None, None], rows, rows + 1)
         columns_next = np.where(upright[:, None, None], columns + 1, columns)
-        values = (1 - fraction) * image[rows, columns] + fraction * image[rows_next, columns_next]
+        values = (1 - fraction) * gray[rows, columns] + fraction * gray[rows_next, columns_next]
         gradient = np.diff(values, axis=2) * (within[..., 1:] & within[..., :-1])
         middles = 0.5 * (at[..., 1:] + at[..., :-1])
         step = gradient.sum(axis=2)  # the contrast across the edge, signed

@@ -24,7 +24,7 @@ import numpy as np
 MODEL_QUIET_CELLS = 1.0
 _SUPERSAMPLING = 4  # rendering samples per pixel each way, averaged: a pixel's area
 _ITERATIONS = 5
-_CONVERGED_PX = 0.005  # a step that moves no corner farther than this ends the fit
+_CONVERGED_PX = 0.01  # a step that moves no corner farther than this ends the fit
 _MAX_MOVE_PX = 3.0  # from the starting corners: farther, the fit has found something else
 _MAX_BLUR_PX = 4.0  # sigma; a tag blurred more than this keeps its starting corners
 _MIN_CELL_PX = 2.5  # a tag this small has too few pixels per cell to fit
@@ -38,11 +38,24 @@ class PatternFit:
     pixels: int
 
 
+_SQUARE = np.array([[0.0, 0.0], [8.0, 0.0], [8.0, 8.0], [0.0, 8.0]])
+
+
+def _system(corners_px: np.ndarray) -> np.ndarray:
+    """The 8x8 matrix A of A h = corners (u0, v0, u1, ...) for the homography's first 8
+    entries (the last is 1)."""
+    A = np.zeros((8, 8))
+    for i, ((x, y), (u, v)) in enumerate(zip(_SQUARE, corners_px)):
+        A[2 * i] = [x, y, 1, 0, 0, 0, -u * x, -u * y]
+        A[2 * i + 1] = [0, 0, 0, x, y, 1, -v * x, -v * y]
+    return A
+
+
 def _homography(corners_px: np.ndarray) -> np.ndarray:
     """Cell coordinates (column, row; the black square from 0 to 8, row 0 at the top as printed)
-    to pixels."""
-    cells = np.array([[0.0, 0.0], [8.0, 0.0], [8.0, 8.0], [0.0, 8.0]], np.float32)
-    return cv2.getPerspectiveTransform(cells, corners_px.astype(np.float32)).astype(np.float64)
+    to pixels, in double precision (cv2's is single)."""
+    h = np.linalg.solve(_system(corners_px), corners_px.astype(np.float64).ravel())
+    return np.append(h, 1.0).reshape(3, 3)
 
 
 def _apply(H: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -94,6 +107,29 @@ class PatternModel:
         return cv2.resize(fine, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA).astype(np.float64)
 
 
+def _corner_shifts(corners: np.ndarray, cells: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """(N, 8, 2): how each point (cell coordinates ``cells``, at ``pixels`` in the image) moves
+    per pixel that one of the corners' 8 coordinates moves, through the homography's own
+    derivative (the 8x8 linear system of the four correspondences, differentiated)."""
+    A = _system(corners)
+    h = np.linalg.solve(A, corners.astype(np.float64).ravel())
+    # A(c) h = c: d/dc_k gives A dh + (dA/dc_k) h = e_k, dA/dc_k nonzero in row k only
+    rhs = np.eye(8)
+    for k in range(8):
+        x, y = _SQUARE[k // 2]
+        rhs[k, k] += h[6] * x + h[7] * y  # the row's -u x, -u y entries, differentiated
+    dh = np.linalg.solve(A, rhs)  # (8 params, 8 corner coordinates)
+    x, y = cells[:, 0], cells[:, 1]
+    w = h[6] * x + h[7] * y + 1.0
+    u, v = pixels[:, 0], pixels[:, 1]
+    one = np.ones_like(x)
+    zero = np.zeros_like(x)
+    # d(u, v)/dh for u = (h0 x + h1 y + h2) / w, v = (h3 x + h4 y + h5) / w
+    du = np.stack([x, y, one, zero, zero, zero, -u * x, -u * y], axis=1) / w[:, None]
+    dv = np.stack([zero, zero, zero, x, y, one, -v * x, -v * y], axis=1) / w[:, None]
+    return np.stack([du @ dh, dv @ dh], axis=2)
+
+
 def _blurred(picture: np.ndarray, variance: float) -> np.ndarray:
     if variance <= 1e-4:
         return picture
@@ -135,11 +171,8 @@ def fit_pattern(
     inside = np.all((at_cells > -q + 0.05) & (at_cells < 8 + q - 0.05), axis=1)
     cells_in = at_cells[inside]
     moved_from = _apply(H, cells_in)
-    shifts = []
-    for k in range(8):
-        nudged = corners.copy()
-        nudged.flat[k] += 1e-3
-        shifts.append((_apply(_homography(nudged), cells_in) - moved_from) / 1e-3)
+    shifts = _corner_shifts(corners, cells_in, moved_from)
+    shift_x, shift_y = -shifts[..., 0], -shifts[..., 1]
     target = image.ravel()[inside]
     for _ in range(_ITERATIONS):
         H = _homography(corners)
@@ -156,8 +189,7 @@ def fit_pattern(
         gy, gx = np.gradient(modelled)
         gx, gy = gx.ravel()[inside], gy.ravel()[inside]
         J = np.empty((len(target), 11))
-        for k, shift in enumerate(shifts):  # d(model)/d(corner) = -gradient . shift
-            J[:, k] = -(gx * shift[:, 0] + gy * shift[:, 1])
+        J[:, :8] = gx[:, None] * shift_x + gy[:, None] * shift_y  # d(model)/d(corner)
         # the heat equation: d(blurred)/d(variance) = laplacian / 2
         J[:, 8] = 0.5 * contrast * cv2.Laplacian(blurred, cv2.CV_64F, ksize=1).ravel()[inside]
         J[:, 9] = blurred.ravel()[inside]
