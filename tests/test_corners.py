@@ -435,5 +435,7 @@ def test_the_quick_hitch_bundle_stands_in_for_a_hidden_reference_tag(camera, rob
         sighting = locator.look(render(camera, scene, Faults(noise=1.0))).sighting
         assert sighting.T_hitch_tee is not None, (hidden, sighting.problem, sighting.rejected)
         errors[hidden] = np.linalg.norm(sighting.T_hitch_tee[:3, 3] - truth[:3, 3]) * 1e3
+        # every tag the pose rests on is marked as used (the panel draws them so)
+        assert sorted(sighting.used_ids) == sorted({0, 9, 1} - set(hidden))
     print(f"\n{{T}} in {{W}} error, mm: {errors}")
     assert max(errors.values()) < 5.0

@@ -117,6 +117,18 @@ def part_pose(
 ) -> TagPose | None:
     """The part's pose from its tags in one image, as its naming tag's TagPose; None if none of
     them is usable (each then speaks for itself)."""
+    posed = part_pose_from(observations, plates, main, camera, max_view_angle_rad)
+    return None if posed is None else posed[0]
+
+
+def part_pose_from(
+    observations: list[TagObservation],
+    plates: dict[int, TagPlate],
+    main: TagPlate,
+    camera: CameraIntrinsics,
+    max_view_angle_rad: float,
+) -> tuple[TagPose, tuple[int, ...]] | None:
+    """part_pose, and the ids of the tags it rests on."""
     usable = [
         o
         for o in observations
@@ -126,7 +138,7 @@ def part_pose(
         return None
     usable.sort(key=lambda o: (o.ambiguity, o.view_angle_rad))
     in_main = {o.tag_id: _in_main(main, plates[o.tag_id]) for o in usable}
-    single = _as_main(usable[0], in_main[usable[0].tag_id], main)
+    single = (_as_main(usable[0], in_main[usable[0].tag_id], main), (usable[0].tag_id,))
     if len(usable) == 1:
         return single
     while len(usable) > 1:
@@ -141,7 +153,7 @@ def part_pose(
         # says) is left out, and the rest fitted again
         usable = usable[:worst] + usable[worst + 1 :]
     if len(usable) == 1:
-        return _as_main(usable[0], in_main[usable[0].tag_id], main)
+        return _as_main(usable[0], in_main[usable[0].tag_id], main), (usable[0].tag_id,)
     view = min(o.view_angle_rad for o in usable)
     # one pose for all the corners: no mirror to confuse it with
-    return TagPose(main.tag_id, best, view, 0.0, None, 0.0)
+    return TagPose(main.tag_id, best, view, 0.0, None, 0.0), tuple(o.tag_id for o in usable)

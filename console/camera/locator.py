@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from console.camera.bundles import part_pose
+from console.camera.bundles import part_pose_from
 from console.camera.detect import TagDetector, TagObservation, detect_tags
 from console.camera.intrinsics import CameraIntrinsics
 from console.core.model import Attachment, RobotModel
@@ -65,12 +65,16 @@ class AttachmentLocator:
             else:  # an attachment's tags, or the quick-hitch's ({R} and the rest of its bundle)
                 by_part.setdefault(part, []).append(o)
         plates = {tag_id: plate for tag_id, (_, plate) in self.registry.plates.items()}
+        bundled: dict[int, tuple[int, ...]] = {}  # naming id -> every tag its pose rests on
         for part, seen in by_part.items():
             main = plates[tag_id_of(self.registry, part)]
-            together = part_pose(seen, plates, main, self.camera, self.tracking.max_view_angle_rad)
-            if together is None:
+            posed = part_pose_from(
+                seen, plates, main, self.camera, self.tracking.max_view_angle_rad
+            )
+            if posed is None:
                 poses += [_tag_pose(o) for o in seen]  # none usable: each says why
                 continue
+            together, bundled[main.tag_id] = posed
             poses.append(together)
             # the tags left out (seen too obliquely) still say so
             poses += [
@@ -78,7 +82,7 @@ class AttachmentLocator:
                 for o in seen
                 if not o.view_angle_rad <= self.tracking.max_view_angle_rad
             ]
-        return locate(
+        sighting = locate(
             self.robot,
             self.registry,
             poses,
@@ -86,6 +90,9 @@ class AttachmentLocator:
             max_ambiguity=self.tracking.max_ambiguity,
             mirror_apart_rad=self.tracking.mirror_apart_rad,
         )
+        # the panel marks every tag a pose rests on, not only the part's naming one
+        used = tuple(i for u in sighting.used_ids for i in bundled.get(u, (u,)))
+        return replace(sighting, used_ids=used)
 
 
 def _tag_pose(o: TagObservation) -> TagPose:
