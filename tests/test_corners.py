@@ -439,3 +439,36 @@ def test_the_quick_hitch_bundle_stands_in_for_a_hidden_reference_tag(camera, rob
         assert sorted(sighting.used_ids) == sorted({0, 9, 1} - set(hidden))
     print(f"\n{{T}} in {{W}} error, mm: {errors}")
     assert max(errors.values()) < 5.0
+
+
+def test_the_simulators_camera_has_the_lens_and_the_streak(wide_camera):
+    """The console's own synthetic camera (the simulator's) bends its picture by the
+    intrinsics' distortion and streaks it along the travel: the tags land where OpenCV's lens
+    model puts them, and a streak blurs along its direction only."""
+    from console.camera.synthetic import Lighting, SceneTag
+    from console.camera.synthetic import render as simulated
+
+    for k in range(3):
+        T_camera_tag = facing(1.6 + 0.4 * k, 10.0, 20.0)
+        T_camera_tag[:2, 3] = (0.55 + 0.15 * k, 0.3 + 0.08 * k)
+        image = simulated(wide_camera, [SceneTag(1, 0.15, T_camera_tag)], Lighting(seed=k))
+        (seen,) = detect_tags(image, wide_camera, {1: 0.15})
+        assert np.abs(seen.corners_px - _corners_px(wide_camera, T_camera_tag)).max() < 0.06
+    level = facing(2.0)
+    sharp = cv2.cvtColor(
+        simulated(load_intrinsics(), [SceneTag(1, 0.15, level)]), cv2.COLOR_BGR2GRAY
+    )
+    streaked = cv2.cvtColor(
+        simulated(load_intrinsics(), [SceneTag(1, 0.15, level)], Lighting(motion_px=8.0)),
+        cv2.COLOR_BGR2GRAY,
+    )
+    # a horizontal streak softens the tag's upright edges and leaves its level ones sharp
+    across = (
+        np.abs(np.diff(streaked.astype(float), axis=1)).max()
+        / np.abs(np.diff(sharp.astype(float), axis=1)).max()
+    )
+    along = (
+        np.abs(np.diff(streaked.astype(float), axis=0)).max()
+        / np.abs(np.diff(sharp.astype(float), axis=0)).max()
+    )
+    assert across < 0.4 and along > 0.8

@@ -3,12 +3,16 @@ simulator).
 
 The scene is a floor seen from the robot, with texture so a detector has
 something else to look at; each tag is its printed plate (the black 36h11
-square on a white quiet zone) projected through the pinhole camera. Blur,
-noise and lighting can be turned up to test what the detector survives.
+square on a white quiet zone) projected through the pinhole camera, then
+bent by the lens's distortion if the intrinsics have one. Focus blur, a
+motion streak, noise and lighting can be turned up to test what the detector
+survives.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -39,10 +43,15 @@ class SceneTag:
 
 @dataclass(frozen=True)
 class Lighting:
+    """What the light and the camera do to the picture, besides the lens's distortion (which
+    is the intrinsics')."""
+
     gain: float = 1.0  # scales the whole image (dim < 1 < bright)
-    blur_px: float = 0.0  # Gaussian sigma: focus or motion
+    blur_px: float = 0.0  # Gaussian sigma: focus
     noise: float = 0.0  # Gaussian sigma, grey levels
     seed: int = 0
+    motion_px: float = 0.0  # a straight motion blur this long ...
+    motion_deg: float = 0.0  # ... along this image direction (0: to the right, 90: down)
 
 
 def _background(camera: CameraIntrinsics, rng: np.random.Generator) -> np.ndarray:
@@ -55,11 +64,81 @@ def _background(camera: CameraIntrinsics, rng: np.random.Generator) -> np.ndarra
     return image + blobs
 
 
+def motion_kernel(length_px: float, direction_deg: float) -> np.ndarray:
+    """A straight streak of ``length_px`` along ``direction_deg``, antialiased, summing to 1."""
+    size = (int(np.ceil(length_px)) | 1) + 2
+    fine = 8
+    kernel = np.zeros((size * fine, size * fine), np.float64)
+    centre = (size * fine - 1) / 2
+    d = np.array([np.cos(np.radians(direction_deg)), np.sin(np.radians(direction_deg))])
+    ends = [centre - length_px * fine / 2 * d, centre + length_px * fine / 2 * d]
+    start, end = (tuple(int(v) for v in np.round(p * 16)) for p in ends)
+    cv2.line(kernel, start, end, 1.0, thickness=1, lineType=cv2.LINE_AA, shift=4)
+    kernel = cv2.resize(kernel, (size, size), interpolation=cv2.INTER_AREA)
+    return kernel / kernel.sum()
+
+
+@functools.lru_cache(maxsize=4)
+def _lens_maps(camera: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray, int]:
+    """For each pixel of the distorted image, where the pinhole (undistorted) picture has it,
+    and the margin (px) that picture needs around the frame to hold all of them."""
+    h, w = camera.height_px, camera.width_px
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    points = np.c_[u.ravel(), v.ravel()].reshape(-1, 1, 2)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-9)
+    ideal = cv2.undistortPoints(
+        points, camera.matrix, camera.distortion, None, None, camera.matrix, criteria=criteria
+    ).reshape(h, w, 2)
+    outside = max(
+        0.0,
+        -ideal[..., 0].min(),
+        -ideal[..., 1].min(),
+        ideal[..., 0].max() - (w - 1),
+        ideal[..., 1].max() - (h - 1),
+    )
+    margin = int(np.ceil(outside)) + 2
+    return (
+        (ideal[..., 0] + margin).astype(np.float32),
+        (ideal[..., 1] + margin).astype(np.float32),
+        margin,
+    )
+
+
+def _pinhole(camera: CameraIntrinsics) -> tuple[CameraIntrinsics, int]:
+    """The camera whose pinhole picture is drawn: the same one, or for a lens with distortion
+    one without it, its frame grown by the margin the lens reaches beyond."""
+    if not np.any(camera.distortion):
+        return camera, 0
+    margin = _lens_maps(camera)[2]
+    return (
+        dataclasses.replace(
+            camera,
+            width_px=camera.width_px + 2 * margin,
+            height_px=camera.height_px + 2 * margin,
+            cx_px=camera.cx_px + margin,
+            cy_px=camera.cy_px + margin,
+            distortion_coefficients=(0.0,) * len(camera.distortion_coefficients),
+        ),
+        margin,
+    )
+
+
+def _through_lens(image: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
+    """The pinhole picture (drawn by _pinhole's camera) as the lens bends it."""
+    if not np.any(camera.distortion):
+        return image
+    map_x, map_y, _ = _lens_maps(camera)
+    return cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
 def _finish(image: np.ndarray, lighting: Lighting, rng: np.random.Generator) -> np.ndarray:
-    """The lighting applied (gain, blur, then noise), as 8-bit BGR."""
+    """The lighting applied (gain, blur, motion, then noise), as 8-bit BGR."""
     image = image * lighting.gain
     if lighting.blur_px > 0:
         image = cv2.GaussianBlur(image, (0, 0), lighting.blur_px)
+    if lighting.motion_px > 0:
+        kernel = motion_kernel(lighting.motion_px, lighting.motion_deg)
+        image = cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_REPLICATE)
     if lighting.noise > 0:
         image = image + rng.normal(0.0, lighting.noise, image.shape)
     return cv2.cvtColor(np.clip(image, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
@@ -104,9 +183,11 @@ def _draw_quad(image: np.ndarray, plate: np.ndarray, pixels: np.ndarray, shade: 
 def render(
     camera: CameraIntrinsics, tags: list[SceneTag], lighting: Lighting = Lighting()
 ) -> np.ndarray:
-    """An 8-bit BGR image of the scene with the tags, as the camera would see it (no lens
-    distortion)."""
+    """An 8-bit BGR image of the scene with the tags, as the camera would see it, through its
+    lens's distortion (drawn through the pinhole, then bent: resampled once)."""
     rng = np.random.default_rng(lighting.seed)
+    lens = camera
+    camera, _ = _pinhole(lens)
     image = _background(camera, rng)
     for tag in sorted(tags, key=lambda t: -t.T_camera_tag[2, 3]):  # far ones first
         half = tag.size_m * (0.5 + QUIET_ZONE)
@@ -122,7 +203,7 @@ def render(
         # a plate facing the camera is lit fully
         shade = 0.75 + 0.25 * abs(float(tag.T_camera_tag[2, 2]))
         _draw_quad(image, plate_image(tag.tag_id), projected[:, :2] / projected[:, 2:], shade)
-    return _finish(image, lighting, rng)
+    return _finish(_through_lens(image, lens), lighting, rng)
 
 
 def look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray = UP) -> np.ndarray:
