@@ -286,7 +286,7 @@ def test_lens_distortion_is_taken_out_of_the_edges(wide_camera):
 # A real camera's faults at 2.5 m, each with its bound on one 0.15 m tag's position (mm, the
 # worst of four views turned by up to 40 degrees); the README's camera section lists them.
 CONDITIONS = {
-    "motion blur 6 px": (Faults(motion_px=6.0, motion_deg=10.0, noise=1.0), 5.0),
+    "motion blur 6 px": (Faults(motion_px=6.0, motion_deg=10.0, noise=1.0), 2.0),
     "dim (30 %) and noise 4": (Faults(gain=0.3, noise=4.0), 3.0),
     "JPEG 60": (Faults(noise=1.0, jpeg_quality=60), 2.0),
     "blur 1.5 px, noise 2, JPEG 80": (Faults(blur_px=1.5, noise=2.0, jpeg_quality=80), 3.0),

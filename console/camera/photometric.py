@@ -33,7 +33,7 @@ _MIN_CELL_PX = 2.5  # a tag this small has too few pixels per cell to fit
 @dataclass(frozen=True)
 class PatternFit:
     corners_px: np.ndarray  # (4, 2), the detector's order
-    blur_px: float  # the Gaussian sigma the image shows beyond the pixels' own area
+    blur_px: float  # the Gaussian's sigma (the mean of its axes') beyond the pixels' own area
     rms: float  # grey levels, of the fitted pixels
     pixels: int
 
@@ -130,11 +130,30 @@ def _corner_shifts(corners: np.ndarray, cells: np.ndarray, pixels: np.ndarray) -
     return np.stack([du @ dh, dv @ dh], axis=2)
 
 
-def _blurred(picture: np.ndarray, variance: float) -> np.ndarray:
-    if variance <= 1e-4:
+_SECOND_DIFFERENCES = (
+    np.array([[0.0, 0.0, 0.0], [1.0, -2.0, 1.0], [0.0, 0.0, 0.0]]),  # d2/dx2
+    np.array([[0.0, 1.0, 0.0], [0.0, -2.0, 0.0], [0.0, 1.0, 0.0]]),  # d2/dy2
+    np.array([[1.0, 0.0, -1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 1.0]]) / 4.0,  # d2/dxdy
+)
+
+
+def _blurred(picture: np.ndarray, covariance: np.ndarray) -> np.ndarray:
+    """The picture through a Gaussian of ``covariance`` (2x2, px^2): round for focus, long
+    along the travel for motion."""
+    eigenvalues = np.linalg.eigvalsh(covariance)
+    if eigenvalues.max() <= 1e-4:
         return picture
-    sigma = float(np.sqrt(variance))
-    return cv2.GaussianBlur(picture, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+    if abs(covariance[0, 1]) < 1e-6 and abs(covariance[0, 0] - covariance[1, 1]) < 1e-6:
+        sigma = float(np.sqrt(covariance[0, 0]))
+        return cv2.GaussianBlur(picture, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+    radius = int(np.ceil(3.0 * np.sqrt(eigenvalues.max())))
+    y, x = np.mgrid[-radius : radius + 1, -radius : radius + 1].astype(np.float64)
+    # a floor under the narrow axis: a sharp direction is a delta on the pixel grid
+    inverse = np.linalg.inv(covariance + np.eye(2) * 0.02)
+    kernel = np.exp(
+        -0.5 * (inverse[0, 0] * x * x + 2 * inverse[0, 1] * x * y + inverse[1, 1] * y * y)
+    )
+    return cv2.filter2D(picture, -1, kernel / kernel.sum(), borderType=cv2.BORDER_REFLECT)
 
 
 def fit_pattern(
@@ -160,7 +179,7 @@ def fit_pattern(
     image = gray[y0:y1, x0:x1].astype(np.float64)
     v, u = np.mgrid[y0:y1, x0:x1].astype(np.float64)
     pixels = np.c_[u.ravel(), v.ravel()]
-    variance = blur_px**2
+    covariance = np.eye(2) * blur_px**2  # the blur's, px^2
     contrast = brightness = None
     rms = np.inf
     # how the print moves in the image per unit move of each corner coordinate: from the
@@ -177,7 +196,7 @@ def fit_pattern(
     for _ in range(_ITERATIONS):
         H = _homography(corners)
         picture = model.render(H, box)
-        blurred = _blurred(picture, variance)
+        blurred = _blurred(picture, covariance)
         if contrast is None:  # the grey levels of black and white, by least squares
             design = np.c_[blurred.ravel()[inside], np.ones(len(target))]
             contrast, brightness = np.linalg.lstsq(design, target, rcond=None)[0]
@@ -188,12 +207,15 @@ def fit_pattern(
         rms = float(np.sqrt(np.mean(residual**2)))
         gy, gx = np.gradient(modelled)
         gx, gy = gx.ravel()[inside], gy.ravel()[inside]
-        J = np.empty((len(target), 11))
+        J = np.empty((len(target), 13))
         J[:, :8] = gx[:, None] * shift_x + gy[:, None] * shift_y  # d(model)/d(corner)
-        # the heat equation: d(blurred)/d(variance) = laplacian / 2
-        J[:, 8] = 0.5 * contrast * cv2.Laplacian(blurred, cv2.CV_64F, ksize=1).ravel()[inside]
-        J[:, 9] = blurred.ravel()[inside]
-        J[:, 10] = 1.0
+        # the heat equation: d(blurred)/d(covariance_ij) = d2(blurred)/dx_i dx_j / 2 (the
+        # off-diagonal entry counted twice)
+        for k, (weight, kernel) in enumerate(zip((0.5, 0.5, 1.0), _SECOND_DIFFERENCES)):
+            second = cv2.filter2D(blurred, -1, kernel, borderType=cv2.BORDER_REFLECT)
+            J[:, 8 + k] = weight * contrast * second.ravel()[inside]
+        J[:, 11] = blurred.ravel()[inside]
+        J[:, 12] = 1.0
         normal = J.T @ J
         normal[np.diag_indices_from(normal)] *= 1.0 + 1e-6
         try:
@@ -201,10 +223,18 @@ def fit_pattern(
         except np.linalg.LinAlgError:
             return None
         corners = corners + step[:8].reshape(4, 2)
-        variance = float(np.clip(variance + step[8], 0.0, _MAX_BLUR_PX**2))
-        contrast, brightness = contrast + step[9], brightness + step[10]
+        covariance = _covariance(covariance + np.array([[step[8], step[10]], [step[10], step[9]]]))
+        contrast, brightness = contrast + step[11], brightness + step[12]
         if not np.isfinite(corners).all() or np.abs(corners - start).max() > _MAX_MOVE_PX:
             return None
         if np.abs(step[:8]).max() < _CONVERGED_PX:
             break
-    return PatternFit(corners, float(np.sqrt(variance)), rms, len(target))
+    blur = float(np.sqrt(np.linalg.eigvalsh(covariance).mean()))
+    return PatternFit(corners, blur, rms, len(target))
+
+
+def _covariance(matrix: np.ndarray) -> np.ndarray:
+    """A blur's covariance kept a covariance: symmetric, its axes between 0 and _MAX_BLUR_PX."""
+    values, vectors = np.linalg.eigh(0.5 * (matrix + matrix.T))
+    values = np.clip(values, 0.0, _MAX_BLUR_PX**2)
+    return vectors @ np.diag(values) @ vectors.T
