@@ -19,6 +19,7 @@ import numpy as np
 
 from console.camera.detect import DICTIONARY
 from console.camera.intrinsics import CameraIntrinsics
+from console.camera.synthetic import motion_kernel
 from console.camera.tag_drawing import QUIET_ZONE
 
 BLACK, WHITE = 25.0, 225.0  # the print's grey levels under full light
@@ -159,8 +160,9 @@ def render(
         image = image * (1 - coverage) + 45.0 * coverage
     if faults.blur_px > 0:
         image = cv2.GaussianBlur(image, (0, 0), faults.blur_px)
-    if faults.motion_px > 0:
-        image = _motion_blur(image, faults.motion_px, faults.motion_deg)
+    if faults.motion_px > 0:  # the streak's kernel is the simulator's (a filter, not a renderer)
+        kernel = motion_kernel(faults.motion_px, faults.motion_deg)
+        image = cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_REPLICATE)
     image = image * faults.gain
     if faults.noise > 0:
         image = image + rng.normal(0.0, faults.noise, image.shape)
@@ -170,29 +172,6 @@ def render(
         ok, data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, faults.jpeg_quality])
         bgr = cv2.imdecode(data, cv2.IMREAD_COLOR)
     return bgr
-
-
-def _motion_blur(image: np.ndarray, length_px: float, direction_deg: float) -> np.ndarray:
-    """A straight motion blur: the mean along a line of ``length_px``, antialiased."""
-    size = int(np.ceil(length_px)) | 1
-    size += 2
-    fine = 8
-    kernel = np.zeros((size * fine, size * fine), np.float64)
-    c = (size * fine - 1) / 2
-    d = np.array([np.cos(np.radians(direction_deg)), np.sin(np.radians(direction_deg))])
-    half = length_px * fine / 2
-    start, end = c - half * d, c + half * d
-    cv2.line(
-        kernel,
-        tuple(np.round(start * 16).astype(int)),
-        tuple(np.round(end * 16).astype(int)),
-        1.0,
-        thickness=1,
-        lineType=cv2.LINE_AA,
-        shift=4,
-    )
-    kernel = cv2.resize(kernel, (size, size), interpolation=cv2.INTER_AREA)
-    return cv2.filter2D(image, -1, kernel / kernel.sum(), borderType=cv2.BORDER_REPLICATE)
 
 
 def facing(distance_m: float, tilt_deg: float = 0.0, yaw_deg: float = 0.0) -> np.ndarray:

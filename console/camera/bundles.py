@@ -13,7 +13,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from console.camera.detect import TagObservation, tag_corners_m
+from console.camera.detect import TagObservation, pose_from_rodrigues, tag_corners_m
 from console.camera.intrinsics import CameraIntrinsics
 from console.core.compensation import frame_in_link
 from console.core.model import TagPlate
@@ -43,13 +43,6 @@ def _as_main(observation: TagObservation, T_main_plate: np.ndarray, main: TagPla
         None if mirror is None else mirror @ T_plate_main,
         observation.mirror_apart_rad,
     )
-
-
-def _pose(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = cv2.Rodrigues(rvec)[0]
-    T[:3, 3] = np.ravel(tvec)
-    return T
 
 
 def _fit(usable, in_main, plates, main, camera) -> tuple[np.ndarray, np.ndarray] | None:
@@ -103,7 +96,7 @@ def _fit(usable, in_main, plates, main, camera) -> tuple[np.ndarray, np.ndarray]
         squared = np.sum((projected.reshape(-1, 2) - image_points) ** 2, axis=1)
         cost = float(np.sum(weights**2 * squared))
         if np.isfinite(cost) and cost < best_cost:
-            best, best_cost = _pose(rvec, tvec), cost
+            best, best_cost = pose_from_rodrigues(rvec, tvec), cost
             best_each = np.sqrt(squared.reshape(-1, 4).mean(axis=1))
     return None if best is None else (best, best_each)
 

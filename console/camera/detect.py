@@ -354,7 +354,7 @@ class TagDetector:
         return found
 
 
-def _transform(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+def pose_from_rodrigues(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     """T_camera_tag from solvePnP's rotation vector and translation."""
     T_camera_tag = np.eye(4)
     T_camera_tag[:3, :3] = cv2.Rodrigues(rvec)[0]
@@ -384,7 +384,7 @@ def tag_pose(
     errors = np.asarray(errors, dtype=float).ravel()
     if not found or len(errors) == 0:
         return None
-    poses = [_transform(r, t) for r, t in zip(rvecs, tvecs)]
+    poses = [pose_from_rodrigues(r, t) for r, t in zip(rvecs, tvecs)]
     order = np.argsort(np.where(np.isfinite(errors), errors, np.inf))
     best = int(order[0])
     if not (np.isfinite(errors[best]) and np.isfinite(poses[best]).all()):
