@@ -190,19 +190,20 @@ class ConsoleApp:
         update = self.camera.latest()
         tracked = attachment_at(update, now_s, lost_after_s)
         joints = None if reading is None else np.array(reading.joints.joints_rad)
+        estimate = None if update is None else update.estimate
+        image_recent = estimate is not None and now_s - estimate.at_s <= lost_after_s
+        # what a recent image said when it located nothing ("the reference tag ... is not in
+        # view"); an old one says nothing about now
+        why_unseen = estimate.sighting.problem if image_recent else None
         state = self.planner.tick(
             self.clock.now_s(),
             joints,
             None if reading is None else reading.age_s,
             solved_attachment(update, tracked),
             None if reading is None else reading.joints.lock_engaged,
+            why_unseen,
         )
-        estimate = None if update is None else update.estimate
-        camera_recent = (
-            estimate is not None
-            and estimate.T_base_camera is not None
-            and now_s - estimate.at_s <= lost_after_s
-        )
+        camera_recent = image_recent and estimate.T_base_camera is not None
         snapshot = ConsoleSnapshot(
             state,
             self.sensors.health(),

@@ -347,7 +347,11 @@ def test_frames_include_the_reference_tag_and_the_camera(shots):
 
 def test_tag_loss_shows_na_and_the_last_guidance_greyed(shots):
     shot = shots["tag_lost"]
-    assert not shot.state.guidance.live and "not in view" in shot.state.guidance.why_not_live
+    # the image's own reason: the reference tag is seen, the hammer's is not
+    why = shot.state.guidance.why_not_live
+    assert not shot.state.guidance.live and why == (
+        "the attachment is not located: no attachment tag in view"
+    ), why
     assert "N/A" in shot.text and "guidance paused" in shot.text
     assert shot.state.solution is None  # nothing live to draw from ...
     view = _view_pixels(shot)

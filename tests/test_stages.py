@@ -161,3 +161,14 @@ def test_planner_ticks_from_measurements_to_guidance(robot, hammer):
     high[2, 3] = 2.6
     out = planner.tick(2.0, STOWED, 0.01, seen(high), False)
     assert not out.guidance.live and "no base position can dock" in out.guidance.why_not_live
+    # nothing located: what the camera's image said is what the operator reads
+    why = "the reference tag on the quick-hitch is not in view"
+    unseen = planner.tick(3.0, STOWED, 0.01, None, False, why)
+    assert unseen.guidance.why_not_live == f"the attachment is not located: {why}"
+    assert planner.tick(4.0, STOWED, 0.01, None, False).guidance.why_not_live == (
+        "the attachment is not in view"  # no image to say more
+    )
+    # stale joints come first: without them nothing is placed, whatever the image says
+    assert planner.tick(5.0, STOWED, 2.0, None, False, why).guidance.why_not_live == (
+        "sensor data is stale"
+    )

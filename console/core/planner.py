@@ -108,9 +108,11 @@ class Planner:
         joints_age_s: float | None,
         seen: SolvedAttachment | None,
         lock_engaged: bool | None,
+        why_unseen: str | None = None,
     ) -> ConsoleState:
         """One tick: the joints as measured (and how old they are), the attachment as tracked and
-        solved, the lock switch."""
+        solved, the lock switch, and what the camera's last image said when it located nothing
+        (the operator is told that, not only that the attachment is not located)."""
         stale = (
             joints_rad is None
             or joints_age_s is None
@@ -148,6 +150,10 @@ class Planner:
             self._frozen = None
         if not guidance.live and solution is not None and solution.why_not is not None:
             guidance = replace(guidance, why_not_live=solution.why_not)
+        elif not guidance.live and seen is None and joints_rad is not None and why_unseen:
+            guidance = replace(
+                guidance, why_not_live=f"the attachment is not located: {why_unseen}"
+            )
         margin = None
         if guidance.live and T_hitch_tee is not None:
             # the quick-hitch edge (its lower seat), in {W}, then in {T}
