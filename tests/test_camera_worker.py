@@ -194,3 +194,30 @@ def test_a_worker_starved_outright_is_replaced_by_a_niced_one(robot, demo, monke
         assert os.getpriority(os.PRIO_PROCESS, worker._process.pid) == WORKER_NICE
     finally:
         worker.stop()
+
+
+def test_a_frame_in_flight_when_the_console_stops_fails_as_stopping(robot, demo):
+    """stop() on the console's thread while a frame is being worked out on the camera's: the
+    frame ends with RuntimeError (the pipeline's quiet case), never another error (it once
+    found the connection gone: AttributeError, a traceback in the log). The stop is made to
+    land exactly while the frame waits for its result."""
+    worker = CameraWorker(CAMERA_PIPELINE).start().setup(*_side_args(robot, demo))
+    job = next(iter(_jobs(demo, 45.0, 1)))
+    worker.process(job)  # ready, one frame done
+
+    class StopsWhileWaiting:
+        """The worker's connection, but the console stops while the frame waits on it."""
+
+        def __init__(self, real):
+            self.real = real
+
+        def poll(self, timeout):
+            worker.stop()
+            return True
+
+        def __getattr__(self, name):
+            return getattr(self.real, name)
+
+    worker._connection = StopsWhileWaiting(worker._connection)
+    with pytest.raises(RuntimeError, match="stopping"):
+        worker.process(job)

@@ -169,10 +169,11 @@ class CameraWorker:
         self._connection.send(self._args)
         return self
 
-    def _await_ready(self) -> None:
-        if not self._connection.poll(READY_TIMEOUT_S):
+    def _await_ready(self, connection: Connection | None = None) -> None:
+        connection = connection or self._connection
+        if not connection.poll(READY_TIMEOUT_S):
             raise TimeoutError(f"not ready within {READY_TIMEOUT_S:.0f} s")
-        answer = self._connection.recv()
+        answer = connection.recv()
         if not isinstance(answer, Ready):
             raise RuntimeError(answer.message if isinstance(answer, Failed) else repr(answer))
         self._ready = True
@@ -210,14 +211,19 @@ class CameraWorker:
             if time.monotonic() < self._next_start_s:
                 raise RuntimeError("the camera side is restarting")
             self.start()
+        # stop() on another thread may close and drop the connection meanwhile: this frame keeps
+        # its own reference, and a closed one fails as OSError (the worker is stopping)
+        connection = self._connection
         try:
+            if connection is None:
+                raise RuntimeError("the camera side is stopping")
             if not self._ready:
-                self._await_ready()
+                self._await_ready(connection)
             sent_s = time.monotonic()
-            self._connection.send(job)
-            if not self._connection.poll(RESULT_TIMEOUT_S):
+            connection.send(job)
+            if not connection.poll(RESULT_TIMEOUT_S):
                 raise TimeoutError(f"no result within {RESULT_TIMEOUT_S:.0f} s")
-            result = self._connection.recv()
+            result = connection.recv()
         except (EOFError, OSError, TimeoutError, RuntimeError) as exc:
             if self._stopping:
                 raise RuntimeError("the camera side is stopping") from None
