@@ -33,9 +33,9 @@ from console.core.transforms import inverse_transform  # noqa: E402
 from console.recording.simulate import (  # noqa: E402
     CAMERA,
     Timeline,
-    _lifted,
-    _pose,
+    base_pose,
     change_motion,
+    lifted_tee,
 )
 
 STAGES = ("initialization", "preparation", "range alignment", "angle alignment")
@@ -100,8 +100,8 @@ def run(step_s: float = 0.5) -> dict:
         frames = link_frames(robot.arm, motion.joints_rad[i])
         T_base_camera = frames[LINK_NAMES.index(mount.link)] @ frame_in_link(mount)
         T_camera_base = inverse_transform(T_base_camera)
-        T_world_base = _pose(*motion.base_xyyaw[i])
-        T_base_tee = inverse_transform(T_world_base) @ _lifted(
+        T_world_base = base_pose(*motion.base_xyyaw[i])
+        T_base_tee = inverse_transform(T_world_base) @ lifted_tee(
             motion.T_world_tee, geometry, float(motion.lift_rad[i])
         )
         T_base_hitch_link = frames[LINK_NAMES.index(robot.reference_tag.frame.link)]

@@ -382,8 +382,10 @@ def test_a_bundle_of_tags_is_one_pose(camera, hammer):
         scene = _bundle_scene(camera, bundle, T_camera_tee, hidden)
         image = render(camera, scene, Faults(noise=2.0, seed=k))
         seen = detect_tags(image, camera, {p.tag_id: p.size_m for p in bundle.tags})
-        pose = part_pose(seen, plates, bundle.tag, camera, settings.max_view_angle_rad)
-        assert pose is not None and pose.tag_id == bundle.tag.tag_id
+        posed = part_pose(seen, plates, bundle.tag, camera, settings.max_view_angle_rad)
+        assert posed is not None
+        pose, _ = posed
+        assert pose.tag_id == bundle.tag.tag_id
         usable = [o for o in seen if o.view_angle_rad <= settings.max_view_angle_rad]
         used.append(len(usable))
         if len(usable) > 1:

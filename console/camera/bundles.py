@@ -107,21 +107,9 @@ def part_pose(
     main: TagPlate,
     camera: CameraIntrinsics,
     max_view_angle_rad: float,
-) -> TagPose | None:
-    """The part's pose from its tags in one image, as its naming tag's TagPose; None if none of
-    them is usable (each then speaks for itself)."""
-    posed = part_pose_from(observations, plates, main, camera, max_view_angle_rad)
-    return None if posed is None else posed[0]
-
-
-def part_pose_from(
-    observations: list[TagObservation],
-    plates: dict[int, TagPlate],
-    main: TagPlate,
-    camera: CameraIntrinsics,
-    max_view_angle_rad: float,
 ) -> tuple[TagPose, tuple[int, ...]] | None:
-    """part_pose, and the ids of the tags it rests on."""
+    """The part's pose from its tags in one image, as its naming tag's TagPose, and the ids of
+    the tags it rests on; None if none of them is usable (each then speaks for itself)."""
     usable = [
         o
         for o in observations

@@ -6,7 +6,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from console.camera.bundles import part_pose_from
+from console.camera.bundles import part_pose
 from console.camera.detect import TagDetector, TagObservation, detect_tags
 from console.camera.intrinsics import CameraIntrinsics
 from console.core.model import Attachment, RobotModel
@@ -68,9 +68,7 @@ class AttachmentLocator:
         bundled: dict[int, tuple[int, ...]] = {}  # naming id -> every tag its pose rests on
         for part, seen in by_part.items():
             main = plates[tag_id_of(self.registry, part)]
-            posed = part_pose_from(
-                seen, plates, main, self.camera, self.tracking.max_view_angle_rad
-            )
+            posed = part_pose(seen, plates, main, self.camera, self.tracking.max_view_angle_rad)
             if posed is None:
                 poses += [_tag_pose(o) for o in seen]  # none usable: each says why
                 continue

@@ -82,7 +82,7 @@ def _waypoints(t: np.ndarray, times: list[float], values: np.ndarray) -> np.ndar
     return out
 
 
-def _pose(x: float, y: float, yaw: float) -> np.ndarray:
+def base_pose(x: float, y: float, yaw: float) -> np.ndarray:
     """A base pose on the floor: at (x, y), turned ``yaw`` about Z."""
     T_world_base = np.eye(4)
     T_world_base[:3, :3] = Rotation.from_euler("z", yaw).as_matrix()
@@ -132,7 +132,7 @@ def change_motion(
     base_xyyaw = _waypoints(t, [0.0, 0.45 * d, 0.75 * d, 0.9 * d, d], drive)
 
     # The plan for where the base really ends, then the operator's preparation and joint-4 turn.
-    T_base_tee = inverse_transform(_pose(*base_xyyaw[-1])) @ T_world_tee
+    T_base_tee = inverse_transform(base_pose(*base_xyyaw[-1])) @ T_world_tee
     plan = solve_docking_point(
         robot, hammer, ArmPlanePose(float(T_base_tee[0, 3]), float(T_base_tee[2, 3]), rz)
     )
@@ -210,7 +210,7 @@ def simulate(
 
     # The hammer's pose in the world as it is lifted about its support point.
     geometry = docking_geometry(robot, hammer, rz)
-    T_world_base = [_pose(*row) for row in base_xyyaw]
+    T_world_base = [base_pose(*row) for row in base_xyyaw]
     T_world_camera = look_at(CAMERA_POSITION_M, CAMERA_TARGET_M)
     locator = AttachmentLocator(
         robot, [hammer, load_attachment("grabber")], CAMERA, load_tracking()
@@ -249,7 +249,7 @@ def simulate(
             frames_now = link_frames(robot.arm, joints[i])
             T_base_world = inverse_transform(T_world_base[i])
             hidden = timeline.tag_hidden_s[0] <= at_s <= timeline.tag_hidden_s[1]
-            seen = [] if hidden else [(hammer, _lifted(T_world_tee, geometry, float(lift[i])))]
+            seen = [] if hidden else [(hammer, lifted_tee(T_world_tee, geometry, float(lift[i])))]
             tags = docking_scene(
                 robot,
                 joints[i],
@@ -294,7 +294,7 @@ def simulate(
     }
 
 
-def _lifted(T_world_tee: np.ndarray, geometry, lift_rad: float) -> np.ndarray:
+def lifted_tee(T_world_tee: np.ndarray, geometry, lift_rad: float) -> np.ndarray:
     """{T} in the world after turning by lift_rad about the support point, in its arm plane."""
     if lift_rad == 0.0:
         return T_world_tee
