@@ -392,18 +392,25 @@ def test_nothing_goes_out_on_any_kind_of_port(estimator, tmp_path):
     done = threading.Event()
 
     def serve() -> None:
-        conn, _ = server.accept()
-        conn.sendall(data)
-        conn.settimeout(0.1)
+        # every connection gets the stream: a reader that reconnects (its first attempt failed
+        # on a busy machine) is served again, not left waiting on a server that accepted once
+        server.settimeout(0.1)
         while not done.is_set():
             try:
-                chunk = conn.recv(4096)
+                conn, _ = server.accept()
             except TimeoutError:
                 continue
-            if not chunk:
-                break
-            received.extend(chunk)
-        conn.close()
+            conn.sendall(data)
+            conn.settimeout(0.1)
+            while not done.is_set():
+                try:
+                    chunk = conn.recv(4096)
+                except TimeoutError:
+                    continue
+                if not chunk:
+                    break
+                received.extend(chunk)
+            conn.close()
 
     thread = threading.Thread(target=serve, daemon=True)
     thread.start()
