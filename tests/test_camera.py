@@ -17,16 +17,16 @@ from console.camera.detect import detect_tags, tag_corners_m
 from console.camera.intrinsics import load_intrinsics
 from console.camera.locator import AttachmentLocator
 from console.camera.synthetic import Lighting, SceneTag, docking_scene, look_at, render
-from console.config import load_attachment, load_tracking
+from console.config import load_attachment, load_robot, load_tracking
 from console.core.compensation import frame_in_link, tee_in_base
+from console.core.cylinders import link_frames
 from console.core.kinematics import forward_kinematics
 from console.core.placement import tee_at_rest_in_world
 from console.core.tracking import TeeCandidates, TeeTracker, TrackState, rotation_angle_rad
 from console.core.transforms import inverse_transform, rpy_matrix
 
 PREPARATION = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
-TARGET = np.array([2.7, 0.15, 0.45])
-CLEAN = Lighting()  # between the quick-hitch and the hammer's tag
+CLEAN = Lighting()
 
 
 @pytest.fixture(scope="module")
@@ -44,9 +44,21 @@ def tee_pose(attachment, x=2.8, y=0.0, z=None):
     return T_base_tee
 
 
-def camera_at(distance_m, azimuth_deg, elevation=0.25):
+def camera_at(distance_m, azimuth_deg):
+    """A camera ``distance_m`` from the docking area, looking at it from the robot's own camera
+    ([camera_mount] on the turret, which the tags face) turned ``azimuth_deg`` about the
+    vertical."""
+    robot, hammer = load_robot(), load_attachment("breaker_hammer")
+    frames = link_frames(robot.arm, PREPARATION)  # the URDF's links: the turret is [1]
+    mount = frames[1] @ frame_in_link(robot.camera_mount)
+    # halfway between the quick-hitch's wedge tag and the hammer's tag
+    reference = frames[5] @ frame_in_link(robot.reference_tags[-1].frame)
+    target = (reference[:3, 3] + (tee_pose(hammer) @ frame_in_link(hammer.tag.frame))[:3, 3]) / 2
+    toward = mount[:3, 3] - target
     a = math.radians(azimuth_deg)
-    return look_at(TARGET + distance_m * np.array([math.sin(a), math.cos(a), elevation]), TARGET)
+    turn = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0, 0, 1]])
+    toward = turn @ toward / np.linalg.norm(toward)
+    return look_at(target + distance_m * toward, target)
 
 
 def truth(robot, T_base_tee):
@@ -73,22 +85,24 @@ def error_m(robot, setup, hammer, distance, azimuth, lighting=CLEAN):
 @pytest.mark.parametrize(
     ("lighting", "bounds_mm"),
     [
-        (Lighting(), {1.5: 8, 2.0: 10, 2.5: 10, 3.0: 25}),
-        (Lighting(noise=3.0, blur_px=0.8, gain=0.8), {1.5: 10, 2.0: 15, 2.5: 25, 3.0: 50}),
+        (Lighting(), {2.0: 10, 2.5: 10, 3.0: 25}),
+        (Lighting(noise=3.0, blur_px=0.8, gain=0.8), {2.0: 15, 2.5: 25, 3.0: 50}),
     ],
     ids=["clean", "blur-noise-dim"],
 )
 def test_tee_in_hitch_accuracy(robot, hammer, setup, lighting, bounds_mm):
-    """{T} in {W} after compensation, over distances and angles: the figures, and their bounds."""
+    """{T} in {W} after compensation, over distances and angles around the robot's own camera (the
+    turret camera is 2.6 m from the docking area; from 1.5 m its field does not hold the
+    quick-hitch's and the hammer's tags at once): the figures, and their bounds."""
     rows = []
     for distance, bound in bounds_mm.items():
         errors = [
             error_m(robot, setup, hammer, distance, az, dataclasses.replace(lighting, seed=i))[0]
-            for i, az in enumerate((-20, 0, 20))
+            for i, az in enumerate((-30, -20, -10))
         ]
         rows.append(f"{distance} m: " + ", ".join(f"{e * 1000:.1f}" for e in errors) + " mm")
         assert max(errors) * 1000 <= bound, rows[-1]
-    print("\n{T} position error at azimuth -20/0/20 deg:", "; ".join(rows))
+    print("\n{T} position error at azimuth -30/-20/-10 deg:", "; ".join(rows))
 
 
 def test_from_1_to_3_m_one_image_is_never_far_off(robot, hammer, setup):
@@ -172,16 +186,16 @@ def test_compensation_cancels_a_wrong_camera_mounting(robot, hammer, setup):
 def test_what_the_camera_sees_decides_what_it_says(robot, hammer, setup):
     camera, _, locator, grabber = setup
     T_base_tee = tee_pose(hammer)
-    T_base_camera = camera_at(2.0, 0)
+    T_base_camera = camera_at(2.0, -20)
     scene = docking_scene(robot, PREPARATION, [(hammer, T_base_tee)], T_base_camera)
-    reference, hammer_tag = scene
+    *references, hammer_tag = scene  # the quick-hitch's bundle, then the hammer's tag
 
     def look(tags):
         return locator.look(render(camera, tags)).sighting
 
     nothing = look([])
     assert nothing.T_hitch_tee is None and nothing.problem == "no tag in view"
-    only_reference = look([reference])
+    only_reference = look(references)
     assert (
         only_reference.T_hitch_tee is None and only_reference.problem == "no attachment tag in view"
     )
@@ -189,7 +203,7 @@ def test_what_the_camera_sees_decides_what_it_says(robot, hammer, setup):
     assert only_hammer.attachment == "breaker_hammer" and only_hammer.T_hitch_tee is None
     assert only_hammer.problem == "the reference tag on the quick-hitch is not in view"
     stranger = SceneTag(17, 0.15, hammer_tag.T_camera_tag @ _shift(0.0, 0.35))
-    with_stranger = look([reference, hammer_tag, stranger])
+    with_stranger = look([*references, hammer_tag, stranger])
     assert with_stranger.unknown_ids == (17,) and with_stranger.attachment == "breaker_hammer"
     assert with_stranger.T_hitch_tee is not None
     # two attachments: the one nearer the quick-hitch is the one to dock
@@ -216,12 +230,12 @@ def test_grazing_tags_are_not_used(robot, hammer, setup):
     T_base_tee = tee_pose(hammer)
 
     def look(azimuth_deg):
-        T_base_camera = camera_at(2.0, azimuth_deg, elevation=0.1)
+        T_base_camera = camera_at(3.0, azimuth_deg)
         return locator.look(
             render(camera, docking_scene(robot, PREPARATION, [(hammer, T_base_tee)], T_base_camera))
         )
 
-    grazing = look(78.0)
+    grazing = look(55.0)
     angles = {o.tag_id: o.view_angle_rad for o in grazing.observations}
     assert set(angles) == {robot.reference_tag.tag_id, hammer.tag.tag_id}  # both found ...
     assert min(angles.values()) > tracking.max_view_angle_rad  # ... beyond the limit
@@ -231,7 +245,7 @@ def test_grazing_tags_are_not_used(robot, hammer, setup):
         f"tag {tag_id} is seen at {math.degrees(angle):.0f} deg, too obliquely"
         for tag_id, angle in angles.items()
     )
-    assert look(50.0).sighting.T_hitch_tee is not None
+    assert look(-20.0).sighting.T_hitch_tee is not None
 
 
 def _tracker(tracking):
@@ -445,12 +459,13 @@ def test_locate_command(robot, hammer, setup, tmp_path, capsys):
         str(path),
         render(
             camera,
-            docking_scene(robot, PREPARATION, [(hammer, tee_pose(hammer))], camera_at(2.5, 0)),
+            docking_scene(robot, PREPARATION, [(hammer, tee_pose(hammer))], camera_at(2.5, -20)),
         ),
     )
     assert main(["locate", str(path), "--json"]) == 0
     record = json.loads(capsys.readouterr().out)
-    assert {t["id"]: t["part"] for t in record["tags"]} == {0: "reference", 1: "breaker_hammer"}
+    parts = {t["id"]: t["part"] for t in record["tags"]}
+    assert parts == {0: "reference", 5: "reference", 1: "breaker_hammer"}
     tee = record["tee_in_hitch"]
     assert tee["attachment"] == "breaker_hammer"
     np.testing.assert_allclose(tee["xyz_m"], truth(robot, tee_pose(hammer))[:3, 3], atol=0.01)
@@ -551,3 +566,35 @@ def test_the_image_says_what_the_panel_says(located, state, fresh, said, good):
     assert banner(_sighting(located), _tracked(TrackState(state)), fresh) == (said, good)
     problem = "the reference tag on the quick-hitch is not in view"
     assert banner(_sighting(False, problem), _tracked(TrackState(state)), fresh) == (problem, False)
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2], ids=["roll", "pitch", "yaw"])
+def test_a_camera_knocked_by_2_deg_on_the_robot_moves_tee_by_under_2_mm(robot, hammer, setup, axis):
+    """The camera where assets/robot.toml mounts it on the turret, at a moment of the simulated
+    change's preparation: knocked 2 deg about each of its axes, {T} in {W} (eq. 3) moves by
+    less than 2 mm, as the mounting pose is not in it."""
+    from console.recording.simulate import Timeline, base_pose, change_motion
+
+    camera, _, locator, _ = setup
+    motion = change_motion(robot, hammer, Timeline(), 100.0, np.random.default_rng(1))
+    i = int(round((motion.stage_starts_s[2] - 1.0) * 100))  # late in preparation
+    joints = motion.joints_rad[i]
+    T_base_tee = inverse_transform(base_pose(*motion.base_xyyaw[i])) @ motion.T_world_tee
+    frames = link_frames(robot.arm, joints)
+    T_base_mount = frames[1] @ frame_in_link(robot.camera_mount)
+    knock = np.eye(4)
+    knock[:3, :3] = rpy_matrix(*np.radians(np.eye(3)[axis] * 2.0))
+
+    def tee_in_hitch(T_base_camera):
+        scene = docking_scene(robot, joints, [(hammer, T_base_tee)], T_base_camera)
+        sighting = locator.look(render(camera, scene)).sighting
+        assert sighting.T_hitch_tee is not None, sighting.problem
+        return sighting.T_hitch_tee
+
+    as_mounted = tee_in_hitch(T_base_mount)
+    knocked = tee_in_hitch(T_base_mount @ knock)
+    truth_in_hitch = inverse_transform(forward_kinematics(robot.arm, joints)[5]) @ T_base_tee
+    moved_mm = 1000 * np.linalg.norm(knocked[:3, 3] - as_mounted[:3, 3])
+    print(f"\n2 deg knock about the camera's {'XYZ'[axis]}: {{T}} in {{W}} moved {moved_mm:.2f} mm")
+    assert moved_mm < 2.0
+    assert np.linalg.norm(as_mounted[:3, 3] - truth_in_hitch[:3, 3]) < 0.01

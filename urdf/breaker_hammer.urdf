@@ -67,7 +67,7 @@
   <joint name="breaker_hammer_tag_mount" type="fixed">
     <parent link="breaker_hammer_tee" />
     <child link="breaker_hammer_tag" />
-    <origin xyz="-0.188 -0.421 -0.154" rpy="3.14159265359 0 0" />
+    <origin xyz="-0.065 -0.697 -0.251" rpy="2.09439510239 0 -2.85361332701" />
   </joint>
   <link name="breaker_hammer_tag">
     <visual name="tag_tag_black">

@@ -200,6 +200,13 @@
       </geometry>
       <material name="tag_black" />
     </visual>
+    <visual name="quick_hitch_tag_white">
+      <origin xyz="0 0 0" rpy="0 0 0" />
+      <geometry>
+        <mesh filename="../meshes/robot/quick_hitch_tag_white.stl" />
+      </geometry>
+      <material name="tag_white" />
+    </visual>
   </link>
   <joint name="hitch_docking_spot_mount" type="fixed">
     <parent link="quick_hitch" />
@@ -210,7 +217,7 @@
   <joint name="reference_tag_mount" type="fixed">
     <parent link="quick_hitch" />
     <child link="reference_tag" />
-    <origin xyz="0.08 -0.13 -0.191" rpy="3.14159265359 0 0" />
+    <origin xyz="-0.272 -0.15 0" rpy="0 -1.57079632679 0" />
   </joint>
   <link name="reference_tag">
     <visual name="reference_tag_tag_black">

@@ -67,7 +67,7 @@
   <joint name="grabber_tag_mount" type="fixed">
     <parent link="grabber_tee" />
     <child link="grabber_tag" />
-    <origin xyz="-0.207 -0.382 -0.174" rpy="3.14159265359 0 0" />
+    <origin xyz="-0.128 -0.429 -0.254" rpy="2.35619449019 0 -2.96705972839" />
   </joint>
   <link name="grabber_tag">
     <visual name="tag_tag_black">

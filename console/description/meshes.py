@@ -181,7 +181,7 @@ def tag_plate(tag: TagPlate) -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
 
     The white border is the quiet zone a detector needs around the tag.
     """
-    border = tag.size_m * 0.2
+    border = tag.size_m * 0.2  # console.camera.tag_drawing.QUIET_ZONE
     white = trimesh.creation.box(
         extents=(tag.size_m + 2 * border, tag.size_m + 2 * border, 0.004),
         transform=_placed((0, 0, -0.002)),

@@ -23,8 +23,10 @@ from scipy.spatial.transform import Rotation
 
 from console.camera.intrinsics import CameraIntrinsics
 from console.camera.locator import AttachmentLocator
-from console.camera.synthetic import Lighting, docking_scene, look_at, render
+from console.camera.sightlines import Sightlines, plate_outline
+from console.camera.synthetic import Lighting, SceneTag, docking_scene, render
 from console.config import assets_dir, load_attachment, load_calibration, load_robot, load_tracking
+from console.core.compensation import frame_in_link
 from console.core.cylinders import link_frames
 from console.core.docking import ArmPlanePose, docking_geometry, lift_path, solve_docking_point
 from console.core.kinematics import inverse_kinematics
@@ -32,7 +34,8 @@ from console.core.model import LINK_NAMES
 from console.core.placement import base_target, tee_at_rest_in_world
 from console.core.sensing import JointEstimator
 from console.core.transforms import inverse_transform
-from console.description.build import ROBOT_URDF, repo_root
+from console.description.build import ROBOT_URDF, attachment_urdf_path, repo_root
+from console.description.urdf import CAMERA_LINK
 from console.recording.session import SessionWriter
 from console.sensors.simulator import Fault, FaultKind, Trajectory, frames_for, stream
 from console.sensors.wire import FrameParser
@@ -40,12 +43,9 @@ from console.sensors.wire import FrameParser
 # 2026-01-01T00:00:00Z: fixed, so a seed always gives the same file
 START_NS = 1_767_225_600_000_000_000
 STOWED = np.radians([0.0, 130.0, -105.0, -95.0, 50.0])
-# The simulated camera: 640 x 360 (small files), on a stand left of the change area, seeing both
-# tags.
+# The simulated camera: 640 x 360 (small files), on the robot where assets/robot.toml
+# [camera_mount] puts it.
 CAMERA = CameraIntrinsics(640, 360, 500.0, 500.0, 320.0, 180.0, (0.0,) * 5)
-# in the world: the attachment's {T} stands over the origin
-CAMERA_POSITION_M = np.array([0.9, 2.3, 1.0])
-CAMERA_TARGET_M = np.array([-0.25, 0.0, 0.55])
 JPEG_QUALITY = 80
 
 
@@ -211,7 +211,13 @@ def simulate(
     # The hammer's pose in the world as it is lifted about its support point.
     geometry = docking_geometry(robot, hammer, rz)
     T_world_base = [base_pose(*row) for row in base_xyyaw]
-    T_world_camera = look_at(CAMERA_POSITION_M, CAMERA_TARGET_M)
+    T_link_camera = frame_in_link(robot.camera_mount)
+    camera_link = LINK_NAMES.index(robot.camera_mount.link)
+    root = repo_root()
+    # what the arm and the hammer hide from the camera is left out of its images
+    sightlines = Sightlines(
+        root / ROBOT_URDF, {hammer.name: root / attachment_urdf_path(hammer.name)}, CAMERA_LINK
+    )
     locator = AttachmentLocator(
         robot, [hammer, load_attachment("grabber")], CAMERA, load_tracking()
     )
@@ -249,12 +255,16 @@ def simulate(
             frames_now = link_frames(robot.arm, joints[i])
             T_base_world = inverse_transform(T_world_base[i])
             hidden = timeline.tag_hidden_s[0] <= at_s <= timeline.tag_hidden_s[1]
-            seen = [] if hidden else [(hammer, lifted_tee(T_world_tee, geometry, float(lift[i])))]
-            tags = docking_scene(
-                robot,
+            T_base_tee = T_base_world @ lifted_tee(T_world_tee, geometry, float(lift[i]))
+            T_base_camera = frames_now[camera_link] @ T_link_camera
+            tags = in_sight(
+                docking_scene(
+                    robot, joints[i], [] if hidden else [(hammer, T_base_tee)], T_base_camera
+                ),
+                T_base_camera,
+                sightlines,
                 joints[i],
-                [(attachment, T_base_world @ T) for attachment, T in seen],
-                T_base_world @ T_world_camera,
+                {hammer.name: T_base_tee},
             )
             image = render(
                 CAMERA,
@@ -292,6 +302,28 @@ def simulate(
         "bytes": out.stat().st_size,
         "counters": parser.counters,
     }
+
+
+def in_sight(
+    tags: list[SceneTag],
+    T_base_camera: np.ndarray,
+    sightlines: Sightlines,
+    joints_rad: np.ndarray,
+    T_base_attachments: dict[str, np.ndarray],
+) -> list[SceneTag]:
+    """The tags of which the robot (at ``joints_rad``) and the attachments hide no corner of the
+    white plate: the simulator leaves a tag out whole rather than drawing it cut, as the detector
+    would not decode a tag with its quiet zone or a corner covered."""
+    if not tags:
+        return tags
+    outlines = [
+        (T_base_camera @ tag.T_camera_tag @ plate_outline(tag.size_m))[:3].T for tag in tags
+    ]
+    covered = sightlines.hidden(
+        joints_rad, T_base_attachments, T_base_camera[:3, 3], np.vstack(outlines)
+    )
+    covered = covered.reshape(len(tags), -1).any(axis=1)
+    return [tag for tag, out in zip(tags, covered) if not out]
 
 
 def lifted_tee(T_world_tee: np.ndarray, geometry, lift_rad: float) -> np.ndarray:
