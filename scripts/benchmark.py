@@ -152,31 +152,33 @@ def parse_rates() -> tuple[float, float]:
 
 
 def detection_times() -> tuple[float, float, float]:
-    """(ms for tag detection + PnP of one 1280 x 720 frame with both tags, the whole frame
-    searched; the same around the last frame's tags (a stream's usual frame); ms with cv2's
-    APRILTAG refinement), on one thread, the image decoded."""
+    """(ms for tag detection + PnP of one 1280 x 720 frame from the robot's own camera with every
+    tag (the quick-hitch's two and the hammer's), the whole frame searched; the same around the
+    last frame's tags (a stream's usual frame); ms with cv2's APRILTAG refinement), on one
+    thread, the image decoded."""
     import cv2
 
     from console.camera.detect import DICTIONARY, TagDetector, detect_tags
     from console.camera.intrinsics import load_intrinsics
-    from console.camera.synthetic import Lighting, docking_scene, look_at, render
+    from console.camera.synthetic import Lighting, docking_scene, render
+    from console.core.compensation import frame_in_link
+    from console.core.cylinders import link_frames
 
     robot, hammer = load_robot(), load_attachment("breaker_hammer")
     camera = load_intrinsics()
     T_base_tee = tee_at_rest_in_world(hammer)
     T_base_tee[:3, 3] = (2.8, 0.0, 0.485)
-    target = np.array([2.7, 0.15, 0.45])
-    view = look_at(target + 2.5 * np.array([0.0, 1.0, 0.25]), target)
     q = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
+    # where assets/robot.toml [camera_mount] puts the camera on the turret
+    view = link_frames(robot.arm, q)[1] @ frame_in_link(robot.camera_mount)
     image = render(
         camera,
         docking_scene(robot, q, [(hammer, T_base_tee)], view),
         Lighting(noise=2.0, blur_px=0.6),
     )
-    sizes = {
-        robot.reference_tag.tag_id: robot.reference_tag.size_m,
-        hammer.tag.tag_id: hammer.tag.size_m,
-    }
+    sizes = {plate.tag_id: plate.size_m for plate in (*robot.reference_tags, *hammer.tags)}
+    found = {d.tag_id for d in detect_tags(image, camera, sizes)}
+    assert found == set(sizes), f"the benchmark frame shows tags {found}, not {set(sizes)}"
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     whole = TagDetector(full_every=0)
