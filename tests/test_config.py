@@ -213,24 +213,8 @@ def test_the_quick_hitch_may_carry_a_bundle_of_tags(assets_copy):
     original = path.read_text()
     path.write_text(original + extra)
     robot = load_robot(path)
-    assert [p.tag_id for p in robot.reference_tags] == [0, 9]
+    assert [p.tag_id for p in robot.reference_tags] == [0, 5, 9]  # the shipped two, then this
     assert robot.reference_extra_tags[0].frame.link == robot.reference_tag.frame.link
     path.write_text(original + extra.replace("tag_id = 9", "tag_id = 0"))
     with pytest.raises(ConfigError, match="reference_extra_tags: tag ids must differ"):
         load_robot(path)
-
-
-def test_tag_views_from_the_robots_camera():
-    """scripts/tag_views.py: every tag and candidate face, each stage, a view angle and a share;
-    the shipped camera sees a face of the hammer's {T} (+Y) squarely through the whole change."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
-    import tag_views
-
-    result = tag_views.run(step_s=2.0)
-    stages = result["tags"]["breaker_hammer face +Y"]
-    assert set(stages) == set(tag_views.STAGES)
-    assert all(s["usable_share"] >= 0.9 for s in stages.values())
-    for stages in result["tags"].values():
-        for s in stages.values():
-            lo, mid, hi = s["view_deg_min_median_max"]
-            assert 0 <= lo <= mid <= hi <= 180 and 0 <= s["usable_share"] <= 1

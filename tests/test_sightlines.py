@@ -58,7 +58,14 @@ def test_the_shipped_tags_are_seen_through_the_change():
     alignment. The drive's first seconds, with the arm stowed in front of the camera, are not
     asked for."""
     result = tag_views.run(step_s=2.0)
+    assert set(result["attachments"]) == {"breaker_hammer", "grabber"}
     for name, tags in result["attachments"].items():
+        for stages in tags.values():
+            assert set(stages) == set(tag_views.STAGES)
+            for s in stages.values():
+                lo, mid, hi = s["view_deg_min_median_max"]
+                assert 0 <= lo <= mid <= hi <= 180
+                assert 0 <= s["usable_share"] <= 1 and 0 <= s["hidden_share"] <= 1
         for stage in tag_views.STAGES:
             reference = max(v[stage]["usable_share"] for k, v in tags.items() if "reference" in k)
             own = max(v[stage]["usable_share"] for k, v in tags.items() if "reference" not in k)
