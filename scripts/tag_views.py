@@ -4,8 +4,9 @@ body or the attachment hides it, for choosing where tags go (issue 17).
 
 For each attachment, its change is simulated; for the reference tags on the quick-hitch and
 each of the attachment's tags it gives the view angle (0 face on, 90 grazing) as min / median /
-max per stage, the share of the stage's frames in which the tag is usable (its corners in the
-image, within [tracking] max_view_angle_deg, and no mesh between them and the camera,
+max per stage, its pixels per cell, the share of the stage's frames in which the tag is usable
+(its plate in the image, within [tracking] max_view_angle_deg, at least MIN_CELL_PX pixels per
+cell in the simulated camera, and no mesh between its plate and the camera,
 console.camera.sightlines) and the share in which a mesh hides it, from the camera that
 assets/robot.toml [camera_mount] puts on the robot. Try a pose by editing the config, running
 ``python -m console.description`` (the meshes the sight lines go through) and this again. One
@@ -63,6 +64,28 @@ def in_image(points_camera: np.ndarray) -> bool:
     )
 
 
+# AprilTag 36h11 across its black square: 6 data cells and the border's 2
+CELLS_ACROSS = 8
+# below this many pixels per cell along the square's shortest edge the detector does not decode
+# the tag through the simulated camera's blur, noise and JPEG: seen in the demo, a tag at 2.2 px
+# per cell was missed, one at 2.6 found
+MIN_CELL_PX = 2.5
+
+
+def cell_px(T_camera_tag: np.ndarray, size_m: float) -> float:
+    """Pixels per cell along the black square's shortest projected edge in the simulated
+    camera."""
+    h = size_m / 2
+    square = np.array([[-h, -h, 0, 1], [h, -h, 0, 1], [h, h, 0, 1], [-h, h, 0, 1]]).T
+    in_camera = (T_camera_tag @ square)[:3]
+    if (in_camera[2] <= 0.05).any():
+        return 0.0
+    projected = CAMERA.matrix @ in_camera
+    corners = (projected[:2] / projected[2]).T
+    edges = np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)
+    return float(edges.min()) / CELLS_ACROSS
+
+
 def attachment_views(robot, name: str, sightlines: Sightlines, step_s: float) -> dict:
     """Per tag (the reference tags, then the attachment's), per stage: view angles, usable and
     hidden shares, along this attachment's simulated change."""
@@ -98,8 +121,15 @@ def attachment_views(robot, name: str, sightlines: Sightlines, step_s: float) ->
         for k, (_, plate) in enumerate(subjects):
             T_camera_tag = T_camera_base @ T_base_tags[k]
             angle = view_angle(T_camera_tag)
-            seen = in_image((T_camera_tag @ plate_outline(plate.size_m))[:3]) and angle <= max_view
-            rows[plate.tag_id][stage].append((angle, seen and not hidden[k].any(), hidden[k].any()))
+            cells = cell_px(T_camera_tag, plate.size_m)
+            seen = (
+                in_image((T_camera_tag @ plate_outline(plate.size_m))[:3])
+                and angle <= max_view
+                and cells >= MIN_CELL_PX
+            )
+            rows[plate.tag_id][stage].append(
+                (angle, seen and not hidden[k].any(), hidden[k].any(), cells)
+            )
     result = {}
     for part, plate in subjects:
         label = f"{'reference' if part == 'reference' else name} tag {plate.tag_id}"
@@ -107,11 +137,12 @@ def attachment_views(robot, name: str, sightlines: Sightlines, step_s: float) ->
         for k, samples in enumerate(rows[plate.tag_id]):
             if not samples:
                 continue
-            angles, usable, hidden_now = (np.array(column) for column in zip(*samples))
+            angles, usable, hidden_now, cells = (np.array(column) for column in zip(*samples))
             result[label][STAGES[k]] = {
                 "view_deg_min_median_max": [
                     round(math.degrees(f(angles)), 1) for f in (np.min, np.median, np.max)
                 ],
+                "cell_px_min_median": [round(float(f(cells)), 1) for f in (np.min, np.median)],
                 "usable_share": round(float(usable.mean()), 2),
                 "hidden_share": round(float(hidden_now.mean()), 2),
             }
@@ -147,18 +178,19 @@ def main() -> None:
     )
     for name, tags in result["attachments"].items():
         print(f"\n{name}'s change")
-        print(f"{'tag':28s}" + "".join(f"{s:>30s}" for s in STAGES))
+        print(f"{'tag':28s}" + "".join(f"{s:>36s}" for s in STAGES))
         for label, stages in tags.items():
             cells = []
             for s in STAGES:
                 row = stages.get(s)
                 if row is None:
-                    cells.append(f"{'-':>30s}")
+                    cells.append(f"{'-':>36s}")
                     continue
                 lo, mid, hi = row["view_deg_min_median_max"]
+                px = row["cell_px_min_median"][0]
                 cells.append(
-                    f"{lo:3.0f}/{mid:3.0f}/{hi:3.0f} ok {row['usable_share']:4.0%} "
-                    f"hid {row['hidden_share']:4.0%}".rjust(30)
+                    f"{lo:3.0f}/{mid:3.0f}/{hi:3.0f} {px:3.1f}px ok {row['usable_share']:4.0%} "
+                    f"hid {row['hidden_share']:4.0%}".rjust(36)
                 )
             print(f"{label:28s}" + "".join(cells))
 

@@ -337,19 +337,25 @@ def test_a_tag_partly_hidden_by_the_arm_gives_no_wrong_pose(camera):
     print("\narm across the tag:", outcomes)
 
 
+# A tag flat on the hammer's left side (the place of its tag before the shipped one moved onto a
+# wedge for the turret camera): the bundle tests' own part, whatever the config ships.
+FLAT_SIDE_M, FLAT_SIDE_RPY = (-0.188, -0.421, -0.154), (math.pi, 0.0, 0.0)
+
+
 def _bundle_hammer(hammer):
-    """The hammer with two more tags: one beside its own on the same face, one on a face at
-    right angles to it."""
+    """The hammer with its tag flat on its left side and two more: one beside it on the same
+    face, one on a face at right angles to it."""
     from console.core.model import MountedFrame, TagPlate
 
-    side = hammer.tag.frame
+    side = MountedFrame(hammer.tag.frame.link, FLAT_SIDE_M, FLAT_SIDE_RPY)
+    flat = dataclasses.replace(hammer.tag, frame=side)
     beside = TagPlate(
         7, 0.15, MountedFrame(side.link, (0.25, -0.35, side.position_m[2]), side.rpy_rad)
     )
     square = TagPlate(
         8, 0.15, MountedFrame(side.link, (-0.30, -0.30, 0.05), (math.pi / 2, 0.0, math.pi / 2))
     )
-    return dataclasses.replace(hammer, extra_tags=(beside, square))
+    return dataclasses.replace(hammer, tag=flat, extra_tags=(beside, square))
 
 
 def _bundle_scene(camera, attachment, T_camera_tee, hidden=()):
@@ -408,18 +414,26 @@ def test_a_bundle_of_tags_is_one_pose(camera, hammer):
 
 def test_the_quick_hitch_bundle_stands_in_for_a_hidden_reference_tag(camera, robot, hammer):
     """A second tag on the quick-hitch (robot.toml [[reference_extra_tags]]): with {R}'s own tag
-    hidden, the other gives {R}, and {T} in {W} (eq. 3) is as good as with {R}'s."""
+    hidden, the other gives {R}, and {T} in {W} (eq. 3) is as good as with {R}'s. The test's own
+    part: {R} flat on the left guide plate, a second tag beside it, the hammer's tag flat on its
+    left side, seen from a stand on the left (whatever the config ships)."""
     from console.camera.synthetic import docking_scene, look_at
     from console.core.kinematics import forward_kinematics
     from console.core.model import MountedFrame, TagPlate
     from console.core.placement import tee_at_rest_in_world
     from console.core.transforms import inverse_transform
 
-    reference = robot.reference_tag.frame
+    reference = MountedFrame(robot.reference_tag.frame.link, (0.08, -0.13, -0.191), FLAT_SIDE_RPY)
     second = TagPlate(
         9, 0.15, MountedFrame(reference.link, (0.30, -0.13, -0.19), reference.rpy_rad)
     )
-    bundled = dataclasses.replace(robot, reference_extra_tags=(second,))
+    bundled = dataclasses.replace(
+        robot,
+        reference_tag=dataclasses.replace(robot.reference_tag, frame=reference),
+        reference_extra_tags=(second,),
+    )
+    flat = MountedFrame(hammer.tag.frame.link, FLAT_SIDE_M, FLAT_SIDE_RPY)
+    hammer = dataclasses.replace(hammer, tag=dataclasses.replace(hammer.tag, frame=flat))
     joints = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
     T_base_tee = tee_at_rest_in_world(hammer)
     T_base_tee[:3, 3] = (2.8, 0.0, hammer.support_drop_m)

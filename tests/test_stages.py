@@ -90,6 +90,36 @@ def test_a_whole_change_goes_through_the_four_stages(robot, scene):
     )
 
 
+def test_the_lock_closing_ends_the_change_with_the_tag_hidden(robot, scene):
+    """In angle alignment the docked quick-hitch may cover the attachment's tag: the lock switch,
+    on a live link, still ends the change. Not on stale data, and not in an earlier stage."""
+    parked = _tee(scene.mid, 0.0, 0.0)
+    docked = scene.target.copy()
+    docked[3] += robot.hitch.reserve_angle_rad
+
+    def aligning():
+        machine = StageMachine(robot)
+        machine.update(scene.snapshot(0.0, parked, STOWED))
+        machine.update(scene.snapshot(1.0, parked, scene.target))
+        machine.update(scene.snapshot(2.0, parked, docked))
+        assert machine.stage is Stage.ANGLE_ALIGNMENT
+        return machine
+
+    machine = aligning()
+    hidden = machine.update(scene.snapshot(3.0, parked, docked, lost=True))
+    assert hidden.stage is Stage.ANGLE_ALIGNMENT and not hidden.live
+    done = machine.update(scene.snapshot(4.0, parked, docked, lock=True, lost=True))
+    assert done.stage is Stage.DONE
+    machine = aligning()
+    stale = machine.update(scene.snapshot(4.0, parked, docked, lock=True, lost=True, stale=True))
+    assert stale.stage is Stage.ANGLE_ALIGNMENT
+    early = StageMachine(robot)
+    early.update(scene.snapshot(0.0, parked, STOWED))
+    assert early.stage is Stage.PREPARATION
+    locked = early.update(scene.snapshot(1.0, parked, STOWED, lock=True, lost=True))
+    assert locked.stage is Stage.PREPARATION
+
+
 def test_hysteresis_and_going_back(robot, scene):
     tol = Tolerances()
     machine = StageMachine(robot, tol)

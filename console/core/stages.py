@@ -213,6 +213,11 @@ class StageMachine:
                     self.stage, m, self.tolerances, 1.0
                 ):
                     self._enter(STAGES[STAGES.index(self.stage) + 1], s.time_s)
+        elif self.stage is Stage.ANGLE_ALIGNMENT and s.joints_rad is not None and s.lock_engaged:
+            # The lock switch closing is the machine's own word that the change is made: at the
+            # very end the docked quick-hitch often covers the attachment's tag, and the sensor
+            # link, live, still says it.
+            self._enter(Stage.DONE, s.time_s)
         times = dict(self._spent)
         if self.stage is not Stage.DONE:
             times[self.stage] += s.time_s - self._entered_s

@@ -43,10 +43,15 @@ from console.sensors.wire import FrameParser
 # 2026-01-01T00:00:00Z: fixed, so a seed always gives the same file
 START_NS = 1_767_225_600_000_000_000
 STOWED = np.radians([0.0, 130.0, -105.0, -95.0, 50.0])
-# The simulated camera: 640 x 360 (small files), on the robot where assets/robot.toml
-# [camera_mount] puts it.
-CAMERA = CameraIntrinsics(640, 360, 500.0, 500.0, 320.0, 180.0, (0.0,) * 5)
-JPEG_QUALITY = 80
+# The simulated camera, on the robot where assets/robot.toml [camera_mount] puts it: 960 x 540
+# across 65 degrees. From the turret the tags are 2.5-3.5 m away: at 640 x 360 the quick-hitch's
+# wedge tag had 2.2 pixels per cell in angle alignment and was not decoded (the hammer's, at 2.6,
+# was; scripts/tag_views.py MIN_CELL_PX); 1280 x 720 would make the demo's images 4 times the
+# bytes of 640 x 360 (sensor noise does not compress), this 2.2 times.
+CAMERA = CameraIntrinsics(960, 540, 750.0, 750.0, 480.0, 270.0, (0.0,) * 5)
+# the demo ships in the repository (<= 10 MB, tests/test_recording.py): at 960 x 540 quality 80 was
+# 37 kB an image, 60 is 22 kB; the detector measured at quality 60: 0.5 mm (README, camera)
+JPEG_QUALITY = 60
 
 
 @dataclass(frozen=True)
