@@ -22,12 +22,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Protocol
 
-import numpy as np
-
 from console.config import ConsoleConfigs
 from console.core.planner import ConsoleState, Planner
 from console.core.stages import Stage
-from console.pipeline import CameraStage, attachment_at, solved_attachment
+from console.pipeline import CameraStage, plan_tick
 from console.reports import write_timing_report
 from console.sensors.source import SensorSource
 from console.snapshot import ConsoleSnapshot, PanelImage
@@ -185,24 +183,18 @@ class ConsoleApp:
     def tick(self, now_s: float) -> ConsoleSnapshot:
         """One planning step at ``now_s`` (the session's running clock: time.monotonic live)."""
         self._start_change_if_due()
-        lost_after_s = self.configs.tracking.lost_after_s
         reading = self.sensors.latest()
         update = self.camera.latest()
-        tracked = attachment_at(update, now_s, lost_after_s)
-        joints = None if reading is None else np.array(reading.joints.joints_rad)
-        estimate = None if update is None else update.estimate
-        image_recent = estimate is not None and now_s - estimate.at_s <= lost_after_s
-        # what a recent image said when it located nothing ("the reference tag ... is not in
-        # view"); an old one says nothing about now
-        why_unseen = estimate.sighting.problem if image_recent else None
-        state = self.planner.tick(
+        planned = plan_tick(
+            self.planner,
             self.clock.now_s(),
-            joints,
-            None if reading is None else reading.age_s,
-            solved_attachment(update, tracked),
-            None if reading is None else reading.joints.lock_engaged,
-            why_unseen,
+            now_s,
+            reading,
+            update,
+            self.configs.tracking.lost_after_s,
         )
+        state, tracked, image_recent = planned.state, planned.tracked, planned.image_recent
+        estimate = None if update is None else update.estimate
         camera_recent = image_recent and estimate.T_base_camera is not None
         snapshot = ConsoleSnapshot(
             state,

@@ -298,6 +298,21 @@ def _build_parser() -> argparse.ArgumentParser:
     info.add_argument("--json", action="store_true", help="one JSON object")
     info.set_defaults(run=_run_info)
 
+    export = commands.add_parser(
+        "export",
+        parents=[logs],
+        help="a recording with what the console showed, for Foxglove (the full /tf, the guidance)",
+    )
+    export.add_argument("recording", type=Path, metavar="FILE", help="an MCAP session recording")
+    export.add_argument(
+        "--foxglove",
+        type=Path,
+        required=True,
+        metavar="OUT",
+        help="the MCAP file to write: the raw topics and the console's reading of them",
+    )
+    export.set_defaults(run=_run_export)
+
     locate = commands.add_parser(
         "locate",
         parents=[logs],
@@ -633,6 +648,34 @@ def _run_info(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UsageError(f"cannot read {path}: {exc.strerror or exc}") from None
     print(json.dumps(record) if args.json else "\n".join(info_lines(record)))
+    return EXIT_OK
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    from console.recording.foxglove_view import export_foxglove
+    from console.recording.index import RecordingError
+    from console.recording.session import recording_problem
+
+    source, out = args.recording, args.foxglove
+    if not source.is_file():
+        raise UsageError(f"no recording at {source}")
+    problem = recording_problem(source)
+    if problem is not None:
+        raise UsageError(problem)
+    if out.resolve() == source.resolve():
+        raise UsageError(f"--foxglove {out}: the export would overwrite the recording it reads")
+    if not out.parent.is_dir():
+        raise UsageError(f"--foxglove {out}: no folder {out.parent}")
+    configs = _console_configs()
+    try:
+        counts = export_foxglove(source, out, configs)
+    except (RecordingError, ValueError) as exc:
+        raise UsageError(f"{source}: {exc}") from None
+    except OSError as exc:
+        raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
+    print(
+        f"wrote {out}: " + ", ".join(f"{topic} {count}" for topic, count in sorted(counts.items()))
+    )
     return EXIT_OK
 
 

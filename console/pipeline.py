@@ -36,10 +36,16 @@ from console.camera.intrinsics import CameraIntrinsics
 from console.camera.overlay import draw_guidance
 from console.camera.sources import CameraFrame, CameraSource, new_frames
 from console.core.model import Attachment, RobotModel
-from console.core.planner import DockingSolution, SolvedAttachment, solve_for_tee
+from console.core.planner import (
+    ConsoleState,
+    DockingSolution,
+    Planner,
+    SolvedAttachment,
+    solve_for_tee,
+)
 from console.core.stages import Stage
 from console.core.tracking import WAITING, TrackedPose, TrackingSettings, aged
-from console.sensors.source import SensorSource
+from console.sensors.source import SensorReading, SensorSource
 
 log = logging.getLogger(__name__)
 CAMERA_POLL_S = 0.005  # how often the camera stage looks for a new camera frame
@@ -217,3 +223,39 @@ def solved_attachment(update: CameraUpdate | None, tracked: TrackedPose) -> Solv
     if update is None or tracked.T_base_tee is None or update.solution is None:
         return None
     return SolvedAttachment(tracked.attachment, tracked.T_base_tee, update.solution)
+
+
+@dataclass(frozen=True)
+class PlannedTick:
+    state: ConsoleState
+    tracked: TrackedPose  # the attachment's track, aged to the tick
+    image_recent: bool  # the camera's last image is recent enough to speak for now
+
+
+def plan_tick(
+    planner: Planner,
+    time_s: float,
+    now_s: float,
+    reading: SensorReading | None,
+    update: CameraUpdate | None,
+    lost_after_s: float,
+) -> PlannedTick:
+    """One tick's planning from the latest sensor reading and camera update, the same live, in a
+    replay and offline (console.recording.derive): ``time_s`` the session's time for the stage
+    times, ``now_s`` the clock the camera's updates are stamped with."""
+    tracked = attachment_at(update, now_s, lost_after_s)
+    joints = None if reading is None else np.array(reading.joints.joints_rad)
+    estimate = None if update is None else update.estimate
+    image_recent = estimate is not None and now_s - estimate.at_s <= lost_after_s
+    # what a recent image said when it located nothing ("the reference tag ... is not in
+    # view"); an old one says nothing about now
+    why_unseen = estimate.sighting.problem if image_recent else None
+    state = planner.tick(
+        time_s,
+        joints,
+        None if reading is None else reading.age_s,
+        solved_attachment(update, tracked),
+        None if reading is None else reading.joints.lock_engaged,
+        why_unseen,
+    )
+    return PlannedTick(state, tracked, image_recent)

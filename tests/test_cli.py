@@ -430,6 +430,7 @@ def test_every_command_takes_a_log_level():
                 "record": ["--serial", "x", "--camera", "0", "--out", "x.mcap"],
                 "serve": ["--serial", "x", "--camera", "0"],
                 "info": ["x.mcap"],
+                "export": ["x.mcap", "--foxglove", "y.mcap"],
             }.get(name, [])
             + ["--log-level", "debug"]
         )

@@ -363,10 +363,12 @@ def read_session(path: Path) -> Session:
                 session.serial.append(
                     (item.log_time_ns, encoding.serial_bytes(item.encoding, item.data))
                 )
-            else:
+            elif item.encoding == encoding.JSON:
                 session.messages[item.topic].append(
                     (item.log_time_ns, encoding.json_message(item.data))
                 )
+            # other encodings: an export's derived topics (console.recording.foxglove_view),
+            # which nothing here reads
     return session
 
 

@@ -11,20 +11,16 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import viser
-from viser import transforms as vtf
 
 from console.core.compensation import reference_in_hitch
-from console.core.directions import Closeness, Move, closeness
+from console.core.directions import Closeness, Move
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import Attachment, RobotModel
 from console.core.placement import tee_at_rest_in_world
-from console.core.planner import DockingSolution
 from console.core.stages import (
-    ALIGNING,
     FROM_RANGE_ALIGNMENT,
     STAGES,
     TIMED_STAGES,
@@ -48,14 +44,18 @@ from console.view.camera_presets import (
     viewpoint,
 )
 from console.view.cues import Cue, CueState, cue_html, cue_state, cues
-from console.view.guidance_drawing import (
+from console.view.guidance_drawing import FloorBand, GhostRobot, Polyline, TeeMarker
+from console.view.guidance_geometry import (
     GREY_RGB,
-    FloorBand,
-    GhostRobot,
-    Polyline,
-    TeeMarker,
-    circle,
-    segments,
+    PATH_RGB,
+    SPHERE_RADIUS_M,
+    SPHERE_RGB,
+    TARGET_RGB,
+    TURN_RGB,
+    WIREFRAME_RGB,
+    HeldGuidance,
+    guidance_geometry,
+    in_force,
 )
 from console.view.guidance_panel import (
     STYLE_SHEET,
@@ -69,35 +69,10 @@ from console.view.robot_drawing import AttachmentDrawing, RobotDrawing
 from console.view.scene import configure_scene
 from console.view.session_time import clock_text
 
-WIREFRAME_RGB = (255, 255, 255)  # the paper's white assistance wireframe
-SPHERE_RGB = (160, 60, 220)  # the paper's purple spheres
-# wider than the arm at joints 3 and 4, so a sphere shows around the joint it waits for
-SPHERE_RADIUS_M = 0.09
-PATH_RGB = {
-    "hitch": (60, 200, 255),
-    "lift": (255, 220, 60),
-    "edge": (255, 120, 230),  # magenta: apart from the orange quick-hitch
-    "ellipse": (255, 60, 60),
-}
-TURN_RGB = (190, 255, 110)  # lime: apart from the yellow lift path beside it
-# A ring round each joint target, in the arm plane, wider than the arm: it shows when the joint
-# sits on the target (the sphere is then inside the arm), green on target, amber near.
-RING_RADIUS_M = 0.17
-TARGET_RGB = {
-    Closeness.ON_TARGET: (40, 200, 90),
-    Closeness.NEAR: (240, 170, 20),
-    Closeness.FAR: SPHERE_RGB,
-}
 CAMERA_PX, CAMERA_MARGIN_PX = 420, 12  # the camera window to start with (16:9 under its title)
 CUE_PRIORITY = (Cue.WARNING, Cue.LOCKED, Cue.STAGE_DONE)  # the one played when several come
 CONVERGENCE_S = 30.0  # the convergence plot's span
 CONVERGENCE_EVERY_S = 0.5  # how often it is sent (its points come at the panel's 10 Hz)
-TURN_RADIUS_M = 0.35
-# The alignment paths lie in the arm plane, inside the quick-hitch and the attachment (whose side
-# faces are within 0.2 m of it, assets/shapes), which would hide them. They are drawn on a plane
-# this far to the robot's right instead, the side the alignment view looks from: seen from there,
-# square to the arm plane, each line falls where it is in the plane, and nothing is in front of it.
-PATH_SIDE_OFFSET_M = 0.3
 # the parking place moving this far re-frames a following view (not every tracker wobble)
 REFRAME_M = 0.3
 NA = "N/A"
@@ -106,30 +81,6 @@ NA = "N/A"
 # (the stage, live or stale, the instruction, the link's state and counts, a number becoming N/A)
 # shows on the tick it happens.
 PANEL_REFRESH_S = 0.1
-
-
-def _arm_plane(points_xz: np.ndarray) -> np.ndarray:
-    """(x, z) of an arm plane as 3D points of its base frame."""
-    return np.c_[points_xz[:, 0], np.zeros(len(points_xz)), points_xz[:, 1]]
-
-
-def _transform(T_a_b: np.ndarray, p_b: np.ndarray) -> np.ndarray:
-    """Points (N, 3) of frame b in frame a."""
-    return p_b @ T_a_b[:3, :3].T + T_a_b[:3, 3]
-
-
-def _yaw(angle_rad: float) -> np.ndarray:
-    """A turn about Z, 4x4."""
-    return vtf.SE3.from_rotation(vtf.SO3.from_z_radians(angle_rad)).as_matrix()
-
-
-@dataclass(frozen=True)
-class HeldGuidance:
-    """The guidance of the last live tick: drawn greyed where it was while the data is lost."""
-
-    stage: Stage
-    solution: DockingSolution
-    T_base_tee: np.ndarray | None
 
 
 def _fmt(value: float | None, unit: str, scale: float = 1.0, digits: int = 1) -> str:
@@ -443,116 +394,57 @@ class ConsoleView:
             }
         )
 
-        solution = state.solution
-        if live:  # live guidance rests on a usable solution
-            self._held = HeldGuidance(stage, solution, T_base_tee)
-        elif solution is None and self._held is not None and self._held.stage is stage:
-            # The tag lost or the link stale: the last live guidance stays where it was, greyed
-            # (the world is anchored at the attachment, which has not moved), until the stage
-            # changes or the data returns.
-            solution, held_tee = self._held.solution, self._held.T_base_tee
+        self._held, solution, held_tee = in_force(
+            self._held, stage, live, state.solution, T_base_tee
+        )
+        if held_tee is not T_base_tee:
             self._p_world_tee = None if held_tee is None else (T_world_base @ held_tee)[:3, 3]
-        target = None
-        if solution is not None and solution.base_target.reachable:
-            target = solution.base_target
-        plan, goal_ik = (None, None) if target is None else (solution.plan, solution.ik)
-        T_world_target = None if target is None else T_world_base @ target.T_base_target
-        if T_world_target is not None:
-            self._T_world_target = T_world_target
-        footprint = None if target is None else _transform(T_world_base, target.footprint_m)
-        outline = None if footprint is None else segments(footprint, closed=True)
-        m = state.guidance.measures
-        parked = (
-            m is not None
-            and math.hypot(*m.base_offsets[:2]) <= self.tolerances.base_m
-            and abs(m.base_offsets[2]) <= self.tolerances.base_yaw_rad
-        )
-        self.wireframe.draw(None if parked and live else outline, live)
-        self.wireframe_on.draw(outline if parked and live else None, live)
-        initializing = target is not None and stage is Stage.INITIALIZATION
-        self.band.draw(
-            T_world_base @ _yaw(target.yaw_rad) if initializing else None,
-            target.band_x_m if initializing else None,
+        g = guidance_geometry(
+            self.robot,
+            self.tolerances,
+            stage,
             live,
+            state.guidance.measures,
+            solution,
+            T_world_base,
+            T_world_hitch,
+            self._p_world_tee,
         )
-        self.tee_marker.draw(self._p_world_tee if stage is Stage.INITIALIZATION else None, live)
-
-        preparing = (
-            target is not None
-            and stage is Stage.PREPARATION
-            and goal_ik is not None
-            and goal_ik.reachable
-        )
-        goal_joints = np.array(goal_ik.joints_rad) if preparing else None
+        if g.T_world_target is not None:
+            self._T_world_target = g.T_world_target
+        self.wireframe.draw(None if g.parked and live else g.wireframe, live)
+        self.wireframe_on.draw(g.wireframe if g.parked and live else None, live)
+        self.band.draw(g.T_world_band, g.band_x_m, live)
+        self.tee_marker.draw(g.tee_m, live)
+        preparing = g.spheres_m is not None
         if preparing:
-            goal = forward_kinematics(self.robot.arm, goal_joints)
-            for sphere, frame_name in zip(self.spheres, ("3", "4")):
-                centre = _transform(
-                    T_world_target, goal[FRAME_NAMES.index(frame_name), :3, 3][None, :]
-                )[0]
+            for sphere, centre in zip(self.spheres, g.spheres_m):
                 # viser's own check costs the tick ~20 us
                 if not np.array_equal(centre, sphere.position):
                     sphere.position = centre
-        measures = state.guidance.measures
-        tol = self.tolerances
         for k, (sphere, label, rings) in enumerate(
             zip(self.spheres, self.sphere_labels, self.rings)
         ):
             sphere.visible = label.visible = preparing
-            near = (
-                Closeness.FAR
-                if measures is None
-                else closeness(measures.sphere_errors_m[k], tol.sphere_m, tol.near_factor)
-            )
-            colour = TARGET_RGB[near] if live else GREY_RGB
+            near = g.sphere_closeness[k]
+            colour = g.sphere_rgb(k)
             if colour != self._sphere_rgb[k]:
                 sphere.color = colour
                 self._sphere_rgb[k] = colour
                 label.text = f"joint {k + 3} target" + (
                     f" ({near})" if live and near is not Closeness.FAR else ""
                 )
-            ring = None
-            if preparing:
-                ring = segments(
-                    circle(sphere.position, RING_RADIUS_M, T_world_target[:3, 1]), closed=True
-                )
-            shown = near if live else Closeness.FAR  # held: the one ring, greyed
-            for kind, polyline in rings.items():
-                polyline.draw(ring if kind is shown else None, live)
+            for kind, polyline in rings.items():  # held: the one ring, greyed
+                polyline.draw(g.rings[k] if kind is near else None, live)
         # a target, not a fact: live only
-        self.ghost.draw(T_world_target if preparing and live else None, goal_joints)
-
-        paths = {name: None for name in self.paths}
-        aligning = target is not None and stage in ALIGNING and plan is not None
-        # to {B*}'s right
-        aside = None if T_world_target is None else -PATH_SIDE_OFFSET_M * T_world_target[:3, 1]
-        if aligning:
-            for name, xz in (
-                ("hitch", plan.hitch_path_m),
-                ("lift", plan.lift_path_m),
-                ("edge", plan.edge_arc_m),
-                ("ellipse", plan.collision_ellipse_m),
-            ):
-                points = _transform(T_world_target, _arm_plane(xz)) + aside
-                paths[name] = segments(points, closed=name == "ellipse")
-        for name, line_segments in paths.items():
+        self.ghost.draw(g.T_world_target if preparing and live else None, g.goal_joints_rad)
+        for name, line_segments in g.paths.items():
             self.paths[name].draw(line_segments, live)
-        turning = aligning and measures is not None
-        if turning:  # the joint-4 turn still to go: {W}'s X axis round to {T}'s
-            angle_left = measures.angle_left_rad
-            arc = circle(
-                T_world_hitch[:3, 3] + aside,
-                TURN_RADIUS_M,
-                T_world_hitch[:3, 2],
-                T_world_hitch[:3, 0],
-                angle_left,
-                32,
-            )
-            self.turn.draw(segments(arc), live)
-            self.turn_label.position = arc[-1]
-            self.turn_label.text = f"turn joint 4: {math.degrees(angle_left):.1f}°"
-        else:
-            self.turn.draw(None, live)
+        turning = g.turn is not None
+        self.turn.draw(g.turn, live)
+        if turning:
+            self.turn_label.position = g.turn[-1, 1]
+            self.turn_label.text = f"turn joint 4: {math.degrees(g.angle_left_rad):.1f}°"
         self.turn_label.visible = turning
 
     def _draw_guidance(self, snapshot: ConsoleSnapshot) -> None:

@@ -8,16 +8,13 @@ or unchanged points (SPEC 7).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import viser
 
 from console.description.build import ROBOT_URDF, repo_root
+from console.view.guidance_geometry import GREY_RGB, circle, segments
 from console.view.robot_drawing import JointPoser, load_urdf, set_pose
 
-# guidance drawn greyed out when the data is not live: a slate, apart from the floor grid's greys
-GREY_RGB = (150, 140, 185)
 BAND_RGB = (80, 235, 140)  # the Figure 7 band: where {T} must lie ahead of the base
 BAND_OPACITY = 0.5
 # visual only: wide enough to show on both sides of an attachment lying in it
@@ -31,36 +28,6 @@ GHOST_RGBA = (
     1.0,
     0.25,
 )  # translucent pale blue: apart from the purple spheres and the blue arm
-
-
-def segments(points: np.ndarray, closed: bool = False) -> np.ndarray:
-    """A polyline (N, 3) as line segments (N - 1 or N, 2, 3)."""
-    ends = np.roll(points, -1, axis=0) if closed else points[1:]
-    starts = points if closed else points[:-1]
-    return np.stack([starts, ends], axis=1).astype(np.float32)
-
-
-def circle(
-    centre: np.ndarray,
-    radius_m: float,
-    normal: np.ndarray,
-    start: np.ndarray | None = None,
-    sweep_rad: float = 2 * math.pi,
-    points: int = 48,
-) -> np.ndarray:
-    """Points (points, 3) on a circle (or an arc of ``sweep_rad`` from direction ``start``) about
-    ``normal``."""
-    n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
-    u = (
-        np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-        if start is None
-        else np.asarray(start, float)
-    )
-    u = u - (u @ n) * n
-    u /= np.linalg.norm(u)
-    v = np.cross(n, u)
-    t = np.linspace(0.0, sweep_rad, points)
-    return np.asarray(centre) + radius_m * (np.outer(np.cos(t), u) + np.outer(np.sin(t), v))
 
 
 class Polyline:

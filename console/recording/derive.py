@@ -1,0 +1,172 @@
+"""The console's reading of a recording, offline: what it would have shown at each sensor frame.
+
+A recording's raw data (the serial bytes and the camera images) go through
+the same steps as in the console, in log-time order: the wire-format parser
+and the joint estimator for each sensor frame, the camera's pipeline
+(estimate, track, docking solve) for each image, and the planner's tick
+(console.pipeline.plan_tick) at each sensor frame. Nothing here waits for a
+clock: a recording is read as fast as the steps run. ``export`` writes what
+this yields as Foxglove's and ROS's messages; replaying a file in the
+console never reads them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from console.camera.estimator import CameraJob
+from console.camera.intrinsics import CameraIntrinsics
+from console.config import ConsoleConfigs
+from console.core.cylinders import link_frames
+from console.core.placement import tee_at_rest_in_world
+from console.core.planner import ConsoleState, Planner
+from console.core.sensing import JointState
+from console.core.transforms import inverse_transform
+from console.pipeline import CameraPipeline, CameraUpdate, plan_tick
+from console.recording import encoding, schemas
+from console.recording.index import Item, RecordingIndex, messages
+from console.recording.session import recording_intrinsics
+from console.sensors.source import SensorReading
+from console.sensors.wire import FrameParser
+
+
+@dataclass(frozen=True)
+class DerivedTick:
+    """The console's state at one sensor frame of a recording, and where things were."""
+
+    time_ns: int  # the frame's log time
+    joints: JointState  # as decoded from this frame
+    state: ConsoleState
+    # the world as the console's view anchors it: the floor under the attachment at rest, so the
+    # attachment stays still while the base drives up (the base at the origin until it is seen)
+    T_world_base: np.ndarray
+    # (6, 4, 4): base_link .. quick_hitch at this frame's joints (the last valid ones where a
+    # joint is invalid)
+    T_base_links: np.ndarray
+    T_base_camera: np.ndarray | None  # {C} through the reference tag, from a recent image
+    image_index: int | None  # the last camera image worked out, counted from 0
+
+
+class _ReadingClock:
+    """The latest decoded sensor frame, aged at each tick (the sensor source's job live)."""
+
+    def __init__(self) -> None:
+        self.joints: JointState | None = None
+        self.received_s = 0.0
+
+    def reading(self, now_s: float) -> SensorReading | None:
+        if self.joints is None:
+            return None
+        return SensorReading(self.joints, self.received_s, now_s - self.received_s)
+
+
+class OfflineConsole:
+    """The console's steps fed a recording's messages one at a time, in log-time order."""
+
+    def __init__(
+        self, configs: ConsoleConfigs, intrinsics: CameraIntrinsics, start_ns: int
+    ) -> None:
+        self.configs, self.start_ns = configs, start_ns
+        self._pipeline = CameraPipeline(
+            configs.robot, configs.attachments, intrinsics, configs.tracking
+        )
+        self._planner = Planner(configs.robot, configs.attachments, configs.tolerances)
+        self._parser = FrameParser()
+        self._latest = _ReadingClock()
+        self._update: CameraUpdate | None = None
+        self._state: ConsoleState | None = None
+        self._T_world_base = np.eye(4)
+        self._T_base_links = link_frames(
+            configs.robot.arm, np.zeros(len(configs.robot.joint_ranges))
+        )
+        self._images = 0
+
+    def feed(self, item: Item) -> list[DerivedTick]:
+        """A serial or camera message in: the ticks of the sensor frames it completes (none for
+        an image, which is worked out for the ticks after it; none for another topic)."""
+        now_s = (item.log_time_ns - self.start_ns) / 1e9
+        configs = self.configs
+        if item.topic == schemas.IMAGE:
+            reading = self._latest.reading(now_s)
+            fresh = reading is not None and reading.age_s <= configs.tolerances.stale_after_s
+            job = CameraJob(
+                self._images,
+                now_s,
+                None,
+                encoding.image_jpeg(item.encoding, item.data),
+                np.array(reading.joints.joints_rad) if fresh else None,
+                0,
+                None if self._state is None else self._state.guidance.stage,
+            )
+            self._update = self._pipeline.process(job)
+            self._images += 1
+            return []
+        if item.topic != schemas.SERIAL:
+            return []
+        ticks = []
+        for frame in self._parser.feed(encoding.serial_bytes(item.encoding, item.data)):
+            self._latest.joints = configs.estimator.estimate(frame)
+            self._latest.received_s = now_s
+            planned = plan_tick(
+                self._planner,
+                now_s,
+                now_s,
+                self._latest.reading(now_s),
+                self._update,
+                configs.tracking.lost_after_s,
+            )
+            state = self._state = planned.state
+            if state.T_base_tee is not None and state.attachment in configs.attachments:
+                T_world_tee = tee_at_rest_in_world(configs.attachments[state.attachment])
+                self._T_world_base = T_world_tee @ inverse_transform(state.T_base_tee)
+            joints = np.asarray(self._latest.joints.joints_rad, dtype=float)
+            if np.isfinite(joints).all():  # an invalid joint: the arm where it last was
+                self._T_base_links = link_frames(configs.robot.arm, joints)
+            estimate = None if self._update is None else self._update.estimate
+            camera_recent = planned.image_recent and estimate.T_base_camera is not None
+            ticks.append(
+                DerivedTick(
+                    item.log_time_ns,
+                    self._latest.joints,
+                    state,
+                    self._T_world_base,
+                    self._T_base_links,
+                    estimate.T_base_camera if camera_recent else None,
+                    None if self._update is None else self._images - 1,
+                )
+            )
+        return ticks
+
+
+def console_ticks(
+    index: RecordingIndex,
+    configs: ConsoleConfigs,
+    intrinsics: CameraIntrinsics | None = None,
+) -> Iterator[DerivedTick]:
+    """Each sensor frame of the recording with the console's state after it. The camera's
+    intrinsics are the recording's own calibration (or ``intrinsics``)."""
+    console = OfflineConsole(configs, camera_of(index, intrinsics), index.start_ns)
+    with index.path.open("rb") as f:
+        for item in messages(f, index, [schemas.SERIAL, schemas.IMAGE]):
+            yield from console.feed(item)
+
+
+def camera_of(
+    index: RecordingIndex, intrinsics: CameraIntrinsics | None = None
+) -> CameraIntrinsics:
+    """``intrinsics``, or the recording's own calibration; ValueError where it has none."""
+    intrinsics = intrinsics or recording_intrinsics(index)
+    if intrinsics is None:
+        raise ValueError(f"{index.path}: no camera calibration in the recording")
+    return intrinsics
+
+
+def derived_ticks(path: Path, configs: ConsoleConfigs) -> Iterator[DerivedTick]:
+    """console_ticks of the recording at ``path``."""
+    from console.recording.index import open_index
+
+    return console_ticks(open_index(path), configs)

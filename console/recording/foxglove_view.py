@@ -1,0 +1,477 @@
+"""A recording as Foxglove shows it: the console's own reading of it (console.recording.derive)
+written as Foxglove's messages beside the raw data, so the file opened in Foxglove shows what the
+console showed.
+
+The topics, all in protobuf with Foxglove's schemas (foxglove-schemas-protobuf) unless said:
+
+- ``/tf`` (foxglove.FrameTransforms) at the sensor's rate: ``world`` (the floor under the
+  attachment at rest, the console's own world) -> ``base_link`` (the base driving up), every
+  link of the URDF from the joints, ``hitch_docking_spot`` {W}, ``reference_tag`` {R},
+  ``camera`` {C} and the attachment's {T} (``<name>_tee``), so every message's ``frame_id``
+  resolves;
+- ``/joint_states`` (foxglove.JointStates) at the sensor's rate, by the URDF's joint names;
+- ``/scene/models`` (foxglove.SceneUpdate), once: the robot's and the attachment's meshes (the
+  URDF's, as glTF), each locked to its link's frame: the robot moves with ``/tf``, no URDF needed;
+- ``/guidance/scene`` (foxglove.SceneUpdate) at the panel's 10 Hz: the assistance wireframe, the
+  joint 3/4 targets, the paths, the joint-4 turn and {T}'s marker in the console's colours, grey
+  while held (console/view/guidance_geometry.py: the shapes the console's view draws);
+- ``/guidance/log`` (foxglove.Log): the stage, its instruction and whether the guidance is live,
+  each time one changes;
+- ``/guidance/numbers`` (JSON, console.GuidanceNumbers) at 10 Hz: the stage's numbers, for plots.
+
+The raw topics are copied as they are; the recording's own ``/tf`` (the arm's links at the
+camera's rate) gives way to the complete one. Replaying the file in the console reads only the
+raw topics.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+import yourdfpy
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.JointState_pb2 import JointState as FoxgloveJoint
+from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.ModelPrimitive_pb2 import ModelPrimitive
+from foxglove_schemas_protobuf.Point3_pb2 import Point3
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.message import Message
+from mcap.writer import Writer
+from scipy.spatial.transform import Rotation
+
+from console import __version__
+from console.config import ConsoleConfigs
+from console.core.compensation import frame_in_link
+from console.core.directions import Closeness
+from console.core.kinematics import FRAME_NAMES, forward_kinematics
+from console.core.model import JOINT_NAMES, LINK_NAMES, Attachment, RobotModel
+from console.core.placement import tee_at_rest_in_world
+from console.core.stages import Stage
+from console.description.build import ROBOT_URDF, attachment_urdf_path, repo_root
+from console.description.urdf import (
+    CAMERA_LINK,
+    HITCH_LINK,
+    REFERENCE_TAG_LINK,
+    attachment_frames,
+)
+from console.recording import encoding, schemas
+from console.recording.derive import DerivedTick, OfflineConsole, camera_of
+from console.recording.index import messages, open_index
+from console.view.guidance_geometry import (
+    GREY_RGB,
+    PATH_RGB,
+    SPHERE_RADIUS_M,
+    TARGET_RGB,
+    TURN_RGB,
+    WIREFRAME_RGB,
+    GuidanceGeometry,
+    HeldGuidance,
+    guidance_geometry,
+    in_force,
+)
+
+WORLD = "world"
+TF = "/tf"
+JOINT_STATES = "/joint_states"
+MODELS = "/scene/models"
+GUIDANCE = "/guidance/scene"
+GUIDANCE_LOG = "/guidance/log"
+GUIDANCE_NUMBERS = "/guidance/numbers"
+# the console's panel refreshes its numbers 10 times a second (console_view.PANEL_REFRESH_S)
+GUIDANCE_EVERY_NS = 100_000_000
+TEE_MARKER_RGB = (255, 90, 170)  # console/view/guidance_drawing.py's
+LINE_THICKNESS_PX = 3.0
+
+NUMBERS_SCHEMA = {
+    "type": "object",
+    "title": "console.GuidanceNumbers",
+    "description": "The stage's numbers as the console's panel shows them (SI units)",
+    "properties": {
+        "timestamp": {"type": "object"},
+        "stage": {"type": "string"},
+        "live": {"type": "boolean"},
+        "why_not_live": {"type": ["string", "null"]},
+        "instruction": {"type": "string"},
+        "moves": {"type": "array", "items": {"type": "string"}},
+        "base_offsets_m_m_rad": {"type": ["array", "null"], "items": {"type": "number"}},
+        "sphere_errors_m": {"type": ["array", "null"], "items": {"type": "number"}},
+        "hitch_tee_distance_m": {"type": ["number", "null"]},
+        "angle_left_rad": {"type": ["number", "null"]},
+        "collision_margin_m": {"type": ["number", "null"]},
+    },
+}
+
+
+def _quaternion(rotation: np.ndarray) -> Quaternion:
+    x, y, z, w = Rotation.from_matrix(rotation).as_quat()
+    return Quaternion(x=float(x), y=float(y), z=float(z), w=float(w))
+
+
+def _pose(T: np.ndarray) -> Pose:
+    return Pose(
+        position=Vector3(**dict(zip("xyz", map(float, T[:3, 3])))),
+        orientation=_quaternion(T[:3, :3]),
+    )
+
+
+def _colour(rgb: tuple[int, int, int] | tuple[float, ...], alpha: float = 1.0) -> Color:
+    if all(isinstance(c, int) for c in rgb):
+        r, g, b = (c / 255.0 for c in rgb)
+    else:
+        r, g, b = rgb[:3]
+        alpha = rgb[3] if len(rgb) > 3 else alpha
+    return Color(r=r, g=g, b=b, a=alpha)
+
+
+def _transform(time_ns: int, parent: str, child: str, T_parent_child: np.ndarray) -> FrameTransform:
+    frame = FrameTransform(
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=Vector3(**dict(zip("xyz", map(float, T_parent_child[:3, 3])))),
+        rotation=_quaternion(T_parent_child[:3, :3]),
+    )
+    frame.timestamp.FromNanoseconds(time_ns)
+    return frame
+
+
+def frame_transforms(
+    tick: DerivedTick, robot: RobotModel, attachments: dict[str, Attachment], shown: str
+) -> FrameTransforms:
+    """The whole tree at this tick: world -> base_link -> ... -> quick_hitch, {W}, {R}, {C}, and
+    the attachment's {T} (``shown``'s: the one the console draws) at rest in the world, where the
+    console's world puts it."""
+    t = tick.time_ns
+    links = tick.T_base_links
+    frames = [_transform(t, WORLD, LINK_NAMES[0], tick.T_world_base)]
+    for k in range(1, len(LINK_NAMES)):
+        frames.append(
+            _transform(t, LINK_NAMES[k - 1], LINK_NAMES[k], np.linalg.inv(links[k - 1]) @ links[k])
+        )
+    T_hitch_link_w = np.eye(4)
+    T_hitch_link_w[:3, 3] = (robot.arm.wx_m, -robot.arm.wy_m, 0.0)
+    frames.append(_transform(t, LINK_NAMES[5], HITCH_LINK, T_hitch_link_w))
+    reference = robot.reference_tag.frame
+    frames.append(_transform(t, reference.link, REFERENCE_TAG_LINK, frame_in_link(reference)))
+    mount = robot.camera_mount
+    frames.append(_transform(t, mount.link, CAMERA_LINK, frame_in_link(mount)))
+    tee = attachment_frames(shown)["tee"]
+    frames.append(_transform(t, WORLD, tee, tee_at_rest_in_world(attachments[shown])))
+    return FrameTransforms(transforms=frames)
+
+
+def joint_states(tick: DerivedTick) -> JointStates:
+    """The joints by the URDF's names; an invalid joint is left out (NaN is not a position)."""
+    message = JointStates(
+        joints=[
+            FoxgloveJoint(name=name, position=float(angle))
+            for name, angle in zip(JOINT_NAMES, tick.joints.joints_rad)
+            if math.isfinite(angle)
+        ]
+    )
+    message.timestamp.FromNanoseconds(tick.time_ns)
+    return message
+
+
+def model_entities(
+    urdf_path: Path, time_ns: int, root_frame: str | None = None
+) -> list[SceneEntity]:
+    """The meshes of a URDF as glTF, one entity per link with visuals, frame-locked: in the link's
+    own frame (each in ``/tf``), or, given ``root_frame``, all in that frame (the root link's
+    name in ``/tf``), each posed by its link's fixed transform."""
+    urdf = yourdfpy.URDF.load(str(urdf_path), load_meshes=False)
+    colours = {m.name: tuple(m.color.rgba) for m in urdf.robot.materials if m.color is not None}
+    entities = []
+    for link in urdf.robot.links:
+        T_frame_link = np.eye(4) if root_frame is None else urdf.get_transform(link.name)
+        models = []
+        for visual in link.visuals:
+            mesh = visual.geometry.mesh
+            if mesh is None:
+                continue
+            glb = trimesh.load_mesh((urdf_path.parent / mesh.filename).resolve()).export(
+                file_type="glb"
+            )
+            T_link_visual = visual.origin if visual.origin is not None else np.eye(4)
+            material = visual.material.name if visual.material else ""
+            models.append(
+                ModelPrimitive(
+                    pose=_pose(T_frame_link @ T_link_visual),
+                    scale=Vector3(x=1.0, y=1.0, z=1.0),
+                    color=_colour(colours.get(material, (0.7, 0.7, 0.7, 1.0))),
+                    override_color=True,
+                    media_type="model/gltf-binary",
+                    data=glb,
+                )
+            )
+        if not models:
+            continue
+        entity = SceneEntity(
+            frame_id=root_frame or link.name,
+            id=f"model/{link.name}",
+            frame_locked=True,
+            models=models,
+        )
+        entity.timestamp.FromNanoseconds(time_ns)
+        entities.append(entity)
+    return entities
+
+
+def _lines(
+    entity_id: str, segments: np.ndarray | None, rgb, live: bool, time_ns: int
+) -> SceneEntity | None:
+    if segments is None:
+        return None
+    points = [Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in segments.reshape(-1, 3)]
+    entity = SceneEntity(
+        frame_id=WORLD,
+        id=entity_id,
+        lines=[
+            LinePrimitive(
+                type=LinePrimitive.LINE_LIST,
+                pose=_pose(np.eye(4)),
+                thickness=LINE_THICKNESS_PX,
+                scale_invariant=True,
+                points=points,
+                color=_colour(rgb if live else GREY_RGB),
+            )
+        ],
+    )
+    entity.timestamp.FromNanoseconds(time_ns)
+    return entity
+
+
+def guidance_update(g: GuidanceGeometry, time_ns: int) -> SceneUpdate:
+    """The guidance as scene entities: a full set each time (the ones not drawn now deleted), so
+    any message shows the tick's guidance on its own."""
+    live = g.live
+    # green once the base stands in it within the stage's tolerance, as the console draws it
+    wireframe_rgb = TARGET_RGB[Closeness.ON_TARGET] if g.parked and live else WIREFRAME_RGB
+    candidates = {
+        "guidance/wireframe": (g.wireframe, wireframe_rgb),
+        "guidance/turn": (g.turn, TURN_RGB),
+        **{f"guidance/path/{name}": (g.paths[name], PATH_RGB[name]) for name in PATH_RGB},
+        **{f"guidance/ring{k + 3}": (g.rings[k], g.sphere_rgb(k)) for k in range(2)},
+    }
+    entities, gone = [], []
+    for entity_id, (segments, rgb) in candidates.items():
+        entity = _lines(entity_id, segments, rgb, live, time_ns)
+        (entities.append(entity) if entity is not None else gone.append(entity_id))
+    if g.spheres_m is not None:
+        for k, centre in enumerate(g.spheres_m):
+            T = np.eye(4)
+            T[:3, 3] = centre
+            entity = SceneEntity(
+                frame_id=WORLD,
+                id=f"guidance/joint{k + 3}_target",
+                spheres=[
+                    SpherePrimitive(
+                        pose=_pose(T),
+                        size=Vector3(**dict.fromkeys("xyz", 2 * SPHERE_RADIUS_M)),
+                        color=_colour(g.sphere_rgb(k)),
+                    )
+                ],
+            )
+            entity.timestamp.FromNanoseconds(time_ns)
+            entities.append(entity)
+    else:
+        gone += ["guidance/joint3_target", "guidance/joint4_target"]
+    if g.tee_m is not None:
+        post = np.array([g.tee_m, g.tee_m + (0.0, 0.0, 0.6)])[None]
+        entities.append(_lines("guidance/tee_marker", post, TEE_MARKER_RGB, live, time_ns))
+    else:
+        gone.append("guidance/tee_marker")
+    update = SceneUpdate(entities=entities)
+    for entity_id in gone:
+        deletion = update.deletions.add(type=SceneEntityDeletion.MATCHING_ID, id=entity_id)
+        deletion.timestamp.FromNanoseconds(time_ns)
+    return update
+
+
+def guidance_numbers(tick: DerivedTick) -> dict:
+    guidance, m = tick.state.guidance, tick.state.guidance.measures
+    return {
+        "timestamp": schemas.stamp(tick.time_ns),
+        "stage": guidance.stage.value,
+        "live": guidance.live,
+        "why_not_live": guidance.why_not_live,
+        "instruction": guidance.instruction,
+        "moves": [move.text() for move in guidance.moves],
+        "base_offsets_m_m_rad": None if m is None else [float(v) for v in m.base_offsets],
+        "sphere_errors_m": None if m is None else [float(v) for v in m.sphere_errors_m],
+        "hitch_tee_distance_m": None if m is None else float(m.hitch_tee_distance_m),
+        "angle_left_rad": None if m is None else float(m.angle_left_rad),
+        "collision_margin_m": tick.state.collision_margin_m,
+    }
+
+
+def guidance_log(tick: DerivedTick) -> Log:
+    guidance = tick.state.guidance
+    if guidance.stage is Stage.DONE:
+        text, level = f"{guidance.stage.value}: {guidance.instruction}", Log.INFO
+    elif guidance.live:
+        text, level = f"{guidance.stage.value}: {guidance.instruction}", Log.INFO
+    else:
+        why = guidance.why_not_live or "not live"
+        text, level = f"{guidance.stage.value}: guidance paused: {why}", Log.WARNING
+    log = Log(level=level, message=text, name="console")
+    log.timestamp.FromNanoseconds(tick.time_ns)
+    return log
+
+
+@dataclass
+class _Channels:
+    writer: Writer
+    ids: dict[str, int]
+    sequence: int = 0
+
+    def add(self, topic: str, time_ns: int, message: Message | dict) -> None:
+        data = (
+            json.dumps(message).encode()
+            if isinstance(message, dict)
+            else message.SerializeToString()
+        )
+        self.writer.add_message(self.ids[topic], time_ns, data, time_ns, self.sequence)
+        self.sequence += 1
+
+
+def _register(writer: Writer) -> dict[str, int]:
+    ids = {}
+    for topic, message in (
+        (TF, FrameTransforms),
+        (JOINT_STATES, JointStates),
+        (MODELS, SceneUpdate),
+        (GUIDANCE, SceneUpdate),
+        (GUIDANCE_LOG, Log),
+    ):
+        schema = writer.register_schema(
+            message.DESCRIPTOR.full_name,
+            encoding.PROTOBUF,
+            encoding.file_descriptor_set(message.DESCRIPTOR.file),
+        )
+        ids[topic] = writer.register_channel(topic, encoding.PROTOBUF, schema)
+    schema = writer.register_schema(
+        NUMBERS_SCHEMA["title"], "jsonschema", json.dumps(NUMBERS_SCHEMA).encode()
+    )
+    ids[GUIDANCE_NUMBERS] = writer.register_channel(GUIDANCE_NUMBERS, encoding.JSON, schema)
+    return ids
+
+
+def export_foxglove(source: Path, out: Path, configs: ConsoleConfigs) -> dict:
+    """Write ``out``: ``source``'s raw topics and the console's reading of them (the topics
+    above). Returns counts per topic."""
+    index = open_index(source)
+    console = OfflineConsole(configs, camera_of(index), index.start_ns)
+    robot = configs.robot
+    counts: dict[str, int] = {}
+    with out.open("wb") as f_out, source.open("rb") as f_in:
+        writer = Writer(f_out)
+        writer.start(profile="", library=f"demolition-console {__version__} export")
+        copied = {}
+        schema_ids = {}
+        for channel in index.channels.values():
+            if channel.topic == TF:
+                continue  # the complete tree below takes its place
+            schema = index.schemas.get(channel.schema_id)
+            if schema is not None and schema.id not in schema_ids:
+                schema_ids[schema.id] = writer.register_schema(
+                    schema.name, schema.encoding, schema.data
+                )
+            copied[channel.topic] = writer.register_channel(
+                channel.topic,
+                channel.message_encoding,
+                schema_ids.get(channel.schema_id, 0),
+                dict(channel.metadata),
+            )
+        channels = _Channels(writer, {**copied, **_register(writer)})
+        for name, values in index.metadata.items():
+            writer.add_metadata(name, values)
+        writer.add_metadata(
+            "export", {"derived_by": f"demolition-console {__version__}", "from": source.name}
+        )
+        for name, data in index.attachments.items():
+            writer.add_attachment(0, 0, name, "application/octet-stream", data)
+        # the attachment of the recording (its metadata), drawn where the console draws it
+        shown = index.metadata.get("session", {}).get("attachment")
+        if shown not in configs.attachments:
+            shown = next(iter(configs.attachments))
+        root = repo_root()
+        models = model_entities(root / ROBOT_URDF, index.start_ns)
+        models += model_entities(
+            root / attachment_urdf_path(shown), index.start_ns, attachment_frames(shown)["tee"]
+        )
+        channels.add(MODELS, index.start_ns, SceneUpdate(entities=models))
+        held: HeldGuidance | None = None
+        logged: tuple | None = None  # (stage, live, why) as last logged
+        guidance_due_ns = index.start_ns
+        for item in messages(f_in, index, [c.topic for c in index.channels.values()]):
+            if item.topic in copied:
+                writer.add_message(
+                    copied[item.topic], item.log_time_ns, item.data, item.log_time_ns
+                )
+                counts[item.topic] = counts.get(item.topic, 0) + 1
+            for tick in console.feed(item):
+                if tick.state.attachment in configs.attachments:
+                    shown = tick.state.attachment
+                channels.add(
+                    TF, tick.time_ns, frame_transforms(tick, robot, configs.attachments, shown)
+                )
+                channels.add(JOINT_STATES, tick.time_ns, joint_states(tick))
+                state = tick.state
+                guidance = state.guidance
+                held, solution, T_base_tee = in_force(
+                    held, guidance.stage, guidance.live, state.solution, state.T_base_tee
+                )
+                now = (guidance.stage, guidance.live, guidance.why_not_live)
+                if now != logged:
+                    channels.add(GUIDANCE_LOG, tick.time_ns, guidance_log(tick))
+                    logged = now
+                if tick.time_ns < guidance_due_ns:
+                    continue
+                guidance_due_ns = tick.time_ns + GUIDANCE_EVERY_NS
+                joints = np.asarray(tick.joints.joints_rad, dtype=float)
+                T_base_hitch = (
+                    forward_kinematics(robot.arm, joints)[FRAME_NAMES.index("W")]
+                    if np.isfinite(joints).all()
+                    else tick.T_base_links[5]
+                )
+                geometry = guidance_geometry(
+                    robot,
+                    configs.tolerances,
+                    guidance.stage,
+                    guidance.live,
+                    guidance.measures,
+                    solution,
+                    tick.T_world_base,
+                    tick.T_world_base @ T_base_hitch,
+                    None if T_base_tee is None else (tick.T_world_base @ T_base_tee)[:3, 3],
+                )
+                channels.add(GUIDANCE, tick.time_ns, guidance_update(geometry, tick.time_ns))
+                channels.add(GUIDANCE_NUMBERS, tick.time_ns, guidance_numbers(tick))
+        writer.finish()
+    for topic, count in _channel_counts(out).items():
+        counts.setdefault(topic, count)
+    return counts
+
+
+def _channel_counts(path: Path) -> dict[str, int]:
+    index = open_index(path)
+    return {
+        index.channels[cid].topic: n
+        for cid, n in index.message_counts.items()
+        if cid in index.channels
+    }

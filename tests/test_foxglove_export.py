@@ -1,0 +1,203 @@
+"""``export --foxglove``: the shipped demo with what the console showed, as Foxglove's messages.
+The transform tree is complete at the sensor's rate and every frame id resolves in it; the
+guidance is there, where the console put it; the raw topics are copied and still play."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter, defaultdict
+
+import numpy as np
+import pytest
+import trimesh
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from mcap.reader import make_reader
+from scipy.spatial.transform import Rotation
+
+from console.cli import main
+from console.config import load_console_configs
+from console.core.cylinders import link_frames
+from console.core.directions import Closeness
+from console.core.kinematics import FRAME_NAMES, forward_kinematics
+from console.core.model import JOINT_NAMES, LINK_NAMES
+from console.core.stages import STAGES
+from console.description.urdf import CAMERA_LINK, HITCH_LINK, REFERENCE_TAG_LINK
+from console.recording import encoding, foxglove_view, schemas
+from console.recording.index import open_index
+from console.recording.session import read_session, recording_problem
+from console.recording.simulate import demo_path
+from console.view.guidance_geometry import TARGET_RGB
+
+DECODERS = {
+    foxglove_view.TF: FrameTransforms,
+    foxglove_view.JOINT_STATES: JointStates,
+    foxglove_view.MODELS: SceneUpdate,
+    foxglove_view.GUIDANCE: SceneUpdate,
+    foxglove_view.GUIDANCE_LOG: Log,
+}
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    out = tmp_path_factory.mktemp("export") / "demo_foxglove.mcap"
+    counts = foxglove_view.export_foxglove(demo_path(), out, load_console_configs())
+    by_topic = defaultdict(list)
+    with out.open("rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            decoder = DECODERS.get(channel.topic)
+            if decoder is not None:
+                decoded = decoder.FromString(message.data)
+            elif channel.message_encoding == encoding.JSON:
+                decoded = json.loads(message.data)
+            else:
+                decoded = message.data
+            by_topic[channel.topic].append((message.log_time, schema.name, decoded))
+    return out, counts, by_topic
+
+
+def _matrix(transform) -> np.ndarray:
+    T = np.eye(4)
+    r = transform.rotation
+    T[:3, :3] = Rotation.from_quat([r.x, r.y, r.z, r.w]).as_matrix()
+    T[:3, 3] = (transform.translation.x, transform.translation.y, transform.translation.z)
+    return T
+
+
+def _in_world(transforms, frame: str) -> np.ndarray:
+    """The frame's pose in ``world`` through the tree of one FrameTransforms message."""
+    parent = {t.child_frame_id: t for t in transforms.transforms}
+    T = np.eye(4)
+    while frame != foxglove_view.WORLD:
+        step = parent[frame]  # KeyError: the frame does not resolve
+        T = _matrix(step) @ T
+        frame = step.parent_frame_id
+    return T
+
+
+def test_the_transform_tree_is_complete_at_the_sensor_rate(exported):
+    out, counts, topics = exported
+    tf, joints = topics[foxglove_view.TF], topics[foxglove_view.JOINT_STATES]
+    # one tree per decoded sensor frame, at its time, as many as the recording's joint states
+    assert len(tf) == len(joints) == len(topics[schemas.JOINTS]) > 5000
+    assert [t for t, _, _ in tf] == [t for t, _, _ in joints]
+    assert all(name == "foxglove.FrameTransforms" for _, name, _ in tf)
+    needed = {*LINK_NAMES, HITCH_LINK, REFERENCE_TAG_LINK, CAMERA_LINK}
+    for _, _, message in tf[:: len(tf) // 50]:
+        for frame in needed:
+            _in_world(message, frame)
+    # the base drives in the world during initialization: it is not at the origin all along
+    bases = np.array([_in_world(m, "base_link")[:3, 3] for _, _, m in tf[::100]])
+    assert np.ptp(bases[:, 0]) > 1.0
+    # every message's frame id resolves: the camera's, the attachment's pose, the entities'
+    frames = {
+        json.loads(m)["frame_id"] if isinstance(m, bytes) else m["frame_id"]
+        for _, _, m in topics[schemas.ATTACHMENT_POSE] + topics[schemas.CALIBRATION]
+    }
+    for update in (m for _, _, m in topics[foxglove_view.MODELS] + topics[foxglove_view.GUIDANCE]):
+        frames |= {entity.frame_id for entity in update.entities}
+    last = tf[-1][2]
+    for frame in frames:
+        _in_world(last, frame)
+    assert {HITCH_LINK, CAMERA_LINK, foxglove_view.WORLD} <= frames
+
+
+def test_the_tree_is_the_arms_kinematics_at_each_joint_state(exported, robot):
+    _, _, topics = exported
+    tf, joints = topics[foxglove_view.TF], topics[foxglove_view.JOINT_STATES]
+    for k in range(0, len(tf), len(tf) // 20):
+        state = joints[k][2]
+        assert [j.name for j in state.joints] == list(JOINT_NAMES)
+        angles = np.array([j.position for j in state.joints])
+        T_world_base = _in_world(tf[k][2], "base_link")
+        T_base_w = np.linalg.inv(T_world_base) @ _in_world(tf[k][2], HITCH_LINK)
+        expected = forward_kinematics(robot.arm, angles)[FRAME_NAMES.index("W")]
+        np.testing.assert_allclose(T_base_w, expected, atol=1e-6)
+        T_base_hitch = np.linalg.inv(T_world_base) @ _in_world(tf[k][2], LINK_NAMES[5])
+        np.testing.assert_allclose(T_base_hitch, link_frames(robot.arm, angles)[5], atol=1e-6)
+
+
+def test_the_guidance_is_in_the_recording_where_the_console_put_it(exported, robot):
+    _, _, topics = exported
+    log = [(t, m.message) for t, _, m in topics[foxglove_view.GUIDANCE_LOG]]
+    stages = [text.split(":")[0] for _, text in log]
+    order = [s.value for s in STAGES]
+    # every stage comes, in order, to done
+    seen = [s for i, s in enumerate(stages) if i == 0 or s != stages[i - 1]]
+    assert seen == order, log
+    numbers = [(t, m) for t, _, m in topics[foxglove_view.GUIDANCE_NUMBERS]]
+    scenes = dict((t, m) for t, _, m in topics[foxglove_view.GUIDANCE])
+    tf = dict((t, m) for t, _, m in topics[foxglove_view.TF])
+    assert len(numbers) == len(scenes) > 500  # the panel's 10 Hz
+    first_in, last_in = {}, {}
+    for t, n in numbers:
+        if n["live"]:
+            first_in.setdefault(n["stage"], t)
+            last_in[n["stage"]] = t
+    # at the end of preparation the joints 3 and 4 sit in their spheres, as the console said
+    t = last_in["preparation"]
+    entities = {e.id: e for e in scenes[t].entities}
+    for k, link in ((3, "middle_arm"), (4, "fore_arm")):
+        sphere = entities[f"guidance/joint{k}_target"].spheres[0]
+        centre = np.array([sphere.pose.position.x, sphere.pose.position.y, sphere.pose.position.z])
+        joint = _in_world(tf[t], link)[:3, 3]
+        assert np.linalg.norm(centre - joint) < 0.05, (k, centre, joint)
+        # near or on target (amber or green), as the console draws it: not the far purple
+        rgb = tuple(round(255 * c) for c in (sphere.color.r, sphere.color.g, sphere.color.b))
+        assert rgb in (TARGET_RGB[Closeness.NEAR], TARGET_RGB[Closeness.ON_TARGET]), rgb
+    # from preparation on the base stands in the wireframe, drawn green
+    t = first_in["preparation"]
+    wireframe = {e.id: e for e in scenes[t].entities}["guidance/wireframe"].lines[0]
+    corners = np.array([[p.x, p.y, p.z] for p in wireframe.points])
+    base = _in_world(tf[t], "base_link")[:3, 3]
+    assert np.linalg.norm(corners[:, :2].mean(axis=0) - base[:2]) < 0.1
+    assert wireframe.color.g > 0.7 and wireframe.color.r < 0.3
+    # in range alignment the paths are drawn, and gone again once the change is done
+    t = last_in["range alignment"]
+    ids = {e.id for e in scenes[t].entities}
+    assert {f"guidance/path/{name}" for name in ("hitch", "lift", "edge", "ellipse")} <= ids
+    done = [t for t, n in numbers if n["stage"] == "done"]
+    deleted = {d.id for d in scenes[done[-1]].deletions}
+    assert "guidance/path/hitch" in deleted and "guidance/joint3_target" in deleted
+    # the numbers are the panel's: a main move in the operator's words while live
+    assert all(n["moves"] for _, n in numbers if n["live"] and n["stage"] != "done")
+
+
+def test_the_meshes_come_once_each_locked_to_its_link(exported):
+    _, _, topics = exported
+    (models,) = topics[foxglove_view.MODELS]
+    entities = {e.id: e for e in models[2].entities}
+    assert {f"model/{link}" for link in LINK_NAMES} <= set(entities)
+    for entity in entities.values():
+        assert entity.frame_locked and entity.models
+        mesh = trimesh.load(
+            trimesh.util.wrap_as_stream(entity.models[0].data), file_type="glb", force="mesh"
+        )
+        assert len(mesh.faces) > 0
+    assert entities["model/breaker_hammer_tee"].frame_id == "breaker_hammer_tee"
+
+
+def test_the_export_keeps_the_raw_data_and_plays(exported):
+    out, counts, topics = exported
+    source = open_index(demo_path())
+    copied = Counter({source.channels[c].topic: n for c, n in source.message_counts.items()})
+    for topic, n in copied.items():
+        if topic != schemas.TRANSFORMS:
+            assert counts[topic] == n, topic
+    assert recording_problem(out) is None
+    session = read_session(out)
+    assert len(session.images) == copied[schemas.IMAGE]
+    assert open_index(out).metadata["export"]["from"] == demo_path().name
+
+
+def test_export_refuses_what_it_cannot_do(tmp_path, capsys):
+    assert main(["export", str(tmp_path / "missing.mcap"), "--foxglove", str(tmp_path / "o")]) == 2
+    assert "no recording at" in capsys.readouterr().err
+    not_mcap = tmp_path / "notes.mcap"
+    not_mcap.write_text("not a recording")
+    assert main(["export", str(not_mcap), "--foxglove", str(tmp_path / "o.mcap")]) == 2
+    assert main(["export", str(demo_path()), "--foxglove", str(demo_path())]) == 2
+    assert "overwrite" in capsys.readouterr().err
+    assert main(["export", str(demo_path()), "--foxglove", str(tmp_path / "no" / "o.mcap")]) == 2
