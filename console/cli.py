@@ -307,9 +307,15 @@ def _build_parser() -> argparse.ArgumentParser:
     export.add_argument(
         "--foxglove",
         type=Path,
-        required=True,
         metavar="OUT",
-        help="the MCAP file to write: the raw topics and the console's reading of them",
+        help="an MCAP file to write for Foxglove: the raw topics and the console's reading of them",
+    )
+    export.add_argument(
+        "--ros2",
+        type=Path,
+        metavar="OUT",
+        help="a ROS 2 bag (a new folder: ros2 profile, CDR, MCAP storage) with the standard "
+        "messages: ros2 bag play, RViz",
     )
     export.set_defaults(run=_run_export)
 
@@ -654,28 +660,40 @@ def _run_info(args: argparse.Namespace) -> int:
 def _run_export(args: argparse.Namespace) -> int:
     from console.recording.foxglove_view import export_foxglove
     from console.recording.index import RecordingError
+    from console.recording.ros2_export import export_ros2
     from console.recording.session import recording_problem
 
-    source, out = args.recording, args.foxglove
+    source = args.recording
+    if args.foxglove is None and args.ros2 is None:
+        raise UsageError("say what to write: --foxglove OUT, --ros2 OUT, or both")
     if not source.is_file():
         raise UsageError(f"no recording at {source}")
     problem = recording_problem(source)
     if problem is not None:
         raise UsageError(problem)
-    if out.resolve() == source.resolve():
-        raise UsageError(f"--foxglove {out}: the export would overwrite the recording it reads")
-    if not out.parent.is_dir():
-        raise UsageError(f"--foxglove {out}: no folder {out.parent}")
+    for option, out in (("--foxglove", args.foxglove), ("--ros2", args.ros2)):
+        if out is None:
+            continue
+        if out.resolve() == source.resolve():
+            raise UsageError(f"{option} {out}: the export would overwrite the recording it reads")
+        if not out.parent.is_dir():
+            raise UsageError(f"{option} {out}: no folder {out.parent}")
+    if args.ros2 is not None and args.ros2.exists():
+        raise UsageError(f"--ros2 {args.ros2}: already there (a bag is a new folder)")
     configs = _console_configs()
-    try:
-        counts = export_foxglove(source, out, configs)
-    except (RecordingError, ValueError) as exc:
-        raise UsageError(f"{source}: {exc}") from None
-    except OSError as exc:
-        raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
-    print(
-        f"wrote {out}: " + ", ".join(f"{topic} {count}" for topic, count in sorted(counts.items()))
-    )
+    for out, export in ((args.foxglove, export_foxglove), (args.ros2, export_ros2)):
+        if out is None:
+            continue
+        try:
+            counts = export(source, out, configs)
+        except (RecordingError, ValueError) as exc:
+            raise UsageError(f"{source}: {exc}") from None
+        except OSError as exc:
+            raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
+        print(
+            f"wrote {out}: "
+            + ", ".join(f"{topic} {count}" for topic, count in sorted(counts.items()))
+        )
     return EXIT_OK
 
 

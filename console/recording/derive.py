@@ -32,6 +32,12 @@ from console.recording.index import Item, RecordingIndex, messages
 from console.recording.session import recording_intrinsics
 from console.sensors.source import SensorReading
 from console.sensors.wire import FrameParser
+from console.view.guidance_geometry import (
+    GuidanceGeometry,
+    HeldGuidance,
+    guidance_geometry,
+    in_force,
+)
 
 
 @dataclass(frozen=True)
@@ -140,6 +146,68 @@ class OfflineConsole:
                 )
             )
         return ticks
+
+
+# the console's panel refreshes its numbers 10 times a second (console_view.PANEL_REFRESH_S)
+GUIDANCE_EVERY_NS = 100_000_000
+
+
+@dataclass(frozen=True)
+class ShownTick:
+    """A tick as a writer takes it: what the console's page showed then."""
+
+    tick: DerivedTick
+    attachment: str  # the attachment drawn (the one tracked, else the recording's)
+    said_changed: bool  # the stage, live or not, or why not, changed at this tick
+    # the guidance's shapes in the world, at the panel's 10 Hz (None between)
+    guidance: GuidanceGeometry | None
+
+
+class ConsoleReading:
+    """An OfflineConsole's ticks with what the page showed: the attachment drawn, the guidance
+    held greyed while the data is lost (console/view/guidance_geometry.py, as the view does), the
+    shapes at the panel's rate, the moments the stage's words change."""
+
+    def __init__(self, index: RecordingIndex, configs: ConsoleConfigs) -> None:
+        self.configs = configs
+        self.console = OfflineConsole(configs, camera_of(index), index.start_ns)
+        shown = index.metadata.get("session", {}).get("attachment")
+        self.attachment = shown if shown in configs.attachments else next(iter(configs.attachments))
+        self._held: HeldGuidance | None = None
+        self._said: tuple | None = None
+        self._due_ns = index.start_ns
+        arm = configs.robot.arm
+        self._T_link_hitch = np.eye(4)
+        self._T_link_hitch[:3, 3] = (arm.wx_m, -arm.wy_m, 0.0)  # {W} on the quick-hitch link
+
+    def feed(self, item: Item) -> list[ShownTick]:
+        shown = []
+        for tick in self.console.feed(item):
+            state, guidance = tick.state, tick.state.guidance
+            if state.attachment in self.configs.attachments:
+                self.attachment = state.attachment
+            self._held, solution, T_base_tee = in_force(
+                self._held, guidance.stage, guidance.live, state.solution, state.T_base_tee
+            )
+            said = (guidance.stage, guidance.live, guidance.why_not_live)
+            changed, self._said = said != self._said, said
+            geometry = None
+            if tick.time_ns >= self._due_ns:
+                self._due_ns = tick.time_ns + GUIDANCE_EVERY_NS
+                T_world_base = tick.T_world_base
+                geometry = guidance_geometry(
+                    self.configs.robot,
+                    self.configs.tolerances,
+                    guidance.stage,
+                    guidance.live,
+                    guidance.measures,
+                    solution,
+                    T_world_base,
+                    T_world_base @ tick.T_base_links[5] @ self._T_link_hitch,
+                    None if T_base_tee is None else (T_world_base @ T_base_tee)[:3, 3],
+                )
+            shown.append(ShownTick(tick, self.attachment, changed, geometry))
+        return shown
 
 
 def console_ticks(

@@ -58,7 +58,6 @@ from console import __version__
 from console.config import ConsoleConfigs
 from console.core.compensation import frame_in_link
 from console.core.directions import Closeness
-from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import JOINT_NAMES, LINK_NAMES, Attachment, RobotModel
 from console.core.placement import tee_at_rest_in_world
 from console.core.stages import Stage
@@ -70,7 +69,7 @@ from console.description.urdf import (
     attachment_frames,
 )
 from console.recording import encoding, schemas
-from console.recording.derive import DerivedTick, OfflineConsole, camera_of
+from console.recording.derive import ConsoleReading, DerivedTick
 from console.recording.index import messages, open_index
 from console.view.guidance_geometry import (
     GREY_RGB,
@@ -80,9 +79,6 @@ from console.view.guidance_geometry import (
     TURN_RGB,
     WIREFRAME_RGB,
     GuidanceGeometry,
-    HeldGuidance,
-    guidance_geometry,
-    in_force,
 )
 
 WORLD = "world"
@@ -92,8 +88,6 @@ MODELS = "/scene/models"
 GUIDANCE = "/guidance/scene"
 GUIDANCE_LOG = "/guidance/log"
 GUIDANCE_NUMBERS = "/guidance/numbers"
-# the console's panel refreshes its numbers 10 times a second (console_view.PANEL_REFRESH_S)
-GUIDANCE_EVERY_NS = 100_000_000
 TEE_MARKER_RGB = (255, 90, 170)  # console/view/guidance_drawing.py's
 LINE_THICKNESS_PX = 3.0
 
@@ -375,7 +369,6 @@ def export_foxglove(source: Path, out: Path, configs: ConsoleConfigs) -> dict:
     """Write ``out``: ``source``'s raw topics and the console's reading of them (the topics
     above). Returns counts per topic."""
     index = open_index(source)
-    console = OfflineConsole(configs, camera_of(index), index.start_ns)
     robot = configs.robot
     counts: dict[str, int] = {}
     with out.open("wb") as f_out, source.open("rb") as f_in:
@@ -405,63 +398,31 @@ def export_foxglove(source: Path, out: Path, configs: ConsoleConfigs) -> dict:
         )
         for name, data in index.attachments.items():
             writer.add_attachment(0, 0, name, "application/octet-stream", data)
-        # the attachment of the recording (its metadata), drawn where the console draws it
-        shown = index.metadata.get("session", {}).get("attachment")
-        if shown not in configs.attachments:
-            shown = next(iter(configs.attachments))
+        reading = ConsoleReading(index, configs)
         root = repo_root()
         models = model_entities(root / ROBOT_URDF, index.start_ns)
         models += model_entities(
-            root / attachment_urdf_path(shown), index.start_ns, attachment_frames(shown)["tee"]
+            root / attachment_urdf_path(reading.attachment),
+            index.start_ns,
+            attachment_frames(reading.attachment)["tee"],
         )
         channels.add(MODELS, index.start_ns, SceneUpdate(entities=models))
-        held: HeldGuidance | None = None
-        logged: tuple | None = None  # (stage, live, why) as last logged
-        guidance_due_ns = index.start_ns
         for item in messages(f_in, index, [c.topic for c in index.channels.values()]):
             if item.topic in copied:
                 writer.add_message(
                     copied[item.topic], item.log_time_ns, item.data, item.log_time_ns
                 )
                 counts[item.topic] = counts.get(item.topic, 0) + 1
-            for tick in console.feed(item):
-                if tick.state.attachment in configs.attachments:
-                    shown = tick.state.attachment
-                channels.add(
-                    TF, tick.time_ns, frame_transforms(tick, robot, configs.attachments, shown)
-                )
-                channels.add(JOINT_STATES, tick.time_ns, joint_states(tick))
-                state = tick.state
-                guidance = state.guidance
-                held, solution, T_base_tee = in_force(
-                    held, guidance.stage, guidance.live, state.solution, state.T_base_tee
-                )
-                now = (guidance.stage, guidance.live, guidance.why_not_live)
-                if now != logged:
-                    channels.add(GUIDANCE_LOG, tick.time_ns, guidance_log(tick))
-                    logged = now
-                if tick.time_ns < guidance_due_ns:
-                    continue
-                guidance_due_ns = tick.time_ns + GUIDANCE_EVERY_NS
-                joints = np.asarray(tick.joints.joints_rad, dtype=float)
-                T_base_hitch = (
-                    forward_kinematics(robot.arm, joints)[FRAME_NAMES.index("W")]
-                    if np.isfinite(joints).all()
-                    else tick.T_base_links[5]
-                )
-                geometry = guidance_geometry(
-                    robot,
-                    configs.tolerances,
-                    guidance.stage,
-                    guidance.live,
-                    guidance.measures,
-                    solution,
-                    tick.T_world_base,
-                    tick.T_world_base @ T_base_hitch,
-                    None if T_base_tee is None else (tick.T_world_base @ T_base_tee)[:3, 3],
-                )
-                channels.add(GUIDANCE, tick.time_ns, guidance_update(geometry, tick.time_ns))
-                channels.add(GUIDANCE_NUMBERS, tick.time_ns, guidance_numbers(tick))
+            for shown in reading.feed(item):
+                tick, t = shown.tick, shown.tick.time_ns
+                transforms = frame_transforms(tick, robot, configs.attachments, shown.attachment)
+                channels.add(TF, t, transforms)
+                channels.add(JOINT_STATES, t, joint_states(tick))
+                if shown.said_changed:
+                    channels.add(GUIDANCE_LOG, t, guidance_log(tick))
+                if shown.guidance is not None:
+                    channels.add(GUIDANCE, t, guidance_update(shown.guidance, t))
+                    channels.add(GUIDANCE_NUMBERS, t, guidance_numbers(tick))
         writer.finish()
     for topic, count in _channel_counts(out).items():
         counts.setdefault(topic, count)
