@@ -41,6 +41,14 @@ DECODERS = {
 
 
 @pytest.fixture(scope="module")
+def estimator(robot):
+    from console.config import load_calibration
+    from console.core.sensing import JointEstimator
+
+    return JointEstimator(robot, load_calibration(robot))
+
+
+@pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     out = tmp_path_factory.mktemp("export") / "demo_foxglove.mcap"
     counts = foxglove_view.export_foxglove(demo_path(), out, load_console_configs())
@@ -166,17 +174,52 @@ def test_the_guidance_is_in_the_recording_where_the_console_put_it(exported, rob
 
 
 def test_the_meshes_come_once_each_locked_to_its_link(exported):
+    """The robot's at the start; the attachment's once the console has seen it (the console
+    draws none before), in its {T}."""
     _, _, topics = exported
-    (models,) = topics[foxglove_view.MODELS]
-    entities = {e.id: e for e in models[2].entities}
+    (t_robot, _, robot_models), (t_seen, _, seen), *more = topics[foxglove_view.MODELS]
+    assert not more  # the demo's one attachment, drawn once
+    entities = {e.id: e for e in robot_models.entities}
     assert {f"model/{link}" for link in LINK_NAMES} <= set(entities)
-    for entity in entities.values():
+    attachment = {e.id: e for e in seen.entities}
+    assert attachment["model/breaker_hammer_tee"].frame_id == "breaker_hammer_tee"
+    assert all(e.frame_id == "breaker_hammer_tee" for e in attachment.values())
+    first_pose = topics[schemas.ATTACHMENT_POSE][0][0]
+    assert t_robot < t_seen and t_seen - first_pose < 2e9  # when the track takes it
+    for entity in [*entities.values(), *attachment.values()]:
         assert entity.frame_locked and entity.models
         mesh = trimesh.load(
             trimesh.util.wrap_as_stream(entity.models[0].data), file_type="glb", force="mesh"
         )
         assert len(mesh.faces) > 0
-    assert entities["model/breaker_hammer_tee"].frame_id == "breaker_hammer_tee"
+
+
+def test_a_silent_link_is_stale_in_the_console_s_reading(tmp_path, robot, estimator):
+    """Through a gap in the serial stream the offline console ticks as the live one (every
+    50 ms, the reading aged), so the data turns stale as on the page."""
+    from console.camera.intrinsics import load_intrinsics
+    from console.recording.derive import console_ticks
+    from console.recording.session import SessionWriter
+    from console.sensors.simulator import Trajectory, frames_for
+    from console.sensors.wire import encode_frame
+
+    times = np.r_[np.arange(0.0, 1.0, 0.01), np.arange(2.5, 3.0, 0.01)]  # silent 1.0 to 2.5 s
+    joints = np.tile(np.radians([0.0, 100.0, -60.0, -40.0, 100.0]), (len(times), 1))
+    frames = frames_for(estimator, Trajectory(times, joints))
+    path = tmp_path / "gap.mcap"
+    start = 1_767_225_600_000_000_000
+    with SessionWriter(path, robot=robot.name, attachment="breaker_hammer") as writer:
+        writer.add_calibration(start, load_intrinsics())
+        for at_s, frame in zip(times, frames):
+            writer.add_serial(start + int(at_s * 1e9), encode_frame(frame))
+    ticks = list(console_ticks(open_index(path), load_console_configs()))
+    fresh = [t for t in ticks if t.fresh]
+    assert len(fresh) == len(times)
+    gap = [t for t in ticks if not t.fresh]
+    assert 25 <= len(gap) <= 31  # 1.5 s at 50 ms
+    assert all(start + 1.0e9 < t.time_ns < start + 2.5e9 for t in gap)
+    assert gap[-1].state.guidance.why_not_live == "sensor data is stale"
+    assert gap[-1].state.joints_rad is None
 
 
 def test_the_export_keeps_the_raw_data_and_plays(exported):

@@ -84,7 +84,7 @@ def test_the_bag_has_ros_standard_types_and_plays_in_time(bag):
 def test_every_frame_id_resolves_in_the_tf_tree(bag, robot):
     *_, read, _ = bag
     parent = {}
-    for _, message in read["/tf_static"] + read["/tf"][:1]:
+    for _, message in read["/tf_static"] + read["/tf"][-1:]:
         for t in message.transforms:
             parent[t.child_frame_id] = t.header.frame_id
 
@@ -93,6 +93,7 @@ def test_every_frame_id_resolves_in_the_tf_tree(bag, robot):
             frame = parent[frame]
         return frame
 
+    # the attachment's {T} once the console has seen it: by the end of the change
     needed = {*LINK_NAMES, HITCH_LINK, REFERENCE_TAG_LINK, CAMERA_LINK, "breaker_hammer_tee"}
     assert all(root(frame) == "world" for frame in needed)
     ids = {m.header.frame_id for _, m in read["/camera/image/compressed"]}

@@ -12,6 +12,7 @@ console never reads them.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +40,11 @@ from console.view.guidance_geometry import (
     in_force,
 )
 
+log = logging.getLogger(__name__)
+# the console ticks at least this often without sensor frames (console.app.TICK_S), so that data
+# turns stale on the page
+TICK_NS = 50_000_000
+
 
 @dataclass(frozen=True)
 class DerivedTick:
@@ -55,6 +61,9 @@ class DerivedTick:
     T_base_links: np.ndarray
     T_base_camera: np.ndarray | None  # {C} through the reference tag, from a recent image
     image_index: int | None  # the last camera image worked out, counted from 0
+    # a new sensor frame at this tick (False: a tick through a gap in the link, as the console
+    # ticks at least every TICK_NS, its reading aged)
+    fresh: bool = True
 
 
 class _ReadingClock:
@@ -90,62 +99,89 @@ class OfflineConsole:
             configs.robot.arm, np.zeros(len(configs.robot.joint_ranges))
         )
         self._images = 0
+        self._last_tick_ns: int | None = None  # none before the first sensor frame
 
     def feed(self, item: Item) -> list[DerivedTick]:
-        """A serial or camera message in: the ticks of the sensor frames it completes (none for
-        an image, which is worked out for the ticks after it; none for another topic)."""
+        """A message in (log-time order): the ticks up to and at it. A serial message gives a
+        tick per sensor frame it completes; an image is worked out for the ticks after it;
+        through a gap the console ticks every TICK_NS, so the data turns stale as live. A frame
+        or an image that cannot be read is skipped with a log line, as live."""
+        ticks = self._ticks_through_gap(item.log_time_ns)
         now_s = (item.log_time_ns - self.start_ns) / 1e9
         configs = self.configs
         if item.topic == schemas.IMAGE:
             reading = self._latest.reading(now_s)
             fresh = reading is not None and reading.age_s <= configs.tolerances.stale_after_s
-            job = CameraJob(
-                self._images,
-                now_s,
-                None,
-                encoding.image_jpeg(item.encoding, item.data),
-                np.array(reading.joints.joints_rad) if fresh else None,
-                0,
-                None if self._state is None else self._state.guidance.stage,
-            )
-            self._update = self._pipeline.process(job)
-            self._images += 1
-            return []
-        if item.topic != schemas.SERIAL:
-            return []
-        ticks = []
-        for frame in self._parser.feed(encoding.serial_bytes(item.encoding, item.data)):
-            self._latest.joints = configs.estimator.estimate(frame)
-            self._latest.received_s = now_s
-            planned = plan_tick(
-                self._planner,
-                now_s,
-                now_s,
-                self._latest.reading(now_s),
-                self._update,
-                configs.tracking.lost_after_s,
-            )
-            state = self._state = planned.state
-            if state.T_base_tee is not None and state.attachment in configs.attachments:
-                T_world_tee = tee_at_rest_in_world(configs.attachments[state.attachment])
-                self._T_world_base = T_world_tee @ inverse_transform(state.T_base_tee)
-            joints = np.asarray(self._latest.joints.joints_rad, dtype=float)
-            if np.isfinite(joints).all():  # an invalid joint: the arm where it last was
-                self._T_base_links = link_frames(configs.robot.arm, joints)
-            estimate = None if self._update is None else self._update.estimate
-            camera_recent = planned.image_recent and estimate.T_base_camera is not None
-            ticks.append(
-                DerivedTick(
-                    item.log_time_ns,
-                    self._latest.joints,
-                    state,
-                    self._T_world_base,
-                    self._T_base_links,
-                    estimate.T_base_camera if camera_recent else None,
-                    None if self._update is None else self._images - 1,
+            try:
+                job = CameraJob(
+                    self._images,
+                    now_s,
+                    None,
+                    encoding.image_jpeg(item.encoding, item.data),
+                    np.array(reading.joints.joints_rad) if fresh else None,
+                    0,
+                    None if self._state is None else self._state.guidance.stage,
                 )
-            )
+                self._update = self._pipeline.process(job)
+            except (ValueError, RuntimeError) as exc:  # a bad frame: the track ages, as live
+                log.warning("camera frame %d at %.3f s skipped: %s", self._images, now_s, exc)
+            self._images += 1
+            return ticks
+        if item.topic != schemas.SERIAL:
+            return ticks
+        try:
+            frames = self._parser.feed(encoding.serial_bytes(item.encoding, item.data))
+        except ValueError as exc:
+            log.warning("serial message at %.3f s skipped: %s", now_s, exc)
+            return ticks
+        for frame in frames:
+            try:
+                joints = configs.estimator.estimate(frame)
+            except Exception as exc:  # one odd frame must not end the export (the reader's rule)
+                log.warning("sensor frame at %.3f s skipped: %s", now_s, exc)
+                continue
+            self._latest.joints, self._latest.received_s = joints, now_s
+            ticks.append(self._tick(item.log_time_ns, fresh=True))
         return ticks
+
+    def _ticks_through_gap(self, until_ns: int) -> list[DerivedTick]:
+        """The console's ticks between the last one and ``until_ns`` (not at it), TICK_NS apart."""
+        ticks = []
+        while self._last_tick_ns is not None and until_ns - self._last_tick_ns > TICK_NS:
+            ticks.append(self._tick(self._last_tick_ns + TICK_NS, fresh=False))
+        return ticks
+
+    def _tick(self, time_ns: int, fresh: bool) -> DerivedTick:
+        configs = self.configs
+        now_s = (time_ns - self.start_ns) / 1e9
+        planned = plan_tick(
+            self._planner,
+            now_s,
+            now_s,
+            self._latest.reading(now_s),
+            self._update,
+            configs.tracking.lost_after_s,
+        )
+        state = self._state = planned.state
+        if state.T_base_tee is not None and state.attachment in configs.attachments:
+            T_world_tee = tee_at_rest_in_world(configs.attachments[state.attachment])
+            self._T_world_base = T_world_tee @ inverse_transform(state.T_base_tee)
+        joints = np.asarray(self._latest.joints.joints_rad, dtype=float)
+        if fresh and np.isfinite(joints).all():  # an invalid joint: the arm where it last was
+            self._T_base_links = link_frames(configs.robot.arm, joints)
+        estimate = None if self._update is None else self._update.estimate
+        camera_recent = planned.image_recent and estimate.T_base_camera is not None
+        self._last_tick_ns = time_ns
+        return DerivedTick(
+            time_ns,
+            self._latest.joints,
+            state,
+            self._T_world_base,
+            self._T_base_links,
+            estimate.T_base_camera if camera_recent else None,
+            None if self._update is None else self._images - 1,
+            fresh,
+        )
 
 
 # the console's panel refreshes its numbers 10 times a second (console_view.PANEL_REFRESH_S)
@@ -157,7 +193,9 @@ class ShownTick:
     """A tick as a writer takes it: what the console's page showed then."""
 
     tick: DerivedTick
-    attachment: str  # the attachment drawn (the one tracked, else the recording's)
+    # the attachment drawn: the one last tracked (None before any is, when the console draws
+    # none)
+    attachment: str | None
     said_changed: bool  # the stage, live or not, or why not, changed at this tick
     # the guidance's shapes in the world, at the panel's 10 Hz (None between)
     guidance: GuidanceGeometry | None
@@ -171,8 +209,7 @@ class ConsoleReading:
     def __init__(self, index: RecordingIndex, configs: ConsoleConfigs) -> None:
         self.configs = configs
         self.console = OfflineConsole(configs, camera_of(index), index.start_ns)
-        shown = index.metadata.get("session", {}).get("attachment")
-        self.attachment = shown if shown in configs.attachments else next(iter(configs.attachments))
+        self.attachment: str | None = None
         self._held: HeldGuidance | None = None
         self._said: tuple | None = None
         self._due_ns = index.start_ns

@@ -76,19 +76,21 @@ from console.view.guidance_geometry import (
     PATH_RGB,
     SPHERE_RADIUS_M,
     TARGET_RGB,
+    TEE_MARKER_RGB,
     TURN_RGB,
     WIREFRAME_RGB,
     GuidanceGeometry,
+    tee_marker,
 )
 
 WORLD = "world"
+MEASURED_CAMERA = "camera_measured"  # {C} through the reference tag (the mount's may be knocked)
 TF = "/tf"
 JOINT_STATES = "/joint_states"
 MODELS = "/scene/models"
 GUIDANCE = "/guidance/scene"
 GUIDANCE_LOG = "/guidance/log"
 GUIDANCE_NUMBERS = "/guidance/numbers"
-TEE_MARKER_RGB = (255, 90, 170)  # console/view/guidance_drawing.py's
 LINE_THICKNESS_PX = 3.0
 
 NUMBERS_SCHEMA = {
@@ -144,11 +146,12 @@ def _transform(time_ns: int, parent: str, child: str, T_parent_child: np.ndarray
 
 
 def frame_transforms(
-    tick: DerivedTick, robot: RobotModel, attachments: dict[str, Attachment], shown: str
+    tick: DerivedTick, robot: RobotModel, attachments: dict[str, Attachment], shown: str | None
 ) -> FrameTransforms:
-    """The whole tree at this tick: world -> base_link -> ... -> quick_hitch, {W}, {R}, {C}, and
-    the attachment's {T} (``shown``'s: the one the console draws) at rest in the world, where the
-    console's world puts it."""
+    """The whole tree at this tick: world -> base_link -> ... -> quick_hitch, {W}, {R}, {C} as
+    mounted, the camera where the reference tag puts it (``camera_measured``, from a recent
+    image, as the console draws {C}), and the attachment's {T} (``shown``'s: the one the console
+    draws, once it has been seen) at rest in the world, where the console's world puts it."""
     t = tick.time_ns
     links = tick.T_base_links
     frames = [_transform(t, WORLD, LINK_NAMES[0], tick.T_world_base)]
@@ -163,8 +166,11 @@ def frame_transforms(
     frames.append(_transform(t, reference.link, REFERENCE_TAG_LINK, frame_in_link(reference)))
     mount = robot.camera_mount
     frames.append(_transform(t, mount.link, CAMERA_LINK, frame_in_link(mount)))
-    tee = attachment_frames(shown)["tee"]
-    frames.append(_transform(t, WORLD, tee, tee_at_rest_in_world(attachments[shown])))
+    if tick.T_base_camera is not None:
+        frames.append(_transform(t, LINK_NAMES[0], MEASURED_CAMERA, tick.T_base_camera))
+    if shown is not None:
+        tee = attachment_frames(shown)["tee"]
+        frames.append(_transform(t, WORLD, tee, tee_at_rest_in_world(attachments[shown])))
     return FrameTransforms(transforms=frames)
 
 
@@ -285,8 +291,8 @@ def guidance_update(g: GuidanceGeometry, time_ns: int) -> SceneUpdate:
     else:
         gone += ["guidance/joint3_target", "guidance/joint4_target"]
     if g.tee_m is not None:
-        post = np.array([g.tee_m, g.tee_m + (0.0, 0.0, 0.6)])[None]
-        entities.append(_lines("guidance/tee_marker", post, TEE_MARKER_RGB, live, time_ns))
+        marker = np.concatenate(tee_marker(g.tee_m))
+        entities.append(_lines("guidance/tee_marker", marker, TEE_MARKER_RGB, live, time_ns))
     else:
         gone.append("guidance/tee_marker")
     update = SceneUpdate(entities=entities)
@@ -365,20 +371,50 @@ def _register(writer: Writer) -> dict[str, int]:
     return ids
 
 
+DERIVED = (TF, JOINT_STATES, MODELS, GUIDANCE, GUIDANCE_LOG, GUIDANCE_NUMBERS)
+
+
+def _attachment_update(attachment: str, previous: str | None, time_ns: int) -> SceneUpdate:
+    """The attachment the console now draws, in its {T}; the one it drew before gone."""
+    root = repo_root()
+    update = SceneUpdate(
+        entities=model_entities(
+            root / attachment_urdf_path(attachment), time_ns, attachment_frames(attachment)["tee"]
+        )
+    )
+    if previous is not None:
+        update.deletions.add(type=SceneEntityDeletion.MATCHING_ID, id=f"model/{previous}_tee")
+    for deletion in update.deletions:
+        deletion.timestamp.FromNanoseconds(time_ns)
+    return update
+
+
 def export_foxglove(source: Path, out: Path, configs: ConsoleConfigs) -> dict:
     """Write ``out``: ``source``'s raw topics and the console's reading of them (the topics
-    above). Returns counts per topic."""
+    above). Returns counts per topic. The file is written beside ``out`` and renamed when whole:
+    a failure leaves nothing (and an ``out`` already there as it was)."""
     index = open_index(source)
+    reading = ConsoleReading(index, configs)  # ValueError here (no calibration): nothing written
+    partial = out.with_name(f".{out.name}.partial")
+    try:
+        counts = _write_foxglove(index, reading, partial, configs)
+        partial.replace(out)
+    finally:
+        partial.unlink(missing_ok=True)
+    return counts
+
+
+def _write_foxglove(index, reading: ConsoleReading, out: Path, configs: ConsoleConfigs) -> dict:
     robot = configs.robot
     counts: dict[str, int] = {}
-    with out.open("wb") as f_out, source.open("rb") as f_in:
+    with out.open("wb") as f_out, index.path.open("rb") as f_in:
         writer = Writer(f_out)
         writer.start(profile="", library=f"demolition-console {__version__} export")
         copied = {}
         schema_ids = {}
         for channel in index.channels.values():
-            if channel.topic == TF:
-                continue  # the complete tree below takes its place
+            if channel.topic in DERIVED:
+                continue  # written afresh below (the recording's /tf: the complete tree)
             schema = index.schemas.get(channel.schema_id)
             if schema is not None and schema.id not in schema_ids:
                 schema_ids[schema.id] = writer.register_schema(
@@ -392,21 +428,17 @@ def export_foxglove(source: Path, out: Path, configs: ConsoleConfigs) -> dict:
             )
         channels = _Channels(writer, {**copied, **_register(writer)})
         for name, values in index.metadata.items():
-            writer.add_metadata(name, values)
+            if name != "export":
+                writer.add_metadata(name, values)
         writer.add_metadata(
-            "export", {"derived_by": f"demolition-console {__version__}", "from": source.name}
+            "export",
+            {"derived_by": f"demolition-console {__version__}", "from": index.path.name},
         )
         for name, data in index.attachments.items():
             writer.add_attachment(0, 0, name, "application/octet-stream", data)
-        reading = ConsoleReading(index, configs)
-        root = repo_root()
-        models = model_entities(root / ROBOT_URDF, index.start_ns)
-        models += model_entities(
-            root / attachment_urdf_path(reading.attachment),
-            index.start_ns,
-            attachment_frames(reading.attachment)["tee"],
-        )
-        channels.add(MODELS, index.start_ns, SceneUpdate(entities=models))
+        robot_models = model_entities(repo_root() / ROBOT_URDF, index.start_ns)
+        channels.add(MODELS, index.start_ns, SceneUpdate(entities=robot_models))
+        drawn: str | None = None  # the attachment whose model is in the scene
         for item in messages(f_in, index, [c.topic for c in index.channels.values()]):
             if item.topic in copied:
                 writer.add_message(
@@ -415,9 +447,13 @@ def export_foxglove(source: Path, out: Path, configs: ConsoleConfigs) -> dict:
                 counts[item.topic] = counts.get(item.topic, 0) + 1
             for shown in reading.feed(item):
                 tick, t = shown.tick, shown.tick.time_ns
-                transforms = frame_transforms(tick, robot, configs.attachments, shown.attachment)
-                channels.add(TF, t, transforms)
-                channels.add(JOINT_STATES, t, joint_states(tick))
+                if shown.attachment != drawn:  # the console draws an attachment once it is seen
+                    channels.add(MODELS, t, _attachment_update(shown.attachment, drawn, t))
+                    drawn = shown.attachment
+                if tick.fresh:
+                    transforms = frame_transforms(tick, robot, configs.attachments, drawn)
+                    channels.add(TF, t, transforms)
+                    channels.add(JOINT_STATES, t, joint_states(tick))
                 if shown.said_changed:
                     channels.add(GUIDANCE_LOG, t, guidance_log(tick))
                 if shown.guidance is not None:

@@ -21,6 +21,7 @@ in ROS's standard messages:
 from __future__ import annotations
 
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +41,7 @@ from console.camera.intrinsics import CameraIntrinsics
 from console.config import ConsoleConfigs
 from console.core.compensation import frame_in_link
 from console.core.directions import Closeness
-from console.core.model import JOINT_NAMES, LINK_NAMES, RobotModel
+from console.core.model import JOINT_NAMES, LINK_NAMES, Attachment, RobotModel
 from console.core.placement import tee_at_rest_in_world
 from console.description.build import ROBOT_URDF, repo_root
 from console.description.urdf import (
@@ -57,15 +58,17 @@ from console.view.guidance_geometry import (
     PATH_RGB,
     SPHERE_RADIUS_M,
     TARGET_RGB,
+    TEE_MARKER_RGB,
     TURN_RGB,
     WIREFRAME_RGB,
     GuidanceGeometry,
+    tee_marker,
 )
 
 WORLD = "world"
 TYPES = get_typestore(Stores.ROS2_HUMBLE)
 LINE_WIDTH_M = 0.03
-TEE_MARKER_RGB = (255, 90, 170)  # console/view/guidance_drawing.py's
+MEASURED_CAMERA = "camera_measured"  # {C} through the reference tag (the mount's may be knocked)
 # the topics a late subscriber must still get (ROS's latched topics)
 _LATCHED = Qos(
     QosHistory.KEEP_LAST,
@@ -133,10 +136,8 @@ def _pose(T: np.ndarray) -> Pose:
     return Pose(position=Point(x=x, y=y, z=z), orientation=_quaternion(T[:3, :3]))
 
 
-def static_transforms(
-    time_ns: int, robot: RobotModel, configs: ConsoleConfigs, attachment: str
-) -> TFMessage:
-    """The fixed frames: {W}, {R}, {C} on their links, the attachment's {T} at rest in the world."""
+def static_transforms(time_ns: int, robot: RobotModel) -> TFMessage:
+    """The frames fixed on the robot: {W}, {R} and {C} (as mounted) on their links."""
     T_link_hitch = np.eye(4)
     T_link_hitch[:3, 3] = (robot.arm.wx_m, -robot.arm.wy_m, 0.0)
     reference, mount = robot.reference_tag.frame, robot.camera_mount
@@ -145,24 +146,27 @@ def static_transforms(
             _transform(time_ns, LINK_NAMES[5], HITCH_LINK, T_link_hitch),
             _transform(time_ns, reference.link, REFERENCE_TAG_LINK, frame_in_link(reference)),
             _transform(time_ns, mount.link, CAMERA_LINK, frame_in_link(mount)),
-            _transform(
-                time_ns,
-                WORLD,
-                attachment_frames(attachment)["tee"],
-                tee_at_rest_in_world(configs.attachments[attachment]),
-            ),
         ]
     )
 
 
-def moving_transforms(tick: DerivedTick) -> TFMessage:
-    """world -> base_link and the arm's links at this tick."""
+def moving_transforms(
+    tick: DerivedTick, attachments: dict[str, Attachment], shown: str | None
+) -> TFMessage:
+    """world -> base_link and the arm's links at this tick; the camera where the reference tag
+    puts it (``camera_measured``, from a recent image); the attachment the console draws, at
+    rest in the world, once it has been seen."""
     t, links = tick.time_ns, tick.T_base_links
     frames = [_transform(t, WORLD, LINK_NAMES[0], tick.T_world_base)]
     for k in range(1, len(LINK_NAMES)):
         frames.append(
             _transform(t, LINK_NAMES[k - 1], LINK_NAMES[k], np.linalg.inv(links[k - 1]) @ links[k])
         )
+    if tick.T_base_camera is not None:
+        frames.append(_transform(t, LINK_NAMES[0], MEASURED_CAMERA, tick.T_base_camera))
+    if shown is not None:
+        tee = attachment_frames(shown)["tee"]
+        frames.append(_transform(t, WORLD, tee, tee_at_rest_in_world(attachments[shown])))
     return TFMessage(transforms=frames)
 
 
@@ -177,14 +181,24 @@ def joint_state(tick: DerivedTick) -> JointState:
     )
 
 
+def distortion(camera: CameraIntrinsics) -> tuple[str, np.ndarray]:
+    """ROS's name for OpenCV's lens model and its coefficients: 5 (k1, k2, p1, p2, k3) are
+    plumb_bob, 8 rational_polynomial; 4 are plumb_bob with k3 = 0."""
+    d = np.array(camera.distortion_coefficients, dtype=np.float64)
+    if len(d) > 5:
+        return "rational_polynomial", np.pad(d, (0, max(0, 8 - len(d))))[:8]
+    return "plumb_bob", np.pad(d, (0, 5 - len(d)))
+
+
 def camera_info(time_ns: int, camera: CameraIntrinsics) -> CameraInfo:
     k = camera.matrix
+    model, d = distortion(camera)
     return CameraInfo(
         header=_header(time_ns, CAMERA_LINK),
         height=camera.height_px,
         width=camera.width_px,
-        distortion_model="plumb_bob",
-        d=np.array(camera.distortion_coefficients, dtype=np.float64),
+        distortion_model=model,
+        d=d,
         k=k.ravel().astype(np.float64),
         r=np.eye(3).ravel(),
         p=np.c_[k, np.zeros(3)].ravel().astype(np.float64),
@@ -233,7 +247,7 @@ def guidance_markers(g: GuidanceGeometry, time_ns: int) -> MarkerArray:
         return rgb if live else GREY_RGB
 
     wireframe_rgb = TARGET_RGB[Closeness.ON_TARGET] if g.parked and live else WIREFRAME_RGB
-    post = None if g.tee_m is None else np.array([[g.tee_m, g.tee_m + (0.0, 0.0, 0.6)]])
+    post = None if g.tee_m is None else np.concatenate(tee_marker(g.tee_m))
     lines = {
         "wireframe": (g.wireframe, shown(wireframe_rgb)),
         "turn": (g.turn, shown(TURN_RGB)),
@@ -303,14 +317,24 @@ def _connections(writer: Writer) -> dict:
 
 def export_ros2(source: Path, out: Path, configs: ConsoleConfigs) -> dict[str, int]:
     """Write the ROS 2 bag folder ``out`` (which must not exist) from ``source``; counts per
-    topic."""
+    topic. A failure removes the folder again."""
     index = open_index(source)
     camera = camera_of(index)
-    reading = ConsoleReading(index, configs)
+    reading = ConsoleReading(index, configs)  # ValueError here: nothing written
+    try:
+        return _write_ros2(index, camera, reading, out, configs)
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+
+
+def _write_ros2(
+    index, camera: CameraIntrinsics, reading: ConsoleReading, out: Path, configs: ConsoleConfigs
+) -> dict[str, int]:
     robot = configs.robot
     counts: dict[str, int] = {}
     writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
-    with writer, source.open("rb") as f:
+    with writer, index.path.open("rb") as f:
         connections = _connections(writer)
 
         def write(topic: str, time_ns: int, message) -> None:
@@ -320,23 +344,24 @@ def export_ros2(source: Path, out: Path, configs: ConsoleConfigs) -> dict[str, i
 
         start = index.start_ns
         write("/robot_description", start, String(data=(repo_root() / ROBOT_URDF).read_text()))
-        write("/tf_static", start, static_transforms(start, robot, configs, reading.attachment))
+        write("/tf_static", start, static_transforms(start, robot))
         write("/camera/camera_info", start, camera_info(start, camera))
         topics = [schemas.SERIAL, schemas.IMAGE, schemas.ATTACHMENT_POSE]
         for item in messages(f, index, topics):
             t = item.log_time_ns
             if item.topic == schemas.IMAGE:
-                jpeg = encoding.image_jpeg(item.encoding, item.data)
-                write(
-                    "/camera/image/compressed",
-                    t,
-                    CompressedImage(
+                try:
+                    jpeg = encoding.image_jpeg(item.encoding, item.data)
+                except ValueError:
+                    jpeg = None  # the console's reading skips it too, with a log line
+                if jpeg is not None:
+                    image = CompressedImage(
                         header=_header(t, CAMERA_LINK),
                         format="jpeg",
                         data=np.frombuffer(jpeg, dtype=np.uint8),
-                    ),
-                )
-                write("/camera/camera_info", t, camera_info(t, camera))
+                    )
+                    write("/camera/image/compressed", t, image)
+                    write("/camera/camera_info", t, camera_info(t, camera))
             elif item.topic == schemas.ATTACHMENT_POSE:
                 pose = encoding.json_message(item.data)["pose"]
                 p, q = pose["position"], pose["orientation"]
@@ -353,8 +378,10 @@ def export_ros2(source: Path, out: Path, configs: ConsoleConfigs) -> dict[str, i
                 )
             for shown in reading.feed(item):
                 tick = shown.tick
-                write("/joint_states", tick.time_ns, joint_state(tick))
-                write("/tf", tick.time_ns, moving_transforms(tick))
+                if tick.fresh:
+                    write("/joint_states", tick.time_ns, joint_state(tick))
+                    tf = moving_transforms(tick, configs.attachments, shown.attachment)
+                    write("/tf", tick.time_ns, tf)
                 if shown.said_changed:
                     guidance = tick.state.guidance
                     said = f"{guidance.stage.value}: {guidance.instruction}"
@@ -362,9 +389,6 @@ def export_ros2(source: Path, out: Path, configs: ConsoleConfigs) -> dict[str, i
                         said += f" (guidance paused: {guidance.why_not_live})"
                     write("/guidance/stage", tick.time_ns, String(data=said))
                 if shown.guidance is not None:
-                    write(
-                        "/guidance/markers",
-                        tick.time_ns,
-                        guidance_markers(shown.guidance, tick.time_ns),
-                    )
+                    markers = guidance_markers(shown.guidance, tick.time_ns)
+                    write("/guidance/markers", tick.time_ns, markers)
     return counts

@@ -12,16 +12,13 @@ import numpy as np
 import viser
 
 from console.description.build import ROBOT_URDF, repo_root
-from console.view.guidance_geometry import GREY_RGB, circle, segments
+from console.view.guidance_geometry import GREY_RGB, TEE_MARKER_RGB, segments, tee_marker
 from console.view.robot_drawing import JointPoser, load_urdf, set_pose
 
 BAND_RGB = (80, 235, 140)  # the Figure 7 band: where {T} must lie ahead of the base
 BAND_OPACITY = 0.5
 # visual only: wide enough to show on both sides of an attachment lying in it
 BAND_HALF_WIDTH_M = 0.9
-TEE_MARKER_RGB = (255, 90, 170)
-TEE_MARKER_RADIUS_M = 0.3  # larger than the attachment's width, so the ring shows around it
-TEE_POST_ABOVE_M = 0.6  # the post rises this far above {T}, over the attachment
 GHOST_RGBA = (
     0.80,
     0.88,
@@ -113,21 +110,13 @@ class TeeMarker:
     """{T} dropped onto the floor: a ring and a post, to read against the band."""
 
     def __init__(self, scene: viser.SceneApi, name: str) -> None:
-        ring = circle(np.zeros(3), TEE_MARKER_RADIUS_M, np.array([0.0, 0.0, 1.0]))
         self.ring = Polyline(scene, f"{name}/ring", TEE_MARKER_RGB, thickness=0.02)
         self.post = Polyline(scene, f"{name}/post", TEE_MARKER_RGB, thickness=0.01)
-        self._ring = ring
 
     def draw(self, tee_world_m: np.ndarray | None, live: bool) -> None:
-        if tee_world_m is None:
-            self.ring.draw(None, live)
-            self.post.draw(None, live)
-            return
-        floor = np.array([tee_world_m[0], tee_world_m[1], 0.008])
-        self.ring.draw(segments(self._ring + floor, closed=True), live)
-        self.post.draw(
-            segments(np.array([floor, tee_world_m + (0.0, 0.0, TEE_POST_ABOVE_M)])), live
-        )
+        ring, post = (None, None) if tee_world_m is None else tee_marker(tee_world_m)
+        self.ring.draw(ring, live)
+        self.post.draw(post, live)
 
 
 class GhostRobot:

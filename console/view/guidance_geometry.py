@@ -42,6 +42,9 @@ TARGET_RGB = {
 # guidance drawn greyed out when the data is not live: a slate, apart from the floor grid's greys
 GREY_RGB = (150, 140, 185)
 TURN_RADIUS_M = 0.35
+TEE_MARKER_RGB = (255, 90, 170)
+TEE_MARKER_RADIUS_M = 0.3  # larger than the attachment's width, so the ring shows around it
+TEE_POST_ABOVE_M = 0.6  # the post rises this far above {T}, over the attachment
 # The alignment paths lie in the arm plane, inside the quick-hitch and the attachment (whose side
 # faces are within 0.2 m of it, assets/shapes), which would hide them. They are drawn on a plane
 # this far to the robot's right instead, the side the alignment view looks from: seen from there,
@@ -95,6 +98,15 @@ def yaw(angle_rad: float) -> np.ndarray:
     T = np.eye(4)
     T[:2, :2] = ((c, -s), (s, c))
     return T
+
+
+def tee_marker(tee_world_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """{T} dropped onto the floor, to read against the band: (the ring's segments on the floor
+    under it, the post's from the floor to above {T})."""
+    floor = np.array([tee_world_m[0], tee_world_m[1], 0.008])
+    ring = circle(floor, TEE_MARKER_RADIUS_M, np.array([0.0, 0.0, 1.0]))
+    post = np.array([floor, tee_world_m + (0.0, 0.0, TEE_POST_ABOVE_M)])
+    return segments(ring, closed=True), segments(post)
 
 
 @dataclass(frozen=True)
