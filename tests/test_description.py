@@ -15,9 +15,11 @@ from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import JOINT_NAMES, LINK_NAMES, hitch_vector
 from console.description import meshes
 from console.description.build import (
+    PACKAGE,
     ROBOT_URDF,
     attachment_urdf_path,
     description_files,
+    package_path,
     repo_root,
     stale_files,
 )
@@ -90,7 +92,7 @@ def test_urdf_loads_with_every_mesh(path):
     visuals = [v for link in model.robot.links for v in link.visuals]
     assert visuals and len(model.scene.geometry) == len(visuals)
     for visual in visuals:
-        assert (path.parent / visual.geometry.mesh.filename).resolve().is_file()
+        assert package_path(visual.geometry.mesh.filename).is_file()
         assert visual.material is not None and visual.material.name in {
             m.name for m in model.robot.materials
         }
@@ -224,3 +226,34 @@ def test_bad_shape_values_are_named(tmp_path):
         load_robot_shape(path)
     with pytest.raises(ConfigError, match="no shape file"):
         load_attachment_shape("anvil", load_robot_shape().materials)
+
+
+def test_the_description_is_a_ros_package_with_physics(urdf):
+    """ROS conventions: package:// mesh URIs of the package that package.xml names (ROS tools
+    resolve them with the package installed), and every moving link with an <inertial> (mass
+    and inertia from its meshes at the configured density) and a <collision> box."""
+    import xml.etree.ElementTree as ET
+
+    package = ET.parse(repo_root() / "package.xml").getroot()
+    assert package.findtext("name") == PACKAGE
+    assert "DESTINATION share/${PROJECT_NAME}" in (repo_root() / "CMakeLists.txt").read_text()
+    for path in URDFS:
+        for mesh in ET.parse(path).getroot().iter("mesh"):
+            uri = mesh.get("filename")
+            assert uri.startswith(f"package://{PACKAGE}/meshes/"), uri
+            assert package_path(uri).is_file()
+    moving = [link for link in urdf.robot.links if link.name in LINK_NAMES[1:]]
+    assert len(moving) == 5
+    total = 0.0
+    for link in moving:
+        inertial = link.inertial
+        assert inertial is not None and inertial.mass > 1.0, link.name
+        inertia = np.asarray(inertial.inertia)
+        values = np.linalg.eigvalsh(inertia)
+        assert np.allclose(inertia, inertia.T) and (values > 0).all(), link.name
+        a, b, c = values  # a physical body: each principal moment at most the sum of the others
+        assert c <= a + b + 1e-9, link.name
+        (collision,) = link.collisions
+        assert collision.geometry.box is not None and min(collision.geometry.box.size) > 0
+        total += inertial.mass
+    assert 200 < total < 5000  # kg: a demolition robot's arm and turret, not grams or tons

@@ -32,28 +32,28 @@
     <visual name="base_link_arm">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/base_link_arm.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/base_link_arm.stl" />
       </geometry>
       <material name="arm" />
     </visual>
     <visual name="base_link_chassis">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/base_link_chassis.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/base_link_chassis.stl" />
       </geometry>
       <material name="chassis" />
     </visual>
     <visual name="base_link_steel">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/base_link_steel.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/base_link_steel.stl" />
       </geometry>
       <material name="steel" />
     </visual>
     <visual name="base_link_track">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/base_link_track.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/base_link_track.stl" />
       </geometry>
       <material name="track" />
     </visual>
@@ -66,27 +66,38 @@
     <limit lower="-3.14159265359" upper="3.14159265359" effort="100000" velocity="0.5" />
   </joint>
   <link name="turret">
+    <inertial>
+      <origin xyz="-0.241214136372 0.00122751283196 -0.0112386501765" rpy="0 0 0" />
+      <mass value="1032.33136714" />
+      <inertia ixx="83.6226766597" ixy="-0.62246655361" ixz="22.7706456795" iyy="226.259391661" iyz="-0.369057617504" izz="266.27935589" />
+    </inertial>
     <visual name="turret_arm">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/turret_arm.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/turret_arm.stl" />
       </geometry>
       <material name="arm" />
     </visual>
     <visual name="turret_chassis">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/turret_chassis.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/turret_chassis.stl" />
       </geometry>
       <material name="chassis" />
     </visual>
     <visual name="turret_steel">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/turret_steel.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/turret_steel.stl" />
       </geometry>
       <material name="steel" />
     </visual>
+    <collision name="turret_box">
+      <origin xyz="-0.0595 0.04 0.115" rpy="0 0 0" />
+      <geometry>
+        <box size="1.741 0.98 0.77" />
+      </geometry>
+    </collision>
   </link>
   <joint name="theta2" type="revolute">
     <parent link="turret" />
@@ -96,20 +107,31 @@
     <limit lower="0.523598775598" upper="2.44346095279" effort="100000" velocity="0.5" />
   </joint>
   <link name="upper_arm">
+    <inertial>
+      <origin xyz="0.414739934344 -0.000193258053757 -6.93889390391e-18" rpy="0 0 0" />
+      <mass value="97.3869730446" />
+      <inertia ixx="0.8581005898" ixy="0.0657340506544" ixz="5.20417042793e-16" iyy="9.35367599743" iyz="-4.33680868994e-17" izz="9.34418320485" />
+    </inertial>
     <visual name="upper_arm_arm">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/upper_arm_arm.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/upper_arm_arm.stl" />
       </geometry>
       <material name="arm" />
     </visual>
     <visual name="upper_arm_steel">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/upper_arm_steel.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/upper_arm_steel.stl" />
       </geometry>
       <material name="steel" />
     </visual>
+    <collision name="upper_arm_box">
+      <origin xyz="0.41 -0.002 0" rpy="0 0 0" />
+      <geometry>
+        <box size="1.02 0.308 0.3" />
+      </geometry>
+    </collision>
   </link>
   <joint name="theta3" type="revolute">
     <parent link="upper_arm" />
@@ -119,20 +141,31 @@
     <limit lower="-1.88495559215" upper="-0.314159265359" effort="100000" velocity="0.5" />
   </joint>
   <link name="middle_arm">
+    <inertial>
+      <origin xyz="0.645183823614 0.00341099543179 -6.93889390391e-18" rpy="0 0 0" />
+      <mass value="103.387245294" />
+      <inertia ixx="0.648775114761" ixy="0.165677311764" ixz="-3.25260651746e-17" iyy="24.8972176264" iyz="2.16840434497e-17" izz="24.9209872815" />
+    </inertial>
     <visual name="middle_arm_arm">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/middle_arm_arm.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/middle_arm_arm.stl" />
       </geometry>
       <material name="arm" />
     </visual>
     <visual name="middle_arm_steel">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/middle_arm_steel.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/middle_arm_steel.stl" />
       </geometry>
       <material name="steel" />
     </visual>
+    <collision name="middle_arm_box">
+      <origin xyz="0.6355 0.035 0" rpy="0 0 0" />
+      <geometry>
+        <box size="1.719 0.29 0.26" />
+      </geometry>
+    </collision>
   </link>
   <joint name="theta4" type="revolute">
     <parent link="middle_arm" />
@@ -142,20 +175,31 @@
     <limit lower="-1.74532925199" upper="0.401425727959" effort="100000" velocity="0.5" />
   </joint>
   <link name="fore_arm">
+    <inertial>
+      <origin xyz="0.437799978425 0.00590774741088 1.38777878078e-17" rpy="0 0 0" />
+      <mass value="56.9190059045" />
+      <inertia ixx="0.340704308769" ixy="0.145981395201" ixz="1.5720931501e-16" iyy="6.90174378183" iyz="-4.33680868994e-17" izz="6.87381980751" />
+    </inertial>
     <visual name="fore_arm_arm">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/fore_arm_arm.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/fore_arm_arm.stl" />
       </geometry>
       <material name="arm" />
     </visual>
     <visual name="fore_arm_steel">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/fore_arm_steel.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/fore_arm_steel.stl" />
       </geometry>
       <material name="steel" />
     </visual>
+    <collision name="fore_arm_box">
+      <origin xyz="0.4245 0.0735 0" rpy="0 0 0" />
+      <geometry>
+        <box size="1.147 0.327 0.4" />
+      </geometry>
+    </collision>
   </link>
   <joint name="theta5" type="revolute">
     <parent link="fore_arm" />
@@ -165,48 +209,59 @@
     <limit lower="0.698131700798" upper="2.44346095279" effort="100000" velocity="0.5" />
   </joint>
   <link name="quick_hitch">
+    <inertial>
+      <origin xyz="0.0180674217705 -0.131020266045 -0.00137445896334" rpy="0 0 0" />
+      <mass value="58.2348811948" />
+      <inertia ixx="1.29821263215" ixy="-0.025088181335" ixz="-0.0129787872684" iyy="2.24971217008" iyz="-0.00979672880764" izz="1.7604179725" />
+    </inertial>
     <visual name="quick_hitch_arm">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/quick_hitch_arm.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/quick_hitch_arm.stl" />
       </geometry>
       <material name="arm" />
     </visual>
     <visual name="quick_hitch_hitch">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/quick_hitch_hitch.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/quick_hitch_hitch.stl" />
       </geometry>
       <material name="hitch" />
     </visual>
     <visual name="quick_hitch_rod">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/quick_hitch_rod.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/quick_hitch_rod.stl" />
       </geometry>
       <material name="rod" />
     </visual>
     <visual name="quick_hitch_steel">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/quick_hitch_steel.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/quick_hitch_steel.stl" />
       </geometry>
       <material name="steel" />
     </visual>
     <visual name="quick_hitch_tag_black">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/quick_hitch_tag_black.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/quick_hitch_tag_black.stl" />
       </geometry>
       <material name="tag_black" />
     </visual>
     <visual name="quick_hitch_tag_white">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/quick_hitch_tag_white.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/quick_hitch_tag_white.stl" />
       </geometry>
       <material name="tag_white" />
     </visual>
+    <collision name="quick_hitch_box">
+      <origin xyz="0.014375 -0.163699500548 -0.05775" rpy="0 0 0" />
+      <geometry>
+        <box size="0.59125 0.447399001096 0.4955" />
+      </geometry>
+    </collision>
   </link>
   <joint name="hitch_docking_spot_mount" type="fixed">
     <parent link="quick_hitch" />
@@ -223,14 +278,14 @@
     <visual name="reference_tag_tag_black">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/reference_tag_tag_black.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/reference_tag_tag_black.stl" />
       </geometry>
       <material name="tag_black" />
     </visual>
     <visual name="reference_tag_tag_white">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/reference_tag_tag_white.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/reference_tag_tag_white.stl" />
       </geometry>
       <material name="tag_white" />
     </visual>
@@ -244,7 +299,7 @@
     <visual name="camera_camera">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/robot/camera_camera.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/camera_camera.stl" />
       </geometry>
       <material name="camera" />
     </visual>

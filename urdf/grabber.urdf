@@ -20,14 +20,14 @@
     <visual name="tee_grabber">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/grabber/tee_grabber.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/grabber/tee_grabber.stl" />
       </geometry>
       <material name="grabber" />
     </visual>
     <visual name="tee_steel">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/grabber/tee_steel.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/grabber/tee_steel.stl" />
       </geometry>
       <material name="steel" />
     </visual>
@@ -53,7 +53,7 @@
     <visual name="quick_coupling_rod">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/grabber/quick_coupling_rod.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/grabber/quick_coupling_rod.stl" />
       </geometry>
       <material name="rod" />
     </visual>
@@ -73,14 +73,14 @@
     <visual name="tag_tag_black">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/grabber/tag_tag_black.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/grabber/tag_tag_black.stl" />
       </geometry>
       <material name="tag_black" />
     </visual>
     <visual name="tag_tag_white">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="../meshes/grabber/tag_tag_white.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/grabber/tag_tag_white.stl" />
       </geometry>
       <material name="tag_white" />
     </visual>

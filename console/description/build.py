@@ -16,17 +16,21 @@ import trimesh
 
 from console.config import attachment_names, load_attachment, load_robot
 from console.core.compensation import frame_in_link
-from console.core.model import Attachment, RobotModel
+from console.core.model import LINK_NAMES, Attachment, RobotModel
 from console.description import meshes
 from console.description.shapes import RobotShape, load_attachment_shape, load_robot_shape
 from console.description.urdf import (
     CAMERA_LINK,
     REFERENCE_TAG_LINK,
+    Body,
     Visual,
     attachment_urdf,
     robot_urdf,
 )
 
+# The description is a ROS package (package.xml at the repository's root): its meshes are
+# package:// URIs, which RViz and Foxglove resolve with the package installed, and yourdfpy here.
+PACKAGE = "demolition_robot_description"
 ROBOT_URDF = Path("urdf/demolition_robot.urdf")
 MESH_DIR = Path("meshes")
 CYLINDER_MESH_DIR = MESH_DIR / "cylinders"
@@ -34,6 +38,15 @@ CYLINDER_MESH_DIR = MESH_DIR / "cylinders"
 
 def repo_root() -> Path:
     return Path(__file__).resolve().parents[2]
+
+
+def package_path(uri: str, root: Path | None = None) -> Path:
+    """The file a ``package://demolition_robot_description/...`` URI names, in this repository
+    (the package's root); ValueError for any other URI."""
+    prefix = f"package://{PACKAGE}/"
+    if not uri.startswith(prefix):
+        raise ValueError(f"not a {PACKAGE} URI: {uri}")
+    return (root or repo_root()) / uri[len(prefix) :]
 
 
 def stl_bytes(mesh: trimesh.Trimesh) -> bytes:
@@ -61,9 +74,28 @@ class _Drawing:
         for (link, material), pieces in sorted(self.parts.items()):
             path = self.mesh_folder / f"{prefix}{link}_{material}.stl"
             files[path] = stl_bytes(trimesh.util.concatenate(pieces))
-            relative = Path("..") / path.relative_to(self.urdf_folder.parent)
-            visuals[link].append(Visual(f"{link}_{material}", relative.as_posix(), material))
+            uri = f"package://{PACKAGE}/{path.as_posix()}"
+            visuals[link].append(Visual(f"{link}_{material}", uri, material))
         return files, visuals
+
+    def link_mesh(self, link: str) -> trimesh.Trimesh | None:
+        pieces = [m for (name, _), meshes_ in self.parts.items() if name == link for m in meshes_]
+        return trimesh.util.concatenate(pieces) if pieces else None
+
+
+def body(mesh: trimesh.Trimesh, density_kg_m3: float) -> Body:
+    """Mass and inertia of a link's meshes, solid at ``density_kg_m3`` (the primitives are
+    closed: their volumes add), and its bounding box as the collision shape."""
+    solid = mesh.copy()
+    solid.density = density_kg_m3
+    low, high = solid.bounds
+    return Body(
+        float(solid.mass),
+        tuple(float(v) for v in solid.center_mass),
+        tuple(tuple(float(v) for v in row) for row in solid.moment_inertia),
+        tuple(float(v) for v in (low + high) / 2),
+        tuple(float(v) for v in high - low),
+    )
 
 
 def _robot_files(robot: RobotModel, shape: RobotShape) -> dict[Path, bytes]:
@@ -110,7 +142,12 @@ def _robot_files(robot: RobotModel, shape: RobotShape) -> dict[Path, bytes]:
     drawing.add(CAMERA_LINK, "camera", meshes.camera_housing())
 
     files, visuals = drawing.files_and_visuals()
-    files[ROBOT_URDF] = robot_urdf(robot, visuals, shape.materials).encode()
+    bodies = {}
+    for link in LINK_NAMES[1:]:  # the moving links: turret .. quick_hitch
+        mesh = drawing.link_mesh(link)
+        if mesh is not None:
+            bodies[link] = body(mesh, shape.density_kg_m3)
+    files[ROBOT_URDF] = robot_urdf(robot, visuals, shape.materials, bodies).encode()
     for cylinder in robot.cylinders:
         files[CYLINDER_MESH_DIR / f"{cylinder.name}_barrel.stl"] = stl_bytes(
             meshes.barrel(cylinder, shape.cylinder_sections)

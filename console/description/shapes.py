@@ -45,6 +45,7 @@ class RobotShape:
     seat_radius_m: float
     seat_length_m: float
     links: dict[str, tuple[Part, ...]]
+    density_kg_m3: float  # the meshes' mass per volume, for the URDF's <inertial>
 
 
 def _colour(table: TomlTable, key: str) -> tuple[float, float, float, float]:
@@ -126,6 +127,9 @@ def load_robot_shape(path: Path | None = None) -> RobotShape:
         raise seats.fail("inner_radius_m", "must be smaller than radius_m")
     seat_length = seats.number("length_m", positive=True)
     seats.done()
+    mass = root.table("mass")
+    density = mass.number("density_kg_m3", positive=True)
+    mass.done()
 
     links_table = root.table("links")
     links: dict[str, tuple[Part, ...]] = {}
@@ -151,6 +155,7 @@ def load_robot_shape(path: Path | None = None) -> RobotShape:
         seat_outer,
         seat_length,
         links,
+        density,
     )
 
 

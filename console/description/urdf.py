@@ -27,8 +27,20 @@ CAMERA_LINK = "camera"  # {C}
 @dataclass(frozen=True)
 class Visual:
     name: str
-    mesh_path: str  # relative to the URDF file
+    mesh_path: str  # a package:// URI (ROS's), which yourdfpy resolves too
     material: str
+
+
+@dataclass(frozen=True)
+class Body:
+    """A link's physics for ROS tools: its mass and inertia (about its centre of mass, in the
+    link's axes) and a collision box (centre and size in the link's frame)."""
+
+    mass_kg: float
+    centre_of_mass_m: tuple[float, float, float]
+    inertia_kg_m2: tuple[tuple[float, float, float], ...]  # 3x3
+    box_centre_m: tuple[float, float, float]
+    box_size_m: tuple[float, float, float]
 
 
 def number(value: float) -> str:
@@ -52,14 +64,34 @@ def _materials(
         ET.SubElement(material, "color", rgba=_vector(materials[name]))
 
 
-def _link(robot_el: ET.Element, name: str, visuals: list[Visual]) -> None:
+def _link(robot_el: ET.Element, name: str, visuals: list[Visual], body: Body | None = None) -> None:
     link = ET.SubElement(robot_el, "link", name=name)
+    if body is not None:
+        inertial = ET.SubElement(link, "inertial")
+        _origin(inertial, body.centre_of_mass_m)
+        ET.SubElement(inertial, "mass", value=number(body.mass_kg))
+        i = body.inertia_kg_m2
+        ET.SubElement(
+            inertial,
+            "inertia",
+            ixx=number(i[0][0]),
+            ixy=number(i[0][1]),
+            ixz=number(i[0][2]),
+            iyy=number(i[1][1]),
+            iyz=number(i[1][2]),
+            izz=number(i[2][2]),
+        )
     for visual in visuals:
         v = ET.SubElement(link, "visual", name=visual.name)
         _origin(v)
         geometry = ET.SubElement(v, "geometry")
         ET.SubElement(geometry, "mesh", filename=visual.mesh_path)
         ET.SubElement(v, "material", name=visual.material)
+    if body is not None:
+        collision = ET.SubElement(link, "collision", name=f"{name}_box")
+        _origin(collision, body.box_centre_m)
+        geometry = ET.SubElement(collision, "geometry")
+        ET.SubElement(geometry, "box", size=_vector(body.box_size_m))
 
 
 def _fixed(robot_el: ET.Element, parent: str, child: str, xyz, rpy=(0.0, 0.0, 0.0)) -> None:
@@ -82,9 +114,14 @@ def _text(robot_el: ET.Element, source: str) -> str:
 
 
 def robot_urdf(
-    robot: RobotModel, visuals: dict[str, list[Visual]], materials: dict[str, tuple[float, ...]]
+    robot: RobotModel,
+    visuals: dict[str, list[Visual]],
+    materials: dict[str, tuple[float, ...]],
+    bodies: dict[str, Body] | None = None,
 ) -> str:
-    """The robot: links {B} (base_link), {1}..{5}, and fixed {W}, {R}, {C}."""
+    """The robot: links {B} (base_link), {1}..{5}, and fixed {W}, {R}, {C}; the moving links
+    with their ``bodies`` (mass, inertia, a collision box)."""
+    bodies = bodies or {}
     arm = robot.arm
     robot_el = ET.Element("robot", name="demolition_robot")
     _materials(robot_el, materials, {v.material for vs in visuals.values() for v in vs})
@@ -113,7 +150,7 @@ def robot_urdf(
             effort=number(_EFFORT_N_M),
             velocity=number(_VELOCITY_RAD_S),
         )
-        _link(robot_el, child, visuals.get(child, []))
+        _link(robot_el, child, visuals.get(child, []), bodies.get(child))
     _fixed(robot_el, LINK_NAMES[-1], HITCH_LINK, (arm.wx_m, -arm.wy_m, 0.0))
     _link(robot_el, HITCH_LINK, [])
     _mounted(robot_el, REFERENCE_TAG_LINK, robot.reference_tag.frame)

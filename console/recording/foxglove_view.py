@@ -61,7 +61,12 @@ from console.core.directions import Closeness
 from console.core.model import JOINT_NAMES, LINK_NAMES, Attachment, RobotModel
 from console.core.placement import tee_at_rest_in_world
 from console.core.stages import Stage
-from console.description.build import ROBOT_URDF, attachment_urdf_path, repo_root
+from console.description.build import (
+    ROBOT_URDF,
+    attachment_urdf_path,
+    package_path,
+    repo_root,
+)
 from console.description.urdf import (
     CAMERA_LINK,
     HITCH_LINK,
@@ -203,9 +208,7 @@ def model_entities(
             mesh = visual.geometry.mesh
             if mesh is None:
                 continue
-            glb = trimesh.load_mesh((urdf_path.parent / mesh.filename).resolve()).export(
-                file_type="glb"
-            )
+            glb = trimesh.load_mesh(package_path(mesh.filename)).export(file_type="glb")
             T_link_visual = visual.origin if visual.origin is not None else np.eye(4)
             material = visual.material.name if visual.material else ""
             models.append(
