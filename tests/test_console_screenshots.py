@@ -402,6 +402,8 @@ def test_the_end_shows_and_saves_the_table_3_comparison(shots, report_dir):
     text = shots["done"].text
     # the paper's totals
     assert "paper, without planning" in text and "250 s" in text and "135 s" in text
+    # done, the docked quick-hitch hides the tag: nothing is left to guide, no pause to warn of
+    assert not shots["done"].state.guidance.live and "guidance paused" not in text
     reports = list(report_dir.glob("attachment_change_*.md"))
     assert len(reports) == 1
     report = reports[0].read_text()

@@ -117,7 +117,7 @@ class SessionWriter:
     def add_calibration(
         self, time_ns: int, camera: CameraIntrinsics, frame_id: str = "camera"
     ) -> None:
-        k = camera.matrix
+        k, k_dist = camera.matrix, camera.distortion_coefficients
         self._add(
             schemas.CALIBRATION,
             time_ns,
@@ -126,8 +126,9 @@ class SessionWriter:
                 "frame_id": frame_id,
                 "width": camera.width_px,
                 "height": camera.height_px,
-                "distortion_model": "plumb_bob",
-                "D": list(camera.distortion_coefficients),
+                # OpenCV's 5 coefficients are ROS's plumb_bob, its 8 rational_polynomial
+                "distortion_model": "rational_polynomial" if len(k_dist) > 5 else "plumb_bob",
+                "D": list(k_dist),
                 "K": k.ravel().tolist(),
                 "R": np.eye(3).ravel().tolist(),
                 "P": np.c_[k, np.zeros(3)].ravel().tolist(),

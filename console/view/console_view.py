@@ -501,7 +501,7 @@ class ConsoleView:
         if snapshot.paused:  # the session as it was: neither live nor stale
             # no pause glyph: the station's fonts may not have it (a box in headless Chromium)
             status = f"\n\n**Replay paused at {clock_text(state.time_s)}**"
-        elif not g.live:
+        elif not g.live and g.stage is not Stage.DONE:  # done: nothing is left to guide
             status = f"\n\n⚠ **guidance paused: {g.why_not_live}**"
         else:
             status = ""
