@@ -22,11 +22,19 @@ import numpy as np
 from console.camera.estimator import CameraJob
 from console.camera.intrinsics import CameraIntrinsics
 from console.config import ConsoleConfigs
+from console.core.compensation import frame_in_link
 from console.core.cylinders import link_frames
+from console.core.model import LINK_NAMES, RobotModel
 from console.core.placement import tee_at_rest_in_world
 from console.core.planner import ConsoleState, Planner
 from console.core.sensing import JointState
 from console.core.transforms import inverse_transform
+from console.description.urdf import (
+    CAMERA_LINK,
+    HITCH_LINK,
+    REFERENCE_TAG_LINK,
+    attachment_frames,
+)
 from console.pipeline import CameraPipeline, CameraUpdate, plan_tick
 from console.recording import encoding, schemas
 from console.recording.index import Item, RecordingIndex, messages
@@ -245,6 +253,41 @@ class ConsoleReading:
                 )
             shown.append(ShownTick(tick, self.attachment, changed, geometry))
         return shown
+
+
+WORLD = "world"  # the console's world: the floor under the attachment at rest
+MEASURED_CAMERA = "camera_measured"  # {C} through the reference tag (the mount's may be knocked)
+
+Frame = tuple[str, str, np.ndarray]  # (parent frame, child frame, T_parent_child)
+
+
+def fixed_frames(robot: RobotModel) -> list[Frame]:
+    """The frames fixed on the robot, by the URDF's names: {W}, {R} and {C} (as mounted)."""
+    T_link_hitch = np.eye(4)
+    T_link_hitch[:3, 3] = (robot.arm.wx_m, -robot.arm.wy_m, 0.0)
+    reference, mount = robot.reference_tag.frame, robot.camera_mount
+    return [
+        (LINK_NAMES[5], HITCH_LINK, T_link_hitch),
+        (reference.link, REFERENCE_TAG_LINK, frame_in_link(reference)),
+        (mount.link, CAMERA_LINK, frame_in_link(mount)),
+    ]
+
+
+def moving_frames(tick: DerivedTick, attachments: dict, shown: str | None) -> list[Frame]:
+    """The frames that move, at this tick: world -> base_link (the base driving up) and the arm's
+    links from the joints; the camera where the reference tag puts it (``camera_measured``, from
+    a recent image, as the console draws {C}); the attachment the console draws (``shown``'s
+    {T}, once it has been seen) at rest in the world, where the console's world puts it."""
+    links = tick.T_base_links
+    frames = [(WORLD, LINK_NAMES[0], tick.T_world_base)]
+    for k in range(1, len(LINK_NAMES)):
+        frames.append((LINK_NAMES[k - 1], LINK_NAMES[k], np.linalg.inv(links[k - 1]) @ links[k]))
+    if tick.T_base_camera is not None:
+        frames.append((LINK_NAMES[0], MEASURED_CAMERA, tick.T_base_camera))
+    if shown is not None:
+        tee = attachment_frames(shown)["tee"]
+        frames.append((WORLD, tee, tee_at_rest_in_world(attachments[shown])))
+    return frames
 
 
 def console_ticks(

@@ -56,10 +56,8 @@ from scipy.spatial.transform import Rotation
 
 from console import __version__
 from console.config import ConsoleConfigs
-from console.core.compensation import frame_in_link
 from console.core.directions import Closeness
-from console.core.model import JOINT_NAMES, LINK_NAMES, Attachment, RobotModel
-from console.core.placement import tee_at_rest_in_world
+from console.core.model import JOINT_NAMES, Attachment, RobotModel
 from console.core.stages import Stage
 from console.description.build import (
     ROBOT_URDF,
@@ -68,13 +66,16 @@ from console.description.build import (
     repo_root,
 )
 from console.description.urdf import (
-    CAMERA_LINK,
-    HITCH_LINK,
-    REFERENCE_TAG_LINK,
     attachment_frames,
 )
 from console.recording import encoding, schemas
-from console.recording.derive import ConsoleReading, DerivedTick
+from console.recording.derive import (
+    WORLD,
+    ConsoleReading,
+    DerivedTick,
+    fixed_frames,
+    moving_frames,
+)
 from console.recording.index import messages, open_index
 from console.view.guidance_geometry import (
     GREY_RGB,
@@ -88,8 +89,6 @@ from console.view.guidance_geometry import (
     tee_marker,
 )
 
-WORLD = "world"
-MEASURED_CAMERA = "camera_measured"  # {C} through the reference tag (the mount's may be knocked)
 TF = "/tf"
 JOINT_STATES = "/joint_states"
 MODELS = "/scene/models"
@@ -153,30 +152,10 @@ def _transform(time_ns: int, parent: str, child: str, T_parent_child: np.ndarray
 def frame_transforms(
     tick: DerivedTick, robot: RobotModel, attachments: dict[str, Attachment], shown: str | None
 ) -> FrameTransforms:
-    """The whole tree at this tick: world -> base_link -> ... -> quick_hitch, {W}, {R}, {C} as
-    mounted, the camera where the reference tag puts it (``camera_measured``, from a recent
-    image, as the console draws {C}), and the attachment's {T} (``shown``'s: the one the console
-    draws, once it has been seen) at rest in the world, where the console's world puts it."""
-    t = tick.time_ns
-    links = tick.T_base_links
-    frames = [_transform(t, WORLD, LINK_NAMES[0], tick.T_world_base)]
-    for k in range(1, len(LINK_NAMES)):
-        frames.append(
-            _transform(t, LINK_NAMES[k - 1], LINK_NAMES[k], np.linalg.inv(links[k - 1]) @ links[k])
-        )
-    T_hitch_link_w = np.eye(4)
-    T_hitch_link_w[:3, 3] = (robot.arm.wx_m, -robot.arm.wy_m, 0.0)
-    frames.append(_transform(t, LINK_NAMES[5], HITCH_LINK, T_hitch_link_w))
-    reference = robot.reference_tag.frame
-    frames.append(_transform(t, reference.link, REFERENCE_TAG_LINK, frame_in_link(reference)))
-    mount = robot.camera_mount
-    frames.append(_transform(t, mount.link, CAMERA_LINK, frame_in_link(mount)))
-    if tick.T_base_camera is not None:
-        frames.append(_transform(t, LINK_NAMES[0], MEASURED_CAMERA, tick.T_base_camera))
-    if shown is not None:
-        tee = attachment_frames(shown)["tee"]
-        frames.append(_transform(t, WORLD, tee, tee_at_rest_in_world(attachments[shown])))
-    return FrameTransforms(transforms=frames)
+    """The whole tree at this tick (console.recording.derive: the frames fixed on the robot and
+    the ones that move), so that every message's frame id resolves at every moment."""
+    frames = fixed_frames(robot) + moving_frames(tick, attachments, shown)
+    return FrameTransforms(transforms=[_transform(tick.time_ns, *frame) for frame in frames])
 
 
 def joint_states(tick: DerivedTick) -> JointStates:

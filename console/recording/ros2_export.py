@@ -39,19 +39,22 @@ from scipy.spatial.transform import Rotation
 
 from console.camera.intrinsics import CameraIntrinsics
 from console.config import ConsoleConfigs
-from console.core.compensation import frame_in_link
 from console.core.directions import Closeness
-from console.core.model import JOINT_NAMES, LINK_NAMES, Attachment, RobotModel
-from console.core.placement import tee_at_rest_in_world
+from console.core.model import JOINT_NAMES, Attachment, RobotModel
 from console.description.build import ROBOT_URDF, repo_root
 from console.description.urdf import (
     CAMERA_LINK,
     HITCH_LINK,
-    REFERENCE_TAG_LINK,
-    attachment_frames,
 )
 from console.recording import encoding, schemas
-from console.recording.derive import ConsoleReading, DerivedTick, camera_of
+from console.recording.derive import (
+    WORLD,
+    ConsoleReading,
+    DerivedTick,
+    camera_of,
+    fixed_frames,
+    moving_frames,
+)
 from console.recording.index import messages, open_index
 from console.view.guidance_geometry import (
     GREY_RGB,
@@ -65,10 +68,8 @@ from console.view.guidance_geometry import (
     tee_marker,
 )
 
-WORLD = "world"
 TYPES = get_typestore(Stores.ROS2_HUMBLE)
 LINE_WIDTH_M = 0.03
-MEASURED_CAMERA = "camera_measured"  # {C} through the reference tag (the mount's may be knocked)
 # the topics a late subscriber must still get (ROS's latched topics)
 _LATCHED = Qos(
     QosHistory.KEEP_LAST,
@@ -138,36 +139,15 @@ def _pose(T: np.ndarray) -> Pose:
 
 def static_transforms(time_ns: int, robot: RobotModel) -> TFMessage:
     """The frames fixed on the robot: {W}, {R} and {C} (as mounted) on their links."""
-    T_link_hitch = np.eye(4)
-    T_link_hitch[:3, 3] = (robot.arm.wx_m, -robot.arm.wy_m, 0.0)
-    reference, mount = robot.reference_tag.frame, robot.camera_mount
-    return TFMessage(
-        transforms=[
-            _transform(time_ns, LINK_NAMES[5], HITCH_LINK, T_link_hitch),
-            _transform(time_ns, reference.link, REFERENCE_TAG_LINK, frame_in_link(reference)),
-            _transform(time_ns, mount.link, CAMERA_LINK, frame_in_link(mount)),
-        ]
-    )
+    return TFMessage(transforms=[_transform(time_ns, *frame) for frame in fixed_frames(robot)])
 
 
 def moving_transforms(
     tick: DerivedTick, attachments: dict[str, Attachment], shown: str | None
 ) -> TFMessage:
-    """world -> base_link and the arm's links at this tick; the camera where the reference tag
-    puts it (``camera_measured``, from a recent image); the attachment the console draws, at
-    rest in the world, once it has been seen."""
-    t, links = tick.time_ns, tick.T_base_links
-    frames = [_transform(t, WORLD, LINK_NAMES[0], tick.T_world_base)]
-    for k in range(1, len(LINK_NAMES)):
-        frames.append(
-            _transform(t, LINK_NAMES[k - 1], LINK_NAMES[k], np.linalg.inv(links[k - 1]) @ links[k])
-        )
-    if tick.T_base_camera is not None:
-        frames.append(_transform(t, LINK_NAMES[0], MEASURED_CAMERA, tick.T_base_camera))
-    if shown is not None:
-        tee = attachment_frames(shown)["tee"]
-        frames.append(_transform(t, WORLD, tee, tee_at_rest_in_world(attachments[shown])))
-    return TFMessage(transforms=frames)
+    """The frames that move at this tick (console.recording.derive.moving_frames)."""
+    frames = moving_frames(tick, attachments, shown)
+    return TFMessage(transforms=[_transform(tick.time_ns, *frame) for frame in frames])
 
 
 def joint_state(tick: DerivedTick) -> JointState:
