@@ -15,7 +15,6 @@ from __future__ import annotations
 import logging
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -68,7 +67,6 @@ class DerivedTick:
     # joint is invalid)
     T_base_links: np.ndarray
     T_base_camera: np.ndarray | None  # {C} through the reference tag, from a recent image
-    image_index: int | None  # the last camera image worked out, counted from 0
     # a new sensor frame at this tick (False: a tick through a gap in the link, as the console
     # ticks at least every TICK_NS, its reading aged)
     fresh: bool = True
@@ -187,7 +185,6 @@ class OfflineConsole:
             self._T_world_base,
             self._T_base_links,
             estimate.T_base_camera if camera_recent else None,
-            None if self._update is None else self._images - 1,
             fresh,
         )
 
@@ -311,10 +308,3 @@ def camera_of(
     if intrinsics is None:
         raise ValueError(f"{index.path}: no camera calibration in the recording")
     return intrinsics
-
-
-def derived_ticks(path: Path, configs: ConsoleConfigs) -> Iterator[DerivedTick]:
-    """console_ticks of the recording at ``path``."""
-    from console.recording.index import open_index
-
-    return console_ticks(open_index(path), configs)

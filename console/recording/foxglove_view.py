@@ -319,6 +319,7 @@ def guidance_log(tick: DerivedTick) -> Log:
 class _Channels:
     writer: Writer
     ids: dict[str, int]
+    counts: dict[str, int]  # messages written per topic
     sequence: int = 0
 
     def add(self, topic: str, time_ns: int, message: Message | dict) -> None:
@@ -329,6 +330,7 @@ class _Channels:
         )
         self.writer.add_message(self.ids[topic], time_ns, data, time_ns, self.sequence)
         self.sequence += 1
+        self.counts[topic] = self.counts.get(topic, 0) + 1
 
 
 def _register(writer: Writer) -> dict[str, int]:
@@ -408,7 +410,7 @@ def _write_foxglove(index, reading: ConsoleReading, out: Path, configs: ConsoleC
                 schema_ids.get(channel.schema_id, 0),
                 dict(channel.metadata),
             )
-        channels = _Channels(writer, {**copied, **_register(writer)})
+        channels = _Channels(writer, {**copied, **_register(writer)}, counts)
         for name, values in index.metadata.items():
             if name != "export":
                 writer.add_metadata(name, values)
@@ -442,15 +444,4 @@ def _write_foxglove(index, reading: ConsoleReading, out: Path, configs: ConsoleC
                     channels.add(GUIDANCE, t, guidance_update(shown.guidance, t))
                     channels.add(GUIDANCE_NUMBERS, t, guidance_numbers(tick))
         writer.finish()
-    for topic, count in _channel_counts(out).items():
-        counts.setdefault(topic, count)
     return counts
-
-
-def _channel_counts(path: Path) -> dict[str, int]:
-    index = open_index(path)
-    return {
-        index.channels[cid].topic: n
-        for cid, n in index.message_counts.items()
-        if cid in index.channels
-    }
