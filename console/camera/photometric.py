@@ -107,10 +107,13 @@ class PatternModel:
         return cv2.resize(fine, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA).astype(np.float64)
 
 
-def _corner_shifts(corners: np.ndarray, cells: np.ndarray, pixels: np.ndarray) -> np.ndarray:
-    """(N, 8, 2): how each point (cell coordinates ``cells``, at ``pixels`` in the image) moves
-    per pixel that one of the corners' 8 coordinates moves, through the homography's own
-    derivative (the 8x8 linear system of the four correspondences, differentiated)."""
+def _corner_shifts(
+    corners: np.ndarray, cells: np.ndarray, pixels: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y), each (N, 8): how each point (cell coordinates ``cells``, at ``pixels`` in the
+    image) moves per pixel that one of the corners' 8 coordinates moves, through the
+    homography's own derivative (the 8x8 linear system of the four correspondences,
+    differentiated)."""
     A = _system(corners)
     h = np.linalg.solve(A, corners.astype(np.float64).ravel())
     # A(c) h = c: d/dc_k gives A dh + (dA/dc_k) h = e_k, dA/dc_k nonzero in row k only
@@ -121,15 +124,16 @@ def _corner_shifts(corners: np.ndarray, cells: np.ndarray, pixels: np.ndarray) -
     dh = np.linalg.solve(A, rhs)  # (8 params, 8 corner coordinates)
     x, y = cells[:, 0], cells[:, 1]
     w = h[6] * x + h[7] * y + 1.0
-    u, v = pixels[:, 0], pixels[:, 1]
-    one = np.ones_like(x)
-    zero = np.zeros_like(x)
-    # d(u, v)/dh for u = (h0 x + h1 y + h2) / w, v = (h3 x + h4 y + h5) / w
-    du = np.stack([x, y, one, zero, zero, zero, -u * x, -u * y], axis=1) / w[:, None]
-    dv = np.stack([zero, zero, zero, x, y, one, -v * x, -v * y], axis=1) / w[:, None]
-    return np.stack([du @ dh, dv @ dh], axis=2)
+    # d(u, v)/dh for u = (h0 x + h1 y + h2) / w, v = (h3 x + h4 y + h5) / w, times dh: the
+    # zero entries of d(u, v)/dh left out of the products
+    at = np.c_[x, y, np.ones_like(x)]
+    perspective = -(at[:, :2] @ dh[6:8])  # (N, 8): the common -x dh6 - y dh7
+    du = (at @ dh[0:3] + pixels[:, :1] * perspective) / w[:, None]
+    dv = (at @ dh[3:6] + pixels[:, 1:] * perspective) / w[:, None]
+    return du, dv
 
 
+_CENTRAL_DIFFERENCE = np.array([[-0.5, 0.0, 0.5]])  # d/dx, as cv2.filter2D correlates
 _SECOND_DIFFERENCES = (
     np.array([[0.0, 0.0, 0.0], [1.0, -2.0, 1.0], [0.0, 0.0, 0.0]]),  # d2/dx2
     np.array([[0.0, 1.0, 0.0], [0.0, -2.0, 0.0], [0.0, 1.0, 0.0]]),  # d2/dy2
@@ -156,6 +160,56 @@ def _blurred(picture: np.ndarray, covariance: np.ndarray) -> np.ndarray:
     return cv2.filter2D(picture, -1, kernel / kernel.sum(), borderType=cv2.BORDER_REFLECT)
 
 
+@dataclass(frozen=True)
+class _Window:
+    """The pixels a fit compares: those the model reaches (the black square and MODEL_QUIET_CELLS
+    of white around it), in a box grown by the blur's reach for the rendering."""
+
+    box: tuple[int, int, int, int]  # x0, y0, x1, y1: the rendered pixels
+    pad_px: int  # the box's margin beyond the fitted pixels
+    inside: np.ndarray  # (box pixels,) bool: the fitted ones
+    target: np.ndarray  # (N,) their grey levels
+    shift_x: np.ndarray  # (N, 8): their image x per pixel that a corner coordinate moves
+    shift_y: np.ndarray
+
+
+def _pad_px(covariance: np.ndarray) -> int:
+    """The rendering's margin that a blur of ``covariance`` needs: 3 sigma of its long axis,
+    and a pixel for the gradient's neighbours."""
+    return int(np.ceil(3.0 * np.sqrt(max(float(np.linalg.eigvalsh(covariance).max()), 0.0)))) + 1
+
+
+def _window(gray: np.ndarray, corners: np.ndarray, pad_px: int) -> _Window | None:
+    h, w = gray.shape
+    q = MODEL_QUIET_CELLS
+    H = _homography(corners)
+    outline = np.array([[-q, -q], [8 + q, -q], [8 + q, 8 + q], [-q, 8 + q]])
+    reach = _apply(H, outline)
+    x0, y0 = np.floor(reach.min(axis=0)).astype(int) - pad_px
+    x1, y1 = np.ceil(reach.max(axis=0)).astype(int) + pad_px
+    if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
+        return None  # the print is cut by the image's border
+    v, u = np.mgrid[y0:y1, x0:x1]
+    pixels = np.c_[u.ravel(), v.ravel()].astype(np.float64)
+    at_cells = _apply(np.linalg.inv(H), pixels)
+    inside = ((at_cells > -q + 0.05) & (at_cells < 8 + q - 0.05)).all(axis=1)
+    # how the print moves in the image per unit move of each corner coordinate: from these
+    # corners once (the fit moves them by tenths of a pixel, which changes these by less than a
+    # thousandth)
+    shift_x, shift_y = _corner_shifts(corners, at_cells[inside], pixels[inside])
+    target = gray[y0:y1, x0:x1].ravel()[inside].astype(np.float64)
+    box = (int(x0), int(y0), int(x1), int(y1))
+    # the print moves with the corners, so a pixel sees what was that far the other way
+    return _Window(
+        box,
+        pad_px,
+        inside,
+        target,
+        np.negative(shift_x, out=shift_x),
+        np.negative(shift_y, out=shift_y),
+    )
+
+
 def fit_pattern(
     gray: np.ndarray, corners_px: np.ndarray, model: PatternModel, blur_px: float = 0.7
 ) -> PatternFit | None:
@@ -166,49 +220,41 @@ def fit_pattern(
     sides = np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)
     if not np.isfinite(sides).all() or sides.min() / 8.0 < _MIN_CELL_PX:
         return None
-    h, w = gray.shape
-    q = MODEL_QUIET_CELLS
-    outline = np.array([[-q, -q], [8 + q, -q], [8 + q, 8 + q], [-q, 8 + q]])
-    reach = _apply(_homography(corners), outline)
-    pad = int(np.ceil(2 * _MAX_BLUR_PX)) + 1  # the blur's reach beyond the fitted pixels
-    x0, y0 = np.floor(reach.min(axis=0)).astype(int) - pad
-    x1, y1 = np.ceil(reach.max(axis=0)).astype(int) + pad
-    if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
-        return None  # the print is cut by the image's border
-    box = (int(x0), int(y0), int(x1), int(y1))
-    image = gray[y0:y1, x0:x1].astype(np.float64)
-    v, u = np.mgrid[y0:y1, x0:x1].astype(np.float64)
-    pixels = np.c_[u.ravel(), v.ravel()]
     covariance = np.eye(2) * blur_px**2  # the blur's, px^2
+    window = _window(gray, corners, _pad_px(covariance))
     contrast = brightness = None
     rms = np.inf
-    # how the print moves in the image per unit move of each corner coordinate: from the
-    # starting corners once (the fit moves them by tenths of a pixel, which changes these by less
-    # than a thousandth)
-    H = _homography(corners)
-    at_cells = _apply(np.linalg.inv(H), pixels)
-    inside = np.all((at_cells > -q + 0.05) & (at_cells < 8 + q - 0.05), axis=1)
-    cells_in = at_cells[inside]
-    moved_from = _apply(H, cells_in)
-    shifts = _corner_shifts(corners, cells_in, moved_from)
-    shift_x, shift_y = -shifts[..., 0], -shifts[..., 1]
-    target = image.ravel()[inside]
-    for _ in range(_ITERATIONS):
-        H = _homography(corners)
-        picture = model.render(H, box)
+    iterations = 0
+    while iterations < _ITERATIONS:
+        if window is None:
+            return None
+        if _pad_px(covariance) > window.pad_px:  # the blur grew past the rendering's margin
+            window = _window(gray, corners, _pad_px(covariance))  # (at most 13 px: a few times)
+            continue
+        iterations += 1
+        inside, target = window.inside, window.target
+        picture = model.render(_homography(corners), window.box)
         blurred = _blurred(picture, covariance)
         if contrast is None:  # the grey levels of black and white, by least squares
-            design = np.c_[blurred.ravel()[inside], np.ones(len(target))]
-            contrast, brightness = np.linalg.lstsq(design, target, rcond=None)[0]
+            seen = blurred.ravel()[inside]
+            spread = float(np.var(seen))
+            if not spread > 0.0:
+                return None
+            contrast = float(np.mean((seen - seen.mean()) * (target - target.mean()))) / spread
+            brightness = float(target.mean()) - contrast * float(seen.mean())
             if not contrast > 10.0:
                 return None
         modelled = brightness + contrast * blurred
         residual = target - modelled.ravel()[inside]
         rms = float(np.sqrt(np.mean(residual**2)))
-        gy, gx = np.gradient(modelled)
-        gx, gy = gx.ravel()[inside], gy.ravel()[inside]
+        # central differences (np.gradient's; the box's border rows, where they differ, are
+        # never fitted: the pad is at least a pixel)
+        gx = cv2.filter2D(modelled, -1, _CENTRAL_DIFFERENCE).ravel()[inside]
+        gy = cv2.filter2D(modelled, -1, _CENTRAL_DIFFERENCE.T).ravel()[inside]
         J = np.empty((len(target), 13))
-        J[:, :8] = gx[:, None] * shift_x + gy[:, None] * shift_y  # d(model)/d(corner)
+        corner_columns = J[:, :8]  # d(model)/d(corner)
+        np.multiply(gx[:, None], window.shift_x, out=corner_columns)
+        corner_columns += gy[:, None] * window.shift_y
         # the heat equation: d(blurred)/d(covariance_ij) = d2(blurred)/dx_i dx_j / 2 (the
         # off-diagonal entry counted twice)
         for k, (weight, kernel) in enumerate(zip((0.5, 0.5, 1.0), _SECOND_DIFFERENCES)):
@@ -217,7 +263,7 @@ def fit_pattern(
         J[:, 11] = blurred.ravel()[inside]
         J[:, 12] = 1.0
         normal = J.T @ J
-        normal[np.diag_indices_from(normal)] *= 1.0 + 1e-6
+        normal.flat[:: len(normal) + 1] *= 1.0 + 1e-6
         try:
             step = np.linalg.solve(normal, J.T @ residual)
         except np.linalg.LinAlgError:
@@ -230,7 +276,7 @@ def fit_pattern(
         if np.abs(step[:8]).max() < _CONVERGED_PX:
             break
     blur = float(np.sqrt(np.linalg.eigvalsh(covariance).mean()))
-    return PatternFit(corners, blur, rms, len(target))
+    return PatternFit(corners, blur, rms, len(window.target))
 
 
 def _covariance(matrix: np.ndarray) -> np.ndarray:
