@@ -27,7 +27,7 @@ from console.core.planner import ConsoleState, Planner
 from console.core.stages import Stage
 from console.pipeline import CameraStage, plan_tick
 from console.reports import write_timing_report
-from console.sensors.source import SensorSource
+from console.sensors.source import SensorReading, SensorSource
 from console.snapshot import ConsoleSnapshot, PanelImage
 from console.view.console_view import ConsoleView
 
@@ -95,6 +95,12 @@ class TickObserver(Protocol):
         out); ``drawn_s`` and ``ended_s`` time.monotonic seconds."""
 
 
+class TickPublisher(Protocol):
+    """Something that sends each tick on, besides the page (console.foxglove_bridge)."""
+
+    def publish(self, snapshot: ConsoleSnapshot, reading: SensorReading | None) -> None: ...
+
+
 class NoObserver:
     def tick_done(self, arrivals_s: Sequence[float], drawn_s: float | None, ended_s: float) -> None:
         pass
@@ -132,13 +138,16 @@ class ConsoleApp:
         report_dir: Path | None = None,
         report_source: str = "the live robot",
         observer: TickObserver | None = None,
+        publisher: TickPublisher | None = None,
     ) -> None:
         self.configs, self.sensors, self.camera = configs, sensors, camera
+        self.publisher = publisher
         self.view, self.clock = view, clock
         self.report_dir, self.report_source = report_dir, report_source
         self.observer = observer or NoObserver()
         self.report_path: Path | None = None
         self.state: ConsoleState | None = None
+        self.reading: SensorReading | None = None  # the last tick's sensor reading
         self.drawn_s: float | None = None  # the last tick's update complete (time.monotonic)
         self.planner = self._planner()
         self._epoch = clock.epoch
@@ -183,7 +192,7 @@ class ConsoleApp:
     def tick(self, now_s: float) -> ConsoleSnapshot:
         """One planning step at ``now_s`` (the session's running clock: time.monotonic live)."""
         self._start_change_if_due()
-        reading = self.sensors.latest()
+        reading = self.reading = self.sensors.latest()
         update = self.camera.latest()
         planned = plan_tick(
             self.planner,
@@ -221,7 +230,18 @@ class ConsoleApp:
         snapshot = self.tick(now_s)
         self.view.draw(snapshot)
         self.drawn_s = self.view.drawn_s
+        self._publish(snapshot)
         return snapshot
+
+    def _publish(self, snapshot: ConsoleSnapshot) -> None:
+        """The tick to the publisher (the Foxglove bridge), after its page update is sent: its
+        work never delays what the page shows."""
+        if self.publisher is None:
+            return
+        try:
+            self.publisher.publish(snapshot, self.reading)
+        except Exception:  # a bridge's fault must not stop the console
+            log.exception("publishing the tick failed")
 
     def _draw_on_loop(self, snapshot: ConsoleSnapshot) -> None:
         """Draw the snapshot on the web server's event-loop thread, and wait for it.
@@ -282,7 +302,9 @@ class ConsoleApp:
             self.drawn_s = None
             try:
                 # the session's running clock: the one its sensor and camera data carry
-                self._draw_on_loop(self.tick(self.clock.running_s()))
+                snapshot = self.tick(self.clock.running_s())
+                self._draw_on_loop(snapshot)
+                self._publish(snapshot)
             except Exception:  # the page must keep running and say so, not freeze
                 log.exception("console tick failed")
             ended = time.monotonic()

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     import viser
 
-    from console.app import ConsoleApp, SessionClock, TickObserver
+    from console.app import ConsoleApp, SessionClock, TickObserver, TickPublisher
     from console.camera.intrinsics import CameraIntrinsics
     from console.camera.sources import CameraSource
     from console.camera.worker import CameraWorker
@@ -49,6 +49,7 @@ def build_console(
     report_source: str = "the live robot",
     observer: TickObserver | None = None,
     station: Station | None = None,
+    publisher: TickPublisher | None = None,
 ) -> ConsoleApp:
     """The console on these sources: the camera's work in ``worker`` (or in-process without
     one), the session's time from ``clock`` (the monotonic clock without one), a replay's
@@ -84,6 +85,7 @@ def build_console(
         report_dir=report_dir,
         report_source=report_source,
         observer=observer,
+        publisher=publisher,
     )
     stage.stage = app.stage  # the camera draws the stage's guidance on its image
     return app

@@ -35,10 +35,11 @@ if TYPE_CHECKING:  # the heavy modules load only for the commands that need them
     from console.camera.sources import CameraSource
     from console.camera.worker import CameraWorker
     from console.config import ConsoleConfigs
+    from console.foxglove_bridge import FoxgloveBridge
     from console.recording.index import RecordingIndex
     from console.recording.replay import Replay
     from console.sensors.source import SensorSource
-    from console.station import Station
+    from console.station import Access, Station
 
 EXIT_OK, EXIT_UNREACHABLE, EXIT_USAGE = 0, 1, 2
 EXIT_FAILED = 1  # a command that started but could not finish its work (record: a full disk)
@@ -474,6 +475,13 @@ def _console_options(command: argparse.ArgumentParser) -> None:
         metavar="TOKEN",
         help="the access token pages must carry (default: $DEMOLITION_CONSOLE_TOKEN, or a new one "
         "printed in the URL when --host is not this machine only)",
+    )
+    command.add_argument(
+        "--foxglove-port",
+        type=_port,
+        metavar="P",
+        help="also publish the console's topics live to Foxglove on ws://H:P (the Foxglove SDK's "
+        "server; the page's access rule: off this machine the URL's path carries the token)",
     )
     command.add_argument(
         "--operator-code",
@@ -965,10 +973,10 @@ def _log_to_stderr(level: str) -> None:
 
 
 def _open_server(
-    args: argparse.Namespace, what: str, stack: contextlib.ExitStack
-) -> tuple[viser.ViserServer, Station]:
-    """The web server first, and its URL and the operator code printed: the browser loads the
-    page while the console starts."""
+    args: argparse.Namespace, what: str, stack: contextlib.ExitStack, configs: ConsoleConfigs
+) -> tuple[viser.ViserServer, Station, FoxgloveBridge | None]:
+    """The web server first (and the Foxglove bridge, if asked for), and its URL and the
+    operator code printed: the browser loads the page while the console starts."""
     import viser
 
     from console.station import (
@@ -1008,6 +1016,7 @@ def _open_server(
         raise UsageError(f"cannot listen on {args.host}:{args.port}: port {args.port} is in use")
     if access is not None:  # before the first page can connect: nothing goes to one without it
         guard_connections(server, access.allows)
+    bridge = _open_bridge(args, configs, access, stack)
     station = Station(args.operator_code or new_operator_code())
     host = socket.gethostname() if args.host in ("0.0.0.0", "::", "") else args.host
     url = f"http://{host}:{args.port}/" if access is None else access.page_url(host, args.port)
@@ -1017,7 +1026,36 @@ def _open_server(
         "from this machine is the operator without it)",
         flush=True,
     )
-    return server, station
+    if bridge is not None:
+        path = "/" if access is None else access.websocket_path
+        print(f"Foxglove: open ws://{host}:{args.foxglove_port}{path}", flush=True)
+    return server, station, bridge
+
+
+def _open_bridge(
+    args: argparse.Namespace,
+    configs: ConsoleConfigs,
+    access: Access | None,
+    stack: contextlib.ExitStack,
+) -> FoxgloveBridge | None:
+    """The live Foxglove bridge on ``--foxglove-port`` (None without it), where the page
+    listens and with its access rule."""
+    if args.foxglove_port is None:
+        return None
+    from console.foxglove_bridge import FoxgloveBridge
+
+    if args.foxglove_port == args.port:
+        raise UsageError(f"--foxglove-port must differ from --port ({args.port})")
+    check_listen_address(args.host, args.foxglove_port)
+    bridge = FoxgloveBridge(
+        configs, args.host, args.foxglove_port, None if access is None else access.allows
+    )
+    try:
+        bridge.start()
+    except OSError as exc:
+        raise UsageError(str(exc)) from None
+    stack.callback(bridge.stop)
+    return bridge
 
 
 def _camera_worker(stack: contextlib.ExitStack) -> CameraWorker:
@@ -1041,9 +1079,11 @@ def _run_console(
     station: Station,
     source: str,
     replay: Replay | None = None,
+    publisher: FoxgloveBridge | None = None,
 ) -> None:
     """Serve the console on a sensor source and a camera until Ctrl-C or ``--seconds``; a
-    replay is the session's clock and has its controls in the panel."""
+    replay is the session's clock and has its controls in the panel; each tick also goes to
+    ``publisher``."""
     from console.app import tune_process_for_ticks
     from console.assembly import build_console
     from console.reports import default_report_dir
@@ -1060,6 +1100,7 @@ def _run_console(
         report_dir=args.report_dir or default_report_dir(),
         report_source=source,
         station=station,
+        publisher=publisher,
     )
     tune_process_for_ticks()
     app.start()
@@ -1086,7 +1127,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:  # whatever was started is stopped, on every way out
         worker = _camera_worker(stack)
         configs = _console_configs()
-        server, station = _open_server(args, f"demo of {path.name}", stack)
+        server, station, bridge = _open_server(args, f"demo of {path.name}", stack, configs)
         folder = stack.enter_context(tempfile.TemporaryDirectory())
         replay = Replay(
             path, Path(folder) / "ttyREPLAY", speed=args.speed, loop=True, index=index
@@ -1106,6 +1147,7 @@ def _run_demo(args: argparse.Namespace) -> int:
             station,
             replay_source(path),
             replay=replay,
+            publisher=bridge,
         )
     return EXIT_OK
 
@@ -1165,7 +1207,9 @@ def _run_serve(args: argparse.Namespace) -> int:
         raise UsageError(f"cannot read {args.intrinsics}: {exc.strerror or exc}") from None
     with contextlib.ExitStack() as stack:  # whatever was started is stopped, on every way out
         worker = _camera_worker(stack)
-        server, station = _open_server(args, f"live: {args.serial}, camera {args.camera}", stack)
+        server, station, bridge = _open_server(
+            args, f"live: {args.serial}, camera {args.camera}", stack, configs
+        )
         # the console only reads: the reader never writes to the port, the camera is only captured
         reader.start()
         stack.callback(reader.stop)
@@ -1173,7 +1217,17 @@ def _run_serve(args: argparse.Namespace) -> int:
         stack.callback(camera.stop)
         source = live_source(args.serial, args.camera)
         _run_console(
-            args, stack, server, worker, reader, camera, intrinsics, configs, station, source
+            args,
+            stack,
+            server,
+            worker,
+            reader,
+            camera,
+            intrinsics,
+            configs,
+            station,
+            source,
+            publisher=bridge,
         )
     return EXIT_OK
 

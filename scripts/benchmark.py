@@ -11,7 +11,8 @@ The console's rows come from scripts/console_latency.py (the demo pipeline at
 and 10 pages at once for the "viewers" figures; its latencies are
 percentiles over every frame of BENCHMARK_LATENCY_RUNS runs, default 3, with
 each run's p99 and the host's steal time beside them; baseline: viser's default 1/60 s message
-window instead of a flush per tick) and
+window instead of a flush per tick; "foxglove_bridge": one more run with the live Foxglove
+bridge on and a Foxglove viewer subscribed to all of it, each tick's publish timed) and
 scripts/console_startup.py (demo start to the first frame with the robot in
 headless Chromium) and scripts/console_pixels.py (a sensor frame written to
 the link to the page's pixels changing, in headless Chromium), both run
@@ -205,6 +206,9 @@ def console_figures() -> dict:
     # them
     runs = [console_latency.run() for _ in range(LATENCY_RUNS)]
     windowed = console_latency.run(flush_each_tick=False)
+    # the same with the live Foxglove bridge on and a Foxglove viewer subscribed to every topic
+    # (issue 18: SPEC 7's p99 with it on), beside the runs without it
+    bridged = console_latency.run(foxglove=True)
     ours = runs[0]
     no_mesh = not any("Mesh" in t or "Glb" in t for run in runs for t in run["message_types"])
 
@@ -233,6 +237,13 @@ def console_figures() -> dict:
         "baseline_viser_window_client_p50_ms": windowed["received_ms"][0],
         "baseline_viser_window_client_p99_ms": windowed["received_ms"][1],
         "viewers": viewer_figures(ours),
+        "foxglove_bridge": {
+            "sensor_to_update_sent_p50_ms": bridged["sent_ms"][0],
+            "sensor_to_update_sent_p99_ms": bridged["sent_ms"][1],
+            "ticks_per_s": bridged["ticks_per_s"],
+            "steal_ms": bridged["steal_ms"],
+            **bridged["foxglove"],
+        },
     }
 
 

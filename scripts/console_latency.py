@@ -117,6 +117,38 @@ def client_main(port: int, seconds: float, out: str, viewers: int = 1) -> None:
     Path(out).write_text(json.dumps(pages))
 
 
+def foxglove_client_main(port: int, seconds: float, out: str) -> None:
+    """A Foxglove viewer (the protocol spoken raw, as Foxglove Studio does) subscribed to every
+    topic the bridge advertises, off the console's core: messages and bytes per topic to
+    ``out``."""
+    others = set(range(os.cpu_count() or 1)) - {int(os.environ.get("CONSOLE_CORE", "-1"))}
+    if others:
+        os.sched_setaffinity(0, others)
+    topics: dict[int, str] = {}
+    counts: Counter = Counter()
+    sizes: Counter = Counter()
+    end = time.monotonic() + seconds
+    with connect(f"ws://127.0.0.1:{port}/", subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
+        while time.monotonic() < end:
+            try:
+                message = ws.recv(timeout=max(0.05, end - time.monotonic()))
+            except TimeoutError:
+                break
+            if isinstance(message, str):
+                op = json.loads(message)
+                if op["op"] == "advertise":
+                    subscriptions = []
+                    for channel in op["channels"]:
+                        topics[len(topics) + 1] = channel["topic"]
+                        subscriptions.append({"id": len(topics), "channelId": channel["id"]})
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+                continue
+            topic = topics.get(struct.unpack_from("<I", message, 1)[0], "?")
+            counts[topic] += 1
+            sizes[topic] += len(message)
+    Path(out).write_text(json.dumps({"messages": counts, "bytes": sizes}))
+
+
 def _start_client(port: int, seconds: float, out: Path, viewers: int) -> subprocess.Popen:
     core = max(os.sched_getaffinity(0)) if len(os.sched_getaffinity(0)) == 1 else -1
     return subprocess.Popen(
@@ -176,8 +208,14 @@ def _websocket_sends():
         ServerConnection.send = original
 
 
-def run(flush_each_tick: bool = True, camera_process: bool = True, viewers: int = 1) -> dict:
-    """One run of the demo's pipeline with ``viewers`` pages reading; its figures."""
+def run(
+    flush_each_tick: bool = True,
+    camera_process: bool = True,
+    viewers: int = 1,
+    foxglove: bool = False,
+) -> dict:
+    """One run of the demo's pipeline with ``viewers`` pages reading (and, with ``foxglove``,
+    the live Foxglove bridge on, a Foxglove viewer subscribed to all of it); its figures."""
     session = read_session(demo_path())
     configs = load_console_configs()
     with tempfile.TemporaryDirectory() as folder, _websocket_sends() as sends:
@@ -192,8 +230,22 @@ def run(flush_each_tick: bool = True, camera_process: bool = True, viewers: int 
             server.flush = lambda: None  # the baseline: viser's own message window
         worker = start_camera_worker() if camera_process else None
         ticks = TickLog()
-        app = client = None
+        app = client = bridge = fox_client = None
+        publish_s: list[float] = []
         try:
+            if foxglove:
+                bridge = _timed_bridge(configs, publish_s)
+                fox_client = subprocess.Popen(
+                    [
+                        sys.executable,
+                        __file__,
+                        "--foxglove-client",
+                        str(bridge.port),
+                        str(WARMUP_S + MEASURE_S + 1.0),
+                        str(Path(folder) / "foxglove.json"),
+                    ],
+                    env={**os.environ, "CONSOLE_CORE": str(_console_core())},
+                )
             app = build_console(
                 server,
                 configs,
@@ -203,6 +255,7 @@ def run(flush_each_tick: bool = True, camera_process: bool = True, viewers: int 
                 worker=worker,
                 clock=replay,
                 observer=ticks,
+                publisher=bridge,
             )
             windows_file = Path(folder) / "windows.json"
             client = _start_client(
@@ -220,10 +273,15 @@ def run(flush_each_tick: bool = True, camera_process: bool = True, viewers: int 
             steal_after = _steal_ticks(core)
             frames = reader.health().counters.frames - frames_before
             client.wait(timeout=30)
+            if fox_client is not None:
+                fox_client.wait(timeout=30)
+                heard = json.loads((Path(folder) / "foxglove.json").read_text())
             all_pages = [[tuple(w) for w in page] for page in json.loads(windows_file.read_text())]
         finally:
             if client is not None:
                 client.kill()
+            if fox_client is not None:
+                fox_client.kill()
             if app is not None:
                 app.stop()
             if worker is not None:  # stopped by the app already, unless it was never built
@@ -231,6 +289,8 @@ def run(flush_each_tick: bool = True, camera_process: bool = True, viewers: int 
             reader.stop()
             replay.stop()
             server.stop()
+            if bridge is not None:
+                bridge.stop()
     frame_log = [
         t for t in ticks.entries if begin <= t[0] and t[2] <= end
     ]  # every frame, skipped ones too
@@ -273,7 +333,22 @@ def run(flush_each_tick: bool = True, camera_process: bool = True, viewers: int 
     first = all_pages[0] if all_pages else []
     types = Counter(t for w in first if begin <= w[0] <= end for t in w[2])
     first_scene = sum(w[1] for w in first if w[0] < begin)
+    figures_foxglove = None
+    if foxglove:
+        measured = publish_s[len(publish_s) // 4 :]  # after the warm-up's first quarter
+        figures_foxglove = {
+            "publish_per_tick_ms": _percentiles_ms(measured),
+            "publish_max_ms": round(max(measured, default=0.0) * 1e3, 2),
+            "viewer_messages_per_s": {
+                topic: round(n / (WARMUP_S + MEASURE_S), 1)
+                for topic, n in heard["messages"].items()
+            },
+            "viewer_kbytes_per_s": round(
+                sum(heard["bytes"].values()) / (WARMUP_S + MEASURE_S) / 1e3, 1
+            ),
+        }
     return {
+        "foxglove": figures_foxglove,
         "viewers": viewers,
         "pages_connected": len(connections),
         "ticks_per_s": round(ticks_drawn / (end - begin), 1),
@@ -299,9 +374,39 @@ def run(flush_each_tick: bool = True, camera_process: bool = True, viewers: int 
     }
 
 
+def _console_core() -> int:
+    return max(os.sched_getaffinity(0)) if len(os.sched_getaffinity(0)) == 1 else -1
+
+
+def _timed_bridge(configs, publish_s: list[float]):
+    """The live Foxglove bridge on a free loopback port, each tick's publish timed."""
+    import socket
+
+    from console.foxglove_bridge import FoxgloveBridge
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    bridge = FoxgloveBridge(configs, "127.0.0.1", port).start()
+    publish = bridge.publish
+
+    def timed(snapshot, reading) -> None:
+        start = time.perf_counter()
+        publish(snapshot, reading)
+        publish_s.append(time.perf_counter() - start)
+
+    bridge.publish = timed
+    return bridge
+
+
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--client"]:
         client_main(int(sys.argv[2]), float(sys.argv[3]), sys.argv[4], int(sys.argv[5]))
+    elif sys.argv[1:2] == ["--foxglove-client"]:
+        foxglove_client_main(int(sys.argv[2]), float(sys.argv[3]), sys.argv[4])
+    elif sys.argv[1:2] == ["--foxglove"]:  # one run with the Foxglove bridge on
+        figures = run(foxglove=True)
+        print(json.dumps({k: v for k, v in figures.items() if k not in ("sent_s", "received_s")}))
     elif sys.argv[1:2] == ["--viewers"]:  # one run with that many pages
         figures = run(viewers=int(sys.argv[2]))
         print(json.dumps({k: v for k, v in figures.items() if k not in ("sent_s", "received_s")}))

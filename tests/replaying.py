@@ -11,7 +11,7 @@ from pathlib import Path
 
 import viser
 
-from console.app import ConsoleApp, TickObserver
+from console.app import ConsoleApp, TickObserver, TickPublisher
 from console.assembly import build_console
 from console.config import load_console_configs
 from console.recording.replay import Replay
@@ -37,6 +37,7 @@ def replaying_console(
     station: Station | None = None,
     observer: TickObserver | None = None,
     report_dir: Path | None = None,
+    publisher: TickPublisher | None = None,
 ) -> Iterator[tuple[ConsoleApp, Replay, SerialReader, viser.ViserServer]]:
     """The console on the recording at ``recording`` (default: the demo) looping from
     ``start_s``; everything stopped on the way out."""
@@ -57,6 +58,7 @@ def replaying_console(
         station=station,
         observer=observer,
         report_dir=report_dir,
+        publisher=publisher,
     ).start()
     try:
         yield app, replay, reader, server

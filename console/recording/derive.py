@@ -85,6 +85,30 @@ class _ReadingClock:
         return SensorReading(self.joints, self.received_s, now_s - self.received_s)
 
 
+class WorldAnchor:
+    """Where the console's view puts things: the world anchored on the floor under the attachment
+    at rest (the base at the origin until it is seen), the arm's links from the last valid joints.
+    Shared by the offline reading and the live Foxglove bridge."""
+
+    def __init__(self, configs: ConsoleConfigs) -> None:
+        self.configs = configs
+        self.T_world_base = np.eye(4)
+        self.T_base_links = link_frames(
+            configs.robot.arm, np.zeros(len(configs.robot.joint_ranges))
+        )
+
+    def place(self, state: ConsoleState, joints_rad, fresh: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(T_world_base, T_base_links) after this tick."""
+        attachments = self.configs.attachments
+        if state.T_base_tee is not None and state.attachment in attachments:
+            T_world_tee = tee_at_rest_in_world(attachments[state.attachment])
+            self.T_world_base = T_world_tee @ inverse_transform(state.T_base_tee)
+        joints = np.asarray(joints_rad, dtype=float)
+        if fresh and np.isfinite(joints).all():  # an invalid joint: the arm where it last was
+            self.T_base_links = link_frames(self.configs.robot.arm, joints)
+        return self.T_world_base, self.T_base_links
+
+
 class OfflineConsole:
     """The console's steps fed a recording's messages one at a time, in log-time order."""
 
@@ -100,10 +124,7 @@ class OfflineConsole:
         self._latest = _ReadingClock()
         self._update: CameraUpdate | None = None
         self._state: ConsoleState | None = None
-        self._T_world_base = np.eye(4)
-        self._T_base_links = link_frames(
-            configs.robot.arm, np.zeros(len(configs.robot.joint_ranges))
-        )
+        self._anchor = WorldAnchor(configs)
         self._images = 0
         self._last_tick_ns: int | None = None  # none before the first sensor frame
 
@@ -169,12 +190,9 @@ class OfflineConsole:
             configs.tracking.lost_after_s,
         )
         state = self._state = planned.state
-        if state.T_base_tee is not None and state.attachment in configs.attachments:
-            T_world_tee = tee_at_rest_in_world(configs.attachments[state.attachment])
-            self._T_world_base = T_world_tee @ inverse_transform(state.T_base_tee)
-        joints = np.asarray(self._latest.joints.joints_rad, dtype=float)
-        if fresh and np.isfinite(joints).all():  # an invalid joint: the arm where it last was
-            self._T_base_links = link_frames(configs.robot.arm, joints)
+        T_world_base, T_base_links = self._anchor.place(
+            state, self._latest.joints.joints_rad, fresh
+        )
         estimate = None if self._update is None else self._update.estimate
         camera_recent = planned.image_recent and estimate.T_base_camera is not None
         self._last_tick_ns = time_ns
@@ -182,8 +200,8 @@ class OfflineConsole:
             time_ns,
             self._latest.joints,
             state,
-            self._T_world_base,
-            self._T_base_links,
+            T_world_base,
+            T_base_links,
             estimate.T_base_camera if camera_recent else None,
             fresh,
         )
@@ -206,50 +224,63 @@ class ShownTick:
     guidance: GuidanceGeometry | None
 
 
-class ConsoleReading:
-    """An OfflineConsole's ticks with what the page showed: the attachment drawn, the guidance
-    held greyed while the data is lost (console/view/guidance_geometry.py, as the view does), the
-    shapes at the panel's rate, the moments the stage's words change."""
+class PageShowing:
+    """What the console's page showed at each tick: the attachment drawn, the guidance held
+    greyed while the data is lost (console/view/guidance_geometry.py, as the view does), the
+    shapes at the panel's rate, the moments the stage's words change. Shared by the offline
+    reading and the live Foxglove bridge."""
 
-    def __init__(self, index: RecordingIndex, configs: ConsoleConfigs) -> None:
+    def __init__(self, configs: ConsoleConfigs, start_ns: int) -> None:
         self.configs = configs
-        self.console = OfflineConsole(configs, camera_of(index), index.start_ns)
         self.attachment: str | None = None
         self._held: HeldGuidance | None = None
         self._said: tuple | None = None
-        self._due_ns = index.start_ns
+        self._due_ns = start_ns
         arm = configs.robot.arm
         self._T_link_hitch = np.eye(4)
         self._T_link_hitch[:3, 3] = (arm.wx_m, -arm.wy_m, 0.0)  # {W} on the quick-hitch link
 
-    def feed(self, item: Item) -> list[ShownTick]:
-        shown = []
-        for tick in self.console.feed(item):
-            state, guidance = tick.state, tick.state.guidance
-            if state.attachment in self.configs.attachments:
-                self.attachment = state.attachment
-            self._held, solution, T_base_tee = in_force(
-                self._held, guidance.stage, guidance.live, state.solution, state.T_base_tee
+    def say_again(self) -> None:
+        """The next tick says the stage's words as if they had changed (a new live viewer)."""
+        self._said = None
+
+    def show(self, tick: DerivedTick) -> ShownTick:
+        state, guidance = tick.state, tick.state.guidance
+        if state.attachment in self.configs.attachments:
+            self.attachment = state.attachment
+        self._held, solution, T_base_tee = in_force(
+            self._held, guidance.stage, guidance.live, state.solution, state.T_base_tee
+        )
+        said = (guidance.stage, guidance.live, guidance.why_not_live)
+        changed, self._said = said != self._said, said
+        geometry = None
+        if tick.time_ns >= self._due_ns:
+            self._due_ns = tick.time_ns + GUIDANCE_EVERY_NS
+            T_world_base = tick.T_world_base
+            geometry = guidance_geometry(
+                self.configs.robot,
+                self.configs.tolerances,
+                guidance.stage,
+                guidance.live,
+                guidance.measures,
+                solution,
+                T_world_base,
+                T_world_base @ tick.T_base_links[5] @ self._T_link_hitch,
+                None if T_base_tee is None else (T_world_base @ T_base_tee)[:3, 3],
             )
-            said = (guidance.stage, guidance.live, guidance.why_not_live)
-            changed, self._said = said != self._said, said
-            geometry = None
-            if tick.time_ns >= self._due_ns:
-                self._due_ns = tick.time_ns + GUIDANCE_EVERY_NS
-                T_world_base = tick.T_world_base
-                geometry = guidance_geometry(
-                    self.configs.robot,
-                    self.configs.tolerances,
-                    guidance.stage,
-                    guidance.live,
-                    guidance.measures,
-                    solution,
-                    T_world_base,
-                    T_world_base @ tick.T_base_links[5] @ self._T_link_hitch,
-                    None if T_base_tee is None else (T_world_base @ T_base_tee)[:3, 3],
-                )
-            shown.append(ShownTick(tick, self.attachment, changed, geometry))
-        return shown
+        return ShownTick(tick, self.attachment, changed, geometry)
+
+
+class ConsoleReading:
+    """An OfflineConsole's ticks with what the page showed (PageShowing)."""
+
+    def __init__(self, index: RecordingIndex, configs: ConsoleConfigs) -> None:
+        self.configs = configs
+        self.console = OfflineConsole(configs, camera_of(index), index.start_ns)
+        self.showing = PageShowing(configs, index.start_ns)
+
+    def feed(self, item: Item) -> list[ShownTick]:
+        return [self.showing.show(tick) for tick in self.console.feed(item)]
 
 
 WORLD = "world"  # the console's world: the floor under the attachment at rest

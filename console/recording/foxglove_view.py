@@ -26,6 +26,7 @@ raw topics.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass
@@ -73,6 +74,7 @@ from console.recording.derive import (
     WORLD,
     ConsoleReading,
     DerivedTick,
+    ShownTick,
     fixed_frames,
     moving_frames,
 )
@@ -129,6 +131,15 @@ def _pose(T: np.ndarray) -> Pose:
     )
 
 
+def _at(point: np.ndarray) -> Pose:
+    """A pose with no rotation (the guidance's shapes are in the world's axes): scipy's
+    conversion skipped, ten times a second on the live bridge."""
+    return Pose(
+        position=Vector3(**dict(zip("xyz", map(float, point)))),
+        orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
+    )
+
+
 def _colour(rgb: tuple[int, int, int] | tuple[float, ...], alpha: float = 1.0) -> Color:
     if all(isinstance(c, int) for c in rgb):
         r, g, b = (c / 255.0 for c in rgb)
@@ -138,12 +149,14 @@ def _colour(rgb: tuple[int, int, int] | tuple[float, ...], alpha: float = 1.0) -
     return Color(r=r, g=g, b=b, a=alpha)
 
 
-def _transform(time_ns: int, parent: str, child: str, T_parent_child: np.ndarray) -> FrameTransform:
+def _transform(
+    time_ns: int, parent: str, child: str, T_parent_child: np.ndarray, xyzw: np.ndarray
+) -> FrameTransform:
     frame = FrameTransform(
         parent_frame_id=parent,
         child_frame_id=child,
         translation=Vector3(**dict(zip("xyz", map(float, T_parent_child[:3, 3])))),
-        rotation=_quaternion(T_parent_child[:3, :3]),
+        rotation=Quaternion(**dict(zip("xyzw", map(float, xyzw)))),
     )
     frame.timestamp.FromNanoseconds(time_ns)
     return frame
@@ -155,7 +168,15 @@ def frame_transforms(
     """The whole tree at this tick (console.recording.derive: the frames fixed on the robot and
     the ones that move), so that every message's frame id resolves at every moment."""
     frames = fixed_frames(robot) + moving_frames(tick, attachments, shown)
-    return FrameTransforms(transforms=[_transform(tick.time_ns, *frame) for frame in frames])
+    # all the rotations in one call: scipy's per-call checks are most of the cost one by one
+    # (the live bridge builds this at every sensor frame)
+    quaternions = Rotation.from_matrix(np.stack([T[:3, :3] for _, _, T in frames])).as_quat()
+    return FrameTransforms(
+        transforms=[
+            _transform(tick.time_ns, *frame, xyzw)
+            for frame, xyzw in zip(frames, quaternions, strict=True)
+        ]
+    )
 
 
 def joint_states(tick: DerivedTick) -> JointStates:
@@ -169,6 +190,13 @@ def joint_states(tick: DerivedTick) -> JointStates:
     )
     message.timestamp.FromNanoseconds(tick.time_ns)
     return message
+
+
+@functools.lru_cache(maxsize=64)
+def _glb(mesh_path: Path) -> bytes:
+    """A mesh as glTF, converted once per process: the live bridge sends the models to every new
+    viewer, and converting takes tens of milliseconds a mesh."""
+    return trimesh.load_mesh(mesh_path).export(file_type="glb")
 
 
 def model_entities(
@@ -187,7 +215,7 @@ def model_entities(
             mesh = visual.geometry.mesh
             if mesh is None:
                 continue
-            glb = trimesh.load_mesh(package_path(mesh.filename)).export(file_type="glb")
+            glb = _glb(package_path(mesh.filename))
             T_link_visual = visual.origin if visual.origin is not None else np.eye(4)
             material = visual.material.name if visual.material else ""
             models.append(
@@ -218,14 +246,14 @@ def _lines(
 ) -> SceneEntity | None:
     if segments is None:
         return None
-    points = [Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in segments.reshape(-1, 3)]
+    points = [Point3(x=x, y=y, z=z) for x, y, z in segments.reshape(-1, 3).tolist()]
     entity = SceneEntity(
         frame_id=WORLD,
         id=entity_id,
         lines=[
             LinePrimitive(
                 type=LinePrimitive.LINE_LIST,
-                pose=_pose(np.eye(4)),
+                pose=_at(np.zeros(3)),
                 thickness=LINE_THICKNESS_PX,
                 scale_invariant=True,
                 points=points,
@@ -255,14 +283,12 @@ def guidance_update(g: GuidanceGeometry, time_ns: int) -> SceneUpdate:
         (entities.append(entity) if entity is not None else gone.append(entity_id))
     if g.spheres_m is not None:
         for k, centre in enumerate(g.spheres_m):
-            T = np.eye(4)
-            T[:3, 3] = centre
             entity = SceneEntity(
                 frame_id=WORLD,
                 id=f"guidance/joint{k + 3}_target",
                 spheres=[
                     SpherePrimitive(
-                        pose=_pose(T),
+                        pose=_at(centre),
                         size=Vector3(**dict.fromkeys("xyz", 2 * SPHERE_RADIUS_M)),
                         color=_colour(g.sphere_rgb(k)),
                     )
@@ -323,54 +349,115 @@ class _Channels:
     sequence: int = 0
 
     def add(self, topic: str, time_ns: int, message: Message | dict) -> None:
-        data = (
-            json.dumps(message).encode()
-            if isinstance(message, dict)
-            else message.SerializeToString()
-        )
+        data = serialized(message)
         self.writer.add_message(self.ids[topic], time_ns, data, time_ns, self.sequence)
         self.sequence += 1
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
 
-def _register(writer: Writer) -> dict[str, int]:
-    ids = {}
-    for topic, message in (
-        (TF, FrameTransforms),
-        (JOINT_STATES, JointStates),
-        (MODELS, SceneUpdate),
-        (GUIDANCE, SceneUpdate),
-        (GUIDANCE_LOG, Log),
-    ):
-        schema = writer.register_schema(
+@dataclass(frozen=True)
+class TopicSchema:
+    """A derived topic's schema as MCAP and the Foxglove SDK take it."""
+
+    topic: str
+    schema_name: str
+    schema_encoding: str  # "protobuf" or "jsonschema"
+    schema_data: bytes
+    message_encoding: str  # "protobuf" or "json"
+
+
+def topic_schemas() -> list[TopicSchema]:
+    """The derived topics (the module's docstring) with their schemas."""
+    topics = [
+        TopicSchema(
+            topic,
             message.DESCRIPTOR.full_name,
             encoding.PROTOBUF,
             encoding.file_descriptor_set(message.DESCRIPTOR.file),
+            encoding.PROTOBUF,
         )
-        ids[topic] = writer.register_channel(topic, encoding.PROTOBUF, schema)
-    schema = writer.register_schema(
-        NUMBERS_SCHEMA["title"], "jsonschema", json.dumps(NUMBERS_SCHEMA).encode()
+        for topic, message in (
+            (TF, FrameTransforms),
+            (JOINT_STATES, JointStates),
+            (MODELS, SceneUpdate),
+            (GUIDANCE, SceneUpdate),
+            (GUIDANCE_LOG, Log),
+        )
+    ]
+    numbers = json.dumps(NUMBERS_SCHEMA).encode()
+    topics.append(
+        TopicSchema(GUIDANCE_NUMBERS, NUMBERS_SCHEMA["title"], "jsonschema", numbers, encoding.JSON)
     )
-    ids[GUIDANCE_NUMBERS] = writer.register_channel(GUIDANCE_NUMBERS, encoding.JSON, schema)
+    return topics
+
+
+def serialized(message: Message | dict) -> bytes:
+    """A derived topic's message as its channel carries it."""
+    if isinstance(message, dict):
+        return json.dumps(message).encode()
+    return message.SerializeToString()
+
+
+def _register(writer: Writer) -> dict[str, int]:
+    ids = {}
+    for t in topic_schemas():
+        schema = writer.register_schema(t.schema_name, t.schema_encoding, t.schema_data)
+        ids[t.topic] = writer.register_channel(t.topic, t.message_encoding, schema)
     return ids
 
 
 DERIVED = (TF, JOINT_STATES, MODELS, GUIDANCE, GUIDANCE_LOG, GUIDANCE_NUMBERS)
 
 
+def attachment_models(attachment: str, time_ns: int) -> list[SceneEntity]:
+    """The attachment's meshes, all in its {T} (``<name>_tee`` in ``/tf``)."""
+    urdf = repo_root() / attachment_urdf_path(attachment)
+    return model_entities(urdf, time_ns, attachment_frames(attachment)["tee"])
+
+
 def _attachment_update(attachment: str, previous: str | None, time_ns: int) -> SceneUpdate:
     """The attachment the console now draws, in its {T}; the one it drew before gone."""
-    root = repo_root()
-    update = SceneUpdate(
-        entities=model_entities(
-            root / attachment_urdf_path(attachment), time_ns, attachment_frames(attachment)["tee"]
-        )
-    )
+    update = SceneUpdate(entities=attachment_models(attachment, time_ns))
     if previous is not None:
         update.deletions.add(type=SceneEntityDeletion.MATCHING_ID, id=f"model/{previous}_tee")
     for deletion in update.deletions:
         deletion.timestamp.FromNanoseconds(time_ns)
     return update
+
+
+Outgoing = tuple[str, int, "Message | dict"]  # (topic, time ns, message)
+
+
+class ShownMessages:
+    """Each tick the console's page showed (derive.ShownTick) as the derived topics' messages:
+    the attachment's model when the one drawn changes, the transforms and joints at each sensor
+    frame, the stage's words when they change, the guidance at the panel's rate. The export and
+    the live bridge (console/foxglove_bridge.py) both write these."""
+
+    def __init__(self, configs: ConsoleConfigs) -> None:
+        self.robot, self.attachments = configs.robot, configs.attachments
+        self.drawn: str | None = None  # the attachment whose model is in the scene
+
+    def of(self, shown: ShownTick) -> list[Outgoing]:
+        tick, t = shown.tick, shown.tick.time_ns
+        out: list[Outgoing] = []
+        if shown.attachment != self.drawn:  # the console draws an attachment once it is seen
+            out.append((MODELS, t, _attachment_update(shown.attachment, self.drawn, t)))
+            self.drawn = shown.attachment
+        if tick.fresh:
+            transforms = frame_transforms(tick, self.robot, self.attachments, self.drawn)
+            out += [(TF, t, transforms), (JOINT_STATES, t, joint_states(tick))]
+        if shown.said_changed:
+            out.append((GUIDANCE_LOG, t, guidance_log(tick)))
+        if shown.guidance is not None:
+            out.append((GUIDANCE, t, guidance_update(shown.guidance, t)))
+            out.append((GUIDANCE_NUMBERS, t, guidance_numbers(tick)))
+        return out
+
+
+def robot_models(time_ns: int) -> SceneUpdate:
+    """The robot's meshes, each locked to its link: sent first, and to each new viewer live."""
+    return SceneUpdate(entities=model_entities(repo_root() / ROBOT_URDF, time_ns))
 
 
 def export_foxglove(source: Path, out: Path, configs: ConsoleConfigs) -> dict:
@@ -389,7 +476,6 @@ def export_foxglove(source: Path, out: Path, configs: ConsoleConfigs) -> dict:
 
 
 def _write_foxglove(index, reading: ConsoleReading, out: Path, configs: ConsoleConfigs) -> dict:
-    robot = configs.robot
     counts: dict[str, int] = {}
     with out.open("wb") as f_out, index.path.open("rb") as f_in:
         writer = Writer(f_out)
@@ -420,9 +506,8 @@ def _write_foxglove(index, reading: ConsoleReading, out: Path, configs: ConsoleC
         )
         for name, data in index.attachments.items():
             writer.add_attachment(0, 0, name, "application/octet-stream", data)
-        robot_models = model_entities(repo_root() / ROBOT_URDF, index.start_ns)
-        channels.add(MODELS, index.start_ns, SceneUpdate(entities=robot_models))
-        drawn: str | None = None  # the attachment whose model is in the scene
+        channels.add(MODELS, index.start_ns, robot_models(index.start_ns))
+        scene = ShownMessages(configs)
         for item in messages(f_in, index, [c.topic for c in index.channels.values()]):
             if item.topic in copied:
                 writer.add_message(
@@ -430,18 +515,7 @@ def _write_foxglove(index, reading: ConsoleReading, out: Path, configs: ConsoleC
                 )
                 counts[item.topic] = counts.get(item.topic, 0) + 1
             for shown in reading.feed(item):
-                tick, t = shown.tick, shown.tick.time_ns
-                if shown.attachment != drawn:  # the console draws an attachment once it is seen
-                    channels.add(MODELS, t, _attachment_update(shown.attachment, drawn, t))
-                    drawn = shown.attachment
-                if tick.fresh:
-                    transforms = frame_transforms(tick, robot, configs.attachments, drawn)
-                    channels.add(TF, t, transforms)
-                    channels.add(JOINT_STATES, t, joint_states(tick))
-                if shown.said_changed:
-                    channels.add(GUIDANCE_LOG, t, guidance_log(tick))
-                if shown.guidance is not None:
-                    channels.add(GUIDANCE, t, guidance_update(shown.guidance, t))
-                    channels.add(GUIDANCE_NUMBERS, t, guidance_numbers(tick))
+                for topic, time_ns, message in scene.of(shown):
+                    channels.add(topic, time_ns, message)
         writer.finish()
     return counts
