@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
 import math
 import os
 import re
@@ -40,6 +41,8 @@ if TYPE_CHECKING:  # the heavy modules load only for the commands that need them
     from console.recording.replay import Replay
     from console.sensors.source import SensorSource
     from console.station import Access, Station
+
+log = logging.getLogger(__name__)
 
 EXIT_OK, EXIT_UNREACHABLE, EXIT_USAGE = 0, 1, 2
 EXIT_FAILED = 1  # a command that started but could not finish its work (record: a full disk)
@@ -400,7 +403,11 @@ def _build_parser() -> argparse.ArgumentParser:
         help="the console on a recorded session (no robot needed)",
     )
     demo.add_argument(
-        "--recording", type=Path, metavar="FILE", help="an MCAP session (default: the shipped demo)"
+        "--recording",
+        type=Path,
+        metavar="FILE",
+        help="an MCAP session, or a ROS 2 bag (its folder, .mcap or .db3; topics and joints "
+        "mapped by assets/ros2_mapping.toml) (default: the shipped demo)",
     )
     demo.add_argument(
         "--speed",
@@ -1121,16 +1128,17 @@ def _run_demo(args: argparse.Namespace) -> int:
     low, high, _ = SPEEDS
     if not low <= args.speed <= high:  # the speeds the replay's controls offer
         raise UsageError(f"--speed must be from {low:g} to {high:g}, not {args.speed:g}")
-    # the file's index, before the server: no URL printed for a wrong file; the payloads are
-    # read as the replay plays them
-    index, intrinsics = _open_recording(path)
     with contextlib.ExitStack() as stack:  # whatever was started is stopped, on every way out
+        folder = Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        # the file's index, before the server: no URL printed for a wrong file; the payloads
+        # are read as the replay plays them
+        recording = _recording_to_play(path, folder)
+        index, intrinsics = _open_recording(recording)
         worker = _camera_worker(stack)
         configs = _console_configs()
         server, station, bridge = _open_server(args, f"demo of {path.name}", stack, configs)
-        folder = stack.enter_context(tempfile.TemporaryDirectory())
         replay = Replay(
-            path, Path(folder) / "ttyREPLAY", speed=args.speed, loop=True, index=index
+            recording, folder / "ttyREPLAY", speed=args.speed, loop=True, index=index
         ).start()
         stack.callback(replay.stop)
         reader = SerialReader(replay.serial_url, configs.estimator, clock=replay.running_s).start()
@@ -1150,6 +1158,31 @@ def _run_demo(args: argparse.Namespace) -> int:
             publisher=bridge,
         )
     return EXIT_OK
+
+
+def _recording_to_play(path: Path, folder: Path) -> Path:
+    """``path``, or, where it is a ROS 2 bag (a folder, .mcap or .db3), the console recording
+    it is imported to in ``folder`` (assets/ros2_mapping.toml maps its topics and joints)."""
+    from console.recording.ros2_import import import_ros2_bag, is_ros2_bag, load_ros2_mapping
+
+    if not is_ros2_bag(path):
+        return path
+    out = folder / f"{path.stem}.mcap"
+    log.info("importing the ROS 2 bag %s", path)
+    try:
+        counts = import_ros2_bag(path, out, load_ros2_mapping())
+    except ValueError as exc:  # ConfigError (the mapping) is a ValueError too
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        raise UsageError(f"cannot import {path}: {exc.strerror or exc}") from None
+    log.info(
+        "ROS 2 bag %s: %d sensor frames, %d images, skipped %s",
+        path,
+        counts["frames"],
+        counts["images"],
+        counts["skipped"] or "none",
+    )
+    return out
 
 
 def _open_recording(path: Path) -> tuple[RecordingIndex, CameraIntrinsics]:

@@ -34,7 +34,7 @@ from foxglove.websocket import ChannelView, Client, ServerListener
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
 from console.config import ConsoleConfigs
-from console.description.urdf import CAMERA_LINK
+from console.description.urdf import CAMERA_OPTICAL_LINK
 from console.recording import encoding
 from console.recording.derive import DerivedTick, PageShowing, WorldAnchor
 from console.recording.foxglove_view import (
@@ -179,7 +179,7 @@ class FoxgloveBridge:
         image = snapshot.camera_image
         if image is not None and image.index != self._last_image:
             self._last_image = image.index
-            message = CompressedImage(frame_id=CAMERA_LINK, format="jpeg", data=image.jpeg)
+            message = CompressedImage(frame_id=CAMERA_OPTICAL_LINK, format="jpeg", data=image.jpeg)
             message.timestamp.FromNanoseconds(time_ns)
             self._log(ANNOTATED_IMAGE, time_ns, message)
 

@@ -24,7 +24,13 @@ from console.description.build import (
     stale_files,
 )
 from console.description.shapes import load_attachment_shape, load_robot_shape
-from console.description.urdf import CAMERA_LINK, HITCH_LINK, REFERENCE_TAG_LINK, attachment_frames
+from console.description.urdf import (
+    CAMERA_LINK,
+    CAMERA_OPTICAL_LINK,
+    HITCH_LINK,
+    REFERENCE_TAG_LINK,
+    attachment_frames,
+)
 from console.view.robot_drawing import load_urdf
 
 ROOT = repo_root()
@@ -58,7 +64,7 @@ def test_urdf_frames_are_the_equations_frames(robot, urdf):
         # the fixed frames {R} and {C} sit where the config puts them on their links
         for link, mount in (
             (REFERENCE_TAG_LINK, robot.reference_tag.frame),
-            (CAMERA_LINK, robot.camera_mount),
+            (CAMERA_OPTICAL_LINK, robot.camera_mount),
         ):
             parent = link_frames(robot.arm, q)[LINK_NAMES.index(mount.link)]
             local = _rpy_matrix(*mount.rpy_rad)
@@ -102,7 +108,7 @@ def test_meshes_are_modest_and_every_robot_link_is_drawn(urdf):
     triangles = {name: len(mesh.faces) for name, mesh in urdf.scene.geometry.items()}
     assert max(triangles.values()) < 2000 and sum(triangles.values()) < 10000
     drawn = {link.name for link in urdf.robot.links if link.visuals}
-    assert set(LINK_NAMES) | {REFERENCE_TAG_LINK, CAMERA_LINK} <= drawn
+    assert set(LINK_NAMES) | {REFERENCE_TAG_LINK, CAMERA_OPTICAL_LINK} <= drawn
     # the machine's size: tracks about 2 m long, the turret on top, nothing below the floor
     urdf.update_cfg(np.radians([0, 130, -105, -95, 50]))
     bounds = urdf.scene.bounds
@@ -257,3 +263,17 @@ def test_the_description_is_a_ros_package_with_physics(urdf):
         assert collision.geometry.box is not None and min(collision.geometry.box.size) > 0
         total += inertial.mass
     assert 200 < total < 5000  # kg: a demolition robot's arm and turret, not grams or tons
+
+
+def test_the_camera_has_rep103s_body_and_optical_frames(robot, urdf):
+    """REP-103: ``camera`` is the camera's body (X forward along the view, Y left, Z up) and
+    ``camera_optical`` its optical frame, {C}, in which the images are (Z along the view, X
+    right, Y down): the optical Z is the body's X, its X the body's -Y, its Y the body's -Z."""
+    urdf.update_cfg(np.zeros(len(robot.joint_ranges)))
+    T_body_optical = urdf.get_transform(CAMERA_OPTICAL_LINK, CAMERA_LINK)
+    np.testing.assert_allclose(T_body_optical[:3, 3], 0.0, atol=1e-9)
+    x, y, z = T_body_optical[:3, :3].T  # the optical axes in the body frame
+    np.testing.assert_allclose(z, [1.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(x, [0.0, -1.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(y, [0.0, 0.0, -1.0], atol=1e-9)
+    assert urdf.joint_map[f"{CAMERA_LINK}_mount"].parent == robot.camera_mount.link

@@ -140,7 +140,7 @@ def test_the_camera_image_with_its_guidance_is_published_once_per_frame(heard):
     assert len(images) >= 3
     image = CompressedImage.FromString(images[-1][1])
     assert image.format == "jpeg" and image.data[:2] == b"\xff\xd8"
-    assert image.frame_id == "camera"
+    assert image.frame_id == "camera_optical"
 
 
 def test_off_this_machine_only_a_client_with_the_pages_token_is_let_in():

@@ -24,7 +24,12 @@ from console.core.directions import Closeness
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import JOINT_NAMES, LINK_NAMES
 from console.core.stages import STAGES
-from console.description.urdf import CAMERA_LINK, HITCH_LINK, REFERENCE_TAG_LINK
+from console.description.urdf import (
+    CAMERA_LINK,
+    CAMERA_OPTICAL_LINK,
+    HITCH_LINK,
+    REFERENCE_TAG_LINK,
+)
 from console.recording import encoding, foxglove_view, schemas
 from console.recording.index import open_index
 from console.recording.session import read_session, recording_problem
@@ -92,7 +97,7 @@ def test_the_transform_tree_is_complete_at_the_sensor_rate(exported):
     assert len(tf) == len(joints) == len(topics[schemas.JOINTS]) > 5000
     assert [t for t, _, _ in tf] == [t for t, _, _ in joints]
     assert all(name == "foxglove.FrameTransforms" for _, name, _ in tf)
-    needed = {*LINK_NAMES, HITCH_LINK, REFERENCE_TAG_LINK, CAMERA_LINK}
+    needed = {*LINK_NAMES, HITCH_LINK, REFERENCE_TAG_LINK, CAMERA_LINK, CAMERA_OPTICAL_LINK}
     for _, _, message in tf[:: len(tf) // 50]:
         for frame in needed:
             _in_world(message, frame)
@@ -109,7 +114,9 @@ def test_the_transform_tree_is_complete_at_the_sensor_rate(exported):
     last = tf[-1][2]
     for frame in frames:
         _in_world(last, frame)
-    assert {HITCH_LINK, CAMERA_LINK, foxglove_view.WORLD} <= frames
+    # the demo's images and calibration say "camera" (made before REP-103's names): exported
+    # in the optical frame they are in
+    assert {HITCH_LINK, CAMERA_OPTICAL_LINK, foxglove_view.WORLD} <= frames
 
 
 def test_the_tree_is_the_arms_kinematics_at_each_joint_state(exported, robot):

@@ -89,7 +89,7 @@ def test_the_file_opens_with_the_mcap_reader(short_session):
         image_class = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
         _, _, message = next(reader.iter_messages(topics=[schemas.IMAGE]))
         image = image_class.FromString(message.data)
-        assert image.format == "jpeg" and image.frame_id == "camera"
+        assert image.format == "jpeg" and image.frame_id == "camera_optical"  # REP-103
         assert image.data[:2] == b"\xff\xd8"  # a JPEG, as it was
         assert image.timestamp.ToNanoseconds() == message.log_time
         counts = summary.statistics.channel_message_counts

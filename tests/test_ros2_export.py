@@ -15,7 +15,12 @@ from console.cli import main
 from console.config import load_console_configs
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import JOINT_NAMES, LINK_NAMES
-from console.description.urdf import CAMERA_LINK, HITCH_LINK, REFERENCE_TAG_LINK
+from console.description.urdf import (
+    CAMERA_LINK,
+    CAMERA_OPTICAL_LINK,
+    HITCH_LINK,
+    REFERENCE_TAG_LINK,
+)
 from console.recording import schemas
 from console.recording.index import open_index
 from console.recording.ros2_export import export_ros2
@@ -94,12 +99,19 @@ def test_every_frame_id_resolves_in_the_tf_tree(bag, robot):
         return frame
 
     # the attachment's {T} once the console has seen it: by the end of the change
-    needed = {*LINK_NAMES, HITCH_LINK, REFERENCE_TAG_LINK, CAMERA_LINK, "breaker_hammer_tee"}
+    needed = {
+        *LINK_NAMES,
+        HITCH_LINK,
+        REFERENCE_TAG_LINK,
+        CAMERA_LINK,
+        CAMERA_OPTICAL_LINK,
+        "breaker_hammer_tee",
+    }
     assert all(root(frame) == "world" for frame in needed)
     ids = {m.header.frame_id for _, m in read["/camera/image/compressed"]}
     ids |= {m.header.frame_id for _, m in read["/attachment/pose"]}
     ids |= {k.header.frame_id for _, m in read["/guidance/markers"] for k in m.markers}
-    assert ids == {CAMERA_LINK, HITCH_LINK, "world"}
+    assert ids == {CAMERA_OPTICAL_LINK, HITCH_LINK, "world"}
     assert all(root(frame) == "world" for frame in ids)
 
 

@@ -14,7 +14,7 @@ from console.core.cylinders import link_frames
 from console.core.docking import docking_geometry
 from console.core.transforms import inverse_transform
 from console.description.build import ROBOT_URDF, attachment_urdf_path, repo_root
-from console.description.urdf import CAMERA_LINK
+from console.description.urdf import CAMERA_OPTICAL_LINK
 from console.recording.simulate import Timeline, base_pose, change_motion, lifted_tee
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
@@ -26,7 +26,9 @@ def test_the_stowed_quick_hitch_hides_the_hammer_tag_early_in_the_drive(robot, h
     tag; in preparation nothing is; and a point behind the hammer's housing is hidden by it."""
     root = repo_root()
     sightlines = Sightlines(
-        root / ROBOT_URDF, {hammer.name: root / attachment_urdf_path(hammer.name)}, CAMERA_LINK
+        root / ROBOT_URDF,
+        {hammer.name: root / attachment_urdf_path(hammer.name)},
+        CAMERA_OPTICAL_LINK,
     )
     motion = change_motion(robot, hammer, Timeline(), 100.0, np.random.default_rng(1))
     geometry = docking_geometry(robot, hammer, hammer.rest_rz_rad)

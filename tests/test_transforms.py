@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from console.core.transforms import inverse_transform, rpy_matrix
+from console.core.transforms import inverse_transform, matrix_rpy, rpy_matrix
 
 ANGLE = st.floats(-math.pi, math.pi)
 
@@ -43,3 +43,20 @@ def test_the_arm_planes_rotation_is_scipys_turn_about_z(angle):
 
     expected = Rotation.from_euler("z", angle).as_matrix()[:2, :2]
     np.testing.assert_allclose(rotation_2d(angle), expected, atol=1e-12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(roll=ANGLE, pitch=ANGLE, yaw=ANGLE)
+def test_matrix_rpy_gives_back_the_rotation(roll, pitch, yaw):
+    """The angles differ where rpy is not unique (pitch beyond +-pi/2, the gimbal lock); the
+    rotation they make is the same."""
+    rotation = rpy_matrix(roll, pitch, yaw)
+    r, p, y = matrix_rpy(rotation)
+    assert -math.pi / 2 <= p <= math.pi / 2
+    np.testing.assert_allclose(rpy_matrix(r, p, y), rotation, atol=1e-9)
+
+
+def test_matrix_rpy_at_the_gimbal_lock():
+    for pitch in (math.pi / 2, -math.pi / 2):
+        rotation = rpy_matrix(0.3, pitch, -0.7)
+        np.testing.assert_allclose(rpy_matrix(*matrix_rpy(rotation)), rotation, atol=1e-9)

@@ -293,13 +293,19 @@
   <joint name="camera_mount" type="fixed">
     <parent link="turret" />
     <child link="camera" />
-    <origin xyz="0.25 0.55 0.5" rpy="-1.89087225832 0 -1.80070854916" />
+    <origin xyz="0.25 0.55 0.5" rpy="-2.0296908913e-17 0.320075931523 -0.229912222365" />
   </joint>
-  <link name="camera">
-    <visual name="camera_camera">
+  <link name="camera" />
+  <joint name="camera_optical_mount" type="fixed">
+    <parent link="camera" />
+    <child link="camera_optical" />
+    <origin xyz="0 0 0" rpy="-1.57079632679 0 -1.57079632679" />
+  </joint>
+  <link name="camera_optical">
+    <visual name="camera_optical_camera">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <mesh filename="package://demolition_robot_description/meshes/robot/camera_camera.stl" />
+        <mesh filename="package://demolition_robot_description/meshes/robot/camera_optical_camera.stl" />
       </geometry>
       <material name="camera" />
     </visual>

@@ -27,6 +27,18 @@ def rpy_matrix(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
     )
 
 
+def matrix_rpy(rotation: np.ndarray) -> tuple[float, float, float]:
+    """rpy_matrix's inverse: (roll, pitch, yaw) with pitch in [-pi/2, pi/2] (at +-pi/2, where
+    roll and yaw turn about the same axis, all of it is yaw)."""
+    pitch = math.asin(float(np.clip(-rotation[2, 0], -1.0, 1.0)))
+    if abs(rotation[2, 0]) < 1.0 - 1e-12:
+        roll = math.atan2(rotation[2, 1], rotation[2, 2])
+        yaw = math.atan2(rotation[1, 0], rotation[0, 0])
+    else:
+        roll, yaw = 0.0, math.atan2(-rotation[0, 1], rotation[1, 1])
+    return roll, pitch, yaw
+
+
 def inverse_transform(T_a_b: np.ndarray) -> np.ndarray:
     """T_b_a: the inverse of a rigid 4x4 transform by its structure, (R, p) -> (R^T, -R^T p)."""
     T_b_a = np.eye(4)

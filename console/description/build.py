@@ -20,7 +20,7 @@ from console.core.model import LINK_NAMES, Attachment, RobotModel
 from console.description import meshes
 from console.description.shapes import RobotShape, load_attachment_shape, load_robot_shape
 from console.description.urdf import (
-    CAMERA_LINK,
+    CAMERA_OPTICAL_LINK,
     REFERENCE_TAG_LINK,
     Body,
     Visual,
@@ -139,7 +139,7 @@ def _robot_files(robot: RobotModel, shape: RobotShape) -> dict[Path, bytes]:
             drawing.add(
                 plate.frame.link, material, mesh.apply_transform(frame_in_link(plate.frame))
             )
-    drawing.add(CAMERA_LINK, "camera", meshes.camera_housing())
+    drawing.add(CAMERA_OPTICAL_LINK, "camera", meshes.camera_housing())  # drawn in {C}
 
     files, visuals = drawing.files_and_visuals()
     bodies = {}

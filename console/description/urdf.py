@@ -12,7 +12,11 @@ import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
+import numpy as np
+
+from console.core.compensation import frame_in_link
 from console.core.model import JOINT_NAMES, LINK_NAMES, MountedFrame, RobotModel
+from console.core.transforms import inverse_transform, matrix_rpy, rpy_matrix
 
 # URDF wants an effort and a velocity on every revolute joint; nothing here
 # uses them. Hydraulic joints are slow: 0.5 rad/s is an honest upper bound.
@@ -21,7 +25,19 @@ _VELOCITY_RAD_S = 0.5
 
 HITCH_LINK = "hitch_docking_spot"  # {W}
 REFERENCE_TAG_LINK = "reference_tag"  # {R}
-CAMERA_LINK = "camera"  # {C}
+# REP-103: the camera's body frame X forward, Y left, Z up; its optical frame, {C}, the one the
+# images and the calibration are in (Z along the view, X right, Y down), is the "_optical" child
+CAMERA_LINK = "camera"
+CAMERA_OPTICAL_LINK = "camera_optical"  # {C}
+OPTICAL_RPY_RAD = (-math.pi / 2, 0.0, -math.pi / 2)  # the optical frame in the body frame
+
+
+def camera_body_in_link(mount: MountedFrame) -> np.ndarray:
+    """T_link_body: the body frame placed so that its optical child is where the mount (the
+    config's {C}) says."""
+    T_body_optical = np.eye(4)
+    T_body_optical[:3, :3] = rpy_matrix(*OPTICAL_RPY_RAD)
+    return frame_in_link(mount) @ inverse_transform(T_body_optical)
 
 
 @dataclass(frozen=True)
@@ -155,8 +171,17 @@ def robot_urdf(
     _link(robot_el, HITCH_LINK, [])
     _mounted(robot_el, REFERENCE_TAG_LINK, robot.reference_tag.frame)
     _link(robot_el, REFERENCE_TAG_LINK, visuals.get(REFERENCE_TAG_LINK, []))
-    _mounted(robot_el, CAMERA_LINK, robot.camera_mount)
-    _link(robot_el, CAMERA_LINK, visuals.get(CAMERA_LINK, []))
+    T_link_body = camera_body_in_link(robot.camera_mount)
+    _fixed(
+        robot_el,
+        robot.camera_mount.link,
+        CAMERA_LINK,
+        T_link_body[:3, 3],
+        matrix_rpy(T_link_body[:3, :3]),
+    )
+    _link(robot_el, CAMERA_LINK, [])
+    _fixed(robot_el, CAMERA_LINK, CAMERA_OPTICAL_LINK, (0.0, 0.0, 0.0), OPTICAL_RPY_RAD)
+    _link(robot_el, CAMERA_OPTICAL_LINK, visuals.get(CAMERA_OPTICAL_LINK, []))
     return _text(robot_el, "assets/robot.toml and assets/shapes/robot.toml")
 
 

@@ -27,12 +27,15 @@ from console.core.model import LINK_NAMES, RobotModel
 from console.core.placement import tee_at_rest_in_world
 from console.core.planner import ConsoleState, Planner
 from console.core.sensing import JointState
-from console.core.transforms import inverse_transform
+from console.core.transforms import inverse_transform, rpy_matrix
 from console.description.urdf import (
     CAMERA_LINK,
+    CAMERA_OPTICAL_LINK,
     HITCH_LINK,
+    OPTICAL_RPY_RAD,
     REFERENCE_TAG_LINK,
     attachment_frames,
+    camera_body_in_link,
 )
 from console.pipeline import CameraPipeline, CameraUpdate, plan_tick
 from console.recording import encoding, schemas
@@ -284,7 +287,10 @@ class ConsoleReading:
 
 
 WORLD = "world"  # the console's world: the floor under the attachment at rest
-MEASURED_CAMERA = "camera_measured"  # {C} through the reference tag (the mount's may be knocked)
+# {C} through the reference tag (the mount's may be knocked): an optical frame, as {C} is
+MEASURED_CAMERA = "camera_measured_optical"
+_T_BODY_OPTICAL = np.eye(4)
+_T_BODY_OPTICAL[:3, :3] = rpy_matrix(*OPTICAL_RPY_RAD)
 
 Frame = tuple[str, str, np.ndarray]  # (parent frame, child frame, T_parent_child)
 
@@ -297,7 +303,8 @@ def fixed_frames(robot: RobotModel) -> list[Frame]:
     return [
         (LINK_NAMES[5], HITCH_LINK, T_link_hitch),
         (reference.link, REFERENCE_TAG_LINK, frame_in_link(reference)),
-        (mount.link, CAMERA_LINK, frame_in_link(mount)),
+        (mount.link, CAMERA_LINK, camera_body_in_link(mount)),
+        (CAMERA_LINK, CAMERA_OPTICAL_LINK, _T_BODY_OPTICAL),
     ]
 
 

@@ -64,6 +64,24 @@ def image_jpeg(encoding: str, data: bytes) -> bytes:
     return _base64_field(data)
 
 
+def renamed_frame(encoding: str, data: bytes, old: str, new: str) -> bytes:
+    """A camera message (image or calibration, either encoding) with its ``frame_id`` ``old``
+    renamed ``new``; any other message as it was. ValueError where it is not readable."""
+    if encoding == PROTOBUF:
+        try:
+            image = CompressedImage.FromString(data)
+        except Exception as exc:  # protobuf's DecodeError
+            raise ValueError(f"not a foxglove.CompressedImage: {exc}") from None
+        if image.frame_id != old:
+            return data
+        image.frame_id = new
+        return image.SerializeToString()
+    message = json_message(data)
+    if message.get("frame_id") != old:
+        return data
+    return json.dumps({**message, "frame_id": new}).encode()
+
+
 def serial_bytes(encoding: str, data: bytes) -> bytes:
     """The serial bytes of a /serial/raw message (JSON, base64). ValueError where malformed."""
     return _base64_field(data)

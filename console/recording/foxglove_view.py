@@ -67,6 +67,7 @@ from console.description.build import (
     repo_root,
 )
 from console.description.urdf import (
+    CAMERA_OPTICAL_LINK,
     attachment_frames,
 )
 from console.recording import encoding, schemas
@@ -460,6 +461,20 @@ def robot_models(time_ns: int) -> SceneUpdate:
     return SceneUpdate(entities=model_entities(repo_root() / ROBOT_URDF, time_ns))
 
 
+# Recordings made before the camera's frames took REP-103's names call {C} "camera", which
+# is now the camera's body frame (X forward): their images and calibration are in the optical one.
+LEGACY_CAMERA_FRAME = "camera"
+
+
+def _optical(message_encoding: str, data: bytes) -> bytes:
+    try:
+        return encoding.renamed_frame(
+            message_encoding, data, LEGACY_CAMERA_FRAME, CAMERA_OPTICAL_LINK
+        )
+    except ValueError:  # copied as it was: the console's reading skips it with a log line
+        return data
+
+
 def export_foxglove(source: Path, out: Path, configs: ConsoleConfigs) -> dict:
     """Write ``out``: ``source``'s raw topics and the console's reading of them (the topics
     above). Returns counts per topic. The file is written beside ``out`` and renamed when whole:
@@ -510,9 +525,10 @@ def _write_foxglove(index, reading: ConsoleReading, out: Path, configs: ConsoleC
         scene = ShownMessages(configs)
         for item in messages(f_in, index, [c.topic for c in index.channels.values()]):
             if item.topic in copied:
-                writer.add_message(
-                    copied[item.topic], item.log_time_ns, item.data, item.log_time_ns
-                )
+                data = item.data
+                if item.topic in (schemas.IMAGE, schemas.CALIBRATION):
+                    data = _optical(item.encoding, data)
+                writer.add_message(copied[item.topic], item.log_time_ns, data, item.log_time_ns)
                 counts[item.topic] = counts.get(item.topic, 0) + 1
             for shown in reading.feed(item):
                 for topic, time_ns, message in scene.of(shown):

@@ -43,7 +43,7 @@ from console.core.directions import Closeness
 from console.core.model import JOINT_NAMES, Attachment, RobotModel
 from console.description.build import ROBOT_URDF, repo_root
 from console.description.urdf import (
-    CAMERA_LINK,
+    CAMERA_OPTICAL_LINK,
     HITCH_LINK,
 )
 from console.recording import encoding, schemas
@@ -174,7 +174,7 @@ def camera_info(time_ns: int, camera: CameraIntrinsics) -> CameraInfo:
     k = camera.matrix
     model, d = distortion(camera)
     return CameraInfo(
-        header=_header(time_ns, CAMERA_LINK),
+        header=_header(time_ns, CAMERA_OPTICAL_LINK),
         height=camera.height_px,
         width=camera.width_px,
         distortion_model=model,
@@ -336,7 +336,7 @@ def _write_ros2(
                     jpeg = None  # the console's reading skips it too, with a log line
                 if jpeg is not None:
                     image = CompressedImage(
-                        header=_header(t, CAMERA_LINK),
+                        header=_header(t, CAMERA_OPTICAL_LINK),
                         format="jpeg",
                         data=np.frombuffer(jpeg, dtype=np.uint8),
                     )

@@ -27,6 +27,7 @@ from console import __version__
 from console.camera.intrinsics import CameraIntrinsics
 from console.core.model import JOINT_NAMES
 from console.core.sensing import JointState
+from console.description.urdf import CAMERA_OPTICAL_LINK
 from console.recording import encoding, schemas
 from console.recording.index import RecordingError, RecordingIndex, messages, open_index
 
@@ -111,11 +112,11 @@ class SessionWriter:
     def add_serial(self, time_ns: int, data: bytes) -> None:
         self._add(schemas.SERIAL, time_ns, {"data": base64.b64encode(data).decode()})
 
-    def add_image(self, time_ns: int, jpeg: bytes, frame_id: str = "camera") -> None:
+    def add_image(self, time_ns: int, jpeg: bytes, frame_id: str = CAMERA_OPTICAL_LINK) -> None:
         self._add_bytes(schemas.IMAGE, time_ns, encoding.encode_image(time_ns, jpeg, frame_id))
 
     def add_calibration(
-        self, time_ns: int, camera: CameraIntrinsics, frame_id: str = "camera"
+        self, time_ns: int, camera: CameraIntrinsics, frame_id: str = CAMERA_OPTICAL_LINK
     ) -> None:
         k, k_dist = camera.matrix, camera.distortion_coefficients
         self._add(
@@ -258,11 +259,11 @@ class SplitSessionWriter:
     def add_serial(self, time_ns: int, data: bytes) -> None:
         self._at(time_ns).add_serial(time_ns, data)
 
-    def add_image(self, time_ns: int, jpeg: bytes, frame_id: str = "camera") -> None:
+    def add_image(self, time_ns: int, jpeg: bytes, frame_id: str = CAMERA_OPTICAL_LINK) -> None:
         self._at(time_ns).add_image(time_ns, jpeg, frame_id)
 
     def add_calibration(
-        self, time_ns: int, camera: CameraIntrinsics, frame_id: str = "camera"
+        self, time_ns: int, camera: CameraIntrinsics, frame_id: str = CAMERA_OPTICAL_LINK
     ) -> None:
         self._calibration = (camera, frame_id)
         self._at(time_ns).add_calibration(time_ns, camera, frame_id)

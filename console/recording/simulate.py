@@ -35,7 +35,7 @@ from console.core.placement import base_target, tee_at_rest_in_world
 from console.core.sensing import JointEstimator
 from console.core.transforms import inverse_transform
 from console.description.build import ROBOT_URDF, attachment_urdf_path, repo_root
-from console.description.urdf import CAMERA_LINK
+from console.description.urdf import CAMERA_OPTICAL_LINK
 from console.recording.session import SessionWriter
 from console.sensors.simulator import Fault, FaultKind, Trajectory, frames_for, stream
 from console.sensors.wire import FrameParser
@@ -221,7 +221,9 @@ def simulate(
     root = repo_root()
     # what the arm and the hammer hide from the camera is left out of its images
     sightlines = Sightlines(
-        root / ROBOT_URDF, {hammer.name: root / attachment_urdf_path(hammer.name)}, CAMERA_LINK
+        root / ROBOT_URDF,
+        {hammer.name: root / attachment_urdf_path(hammer.name)},
+        CAMERA_OPTICAL_LINK,
     )
     locator = AttachmentLocator(
         robot, [hammer, load_attachment("grabber")], CAMERA, load_tracking()
