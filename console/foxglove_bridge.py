@@ -16,13 +16,15 @@ other machines, the port is a small proxy that lets in only a websocket whose pa
 page's access token (``ws://host:P/<token path>``, refused with HTTP 403 before any data, as the
 page's), and relays it to the SDK's server on loopback.
 
-The work per tick is the derived messages' building (~0.3 ms; the guidance's at 10 Hz ~1 ms),
-done on the tick's thread after its update is sent; the SDK sends them on its own threads.
+The work per tick is the derived messages' building (~0.4 ms; with the guidance, at 10 Hz,
+~1 ms), on the bridge's own thread from a queue the tick fills after its page update is sent;
+the SDK sends them on its threads. The benchmark's ``foxglove_bridge`` row measures both.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
 import http
 import logging
 import threading
@@ -53,6 +55,7 @@ log = logging.getLogger(__name__)
 
 ANNOTATED_IMAGE = "/camera/annotated"
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
+QUEUE_TICKS = 100  # a second of the link's 100 Hz
 
 
 class FoxgloveBridge:
@@ -81,6 +84,12 @@ class FoxgloveBridge:
         self._last_received_s: float | None = None
         self._last_image: int | None = None
         self.published = 0  # messages, for the tests and the benchmark
+        # the ticks not yet sent: a second's worth, then the oldest are dropped (and counted)
+        self._queue: collections.deque = collections.deque(maxlen=QUEUE_TICKS)
+        self._ready = threading.Event()
+        self._stopping = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="foxglove bridge", daemon=True)
+        self.dropped = 0
 
     def start(self) -> FoxgloveBridge:
         """Listen (OSError where the port is taken or the address is not this machine's)."""
@@ -122,6 +131,7 @@ class FoxgloveBridge:
                 raise
         # the meshes as glTF now, off the tick: the first viewer's models are then a copy
         threading.Thread(target=self._warm_models, name="foxglove models", daemon=True).start()
+        self._thread.start()
         log.info("Foxglove bridge on ws://%s:%d", self.host, self.port)
         return self
 
@@ -134,6 +144,9 @@ class FoxgloveBridge:
             log.exception("the Foxglove bridge could not prepare the models")
 
     def stop(self) -> None:
+        self._stopping.set()
+        if self._thread.is_alive():
+            self._thread.join(2.0)
         if self._proxy is not None:
             self._proxy.stop()
         if self._server is not None:
@@ -149,10 +162,32 @@ class FoxgloveBridge:
         self.published += 1
 
     def publish(self, snapshot: ConsoleSnapshot, reading: SensorReading | None) -> None:
-        """The tick's messages out (nothing before the first sensor frame: no arm to place)."""
+        """The tick to the bridge's thread, which builds and sends its messages (nothing before
+        the first sensor frame: no arm to place). The tick's thread goes back to the link at
+        once: a frame that comes meanwhile waits for the interpreter's switch (1 ms), not for a
+        tick's messages."""
         if self._server is None or reading is None:
             return
-        time_ns = time.time_ns()
+        if len(self._queue) == self._queue.maxlen:  # the thread is behind: the oldest goes
+            self.dropped += 1
+            if self.dropped in (1, 10, 100) or self.dropped % 1000 == 0:
+                log.warning("the Foxglove bridge is behind: %d ticks not sent", self.dropped)
+        self._queue.append((time.time_ns(), snapshot, reading))
+        self._ready.set()
+
+    def _run(self) -> None:
+        while not self._stopping.is_set():
+            if not self._ready.wait(0.5):
+                continue
+            self._ready.clear()
+            while self._queue:
+                try:
+                    self.send(*self._queue.popleft())
+                except Exception:  # one bad tick must not end the bridge
+                    log.exception("the Foxglove bridge could not send a tick")
+
+    def send(self, time_ns: int, snapshot: ConsoleSnapshot, reading: SensorReading) -> None:
+        """One tick's messages built and logged to the SDK (the bridge's thread)."""
         state = snapshot.state
         fresh = state.joints_rad is not None and reading.received_s != self._last_received_s
         self._last_received_s = reading.received_s

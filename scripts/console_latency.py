@@ -273,6 +273,7 @@ def run(
             steal_after = _steal_ticks(core)
             frames = reader.health().counters.frames - frames_before
             client.wait(timeout=30)
+            bridge_dropped = None if bridge is None else bridge.dropped
             if fox_client is not None:
                 fox_client.wait(timeout=30)
                 heard = json.loads((Path(folder) / "foxglove.json").read_text())
@@ -337,8 +338,10 @@ def run(
     if foxglove:
         measured = publish_s[len(publish_s) // 4 :]  # after the warm-up's first quarter
         figures_foxglove = {
-            "publish_per_tick_ms": _percentiles_ms(measured),
-            "publish_max_ms": round(max(measured, default=0.0) * 1e3, 2),
+            # the bridge thread's work per tick (building and logging its messages)
+            "send_per_tick_ms": _percentiles_ms(measured),
+            "send_max_ms": round(max(measured, default=0.0) * 1e3, 2),
+            "ticks_not_sent": bridge_dropped,
             "viewer_messages_per_s": {
                 topic: round(n / (WARMUP_S + MEASURE_S), 1)
                 for topic, n in heard["messages"].items()
@@ -387,16 +390,16 @@ def _timed_bridge(configs, publish_s: list[float]):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    bridge = FoxgloveBridge(configs, "127.0.0.1", port).start()
-    publish = bridge.publish
+    bridge = FoxgloveBridge(configs, "127.0.0.1", port)
+    send = bridge.send
 
-    def timed(snapshot, reading) -> None:
+    def timed(*tick) -> None:
         start = time.perf_counter()
-        publish(snapshot, reading)
+        send(*tick)
         publish_s.append(time.perf_counter() - start)
 
-    bridge.publish = timed
-    return bridge
+    bridge.send = timed
+    return bridge.start()
 
 
 if __name__ == "__main__":
