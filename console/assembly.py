@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from console.config import ConsoleConfigs
     from console.sensors.source import SensorSource
     from console.station import Station
+    from console.view.lever_controls import Remote
     from console.view.replay_controls import Playback
 
 # What the camera's worker process runs, by name: it imports the pipeline itself, at its priority.
@@ -50,6 +51,7 @@ def build_console(
     observer: TickObserver | None = None,
     station: Station | None = None,
     publisher: TickPublisher | None = None,
+    remote: Remote | None = None,
 ) -> ConsoleApp:
     """The console on these sources: the camera's work in ``worker`` (or in-process without
     one), the session's time from ``clock`` (the monotonic clock without one), a replay's
@@ -75,6 +77,7 @@ def build_console(
         station or Station(new_operator_code()),
         playback=playback,
         tolerances=configs.tolerances,
+        remote=remote,
     )
     app = ConsoleApp(
         configs,

@@ -41,6 +41,7 @@ if TYPE_CHECKING:  # the heavy modules load only for the commands that need them
     from console.recording.replay import Replay
     from console.sensors.source import SensorSource
     from console.station import Access, Station
+    from console.view.lever_controls import Remote
 
 log = logging.getLogger(__name__)
 
@@ -199,7 +200,7 @@ def check_listen_address(host: str, port: int) -> None:
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
 # the long-running commands say what their links, camera and reports do; the others only trouble
-CHATTY = ("demo", "serve", "record")
+CHATTY = ("demo", "serve", "record", "train")
 
 
 def _logging_options() -> argparse.ArgumentParser:
@@ -418,6 +419,33 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     _console_options(demo)
     demo.set_defaults(run=_run_demo)
+
+    train = commands.add_parser(
+        "train",
+        parents=[logs],
+        help="training: the console on a simulated robot driven from the page's remote",
+    )
+    train.add_argument(
+        "--scenario",
+        default="easy",
+        metavar="NAME",
+        help="where the attempt starts: a name in assets/scenarios.toml, or 'drawn' (from "
+        "--seed) (default: %(default)s)",
+    )
+    train.add_argument(
+        "--attachment",
+        default=DEFAULT_ATTACHMENT,
+        metavar="NAME",
+        help="the attachment of a drawn scenario (default: %(default)s)",
+    )
+    train.add_argument(
+        "--seed",
+        type=_seed,
+        default=1,
+        help="0 or more: the drawn scenario and the sensors' noise (default: %(default)s)",
+    )
+    _console_options(train)
+    train.set_defaults(run=_run_train)
 
     serve = commands.add_parser(
         "serve",
@@ -1087,6 +1115,7 @@ def _run_console(
     source: str,
     replay: Replay | None = None,
     publisher: FoxgloveBridge | None = None,
+    remote: Remote | None = None,
 ) -> None:
     """Serve the console on a sensor source and a camera until Ctrl-C or ``--seconds``; a
     replay is the session's clock and has its controls in the panel; each tick also goes to
@@ -1108,6 +1137,7 @@ def _run_console(
         report_source=source,
         station=station,
         publisher=publisher,
+        remote=remote,
     )
     tune_process_for_ticks()
     app.start()
@@ -1222,6 +1252,61 @@ def _open_recording(path: Path) -> tuple[RecordingIndex, CameraIntrinsics]:
             cut.size_bytes,
         )
     return index, intrinsics
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from console.camera.intrinsics import load_intrinsics
+    from console.sensors.reader import SerialReader
+    from console.training.levers import LeverBoard
+    from console.training.live import SimulatedRobot
+    from console.training.scenarios import drawn_scenario, load_scenarios
+    from console.view.lever_controls import remote_for
+
+    configs = _console_configs()
+    try:
+        scenarios = load_scenarios(attachments=tuple(configs.attachments))
+        intrinsics = load_intrinsics()
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    if args.scenario == "drawn":
+        scenario = drawn_scenario(args.seed, args.attachment)
+    elif args.scenario in scenarios:
+        scenario = scenarios[args.scenario]
+    else:
+        names = ", ".join([*scenarios, "drawn"])
+        raise UsageError(f"--scenario must be one of {names}, not {args.scenario!r}")
+    with contextlib.ExitStack() as stack:  # whatever was started is stopped, on every way out
+        folder = Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        worker = _camera_worker(stack)
+        server, station, bridge = _open_server(args, f"training: {scenario.name}", stack, configs)
+        robot = SimulatedRobot(scenario, folder / "ttySIMULATED", seed=args.seed)
+        try:
+            robot.start()
+        except RuntimeError as exc:
+            raise UsageError(str(exc)) from None
+        stack.callback(robot.stop)
+        board = LeverBoard()
+        robot.follow(board)
+        reader = SerialReader(str(robot.link), configs.estimator).start()
+        stack.callback(reader.stop)
+        log.info("training: %s (%s)", scenario.name, scenario.description or scenario.attachment)
+        _run_console(
+            args,
+            stack,
+            server,
+            worker,
+            reader,
+            robot.camera,
+            intrinsics,
+            configs,
+            station,
+            f"training: {scenario.name}",
+            publisher=bridge,
+            remote=remote_for(configs.robot.controls, board),
+        )
+    return EXIT_OK
 
 
 def _run_serve(args: argparse.Namespace) -> int:

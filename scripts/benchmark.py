@@ -345,6 +345,11 @@ def measure() -> dict:
     meets["per_tick_only_transforms_and_texts"] = console["per_tick_sends_no_mesh"]
     # every page connected keeps up: an update for (nearly) every tick, at every page, and the
     # console keeps its tick for every frame
+    # SPEC 7's p99 with the live Foxglove bridge on and a Foxglove viewer subscribed (issue 18)
+    meets["sensor_to_update_sent_p99_with_foxglove_ms"] = (
+        console["foxglove_bridge"]["sensor_to_update_sent_p99_ms"]
+        <= TARGETS["sensor_to_update_sent_p99_ms"]
+    )
     meets["no_viewer_falls_behind"] = all(
         v["pages_connected"] == int(n)
         and v["slowest_page_updates_per_tick"] >= 0.95

@@ -125,6 +125,17 @@ def test_benchmark_prints_one_json_line():
         assert 0.5 < run["slowest_page_updates_per_tick"] < 1.5, (count, run)
         assert 100 < run["bytes_per_tick_per_viewer"] < 20_000, (count, run)
     assert figures["ten_viewers_sensor_to_sent_p99_ms"] == viewers["10"]["sensor_to_sent_p99_ms"]
+    # the live Foxglove bridge's run: its viewer got /tf at the link's rate, the guidance at the
+    # panel's, every tick sent, the cost per tick and the latency with it on beside the others
+    bridge = figures["foxglove_bridge"]
+    heard = bridge["viewer_messages_per_s"]
+    assert heard["/tf"] > 80 and heard["/joint_states"] > 80, heard
+    assert 5 < heard["/guidance/scene"] < 15, heard
+    assert bridge["ticks_not_sent"] == 0
+    for key in ("sensor_to_update_sent_p99_ms", "send_max_ms"):
+        assert math.isfinite(bridge[key]) and 0 < bridge[key] < 1000, (key, bridge[key])
+    assert 0 < bridge["send_per_tick_ms"][0] <= bridge["send_per_tick_ms"][1]
+    assert isinstance(meets["sensor_to_update_sent_p99_with_foxglove_ms"], bool)
     # the baseline solves the same problem: its answer is within its 0.05 deg step of the exact one
     assert figures["baseline_joint4_error_mm"] < 1.2
     # recordings at scale: a 30 Hz 1280x720 file generated, replayed, seeked, a recorder run

@@ -63,6 +63,7 @@ from console.view.guidance_panel import (
     moves_html,
     timeline_html,
 )
+from console.view.lever_controls import Remote
 from console.view.pages import ORDER, Page, Pages
 from console.view.replay_controls import Playback
 from console.view.robot_drawing import AttachmentDrawing, RobotDrawing
@@ -102,6 +103,7 @@ class ConsoleView:
         station: Station,
         playback: Playback | None = None,
         tolerances: Tolerances | None = None,
+        remote: Remote | None = None,
     ) -> None:
         viser_private.check_viser_version()
         self.server, self.robot, self.paper_times_s = server, robot, paper_times_s
@@ -242,7 +244,7 @@ class ConsoleView:
         self._panel_drawn: tuple[tuple, float, float] | None = None
         # (stage, {B*}'s origin) the camera a new page starts with was last framed for
         self._initial_framed_on: tuple[Stage, np.ndarray | None] | None = None
-        self.pages = Pages(server, station, carried, playback, self.apply_viewpoint)
+        self.pages = Pages(server, station, carried, playback, self.apply_viewpoint, remote)
         self._cue_state: CueState | None = None  # as the last tick left it
         self._cues_sent = 0  # each cue's image is new: its handler runs again
 

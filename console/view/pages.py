@@ -25,6 +25,7 @@ from console.station import Role, Station
 from console.view import viser_private
 from console.view.camera_presets import FOLLOW, PRESETS
 from console.view.cues import player_html
+from console.view.lever_controls import LeverControls, Remote
 from console.view.replay_controls import Playback, ReplayControls
 from console.view.robot_drawing import set_pose
 
@@ -49,6 +50,7 @@ ORDER = {
     "frames": 8.0,
     "camera": 9.0,
     "replay": 10.0,
+    "remote": 3.5,
     "hand back": 11.0,
     "sound": 11.5,
     "legend": 12.0,
@@ -98,8 +100,11 @@ class Pages:
         carried: dict[str, str | None],
         playback: Playback | None,
         on_view_change: Callable[[Page], None],
+        remote: Remote | None = None,
     ) -> None:
+        """``remote``: the levers of a simulated robot (training), on the operator's page."""
         self.server, self.station, self.playback = server, station, playback
+        self.remote = remote
         self._carried, self._on_view_change = carried, on_view_change
         self._new_change: list[Callable[[], None]] = []
         self._lock = threading.Lock()
@@ -246,6 +251,16 @@ class Pages:
                 "Hand control back", hint="This page becomes an observer", order=ORDER["hand back"]
             )
             page.controls = [new_change, hand_back]
+            if self.remote is not None:
+                levers = LeverControls(
+                    gui,
+                    self.remote.board,
+                    self.remote.labels,
+                    self.remote.words,
+                    allowed=station.allows,
+                    order=ORDER["remote"],
+                )
+                page.controls += levers.handles
 
             @new_change.on_click
             def _(event: viser.GuiEvent) -> None:

@@ -1,0 +1,317 @@
+"""The simulated robot of the training mode, live: a process of its own that steps the machine
+and docking models at the link's 100 Hz from the remote's levers, writes each sensor frame in
+the robot's wire format to a pseudo-terminal (the console's SerialReader opens it as the
+robot's port, as live), and renders the robot's camera at its rate (JPEG, sent back to the
+console's camera source).
+
+The console and the simulated robot share nothing but those paths: the levers go in through a
+pipe (the newest positions win), the sensor frames through the pty, the images through a pipe
+into ``SimulatedCamera`` (a camera source like a capture device's). What the console shows is
+therefore what its live pipeline makes of them: the parser, the estimator, the tag detection.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from console.camera.sources import SourceState, ThreadedSource
+
+log = logging.getLogger(__name__)
+
+LINK_HZ = 100.0  # the real link's rate (SPEC 3)
+CAMERA_FPS = 10.0  # the rendered camera's (issue 19: at least 10 frames/s)
+JPEG_QUALITY = 85
+NOISE_M = 2e-4  # the cylinder sensors' noise, sigma (as `simulate`'s)
+NOISE_RAD = 2e-4  # the slew encoder's
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Where an attempt starts: the attachment at rest, the base and the arm."""
+
+    name: str
+    attachment: str
+    # {T} on the floor: x, y (m), its heading about the world's Z (rad), RZ_T (rad)
+    tee_xy_yaw_rz: tuple[float, float, float, float]
+    base_xy_yaw: tuple[float, float, float] = (-4.5, 0.0, 0.0)
+    # the arm stowed (console.recording.simulate.STOWED: 0, 130, -105, -95, 50 deg)
+    joints_rad: tuple[float, ...] = (0.0, 2.2689, -1.8326, -1.6581, 0.8727)
+    description: str = ""
+
+
+@dataclass
+class RobotStatus:
+    """What the simulated robot says about the attempt (not what the console measures)."""
+
+    time_s: float = 0.0
+    engaged: bool = False
+    locked: bool = False
+    collisions: int = 0
+    collision: str | None = None
+    levers: dict = field(default_factory=dict)
+
+
+def scenario_tee(attachment, x_m: float, y_m: float, yaw_rad: float, rz_rad: float) -> np.ndarray:
+    """T_world_tee: the attachment lying as ``tee_at_rest_in_world`` lays it, but with its own
+    RZ_T, turned ``yaw`` about the world's Z and moved to (x, y) on the floor."""
+    import math
+
+    T = np.eye(4)
+    T[:3, :3] = [
+        [math.cos(rz_rad), -math.sin(rz_rad), 0.0],
+        [0.0, 0.0, -1.0],
+        [math.sin(rz_rad), math.cos(rz_rad), 0.0],
+    ]
+    T[:3, 3] = (0.0, 0.0, attachment.support_drop_m)
+    turn = np.eye(4)
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    turn[:2, :2] = [[c, -s], [s, c]]
+    turn[:2, 3] = (x_m, y_m)
+    return turn @ T
+
+
+def robot_process(
+    link: str,
+    scenario: Scenario,
+    seed: int,
+    commands,  # multiprocessing Connection: the console's levers and orders
+    images,  # multiprocessing Connection: the camera's JPEGs, and the status
+    ready,  # multiprocessing Event: the pty is there
+) -> None:
+    """The simulated robot's process (``spawn``ed): runs until the console says stop or goes."""
+    from console.config import load_attachment, load_calibration, load_robot
+    from console.core.compensation import frame_in_link
+    from console.core.cylinders import link_frames
+    from console.core.model import LINK_NAMES
+    from console.core.sensing import JointEstimator
+    from console.sensors.pty import PtySink
+    from console.sensors.simulator import Trajectory, frames_for
+    from console.sensors.wire import encode_frame
+    from console.training.docking import DockingSim, load_docking_tolerances
+    from console.training.machine import initial_state, load_machine_config, step
+
+    robot, attachment = load_robot(), load_attachment(scenario.attachment)
+    estimator = JointEstimator(robot, load_calibration(robot))
+    machine_config = load_machine_config(robot)
+    T_world_tee_rest = scenario_tee(attachment, *scenario.tee_xy_yaw_rz)
+    docking = DockingSim(robot, attachment, T_world_tee_rest, load_docking_tolerances())
+    state = initial_state(machine_config, scenario.base_xy_yaw, scenario.joints_rad)
+    sink = PtySink(Path(link))
+    ready.set()
+    render = _renderer(robot, attachment)
+    T_link_camera = frame_in_link(robot.camera_mount)
+    camera_index = LINK_NAMES.index(robot.camera_mount.link)
+    levers: Mapping = {}
+    dt = 1.0 / LINK_HZ
+    next_s = time.monotonic()
+    sequence = 0
+    shared = {"scene": None}
+    lock = threading.Lock()
+    sending = threading.Lock()  # one pipe, two threads: a message is written whole
+
+    def send(message) -> None:
+        with sending:
+            images.send(message)
+
+    stop = threading.Event()
+
+    def camera_loop() -> None:
+        index = 0
+        period = 1.0 / CAMERA_FPS
+        due = time.monotonic()
+        while not stop.is_set():
+            due += period
+            with lock:
+                scene = shared["scene"]
+            if scene is not None:
+                joints, T_world_base, T_world_tee = scene
+                T_world_camera = T_world_base @ link_frames(robot.arm, joints)[camera_index]
+                T_world_camera = T_world_camera @ T_link_camera
+                image = render(joints, T_world_base, T_world_tee, T_world_camera, index)
+                ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+                if ok:
+                    try:
+                        send(("image", time.monotonic(), jpeg.tobytes()))
+                    except (BrokenPipeError, OSError):
+                        stop.set()
+                        return
+                index += 1
+            rest = due - time.monotonic()
+            if rest > 0:
+                stop.wait(rest)
+            else:
+                due = time.monotonic()  # behind: the next frame now, never a burst
+
+    camera = threading.Thread(target=camera_loop, name="simulated camera", daemon=True)
+    camera.start()
+    try:
+        while not stop.is_set():
+            while commands.poll():
+                kind, value = commands.recv()
+                if kind == "levers":
+                    levers = value
+                elif kind == "stop":
+                    return
+            state = step(state, levers, dt, machine_config)
+            dock = docking.step(state)
+            trajectory = Trajectory(
+                np.array([state.time_s]),
+                state.joints_rad[None, :],
+                np.array([dock.engaged]),
+                np.array([dock.locked]),
+                np.array([state.pitch_rad]),
+                np.array([state.roll_rad]),
+            )
+            (frame,) = frames_for(
+                estimator,
+                trajectory,
+                noise_m=NOISE_M,
+                noise_rad=NOISE_RAD,
+                seed=seed * 1_000_003 + sequence,
+                first_sequence=sequence,
+            )
+            sink.write(encode_frame(frame))
+            sequence += 1
+            with lock:
+                shared["scene"] = (state.joints_rad, state.T_world_base, dock.T_world_tee)
+            if sequence % 10 == 0:
+                status = RobotStatus(
+                    state.time_s, dock.engaged, dock.locked, dock.collisions, dock.collision
+                )
+                try:
+                    send(("status", time.monotonic(), status))
+                except (BrokenPipeError, OSError):
+                    return
+            next_s += dt
+            rest = next_s - time.monotonic()
+            if rest > 0:
+                time.sleep(rest)
+            elif rest < -0.5:  # far behind (the machine was suspended): no burst of frames
+                next_s = time.monotonic()
+    except (EOFError, BrokenPipeError, KeyboardInterrupt):
+        return
+    finally:
+        stop.set()
+        camera.join(2.0)  # not mid-frame at exit: the renderer's threads end with it
+        sink.close()
+
+
+def _renderer(robot, attachment):
+    """render(joints, T_world_base, T_world_tee, T_world_camera, index) -> BGR image: the robot,
+    the attachment and the floor as the camera sees them (console.camera.rendered: OpenGL,
+    headless), through the console's own intrinsics (assets/camera.toml), so the console's
+    calibration is the camera's."""
+    from console.camera.intrinsics import load_intrinsics
+    from console.camera.rendered import SceneRenderer
+    from console.description.build import ROBOT_URDF, attachment_urdf_path, repo_root
+
+    root = repo_root()
+    renderer = SceneRenderer(
+        load_intrinsics(),
+        root / ROBOT_URDF,
+        {attachment.name: root / attachment_urdf_path(attachment.name)},
+        robot=robot,
+        attachments={attachment.name: attachment},
+    )
+
+    def draw(joints, T_world_base, T_world_tee, T_world_camera, index):
+        return renderer.render(joints, T_world_base, {attachment.name: T_world_tee}, T_world_camera)
+
+    return draw
+
+
+class SimulatedCamera(ThreadedSource):
+    """The simulated robot's camera as a camera source: its JPEGs published as they come."""
+
+    def __init__(self, images, on_status) -> None:
+        super().__init__("simulated camera", time.monotonic)
+        self._images, self._on_status = images, on_status
+
+    def _run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            try:
+                if not self._images.poll(0.2):
+                    continue
+                kind, _at_s, payload = self._images.recv()
+            except (EOFError, OSError):
+                self._set_state(SourceState.FAILED, "the simulated robot stopped")
+                return
+            if kind == "image":
+                if self._frames == 0:
+                    self._set_state(SourceState.STREAMING)  # said once, in the log
+                self._publish(None, payload)
+            elif kind == "status":
+                self._on_status(payload)
+
+
+class SimulatedRobot:
+    """The console's side of the simulated robot: its process, the pty's path the reader opens,
+    the camera source, the levers sent on each change."""
+
+    def __init__(self, scenario: Scenario, link: Path, seed: int = 0) -> None:
+        self.scenario, self.link, self.seed = scenario, link, seed
+        context = multiprocessing.get_context("spawn")
+        self._commands, theirs = context.Pipe()
+        ours, self._their_images = context.Pipe(duplex=False)
+        self._ready = context.Event()
+        self._process = context.Process(
+            target=robot_process,
+            args=(str(link), scenario, seed, theirs, self._their_images, self._ready),
+            name="simulated robot",
+            daemon=True,
+        )
+        self.status = RobotStatus()
+        self.camera = SimulatedCamera(ours, self._status)
+        self._sent_generation = -1
+        self._following = threading.Event()  # set: stop sending the levers
+
+    def _status(self, status: RobotStatus) -> None:
+        self.status = status
+
+    def start(self, timeout_s: float = 30.0) -> SimulatedRobot:
+        self._process.start()
+        if not self._ready.wait(timeout_s):
+            self.stop()
+            raise RuntimeError("the simulated robot did not start")
+        self.camera.start()
+        return self
+
+    def follow(self, board) -> None:
+        """Send ``board``'s levers (console.training.levers.LeverBoard) whenever they change,
+        checked at the link's rate, until stopped."""
+
+        def run() -> None:
+            while not self._following.wait(1.0 / LINK_HZ):
+                self.send_levers(board.positions(), board.generation)
+
+        threading.Thread(target=run, name="simulated robot levers", daemon=True).start()
+
+    def send_levers(self, positions: Mapping, generation: int) -> None:
+        """The levers to the robot, when they changed."""
+        if generation == self._sent_generation:
+            return
+        self._sent_generation = generation
+        try:
+            self._commands.send(("levers", dict(positions)))
+        except (BrokenPipeError, OSError):
+            log.warning("the simulated robot is gone: levers not sent")
+
+    def stop(self) -> None:
+        self._following.set()
+        try:
+            self._commands.send(("stop", None))
+        except (BrokenPipeError, OSError):
+            pass
+        self.camera.stop()
+        self._process.join(3.0)
+        if self._process.is_alive():
+            self._process.kill()

@@ -1,0 +1,189 @@
+"""The remote's levers on the operator's page in training: a "Remote" folder with a slider per
+function (-100 % full one way .. 100 % full the other, named as on the machine's remote) and
+"Stop all", and hotkeys through viser's command palette: two keys per function that move its
+lever a notch each way, and the space bar that stops everything, always in reach.
+
+Only the operator's page has them (console/view/pages.py builds them with the role's other
+controls); every callback checks again, whoever sent it, that it comes from the operator.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import viser
+
+from console.training.levers import LeverBoard
+from console.training.machine import Function
+
+log = logging.getLogger(__name__)
+
+STOP_ALL_KEY = "space"
+
+
+@dataclass(frozen=True)
+class LeverKeys:
+    """A function's two hotkeys: one notch the way its sign grows, one the other way."""
+
+    increasing: str
+    decreasing: str
+
+
+# Laid out as two hands on a keyboard: the arm on the left hand's rows, slew and tracks on the
+# arrows and the right hand's, the lock on L.
+KEYS = {
+    Function.BOOM: LeverKeys("Q", "A"),
+    Function.ARM: LeverKeys("W", "S"),
+    Function.FORE_ARM: LeverKeys("E", "D"),
+    Function.TOOL: LeverKeys("R", "F"),
+    Function.SLEW: LeverKeys("arrowleft", "arrowright"),
+    Function.TRACK_LEFT: LeverKeys("U", "J"),
+    Function.TRACK_RIGHT: LeverKeys("I", "K"),
+    Function.LOCK: LeverKeys("L", "O"),
+}
+
+
+def lever_labels(control_names: Mapping[str, str]) -> dict[Function, str]:
+    """Each lever's name on the page: the joints' as the robot's config calls them (the words
+    of the guidance), the tracks and the lock as on any remote."""
+    joints = {
+        Function.SLEW: "theta1",
+        Function.BOOM: "theta2",
+        Function.ARM: "theta3",
+        Function.FORE_ARM: "theta4",
+        Function.TOOL: "theta5",
+    }
+    labels = {f: control_names.get(axis, axis) for f, axis in joints.items()}
+    labels[Function.TRACK_LEFT] = "left track"
+    labels[Function.TRACK_RIGHT] = "right track"
+    labels[Function.LOCK] = "hitch lock"
+    return labels
+
+
+@dataclass(frozen=True)
+class Remote:
+    """What the operator's page needs to build its remote."""
+
+    board: LeverBoard
+    labels: Mapping[Function, str]
+    words: Mapping[Function, tuple[str, str]]  # what -1 and +1 do: ("down", "up")
+
+
+def remote_for(controls: Mapping[str, object], board: LeverBoard) -> Remote:
+    """The remote with the robot config's words (RobotModel.controls: name, increasing,
+    decreasing per axis)."""
+    names = {axis: getattr(words, "name", axis) for axis, words in controls.items()}
+    labels = lever_labels(names)
+    joints = ("theta1", "theta2", "theta3", "theta4", "theta5")
+    functions = (Function.SLEW, Function.BOOM, Function.ARM, Function.FORE_ARM, Function.TOOL)
+    words = {
+        f: (controls[axis].decreasing, controls[axis].increasing)
+        for f, axis in zip(functions, joints)
+        if axis in controls
+    }
+    words[Function.TRACK_LEFT] = words[Function.TRACK_RIGHT] = ("back", "forward")
+    words[Function.LOCK] = ("open", "close")
+    return Remote(board, labels, words)
+
+
+class LeverControls:
+    """One operator page's remote. ``allowed(client_id, what)`` is the station's rule."""
+
+    def __init__(
+        self,
+        gui: viser.GuiApi,
+        board: LeverBoard,
+        labels: Mapping[Function, str],
+        words: Mapping[Function, tuple[str, str]],
+        allowed: Callable[[int, str], bool],
+        order: float,
+    ) -> None:
+        """``words[f]``: what -1 and +1 do, in the operator's words (("down", "up"))."""
+        self.board, self._allowed = board, allowed
+        self.folder = gui.add_folder("Remote", order=order)
+        self.sliders: dict[Function, viser.GuiSliderHandle] = {}
+        self.commands: list = []
+        with self.folder:
+            stop = gui.add_button(
+                "Stop all",
+                color="red",
+                hint=f"Every lever to stop (key: {STOP_ALL_KEY})",
+            )
+            for function in KEYS:
+                down, up = words.get(function, ("-", "+"))
+                keys = KEYS[function]
+                slider = gui.add_slider(
+                    labels[function],
+                    min=-100,
+                    max=100,
+                    step=5,
+                    initial_value=0,
+                    marks=((-100, down), (0, "0"), (100, up)),
+                    hint=f"% of full speed: {up} +, {down} − (keys {keys.increasing} / "
+                    f"{keys.decreasing}: a notch each)",
+                )
+                self.sliders[function] = slider
+                self._on_slider(function, slider)
+        self.stop = stop
+
+        @stop.on_click
+        def _(event: viser.GuiEvent) -> None:
+            self._stop_all(event.client_id)
+
+        stop_key = gui.add_command(
+            "Stop all levers", description="Every lever to stop", hotkey=STOP_ALL_KEY
+        )
+        self.commands.append(stop_key)
+
+        @stop_key.on_trigger
+        def _(event) -> None:
+            self._stop_all(event.client_id)
+
+        for function, keys in KEYS.items():
+            for key, notches in ((keys.increasing, 1), (keys.decreasing, -1)):
+                self.commands.append(self._hotkey(gui, function, labels[function], key, notches))
+
+    @property
+    def handles(self) -> list:
+        """What to remove when the page stops being the operator's."""
+        return [self.folder, *self.commands]
+
+    def _on_slider(self, function: Function, slider: viser.GuiSliderHandle) -> None:
+        @slider.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if event.client_id is None or not self._allowed(event.client_id, "the remote"):
+                self.show(self.board.positions())  # put back: the page is not the operator's
+                return
+            self.board.set(function, float(slider.value) / 100.0)
+
+    def _hotkey(self, gui: viser.GuiApi, function: Function, label: str, key: str, notches: int):
+        command = gui.add_command(
+            f"{label} {'+' if notches > 0 else '−'}",
+            description=f"The {label} lever a notch {'up' if notches > 0 else 'down'}",
+            hotkey=key,  # type: ignore[arg-type]
+        )
+
+        @command.on_trigger
+        def _(event) -> None:
+            if self._allowed(event.client_id, "the remote"):
+                self.show({function: self.board.nudge(function, notches)})
+
+        return command
+
+    def _stop_all(self, client_id: int) -> None:
+        # stop is never refused to the operator's page; from any other it is logged, and the
+        # operator's levers stay as they are (an observer must not take the machine's hands)
+        if not self._allowed(client_id, "stop all"):
+            return
+        self.board.stop_all()
+        self.show(self.board.positions())
+        log.info("remote: stop all")
+
+    def show(self, positions: Mapping[Function, float]) -> None:
+        """The sliders where the levers are (after a hotkey or a stop)."""
+        for function, value in positions.items():
+            slider = self.sliders.get(function)
+            if slider is not None and round(slider.value) != round(value * 100):
+                slider.value = round(value * 100)

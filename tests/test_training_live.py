@@ -1,0 +1,136 @@
+"""The training mode's live side (console/training/live.py, levers.py, scenarios.py and the page's
+remote): the simulated robot in its own process feeding the console through a pty and a camera
+source, driven by the levers; the remote on the operator's page only."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from replaying import free_port
+from waiting import wait_for
+
+from console.config import load_console_configs
+from console.sensors.reader import SerialReader
+from console.training.levers import NOTCH, LeverBoard, clipped
+from console.training.live import SimulatedRobot
+from console.training.machine import Function
+from console.training.scenarios import RZ_RANGE_DEG, drawn_scenario, load_scenarios
+
+
+def test_levers_are_clipped_notched_and_stopped_together():
+    board = LeverBoard()
+    assert board.set(Function.BOOM, 3.0) == 1.0
+    assert board.set(Function.ARM, float("nan")) == 0.0
+    assert clipped(-7) == -1.0
+    generation = board.generation
+    assert board.nudge(Function.SLEW, 1) == NOTCH
+    assert board.nudge(Function.SLEW, -3) == -2 * NOTCH
+    assert board.generation == generation + 2
+    board.stop_all()
+    assert set(board.positions().values()) == {0.0}
+    before = board.generation
+    board.stop_all()  # already stopped: no news to send
+    assert board.generation == before
+
+
+def test_scenarios_load_and_a_drawn_one_is_the_seeds():
+    configs = load_console_configs()
+    scenarios = load_scenarios(attachments=tuple(configs.attachments))
+    assert {"easy", "offset", "grabber"} <= set(scenarios)
+    for scenario in scenarios.values():
+        assert scenario.attachment in configs.attachments
+    a, b = drawn_scenario(7, "grabber"), drawn_scenario(7, "grabber")
+    assert a == b and a != drawn_scenario(8, "grabber")
+    rz = math.degrees(a.tee_xy_yaw_rz[3])
+    assert RZ_RANGE_DEG[0] <= rz <= RZ_RANGE_DEG[1]
+    tee_x, base_x = a.tee_xy_yaw_rz[0], a.base_xy_yaw[0]
+    assert 3.8 <= tee_x - base_x <= 5.5
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory):
+    """The easy scenario's robot and a reader on its pty, as `train` wires them."""
+    configs = load_console_configs()
+    scenario = load_scenarios()["easy"]
+    folder = tmp_path_factory.mktemp("train")
+    robot = SimulatedRobot(scenario, folder / "ttySIM", seed=3).start()
+    reader = SerialReader(str(robot.link), configs.estimator).start()
+    board = LeverBoard()
+    robot.follow(board)
+    try:
+        yield robot, reader, board, scenario
+    finally:
+        reader.stop()
+        robot.stop()
+
+
+def test_the_simulated_robot_streams_at_the_links_rate_through_the_wire_format(simulated):
+    robot, reader, _, scenario = simulated
+    assert wait_for(lambda: reader.latest() is not None, 20.0), "a first sensor frame"
+    first = reader.health().counters.frames
+    time.sleep(2.0)
+    frames = reader.health().counters.frames - first
+    assert 170 <= frames <= 215  # 100 Hz
+    counters = reader.health().counters
+    assert counters.corrupt == 0 and counters.dropped == 0
+    joints = np.array(reader.latest().joints.joints_rad)
+    # at rest, with the cylinders' noise (0.2 mm through lever arms of ~0.1 m: ~2 mrad a frame)
+    np.testing.assert_allclose(joints, scenario.joints_rad, atol=0.012)
+
+
+def test_a_lever_moves_its_joint_at_the_machines_speed_not_at_once(simulated):
+    robot, reader, board, _ = simulated
+    assert wait_for(lambda: reader.latest() is not None, 20.0), "a first sensor frame"
+    before = np.array(reader.latest().joints.joints_rad)
+    board.set(Function.BOOM, 1.0)
+    time.sleep(0.05)
+    early = np.array(reader.latest().joints.joints_rad)
+    time.sleep(1.0)
+    board.stop_all()
+    time.sleep(0.5)
+    after = np.array(reader.latest().joints.joints_rad)
+    moved = after - before
+    assert moved[1] > math.radians(3.0)  # the boom went up (theta2 grows)
+    assert abs(early[1] - before[1]) < math.radians(1.0)  # no jump: the flow takes time
+    assert np.all(np.abs(np.delete(moved, 1)) < math.radians(0.3))  # the others stayed
+
+
+def test_the_simulated_camera_delivers_frames_the_console_can_read(simulated):
+    robot = simulated[0]
+    assert wait_for(lambda: robot.camera.latest() is not None, 30.0), "a first camera frame"
+    first = robot.camera.latest().index
+    time.sleep(2.0)
+    frame = robot.camera.latest()
+    assert frame.index - first >= 8  # its 10 Hz, give or take a busy machine
+    assert frame.image.shape[2] == 3
+
+
+def test_train_refuses_an_unknown_scenario():
+    run = subprocess.run(
+        [sys.executable, "-m", "console", "train", "--scenario", "nowhere", "--seconds", "1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 2
+    assert "--scenario must be one of easy" in run.stderr and "Traceback" not in run.stderr
+
+
+def test_train_serves_the_console_on_the_simulated_robot():
+    port = free_port()
+    run = subprocess.run(
+        [sys.executable, "-m", "console", "train", "--port", str(port), "--seconds", "6"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stderr
+    assert f"open http://127.0.0.1:{port}/" in run.stdout
+    assert "Traceback" not in run.stderr
+    assert "sensor link" in run.stderr and "connected" in run.stderr
+    assert "camera simulated camera: streaming" in run.stderr
