@@ -24,7 +24,9 @@ recorder's CPU; baseline: the whole file read into memory first, on a
 2-minute file), also unpinned. The "camera" rows come from
 scripts/camera_accuracy.py (one tag ray-cast at BENCHMARK_CAMERA_DISTANCES_M,
 default 1,2,3,4 m, under four conditions: the console's pose errors and time
-per frame beside pupil-apriltags', the peer, on the same frames, one thread each).
+per frame beside pupil-apriltags', the peer, on the same frames, one thread each). The
+"training_rendered_camera" row is scripts/render_benchmark.py: the training mode's camera
+(console/camera/rendered.py, OpenGL through EGL) per frame at 1280x720 and 960x540.
 
     .venv/bin/python scripts/benchmark.py
 """
@@ -315,7 +317,10 @@ def measure() -> dict:
     parse_fps, split_fps = parse_rates()
     detect_ms, detect_roi_ms, apriltag_ms = detection_times()
     import camera_accuracy
+    import render_benchmark
 
+    # the training mode's rendered camera (issue 19): ms per frame, pinned like the rest
+    rendered_camera = render_benchmark.render_times()
     camera = camera_accuracy.run(
         distances_m=tuple(float(d) for d in CAMERA_DISTANCES_M.split(",")),
     )
@@ -372,6 +377,7 @@ def measure() -> dict:
         "meets_spec7": meets,
         "recording": recording,
         "camera": camera,
+        "training_rendered_camera": rendered_camera,
         "pinned_core": core,
     }
 

@@ -163,6 +163,11 @@ def test_benchmark_prints_one_json_line():
         clean = camera["accuracy"]["clean"][who]["2m"]
         assert clean["position_mm"]["missed"] == 0 and clean["position_mm"]["worst"] < 50
         assert clean["rotation_deg"]["worst"] < 10  # the frames' conventions agree
+    # the training mode's rendered camera, timed at both sizes
+    rendered = figures["training_rendered_camera"]
+    assert 0 < rendered["1280x720"]["median_ms"] < 1000 and rendered["library"].startswith(
+        "moderngl"
+    )
     # the JSON and protobuf images hold the same JPEG: within a few bytes of each other stored
     sizes = recording["encoding_per_image"]
     assert abs(sizes["protobuf_bytes"] - sizes["jpeg_bytes"]) < 64
