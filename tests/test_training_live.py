@@ -134,3 +134,61 @@ def test_train_serves_the_console_on_the_simulated_robot():
     assert "Traceback" not in run.stderr
     assert "sensor link" in run.stderr and "connected" in run.stderr
     assert "camera simulated camera: streaming" in run.stderr
+
+
+def test_the_operators_page_drives_the_simulated_robot_and_an_observer_cannot(tmp_path):
+    """Two real pages on `train`'s console (in this process, as the command wires it): the
+    operator's hotkeys and its Stop all move the simulated robot's levers, through the whole
+    pipeline back to the console's sensor reading; the observer's page has no remote."""
+    import viser
+    from test_console_pages import two_pages
+    from viser_browser import SCREENSHOT_DIR
+
+    from console.assembly import build_console
+    from console.camera.intrinsics import load_intrinsics
+    from console.station import Role, Station
+    from console.view.lever_controls import remote_for
+
+    configs = load_console_configs()
+    robot = SimulatedRobot(load_scenarios()["easy"], tmp_path / "ttySIM", seed=2).start()
+    board = LeverBoard()
+    robot.follow(board)
+    reader = SerialReader(str(robot.link), configs.estimator).start()
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = build_console(
+        server,
+        configs,
+        reader,
+        robot.camera,
+        load_intrinsics(),
+        station=Station("1357"),
+        remote=remote_for(configs.robot.controls, board),
+    ).start()
+    try:
+        assert wait_for(lambda: reader.latest() is not None, 30.0)
+        with two_pages(server, lambda: None) as ((first, second), (operator, observer)):
+            pages = app.view.pages
+            assert pages.page(operator.client_id).role is Role.OPERATOR
+            assert wait_for(lambda: "Stop all" in first.inner_text("body"), 30.0)
+            assert "Stop all" not in second.inner_text("body")  # the observer only watches
+            before = np.array(reader.latest().joints.joints_rad)
+            first.keyboard.press("q")
+            first.keyboard.press("q")
+            assert wait_for(lambda: board.positions()[Function.BOOM] == 2 * NOTCH, 10.0)
+            time.sleep(1.5)
+            raised = np.array(reader.latest().joints.joints_rad)
+            assert raised[1] - before[1] > math.radians(2.0)  # the boom went up, as measured
+            (SCREENSHOT_DIR / "training_operator.png").write_bytes(first.screenshot())
+            first.keyboard.press("Space")
+            assert wait_for(lambda: not any(board.positions().values()), 10.0)
+            time.sleep(0.6)  # the flow stops within its deceleration
+            held = np.array(reader.latest().joints.joints_rad)
+            time.sleep(0.5)
+            still = np.array(reader.latest().joints.joints_rad)
+            assert abs(still[1] - held[1]) < math.radians(0.3)
+            (SCREENSHOT_DIR / "training_observer.png").write_bytes(second.screenshot())
+    finally:
+        app.stop()
+        reader.stop()
+        robot.stop()
+        server.stop()

@@ -189,14 +189,29 @@ def _window(gray: np.ndarray, corners: np.ndarray, pad_px: int) -> _Window | Non
     x1, y1 = np.ceil(reach.max(axis=0)).astype(int) + pad_px
     if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
         return None  # the print is cut by the image's border
-    v, u = np.mgrid[y0:y1, x0:x1]
-    pixels = np.c_[u.ravel(), v.ravel()].astype(np.float64)
-    at_cells = _apply(np.linalg.inv(H), pixels)
-    inside = ((at_cells > -q + 0.05) & (at_cells < 8 + q - 0.05)).all(axis=1)
+    # the fitted pixels: those whose cell coordinates lie within the model's reach (a hair
+    # inside it). A homography maps that square's edges to the edges of a convex quad, so they
+    # are the pixels inside the quad: four half-planes over the box, and the cell coordinates
+    # worked out for those pixels only
+    edge = q - 0.05
+    quad = _apply(
+        H, np.array([[-edge, -edge], [8 + edge, -edge], [8 + edge, 8 + edge], [-edge, 8 + edge]])
+    )
+    xs = np.arange(x0, x1, dtype=np.float64)[None, :]
+    ys = np.arange(y0, y1, dtype=np.float64)[:, None]
+    (ux, uy), (wx, wy) = quad[1] - quad[0], quad[2] - quad[1]
+    turn = np.sign(ux * wy - uy * wx)  # the quad's winding in the image
+    inside_box = np.ones((y1 - y0, x1 - x0), dtype=bool)
+    for i in range(4):
+        (ax, ay), (dx, dy) = quad[i], quad[(i + 1) % 4] - quad[i]
+        inside_box &= (dx * (ys - ay) - dy * (xs - ax)) * turn > 0.0
+    inside = inside_box.ravel()
+    rows, columns = np.nonzero(inside_box)
+    pixels = np.c_[columns + x0, rows + y0].astype(np.float64)
     # how the print moves in the image per unit move of each corner coordinate: from these
     # corners once (the fit moves them by tenths of a pixel, which changes these by less than a
     # thousandth)
-    shift_x, shift_y = _corner_shifts(corners, at_cells[inside], pixels[inside])
+    shift_x, shift_y = _corner_shifts(corners, _apply(np.linalg.inv(H), pixels), pixels)
     target = gray[y0:y1, x0:x1].ravel()[inside].astype(np.float64)
     box = (int(x0), int(y0), int(x1), int(y1))
     # the print moves with the corners, so a pixel sees what was that far the other way
