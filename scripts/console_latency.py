@@ -231,10 +231,9 @@ def run(
         worker = start_camera_worker() if camera_process else None
         ticks = TickLog()
         app = client = bridge = fox_client = None
-        publish_s: list[float] = []
         try:
             if foxglove:
-                bridge = _timed_bridge(configs, publish_s)
+                bridge = _bridge(configs)
                 fox_client = subprocess.Popen(
                     [
                         sys.executable,
@@ -336,7 +335,8 @@ def run(
     first_scene = sum(w[1] for w in first if w[0] < begin)
     figures_foxglove = None
     if foxglove:
-        measured = publish_s[len(publish_s) // 4 :]  # after the warm-up's first quarter
+        # the bridge process's work per tick, after the warm-up's first quarter
+        measured = bridge.send_s[len(bridge.send_s) // 4 :]
         figures_foxglove = {
             # the bridge thread's work per tick (building and logging its messages)
             "send_per_tick_ms": _percentiles_ms(measured),
@@ -381,8 +381,8 @@ def _console_core() -> int:
     return max(os.sched_getaffinity(0)) if len(os.sched_getaffinity(0)) == 1 else -1
 
 
-def _timed_bridge(configs, publish_s: list[float]):
-    """The live Foxglove bridge on a free loopback port, each tick's publish timed."""
+def _bridge(configs):
+    """The live Foxglove bridge on a free loopback port (its process times its work per tick)."""
     import socket
 
     from console.foxglove_bridge import FoxgloveBridge
@@ -390,16 +390,13 @@ def _timed_bridge(configs, publish_s: list[float]):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    bridge = FoxgloveBridge(configs, "127.0.0.1", port)
-    send = bridge.send
-
-    def timed(*tick) -> None:
-        start = time.perf_counter()
-        send(*tick)
-        publish_s.append(time.perf_counter() - start)
-
-    bridge.send = timed
-    return bridge.start()
+    bridge = FoxgloveBridge(configs, "127.0.0.1", port).start()
+    # off the console's core, as the viewers' client is: another program, which the OS would
+    # schedule on a free core (the console is pinned to one to measure SPEC 7)
+    others = set(range(os.cpu_count() or 1)) - set(os.sched_getaffinity(0))
+    if others and bridge.pid is not None:
+        os.sched_setaffinity(bridge.pid, others)
+    return bridge
 
 
 if __name__ == "__main__":
