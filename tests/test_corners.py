@@ -124,6 +124,25 @@ def test_edges_are_found_without_bias_wherever_they_fall_within_a_pixel(angle_de
     assert worst <= EDGE_BOUND_PX[blur_px]
 
 
+@pytest.mark.parametrize("angle_deg", [0.0, 1.0, -1.0, 5.0, -5.0, 45.0])
+@pytest.mark.parametrize("blur_px", list(EDGE_BOUND_PX))
+def test_the_edge_method_itself_is_within_a_hundredth_of_a_pixel(angle_deg, blur_px):
+    """The same sweep on the light as it falls on the pixels, before the sensor's 8 bits: what
+    the method adds of its own is within 0.01 px at every blur and angle of the sweep above
+    (measured: at most 0.0035 px, at 1.5 px); the rest of the 8-bit sweep's error is the
+    quantisation's. (Beyond the sweep, at a blur of 2 px, a level edge is 0.013 px off: the
+    profile's window, 40 % of a cell, then cuts the blur's tails; such a small tag is fitted
+    whole.)"""
+    rng = np.random.default_rng(int(angle_deg * 10 + blur_px * 100) % 2**31)
+    worst = 0.0
+    for k in range(8):
+        centre = np.array([160.0, 120.0]) + k / 8 + np.array([0.0, 0.37 * k % 1])
+        light, corners = dark_square(centre, math.radians(angle_deg), blur_px)
+        start = corners + rng.uniform(-0.5, 0.5, corners.shape)
+        worst = max(worst, np.abs(edge_errors_px(light, corners, start)).max())
+    assert worst <= 0.01
+
+
 @pytest.fixture(scope="module")
 def camera():
     return load_intrinsics()
