@@ -444,6 +444,19 @@ def _build_parser() -> argparse.ArgumentParser:
         default=1,
         help="0 or more: the drawn scenario and the sensors' noise (default: %(default)s)",
     )
+    train.add_argument(
+        "--trainee",
+        default="trainee",
+        metavar="NAME",
+        help="who drives: in the attempt's recording and its report (default: %(default)s)",
+    )
+    train.add_argument(
+        "--record-dir",
+        type=Path,
+        metavar="DIR",
+        help="record the attempt there, in the console's format with the remote's levers "
+        "(<UTC start>_<scenario>_<trainee>.mcap; replay it with demo --recording)",
+    )
     _console_options(train)
     train.set_defaults(run=_run_train)
 
@@ -1279,18 +1292,29 @@ def _run_train(args: argparse.Namespace) -> int:
         raise UsageError(f"--scenario must be one of {names}, not {args.scenario!r}")
     with contextlib.ExitStack() as stack:  # whatever was started is stopped, on every way out
         folder = Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        robot = SimulatedRobot(scenario, folder / "ttySIMULATED", seed=args.seed)
+        board = LeverBoard()
+        # the attempt's file first: a folder it cannot be written in is said before the page
+        attempt = _attempt_recording(args, configs, scenario, intrinsics, robot.camera, board)
+        if attempt is not None:
+            stack.callback(attempt.stop)  # the last: after the reader and the robot stopped
         worker = _camera_worker(stack)
         server, station, bridge = _open_server(args, f"training: {scenario.name}", stack, configs)
-        robot = SimulatedRobot(scenario, folder / "ttySIMULATED", seed=args.seed)
         try:
             robot.start()
         except RuntimeError as exc:
             raise UsageError(str(exc)) from None
         stack.callback(robot.stop)
-        board = LeverBoard()
         robot.follow(board)
-        reader = SerialReader(str(robot.link), configs.estimator).start()
+        reader = SerialReader(
+            str(robot.link),
+            configs.estimator,
+            on_bytes=None if attempt is None else attempt.on_bytes,
+            on_reading=None if attempt is None else attempt.on_reading,
+        ).start()
         stack.callback(reader.stop)
+        if attempt is not None:
+            attempt.start()
         log.info("training: %s (%s)", scenario.name, scenario.description or scenario.attachment)
         _run_console(
             args,
@@ -1307,6 +1331,38 @@ def _run_train(args: argparse.Namespace) -> int:
             remote=remote_for(configs.robot.controls, board),
         )
     return EXIT_OK
+
+
+def _attempt_recording(args, configs, scenario, intrinsics, camera, board):
+    """The attempt's recording in ``--record-dir`` (None without it); a folder that cannot be
+    written is a UsageError, before the page is served."""
+    if args.record_dir is None:
+        return None
+    from console.description.build import ROBOT_URDF, repo_root
+    from console.training.attempt import AttemptRecording, attempt_path
+
+    path = attempt_path(args.record_dir, scenario.name, args.trainee, time.time_ns())
+    try:
+        args.record_dir.mkdir(parents=True, exist_ok=True)
+        return AttemptRecording(
+            path,
+            robot=configs.robot.name,
+            attachment=scenario.attachment,
+            urdf=(repo_root() / ROBOT_URDF).read_bytes(),
+            intrinsics=intrinsics,
+            camera=camera,
+            board=board,
+            metadata={
+                "trainee": args.trainee,
+                "scenario": scenario.name,
+                "scenario_description": scenario.description,
+                "seed": str(args.seed),
+                "guidance": "on",
+            },
+        )
+    except OSError as exc:
+        why = exc.strerror or exc
+        raise UsageError(f"cannot record the attempt in {args.record_dir}: {why}") from None
 
 
 def _run_serve(args: argparse.Namespace) -> int:

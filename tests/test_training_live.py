@@ -4,6 +4,7 @@ source, driven by the levers; the remote on the operator's page only."""
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -192,3 +193,78 @@ def test_the_operators_page_drives_the_simulated_robot_and_an_observer_cannot(tm
         reader.stop()
         robot.stop()
         server.stop()
+
+
+def test_an_attempt_is_recorded_with_its_levers_and_plays_in_demo(tmp_path):
+    """The attempt's file (console/training/attempt.py): the console reader's bytes and joint
+    states, the camera's frames, the levers at each change and who drove, in the console's
+    format: `demo` opens it as any recording."""
+    from console.camera.intrinsics import load_intrinsics
+    from console.cli import _open_recording
+    from console.recording.index import messages, open_index
+    from console.training.attempt import LEVERS, AttemptRecording, attempt_path
+
+    configs = load_console_configs()
+    scenario = load_scenarios()["easy"]
+    robot = SimulatedRobot(scenario, tmp_path / "ttySIM", seed=4).start()
+    board = LeverBoard()
+    robot.follow(board)
+    path = attempt_path(tmp_path, scenario.name, "Ada L.", time.time_ns())
+    attempt = AttemptRecording(
+        path,
+        robot=configs.robot.name,
+        attachment=scenario.attachment,
+        urdf=None,
+        intrinsics=load_intrinsics(),
+        camera=robot.camera,
+        board=board,
+        metadata={"trainee": "Ada L.", "scenario": scenario.name, "guidance": "on"},
+    )
+    reader = SerialReader(
+        str(robot.link),
+        configs.estimator,
+        on_bytes=attempt.on_bytes,
+        on_reading=attempt.on_reading,
+    ).start()
+    attempt.start()
+    try:
+        assert wait_for(lambda: robot.camera.latest() is not None, 30.0)
+        board.set(Function.ARM, -0.5)
+        time.sleep(1.0)
+        board.stop_all()
+        time.sleep(1.0)
+    finally:
+        reader.stop()
+        attempt.stop()
+        robot.stop()
+    assert path.name.endswith("_easy_Ada-L-.mcap")
+    index = open_index(path)
+    assert index.topic_count("/serial/raw") > 100 and index.topic_count("/robot/joint_states") > 150
+    assert index.topic_count("/camera/image") >= 10
+    assert index.topic_count(LEVERS) >= 3  # at rest, the arm's lever, stop all
+    assert index.metadata["session"]["trainee"] == "Ada L."
+    with path.open("rb") as f:
+        arm = [json.loads(item.data)["positions"]["arm"] for item in messages(f, index, [LEVERS])]
+    assert -0.5 in arm and arm[-1] == 0.0
+    _open_recording(path)  # what demo checks before it serves: a whole recording
+
+
+def test_train_refuses_a_record_dir_it_cannot_write_before_serving():
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "console",
+            "train",
+            "--record-dir",
+            "/proc/no/such",
+            "--seconds",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=90,
+    )
+    assert run.returncode == 2, run.stderr
+    assert "cannot record the attempt in /proc/no/such" in run.stderr
+    assert "Traceback" not in run.stderr and "open http" not in run.stdout

@@ -55,8 +55,10 @@ class SessionWriter:
         urdf: bytes | None = None,
         extra_metadata: dict[str, str] | None = None,
         exclusive: bool = False,
+        extra_topics: dict[str, dict] | None = None,
     ) -> None:
-        """``exclusive``: refuse (FileExistsError) to overwrite ``path``."""
+        """``exclusive``: refuse (FileExistsError) to overwrite ``path``. ``extra_topics``: more
+        JSON topics (topic -> its JSON schema, titled), written with ``add_json``."""
         self.path = path
         self._file = path.open("xb" if exclusive else "wb")
         self.failure: OSError | None = None  # the write that failed (a full disk): nothing more
@@ -66,6 +68,11 @@ class SessionWriter:
         for topic in schemas.SCHEMAS:
             schema_id = self._writer.register_schema(
                 schemas.SCHEMAS[topic][0], "jsonschema", schemas.schema_bytes(topic)
+            )
+            self._channels[topic] = self._writer.register_channel(topic, encoding.JSON, schema_id)
+        for topic, schema in (extra_topics or {}).items():
+            schema_id = self._writer.register_schema(
+                schema["title"], "jsonschema", json.dumps(schema).encode()
             )
             self._channels[topic] = self._writer.register_channel(topic, encoding.JSON, schema_id)
         image_schema = self._writer.register_schema(
@@ -108,6 +115,10 @@ class SessionWriter:
         except OSError as exc:
             self.failure = exc
             raise
+
+    def add_json(self, topic: str, time_ns: int, message: dict) -> None:
+        """A message on one of ``extra_topics``."""
+        self._add(topic, time_ns, message)
 
     def add_serial(self, time_ns: int, data: bytes) -> None:
         self._add(schemas.SERIAL, time_ns, {"data": base64.b64encode(data).decode()})
