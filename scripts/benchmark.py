@@ -209,8 +209,9 @@ def console_figures() -> dict:
     runs = [console_latency.run() for _ in range(LATENCY_RUNS)]
     windowed = console_latency.run(flush_each_tick=False)
     # the same with the live Foxglove bridge on and a Foxglove viewer subscribed to every topic
-    # (issue 18: SPEC 7's p99 with it on), beside the runs without it
-    bridged = console_latency.run(foxglove=True)
+    # (issue 18: SPEC 7's p99 with it on), as many runs as without it, pooled alike
+    bridged_runs = [console_latency.run(foxglove=True) for _ in range(LATENCY_RUNS)]
+    bridged = bridged_runs[0]
     ours = runs[0]
     no_mesh = not any("Mesh" in t or "Glb" in t for run in runs for t in run["message_types"])
 
@@ -240,10 +241,15 @@ def console_figures() -> dict:
         "baseline_viser_window_client_p99_ms": windowed["received_ms"][1],
         "viewers": viewer_figures(ours),
         "foxglove_bridge": {
-            "sensor_to_update_sent_p50_ms": bridged["sent_ms"][0],
-            "sensor_to_update_sent_p99_ms": bridged["sent_ms"][1],
-            "ticks_per_s": bridged["ticks_per_s"],
-            "steal_ms": bridged["steal_ms"],
+            "sensor_to_update_sent_p50_ms": round(
+                float(np.percentile([v for r in bridged_runs for v in r["sent_s"]], 50)) * 1e3, 2
+            ),
+            "sensor_to_update_sent_p99_ms": round(
+                float(np.percentile([v for r in bridged_runs for v in r["sent_s"]], 99)) * 1e3, 2
+            ),
+            "sensor_to_update_sent_p99_each_run_ms": [r["sent_ms"][1] for r in bridged_runs],
+            "ticks_per_s": min(r["ticks_per_s"] for r in bridged_runs),
+            "steal_ms_each_run": [r["steal_ms"] for r in bridged_runs],
             **bridged["foxglove"],
         },
     }

@@ -132,6 +132,7 @@ def test_benchmark_prints_one_json_line():
     assert heard["/tf"] > 80 and heard["/joint_states"] > 80, heard
     assert 5 < heard["/guidance/scene"] < 15, heard
     assert bridge["ticks_not_sent"] == 0
+    assert len(bridge["sensor_to_update_sent_p99_each_run_ms"]) == 1  # as many as without it
     for key in ("sensor_to_update_sent_p99_ms", "send_max_ms"):
         assert math.isfinite(bridge[key]) and 0 < bridge[key] < 1000, (key, bridge[key])
     assert 0 < bridge["send_per_tick_ms"][0] <= bridge["send_per_tick_ms"][1]
