@@ -1206,10 +1206,12 @@ def _run_demo(args: argparse.Namespace) -> int:
 def _recording_to_play(path: Path, folder: Path) -> Path:
     """``path``, or, where it is a ROS 2 bag (a folder, .mcap or .db3), the console recording
     it is imported to in ``folder`` (assets/ros2_mapping.toml maps its topics and joints)."""
-    from console.recording.ros2_import import import_ros2_bag, is_ros2_bag, load_ros2_mapping
+    from console.recording.bag_kind import is_ros2_bag
 
     if not is_ros2_bag(path):
         return path
+    from console.recording.ros2_import import import_ros2_bag, load_ros2_mapping
+
     out = folder / f"{path.stem}.mcap"
     log.info("importing the ROS 2 bag %s", path)
     try:

@@ -24,12 +24,10 @@ behind its stamps, so they are held back up to ``REORDER_NS`` and sorted.
 from __future__ import annotations
 
 import heapq
-import io
 import logging
 import math
 import os
 import secrets
-import struct
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
@@ -38,9 +36,6 @@ from typing import Any
 
 import cv2
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap.writer import MCAP0_MAGIC
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2 import ReaderError
 from rosbags.typesys import Stores, get_typestore
@@ -56,6 +51,7 @@ from console.config import (
 from console.core.model import JOINT_NAMES
 from console.core.sensing import CYLINDER_ORDER, JointEstimator, SensorFrame
 from console.description.build import ROBOT_URDF, repo_root
+from console.recording.bag_kind import is_ros2_bag  # noqa: F401  (the module's API)
 from console.recording.session import SessionWriter
 from console.sensors.simulator import Trajectory, frames_for
 from console.sensors.wire import DISPLACEMENT_RANGE_M, encode_frame
@@ -81,10 +77,7 @@ SHOWN_AS_GIVEN_RAD = 1e-4
 JPEG_QUALITY = 90
 # sensor_msgs/Image encodings read: their channels
 RAW_CHANNELS = {"rgb8": 3, "bgr8": 3, "mono8": 1, "8UC3": 3, "8UC1": 1}
-# an MCAP file's header record is within its first bytes: its profile and library names
-HEAD_BYTES = 4096
 _JPEG_START = b"\xff\xd8\xff"
-_SQLITE_START = b"SQLite format 3\x00"
 # where a bag carries no type definitions (an old sqlite3 bag): the types of ROS 2 Humble
 _TYPES = get_typestore(Stores.ROS2_HUMBLE)
 
@@ -156,29 +149,6 @@ def load_ros2_mapping(path: Path | None = None) -> Ros2Mapping:
         time_source=time_source,
         source=(path or default_mapping_path()).name,
     )
-
-
-def is_ros2_bag(path: Path) -> bool:
-    """Whether ``path`` is a ROS 2 bag, from its name and first bytes only: a rosbag2 folder (with
-    its metadata.yaml), a sqlite3 storage file (.db3), or an MCAP file of profile "ros2" (the
-    console's own recordings are MCAP files of profile "")."""
-    try:
-        if path.is_dir():
-            return (path / "metadata.yaml").is_file()
-        if not path.is_file():
-            return False
-        with path.open("rb") as f:
-            head = f.read(HEAD_BYTES)
-    except OSError:
-        return False
-    if path.suffix == ".db3":
-        return head.startswith(_SQLITE_START)
-    if not head.startswith(MCAP0_MAGIC):
-        return False
-    try:  # the header record is the file's first, a few dozen bytes: from the head alone
-        return make_reader(io.BytesIO(head)).get_header().profile == "ros2"
-    except (McapError, struct.error, ValueError):  # broken where a header should be
-        return False
 
 
 class _Skip(Exception):
