@@ -112,6 +112,19 @@ def lift_path(g: DockingGeometry, lift_rad: np.ndarray) -> np.ndarray:
     return g.support_m + g.support_radius_m * unit_vector(g.tee_about_support_rad + lift_rad)
 
 
+def lifted_tee(T_world_tee: np.ndarray, geometry: DockingGeometry, lift_rad: float) -> np.ndarray:
+    """{T} in the world after turning by lift_rad about the support point, in its arm plane."""
+    if lift_rad == 0.0:
+        return T_world_tee
+    tee_xz = lift_path(geometry, np.array(lift_rad))
+    c, s = math.cos(lift_rad), math.sin(lift_rad)
+    turn = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])  # about -Y of the world = {T}'s Z
+    lifted = T_world_tee.copy()
+    lifted[:3, :3] = turn @ T_world_tee[:3, :3]
+    lifted[0, 3], lifted[2, 3] = T_world_tee[0, 3] + tee_xz[0], T_world_tee[2, 3] + tee_xz[1]
+    return lifted
+
+
 def alignment_lift_angle(g: DockingGeometry, joint4: np.ndarray) -> np.ndarray:
     """dtheta_T at which angle alignment is complete, in [-max_lift, 0], per joint-{4} position.
 

@@ -28,7 +28,12 @@ from console.camera.synthetic import Lighting, SceneTag, docking_scene, render
 from console.config import assets_dir, load_attachment, load_calibration, load_robot, load_tracking
 from console.core.compensation import frame_in_link
 from console.core.cylinders import link_frames
-from console.core.docking import ArmPlanePose, docking_geometry, lift_path, solve_docking_point
+from console.core.docking import (  # noqa: F401  (lifted_tee: simulate's API too)
+    ArmPlanePose,
+    docking_geometry,
+    lifted_tee,
+    solve_docking_point,
+)
 from console.core.kinematics import inverse_kinematics
 from console.core.model import LINK_NAMES
 from console.core.placement import base_target, tee_at_rest_in_world
@@ -331,19 +336,6 @@ def in_sight(
     )
     covered = covered.reshape(len(tags), -1).any(axis=1)
     return [tag for tag, out in zip(tags, covered) if not out]
-
-
-def lifted_tee(T_world_tee: np.ndarray, geometry, lift_rad: float) -> np.ndarray:
-    """{T} in the world after turning by lift_rad about the support point, in its arm plane."""
-    if lift_rad == 0.0:
-        return T_world_tee
-    tee_xz = lift_path(geometry, np.array(lift_rad))
-    c, s = math.cos(lift_rad), math.sin(lift_rad)
-    turn = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])  # about -Y of the world = {T}'s Z
-    lifted = T_world_tee.copy()
-    lifted[:3, :3] = turn @ T_world_tee[:3, :3]
-    lifted[0, 3], lifted[2, 3] = T_world_tee[0, 3] + tee_xz[0], T_world_tee[2, 3] + tee_xz[1]
-    return lifted
 
 
 DEMO_RECORDING = "demo_session.mcap"

@@ -13,7 +13,7 @@ with the mechanical tolerances of assets/training.toml [docking]:
 - **angle alignment's lift**: hooked, the attachment turns clockwise about its support point S
   along SPEC 2.5's lift path (eq. 9) to the height of {W} (``z_T = z_W``, the model's "equal
   height"), from 0 to at most the robot's max_lift_deg; its pose is
-  :func:`console.recording.simulate.lifted_tee` of its rest pose for that lift. The height counts
+  :func:`console.core.docking.lifted_tee` of its rest pose for that lift. The height counts
   from where the hook took the shaft (a hook that came in above the shaft does not yank the
   attachment up to itself).
 - **the lock**: the pin goes through the lower shaft only if, at the moment its travel reaches
@@ -48,14 +48,13 @@ from pathlib import Path
 import numpy as np
 
 from console.config import TomlTable, assets_dir, attachment_names, load_attachment
-from console.core.docking import collision_margin, docking_geometry
+from console.core.docking import collision_margin, docking_geometry, lifted_tee
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import Attachment, RobotModel
 from console.core.numerics import wrap_angle
 from console.core.stages import Tolerances
 from console.core.transforms import inverse_transform, rpy_matrix
 from console.description.shapes import Part, load_attachment_shape, load_robot_shape
-from console.recording.simulate import lifted_tee
 from console.training.machine import MachineState, training_root
 
 COUPLING = "hydraulic coupling"
