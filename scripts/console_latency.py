@@ -47,6 +47,10 @@ from console.recording.session import read_session
 from console.recording.simulate import demo_path
 from console.sensors.reader import SerialReader
 
+# one Foxglove viewer for the bridge's tests and this benchmark (tests/foxglove_client.py)
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from foxglove_client import listen  # noqa: E402
+
 START_AT_S = 38.0  # into the demo: preparation, with every guidance number live
 WARMUP_S = 3.0  # the first scene (meshes) arrives and settles
 MEASURE_S = 10.0
@@ -124,28 +128,12 @@ def foxglove_client_main(port: int, seconds: float, out: str) -> None:
     others = set(range(os.cpu_count() or 1)) - {int(os.environ.get("CONSOLE_CORE", "-1"))}
     if others:
         os.sched_setaffinity(0, others)
-    topics: dict[int, str] = {}
-    counts: Counter = Counter()
-    sizes: Counter = Counter()
-    end = time.monotonic() + seconds
-    with connect(f"ws://127.0.0.1:{port}/", subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
-        while time.monotonic() < end:
-            try:
-                message = ws.recv(timeout=max(0.05, end - time.monotonic()))
-            except TimeoutError:
-                break
-            if isinstance(message, str):
-                op = json.loads(message)
-                if op["op"] == "advertise":
-                    subscriptions = []
-                    for channel in op["channels"]:
-                        topics[len(topics) + 1] = channel["topic"]
-                        subscriptions.append({"id": len(topics), "channelId": channel["id"]})
-                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
-                continue
-            topic = topics.get(struct.unpack_from("<I", message, 1)[0], "?")
-            counts[topic] += 1
-            sizes[topic] += len(message)
+    _, received = listen(f"ws://127.0.0.1:{port}/", seconds)
+    counts = {topic: len(messages) for topic, messages in received.items()}
+    # each message's frame as it came: the payload and its 13 bytes of opcode, subscription, time
+    sizes = {
+        topic: sum(13 + len(data) for _, data in messages) for topic, messages in received.items()
+    }
     Path(out).write_text(json.dumps({"messages": counts, "bytes": sizes}))
 
 

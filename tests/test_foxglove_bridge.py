@@ -6,14 +6,13 @@ this machine only a client with the page's token is let in."""
 from __future__ import annotations
 
 import json
-import struct
 import subprocess
 import sys
 import time
-from collections import defaultdict
 
 import numpy as np
 import pytest
+from foxglove_client import PROTOCOL, listen
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
@@ -28,40 +27,6 @@ from console.foxglove_bridge import ANNOTATED_IMAGE, FoxgloveBridge
 from console.recording import foxglove_view
 from console.recording.derive import WORLD
 from console.station import Access
-
-PROTOCOL = "foxglove.sdk.v1"
-MESSAGE_DATA = 0x01  # the protocol's binary opcode for a subscribed channel's message
-
-
-def _listen(url: str, seconds: float) -> tuple[dict, dict[str, list[tuple[int, bytes]]]]:
-    """Connect as Foxglove does, subscribe to every channel advertised, and collect: (the
-    channels by topic, each topic's (log time ns, payload) messages)."""
-    channels: dict[int, dict] = {}
-    received: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
-    subscription_topic: dict[int, str] = {}
-    with connect(url, subprotocols=[PROTOCOL], max_size=None, open_timeout=10) as ws:
-        assert ws.subprotocol == PROTOCOL
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            try:
-                message = ws.recv(timeout=max(0.05, end - time.monotonic()))
-            except TimeoutError:
-                break
-            if isinstance(message, str):
-                op = json.loads(message)
-                if op["op"] == "advertise":
-                    subscriptions = []
-                    for channel in op["channels"]:
-                        channels[channel["id"]] = channel
-                        sub = len(subscription_topic) + 1
-                        subscription_topic[sub] = channel["topic"]
-                        subscriptions.append({"id": sub, "channelId": channel["id"]})
-                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
-                continue
-            opcode, sub, log_time = struct.unpack_from("<BIQ", message)
-            if opcode == MESSAGE_DATA:
-                received[subscription_topic[sub]].append((log_time, message[13:]))
-    return {c["topic"]: c for c in channels.values()}, received
 
 
 def _resolves(frame: str, tree: dict[str, str]) -> bool:
@@ -84,7 +49,7 @@ def heard(tmp_path_factory):
     try:
         with replaying_console(tmp_path_factory.mktemp("bridge"), start_s=40.0, publisher=bridge):
             time.sleep(1.0)  # the console's first ticks (and the replay's first frames)
-            return _listen(f"ws://127.0.0.1:{port}/", 6.0)
+            return listen(f"ws://127.0.0.1:{port}/", 6.0)
     finally:
         bridge.stop()
 
