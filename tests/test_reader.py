@@ -379,7 +379,8 @@ def test_nothing_goes_out_on_any_kind_of_port(estimator, tmp_path):
     import os
     import socket
 
-    data = b"".join(chunk.data for chunk in stream(frames_for(estimator, _trajectory(1.0))))
+    chunks = list(stream(frames_for(estimator, _trajectory(5.0))))
+    data = b"".join(chunk.data for chunk in chunks[:100])
     # a device: the pty's other end holds whatever the reader would send
     master, slave = os.openpty()
     import tty
@@ -400,9 +401,15 @@ def test_nothing_goes_out_on_any_kind_of_port(estimator, tmp_path):
                 conn, _ = server.accept()
             except TimeoutError:
                 continue
-            conn.sendall(data)
+            # paced as a robot streams: pyserial's socket open discards what already waits
+            # (reset_input_buffer), so a stream sent in one burst at accept could be lost whole;
+            # whatever the reader sends back is taken between sends and after the last one
             conn.settimeout(0.1)
+            sent = 0
             while not done.is_set():
+                if sent < len(chunks):
+                    conn.sendall(b"".join(chunk.data for chunk in chunks[sent : sent + 10]))
+                    sent += 10
                 try:
                     chunk = conn.recv(4096)
                 except TimeoutError:
@@ -410,6 +417,11 @@ def test_nothing_goes_out_on_any_kind_of_port(estimator, tmp_path):
                 if not chunk:
                     break
                 received.extend(chunk)
+            conn.setblocking(False)
+            try:
+                received.extend(conn.recv(4096))
+            except BlockingIOError:
+                pass
             conn.close()
 
     thread = threading.Thread(target=serve, daemon=True)
