@@ -58,6 +58,9 @@ class RobotStatus:
     collisions: int = 0
     collision: str | None = None
     levers: dict = field(default_factory=dict)
+    angle_left_rad: float = float("nan")  # {W}'s X axis to {T}'s, the truth (hooked only)
+    lock_refused: bool = False  # the pin closed but not through the shaft: open, align, close
+    dropped: int = 0  # times the hook lost the shaft (the attachment fell back)
 
 
 def scenario_tee(attachment, x_m: float, y_m: float, yaw_rad: float, rz_rad: float) -> np.ndarray:
@@ -185,7 +188,13 @@ def robot_process(
                 shared["scene"] = (state.joints_rad, state.T_world_base, dock.T_world_tee)
             if sequence % 10 == 0:
                 status = RobotStatus(
-                    state.time_s, dock.engaged, dock.locked, dock.collisions, dock.collision
+                    state.time_s,
+                    dock.engaged,
+                    dock.locked,
+                    dock.collisions,
+                    dock.collision,
+                    angle_left_rad=dock.angle_left_rad,
+                    lock_refused=dock.lock_refused,
                 )
                 try:
                     send(("status", time.monotonic(), status))

@@ -1,0 +1,325 @@
+"""The scripted trainee: an operator model that drives the remote from what the guidance says.
+
+A person in training reads the panel's moves ("drive forward 340 mm", "boom up 4.1°  ✔ on
+target") and works the levers until each is on target; this does the same, so that the training
+mode can be exercised end to end (tests, the benchmark) without a person. It reads only what
+the page shows: :func:`read_moves` parses the moves' text in the robot config's words, and
+:func:`trainee_levers` turns them into lever positions, pure. Without guidance there are no
+moves to read, and it keeps the levers still: it cannot read the camera image, which is all a
+person then has.
+
+The policy is a proportional operator with a dead zone: each axis's lever in proportion to
+what is still to go, full beyond ``full_at``, never below ``least`` while not on target (a
+valve's flow below a few per cent moves nothing), and stopped once the page says on target.
+The base is driven as a tracked machine is: turn toward the parking place, drive, turn to its
+heading (the tracks cannot move sideways).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+from console.core.model import ControlWords
+from console.training.machine import Function
+
+ON_TARGET_MARK = "on target"
+JOINT_LEVERS = {
+    "theta1": Function.SLEW,
+    "theta2": Function.BOOM,
+    "theta3": Function.ARM,
+    "theta4": Function.FORE_ARM,
+    "theta5": Function.TOOL,
+}
+
+
+@dataclass(frozen=True)
+class ReadMove:
+    """One move as the page says it: the axis (robot config's [controls] key), signed SI (target
+    minus present: metres or radians), and whether the page marks it on target."""
+
+    axis: str
+    signed: float
+    on_target: bool
+
+
+@dataclass(frozen=True)
+class TraineeStyle:
+    """How the scripted trainee works the levers (angles in radians, distances in metres)."""
+
+    full_at_rad: float = math.radians(12.0)  # a joint this far from target: lever full
+    least: float = 0.1  # the smallest lever it uses while not on target
+    fine_rad: float = math.radians(0.3)  # a joint this close it leaves, on target or not
+    drive_full_at_m: float = 0.8
+    turn_full_at_rad: float = math.radians(25.0)
+    park_m: float = 0.025  # closer than this the base turns to its heading, not to the place
+    aim_rad: float = math.radians(3.0)  # facing the place within this, it drives
+    park_yaw_rad: float = math.radians(1.0)
+    fine_park_m: float = 0.012  # in preparation, from the numbers line
+
+
+def read_moves(text: str, controls: Mapping[str, ControlWords]) -> tuple[ReadMove, ...]:
+    """Every move in ``text`` (the panel's guidance as a person reads it, one move a line), in
+    page order, one per axis.
+
+    A move's line is "<control> <direction> <number> <mm|°>", then perhaps the "on target"
+    mark; the words are the robot config's, so a control's name may hold a space ("fore arm").
+    """
+    by_words = {(w.name, w.increasing): (axis, 1.0) for axis, w in controls.items()}
+    by_words |= {(w.name, w.decreasing): (axis, -1.0) for axis, w in controls.items()}
+    names = "|".join(
+        re.escape(w.name) for w in sorted(controls.values(), key=lambda w: -len(w.name))
+    )
+    line = re.compile(rf"^\s*({names}) (\S+) (\d+(?:\.\d+)?) ?(mm|°)(.*)$", re.MULTILINE)
+    seen: dict[str, ReadMove] = {}
+    for match in line.finditer(text):
+        name, direction, number, unit, tail = match.groups()
+        known = by_words.get((name, direction))
+        if known is None:
+            continue
+        axis, sign = known
+        value = float(number) * (1e-3 if unit == "mm" else math.pi / 180.0)
+        seen.setdefault(axis, ReadMove(axis, sign * value, ON_TARGET_MARK in tail))
+    return tuple(seen.values())
+
+
+BASE_LINE = re.compile(
+    r"Base\W+forward (-?\d+(?:\.\d+)?) mm, sideways (-?\d+(?:\.\d+)?) mm, yaw (-?\d+(?:\.\d+)?) ?°"
+)
+
+
+def read_base_offsets(text: str) -> tuple[float, float, float] | None:
+    """The panel's numbers line for the base ("Base forward -76 mm, sideways 3 mm, yaw 0.4 °"),
+    signed as SPEC 2.1 (the parking place seen from the base), in metres and radians; None
+    where it reads N/A or is not there."""
+    match = BASE_LINE.search(text)
+    if match is None:
+        return None
+    forward_mm, sideways_mm, yaw_deg = (float(v) for v in match.groups())
+    return forward_mm / 1000.0, sideways_mm / 1000.0, math.radians(yaw_deg)
+
+
+def _proportional(signed: float, full_at: float, least: float) -> float:
+    lever = max(-1.0, min(1.0, signed / full_at))
+    return math.copysign(max(abs(lever), least), signed)
+
+
+def _joint_lever(move: ReadMove, style: TraineeStyle) -> float:
+    if move.on_target or abs(move.signed) <= style.fine_rad:
+        return 0.0
+    return _proportional(move.signed, style.full_at_rad, style.least)
+
+
+def _track_levers(forward: float, turn: float) -> dict[Function, float]:
+    """(left, right) for a forward and a turn-left demand, each -1..1: their sum within the
+    levers' travel, the turn kept (a tracked machine steers by slowing one side)."""
+    scale = max(1.0, abs(forward) + abs(turn))
+    return {
+        Function.TRACK_LEFT: (forward - turn) / scale,
+        Function.TRACK_RIGHT: (forward + turn) / scale,
+    }
+
+
+def base_levers(
+    forward_m: float, sideways_m: float, yaw_rad: float, style: TraineeStyle
+) -> dict[Function, float]:
+    """The tracks' levers toward the parking place {B*} seen from {B} (forward, left, turn left):
+    turn to face it (or its back, when it is behind), drive, and once there turn to its
+    heading."""
+    distance = math.hypot(forward_m, sideways_m)
+    if distance <= style.park_m:
+        if abs(yaw_rad) <= style.park_yaw_rad:
+            return _track_levers(0.0, 0.0)
+        return _track_levers(0.0, _proportional(yaw_rad, style.turn_full_at_rad, style.least))
+    backwards = forward_m < 0.0
+    # the turn that points the robot's front (or back, reversing) at the place
+    aim = (
+        math.atan2(sideways_m, forward_m) if not backwards else math.atan2(-sideways_m, -forward_m)
+    )
+    # near the place its bearing swings as the base passes it: drive along, do not turn on it
+    if abs(aim) > style.aim_rad and distance > 4 * style.park_m:
+        return _track_levers(0.0, _proportional(aim, style.turn_full_at_rad, style.least))
+    speed = _proportional(distance, style.drive_full_at_m, style.least)
+    steer = 0.0 if distance <= 4 * style.park_m else 0.5 * aim / style.turn_full_at_rad
+    return _track_levers(-speed if backwards else speed, steer)
+
+
+def trainee_levers(
+    moves: Sequence[ReadMove],
+    style: TraineeStyle = TraineeStyle(),
+    lock: bool = False,
+    most: float = 1.0,
+) -> dict[Function, float]:
+    """The levers for the moves the page shows now: the base's axes (forward, sideways, yaw) to
+    the tracks, the joints' to their levers; ``lock`` pulls the lock lever (the trainee closes
+    the quick-hitch once the page says the fore arm is on target in angle alignment). Every
+    lever not named is stopped; no moves (guidance off, or not live): everything stopped.
+    ``most``: the largest lever it uses (docking, an operator feathers the fore arm: SPEC's
+    Table 3 turns it at a tenth to a seventh of its speed, assets/training.toml)."""
+    levers = dict.fromkeys(Function, 0.0)
+    by_axis = {move.axis: move for move in moves}
+    if {"forward", "sideways", "yaw"} & by_axis.keys():
+        levers.update(
+            base_levers(
+                by_axis["forward"].signed if "forward" in by_axis else 0.0,
+                by_axis["sideways"].signed if "sideways" in by_axis else 0.0,
+                by_axis["yaw"].signed if "yaw" in by_axis else 0.0,
+                style,
+            )
+        )
+    for axis, function in JOINT_LEVERS.items():
+        if axis in by_axis:
+            levers[function] = _joint_lever(by_axis[axis], style)
+    levers = {f: max(-most, min(most, v)) for f, v in levers.items()}
+    if lock:
+        levers[Function.LOCK] = 1.0
+    return levers
+
+
+class ScriptedTrainee:
+    """The operator model over time: :func:`trainee_levers` while the page guides, and what a
+    person does in the last degrees of angle alignment once the numbers go (the lifted
+    attachment turns its tag from the camera): keep turning the fore arm by the angle last
+    read, at the same feathered speed, then close the lock; refused (the pin does not go in:
+    the stage stays), open it, turn back a little and close again. The instruction says as
+    much ("keep turning joint 4 until the quick-hitch closes").
+
+    The preparation stage ends as the spheres come within their tolerance, a few centimetres,
+    which can leave {W} passing {T} too far for the hook: like a person finishing the move
+    under way, it completes the last corrections it read (the joints other than the fore arm)
+    in the first moments of range alignment.
+
+    It knows its machine (assets/training.toml): each joint's speed at full lever
+    (``joint_speeds_rad_s``, by lever) and the lock pin's travel time. ``feather``: its
+    fore-arm lever in the docking stages, half that in the last ``slow_rad``.
+    """
+
+    def __init__(
+        self,
+        joint_speeds_rad_s: Mapping[Function, float],
+        lock_travel_s: float,
+        style: TraineeStyle = TraineeStyle(),
+        feather: float = 0.15,
+        slow_rad: float = math.radians(8.0),
+        step_back_rad: float = math.radians(1.5),
+        tries: int = 5,
+    ) -> None:
+        self.style, self.feather, self.slow_rad = style, feather, slow_rad
+        self.speeds = dict(joint_speeds_rad_s)
+        self.fore_arm_speed_rad_s = self.speeds[Function.FORE_ARM]
+        self.lock_travel_s = lock_travel_s
+        self.step_back_rad, self.tries = step_back_rad, tries
+        # the blind part of angle alignment: (phase, until s, sign of the turn, tries left)
+        self._blind: tuple[str, float, float, int] | None = None
+        self._last_turn: tuple[float, float] | None = None  # (signed rad, at s) last read
+        self._stage: str | None = None
+        self._prepared: tuple[tuple[ReadMove, ...], float] | None = None  # last preparation read
+        self._finishing: dict[Function, tuple[float, float]] = {}  # lever, until s
+
+    def _feather(self, signed: float) -> float:
+        return self.feather * (0.5 if abs(signed) <= self.slow_rad else 1.0)
+
+    def levers(
+        self,
+        stage: str,
+        moves: Sequence[ReadMove],
+        now_s: float,
+        base: tuple[float, float, float] | None = None,
+    ) -> dict[Function, float]:
+        """The levers for the page as it is at ``now_s`` (seconds, any monotonic clock):
+        ``stage`` its stage's name, ``moves`` what it reads (:func:`read_moves`), ``base`` the
+        base's offsets from the numbers line (:func:`read_base_offsets`): in preparation it
+        still parks the base finely by them (the stage takes a base within a few centimetres,
+        and the joints' targets are planned for the parking place itself)."""
+        by_axis = {move.axis: move for move in moves}
+        if stage == "preparation" and moves:
+            self._prepared = (tuple(moves), now_s)
+        if stage != self._stage:
+            if self._stage == "preparation" and stage == "range alignment":
+                self._finish_preparation()
+            self._stage = stage
+        if stage == "range alignment":
+            levers = self._range_levers(moves, by_axis, now_s)
+            return levers
+        if stage == "done":
+            return trainee_levers((), self.style, lock=True)
+        if stage != "angle alignment":
+            self._last_turn = self._blind = None
+            levers = trainee_levers(moves, self.style)
+            if stage == "preparation" and base is not None:
+                fine = TraineeStyle(**{**self.style.__dict__, "park_m": self.style.fine_park_m})
+                levers.update(base_levers(*base, fine))
+            return levers
+        if "theta4" in by_axis and self._blind is None:
+            turn = by_axis["theta4"]
+            self._last_turn = (turn.signed, now_s)
+            return trainee_levers(
+                moves, self.style, lock=turn.on_target, most=self._feather(turn.signed)
+            )
+        if self._last_turn is None:  # nothing read yet in this stage: wait for the numbers
+            return trainee_levers((), self.style)
+        return self._blind_levers(now_s)
+
+    def _finish_preparation(self) -> None:
+        """The corrections under way as preparation ended: each joint but the fore arm carried on
+        at its lever for what it still had to go, as last read."""
+        self._finishing = {}
+        if self._prepared is None:
+            return
+        moves, at_s = self._prepared
+        for move in moves:
+            function = JOINT_LEVERS.get(move.axis)
+            if function is None or function is Function.FORE_ARM:
+                continue
+            lever = _joint_lever(ReadMove(move.axis, move.signed, False), self.style)
+            if lever == 0.0:
+                continue
+            self._finishing[function] = (
+                lever,
+                at_s + abs(move.signed) / abs(lever * self.speeds[function]),
+            )
+
+    def _range_levers(self, moves, by_axis, now_s: float) -> dict[Function, float]:
+        if "theta4" in by_axis:
+            self._last_turn = (by_axis["theta4"].signed, now_s)
+            levers = trainee_levers(moves, self.style, most=self._feather(by_axis["theta4"].signed))
+        else:  # the numbers went a moment (the hitch's tag turned from the camera): carry on
+            levers = dict.fromkeys(Function, 0.0)
+            if self._last_turn is not None:
+                signed, at_s = self._last_turn
+                speed = self._feather(signed) * self.fore_arm_speed_rad_s
+                if speed * (now_s - at_s) < abs(signed) - self.style.fine_rad:
+                    levers[Function.FORE_ARM] = math.copysign(self._feather(signed), signed)
+        for function, (lever, until_s) in self._finishing.items():
+            if now_s < until_s:
+                levers[function] = lever
+        return levers
+
+    def _blind_levers(self, now_s: float) -> dict[Function, float]:
+        levers = dict.fromkeys(Function, 0.0)
+        if self._blind is None:
+            signed, at_s = self._last_turn
+            speed = self._feather(signed) * self.fore_arm_speed_rad_s
+            rest_s = max(0.0, (abs(signed) - speed * (now_s - at_s)) / speed)
+            self._blind = ("turn", now_s + rest_s, math.copysign(1.0, signed), self.tries)
+        phase, until_s, sign, tries = self._blind
+        if now_s >= until_s:  # the next phase
+            if phase == "turn" or phase == "back":
+                phase, until_s = "close", now_s + self.lock_travel_s + 0.5
+            elif phase == "close" and tries > 0:  # still not done: the pin was refused
+                phase, until_s, tries = "open", now_s + self.lock_travel_s + 0.3, tries - 1
+            elif phase == "open":
+                speed = 0.5 * self.feather * self.fore_arm_speed_rad_s
+                phase, until_s = "back", now_s + self.step_back_rad / speed
+            self._blind = (phase, until_s, sign, tries)
+        if phase == "turn":
+            levers[Function.FORE_ARM] = sign * 0.5 * self.feather
+        elif phase == "back":
+            levers[Function.FORE_ARM] = -sign * 0.5 * self.feather
+        elif phase == "close":
+            levers[Function.LOCK] = 1.0
+        elif phase == "open":
+            levers[Function.LOCK] = -1.0
+        return levers
