@@ -101,6 +101,21 @@ class TickPublisher(Protocol):
     def publish(self, snapshot: ConsoleSnapshot, reading: SensorReading | None) -> None: ...
 
 
+class Publishers:
+    """Several publishers as one (the Foxglove bridge, a trainer): each told of every tick, in
+    order; one's fault is logged and does not keep the tick from the others."""
+
+    def __init__(self, *publishers: TickPublisher | None) -> None:
+        self.publishers = [p for p in publishers if p is not None]
+
+    def publish(self, snapshot: ConsoleSnapshot, reading: SensorReading | None) -> None:
+        for publisher in self.publishers:
+            try:
+                publisher.publish(snapshot, reading)
+            except Exception:
+                log.exception("publishing the tick to %s failed", type(publisher).__name__)
+
+
 class NoObserver:
     def tick_done(self, arrivals_s: Sequence[float], drawn_s: float | None, ended_s: float) -> None:
         pass
@@ -151,6 +166,7 @@ class ConsoleApp:
         self.drawn_s: float | None = None  # the last tick's update complete (time.monotonic)
         self.planner = self._planner()
         self._epoch = clock.epoch
+        self.changes = 0  # how many new changes the ticks have begun (a trainer's attempts)
         self._reset_requested = threading.Event()
         self._stop = threading.Event()
         self._threads = [
@@ -181,6 +197,7 @@ class ConsoleApp:
         self.planner = self._planner()
         self.camera.new_change()
         self.state = None
+        self.changes += 1
         log.info("new attachment change%s", " (the replay jumped)" if jumped else "")
 
     def stage(self) -> Stage | None:

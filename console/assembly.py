@@ -91,4 +91,5 @@ def build_console(
         publisher=publisher,
     )
     stage.stage = app.stage  # the camera draws the stage's guidance on its image
+    stage.annotate = lambda: view.guidance_shown  # ... and nothing at all when it is hidden
     return app

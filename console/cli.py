@@ -19,7 +19,7 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
 
@@ -32,6 +32,7 @@ from console.core.model import JOINT_NAMES, Attachment, RobotModel
 if TYPE_CHECKING:  # the heavy modules load only for the commands that need them
     import viser
 
+    from console.app import ConsoleApp, TickPublisher
     from console.camera.intrinsics import CameraIntrinsics
     from console.camera.sources import CameraSource
     from console.camera.worker import CameraWorker
@@ -121,6 +122,18 @@ def _png_path(text: str) -> Path:
     path = Path(text)
     if path.suffix.lower() != ".png":
         raise argparse.ArgumentTypeError(f"the map is a PNG: name the file *.png, not {text!r}")
+    return path
+
+
+PLOT_SUFFIXES = (".png", ".svg", ".pdf")
+
+
+def _plot_path(text: str) -> Path:
+    path = Path(text)
+    if path.suffix.lower() not in PLOT_SUFFIXES:
+        raise argparse.ArgumentTypeError(
+            f"a plot is {', '.join(PLOT_SUFFIXES)}: name the file so, not {text!r}"
+        )
     return path
 
 
@@ -454,11 +467,44 @@ def _build_parser() -> argparse.ArgumentParser:
         "--record-dir",
         type=Path,
         metavar="DIR",
-        help="record the attempt there, in the console's format with the remote's levers "
-        "(<UTC start>_<scenario>_<trainee>.mcap; replay it with demo --recording)",
+        help="record each attempt there, in the console's format with the remote's levers "
+        "(<UTC start>_<scenario>_<trainee>_<n>.mcap; replay it with demo --recording)",
+    )
+    train.add_argument(
+        "--guidance",
+        choices=("on", "off"),
+        default="on",
+        help="the first attempt's guidance: on, or off (no targets, no numbers: the camera and "
+        "the robot only, as without the planning); the page's Training folder sets the next "
+        "ones (default: %(default)s)",
+    )
+    train.add_argument(
+        "--time-limit",
+        type=_seconds,
+        default=600.0,
+        metavar="S",
+        help="an attempt not done after S seconds is over, timed out; the page's Training "
+        "folder sets the next ones' (default: %(default)s)",
     )
     _console_options(train)
     train.set_defaults(run=_run_train)
+
+    summary = commands.add_parser(
+        "training-summary",
+        parents=[logs],
+        help="the training attempts' stage times, guidance on against off, beside Table 3",
+    )
+    summary.add_argument(
+        "folder", type=Path, metavar="DIR", help="where train wrote the attempts' reports"
+    )
+    summary.add_argument(
+        "--plot",
+        type=_plot_path,
+        metavar="FILE",
+        help="write the comparison as a plot (.png, .svg or .pdf): per stage, mean and spread",
+    )
+    summary.add_argument("--json", action="store_true", help="print JSON")
+    summary.set_defaults(run=_run_training_summary)
 
     serve = commands.add_parser(
         "serve",
@@ -1127,12 +1173,16 @@ def _run_console(
     station: Station,
     source: str,
     replay: Replay | None = None,
-    publisher: FoxgloveBridge | None = None,
+    publisher: TickPublisher | None = None,
     remote: Remote | None = None,
+    attach: Callable[[ConsoleApp], None] | None = None,
+    timing_reports: bool = True,
 ) -> None:
     """Serve the console on a sensor source and a camera until Ctrl-C or ``--seconds``; a
     replay is the session's clock and has its controls in the panel; each tick also goes to
-    ``publisher``."""
+    ``publisher``; ``attach(app)`` runs once the app is built, before it starts (a trainer's
+    hold on it); ``timing_reports`` False: no change's timing report (training writes its
+    own)."""
     from console.app import tune_process_for_ticks
     from console.assembly import build_console
     from console.reports import default_report_dir
@@ -1146,12 +1196,14 @@ def _run_console(
         worker=worker,
         clock=replay,
         playback=replay,
-        report_dir=args.report_dir or default_report_dir(),
+        report_dir=(args.report_dir or default_report_dir()) if timing_reports else None,
         report_source=source,
         station=station,
         publisher=publisher,
         remote=remote,
     )
+    if attach is not None:
+        attach(app)
     tune_process_for_ticks()
     app.start()
     # the last in, the first out: before the worker, the reader and the server
@@ -1272,12 +1324,16 @@ def _open_recording(path: Path) -> tuple[RecordingIndex, CameraIntrinsics]:
 def _run_train(args: argparse.Namespace) -> int:
     import tempfile
 
+    from console.app import Publishers
     from console.camera.intrinsics import load_intrinsics
+    from console.reports import default_report_dir
     from console.sensors.reader import SerialReader
+    from console.training.attempt import RecordingTap
     from console.training.levers import LeverBoard
     from console.training.live import SimulatedRobot
     from console.training.scenarios import drawn_scenario, load_scenarios
-    from console.view.lever_controls import remote_for
+    from console.training.trainer import AttemptSettings, Trainer
+    from console.view.lever_controls import TrainingHooks, remote_for
 
     configs = _console_configs()
     try:
@@ -1292,14 +1348,19 @@ def _run_train(args: argparse.Namespace) -> int:
     else:
         names = ", ".join([*scenarios, "drawn"])
         raise UsageError(f"--scenario must be one of {names}, not {args.scenario!r}")
+    report_dir = args.report_dir or default_report_dir()
+    for folder, what in (
+        (args.record_dir, "record the attempt"),
+        (report_dir, "write the attempt's report"),
+    ):
+        # a folder it cannot write in is said before the page is served
+        if folder is not None and not _writable_folder(folder):
+            raise UsageError(f"cannot {what} in {folder}: not a folder this user can write in")
     with contextlib.ExitStack() as stack:  # whatever was started is stopped, on every way out
         folder = Path(stack.enter_context(tempfile.TemporaryDirectory()))
         robot = SimulatedRobot(scenario, folder / "ttySIMULATED", seed=args.seed)
         board = LeverBoard()
-        # the attempt's file first: a folder it cannot be written in is said before the page
-        attempt = _attempt_recording(args, configs, scenario, intrinsics, robot.camera, board)
-        if attempt is not None:
-            stack.callback(attempt.stop)  # the last: after the reader and the robot stopped
+        tap = RecordingTap()
         worker = _camera_worker(stack)
         server, station, bridge = _open_server(args, f"training: {scenario.name}", stack, configs)
         try:
@@ -1309,14 +1370,48 @@ def _run_train(args: argparse.Namespace) -> int:
         stack.callback(robot.stop)
         robot.follow(board)
         reader = SerialReader(
-            str(robot.link),
-            configs.estimator,
-            on_bytes=None if attempt is None else attempt.on_bytes,
-            on_reading=None if attempt is None else attempt.on_reading,
+            str(robot.link), configs.estimator, on_bytes=tap.on_bytes, on_reading=tap.on_reading
         ).start()
         stack.callback(reader.stop)
-        if attempt is not None:
-            attempt.start()
+        console: dict = {}  # the app, once built: the trainer's orders go to it
+
+        def record(settings: AttemptSettings, number: int):
+            recording = _attempt_recording(
+                args, configs, scenario, intrinsics, robot.camera, board, settings, number
+            )
+            tap.current = recording
+            return recording
+
+        trainer = Trainer(
+            robot,
+            scenario=scenario.name,
+            seed=args.seed,
+            settings=AttemptSettings(args.trainee, args.guidance == "on", args.time_limit),
+            report_dir=report_dir,
+            paper_times_s=configs.paper_times_s,
+            stop_levers=board.stop_all,
+            new_change=lambda: console["app"].request_new_change(),
+            changes=lambda: console["app"].changes,
+            show_guidance=lambda shown: console["app"].view.show_guidance(shown),
+            recorder=record,
+        )
+
+        def attach(app) -> None:
+            console["app"] = app
+            app.view.training_status = lambda: _training_text(trainer)
+            trainer.start_attempt()
+            stack.callback(trainer.stop)  # before the app stops: the last attempt's report
+
+        hooks = TrainingHooks(
+            next_settings=lambda: (
+                trainer.next_settings.trainee,
+                trainer.next_settings.guidance,
+                trainer.next_settings.time_limit_s,
+            ),
+            start_attempt=lambda trainee, guidance, limit_s: trainer.start_attempt(
+                AttemptSettings(trainee, guidance, limit_s)
+            ),
+        )
         log.info("training: %s (%s)", scenario.name, scenario.description or scenario.attachment)
         _run_console(
             args,
@@ -1329,23 +1424,37 @@ def _run_train(args: argparse.Namespace) -> int:
             configs,
             station,
             f"training: {scenario.name}",
-            publisher=bridge,
-            remote=remote_for(configs.robot.controls, board),
+            publisher=Publishers(bridge, trainer),
+            remote=remote_for(configs.robot.controls, board, hooks),
+            attach=attach,
+            timing_reports=False,
         )
     return EXIT_OK
 
 
-def _attempt_recording(args, configs, scenario, intrinsics, camera, board):
-    """The attempt's recording in ``--record-dir`` (None without it); a folder that cannot be
-    written is a UsageError, before the page is served."""
+def _training_text(trainer) -> str | None:
+    status = trainer.status()
+    return None if status is None else status.text()
+
+
+def _writable_folder(folder: Path) -> bool:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return folder.is_dir() and os.access(folder, os.W_OK | os.X_OK)
+
+
+def _attempt_recording(args, configs, scenario, intrinsics, camera, board, settings, number):
+    """Attempt ``number``'s recording in ``--record-dir``, started (None without the option, or
+    when its file cannot be made: the attempt goes on unrecorded, and the log says so)."""
     if args.record_dir is None:
         return None
     from console.description.build import ROBOT_URDF, repo_root
     from console.training.attempt import AttemptRecording, attempt_path
 
-    path = attempt_path(args.record_dir, scenario.name, args.trainee, time.time_ns())
+    path = attempt_path(args.record_dir, scenario.name, settings.trainee, time.time_ns(), number)
     try:
-        args.record_dir.mkdir(parents=True, exist_ok=True)
         return AttemptRecording(
             path,
             robot=configs.robot.name,
@@ -1355,16 +1464,74 @@ def _attempt_recording(args, configs, scenario, intrinsics, camera, board):
             camera=camera,
             board=board,
             metadata={
-                "trainee": args.trainee,
+                "trainee": settings.trainee,
                 "scenario": scenario.name,
                 "scenario_description": scenario.description,
                 "seed": str(args.seed),
-                "guidance": "on",
+                "guidance": "on" if settings.guidance else "off",
+                "attempt": str(number),
             },
-        )
+        ).start()
     except OSError as exc:
-        why = exc.strerror or exc
-        raise UsageError(f"cannot record the attempt in {args.record_dir}: {why}") from None
+        log.error(
+            "cannot record attempt %d in %s: %s", number, args.record_dir, exc.strerror or exc
+        )
+        return None
+
+
+def _run_training_summary(args: argparse.Namespace) -> int:
+    from console.reports import markdown_table
+    from console.training.report import (
+        load_attempt_reports,
+        plot_summary,
+        summarize,
+        summary_rows,
+    )
+
+    if not args.folder.is_dir():
+        raise UsageError(f"not a folder: {args.folder}")
+    reports, problems = load_attempt_reports(args.folder)
+    for problem in problems:
+        log.warning("%s", problem)
+    if not reports:
+        raise UsageError(f"no training attempt reports in {args.folder}")
+    configs = _console_configs()
+    summary = summarize(reports)
+    if args.plot is not None:
+        try:
+            plot_summary(summary, configs.paper_times_s, args.plot)
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"cannot write the plot {args.plot}: {exc}") from None
+    if args.json:
+        data = {
+            "attempts": [r.to_json() for r in reports],
+            "summary": {
+                ("guidance_on" if g else "guidance_off"): {
+                    "attempts": s.attempts,
+                    "completed": s.completed,
+                    "collisions_per_attempt": s.collisions_per_attempt,
+                    "stages": {
+                        stage: {
+                            "n": st.n,
+                            "mean_s": None if st.n == 0 else st.mean_s,
+                            "sd_s": None if st.n == 0 else st.sd_s,
+                            "min_s": None if st.n == 0 else st.min_s,
+                            "max_s": None if st.n == 0 else st.max_s,
+                        }
+                        for stage, st in s.stages.items()
+                    },
+                }
+                for g, s in summary.items()
+            },
+            "paper_table3_s": configs.paper_times_s,
+        }
+        print(json.dumps(data, indent=2))
+        return EXIT_OK
+    print(f"{len(reports)} attempts in {args.folder}")
+    print(markdown_table(summary_rows(summary, configs.paper_times_s)))
+    if args.plot is not None:
+        print(f"plot: {args.plot}")
+    return EXIT_OK
 
 
 def _run_serve(args: argparse.Namespace) -> int:

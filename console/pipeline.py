@@ -85,7 +85,7 @@ class CameraPipeline:
             solution = solve_for_tee(self.robot, attachment, tracked.T_base_tee)
 
         def guidance(out: np.ndarray, line: int) -> None:
-            if job.stage is not None and estimate.T_base_camera is not None:
+            if job.annotate and job.stage is not None and estimate.T_base_camera is not None:
                 draw_guidance(
                     out,
                     self.intrinsics,
@@ -106,6 +106,7 @@ class CameraPipeline:
             tracked,
             estimate.joints_fresh,
             guidance,
+            detections=job.annotate,
         )
         return CameraUpdate(estimate, solution, panel_jpeg(panel))
 
@@ -151,12 +152,14 @@ class CameraStage:
         *,
         stale_after_s: float,
         stage: Callable[[], Stage | None] = lambda: None,
+        annotate: Callable[[], bool] = lambda: True,
     ) -> None:
         """``stage()``: the change's stage as the console has it now (its guidance is drawn on
-        the image)."""
+        the image); ``annotate()``: whether anything is drawn on it (training without
+        guidance: no)."""
         self.camera, self.sensors, self.processor = camera, sensors, processor
         self.stale_after_s = stale_after_s  # older joints put no {T} in {B}
-        self.stage = stage
+        self.stage, self.annotate = stage, annotate
         self._lock = threading.Lock()
         self._change = 0
         self._latest: CameraUpdate | None = None
@@ -180,7 +183,9 @@ class CameraStage:
             change = self._change
         # a recording's frame goes as its JPEG (30x smaller to send to a worker, decoded there)
         image = None if frame.jpeg is not None else frame.image
-        return CameraJob(frame.index, at_s, image, frame.jpeg, joints, change, self.stage())
+        return CameraJob(
+            frame.index, at_s, image, frame.jpeg, joints, change, self.stage(), self.annotate()
+        )
 
     def _work_out(self, frame: CameraFrame, at_s: float, stop: threading.Event | None) -> None:
         try:

@@ -233,6 +233,8 @@ def test_an_attempt_is_recorded_with_its_levers_and_plays_in_demo(tmp_path):
         time.sleep(1.0)
         board.stop_all()
         time.sleep(1.0)
+        # the camera renders at its rate when the machine has the cores for it: wait for it
+        assert wait_for(lambda: attempt.images >= 10, 30.0)
     finally:
         reader.stop()
         attempt.stop()

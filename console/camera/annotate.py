@@ -64,15 +64,17 @@ def annotated_image(
     tracked: TrackedPose = WAITING,
     joints_fresh: bool = True,
     guidance: Callable[[np.ndarray, int], None] | None = None,
+    detections: bool = True,
 ) -> np.ndarray:
     """A copy of the image with the detections drawn, at most PANEL_WIDTH_PX wide, as RGB; its
     status line says what the console makes of the attachment (``tracked``). ``guidance(out,
-    line)`` draws the stage's guidance on the full image first (console.camera.overlay)."""
+    line)`` draws the stage's guidance on the full image first (console.camera.overlay).
+    ``detections`` False: nothing drawn, the image only (scaled as the panel shows it)."""
     out = image_bgr.copy() if image_bgr.ndim == 3 else cv2.cvtColor(image_bgr, cv2.COLOR_GRAY2BGR)
     line = max(1, round(out.shape[1] / PANEL_WIDTH_PX))  # about 2 px wide once scaled down
     if guidance is not None:  # under the detections: the tags stay readable
         guidance(out, line)
-    for o in observations:
+    for o in observations if detections else ():
         known = o.tag_id in registry.plates
         colour = USED_BGR if o.tag_id in sighting.used_ids else UNUSED_BGR if known else UNKNOWN_BGR
         corners = np.round(o.corners_px).astype(np.int32).reshape(-1, 1, 2)
@@ -93,7 +95,7 @@ def annotated_image(
             cv2.LINE_AA,
         )
     status, ok = banner(sighting, tracked, joints_fresh)
-    if status:
+    if status and detections:
         cv2.rectangle(out, (0, 0), (out.shape[1], 28 * line), (20, 20, 20), -1)
         cv2.putText(
             out,

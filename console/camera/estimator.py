@@ -42,6 +42,9 @@ class CameraJob:
     joints_rad: np.ndarray | None  # theta1..theta5 at the frame (None: no fresh sensor data)
     change: int  # which attachment change the frame belongs to: a new one starts the track afresh
     stage: Stage | None = None  # the change's stage as the console last had it: its guidance
+    # the detections and the guidance drawn on the panel's image (off: the image as the camera
+    # gave it, as a trainee without the planning sees it)
+    annotate: bool = True
 
 
 @dataclass(frozen=True)

@@ -41,11 +41,32 @@ LEVERS_SCHEMA = {
 POLL_S = 0.01  # the levers looked at as often as the simulated robot reads them
 
 
-def attempt_path(folder: Path, scenario: str, trainee: str, start_ns: int) -> Path:
-    """``<UTC start>_<scenario>_<trainee>.mcap``: the attempts sort in time."""
+def attempt_path(
+    folder: Path, scenario: str, trainee: str, start_ns: int, attempt: int | None = None
+) -> Path:
+    """``<UTC start>_<scenario>_<trainee>[_<attempt>].mcap``: the attempts sort in time."""
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(start_ns / 1e9))
     safe = "".join(c if c.isalnum() or c in "-_" else "-" for c in trainee) or "trainee"
-    return folder / f"{stamp}_{scenario.replace(' ', '-')}_{safe}.mcap"
+    number = "" if attempt is None else f"_{attempt}"
+    return folder / f"{stamp}_{scenario.replace(' ', '-')}_{safe}{number}.mcap"
+
+
+class RecordingTap:
+    """The console reader's taps, handed to the attempt being recorded now (one reader for the
+    session, a file per attempt)."""
+
+    def __init__(self) -> None:
+        self.current: AttemptRecording | None = None
+
+    def on_bytes(self, received_s: float, data: bytes) -> None:
+        recording = self.current
+        if recording is not None:
+            recording.on_bytes(received_s, data)
+
+    def on_reading(self, reading: SensorReading) -> None:
+        recording = self.current
+        if recording is not None:
+            recording.on_reading(reading)
 
 
 class AttemptRecording:
@@ -83,12 +104,13 @@ class AttemptRecording:
             threading.Thread(target=self._watch_levers, name="attempt levers", daemon=True),
         ]
         self.failure: OSError | None = None
+        self._closed = False  # stopped: whatever still comes is not this attempt's
         self.images = self.lever_changes = 0
         self._write(self._writer.add_calibration, time.time_ns(), intrinsics)
 
     def _write(self, write, *args) -> None:
         with self._lock:
-            if self.failure is not None:
+            if self.failure is not None or self._closed:
                 return
             try:
                 write(*args)
@@ -138,6 +160,9 @@ class AttemptRecording:
         for thread in self._threads:
             thread.join(2.0)
         with self._lock:
+            if self._closed:
+                return
+            self._closed = True
             self._writer.finish()
         log.info(
             "attempt recorded: %s (%d images, %d lever changes)",

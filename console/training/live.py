@@ -162,6 +162,17 @@ def robot_process(
                 kind, value = commands.recv()
                 if kind == "levers":
                     levers = value
+                elif kind == "reset":  # a new attempt: the scenario's start, the link goes on
+                    levers = {}
+                    docking = DockingSim(
+                        robot, attachment, T_world_tee_rest, load_docking_tolerances()
+                    )
+                    state = initial_state(
+                        machine_config,
+                        scenario.base_xy_yaw,
+                        scenario.joints_rad,
+                        time_s=state.time_s,
+                    )
                 elif kind == "stop":
                     return
             state = step(state, levers, dt, machine_config)
@@ -313,6 +324,15 @@ class SimulatedRobot:
             self._commands.send(("levers", dict(positions)))
         except (BrokenPipeError, OSError):
             log.warning("the simulated robot is gone: levers not sent")
+
+    def reset(self) -> None:
+        """Put the machine and the attachment back where the scenario starts them (a new
+        attempt); the levers are stopped there."""
+        try:
+            self._commands.send(("reset", None))
+        except (BrokenPipeError, OSError):
+            log.warning("the simulated robot is gone: not reset")
+        self._sent_generation = -1  # the board's levers are sent afresh after the reset
 
     def stop(self) -> None:
         self._following.set()

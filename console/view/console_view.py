@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 
 import numpy as np
 import viser
@@ -116,6 +117,10 @@ class ConsoleView:
         configure_scene(server)
         self.T_world_base = np.eye(4)
         self.robot_drawing = RobotDrawing(server, robot, shape, root="/world/robot")
+        # every guidance node hangs on this frame: training without guidance hides them all at once
+        self.guidance_root = server.scene.add_frame("/world/guidance", show_axes=False)
+        self.guidance_shown = True
+        self.training_status: Callable[[], str | None] | None = None
         self.ghost = GhostRobot(server, "/world/guidance/ghost")
         self.attachments = {
             name: AttachmentDrawing(server, a, root=f"/world/attachment_{name}")
@@ -173,6 +178,7 @@ class ConsoleView:
         )
 
         gui = server.gui
+        self.training = gui.add_markdown("", order=ORDER["training"], visible=False)
         self.stage_list = gui.add_markdown("", order=ORDER["stages"])
         self.timeline = gui.add_html("", order=ORDER["timeline"])
         self.instruction = gui.add_markdown("", order=ORDER["instruction"])
@@ -248,6 +254,25 @@ class ConsoleView:
         self._cue_state: CueState | None = None  # as the last tick left it
         self._cues_sent = 0  # each cue's image is new: its handler runs again
 
+    def show_guidance(self, shown: bool) -> None:
+        """Show the guidance, or hide it (training without the planning, as the paper's operators
+        worked: the robot and the camera image only; no targets, no numbers, no attachment
+        placed in the scene, no stages). The console still times the stages."""
+        self.guidance_shown = shown
+        with self.server.atomic():
+            self.guidance_root.visible = shown
+            for handle in (self.stage_list, self.timeline, self.guidance, self.numbers):
+                handle.visible = shown
+            if not shown:
+                self.convergence.visible = False
+                for drawing in self.attachments.values():
+                    drawing.visible = False
+                self.instruction.content = (
+                    "### Guidance off\n\nWork from the camera image and the robot, "
+                    "as without the planning"
+                )
+        self._panel_drawn = None  # the panel redrawn at the next tick
+
     def _viewpoint(self, preset: str) -> Viewpoint:
         anchor = self._T_world_target if self._T_world_target is not None else self.T_world_base
         return viewpoint(preset, self._stage or STAGES[0], anchor, self._p_world_tee)
@@ -319,6 +344,8 @@ class ConsoleView:
         )
         found = cues(self._cue_state, now)
         self._cue_state = now
+        if not self.guidance_shown:  # a stage's end is guidance: without it, no such sound
+            found = [cue for cue in found if cue is not Cue.STAGE_DONE]
         if not found or snapshot.paused:
             return
         cue = min(found, key=CUE_PRIORITY.index)
@@ -372,7 +399,7 @@ class ConsoleView:
             T_world_tee = tee_at_rest_in_world(drawing.attachment)
             self.T_world_base = T_world_tee @ inverse_transform(state.T_base_tee)
             for name, other in self.attachments.items():
-                other.visible = name == state.attachment
+                other.visible = self.guidance_shown and name == state.attachment
             drawing.set_pose(T_world_tee)
         self.robot_drawing.set_base_pose(self.T_world_base)
         live, stage = state.guidance.live, state.guidance.stage
@@ -391,7 +418,9 @@ class ConsoleView:
                 "B": T_world_base,
                 "W": T_world_hitch,
                 "R": T_world_hitch @ self.T_hitch_reference,
-                "T": None if T_base_tee is None else T_world_base @ T_base_tee,
+                "T": None
+                if T_base_tee is None or not self.guidance_shown
+                else T_world_base @ T_base_tee,
                 "C": None if T_base_camera is None else T_world_base @ T_base_camera,
             }
         )
@@ -488,8 +517,17 @@ class ConsoleView:
                 self.convergence.visible = shown
 
     def _draw_panel(self, snapshot: ConsoleSnapshot) -> None:
-        state, link, camera = snapshot.state, snapshot.link, snapshot.camera
+        state = snapshot.state
         g = state.guidance
+        if self.training_status is not None:
+            text = self.training_status()
+            if text is not None:
+                _set_content(self.training, text)
+            if self.training.visible != (text is not None):
+                self.training.visible = text is not None
+        if not self.guidance_shown:
+            self._draw_link(snapshot)
+            return
         if g.stage is Stage.DONE:
             table = markdown_table(timing_table(g.stage_times_s, self.paper_times_s))
             self.stage_list.content = f"**✔ attachment change complete**\n\n{table}"
@@ -535,6 +573,10 @@ class ConsoleView:
         self.numbers.content = "\n\n".join(
             [base_line, *([] if joints_done else joint_lines), hitch_line]
         )
+        self._draw_link(snapshot)
+
+    def _draw_link(self, snapshot: ConsoleSnapshot) -> None:
+        link, camera = snapshot.link, snapshot.camera
         if link is None:
             link_text = f"**Sensor link** {NA}"
         elif snapshot.paused:

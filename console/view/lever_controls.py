@@ -63,17 +63,71 @@ def lever_labels(control_names: Mapping[str, str]) -> dict[Function, str]:
 
 
 @dataclass(frozen=True)
+class TrainingHooks:
+    """The trainer's controls: the next attempt's settings and starting it."""
+
+    next_settings: Callable[[], tuple[str, bool, float]]  # (trainee, guidance on, limit s)
+    start_attempt: Callable[[str, bool, float], None]
+
+
+@dataclass(frozen=True)
 class Remote:
-    """What the operator's page needs to build its remote."""
+    """What the operator's page needs to build its remote (and, in training, the attempts')."""
 
     board: LeverBoard
     labels: Mapping[Function, str]
     words: Mapping[Function, tuple[str, str]]  # what -1 and +1 do: ("down", "up")
+    training: TrainingHooks | None = None
 
 
-def remote_for(controls: Mapping[str, object], board: LeverBoard) -> Remote:
+class TrainingControls:
+    """The operator page's "Training" folder: the trainee's name, guidance on or off, and "Start
+    attempt" (the robot back at the scenario's start, the stages afresh). The settings apply from
+    the attempt they start: guidance cannot be switched within an attempt."""
+
+    def __init__(
+        self,
+        gui: viser.GuiApi,
+        hooks: TrainingHooks,
+        allowed: Callable[[int, str], bool],
+        order: float,
+    ) -> None:
+        trainee, guidance, limit_s = hooks.next_settings()
+        self.folder = gui.add_folder("Training", order=order)
+        with self.folder:
+            self.trainee = gui.add_text("Trainee", initial_value=trainee)
+            self.guidance = gui.add_checkbox(
+                "Guidance",
+                initial_value=guidance,
+                hint="Targets and numbers (off: as without the planning)",
+            )
+            self.time_limit = gui.add_number(
+                "Time limit (s)", initial_value=round(limit_s), min=10, max=3600, step=1
+            )
+            self.start = gui.add_button(
+                "Start attempt",
+                hint="The robot back at the scenario's start; stage times from zero",
+            )
+
+        @self.start.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if event.client_id is not None and allowed(event.client_id, "a training attempt"):
+                hooks.start_attempt(
+                    str(self.trainee.value).strip() or "trainee",
+                    bool(self.guidance.value),
+                    float(self.time_limit.value),
+                )
+
+    @property
+    def handles(self) -> list:
+        return [self.folder]
+
+
+def remote_for(
+    controls: Mapping[str, object], board: LeverBoard, training: TrainingHooks | None = None
+) -> Remote:
     """The remote with the robot config's words (RobotModel.controls: name, increasing,
-    decreasing per axis)."""
+    decreasing per axis); ``training``: the attempts' controls too."""
     names = {axis: getattr(words, "name", axis) for axis, words in controls.items()}
     labels = lever_labels(names)
     joints = ("theta1", "theta2", "theta3", "theta4", "theta5")
@@ -85,7 +139,7 @@ def remote_for(controls: Mapping[str, object], board: LeverBoard) -> Remote:
     }
     words[Function.TRACK_LEFT] = words[Function.TRACK_RIGHT] = ("back", "forward")
     words[Function.LOCK] = ("open", "close")
-    return Remote(board, labels, words)
+    return Remote(board, labels, words, training)
 
 
 class LeverControls:

@@ -25,7 +25,7 @@ from console.station import Role, Station
 from console.view import viser_private
 from console.view.camera_presets import FOLLOW, PRESETS
 from console.view.cues import player_html
-from console.view.lever_controls import LeverControls, Remote
+from console.view.lever_controls import LeverControls, Remote, TrainingControls
 from console.view.replay_controls import Playback, ReplayControls
 from console.view.robot_drawing import set_pose
 
@@ -38,6 +38,8 @@ PANEL_PX, LARGE_PANEL_PX = 320, 480  # viser's own width for the panel, and the 
 LABEL_ANCHOR = {"W": "bottom-left", "R": "top-right", "T": "top-left", "C": "bottom-right"}
 ORDER = {
     "role": 1.0,
+    "training": 1.5,
+    "training controls": 1.6,
     "stages": 2.0,
     "control": 3.0,
     "timeline": 2.5,
@@ -261,6 +263,14 @@ class Pages:
                     order=ORDER["remote"],
                 )
                 page.controls += levers.handles
+                if self.remote.training is not None:
+                    training = TrainingControls(
+                        gui,
+                        self.remote.training,
+                        allowed=station.allows,
+                        order=ORDER["training controls"],
+                    )
+                    page.controls += training.handles
 
             @new_change.on_click
             def _(event: viser.GuiEvent) -> None:
