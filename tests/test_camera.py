@@ -283,9 +283,9 @@ def test_tracker_refuses_a_jump_until_it_is_confirmed(setup):
     flipped[:3, :3] = rpy_matrix(0.0, math.radians(40.0), 0.0)
     state = tracker.update(0.55, _seen(flipped))
     assert rotation_angle_rad(state.T_base_tee[:3, :3]) < math.radians(0.5) and state.outliers == 1
-    # the attachment really moved, faster than the robot drives (0.2 m in 0.15 s): outliers until
-    # confirm_frames sightings agree, then the track is there at once
-    moved = base @ _shift(0.2, 0.0)
+    # the attachment really moved, twice as far as the robot drives in the 0.15 s (with the jump
+    # allowed on top): outliers until confirm_frames sightings agree, then the track is there
+    moved = base @ _shift(2 * (tracking.jump_m + tracking.max_speed_m_s * 0.15), 0.0)
     for i in range(tracking.confirm_frames):
         state = tracker.update(0.6 + 0.01 * i, _seen(moved))
         if i < tracking.confirm_frames - 1:

@@ -151,9 +151,9 @@ def plot_summary(
     paper_times_s: dict[str, dict[str, float]],
     path: Path,
 ) -> None:
-    """Per stage, bars: the trainees' mean with their spread (one SD, and every attempt as a
-    dot) without and with guidance, beside the paper's Table 3; saved as ``path`` (PNG, SVG or
-    PDF, by its suffix). Raises ValueError for a suffix matplotlib cannot write."""
+    """Per stage, bars: the trainees' mean with their spread (one SD as the error bar) without
+    and with guidance, beside the paper's Table 3; saved as ``path`` (PNG, SVG or PDF, by its
+    suffix). Raises ValueError for a suffix matplotlib cannot write."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -26,6 +26,7 @@ from console.core.model import ControlWords
 from console.training.machine import Function
 
 ON_TARGET_MARK = "on target"
+STALE_MARK = "stale"  # a move held from before the data went: not what is to go now
 JOINT_LEVERS = {
     "theta1": Function.SLEW,
     "theta2": Function.BOOM,
@@ -52,12 +53,23 @@ class TraineeStyle:
     full_at_rad: float = math.radians(12.0)  # a joint this far from target: lever full
     least: float = 0.1  # the smallest lever it uses while not on target
     fine_rad: float = math.radians(0.3)  # a joint this close it leaves, on target or not
-    drive_full_at_m: float = 0.8
+    drive_full_at_m: float = 1.5
+    # its fastest drive, a share of the tracks' speed: the camera's numbers come a few tenths of
+    # a second late, and past the parking place the attachment leaves the turret camera's view
+    drive_most: float = 0.5
+    back_up: float = 0.15  # numbers lost in initialization after driving on: it backs up so
+    back_up_s: float = 6.0  # ... for at most this long, until they come back
     turn_full_at_rad: float = math.radians(25.0)
+    # its fastest turn: a track lever's share (both at this, opposed, spin the base at ~20 deg/s
+    # with the config of record, the console's tracking bound, assets/console.toml)
+    turn_most: float = 0.22
     park_m: float = 0.025  # closer than this the base turns to its heading, not to the place
     aim_rad: float = math.radians(3.0)  # facing the place within this, it drives
     park_yaw_rad: float = math.radians(1.0)
     fine_park_m: float = 0.012  # in preparation, from the numbers line
+    arm_most: float = 0.35  # its fastest arm lever
+    turn_within_m: float = 0.8  # farther than this, a bearing under steer_within is driven through
+    steer_within_rad: float = math.radians(20.0)
 
 
 def read_moves(text: str, controls: Mapping[str, ControlWords]) -> tuple[ReadMove, ...]:
@@ -66,6 +78,8 @@ def read_moves(text: str, controls: Mapping[str, ControlWords]) -> tuple[ReadMov
 
     A move's line is "<control> <direction> <number> <mm|°>", then perhaps the "on target"
     mark; the words are the robot config's, so a control's name may hold a space ("fore arm").
+    A move marked stale (the page holds it greyed while the data is lost) is not read: a
+    person does not drive by it.
     """
     by_words = {(w.name, w.increasing): (axis, 1.0) for axis, w in controls.items()}
     by_words |= {(w.name, w.decreasing): (axis, -1.0) for axis, w in controls.items()}
@@ -80,6 +94,8 @@ def read_moves(text: str, controls: Mapping[str, ControlWords]) -> tuple[ReadMov
         if known is None:
             continue
         axis, sign = known
+        if STALE_MARK in tail:
+            continue
         value = float(number) * (1e-3 if unit == "mm" else math.pi / 180.0)
         seen.setdefault(axis, ReadMove(axis, sign * value, ON_TARGET_MARK in tail))
     return tuple(seen.values())
@@ -132,16 +148,21 @@ def base_levers(
     if distance <= style.park_m:
         if abs(yaw_rad) <= style.park_yaw_rad:
             return _track_levers(0.0, 0.0)
-        return _track_levers(0.0, _proportional(yaw_rad, style.turn_full_at_rad, style.least))
+        turn = _proportional(yaw_rad, style.turn_full_at_rad, style.least)
+        return _track_levers(0.0, max(-style.turn_most, min(style.turn_most, turn)))
     backwards = forward_m < 0.0
     # the turn that points the robot's front (or back, reversing) at the place
     aim = (
         math.atan2(sideways_m, forward_m) if not backwards else math.atan2(-sideways_m, -forward_m)
     )
-    # near the place its bearing swings as the base passes it: drive along, do not turn on it
-    if abs(aim) > style.aim_rad and distance > 4 * style.park_m:
-        return _track_levers(0.0, _proportional(aim, style.turn_full_at_rad, style.least))
-    speed = _proportional(distance, style.drive_full_at_m, style.least)
+    # far off, a small bearing is driven through (turning in place would swing the attachment
+    # out of the turret camera's view); near the place its bearing swings as the base passes it:
+    # drive along, do not turn on it
+    far = distance > style.turn_within_m and abs(aim) < style.steer_within_rad
+    if abs(aim) > style.aim_rad and distance > 4 * style.park_m and not far:
+        turn = _proportional(aim, style.turn_full_at_rad, style.least)
+        return _track_levers(0.0, max(-style.turn_most, min(style.turn_most, turn)))
+    speed = min(style.drive_most, _proportional(distance, style.drive_full_at_m, style.least))
     steer = 0.0 if distance <= 4 * style.park_m else 0.5 * aim / style.turn_full_at_rad
     return _track_levers(-speed if backwards else speed, steer)
 
@@ -192,7 +213,7 @@ class ScriptedTrainee:
     in the first moments of range alignment.
 
     It knows its machine (assets/training.toml): each joint's speed at full lever
-    (``joint_speeds_rad_s``, by lever) and the lock pin's travel time. ``feather``: its
+    (``joint_speeds_rad_s``, by lever), the tracks' and the lock pin's travel time. ``feather``: its
     fore-arm lever in the docking stages, half that in the last ``slow_rad``.
     """
 
@@ -200,6 +221,7 @@ class ScriptedTrainee:
         self,
         joint_speeds_rad_s: Mapping[Function, float],
         lock_travel_s: float,
+        track_speed_m_s: float = 0.7,
         style: TraineeStyle = TraineeStyle(),
         feather: float = 0.15,
         slow_rad: float = math.radians(8.0),
@@ -209,12 +231,14 @@ class ScriptedTrainee:
         self.style, self.feather, self.slow_rad = style, feather, slow_rad
         self.speeds = dict(joint_speeds_rad_s)
         self.fore_arm_speed_rad_s = self.speeds[Function.FORE_ARM]
-        self.lock_travel_s = lock_travel_s
+        self.lock_travel_s, self.track_speed_m_s = lock_travel_s, track_speed_m_s
         self.step_back_rad, self.tries = step_back_rad, tries
         # the blind part of angle alignment: (phase, until s, sign of the turn, tries left)
         self._blind: tuple[str, float, float, int] | None = None
         self._last_turn: tuple[float, float] | None = None  # (signed rad, at s) last read
         self._stage: str | None = None
+        self._driving: tuple[float, float] = (0.0, 0.0)  # (forward m, at s) as last read
+        self._base_history: list[dict[str, ReadMove]] = []
         self._prepared: tuple[tuple[ReadMove, ...], float] | None = None  # last preparation read
         self._finishing: dict[Function, tuple[float, float]] = {}  # lever, until s
 
@@ -245,9 +269,18 @@ class ScriptedTrainee:
             return levers
         if stage == "done":
             return trainee_levers((), self.style, lock=True)
+        if stage == "initialization":
+            moves = self._steady_base(moves)
+            if moves:
+                forward = next((m.signed for m in moves if m.axis == "forward"), 0.0)
+                self._driving = (forward, now_s)
+            elif self._driving[0] > self.style.park_m:
+                return self._drive_blind(now_s)
         if stage != "angle alignment":
             self._last_turn = self._blind = None
-            levers = trainee_levers(moves, self.style)
+            # the arm at most at arm_most: the camera's image is some tenths of a second older
+            # than the joints it is worked out with, so a fast arm moves the measured attachment
+            levers = trainee_levers(moves, self.style, most=self.style.arm_most)
             if stage == "preparation" and base is not None:
                 fine = TraineeStyle(**{**self.style.__dict__, "park_m": self.style.fine_park_m})
                 levers.update(base_levers(*base, fine))
@@ -261,6 +294,36 @@ class ScriptedTrainee:
         if self._last_turn is None:  # nothing read yet in this stage: wait for the numbers
             return trainee_levers((), self.style)
         return self._blind_levers(now_s)
+
+    def _drive_blind(self, now_s: float) -> dict[Function, float]:
+        """The attachment went from view while driving to it (the quick-hitch of the stowed arm
+        hides it from the turret camera for a stretch): carry on at the same lever for what was
+        left to go, then back up slowly until it is seen again."""
+        forward_m, at_s = self._driving
+        levers = dict.fromkeys(Function, 0.0)
+        lever = min(
+            self.style.drive_most, _proportional(forward_m, self.style.drive_full_at_m, 0.1)
+        )
+        done_at_s = at_s + forward_m / (lever * self.track_speed_m_s)
+        if now_s < done_at_s:
+            levers[Function.TRACK_LEFT] = levers[Function.TRACK_RIGHT] = lever
+        elif now_s < done_at_s + self.style.back_up_s:
+            levers[Function.TRACK_LEFT] = levers[Function.TRACK_RIGHT] = -self.style.back_up
+        return levers
+
+    def _steady_base(self, moves: Sequence[ReadMove]) -> tuple[ReadMove, ...]:
+        """The base's moves as the median of the last three readings: a person does not turn
+        on one number that jumps (a far tag's pose flickers) and back on the next."""
+        if not moves:
+            self._base_history.clear()
+            return ()
+        self._base_history.append({m.axis: m for m in moves})
+        del self._base_history[:-3]
+        steady = []
+        for move in moves:
+            values = sorted(h[move.axis].signed for h in self._base_history if move.axis in h)
+            steady.append(ReadMove(move.axis, values[len(values) // 2], move.on_target))
+        return tuple(steady)
 
     def _finish_preparation(self) -> None:
         """The corrections under way as preparation ended: each joint but the fore arm carried on

@@ -1,0 +1,309 @@
+"""Training attempts (issue 19): the scripted trainee's reading and levers, the attempt's lifecycle
+and report, and the summary against the paper's Table 3 with its plot."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from console.config import load_console_configs, load_robot
+from console.core.stages import Stage
+from console.training.machine import Function
+from console.training.report import (
+    AttemptReport,
+    Outcome,
+    load_attempt_reports,
+    plot_summary,
+    summarize,
+    summary_rows,
+    write_attempt_report,
+)
+from console.training.trainee import (
+    ReadMove,
+    ScriptedTrainee,
+    TraineeStyle,
+    base_levers,
+    read_base_offsets,
+    read_moves,
+    trainee_levers,
+)
+from console.training.trainer import AttemptSettings, Trainer
+
+PAGE_TEXT = """Drive the robot into the white wireframe
+boom up 4.1° ● near
+◀ down
+target
+up ▶
+fore arm in 12.0° ✔ on target
+drive back 340 mm
+turn left 3.0°
+shift right 0 mm ✔ on target
+
+Base forward -340 mm, sideways -0 mm, yaw 3.0 °
+"""
+
+
+def test_the_trainee_reads_the_moves_as_the_page_words_them():
+    controls = load_robot().controls
+    moves = {m.axis: m for m in read_moves(PAGE_TEXT, controls)}
+    assert set(moves) == {"theta2", "theta4", "forward", "yaw", "sideways"}
+    assert moves["theta2"].signed == pytest.approx(math.radians(4.1))
+    assert not moves["theta2"].on_target
+    assert (
+        moves["theta4"].signed == pytest.approx(-math.radians(12.0)) and moves["theta4"].on_target
+    )
+    assert moves["forward"].signed == pytest.approx(-0.34)
+    assert moves["yaw"].signed == pytest.approx(math.radians(3.0))
+    forward, sideways, yaw = read_base_offsets(PAGE_TEXT)
+    assert (forward, sideways) == (pytest.approx(-0.34), pytest.approx(0.0))
+    assert yaw == pytest.approx(math.radians(3.0))
+    assert read_base_offsets("Base forward N/A, sideways N/A, yaw N/A") is None
+    assert read_moves("no numbers: the attachment is not in view", controls) == ()
+
+
+def test_the_trainees_levers_follow_the_signs_and_stop_on_target():
+    levers = trainee_levers(
+        [
+            ReadMove("theta2", math.radians(30.0), False),  # far: full
+            ReadMove("theta3", -math.radians(1.0), False),  # close: slow, the way it goes
+            ReadMove("theta5", math.radians(2.0), True),  # on target: still
+        ]
+    )
+    assert levers[Function.BOOM] == 1.0
+    assert -0.2 < levers[Function.ARM] < 0.0
+    assert levers[Function.TOOL] == 0.0 and levers[Function.LOCK] == 0.0
+    assert trainee_levers([]) == dict.fromkeys(Function, 0.0)  # nothing read: nothing moves
+    assert (
+        max(abs(v) for v in trainee_levers([ReadMove("theta4", 1.0, False)], most=0.15).values())
+        == 0.15
+    )
+
+
+def test_the_base_turns_to_the_parking_place_then_drives_then_turns_to_its_heading():
+    style = TraineeStyle()
+    # straight ahead: both tracks forward
+    ahead = base_levers(1.0, 0.0, 0.0, style)
+    assert ahead[Function.TRACK_LEFT] == ahead[Function.TRACK_RIGHT] > 0.5
+    # off to the left: turn left in place first (left track back, right forward)
+    left = base_levers(1.0, 1.0, 0.0, style)
+    assert left[Function.TRACK_LEFT] < 0 < left[Function.TRACK_RIGHT]
+    # behind: reverse
+    behind = base_levers(-0.5, 0.0, 0.0, style)
+    assert behind[Function.TRACK_LEFT] < 0 and behind[Function.TRACK_RIGHT] < 0
+    # there, turned: turn right in place to its heading
+    there = base_levers(0.0, 0.0, -math.radians(5.0), style)
+    assert there[Function.TRACK_LEFT] > 0 > there[Function.TRACK_RIGHT]
+    assert base_levers(0.01, 0.0, 0.0, style) == {
+        Function.TRACK_LEFT: 0.0,
+        Function.TRACK_RIGHT: 0.0,
+    }
+
+
+def test_without_numbers_in_angle_alignment_the_trainee_finishes_the_turn_then_locks():
+    speeds = dict.fromkeys(Function, math.radians(25.0))
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, feather=0.2)
+    turn = ReadMove("theta4", math.radians(2.0), False)  # slow zone: half the feather, 2.5 deg/s
+    assert trainee.levers("angle alignment", [turn], 0.0)[Function.FORE_ARM] == pytest.approx(0.1)
+    blind = trainee.levers("angle alignment", [], 0.1)  # the tag left the camera
+    assert blind[Function.FORE_ARM] == pytest.approx(0.1) and blind[Function.LOCK] == 0.0
+    # 2 deg at 2.5 deg/s: 0.8 s after the reading the turn is done and the lock closes
+    closing = trainee.levers("angle alignment", [], 1.0)
+    assert closing[Function.FORE_ARM] == 0.0 and closing[Function.LOCK] == 1.0
+    # the pin refused (still angle alignment after its travel): open, step back, close again
+    opening = trainee.levers("angle alignment", [], 2.6)
+    assert opening[Function.LOCK] == -1.0
+    back = trainee.levers("angle alignment", [], 4.0)
+    assert back[Function.FORE_ARM] < 0.0
+    assert trainee.levers("done", [], 9.0)[Function.LOCK] == 1.0
+
+
+def _report(guidance: bool, outcome: Outcome, times: tuple[float, ...], n: int) -> AttemptReport:
+    stages = ("initialization", "preparation", "range alignment", "angle alignment")
+    return AttemptReport(
+        trainee=f"T{n}",
+        scenario="easy",
+        guidance=guidance,
+        seed=1,
+        started_utc=f"2026-12-17T05:0{n}:00Z",
+        outcome=outcome,
+        duration_s=sum(times),
+        time_limit_s=300.0,
+        stage_times_s=dict(zip(stages, times)),
+        reached="done" if outcome is Outcome.COMPLETED else "preparation",
+        collisions=n % 2,
+        locked=outcome is Outcome.COMPLETED,
+        attempt=n,
+    )
+
+
+@pytest.fixture
+def attempts(tmp_path) -> Path:
+    paper = load_console_configs().paper_times_s
+    reports = [
+        _report(True, Outcome.COMPLETED, (50, 60, 5, 5), 1),
+        _report(True, Outcome.COMPLETED, (70, 80, 7, 3), 2),
+        _report(False, Outcome.COMPLETED, (100, 120, 10, 10), 3),
+        _report(False, Outcome.TIMED_OUT, (150, 150, 0, 0), 4),
+    ]
+    for report in reports:
+        write_attempt_report(tmp_path, report, paper)
+    (tmp_path / "training_attempt_broken.json").write_text("{not json", encoding="utf-8")
+    return tmp_path
+
+
+def test_the_summary_gives_each_stages_mean_and_spread_by_guidance(attempts):
+    reports, problems = load_attempt_reports(attempts)
+    assert len(reports) == 4 and len(problems) == 1 and "broken" in problems[0]
+    summary = summarize(reports)
+    on, off = summary[True], summary[False]
+    assert (on.attempts, on.completed, off.attempts, off.completed) == (2, 2, 2, 1)
+    assert on.stages["initialization"].mean_s == pytest.approx(60.0)
+    assert on.stages["initialization"].sd_s == pytest.approx(math.sqrt(200.0))
+    assert on.stages["total"].mean_s == pytest.approx(140.0)
+    # the timed-out attempt is counted, not averaged
+    assert off.stages["total"].n == 1 and off.stages["total"].mean_s == pytest.approx(240.0)
+    rows = summary_rows(summary, load_console_configs().paper_times_s)
+    assert rows[0][1].startswith("guidance off (1 of 2 done)")
+    assert rows[-1][0] == "total" and rows[-1][-2:] == ["250 s", "135 s"]  # Table 3's totals
+    markdown = (attempts / "training_attempt_20261217T050100Z_easy_T1_1.md").read_text()
+    assert "guidance on" in markdown and "completed" in markdown
+
+
+def test_the_plot_is_drawn(attempts, tmp_path):
+    reports, _ = load_attempt_reports(attempts)
+    path = tmp_path / "summary.png"
+    plot_summary(summarize(reports), load_console_configs().paper_times_s, path)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 20_000
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "console", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_training_summary_prints_the_table_the_json_and_writes_the_plot(attempts, tmp_path):
+    from viser_browser import SCREENSHOT_DIR
+
+    plot = SCREENSHOT_DIR / "training_summary.png"
+    done = _cli("training-summary", str(attempts), "--plot", str(plot))
+    assert done.returncode == 0, done.stderr
+    assert "4 attempts" in done.stdout and "| total |" in done.stdout
+    assert "not an attempt report" in done.stderr  # the broken file is named, not fatal
+    assert plot.stat().st_size > 20_000
+    data = json.loads(_cli("training-summary", str(attempts), "--json").stdout)
+    assert data["summary"]["guidance_on"]["completed"] == 2
+    assert data["summary"]["guidance_off"]["stages"]["total"]["n"] == 1
+    for bad, said in (
+        ([str(tmp_path / "nothing")], "not a folder"),
+        ([str(tmp_path / "nothing.txt"), "--plot", "x.txt"], "a plot is"),
+    ):
+        run = _cli("training-summary", *bad)
+        assert run.returncode == 2 and said in run.stderr and "Traceback" not in run.stderr
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    run = _cli("training-summary", str(empty))
+    assert run.returncode == 2 and "no training attempt reports" in run.stderr
+
+
+@dataclass
+class _Status:
+    collisions: int = 0
+    collision: str | None = None
+    locked: bool = False
+    lock_refused: bool = False
+
+
+@dataclass
+class _Robot:
+    status: _Status = field(default_factory=_Status)
+    resets: int = 0
+
+    def reset(self) -> None:
+        self.resets += 1
+
+
+@dataclass
+class _Snapshot:
+    state: object
+
+
+@dataclass
+class _State:
+    guidance: object
+
+
+@dataclass
+class _Guidance:
+    stage: Stage
+    stage_times_s: dict
+
+
+def test_an_attempt_ends_completed_timed_out_or_abandoned_each_with_its_report(tmp_path):
+    now = [0.0]
+    robot = _Robot()
+    changes = [0]
+    shown: list[bool] = []
+    stopped: list[int] = []
+    trainer = Trainer(
+        robot,
+        scenario="easy",
+        seed=3,
+        settings=AttemptSettings("Ada", True, 60.0),
+        report_dir=tmp_path,
+        paper_times_s=load_console_configs().paper_times_s,
+        stop_levers=lambda: stopped.append(1),
+        new_change=lambda: changes.__setitem__(0, changes[0] + 1),
+        changes=lambda: changes[0],
+        show_guidance=shown.append,
+        clock=lambda: now[0],
+    )
+
+    def tick(stage: Stage, times: dict) -> None:
+        trainer.publish(_Snapshot(_State(_Guidance(stage, times))), None)
+
+    # the console's last change said done before the reset: not this attempt's
+    changes[0] -= 1
+    trainer.start_attempt()
+    tick(Stage.DONE, {Stage.INITIALIZATION: 99.0})
+    assert trainer.status().ended is None
+    changes[0] += 1  # the reset came through
+    now[0] = 10.0
+    tick(Stage.PREPARATION, {Stage.INITIALIZATION: 8.0, Stage.PREPARATION: 2.0})
+    robot.status = _Status(collisions=1, collision="the hydraulic coupling")
+    assert "collision: the quick-hitch hits the hydraulic coupling" in trainer.status().text()
+    now[0] = 30.0
+    robot.status = _Status(collisions=1, locked=True)
+    tick(Stage.DONE, {Stage.INITIALIZATION: 8.0, Stage.PREPARATION: 12.0, "range alignment": 5.0})
+    status = trainer.status()
+    assert status.ended is Outcome.COMPLETED and status.report is not None
+    first = json.loads(status.report.read_text())
+    assert first["outcome"] == "completed" and first["guidance"] is True and first["locked"]
+    assert first["collisions"] == 1 and first["stage_times_s"]["preparation"] == 12.0
+    assert first["duration_s"] == 30.0 and robot.resets == 1 and shown == [True]
+
+    # guidance off, a shorter limit: timed out, the levers stopped
+    trainer.start_attempt(AttemptSettings("Ada", False, 20.0))
+    changes[0] += 1
+    now[0] = 51.0
+    tick(Stage.INITIALIZATION, {Stage.INITIALIZATION: 21.0})
+    second = trainer.status()
+    assert second.ended is Outcome.TIMED_OUT and shown[-1] is False
+    data = json.loads(second.report.read_text())
+    assert data["outcome"] == "timed out" and data["collisions"] == 0 and not data["guidance"]
+
+    # a third, left for a fourth: abandoned; the session's end abandons the fourth
+    trainer.start_attempt()
+    changes[0] += 1
+    tick(Stage.PREPARATION, {Stage.INITIALIZATION: 1.0})
+    trainer.start_attempt()
+    trainer.stop()
+    outcomes = [json.loads(p.read_text())["outcome"] for p in trainer.reports]
+    assert outcomes == ["completed", "timed out", "abandoned", "abandoned"]
+    assert robot.resets == 4
