@@ -431,6 +431,7 @@ def test_every_command_takes_a_log_level():
                 "serve": ["--serial", "x", "--camera", "0"],
                 "info": ["x.mcap"],
                 "export": ["x.mcap", "--foxglove", "y.mcap"],
+                "training-summary": ["x"],
             }.get(name, [])
             + ["--log-level", "debug"]
         )

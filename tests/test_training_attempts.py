@@ -89,10 +89,13 @@ def test_the_base_turns_to_the_parking_place_then_drives_then_turns_to_its_headi
     style = TraineeStyle()
     # straight ahead: both tracks forward
     ahead = base_levers(1.0, 0.0, 0.0, style)
-    assert ahead[Function.TRACK_LEFT] == ahead[Function.TRACK_RIGHT] > 0.5
-    # off to the left: turn left in place first (left track back, right forward)
+    assert ahead[Function.TRACK_LEFT] == ahead[Function.TRACK_RIGHT] == style.drive_most
+    # far off to the left: turn left in place first (left track back, right forward)
     left = base_levers(1.0, 1.0, 0.0, style)
     assert left[Function.TRACK_LEFT] < 0 < left[Function.TRACK_RIGHT]
+    # far, a few degrees off: driven through, steered (the right track faster), not turned on
+    through = base_levers(1.5, 0.1, 0.0, style)
+    assert 0 < through[Function.TRACK_LEFT] < through[Function.TRACK_RIGHT]
     # behind: reverse
     behind = base_levers(-0.5, 0.0, 0.0, style)
     assert behind[Function.TRACK_LEFT] < 0 and behind[Function.TRACK_RIGHT] < 0

@@ -84,17 +84,32 @@ def test_the_simulated_robot_streams_at_the_links_rate_through_the_wire_format(s
     np.testing.assert_allclose(joints, scenario.joints_rad, atol=0.012)
 
 
+def _mean_joints(reader, seconds: float = 0.3) -> np.ndarray:
+    """The joints over ``seconds`` of frames, averaged: one frame's sensor noise at the stowed
+    pose is up to about +-0.3 degrees on theta2-theta5 (sigma 0.08-0.11 degrees, measured), so
+    two single frames may differ by more than the bound below."""
+    frames, seen = [], None
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        reading = reader.latest()
+        if reading is not None and reading is not seen:
+            frames.append(reading.joints.joints_rad)
+            seen = reading
+        time.sleep(0.005)
+    return np.mean(np.array(frames), axis=0)
+
+
 def test_a_lever_moves_its_joint_at_the_machines_speed_not_at_once(simulated):
     robot, reader, board, _ = simulated
     assert wait_for(lambda: reader.latest() is not None, 20.0), "a first sensor frame"
-    before = np.array(reader.latest().joints.joints_rad)
+    before = _mean_joints(reader)
     board.set(Function.BOOM, 1.0)
     time.sleep(0.05)
     early = np.array(reader.latest().joints.joints_rad)
     time.sleep(1.0)
     board.stop_all()
     time.sleep(0.5)
-    after = np.array(reader.latest().joints.joints_rad)
+    after = _mean_joints(reader)
     moved = after - before
     assert moved[1] > math.radians(3.0)  # the boom went up (theta2 grows)
     assert abs(early[1] - before[1]) < math.radians(1.0)  # no jump: the flow takes time
