@@ -285,3 +285,97 @@ def test_train_refuses_a_record_dir_it_cannot_write_before_serving():
     assert run.returncode == 2, run.stderr
     assert "cannot record the attempt in /proc/no/such" in run.stderr
     assert "Traceback" not in run.stderr and "open http" not in run.stdout
+
+
+def test_a_lever_change_lost_on_the_way_is_put_back_on_the_page():
+    """viser's page sends its panel's changes through one 50-ms throttle that keeps only the latest
+    message: two sliders moved within 50 ms lose one change on the way, and the page would show a
+    lever the machine does not have. The remote sends the machine's levers back to sliders left
+    alone (LeverControls.echo): within a few seconds every slider reads the machine's value."""
+    import threading
+
+    import viser
+    from playwright.sync_api import sync_playwright
+    from viser_browser import CHROMIUM, CHROMIUM_FLAGS
+
+    from console.config import load_robot
+    from console.view.lever_controls import KEYS, LeverControls, remote_for
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    board = LeverBoard()
+    remote = remote_for(load_robot().controls, board)
+    controls: list[LeverControls] = []
+    server.on_client_connect(
+        lambda client: controls.append(
+            LeverControls(
+                client.gui, board, remote.labels, remote.words, lambda c, w: True, order=1.0
+            )
+        )
+    )
+    done = threading.Event()
+
+    def echo() -> None:  # as the console's draw does, at its rate
+        while not done.wait(0.1):
+            for lever in list(controls):
+                lever.echo()
+
+    threading.Thread(target=echo, daemon=True).start()
+    functions = list(KEYS)
+    try:
+        with sync_playwright() as playwright:
+            browser = playwright.chromium.launch(
+                executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS
+            )
+            page = browser.new_context(viewport={"width": 1200, "height": 800}).new_page()
+            page.goto(f"http://127.0.0.1:{server.get_port()}/", timeout=60_000)
+            page.wait_for_selector("[role=slider]", timeout=60_000)
+
+            def box(i: int):
+                return (
+                    page.locator("[role=slider]")
+                    .nth(i)
+                    .locator(
+                        "xpath=ancestor::div[contains(@class,'mantine-Flex-root')][1]"
+                        "//input[contains(@class,'mantine-NumberInput-input')]"
+                    )
+                )
+
+            def shown() -> list[int]:
+                thumbs = page.locator("[role=slider]")
+                return [int(thumbs.nth(i).get_attribute("aria-valuenow")) for i in range(8)]
+
+            def machine() -> list[int]:
+                positions = board.positions()
+                return [round(positions[f] * 100) for f in functions]
+
+            def type_at_once(indices: tuple[int, ...], value: int) -> None:
+                """Type ``value`` into these sliders' boxes within the same few milliseconds, as
+                React sees typing (the native setter, then an input event)."""
+                page.evaluate(
+                    """([indices, value]) => {
+                        const thumbs = document.querySelectorAll('[role=slider]');
+                        const set = Object.getOwnPropertyDescriptor(
+                            HTMLInputElement.prototype, 'value').set;
+                        for (const i of indices) {
+                            const row = thumbs[i].closest('.mantine-Flex-root');
+                            const box = row.querySelector('input.mantine-NumberInput-input');
+                            set.call(box, String(value));
+                            box.dispatchEvent(new Event('input', {bubbles: true}));
+                        }
+                    }""",
+                    [list(indices), value],
+                )
+
+            box(0)  # the boxes are there
+            lost = 0
+            for value in (40, -30, 75, 10, -55, 20):
+                type_at_once((5, 6, 1), value)  # the tracks and the arm, at once
+                time.sleep(0.3)
+                lost += shown() != machine()
+            assert lost > 0, "the page lost no change on the way: nothing to put back"
+            # the page comes back to the machine's levers, whatever was lost on the way
+            assert wait_for(lambda: shown() == machine(), 10.0), (shown(), machine(), lost)
+            browser.close()
+    finally:
+        done.set()
+        server.stop()

@@ -306,6 +306,7 @@ class ConsoleView:
             self.beat()
             self._sound(snapshot)
             self.pages.follow_playback()
+            self.pages.echo_levers()
             image = snapshot.camera_image
             if image is not None and image.index != self._image_index:  # once per camera frame
                 self._image_index = image.index

@@ -10,6 +10,8 @@ controls); every callback checks again, whoever sent it, that it comes from the 
 from __future__ import annotations
 
 import logging
+import math
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -17,10 +19,18 @@ import viser
 
 from console.training.levers import LeverBoard
 from console.training.machine import Function
+from console.view import viser_private
 
 log = logging.getLogger(__name__)
 
 STOP_ALL_KEY = "space"
+# viser's page sends its panel's changes through one sender throttled to 50 ms that keeps only the
+# latest message (viser/client/src/WebsocketUtils.ts, makeThrottledMessageSender): a lever moved
+# within 50 ms of another control loses its change on the way, and the page would go on showing
+# a position the machine does not have. Every ECHO_EVERY_S, each slider left alone for QUIET_S is
+# sent the machine's position again (not one being moved: that would fight the hand on it).
+ECHO_EVERY_S = 1.0
+QUIET_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -156,6 +166,8 @@ class LeverControls:
     ) -> None:
         """``words[f]``: what -1 and +1 do, in the operator's words (("down", "up"))."""
         self.board, self._allowed = board, allowed
+        self._touched_s: dict[Function, float] = {}  # when the page last moved each slider
+        self._echoed_s = time.monotonic()
         self.folder = gui.add_folder("Remote", order=order)
         self.sliders: dict[Function, viser.GuiSliderHandle] = {}
         self.commands: list = []
@@ -210,6 +222,7 @@ class LeverControls:
             if event.client_id is None or not self._allowed(event.client_id, "the remote"):
                 self.show(self.board.positions())  # put back: the page is not the operator's
                 return
+            self._touched_s[function] = time.monotonic()
             self.board.set(function, float(slider.value) / 100.0)
 
     def _hotkey(self, gui: viser.GuiApi, function: Function, label: str, key: str, notches: int):
@@ -234,6 +247,24 @@ class LeverControls:
         self.board.stop_all()
         self.show(self.board.positions())
         log.info("remote: stop all")
+
+    def echo(self, now_s: float | None = None) -> None:
+        """Every ECHO_EVERY_S: each slider not moved on the page for QUIET_S shows the machine's
+        lever again, sent even where the server's copy agrees (a change lost on the way left
+        the page alone with another)."""
+        now_s = time.monotonic() if now_s is None else now_s
+        if now_s - self._echoed_s < ECHO_EVERY_S:
+            return
+        self._echoed_s = now_s
+        positions = self.board.positions()
+        for function, slider in self.sliders.items():
+            if now_s - self._touched_s.get(function, -math.inf) < QUIET_S:
+                continue
+            percent = round(positions[function] * 100)
+            if round(slider.value) != percent:
+                slider.value = percent
+            else:
+                viser_private.resend_value(slider)
 
     def show(self, positions: Mapping[Function, float]) -> None:
         """The sliders where the levers are (after a hotkey or a stop)."""

@@ -84,6 +84,7 @@ class Page:
     # the page's canvas shape (width / height) its view was last framed for (None: not known)
     framed_aspect: float | None = None
     replay: ReplayControls | None = None
+    levers: LeverControls | None = None  # the remote, on the operator's page in training
     framed_on: tuple[Stage, np.ndarray | None] | None = None  # (stage, {B*}) last framed for
 
 
@@ -243,6 +244,7 @@ class Pages:
 
     def _make_controls(self, page: Page) -> None:
         gui, station = page.client.gui, self.station
+        page.levers = None
         if page.role is Role.OPERATOR:
             new_change = gui.add_button(
                 "Start a new change",
@@ -263,6 +265,7 @@ class Pages:
                     order=ORDER["remote"],
                 )
                 page.controls += levers.handles
+                page.levers = levers
                 if self.remote.training is not None:
                     training = TrainingControls(
                         gui,
@@ -312,6 +315,13 @@ class Pages:
             other = None if previous is None else self.page(previous)
             if other is not None:
                 self._set_role(other, Role.OBSERVER)
+
+    def echo_levers(self) -> None:
+        """Each remote's sliders put back where the machine's levers are, now and then
+        (LeverControls.echo): what a page shows is what the machine has."""
+        for page in self.all():
+            if page.levers is not None:
+                page.levers.echo()
 
     def follow_playback(self) -> None:
         """Each page's replay position up to date (about once a second)."""

@@ -129,3 +129,15 @@ def page_aspect(client: viser.ClientHandle) -> float | None:
         return None
     width, height = int(state.image_width), int(state.image_height)
     return width / height if width > 0 and height > 0 else None
+
+
+def resend_value(handle: object) -> None:
+    """Send a GUI input's value to its page again, even though the server's copy has not changed
+    (viser's setter sends only changes): a page whose own change never reached the server shows
+    a value the server does not have, and this puts the server's back on it."""
+    from viser._messages import GuiUpdateMessage
+
+    impl = handle._impl  # type: ignore[attr-defined]
+    impl.gui_api._websock_interface.queue_message(
+        GuiUpdateMessage(impl.uuid, {"value": impl.value})
+    )
