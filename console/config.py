@@ -531,7 +531,13 @@ def _tracking(table: TomlTable) -> TrackingSettings:
         lost_after_s=table.number("lost_after_s", positive=True),
         max_speed_m_s=table.number("max_speed_m_s", positive=True),
         max_turn_rad_s=math.radians(table.number("max_turn_deg_s", positive=True)),
+        velocity_smoothing=table.number("velocity_smoothing"),
     )
+    if not 0.0 <= settings.velocity_smoothing <= settings.smoothing:
+        raise table.fail(
+            "velocity_smoothing",
+            f"must be 0 to smoothing ({settings.smoothing}), got {settings.velocity_smoothing}",
+        )
     table.done()
     return settings
 

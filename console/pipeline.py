@@ -176,8 +176,10 @@ class CameraStage:
             return self._latest
 
     def _job(self, frame: CameraFrame, at_s: float) -> CameraJob:
-        reading = self.sensors.latest()
-        fresh = reading is not None and reading.age_s <= self.stale_after_s
+        # the joints of the image's moment: with later ones, {T} measured while the arm moves
+        # is off by the arm's motion since (at 7 deg/s of the boom, 0.1 s is 4 cm at the hitch)
+        reading = self.sensors.reading_at(frame.taken_s)
+        fresh = reading is not None and abs(reading.age_s) <= self.stale_after_s
         joints = np.array(reading.joints.joints_rad) if fresh else None
         with self._lock:
             change = self._change

@@ -223,6 +223,12 @@ def _shift(x, y):
     return t
 
 
+def _turn_z(angle_rad):
+    t = np.eye(4)
+    t[:3, :3] = rpy_matrix(0.0, 0.0, angle_rad)
+    return t
+
+
 def test_grazing_tags_are_not_used(robot, hammer, setup):
     """Both tags found, but seen too obliquely for a pose: refused, each with its reason; from a
     less oblique side the same scene gives {T}."""
@@ -305,11 +311,46 @@ def test_tracker_follows_the_robot_driving(setup):
     a = tracking.smoothing
     step_m = 0.8 * a * (tracking.jump_m + tracking.max_speed_m_s * step_s)
     assert step_m / a > tracking.jump_m  # the allowance, not the jump alone, is what follows it
-    for i in range(tracking.confirm_frames + 10):
-        state = tracker.update(i * step_s, _seen(_shift(0.3 + step_m * i, 0.0)))
+    average_lag_m = step_m * (1 - a) / a  # a running average's, in a steady motion
+    plain = TeeTracker.from_settings(dataclasses.replace(tracking, velocity_smoothing=0.0))
+    for i in range(tracking.confirm_frames + 20):
+        seen = _seen(_shift(0.3 + step_m * i, 0.0))
+        state, plain_state = tracker.update(i * step_s, seen), plain.update(i * step_s, seen)
     assert state.state is TrackState.TRACKING and state.outliers == 0
+    assert plain_state.outliers == 0
+    plain_lag_m = (0.3 + step_m * i) - plain_state.T_base_tee[0, 3]
+    assert 0.95 * average_lag_m < plain_lag_m < 1.05 * average_lag_m
+    # the console's track has the motion's velocity: it follows without that lag
     lag_m = (0.3 + step_m * i) - state.T_base_tee[0, 3]
-    assert 0.0 < lag_m < 1.05 * step_m * (1 - a) / a  # following, smoothed
+    assert abs(lag_m) < 0.1 * average_lag_m
+
+
+def test_tracker_follows_a_turning_attachment_without_lag(setup):
+    """In angle alignment the hooked attachment turns as joint 4 does: the track turns with it
+    (an alpha-beta filter on the rotation too), where a running average trails by
+    (1 - a) / a frames; and an attachment at rest stays as steady as under the average."""
+    tracking = setup[1]
+    rate_rad_s, step_s = math.radians(7.0), 0.1  # the lifted hammer, the training camera's
+    a = tracking.smoothing
+    tracker = _tracker(tracking)
+    for i in range(40):
+        turned = _shift(0.3, 0.0) @ _turn_z(rate_rad_s * i * step_s)
+        state = tracker.update(i * step_s, _seen(turned))
+    assert state.outliers == 0
+    behind_rad = rotation_angle_rad(state.T_base_tee[:3, :3].T @ turned[:3, :3])
+    assert behind_rad < 0.1 * rate_rad_s * step_s * (1 - a) / a
+    # at rest, with the camera's noise: as steady as the running average, within a fifth more
+    rng = np.random.default_rng(3)
+    plain = TeeTracker.from_settings(dataclasses.replace(tracking, velocity_smoothing=0.0))
+    spread = {}
+    for name, each in (("console", _tracker(tracking)), ("plain", plain)):
+        xs = []
+        for i in range(300):
+            noisy = _shift(0.3 + rng.normal(0.0, 0.003), 0.0)
+            xs.append(each.update(i * step_s, _seen(noisy)).T_base_tee)
+        spread[name] = float(np.std([x[0, 3] for x in xs[20:]]))
+        rng = np.random.default_rng(3)
+    assert spread["console"] < 1.2 * spread["plain"], spread
 
 
 def test_tracker_ages_and_loses_the_attachment(setup):

@@ -144,6 +144,9 @@ class SteppedLink:
         at, state = self.states[i]
         return SensorReading(state, at, self.now - at)
 
+    def reading_at(self, time_s: float):
+        return self.latest()
+
     def health(self):
         reading = self.latest()
         return LinkHealth(

@@ -108,6 +108,49 @@ def test_joint4_in_range_alignment_turns_hitch_onto_the_tee(robot, scene):
     assert distances == sorted(distances, reverse=True) and distances[-1] < 0.005
 
 
+def _turn_to_tee(robot, scene, parked, joints):
+    """Joint 4 turned as range alignment shows it (three steps of the shown move): {W}-{T}."""
+    joints = joints.copy()
+    for _ in range(3):
+        g = StageMachine(robot, stage=Stage.RANGE_ALIGNMENT).update(
+            scene.snapshot(0.0, parked, joints)
+        )
+        turn = next(m for m in g.moves if m.axis == "theta4")
+        joints[3] += turn.signed
+    g = StageMachine(robot, stage=Stage.RANGE_ALIGNMENT).update(scene.snapshot(0.0, parked, joints))
+    return g.measures.hitch_tee_distance_m
+
+
+@pytest.mark.parametrize(
+    "off_rad", [(0.0, math.radians(0.8), math.radians(0.3)), (math.radians(-1.0), 0.0, 0.0)]
+)
+def test_range_alignment_says_how_to_put_the_tee_back_on_joint_4s_path(robot, scene, off_rad):
+    """Preparation ends with its spheres within tolerance, which may leave {W}'s path about joint
+    4 passing {T} by centimetres (measured in training: the boom 0.8 deg and the arm 0.3 deg off
+    the plan, {W} 44 mm from {T} with joint 4 on its turn): turning joint 4 alone cannot finish the
+    stage, so the page says which slew, boom or arm turn closes it, and after it joint 4 docks."""
+    parked = _tee(scene.mid, 0.0, 0.0)
+    off = scene.target.copy()
+    off[:3] += off_rad
+    tolerances = Tolerances()
+    missed = _turn_to_tee(robot, scene, parked, off)
+    assert missed > tolerances.dock_m  # joint 4 alone leaves {W} off {T}
+    moves = _moves(robot, scene, Stage.RANGE_ALIGNMENT, parked, off)
+    assert moves[0].axis == "theta4" or moves[0].axis in ("theta1", "theta2", "theta3")
+    fixes = [m for m in moves if m.axis != "theta4"]
+    assert fixes, [m.text() for m in moves]
+    # each is the way back toward the plan it came off
+    for fix in fixes:
+        j = AXES.index(fix.axis) - 3
+        assert fix.signed * off_rad[j] <= 0.0 or abs(off_rad[j]) < 1e-9
+    fixed = off.copy()
+    for fix in fixes:
+        fixed[AXES.index(fix.axis) - 3] += fix.signed
+    assert _turn_to_tee(robot, scene, parked, fixed) < 0.25 * tolerances.dock_m
+    after = _moves(robot, scene, Stage.RANGE_ALIGNMENT, parked, fixed)
+    assert [m.axis for m in after] == ["theta4"]  # on the path again: joint 4 only
+
+
 def test_joint4_in_angle_alignment_turns_the_axes_parallel(robot, scene):
     parked = _tee(scene.mid, 0.0, 0.0)
     docked = scene.target.copy()

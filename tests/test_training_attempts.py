@@ -29,11 +29,10 @@ from console.training.trainee import (
     ScriptedTrainee,
     TraineeStyle,
     base_levers,
-    read_base_offsets,
     read_moves,
     trainee_levers,
 )
-from console.training.trainer import AttemptSettings, Trainer
+from console.training.trainer import LOCK_GRACE_S, AttemptSettings, Trainer
 
 PAGE_TEXT = """Drive the robot into the white wireframe
 boom up 4.1° ● near
@@ -60,10 +59,7 @@ def test_the_trainee_reads_the_moves_as_the_page_words_them():
     )
     assert moves["forward"].signed == pytest.approx(-0.34)
     assert moves["yaw"].signed == pytest.approx(math.radians(3.0))
-    forward, sideways, yaw = read_base_offsets(PAGE_TEXT)
-    assert (forward, sideways) == (pytest.approx(-0.34), pytest.approx(0.0))
-    assert yaw == pytest.approx(math.radians(3.0))
-    assert read_base_offsets("Base forward N/A, sideways N/A, yaw N/A") is None
+    assert moves["sideways"].signed == 0.0 and moves["sideways"].on_target
     assert read_moves("no numbers: the attachment is not in view", controls) == ()
 
 
@@ -281,9 +277,14 @@ def test_an_attempt_ends_completed_timed_out_or_abandoned_each_with_its_report(t
     tick(Stage.PREPARATION, {Stage.INITIALIZATION: 8.0, Stage.PREPARATION: 2.0})
     robot.status = _Status(collisions=1, collision="the hydraulic coupling")
     assert "collision: the quick-hitch hits the hydraulic coupling" in trainer.status().text()
+    # the console says done (the axes aligned): the attempt runs on until the lock pin is in
+    now[0] = 28.0
+    times = {Stage.INITIALIZATION: 8.0, Stage.PREPARATION: 12.0, "range alignment": 5.0}
+    tick(Stage.DONE, times)
+    assert trainer.status().ended is None
     now[0] = 30.0
     robot.status = _Status(collisions=1, locked=True)
-    tick(Stage.DONE, {Stage.INITIALIZATION: 8.0, Stage.PREPARATION: 12.0, "range alignment": 5.0})
+    tick(Stage.DONE, times)
     status = trainer.status()
     assert status.ended is Outcome.COMPLETED and status.report is not None
     first = json.loads(status.report.read_text())
@@ -301,12 +302,23 @@ def test_an_attempt_ends_completed_timed_out_or_abandoned_each_with_its_report(t
     data = json.loads(second.report.read_text())
     assert data["outcome"] == "timed out" and data["collisions"] == 0 and not data["guidance"]
 
-    # a third, left for a fourth: abandoned; the session's end abandons the fourth
+    # done but the lock never closed: completed after the grace, and the report says unlocked
+    robot.status = _Status()
+    trainer.start_attempt(AttemptSettings("Ada", True, 60.0))
+    changes[0] += 1
+    now[0] = 60.0
+    tick(Stage.DONE, times)
+    now[0] = 60.0 + LOCK_GRACE_S
+    tick(Stage.DONE, times)
+    unlocked = json.loads(trainer.status().report.read_text())
+    assert unlocked["outcome"] == "completed" and not unlocked["locked"]
+
+    # a fourth, left for a fifth: abandoned; the session's end abandons the fifth
     trainer.start_attempt()
     changes[0] += 1
     tick(Stage.PREPARATION, {Stage.INITIALIZATION: 1.0})
     trainer.start_attempt()
     trainer.stop()
     outcomes = [json.loads(p.read_text())["outcome"] for p in trainer.reports]
-    assert outcomes == ["completed", "timed out", "abandoned", "abandoned"]
-    assert robot.resets == 4
+    assert outcomes == ["completed", "timed out", "completed", "abandoned", "abandoned"]
+    assert robot.resets == 5

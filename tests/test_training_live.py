@@ -299,7 +299,7 @@ def test_a_lever_change_lost_on_the_way_is_put_back_on_the_page():
     from viser_browser import CHROMIUM, CHROMIUM_FLAGS
 
     from console.config import load_robot
-    from console.view.lever_controls import KEYS, LeverControls, remote_for
+    from console.view.lever_controls import KEYS, LeverControls, page_positions, remote_for
 
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     board = LeverBoard()
@@ -345,8 +345,8 @@ def test_a_lever_change_lost_on_the_way_is_put_back_on_the_page():
                 return [int(thumbs.nth(i).get_attribute("aria-valuenow")) for i in range(8)]
 
             def machine() -> list[int]:
-                positions = board.positions()
-                return [round(positions[f] * 100) for f in functions]
+                positions = page_positions(board.positions())
+                return [round(positions[lever] * 100) for lever in functions]
 
             def type_at_once(indices: tuple[int, ...], value: int) -> None:
                 """Type ``value`` into these sliders' boxes within the same few milliseconds, as
@@ -369,7 +369,7 @@ def test_a_lever_change_lost_on_the_way_is_put_back_on_the_page():
             box(0)  # the boxes are there
             lost = 0
             for value in (40, -30, 75, 10, -55, 20):
-                type_at_once((5, 6, 1), value)  # the tracks and the arm, at once
+                type_at_once((5, 6, 1), value)  # drive, steer and the arm, at once
                 time.sleep(0.3)
                 lost += shown() != machine()
             assert lost > 0, "the page lost no change on the way: nothing to put back"

@@ -1,15 +1,16 @@
 """A trainer's session through a real page (issue 19): a `train` console in Chromium, a scripted
 trainee (console/training/trainee.py) that reads the page's moves and numbers as a person does
-and works the Remote's sliders; the Training folder starts the next attempt with guidance off and
-a shorter time limit; each attempt ends at its limit with a report and a recording, and
-training-summary compares them.
+and works the Remote's sliders (drive and steer for the tracks); the Training folder then starts
+the next attempt with guidance off and a shorter time limit, in which the trainee, with nothing to
+read, does not move; each attempt has its report and recording, and training-summary compares
+them.
 
-What it does not assert, because it does not hold here yet: that the scripted trainee completes
-the change. Driving the same policy in-process on the console's own guidance it completes the easy
-scenario on some runs (locked, 30-42 s) and not on others; through the page it is lost to the
-turret camera on most runs: its levers reach the machine through sliders that cannot move
-together and a few tenths of a second late, and the console's measured attachment jumps while the
-arm moves fast (the closing note of issue 19 has the runs and the causes).
+What it does not assert, because it does not hold here yet: that the guided attempt completes.
+Through the page the scripted trainee docks on some runs (2 of 7 on the day of writing, in 27 and
+38 s, every stage gone through) and not on others: the stage machine steps back from the aligning
+stages when the hooked attachment is re-planned, and a trainee stopped for a screenshot or a lost
+tag is left with the arm half-way and the reference tag out of view (the closing note of issue 19
+has the runs). When it completes, every stage must have been gone through and timed.
 
 Screenshots: each stage the guided attempt reaches, and the unguided page."""
 
@@ -28,16 +29,17 @@ from viser_browser import CHROMIUM, CHROMIUM_FLAGS, SCREENSHOT_DIR
 from waiting import wait_for
 
 from console.config import load_robot
-from console.training.machine import Function, load_machine_config
-from console.training.trainee import ScriptedTrainee, read_base_offsets, read_moves
-from console.view.lever_controls import KEYS
+from console.training.machine import load_machine_config
+from console.training.trainee import ScriptedTrainee, read_moves
+from console.view.lever_controls import KEYS, page_positions
 
 # The docking scenario starts the base short of the change area: from the easy scenario's 4.5 m the
-# trainee's drive, read off the page's numbers a few tenths of a second late and through two
-# sliders that cannot move together, swings the attachment out of the turret camera's view often
-# enough to make the test a lottery (the closing note of issue 19 has the measurements).
+# trainee's drive, read off the page's numbers a few tenths of a second late and through sliders
+# that go one at a time, can swing the attachment out of the turret camera's view (the trainee
+# then backs up until it is seen again, which costs this test time, not its outcome).
 SCENARIO = "docking"
-GUIDED_LIMIT_S = 25.0  # the guided attempt's time limit
+# the guided attempt's time limit: a run that docks does so in 25-40 s here
+GUIDED_LIMIT_S = 40.0
 UNGUIDED_LIMIT_S = 12  # the unguided one's, set on the page
 STAGE = re.compile(r"▶ (initialization|preparation|range alignment|angle alignment)")
 DONE_TEXT = ("attachment change complete", "docked and locked")
@@ -64,7 +66,7 @@ def _stage(text: str) -> str:
 # latest message: a second control changed within 50 ms of another loses the first's change
 # (viser/client/src/WebsocketUtils.ts, makeThrottledMessageSender). A person works one lever at a
 # time; the trainee waits this long between two.
-BETWEEN_CONTROLS_S = 0.08
+BETWEEN_CONTROLS_S = 0.07
 
 
 class PageRemote:
@@ -76,47 +78,74 @@ class PageRemote:
         self.history: list = []  # (lever, percent) as set
 
     def set_all(self, levers) -> None:
-        """Every lever to the trainee's value (5 % steps). The tracks' two sliders cannot move
-        at once: a change under 10 points is let be (each change turns the base a little while
-        one track has it and the other not), and they take turns going first."""
-        tracks = [Function.TRACK_LEFT, Function.TRACK_RIGHT]
-        self.flip = not getattr(self, "flip", False)
-        order = [f for f in SLIDER_ORDER if f not in tracks] + (
-            tracks[::-1] if self.flip else tracks
+        """Every lever to the trainee's value (5 % steps); its two tracks' as the page's drive
+        and steer (console.training.levers.Steering). The page's changes go one at a time
+        (BETWEEN_CONTROLS_S apart), so, as a person does, it stops a lever first, then moves the
+        one furthest from where it should be, and lets a change under 10 points be."""
+        page = page_positions(levers)
+        wanted = {lever: int(round(page.get(lever, 0.0) * 20)) * 5 for lever in SLIDER_ORDER}
+        changes = [
+            lever
+            for lever, percent in wanted.items()
+            if percent != self.values[lever]
+            and (
+                percent == 0
+                or abs(percent - self.values[lever]) >= 10
+                or percent * self.values[lever] <= 0
+            )
+        ]
+        changes.sort(
+            key=lambda lever: (wanted[lever] != 0, -abs(wanted[lever] - self.values[lever]))
         )
-        for function in order:
-            percent = int(round(levers.get(function, 0.0) * 20)) * 5
-            small = abs(percent - self.values[function]) < 10
-            if function in tracks and small and percent != 0:
-                continue
-            self.set(function, percent)
+        for lever in changes:
+            self.set(lever, wanted[lever])
 
-    def set(self, function, percent: int) -> None:
-        if self.values[function] == percent:
+    def set(self, lever, percent: int) -> None:
+        """One slider's box typed in (the native setter and an input event, as React sees typing:
+        what Playwright's fill does, without its round trips)."""
+        if self.values[lever] == percent:
             return
-        index = SLIDER_ORDER.index(function)
-        thumb = self.page.locator("[role=slider]").nth(index)
-        box = thumb.locator(
-            "xpath=ancestor::div[contains(@class,'mantine-Flex-root')][1]//input[contains(@class,'mantine-NumberInput-input')]"
+        self.page.evaluate(
+            """([index, value]) => {
+                const thumb = document.querySelectorAll('[role=slider]')[index];
+                const box = thumb.closest('.mantine-Flex-root')
+                    .querySelector('input.mantine-NumberInput-input');
+                const set = Object.getOwnPropertyDescriptor(
+                    HTMLInputElement.prototype, 'value').set;
+                set.call(box, String(value));
+                box.dispatchEvent(new Event('input', {bubbles: true}));
+            }""",
+            [SLIDER_ORDER.index(lever), percent],
         )
-        box.fill(str(percent))
-        box.press("Enter")
-        self.values[function] = percent
-        self.history.append((function, percent))
+        self.values[lever] = percent
+        self.history.append((lever, percent))
         time.sleep(BETWEEN_CONTROLS_S)
 
 
 def _drive(page, remote: PageRemote, trainee: ScriptedTrainee, controls, until, shots=None):
     """Read the page, work the levers, until ``until()``; a screenshot at each new stage."""
     seen = set()
+    started, last_note, loops = time.monotonic(), -1.0, 0
     while not until():
         text = page.inner_text("body")
         stage = _stage(text)
+        at_s, loops = time.monotonic() - started, loops + 1
+        if at_s - last_note >= 1.0 or stage not in seen:  # what it read, for a failure's message
+            line = next((ln for ln in text.splitlines() if "Base forward" in ln or "{W}" in ln), "")
+            line += " " + next((ln for ln in text.splitlines() if "not in view" in ln), "")
+            line += " " + next((ln for ln in text.splitlines() if "lock " in ln), "")
+            read = "; ".join(f"{m.axis} {m.signed:+.3f}" for m in read_moves(text, controls))
+            print(f"{at_s:5.1f} s #{loops} {stage or '-'}: {read} | {line[:160]}", flush=True)
+            last_note = at_s
         if shots is not None and stage and stage not in seen:
+            # a screenshot takes the page a second or more in software WebGL: the levers are
+            # stopped for it (a trainee looking away stops the machine), then taken up again
             seen.add(stage)
+            remote.set_all({})
+            time.sleep(0.5)  # the stop goes out before the screenshot holds the page up
             shots[stage] = page.screenshot()
         moves = read_moves(text, controls)
-        levers = trainee.levers(stage, moves, time.monotonic(), read_base_offsets(text))
+        levers = trainee.levers(stage, moves, time.monotonic(), "lock pin refused" in text)
         remote.set_all(levers)
         time.sleep(0.05)
     for function in SLIDER_ORDER:
@@ -190,6 +219,12 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
             assert guided["outcome"] in ("completed", "timed out"), guided
             assert guided["duration_s"] <= GUIDED_LIMIT_S + 2.0, guided
             assert "initialization" in seen or "preparation" in seen
+            if guided["outcome"] == "completed":  # every stage was gone through, and timed
+                stages = ("initialization", "preparation", "range alignment", "angle alignment")
+                assert guided["reached"] == "done", guided
+                assert all(guided["stage_times_s"][stage] > 0.0 for stage in stages), guided
+                assert set(stages) <= seen, seen
+                shots["done"] = page.screenshot()
             assert sum(1 for axes in readings if axes) >= 5  # the moves were there to read
             moved = {f for f, v in remote.history if v}
             assert moved, "the trainee worked the levers through the page"

@@ -7,7 +7,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from console.core.transforms import inverse_transform, matrix_rpy, rpy_matrix
+from console.core.transforms import (
+    inverse_transform,
+    matrix_rpy,
+    rotation_exp,
+    rotation_log,
+    rpy_matrix,
+)
 
 ANGLE = st.floats(-math.pi, math.pi)
 
@@ -60,3 +66,17 @@ def test_matrix_rpy_at_the_gimbal_lock():
     for pitch in (math.pi / 2, -math.pi / 2):
         rotation = rpy_matrix(0.3, pitch, -0.7)
         np.testing.assert_allclose(rpy_matrix(*matrix_rpy(rotation)), rotation, atol=1e-9)
+
+
+def test_rotation_log_undoes_rotation_exp_from_no_turn_to_half_a_turn():
+    """The tracker's velocity (console.core.tracking) lives in rotation vectors: exp(log R) = R for
+    turns from a hair's breadth to half a turn, and log gives the turn's axis times its angle."""
+    rng = np.random.default_rng(0)
+    for angle in [0.0, 1e-10, 1e-5, 0.3, 1.0, 2.0, 3.0, math.pi - 1e-7, math.pi]:
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        r = rotation_exp(axis * angle)
+        np.testing.assert_allclose(r, Rotation.from_rotvec(axis * angle).as_matrix(), atol=1e-12)
+        assert np.allclose(rotation_exp(rotation_log(r)), r, atol=1e-6), angle
+        if 1e-5 <= angle < 3.1:
+            assert np.allclose(rotation_log(r), axis * angle, atol=1e-9)

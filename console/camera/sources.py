@@ -39,6 +39,13 @@ class CameraFrame:
     index: int  # 0, 1, 2, ... per source
     # the compressed image as it came, where it came compressed (a recording)
     jpeg: bytes | None = None
+    # when it was taken (the same clock), where the source knows it (the simulated robot's
+    # camera); else it is taken to be when it arrived
+    captured_s: float | None = None
+
+    @property
+    def taken_s(self) -> float:
+        return self.received_s if self.captured_s is None else self.captured_s
 
     @functools.cached_property
     def image(self) -> np.ndarray:
@@ -147,9 +154,11 @@ class ThreadedSource:
             state, reason = SourceState.FAILED, f"no frame within {FIRST_FRAME_S:.0f} s of opening"
         return SourceHealth(self.name, state, self._frames, age, reason)
 
-    def _publish(self, image: np.ndarray | None, jpeg: bytes | None = None) -> None:
+    def _publish(
+        self, image: np.ndarray | None, jpeg: bytes | None = None, captured_s: float | None = None
+    ) -> None:
         with self._lock:
-            self._latest = CameraFrame(image, self._clock(), self._frames, jpeg)
+            self._latest = CameraFrame(image, self._clock(), self._frames, jpeg, captured_s)
             self._frames += 1
             self._state, self._reason = SourceState.STREAMING, None
 

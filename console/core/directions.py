@@ -135,6 +135,43 @@ def joint4_turn_to_tee_rad(
     return math.remainder(angle, math.tau)
 
 
+def joint4_path_miss_m(
+    robot: RobotModel, joints_rad: np.ndarray, T_base_tee: np.ndarray
+) -> np.ndarray:
+    """How far {T}'s origin lies off the circle that {W}'s origin draws as theta4 turns: (radial,
+    axial) in metres, seen from joint 4 ({T} farther from joint 4's axis than {W}, and along it).
+    Range alignment turns joint 4 only: with this not zero, {W} passes {T} by its length."""
+    frames = forward_kinematics(robot.arm, np.asarray(joints_rad, float))
+    T_4_base = np.linalg.inv(frames[FRAME_NAMES.index("4")])
+    p_4_tee = (T_4_base @ T_base_tee)[:3, 3]
+    p_4_hitch = (T_4_base @ frames[FRAME_NAMES.index("W")])[:3, 3]
+    return np.array(
+        [
+            math.hypot(p_4_tee[0], p_4_tee[1]) - math.hypot(p_4_hitch[0], p_4_hitch[1]),
+            p_4_tee[2] - p_4_hitch[2],
+        ]
+    )
+
+
+def joint4_path_fix_rad(
+    robot: RobotModel, joints_rad: np.ndarray, T_hitch_tee: np.ndarray, step_rad: float = 1e-5
+) -> tuple[np.ndarray, np.ndarray]:
+    """The least turns of theta1..theta3 (radians) that put {T} on {W}'s circle about joint 4
+    (:func:`joint4_path_miss_m` to zero, to first order: the Jacobian's pseudo-inverse), and per
+    joint how far its turn moves the miss (metres per radian). The slew takes the miss along
+    joint 4's axis (the arm plane off {T}), the boom and the arm the radial one."""
+    joints = np.asarray(joints_rad, float)
+    frames = forward_kinematics(robot.arm, joints)
+    T_base_tee = frames[FRAME_NAMES.index("W")] @ T_hitch_tee  # {T} stays put as the arm moves
+    miss = joint4_path_miss_m(robot, joints, T_base_tee)
+    jacobian = np.empty((2, 3))
+    for j in range(3):
+        turned = joints.copy()
+        turned[j] += step_rad
+        jacobian[:, j] = (joint4_path_miss_m(robot, turned, T_base_tee) - miss) / step_rad
+    return -np.linalg.pinv(jacobian) @ miss, np.linalg.norm(jacobian, axis=0)
+
+
 def stage_moves(
     stage: Stage, m: Measures, words: dict[str, ControlWords], tolerances: Tolerances
 ) -> tuple[Move, ...]:
@@ -167,6 +204,17 @@ def stage_moves(
         return tuple(pending + done + rest)
     elif stage == "range alignment":
         goal = [move("theta4", m.joint4_to_tee_rad, Unit.RADIAN, m.joint4_dock_rad, words, near)]
+        # joint 4 alone cannot bring {W} onto {T} when its path misses {T} (preparation's
+        # spheres, within their tolerance, can leave it several centimetres off): then the turns
+        # of the slew, boom or arm that put {T} on the path, each judged by the half of the
+        # docking tolerance its share of the miss may take
+        if m.joint4_path_miss_m > 0.5 * tol.dock_m:
+            for name, fix, per_rad in zip(JOINT_NAMES, m.path_fix_rad, m.path_fix_m_per_rad):
+                fixing = move(
+                    name, fix, Unit.RADIAN, 0.5 * tol.dock_m / max(per_rad, 1e-3), words, near
+                )
+                if fixing.closeness is not Closeness.ON_TARGET:
+                    goal.append(fixing)
         rest = []
     elif stage == "angle alignment":
         goal = [move("theta4", m.angle_left_rad, Unit.RADIAN, tol.aligned_rad, words, near)]

@@ -18,7 +18,14 @@ from enum import StrEnum
 
 import numpy as np
 
-from console.core.directions import Move, joint4_turn_to_tee_rad, joint_tolerances_rad, stage_moves
+from console.core.directions import (
+    Move,
+    joint4_path_fix_rad,
+    joint4_path_miss_m,
+    joint4_turn_to_tee_rad,
+    joint_tolerances_rad,
+    stage_moves,
+)
 from console.core.docking import DockingPlan
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import RobotModel
@@ -104,6 +111,11 @@ class Measures:
     # the docking tolerance
     joint4_to_tee_rad: float = 0.0
     joint4_dock_rad: float = math.inf
+    # how far {W}'s path about joint 4 passes {T} (directions.joint4_path_miss_m), and the turns
+    # of theta1..theta3 that close it with how far each moves it (m/rad)
+    joint4_path_miss_m: float = 0.0
+    path_fix_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    path_fix_m_per_rad: tuple[float, float, float] = (math.inf,) * 3
 
 
 @dataclass(frozen=True)
@@ -142,6 +154,7 @@ def measure(
     )
     T_hitch_tee = s.T_hitch_tee
     base = s.base_target
+    fix_rad, fix_m_per_rad = joint4_path_fix_rad(robot, s.joints_rad, T_hitch_tee)
     hitch_radius_m = float(
         np.linalg.norm(frames[FRAME_NAMES.index("W"), :3, 3] - frames[four, :3, 3])
     )
@@ -161,6 +174,15 @@ def measure(
         ),
         joint4_to_tee_rad=joint4_turn_to_tee_rad(robot, s.joints_rad, T_hitch_tee),
         joint4_dock_rad=tolerances.dock_m / max(hitch_radius_m, 1e-3),
+        joint4_path_miss_m=float(
+            np.linalg.norm(
+                joint4_path_miss_m(
+                    robot, s.joints_rad, frames[FRAME_NAMES.index("W")] @ T_hitch_tee
+                )
+            )
+        ),
+        path_fix_rad=tuple(float(v) for v in fix_rad),
+        path_fix_m_per_rad=tuple(float(v) for v in fix_m_per_rad),
     )
 
 

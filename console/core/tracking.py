@@ -24,6 +24,7 @@ from console.core.compensation import (
     tee_in_hitch,
 )
 from console.core.model import Attachment, RobotModel, TagPlate
+from console.core.transforms import rotation_exp, rotation_log
 
 REFERENCE = "reference"  # the part name of {R}
 
@@ -44,6 +45,9 @@ class TrackingSettings:
     lost_after_s: float  # no good pose for this long: lost
     max_speed_m_s: float = 0.5  # how fast the tracked {T} may truly move (the robot driving)
     max_turn_rad_s: float = 0.35
+    # weight of each new pose's surprise in the track's velocity (an alpha-beta filter); 0: no
+    # velocity, a steady motion is then followed a lag behind
+    velocity_smoothing: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -295,13 +299,17 @@ class TeeTracker:
         lost_after_s: float,
         max_speed_m_s: float = 0.0,
         max_turn_rad_s: float = 0.0,
+        velocity_smoothing: float = 0.0,
     ) -> None:
         self._jump_m, self._jump_rad = jump_m, jump_rad
         # how fast the tracked frame may truly move (the robot driving): a sighting dt later may be
         # this much further
         self._speed, self._turn = max_speed_m_s, max_turn_rad_s
         self._confirm, self._alpha, self._lost_after = confirm_frames, smoothing, lost_after_s
+        self._beta = velocity_smoothing
         self._pose: np.ndarray | None = None
+        # the track's velocity in the fixed frame: m/s, and rad/s as a rotation vector
+        self._velocity, self._spin = np.zeros(3), np.zeros(3)
         self._attachment: str | None = None
         self._last_good_s: float | None = None
         self._pending: list[tuple[float, str, list[np.ndarray]]] = []  # sightings waiting to agree
@@ -319,6 +327,7 @@ class TeeTracker:
             lost_after_s=settings.lost_after_s,
             max_speed_m_s=settings.max_speed_m_s,
             max_turn_rad_s=settings.max_turn_rad_s,
+            velocity_smoothing=settings.velocity_smoothing,
         )
 
     def _near(self, a: np.ndarray, b: np.ndarray, dt_s: float = 0.0) -> bool:
@@ -334,11 +343,13 @@ class TeeTracker:
         if seen is not None and seen.T_base_tee:
             candidates = list(seen.T_base_tee)
             if self._pose is not None and seen.attachment == self._attachment:
+                dt = now_s - self._last_good_s
+                predicted = self._predicted(dt)
                 nearest = min(
-                    candidates, key=lambda c: float(np.linalg.norm(c[:3, 3] - self._pose[:3, 3]))
+                    candidates, key=lambda c: float(np.linalg.norm(c[:3, 3] - predicted[:3, 3]))
                 )
-                if self._near(nearest, self._pose, now_s - self._last_good_s):
-                    self._blend(nearest)
+                if self._near(nearest, predicted, dt):
+                    self._blend(predicted, nearest, dt)
                     self._pending.clear()
                     self._last_good_s = now_s
                     return self.current(now_s)
@@ -369,15 +380,31 @@ class TeeTracker:
             # several ways through agree: the primary's way first (IPPE's best solutions), else
             # the first left
             self._pose, self._attachment = followed[0].copy(), attachment
+            self._velocity, self._spin = np.zeros(3), np.zeros(3)
             self._pending, self._hypotheses = [], []
             self._last_good_s = now_s
 
-    def _blend(self, measured: np.ndarray) -> None:
-        a = self._alpha
+    def _predicted(self, dt_s: float) -> np.ndarray:
+        """The track carried ``dt_s`` on at its velocity."""
+        pose = self._pose.copy()
+        pose[:3, 3] += self._velocity * dt_s
+        pose[:3, :3] = rotation_exp(self._spin * dt_s) @ pose[:3, :3]
+        return pose
+
+    def _blend(self, predicted: np.ndarray, measured: np.ndarray, dt_s: float) -> None:
+        """An alpha-beta filter on SE(3): the prediction moved by ``smoothing`` of the surprise,
+        the velocity by ``velocity_smoothing`` of it per second (a steady motion is then
+        followed without the lag a plain running average keeps)."""
+        a, b = self._alpha, self._beta
+        surprise = measured[:3, 3] - predicted[:3, 3]
+        turn = rotation_log(measured[:3, :3] @ predicted[:3, :3].T)
         pose = np.eye(4)
-        pose[:3, 3] = (1 - a) * self._pose[:3, 3] + a * measured[:3, 3]
-        pose[:3, :3] = _project_to_rotation((1 - a) * self._pose[:3, :3] + a * measured[:3, :3])
+        pose[:3, 3] = predicted[:3, 3] + a * surprise
+        pose[:3, :3] = _project_to_rotation(rotation_exp(a * turn) @ predicted[:3, :3])
         self._pose = pose
+        if b > 0.0 and dt_s > 1e-3:
+            self._velocity = self._velocity + b * surprise / dt_s
+            self._spin = self._spin + b * turn / dt_s
 
     def current(self, now_s: float) -> TrackedPose:
         if self._last_good_s is None:

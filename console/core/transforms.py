@@ -45,3 +45,29 @@ def inverse_transform(T_a_b: np.ndarray) -> np.ndarray:
     T_b_a[:3, :3] = T_a_b[:3, :3].T
     T_b_a[:3, 3] = -T_a_b[:3, :3].T @ T_a_b[:3, 3]
     return T_b_a
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """[w]x: the matrix of the cross product with w."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def rotation_exp(w: np.ndarray) -> np.ndarray:
+    """The rotation by |w| radians about w (Rodrigues' formula; Modern Robotics eq. 3.51)."""
+    angle = float(np.linalg.norm(w))
+    if angle < 1e-12:
+        return np.eye(3) + skew(w)
+    k = skew(np.asarray(w, float) / angle)
+    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
+
+
+def rotation_log(r: np.ndarray) -> np.ndarray:
+    """The rotation vector of a rotation matrix: axis times angle (Modern Robotics 3.2.3.3)."""
+    angle = math.acos(max(-1.0, min(1.0, (float(np.trace(r)) - 1.0) / 2.0)))
+    if angle < 1e-9:
+        return np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2.0
+    if math.pi - angle < 1e-6:  # half a turn: R + I is 2 axis axis^T, its largest column
+        column = (r + np.eye(3))[:, int(np.argmax(np.diag(r)))]
+        return angle * column / np.linalg.norm(column)
+    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    return angle * w / (2.0 * math.sin(angle))

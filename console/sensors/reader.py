@@ -13,6 +13,7 @@ published as immutable snapshots that any thread may take at any time.
 
 from __future__ import annotations
 
+import bisect
 import collections
 import logging
 import select
@@ -37,6 +38,9 @@ REBASE_FRAMES = 50
 READ_BLOCK_BYTES = 65536  # at most per read: far more than a 100 Hz link delivers in a tick
 # arrivals kept for arrivals_after: well over the readings of one slow tick at 100 Hz
 PUBLISHED_KEPT = 64
+# the readings kept for reading_at: the camera's latency at most (a frame is worked out with the
+# joints of its moment), 3 s of the link at 100 Hz
+HISTORY_KEPT = 300
 
 
 class PortError(ValueError):
@@ -129,6 +133,9 @@ class SerialReader:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._latest: tuple[JointState, float] | None = None
+        self._history: collections.deque[tuple[float, JointState]] = collections.deque(
+            maxlen=HISTORY_KEPT
+        )
         self._arrivals: collections.deque[float] = collections.deque()
         self._state: LinkState = LinkState.CONNECTING
         self._reason: str | None = None
@@ -169,6 +176,21 @@ class SerialReader:
                 return None
             joints, received = self._latest
         return SensorReading(joints, received, self._clock() - received)
+
+    def reading_at(self, time_s: float) -> SensorReading | None:
+        with self._lock:
+            history = list(self._history)
+        if not history:
+            return None
+        times = [at for at, _ in history]
+        i = bisect.bisect_left(times, time_s)
+        # the nearer of the readings either side of time_s
+        near = min(
+            (j for j in (i - 1, i) if 0 <= j < len(history)),
+            key=lambda j: abs(times[j] - time_s),
+        )
+        received, joints = history[near]
+        return SensorReading(joints, received, time_s - received)
 
     def wait_for_reading(self, after: int, timeout_s: float) -> int:
         """Block until more than ``after`` readings have been published, or ``timeout_s`` passes.
@@ -305,6 +327,7 @@ class SerialReader:
                 self._counters = replace(self._parser.counters)
                 if latest is not None:
                     self._latest = (latest, now)
+                    self._history.append((now, latest))
                     self._published += 1
                     self._published_at.append((self._published, now))
                     self._new_reading.notify_all()

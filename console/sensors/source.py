@@ -58,6 +58,12 @@ class SensorSource(Protocol):
     def latest(self) -> SensorReading | None:
         """The newest reading, aged to now; None before the first."""
 
+    def reading_at(self, time_s: float) -> SensorReading | None:
+        """The reading that arrived nearest ``time_s`` (the source's clock) among the last few
+        seconds' (a camera image is worked out with the joints of its moment, not of later),
+        its ``age_s`` then ``time_s`` less its arrival (negative: it came after); None before
+        the first."""
+
     def health(self) -> LinkHealth: ...
 
     def wait_for_reading(self, after: int, timeout_s: float) -> int:

@@ -135,6 +135,9 @@ def robot_process(
             due += period
             with lock:
                 scene = shared["scene"]
+            # the moment of the state it shows: its sensor frame goes out then too (one clock,
+            # time.monotonic, in both processes)
+            taken_s = time.monotonic()
             if scene is not None:
                 joints, T_world_base, T_world_tee = scene
                 T_world_camera = T_world_base @ link_frames(robot.arm, joints)[camera_index]
@@ -143,7 +146,7 @@ def robot_process(
                 ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
                 if ok:
                     try:
-                        send(("image", time.monotonic(), jpeg.tobytes()))
+                        send(("image", taken_s, jpeg.tobytes()))
                     except (BrokenPipeError, OSError):
                         stop.set()
                         return
@@ -261,14 +264,14 @@ class SimulatedCamera(ThreadedSource):
             try:
                 if not self._images.poll(0.2):
                     continue
-                kind, _at_s, payload = self._images.recv()
+                kind, at_s, payload = self._images.recv()
             except (EOFError, OSError):
                 self._set_state(SourceState.FAILED, "the simulated robot stopped")
                 return
             if kind == "image":
                 if self._frames == 0:
                     self._set_state(SourceState.STREAMING)  # said once, in the log
-                self._publish(None, payload)
+                self._publish(None, payload, captured_s=at_s)  # the state it shows
             elif kind == "status":
                 self._on_status(payload)
 

@@ -66,7 +66,6 @@ class TraineeStyle:
     park_m: float = 0.025  # closer than this the base turns to its heading, not to the place
     aim_rad: float = math.radians(3.0)  # facing the place within this, it drives
     park_yaw_rad: float = math.radians(1.0)
-    fine_park_m: float = 0.012  # in preparation, from the numbers line
     arm_most: float = 0.35  # its fastest arm lever
     turn_within_m: float = 0.8  # farther than this, a bearing under steer_within is driven through
     steer_within_rad: float = math.radians(20.0)
@@ -99,22 +98,6 @@ def read_moves(text: str, controls: Mapping[str, ControlWords]) -> tuple[ReadMov
         value = float(number) * (1e-3 if unit == "mm" else math.pi / 180.0)
         seen.setdefault(axis, ReadMove(axis, sign * value, ON_TARGET_MARK in tail))
     return tuple(seen.values())
-
-
-BASE_LINE = re.compile(
-    r"Base\W+forward (-?\d+(?:\.\d+)?) mm, sideways (-?\d+(?:\.\d+)?) mm, yaw (-?\d+(?:\.\d+)?) ?°"
-)
-
-
-def read_base_offsets(text: str) -> tuple[float, float, float] | None:
-    """The panel's numbers line for the base ("Base forward -76 mm, sideways 3 mm, yaw 0.4 °"),
-    signed as SPEC 2.1 (the parking place seen from the base), in metres and radians; None
-    where it reads N/A or is not there."""
-    match = BASE_LINE.search(text)
-    if match is None:
-        return None
-    forward_mm, sideways_mm, yaw_deg = (float(v) for v in match.groups())
-    return forward_mm / 1000.0, sideways_mm / 1000.0, math.radians(yaw_deg)
 
 
 def _proportional(signed: float, full_at: float, least: float) -> float:
@@ -208,9 +191,10 @@ class ScriptedTrainee:
     much ("keep turning joint 4 until the quick-hitch closes").
 
     The preparation stage ends as the spheres come within their tolerance, a few centimetres,
-    which can leave {W} passing {T} too far for the hook: like a person finishing the move
-    under way, it completes the last corrections it read (the joints other than the fore arm)
-    in the first moments of range alignment.
+    which can leave {W}'s path passing {T} too far for the hook: range alignment then shows the
+    slew, boom or arm correction with the fore arm's turn, and it works those as any move. The
+    numbers lost in preparation (the arm coming down turns a tag from the camera), it finishes
+    the corrections it last read.
 
     It knows its machine (assets/training.toml): each joint's speed at full lever
     (``joint_speeds_rad_s``, by lever), the tracks' and the lock pin's travel time. ``feather``: its
@@ -236,11 +220,10 @@ class ScriptedTrainee:
         # the blind part of angle alignment: (phase, until s, sign of the turn, tries left)
         self._blind: tuple[str, float, float, int] | None = None
         self._last_turn: tuple[float, float] | None = None  # (signed rad, at s) last read
-        self._stage: str | None = None
         self._driving: tuple[float, float] = (0.0, 0.0)  # (forward m, at s) as last read
         self._base_history: list[dict[str, ReadMove]] = []
         self._prepared: tuple[tuple[ReadMove, ...], float] | None = None  # last preparation read
-        self._finishing: dict[Function, tuple[float, float]] = {}  # lever, until s
+        self._turn_readings: list[tuple[float, float]] = []  # angle alignment's (signed, at s)
 
     def _feather(self, signed: float) -> float:
         return self.feather * (0.5 if abs(signed) <= self.slow_rad else 1.0)
@@ -250,25 +233,28 @@ class ScriptedTrainee:
         stage: str,
         moves: Sequence[ReadMove],
         now_s: float,
-        base: tuple[float, float, float] | None = None,
+        lock_refused: bool = False,
     ) -> dict[Function, float]:
         """The levers for the page as it is at ``now_s`` (seconds, any monotonic clock):
-        ``stage`` its stage's name, ``moves`` what it reads (:func:`read_moves`), ``base`` the
-        base's offsets from the numbers line (:func:`read_base_offsets`): in preparation it
-        still parks the base finely by them (the stage takes a base within a few centimetres,
-        and the joints' targets are planned for the parking place itself)."""
+        ``stage`` its stage's name, ``moves`` what it reads (:func:`read_moves`),
+        ``lock_refused`` whether the page says the lock pin was refused. Once the base is parked
+        it is left there: what its parking leaves off {T}, range alignment's slew, boom or arm
+        correction takes (console.core.directions)."""
         by_axis = {move.axis: move for move in moves}
         if stage == "preparation" and moves:
             self._prepared = (tuple(moves), now_s)
-        if stage != self._stage:
-            if self._stage == "preparation" and stage == "range alignment":
-                self._finish_preparation()
-            self._stage = stage
         if stage == "range alignment":
             levers = self._range_levers(moves, by_axis, now_s)
             return levers
         if stage == "done":
-            return trainee_levers((), self.style, lock=True)
+            # the console says aligned; the pin refused (the turn went on a little past): open
+            # it, turn back a little, close again, as in the blind part of angle alignment
+            if self._blind is None and (not lock_refused or self._last_turn is None):
+                return trainee_levers((), self.style, lock=True)
+            if self._blind is None:
+                sign = math.copysign(1.0, self._last_turn[0])
+                self._blind = ("close", now_s, sign, self.tries)
+            return self._blind_levers(now_s)
         if stage == "initialization":
             moves = self._steady_base(moves)
             if moves:
@@ -278,16 +264,17 @@ class ScriptedTrainee:
                 return self._drive_blind(now_s)
         if stage != "angle alignment":
             self._last_turn = self._blind = None
+            self._turn_readings.clear()
             # the arm at most at arm_most: the camera's image is some tenths of a second older
             # than the joints it is worked out with, so a fast arm moves the measured attachment
             levers = trainee_levers(moves, self.style, most=self.style.arm_most)
-            if stage == "preparation" and base is not None:
-                fine = TraineeStyle(**{**self.style.__dict__, "park_m": self.style.fine_park_m})
-                levers.update(base_levers(*base, fine))
+            if stage == "preparation" and not moves:
+                levers.update(self._carry_on(now_s))
             return levers
         if "theta4" in by_axis and self._blind is None:
             turn = by_axis["theta4"]
             self._last_turn = (turn.signed, now_s)
+            self._turn_readings.append((turn.signed, now_s))
             return trainee_levers(
                 moves, self.style, lock=turn.on_target, most=self._feather(turn.signed)
             )
@@ -325,24 +312,21 @@ class ScriptedTrainee:
             steady.append(ReadMove(move.axis, values[len(values) // 2], move.on_target))
         return tuple(steady)
 
-    def _finish_preparation(self) -> None:
-        """The corrections under way as preparation ended: each joint but the fore arm carried on
-        at its lever for what it still had to go, as last read."""
-        self._finishing = {}
+    def _carry_on(self, now_s: float) -> dict[Function, float]:
+        """The numbers went in preparation (the arm, coming down, turns the quick-hitch's tag from
+        the camera or covers the attachment's): each joint's last correction carried on for
+        what it still had to go, as last read, as a person finishes the move under way."""
         if self._prepared is None:
-            return
+            return {}
         moves, at_s = self._prepared
+        levers = {}
         for move in moves:
             function = JOINT_LEVERS.get(move.axis)
-            if function is None or function is Function.FORE_ARM:
-                continue
-            lever = _joint_lever(ReadMove(move.axis, move.signed, False), self.style)
-            if lever == 0.0:
-                continue
-            self._finishing[function] = (
-                lever,
-                at_s + abs(move.signed) / abs(lever * self.speeds[function]),
-            )
+            lever = _joint_lever(move, self.style) if function is not None else 0.0
+            lever = max(-self.style.arm_most, min(self.style.arm_most, lever))
+            if lever and now_s < at_s + abs(move.signed) / abs(lever * self.speeds[function]):
+                levers[function] = lever
+        return levers
 
     def _range_levers(self, moves, by_axis, now_s: float) -> dict[Function, float]:
         if "theta4" in by_axis:
@@ -355,16 +339,28 @@ class ScriptedTrainee:
                 speed = self._feather(signed) * self.fore_arm_speed_rad_s
                 if speed * (now_s - at_s) < abs(signed) - self.style.fine_rad:
                     levers[Function.FORE_ARM] = math.copysign(self._feather(signed), signed)
-        for function, (lever, until_s) in self._finishing.items():
-            if now_s < until_s:
-                levers[function] = lever
         return levers
+
+    def _seen_rate(self, least_rad_s: float) -> float:
+        """How fast (rad/s) the angle left was seen closing over the last second of readings at
+        the slow lever (its last ``slow_rad``, the blind turn's lever too); ``least_rad_s``, the
+        fore arm's own speed at that lever, where too few readings tell."""
+        slow = [(v, t) for v, t in self._turn_readings if abs(v) <= self.slow_rad]
+        if len(slow) < 2:
+            return least_rad_s
+        last_v, last_t = slow[-1]
+        first_v, first_t = next(((v, t) for v, t in slow if t >= last_t - 1.0), slow[0])
+        if last_t - first_t < 0.3:
+            return least_rad_s
+        return max(least_rad_s, abs(first_v - last_v) / (last_t - first_t))
 
     def _blind_levers(self, now_s: float) -> dict[Function, float]:
         levers = dict.fromkeys(Function, 0.0)
         if self._blind is None:
             signed, at_s = self._last_turn
-            speed = self._feather(signed) * self.fore_arm_speed_rad_s
+            # the angle left closes at the rate it was seen closing at the same lever (the lifted
+            # attachment turns too: faster than the fore arm alone)
+            speed = self._seen_rate(0.5 * self.feather * self.fore_arm_speed_rad_s)
             rest_s = max(0.0, (abs(signed) - speed * (now_s - at_s)) / speed)
             self._blind = ("turn", now_s + rest_s, math.copysign(1.0, signed), self.tries)
         phase, until_s, sign, tries = self._blind

@@ -30,6 +30,10 @@ from console.training.report import (
 
 log = logging.getLogger(__name__)
 
+# how long an attempt runs on after the console says done, for the trainee to close the lock (the
+# pin's cylinder strokes in 1 s, assets/training.toml; a person takes a moment to reach the lever)
+LOCK_GRACE_S = 5.0
+
 
 @dataclass(frozen=True)
 class AttemptSettings:
@@ -120,6 +124,7 @@ class Trainer:
         self._collisions_at_start = 0
         self._ended: Outcome | None = None
         self._ended_s = 0.0
+        self._done_s: float | None = None  # when the console first said done
         self._report: Path | None = None
         self._recording = None
         self._first_change = 0  # the console's change count from which ticks are this attempt's
@@ -142,6 +147,7 @@ class Trainer:
             self.settings = settings
             self._started_s, self._started_wall = self._clock(), time.time()
             self._stage, self._times, self._ended, self._report = None, {}, None, None
+            self._done_s = None
             self._first_change = self._changes() + 1
             self._collisions_at_start = self.robot.status.collisions
             self._recording = self._recorder(settings, self.number)
@@ -171,7 +177,12 @@ class Trainer:
             self._stage = g.stage
             self._times = {str(s): float(g.stage_times_s.get(s, 0.0)) for s in TIMED_STAGES}
             if g.stage is Stage.DONE:
-                self._finish(Outcome.COMPLETED)
+                # the console says done once the axes are aligned; the change is made when the
+                # lock pin is in: the attempt runs on for that, LOCK_GRACE_S at most
+                now_s = self._clock()
+                self._done_s = now_s if self._done_s is None else self._done_s
+                if self.robot.status.locked or now_s - self._done_s >= LOCK_GRACE_S:
+                    self._finish(Outcome.COMPLETED)
             elif self._clock() - self._started_s >= self.settings.time_limit_s:
                 self._stop_levers()  # the attempt is over: the machine stops where it is
                 self._finish(Outcome.TIMED_OUT)

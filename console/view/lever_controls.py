@@ -1,7 +1,8 @@
 """The remote's levers on the operator's page in training: a "Remote" folder with a slider per
-function (-100 % full one way .. 100 % full the other, named as on the machine's remote) and
-"Stop all", and hotkeys through viser's command palette: two keys per function that move its
-lever a notch each way, and the space bar that stops everything, always in reach.
+function (-100 % full one way .. 100 % full the other, named as on the machine's remote; the
+tracks as drive and steer, console.training.levers.Steering) and "Stop all", and hotkeys through
+viser's command palette: two keys per lever that move it a notch each way, and the space bar
+that stops everything, always in reach.
 
 Only the operator's page has them (console/view/pages.py builds them with the role's other
 controls); every callback checks again, whoever sent it, that it comes from the operator.
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 
 import viser
 
-from console.training.levers import LeverBoard
+from console.training.levers import NOTCH, LeverBoard, Steering, drive_and_steer, tracks_for
 from console.training.machine import Function
 from console.view import viser_private
 
@@ -35,41 +36,61 @@ QUIET_S = 1.0
 
 @dataclass(frozen=True)
 class LeverKeys:
-    """A function's two hotkeys: one notch the way its sign grows, one the other way."""
+    """A lever's two hotkeys: one notch the way its sign grows, one the other way."""
 
     increasing: str
     decreasing: str
 
 
-# Laid out as two hands on a keyboard: the arm on the left hand's rows, slew and tracks on the
-# arrows and the right hand's, the lock on L.
-KEYS = {
+PageLever = Function | Steering  # a slider of the page's remote
+
+# Laid out as two hands on a keyboard: the arm on the left hand's rows, the slew on the arrows,
+# drive and steer under the right hand (I/K, J/L as the arrows), the lock on P (pin) and O.
+KEYS: dict[PageLever, LeverKeys] = {
     Function.BOOM: LeverKeys("Q", "A"),
     Function.ARM: LeverKeys("W", "S"),
     Function.FORE_ARM: LeverKeys("E", "D"),
     Function.TOOL: LeverKeys("R", "F"),
     Function.SLEW: LeverKeys("arrowleft", "arrowright"),
-    Function.TRACK_LEFT: LeverKeys("U", "J"),
-    Function.TRACK_RIGHT: LeverKeys("I", "K"),
-    Function.LOCK: LeverKeys("L", "O"),
+    Steering.DRIVE: LeverKeys("I", "K"),
+    Steering.STEER: LeverKeys("J", "L"),
+    Function.LOCK: LeverKeys("P", "O"),
+}
+# the guidance's axis whose words each page lever takes (assets/robot.toml [controls])
+AXES: dict[PageLever, str] = {
+    Function.SLEW: "theta1",
+    Function.BOOM: "theta2",
+    Function.ARM: "theta3",
+    Function.FORE_ARM: "theta4",
+    Function.TOOL: "theta5",
+    Steering.DRIVE: "forward",
+    Steering.STEER: "yaw",
 }
 
 
-def lever_labels(control_names: Mapping[str, str]) -> dict[Function, str]:
-    """Each lever's name on the page: the joints' as the robot's config calls them (the words
-    of the guidance), the tracks and the lock as on any remote."""
-    joints = {
-        Function.SLEW: "theta1",
-        Function.BOOM: "theta2",
-        Function.ARM: "theta3",
-        Function.FORE_ARM: "theta4",
-        Function.TOOL: "theta5",
+def lever_labels(control_names: Mapping[str, str]) -> dict[PageLever, str]:
+    """Each lever's name on the page: the joints' and the tracks' drive and steer as the robot's
+    config calls them (the words of the guidance: "boom", "drive", "turn"), the lock as on any
+    remote."""
+    labels: dict[PageLever, str] = {
+        lever: control_names.get(axis, axis) for lever, axis in AXES.items()
     }
-    labels = {f: control_names.get(axis, axis) for f, axis in joints.items()}
-    labels[Function.TRACK_LEFT] = "left track"
-    labels[Function.TRACK_RIGHT] = "right track"
     labels[Function.LOCK] = "hitch lock"
     return labels
+
+
+def page_positions(positions: Mapping[Function, float]) -> dict[PageLever, float]:
+    """The page's levers for the machine's: the joints' and the lock's as they are, the two
+    tracks' as a drive and a steer (given both)."""
+    page: dict[PageLever, float] = {
+        f: v for f, v in positions.items() if f not in (Function.TRACK_LEFT, Function.TRACK_RIGHT)
+    }
+    if Function.TRACK_LEFT in positions and Function.TRACK_RIGHT in positions:
+        drive, steer = drive_and_steer(
+            positions[Function.TRACK_LEFT], positions[Function.TRACK_RIGHT]
+        )
+        page[Steering.DRIVE], page[Steering.STEER] = drive, steer
+    return page
 
 
 @dataclass(frozen=True)
@@ -85,8 +106,8 @@ class Remote:
     """What the operator's page needs to build its remote (and, in training, the attempts')."""
 
     board: LeverBoard
-    labels: Mapping[Function, str]
-    words: Mapping[Function, tuple[str, str]]  # what -1 and +1 do: ("down", "up")
+    labels: Mapping[PageLever, str]
+    words: Mapping[PageLever, tuple[str, str]]  # what -1 and +1 do: ("down", "up")
     training: TrainingHooks | None = None
 
 
@@ -140,14 +161,11 @@ def remote_for(
     decreasing per axis); ``training``: the attempts' controls too."""
     names = {axis: getattr(words, "name", axis) for axis, words in controls.items()}
     labels = lever_labels(names)
-    joints = ("theta1", "theta2", "theta3", "theta4", "theta5")
-    functions = (Function.SLEW, Function.BOOM, Function.ARM, Function.FORE_ARM, Function.TOOL)
-    words = {
-        f: (controls[axis].decreasing, controls[axis].increasing)
-        for f, axis in zip(functions, joints)
+    words: dict[PageLever, tuple[str, str]] = {
+        lever: (controls[axis].decreasing, controls[axis].increasing)
+        for lever, axis in AXES.items()
         if axis in controls
     }
-    words[Function.TRACK_LEFT] = words[Function.TRACK_RIGHT] = ("back", "forward")
     words[Function.LOCK] = ("open", "close")
     return Remote(board, labels, words, training)
 
@@ -159,17 +177,17 @@ class LeverControls:
         self,
         gui: viser.GuiApi,
         board: LeverBoard,
-        labels: Mapping[Function, str],
-        words: Mapping[Function, tuple[str, str]],
+        labels: Mapping[PageLever, str],
+        words: Mapping[PageLever, tuple[str, str]],
         allowed: Callable[[int, str], bool],
         order: float,
     ) -> None:
-        """``words[f]``: what -1 and +1 do, in the operator's words (("down", "up"))."""
+        """``words[lever]``: what -1 and +1 do, in the operator's words (("down", "up"))."""
         self.board, self._allowed = board, allowed
-        self._touched_s: dict[Function, float] = {}  # when the page last moved each slider
+        self._touched_s: dict[PageLever, float] = {}  # when the page last moved each slider
         self._echoed_s = time.monotonic()
         self.folder = gui.add_folder("Remote", order=order)
-        self.sliders: dict[Function, viser.GuiSliderHandle] = {}
+        self.sliders: dict[PageLever, viser.GuiSliderHandle] = {}
         self.commands: list = []
         with self.folder:
             stop = gui.add_button(
@@ -177,11 +195,10 @@ class LeverControls:
                 color="red",
                 hint=f"Every lever to stop (key: {STOP_ALL_KEY})",
             )
-            for function in KEYS:
-                down, up = words.get(function, ("-", "+"))
-                keys = KEYS[function]
+            for lever, keys in KEYS.items():
+                down, up = words.get(lever, ("-", "+"))
                 slider = gui.add_slider(
-                    labels[function],
+                    labels[lever],
                     min=-100,
                     max=100,
                     step=5,
@@ -190,8 +207,8 @@ class LeverControls:
                     hint=f"% of full speed: {up} +, {down} − (keys {keys.increasing} / "
                     f"{keys.decreasing}: a notch each)",
                 )
-                self.sliders[function] = slider
-                self._on_slider(function, slider)
+                self.sliders[lever] = slider
+                self._on_slider(lever, slider)
         self.stop = stop
 
         @stop.on_click
@@ -207,25 +224,34 @@ class LeverControls:
         def _(event) -> None:
             self._stop_all(event.client_id)
 
-        for function, keys in KEYS.items():
+        for lever, keys in KEYS.items():
             for key, notches in ((keys.increasing, 1), (keys.decreasing, -1)):
-                self.commands.append(self._hotkey(gui, function, labels[function], key, notches))
+                self.commands.append(self._hotkey(gui, lever, labels[lever], key, notches))
 
     @property
     def handles(self) -> list:
         """What to remove when the page stops being the operator's."""
         return [self.folder, *self.commands]
 
-    def _on_slider(self, function: Function, slider: viser.GuiSliderHandle) -> None:
+    def _on_slider(self, lever: PageLever, slider: viser.GuiSliderHandle) -> None:
         @slider.on_update
         def _(event: viser.GuiEvent) -> None:
             if event.client_id is None or not self._allowed(event.client_id, "the remote"):
                 self.show(self.board.positions())  # put back: the page is not the operator's
                 return
-            self._touched_s[function] = time.monotonic()
-            self.board.set(function, float(slider.value) / 100.0)
+            self._touched_s[lever] = time.monotonic()
+            self._set(lever, float(slider.value) / 100.0)
 
-    def _hotkey(self, gui: viser.GuiApi, function: Function, label: str, key: str, notches: int):
+    def _set(self, lever: PageLever, value: float) -> None:
+        """One page lever to ``value``; drive and steer set both tracks together."""
+        if isinstance(lever, Function):
+            self.board.set(lever, value)
+            return
+        page = page_positions(self.board.positions())
+        page[lever] = max(-1.0, min(1.0, value))
+        self.board.set_tracks(*tracks_for(page[Steering.DRIVE], page[Steering.STEER]))
+
+    def _hotkey(self, gui: viser.GuiApi, lever: PageLever, label: str, key: str, notches: int):
         command = gui.add_command(
             f"{label} {'+' if notches > 0 else '−'}",
             description=f"The {label} lever a notch {'up' if notches > 0 else 'down'}",
@@ -235,7 +261,12 @@ class LeverControls:
         @command.on_trigger
         def _(event) -> None:
             if self._allowed(event.client_id, "the remote"):
-                self.show({function: self.board.nudge(function, notches)})
+                if isinstance(lever, Function):
+                    self.board.nudge(lever, notches)
+                else:
+                    now = page_positions(self.board.positions())[lever]
+                    self._set(lever, round((now + notches * NOTCH) / NOTCH) * NOTCH)
+                self.show(self.board.positions())
 
         return command
 
@@ -256,19 +287,19 @@ class LeverControls:
         if now_s - self._echoed_s < ECHO_EVERY_S:
             return
         self._echoed_s = now_s
-        positions = self.board.positions()
-        for function, slider in self.sliders.items():
-            if now_s - self._touched_s.get(function, -math.inf) < QUIET_S:
+        positions = page_positions(self.board.positions())
+        for lever, slider in self.sliders.items():
+            if now_s - self._touched_s.get(lever, -math.inf) < QUIET_S:
                 continue
-            percent = round(positions[function] * 100)
+            percent = round(positions[lever] * 100)
             if round(slider.value) != percent:
                 slider.value = percent
             else:
                 viser_private.resend_value(slider)
 
     def show(self, positions: Mapping[Function, float]) -> None:
-        """The sliders where the levers are (after a hotkey or a stop)."""
-        for function, value in positions.items():
-            slider = self.sliders.get(function)
+        """The sliders where the machine's levers are (after a hotkey or a stop)."""
+        for lever, value in page_positions(positions).items():
+            slider = self.sliders.get(lever)
             if slider is not None and round(slider.value) != round(value * 100):
                 slider.value = round(value * 100)
