@@ -486,6 +486,14 @@ def _build_parser() -> argparse.ArgumentParser:
         help="an attempt not done after S seconds is over, timed out; the page's Training "
         "folder sets the next ones' (default: %(default)s)",
     )
+    train.add_argument(
+        "--gamepad",
+        choices=("auto", "off"),
+        default="auto",
+        help="the station's game controller drives too where one is plugged in (python-evdev; "
+        "its layout: assets/training.toml [gamepad]); off: the page's remote only "
+        "(default: %(default)s)",
+    )
     _console_options(train)
     train.set_defaults(run=_run_train)
 
@@ -1329,6 +1337,7 @@ def _run_train(args: argparse.Namespace) -> int:
     from console.reports import default_report_dir
     from console.sensors.reader import SerialReader
     from console.training.attempt import RecordingTap
+    from console.training.gamepad import load_gamepad_config, open_gamepad
     from console.training.levers import LeverBoard
     from console.training.live import SimulatedRobot
     from console.training.scenarios import drawn_scenario, load_scenarios
@@ -1339,6 +1348,7 @@ def _run_train(args: argparse.Namespace) -> int:
     try:
         scenarios = load_scenarios(attachments=tuple(configs.attachments))
         intrinsics = load_intrinsics()
+        gamepad_config = load_gamepad_config() if args.gamepad == "auto" else None
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     if args.scenario == "drawn":
@@ -1369,6 +1379,9 @@ def _run_train(args: argparse.Namespace) -> int:
             raise UsageError(str(exc)) from None
         stack.callback(robot.stop)
         robot.follow(board)
+        gamepad = open_gamepad(board, gamepad_config) if gamepad_config is not None else None
+        if gamepad is not None:
+            stack.callback(gamepad.stop)
         reader = SerialReader(
             str(robot.link), configs.estimator, on_bytes=tap.on_bytes, on_reading=tap.on_reading
         ).start()
@@ -1398,7 +1411,7 @@ def _run_train(args: argparse.Namespace) -> int:
 
         def attach(app) -> None:
             console["app"] = app
-            app.view.training_status = lambda: _training_text(trainer)
+            app.view.training_status = lambda: _training_text(trainer, gamepad)
             trainer.start_attempt()
             stack.callback(trainer.stop)  # before the app stops: the last attempt's report
 
@@ -1432,9 +1445,12 @@ def _run_train(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _training_text(trainer) -> str | None:
+def _training_text(trainer, gamepad) -> str | None:
     status = trainer.status()
-    return None if status is None else status.text()
+    if status is None:
+        return None
+    controller = "" if gamepad is None else f"\n\n{gamepad.state}"
+    return status.text() + controller
 
 
 def _writable_folder(folder: Path) -> bool:

@@ -26,7 +26,9 @@ scripts/camera_accuracy.py (one tag ray-cast at BENCHMARK_CAMERA_DISTANCES_M,
 default 1,2,3,4 m, under four conditions: the console's pose errors and time
 per frame beside pupil-apriltags', the peer, on the same frames, one thread each). The
 "training_rendered_camera" row is scripts/render_benchmark.py: the training mode's camera
-(console/camera/rendered.py, OpenGL through EGL) per frame at 1280x720 and 960x540.
+(console/camera/rendered.py, OpenGL through EGL) per frame at 1280x720 and 960x540; the
+"training" row is one console run on train's simulated robot (its 100 Hz link and its rendered
+camera at 10 frames/s from a process on the other core) instead of the recording.
 
     .venv/bin/python scripts/benchmark.py
 """
@@ -212,6 +214,9 @@ def console_figures() -> dict:
     # (issue 18: SPEC 7's p99 with it on), as many runs as without it, pooled alike
     bridged_runs = [console_latency.run(foxglove=True) for _ in range(LATENCY_RUNS)]
     bridged = bridged_runs[0]
+    # on train's simulated robot: its 100 Hz link and its rendered camera's 10 frames/s from a
+    # process on the other core (issue 19: together they leave SPEC 7's figures met)
+    trained = console_latency.run(training=True)
     ours = runs[0]
     no_mesh = not any("Mesh" in t or "Glb" in t for run in runs for t in run["message_types"])
 
@@ -240,6 +245,15 @@ def console_figures() -> dict:
         "baseline_viser_window_client_p50_ms": windowed["received_ms"][0],
         "baseline_viser_window_client_p99_ms": windowed["received_ms"][1],
         "viewers": viewer_figures(ours),
+        "training": {
+            "sensor_to_update_sent_p50_ms": trained["sent_ms"][0],
+            "sensor_to_update_sent_p99_ms": trained["sent_ms"][1],
+            "sensor_to_client_p99_ms": trained["received_ms"][1],
+            "ticks_per_s": trained["ticks_per_s"],
+            "sensor_frames_per_s": trained["sensor_frames_per_s"],
+            "camera_frames_per_s": trained["camera_frames_per_s"],
+            "steal_ms": trained["steal_ms"],
+        },
         "foxglove_bridge": {
             "sensor_to_update_sent_p50_ms": round(
                 float(np.percentile([v for r in bridged_runs for v in r["sent_s"]], 50)) * 1e3, 2
@@ -360,6 +374,14 @@ def measure() -> dict:
     meets["sensor_to_update_sent_p99_with_foxglove_ms"] = (
         console["foxglove_bridge"]["sensor_to_update_sent_p99_ms"]
         <= TARGETS["sensor_to_update_sent_p99_ms"]
+    )
+    # the same on train's simulated robot with its rendered camera (issue 19)
+    training = console["training"]
+    meets["sensor_to_update_sent_p99_in_training_ms"] = (
+        training["sensor_to_update_sent_p99_ms"] <= TARGETS["sensor_to_update_sent_p99_ms"]
+    )
+    meets["training_link_and_camera_at_rate"] = (
+        training["sensor_frames_per_s"] >= 95.0 and training["camera_frames_per_s"] >= 9.5
     )
     meets["no_viewer_falls_behind"] = all(
         v["pages_connected"] == int(n)

@@ -196,20 +196,77 @@ def _websocket_sends():
         ServerConnection.send = original
 
 
+@contextlib.contextmanager
+def _demo_sources(folder: Path, configs):
+    """The shipped recording replayed: (reader, camera, intrinsics, clock)."""
+    session = read_session(demo_path())
+    replay = Replay(demo_path(), folder / "tty", speed=1.0, loop=True).start()
+    replay.seek(START_AT_S)
+    reader = SerialReader(replay.serial_url, configs.estimator, clock=replay.running_s).start()
+    try:
+        yield reader, replay.camera, session.intrinsics, replay
+    finally:
+        reader.stop()
+        replay.stop()
+
+
+@contextlib.contextmanager
+def _training_sources(folder: Path, configs):
+    """train's simulated robot (issue 19): its 100 Hz link through a pty and its rendered camera
+    at 10 frames/s, in a process of its own on the other core (another program, as the browser
+    is), the boom and the slew swinging so that every frame moves: (reader, camera, intrinsics,
+    clock)."""
+    import threading
+
+    from console.camera.intrinsics import load_intrinsics
+    from console.training.levers import LeverBoard
+    from console.training.live import SimulatedRobot
+    from console.training.machine import Function
+    from console.training.scenarios import load_scenarios
+
+    robot = SimulatedRobot(load_scenarios()["docking"], folder / "ttySIM", seed=1).start()
+    others = set(range(os.cpu_count() or 1)) - set(os.sched_getaffinity(0))
+    if others and robot.pid is not None:
+        os.sched_setaffinity(robot.pid, others)
+    board = LeverBoard()
+    robot.follow(board)
+    reader = SerialReader(str(robot.link), configs.estimator).start()
+    done = threading.Event()
+
+    def swing() -> None:  # 2 s each way: the arm stays where the camera sees the attachment
+        sign = 1.0
+        while not done.wait(2.0):
+            board.set(Function.BOOM, -0.2 * sign)
+            board.set(Function.SLEW, 0.1 * sign)
+            sign = -sign
+
+    threading.Thread(target=swing, daemon=True).start()
+    try:
+        yield reader, robot.camera, load_intrinsics(), None
+    finally:
+        done.set()
+        reader.stop()
+        robot.stop()
+
+
 def run(
     flush_each_tick: bool = True,
     camera_process: bool = True,
     viewers: int = 1,
     foxglove: bool = False,
+    training: bool = False,
 ) -> dict:
     """One run of the demo's pipeline with ``viewers`` pages reading (and, with ``foxglove``,
-    the live Foxglove bridge on, a Foxglove viewer subscribed to all of it); its figures."""
-    session = read_session(demo_path())
+    the live Foxglove bridge on, a Foxglove viewer subscribed to all of it; with ``training``,
+    train's simulated robot and rendered camera as the sources instead of the recording); its
+    figures."""
     configs = load_console_configs()
-    with tempfile.TemporaryDirectory() as folder, _websocket_sends() as sends:
-        replay = Replay(demo_path(), Path(folder) / "tty", speed=1.0, loop=True).start()
-        replay.seek(START_AT_S)
-        reader = SerialReader(replay.serial_url, configs.estimator, clock=replay.running_s).start()
+    sources = _training_sources if training else _demo_sources
+    with (
+        tempfile.TemporaryDirectory() as folder,
+        _websocket_sends() as sends,
+        sources(Path(folder), configs) as (reader, camera, intrinsics, clock),
+    ):
         with contextlib.redirect_stdout(
             sys.stderr
         ):  # viser's banner: stdout is the benchmark's JSON line
@@ -237,13 +294,14 @@ def run(
                 server,
                 configs,
                 reader,
-                replay.camera,
-                session.intrinsics,
+                camera,
+                intrinsics,
                 worker=worker,
-                clock=replay,
+                clock=clock,
                 observer=ticks,
                 publisher=bridge,
             )
+            images_before = camera.health().frames
             windows_file = Path(folder) / "windows.json"
             client = _start_client(
                 server.get_port(), WARMUP_S + MEASURE_S + 1.0, windows_file, viewers
@@ -259,6 +317,7 @@ def run(
             end = time.monotonic()
             steal_after = _steal_ticks(core)
             frames = reader.health().counters.frames - frames_before
+            images = camera.health().frames - images_before
             client.wait(timeout=30)
             bridge_dropped = None if bridge is None else bridge.dropped
             if fox_client is not None:
@@ -274,8 +333,6 @@ def run(
                 app.stop()
             if worker is not None:  # stopped by the app already, unless it was never built
                 worker.stop()
-            reader.stop()
-            replay.stop()
             server.stop()
             if bridge is not None:
                 bridge.stop()
@@ -344,6 +401,7 @@ def run(
         "pages_connected": len(connections),
         "ticks_per_s": round(ticks_drawn / (end - begin), 1),
         "sensor_frames_per_s": round(frames / (end - begin), 1),
+        "camera_frames_per_s": round(images / (end - begin), 1),
         # frame in -> the update's window sent on every page's websocket
         "sent_ms": _percentiles_ms(to_sent),
         "sent_s": to_sent,  # each frame's, for pooling runs
@@ -394,6 +452,9 @@ if __name__ == "__main__":
         foxglove_client_main(int(sys.argv[2]), float(sys.argv[3]), sys.argv[4])
     elif sys.argv[1:2] == ["--foxglove"]:  # one run with the Foxglove bridge on
         figures = run(foxglove=True)
+        print(json.dumps({k: v for k, v in figures.items() if k not in ("sent_s", "received_s")}))
+    elif sys.argv[1:2] == ["--training"]:  # one run on train's simulated robot
+        figures = run(training=True)
         print(json.dumps({k: v for k, v in figures.items() if k not in ("sent_s", "received_s")}))
     elif sys.argv[1:2] == ["--viewers"]:  # one run with that many pages
         figures = run(viewers=int(sys.argv[2]))

@@ -169,6 +169,11 @@ def test_benchmark_prints_one_json_line():
     assert 0 < rendered["1280x720"]["median_ms"] < 1000 and rendered["library"].startswith(
         "moderngl"
     )
+    # the console on train's simulated robot and rendered camera: both at their rates, judged
+    trained = figures["training"]
+    assert trained["sensor_frames_per_s"] > 80 and trained["camera_frames_per_s"] > 5, trained
+    assert 0 < trained["sensor_to_update_sent_p99_ms"] < 1000, trained
+    assert isinstance(meets["sensor_to_update_sent_p99_in_training_ms"], bool)
     # the JSON and protobuf images hold the same JPEG: within a few bytes of each other stored
     sizes = recording["encoding_per_image"]
     assert abs(sizes["protobuf_bytes"] - sizes["jpeg_bytes"]) < 64

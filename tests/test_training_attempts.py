@@ -217,6 +217,7 @@ class _Status:
     collision: str | None = None
     locked: bool = False
     lock_refused: bool = False
+    dropped: int = 0
 
 
 @dataclass

@@ -278,6 +278,7 @@ def test_pulled_away_before_locking_it_drops_back(robot, hammer, tolerances, con
     apart = np.linalg.norm(hitch_in_world(robot, machine)[:3, 3] - last_hooked.T_world_tee[:3, 3])
     assert held_apart <= tolerances.release_m < apart + 1e-3
     assert docking.collisions == 0
+    assert docking.drops == 1 and last_hooked.drops == 0  # counted once, when it fell
 
 
 def seat_path(robot, hammer, points_in_tee, rz4_rad, back_m=0.3):

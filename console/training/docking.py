@@ -200,6 +200,7 @@ class DockingState:
     aligned: bool = False  # hooked, with {W}'s and {T}'s X axes within lock_aligned_deg
     angle_left_rad: float = math.nan  # {T}'s X axis ahead of {W}'s about Z (stages.Measures')
     lock_refused: bool = False  # the pin is closed but not through the shaft: open, align, close
+    drops: int = 0  # times the shaft left the hook so far (the attachment fell back)
 
 
 class DockingSim:
@@ -236,6 +237,7 @@ class DockingSim:
         self._lock_was_closed: bool | None = None  # None: no step yet
         self._contacts: frozenset[str] = frozenset()
         self._collisions = 0
+        self._drops = 0
 
     @property
     def T_world_tee_rest(self) -> np.ndarray:
@@ -341,6 +343,7 @@ class DockingSim:
             hooked = self._hooked(T_world_hitch) if self._engaged else None
             if hooked is None and self._engaged:
                 self._engaged = False  # the shaft left the hook: the attachment drops
+                self._drops += 1
             if not self._engaged:
                 apart = float(np.linalg.norm(T_world_hitch[:3, 3] - self._rest[:3, 3]))
                 if apart <= tol.engage_m and self._axes_parallel(T_world_hitch, self._rest):
@@ -373,6 +376,7 @@ class DockingSim:
             aligned=aligned or self._locked,
             angle_left_rad=angle_left,
             lock_refused=closed and not self._locked,
+            drops=self._drops,
         )
 
     def _lift_of(self, T_world_tee: np.ndarray) -> float:

@@ -61,6 +61,7 @@ class RobotStatus:
     angle_left_rad: float = float("nan")  # {W}'s X axis to {T}'s, the truth (hooked only)
     lock_refused: bool = False  # the pin closed but not through the shaft: open, align, close
     dropped: int = 0  # times the hook lost the shaft (the attachment fell back)
+    resets: int = 0  # the resets (attempts) the robot had done when it said this
 
 
 def scenario_tee(attachment, x_m: float, y_m: float, yaw_rad: float, rz_rad: float) -> np.ndarray:
@@ -117,6 +118,7 @@ def robot_process(
     dt = 1.0 / LINK_HZ
     next_s = time.monotonic()
     sequence = 0
+    resets = 0  # "reset" commands done: each status says it
     shared = {"scene": None}
     lock = threading.Lock()
     sending = threading.Lock()  # one pipe, two threads: a message is written whole
@@ -167,6 +169,7 @@ def robot_process(
                     levers = value
                 elif kind == "reset":  # a new attempt: the scenario's start, the link goes on
                     levers = {}
+                    resets += 1
                     docking = DockingSim(
                         robot, attachment, T_world_tee_rest, load_docking_tolerances()
                     )
@@ -209,6 +212,8 @@ def robot_process(
                     dock.collision,
                     angle_left_rad=dock.angle_left_rad,
                     lock_refused=dock.lock_refused,
+                    dropped=dock.drops,
+                    resets=resets,
                 )
                 try:
                     send(("status", time.monotonic(), status))
@@ -293,12 +298,21 @@ class SimulatedRobot:
             daemon=True,
         )
         self.status = RobotStatus()
+        self._resets = 0  # resets asked for
         self.camera = SimulatedCamera(ours, self._status)
         self._sent_generation = -1
         self._following = threading.Event()  # set: stop sending the levers
 
     def _status(self, status: RobotStatus) -> None:
-        self.status = status
+        # one said before the last reset reached the robot is the attempt before's: its
+        # collisions and lock are not this one's
+        if status.resets >= self._resets:
+            self.status = status
+
+    @property
+    def pid(self) -> int | None:
+        """The simulated robot's process (the benchmark puts it on a core of its own)."""
+        return self._process.pid
 
     def start(self, timeout_s: float = 30.0) -> SimulatedRobot:
         self._process.start()
@@ -331,6 +345,8 @@ class SimulatedRobot:
     def reset(self) -> None:
         """Put the machine and the attachment back where the scenario starts them (a new
         attempt); the levers are stopped there."""
+        self._resets += 1
+        self.status = RobotStatus(resets=self._resets)  # this attempt's, from zero
         try:
             self._commands.send(("reset", None))
         except (BrokenPipeError, OSError):

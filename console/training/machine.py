@@ -176,12 +176,13 @@ def load_machine_config(robot: RobotModel, path: Path | None = None) -> MachineC
 
 
 def training_root(path: Path | None) -> TomlTable:
-    """assets/training.toml (or ``path``), with no table but [machine] and [docking]."""
+    """assets/training.toml (or ``path``), with no table but [machine], [docking], [gamepad]."""
     root = read_config_file(path or assets_dir() / TRAINING_FILE)
     for key in root.keys():
-        if key not in ("machine", "docking"):
+        if key not in ("machine", "docking", "gamepad"):
             raise root.fail(
-                key, "unknown table (misspelt?): training.toml has [machine], [docking]"
+                key,
+                "unknown table (misspelt?): training.toml has [machine], [docking], [gamepad]",
             )
     return root
 

@@ -46,6 +46,7 @@ class AttemptReport:
     locked: bool  # the simulated lock pin went through (the machine's truth)
     recording: str | None = None  # the attempt's recording's file name, if recorded
     attempt: int = 1  # its number in the session
+    drops: int = 0  # times the shaft left the hook (docked too far from the plan: it fell back)
     notes: dict[str, str] = field(default_factory=dict)
 
     def to_json(self) -> dict:
@@ -160,40 +161,34 @@ def plot_summary(
     import matplotlib.pyplot as plt
 
     stages = list(TIMED_STAGES)
-    series = [
-        ("paper, without planning", [paper_times_s["without_planning_s"][s] for s in stages], None),
-    ]
-    colours = {"paper, without planning": "#bbbbbb", "paper, with planning": "#777777"}
-    if False in summary:
-        s = summary[False]
-        series.append(
-            (
-                f"trainees, guidance off ({s.completed}/{s.attempts} done)",
-                [s.stages[st].mean_s for st in stages],
-                [s.stages[st].sd_s for st in stages],
-            )
+
+    def trainees(guidance: bool, colour: str) -> list[tuple[str, list, list | None, str]]:
+        if guidance not in summary:
+            return []
+        s = summary[guidance]
+        label = (
+            f"trainees, guidance {'on' if guidance else 'off'} ({s.completed}/{s.attempts} done)"
         )
-        colours[series[-1][0]] = "#e07b39"
-    series.append(
-        ("paper, with planning", [paper_times_s["with_planning_s"][s] for s in stages], None)
+        means = [s.stages[st].mean_s for st in stages]
+        return [(label, means, [s.stages[st].sd_s for st in stages], colour)]
+
+    def paper(key: str, label: str, colour: str) -> list[tuple[str, list, list | None, str]]:
+        return [(label, [paper_times_s[key][st] for st in stages], None, colour)]
+
+    # each without-guidance bar beside its paper counterpart, then the with-guidance pair
+    series = (
+        paper("without_planning_s", "paper, without planning", "#bbbbbb")
+        + trainees(False, "#e07b39")
+        + paper("with_planning_s", "paper, with planning", "#777777")
+        + trainees(True, "#2f8fdd")
     )
-    if True in summary:
-        s = summary[True]
-        series.append(
-            (
-                f"trainees, guidance on ({s.completed}/{s.attempts} done)",
-                [s.stages[st].mean_s for st in stages],
-                [s.stages[st].sd_s for st in stages],
-            )
-        )
-        colours[series[-1][0]] = "#2f8fdd"
     figure, axes = plt.subplots(figsize=(9, 4.8), dpi=110)
     width = 0.8 / len(series)
-    for k, (label, means, spreads) in enumerate(series):
+    for k, (label, means, spreads, colour) in enumerate(series):
         x = [i + (k - (len(series) - 1) / 2) * width for i in range(len(stages))]
         heights = [0.0 if not math.isfinite(m) else m for m in means]
         errors = None if spreads is None else [0.0 if not math.isfinite(e) else e for e in spreads]
-        axes.bar(x, heights, width, label=label, color=colours[label], yerr=errors, capsize=3)
+        axes.bar(x, heights, width, label=label, color=colour, yerr=errors, capsize=3)
     axes.set_xticks(range(len(stages)), [str(s) for s in stages])
     axes.set_ylabel("time in stage (s)")
     axes.set_title("Attachment change per stage: trainees (mean ± SD) against the paper's Table 3")
@@ -227,7 +222,7 @@ def markdown_report(report: AttemptReport, paper_times_s: dict[str, dict[str, fl
         f"- outcome: **{report.outcome}** after {report.duration_s:.0f} s "
         f"of {report.time_limit_s:.0f} s allowed (in {report.reached}); "
         f"lock {'closed' if report.locked else 'not closed'}; "
-        f"collisions {report.collisions}",
+        f"collisions {report.collisions}; the attachment fell from the hook {report.drops}x",
         f"- recording: {report.recording or 'none (train without --record-dir)'}",
         "",
         markdown_table(rows),

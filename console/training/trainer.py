@@ -15,7 +15,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 from console.core.stages import TIMED_STAGES, Stage
@@ -59,6 +59,7 @@ class AttemptStatus:
     lock_refused: bool
     ended: Outcome | None
     report: Path | None
+    drops: int = 0  # the attachment fell from the hook
 
     def text(self) -> str:
         """Markdown for the panel."""
@@ -76,6 +77,8 @@ class AttemptStatus:
                 lines.append(f"report: `{self.report.name}`")
         if self.collision is not None:
             lines.append(f"⚠ **collision: the quick-hitch hits {self.collision}**")
+        if self.drops:
+            lines.append(f"⚠ the attachment fell from the hook ({self.drops}x)")
         if self.locked:
             lines.append("✔ lock closed")
         elif self.lock_refused:
@@ -121,7 +124,7 @@ class Trainer:
         self._started_s = self._started_wall = 0.0
         self._stage: Stage | None = None
         self._times: dict[str, float] = {}
-        self._collisions_at_start = 0
+        self._collisions_at_start = self._drops_at_start = 0
         self._ended: Outcome | None = None
         self._ended_s = 0.0
         self._done_s: float | None = None  # when the console first said done
@@ -150,6 +153,7 @@ class Trainer:
             self._done_s = None
             self._first_change = self._changes() + 1
             self._collisions_at_start = self.robot.status.collisions
+            self._drops_at_start = self.robot.status.dropped
             self._recording = self._recorder(settings, self.number)
             log.info(
                 "training attempt %d: %s, scenario %s, guidance %s",
@@ -210,6 +214,7 @@ class Trainer:
             stage_times_s={k: round(v, 3) for k, v in self._times.items()},
             reached=str(self._stage or Stage.INITIALIZATION),
             collisions=status.collisions - self._collisions_at_start,
+            drops=status.dropped - self._drops_at_start,
             locked=bool(status.locked),
             recording=path,
             attempt=self.number,
@@ -241,10 +246,5 @@ class Trainer:
                 lock_refused=bool(getattr(robot, "lock_refused", False)),
                 ended=self._ended,
                 report=self._report,
+                drops=robot.dropped - self._drops_at_start,
             )
-
-    def with_settings(self, **changes) -> AttemptSettings:
-        """The next attempt's settings with ``changes`` (trainee=..., guidance=...)."""
-        with self._lock:
-            self.next_settings = replace(self.next_settings, **changes)
-            return self.next_settings
