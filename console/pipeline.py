@@ -264,5 +264,6 @@ def plan_tick(
         solved_attachment(update, tracked),
         None if reading is None else reading.joints.lock_engaged,
         why_unseen,
+        None if reading is None else reading.joints.contact_closed,
     )
     return PlannedTick(state, tracked, image_recent)

@@ -1,6 +1,7 @@
 """The stage machine (SPEC 3): forwards through the four stages, back when a goal is lost, no
 flicker."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -108,11 +109,12 @@ def test_the_lock_closing_ends_the_change_with_the_tag_hidden(robot, scene):
     machine = aligning()
     hidden = machine.update(scene.snapshot(3.0, parked, docked, lost=True))
     assert hidden.stage is Stage.ANGLE_ALIGNMENT and not hidden.live
+    assert hidden.lock_engaged is False  # the switch as the link says it, the tag hidden or not
     done = machine.update(scene.snapshot(4.0, parked, docked, lock=True, lost=True))
-    assert done.stage is Stage.DONE
+    assert done.stage is Stage.DONE and done.lock_engaged is True
     machine = aligning()
     stale = machine.update(scene.snapshot(4.0, parked, docked, lock=True, lost=True, stale=True))
-    assert stale.stage is Stage.ANGLE_ALIGNMENT
+    assert stale.stage is Stage.ANGLE_ALIGNMENT and stale.lock_engaged is None
     early = StageMachine(robot)
     early.update(scene.snapshot(0.0, parked, STOWED))
     assert early.stage is Stage.PREPARATION
@@ -130,6 +132,25 @@ def test_hysteresis_and_going_back(robot, scene):
     assert machine.update(scene.snapshot(1.0, wobble, STOWED)).stage is Stage.PREPARATION
     away = _tee(scene.mid + 2.0 * tol.base_m, 0.0, 0.0)  # the operator drives away again
     assert machine.update(scene.snapshot(2.0, away, STOWED)).stage is Stage.INITIALIZATION
+
+
+def test_no_going_back_while_the_attachment_sits_in_the_hitch(robot, scene):
+    """In angle alignment the attachment is lifted with the quick-hitch: a base or a sphere worked
+    out from it says nothing about the parking (seen in training: the stage fell back to
+    initialization and the trainee drove off with the attachment hooked). While the contact
+    switch says it sits in the hitch the stage holds; with the switch open it steps back."""
+    tol = Tolerances()
+    away = _tee(scene.mid + 2.0 * tol.base_m, 0.0, 0.0)
+    docked = scene.target.copy()
+    docked[3] += robot.hitch.reserve_angle_rad
+    for contact, expected in ((True, Stage.ANGLE_ALIGNMENT), (False, Stage.INITIALIZATION)):
+        machine = StageMachine(robot, tol, stage=Stage.ANGLE_ALIGNMENT)
+        inputs = dataclasses.replace(scene.snapshot(0.0, away, docked), contact_closed=contact)
+        assert machine.update(inputs).stage is expected, contact
+    # the switch at fault (None) is not taken as closed
+    machine = StageMachine(robot, tol, stage=Stage.ANGLE_ALIGNMENT)
+    inputs = dataclasses.replace(scene.snapshot(0.0, away, docked), contact_closed=None)
+    assert machine.update(inputs).stage is Stage.INITIALIZATION
 
 
 def test_stale_or_lost_data_freezes_the_stage_and_shows_no_numbers(robot, scene):

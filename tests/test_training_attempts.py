@@ -323,3 +323,30 @@ def test_an_attempt_ends_completed_timed_out_or_abandoned_each_with_its_report(t
     outcomes = [json.loads(p.read_text())["outcome"] for p in trainer.reports]
     assert outcomes == ["completed", "timed out", "completed", "abandoned", "abandoned"]
     assert robot.resets == 5
+
+
+def test_numbers_lost_in_preparation_the_trainee_finishes_the_move_then_backs_off():
+    """The arm coming down can hide the reference tag: the trainee finishes the corrections it
+    last read, then, the numbers still gone, pulls the fore arm in a second at a time (a second
+    to look between) until they come back, at most three times."""
+    speeds = dict.fromkeys(Function, math.radians(20.0))
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, feather=0.2)
+    boom = ReadMove("theta2", math.radians(-2.0), False)
+    moving = trainee.levers("preparation", [boom], 0.0)
+    assert moving[Function.BOOM] < 0.0
+    # the lever's 2 degrees at its speed, carried on blind
+    carried = trainee.levers("preparation", [], 0.1)
+    assert carried[Function.BOOM] == moving[Function.BOOM] and carried[Function.FORE_ARM] == 0.0
+    done_s = 2.0 / 20.0 / abs(moving[Function.BOOM])
+    waiting = trainee.levers("preparation", [], done_s + 0.5)
+    assert not any(waiting.values())
+    assert done_s + 0.5 < 0.1 + 2.0
+    # two seconds after it last moved a lever (its last call that did, at 0.1 s)
+    backing = [
+        trainee.levers("preparation", [], 0.1 + 2.0 + t)[Function.FORE_ARM]
+        for t in (0.3, 1.3, 2.3, 3.3, 4.3, 5.3, 6.3, 7.3)
+    ]
+    assert backing == [-0.2, 0.0, -0.2, 0.0, -0.2, 0.0, 0.0, 0.0], backing
+    # the numbers back: it works by them again
+    again = trainee.levers("preparation", [boom], 20.0)
+    assert again[Function.BOOM] < 0.0 and again[Function.FORE_ARM] == 0.0

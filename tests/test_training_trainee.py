@@ -1,18 +1,12 @@
 """A trainer's session through a real page (issue 19): a `train` console in Chromium, a scripted
 trainee (console/training/trainee.py) that reads the page's moves and numbers as a person does
-and works the Remote's sliders (drive and steer for the tracks); the Training folder then starts
-the next attempt with guidance off and a shorter time limit, in which the trainee, with nothing to
-read, does not move; each attempt has its report and recording, and training-summary compares
-them.
+and works the Remote's sliders (drive and turn for the tracks) docks the quick-hitch through
+every stage with guidance on, the lock pin in and no collision, within GUIDED_TRIES attempts (the
+trainer starts the next from the page); the Training folder then starts an attempt with guidance
+off and a shorter time limit, in which the trainee, with nothing to read, does not move; each
+attempt has its report and recording, and training-summary compares them.
 
-What it does not assert, because it does not hold here yet: that the guided attempt completes.
-Through the page the scripted trainee docks on some runs (2 of 7 on the day of writing, in 27 and
-38 s, every stage gone through) and not on others: the stage machine steps back from the aligning
-stages when the hooked attachment is re-planned, and a trainee stopped for a screenshot or a lost
-tag is left with the arm half-way and the reference tag out of view (the closing note of issue 19
-has the runs). When it completes, every stage must have been gone through and timed.
-
-Screenshots: each stage the guided attempt reaches, and the unguided page."""
+Screenshots: each stage of the guided attempt that completed, its end, and the unguided page."""
 
 from __future__ import annotations
 
@@ -31,6 +25,7 @@ from waiting import wait_for
 from console.config import load_robot
 from console.training.machine import load_machine_config
 from console.training.trainee import ScriptedTrainee, read_moves
+from console.training.trainer import LOCK_GRACE_S
 from console.view.lever_controls import KEYS, page_positions
 
 # The docking scenario starts the base short of the change area: from the easy scenario's 4.5 m the
@@ -39,7 +34,10 @@ from console.view.lever_controls import KEYS, page_positions
 # then backs up until it is seen again, which costs this test time, not its outcome).
 SCENARIO = "docking"
 # the guided attempt's time limit: a run that docks does so in 25-40 s here
-GUIDED_LIMIT_S = 40.0
+GUIDED_LIMIT_S = 45.0
+# how many guided attempts the trainee has to complete the change: through the page it docks on
+# about 7 runs of 8 here (the closing note of issue 19 has the runs and why the others fail)
+GUIDED_TRIES = 3
 UNGUIDED_LIMIT_S = 12  # the unguided one's, set on the page
 STAGE = re.compile(r"▶ (initialization|preparation|range alignment|angle alignment)")
 DONE_TEXT = ("attachment change complete", "docked and locked")
@@ -84,6 +82,14 @@ class PageRemote:
         one furthest from where it should be, and lets a change under 10 points be."""
         page = page_positions(levers)
         wanted = {lever: int(round(page.get(lever, 0.0) * 20)) * 5 for lever in SLIDER_ORDER}
+        # where the sliders are on the page now, as a person sees them: a change lost on the way
+        # shows there once the console puts the machine's lever back (LeverControls.echo)
+        shown = self.page.evaluate(
+            "() => [...document.querySelectorAll('[role=slider]')]"
+            ".map((thumb) => Number(thumb.getAttribute('aria-valuenow')))"
+        )
+        if len(shown) >= len(SLIDER_ORDER):
+            self.values = dict(zip(SLIDER_ORDER, (int(v) for v in shown)))
         changes = [
             lever
             for lever, percent in wanted.items()
@@ -204,27 +210,45 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
             remote = PageRemote(page)
 
             # guidance on: the page shows the moves; the trainee reads them and works the levers,
-            # and the machine answers (the numbers it reads change)
-            trainee = ScriptedTrainee(speeds, machine.lock_travel_s, machine.track_max_speed_m_s)
+            # and the machine answers (the numbers it reads change). A trainee has up to
+            # GUIDED_TRIES attempts (the trainer starts the next from the page) to complete it.
             readings: list[tuple[str, ...]] = []
+            guided: list[dict] = []
+            for attempt in range(1, GUIDED_TRIES + 1):
+                if attempt > 1:
+                    page.get_by_role("button", name="Start attempt").click()
+                    assert wait_for(lambda n=attempt: f"Attempt {n}" in page.inner_text("body"), 20)
+                trainee = ScriptedTrainee(
+                    speeds, machine.lock_travel_s, machine.track_max_speed_m_s
+                )
 
-            def note_reading() -> bool:
-                text = page.inner_text("body")
-                readings.append(tuple(m.axis for m in read_moves(text, robot.controls)))
-                return len(_reports(reports)) >= 1
+                def note_reading(n=attempt) -> bool:
+                    text = page.inner_text("body")
+                    readings.append(tuple(m.axis for m in read_moves(text, robot.controls)))
+                    return len(_reports(reports)) >= n
 
-            seen = _drive(page, remote, trainee, robot.controls, until=note_reading, shots=shots)
-            guided = _reports(reports)[0]
-            assert guided["guidance"] is True and guided["trainee"] == "Scripted", guided
-            assert guided["outcome"] in ("completed", "timed out"), guided
-            assert guided["duration_s"] <= GUIDED_LIMIT_S + 2.0, guided
-            assert "initialization" in seen or "preparation" in seen
-            if guided["outcome"] == "completed":  # every stage was gone through, and timed
-                stages = ("initialization", "preparation", "range alignment", "angle alignment")
-                assert guided["reached"] == "done", guided
-                assert all(guided["stage_times_s"][stage] > 0.0 for stage in stages), guided
-                assert set(stages) <= seen, seen
-                shots["done"] = page.screenshot()
+                seen = _drive(
+                    page, remote, trainee, robot.controls, until=note_reading, shots=shots
+                )
+                report = _reports(reports)[-1]
+                guided.append(report)
+                assert report["guidance"] is True and report["trainee"] == "Scripted", report
+                assert report["outcome"] in ("completed", "timed out"), report
+                # done, the attempt runs on LOCK_GRACE_S at most for the lock pin
+                assert report["duration_s"] <= GUIDED_LIMIT_S + LOCK_GRACE_S + 2.0, report
+                if report["outcome"] == "completed" and report["locked"]:
+                    break
+                shots.clear()  # the stages of the attempt that completes
+            outcomes = [(r["outcome"], r["reached"], r["duration_s"]) for r in guided]
+            completed = guided[-1]
+            assert completed["outcome"] == "completed", outcomes
+            # every stage gone through and timed, the lock pin in, no collision
+            stages = ("initialization", "preparation", "range alignment", "angle alignment")
+            assert completed["reached"] == "done" and completed["locked"], outcomes
+            assert all(completed["stage_times_s"][stage] > 0.0 for stage in stages), completed
+            assert completed["collisions"] == 0 and completed["drops"] == 0, completed
+            assert set(stages) <= seen, seen
+            shots["done"] = page.screenshot()
             assert sum(1 for axes in readings if axes) >= 5  # the moves were there to read
             moved = {f for f, v in remote.history if v}
             assert moved, "the trainee worked the levers through the page"
@@ -239,7 +263,8 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
             limit_box.press("Enter")
             time.sleep(0.2)  # the page's changes go one at a time (BETWEEN_CONTROLS_S)
             page.get_by_role("button", name="Start attempt").click()
-            assert wait_for(lambda: "Attempt 2" in page.inner_text("body"), 20.0)
+            unguided_n = len(guided) + 1
+            assert wait_for(lambda: f"Attempt {unguided_n}" in page.inner_text("body"), 20.0)
             assert wait_for(lambda: "Guidance off" in page.inner_text("body"), 20.0)
             time.sleep(3.0)
             text = page.inner_text("body")
@@ -253,7 +278,7 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
                 remote,
                 ScriptedTrainee(speeds, machine.lock_travel_s, machine.track_max_speed_m_s),
                 robot.controls,
-                until=lambda: len(_reports(reports)) >= 2,
+                until=lambda: len(_reports(reports)) >= unguided_n,
             )
             browser.close()
     finally:
@@ -262,15 +287,15 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
     for stage, png in shots.items():
         (SCREENSHOT_DIR / f"training_{stage.replace(' ', '_')}.png").write_bytes(png)
     assert "Traceback" not in err, err[-3000:]
-    unguided = _reports(reports)[1]
+    unguided = _reports(reports)[-1]
     assert unguided["guidance"] is False and unguided["time_limit_s"] == UNGUIDED_LIMIT_S
     assert unguided["outcome"] == "timed out", unguided  # nothing to read: it never moved
     assert abs(unguided["duration_s"] - UNGUIDED_LIMIT_S) < 2.0
     files = sorted(recordings.glob("*.mcap"))
-    assert len(files) == 2 and files[0].name.endswith("_1.mcap"), files
+    assert len(files) == unguided_n and files[0].name.endswith("_1.mcap"), files
     from console.recording.index import open_index
 
-    assert open_index(files[1]).metadata["session"]["guidance"] == "off"
+    assert open_index(files[-1]).metadata["session"]["guidance"] == "off"
     summary = subprocess.run(
         [sys.executable, "-m", "console", "training-summary", str(reports), "--json"],
         capture_output=True,
@@ -278,7 +303,10 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
         timeout=60,
     )
     data = json.loads(summary.stdout)["summary"]
-    assert data["guidance_on"]["attempts"] == 1 and data["guidance_off"]["attempts"] == 1
+    completions = sum(r["outcome"] == "completed" for r in guided)
+    assert data["guidance_on"]["attempts"] == len(guided)
+    assert data["guidance_on"]["completed"] == completions
+    assert data["guidance_off"]["attempts"] == 1 and data["guidance_off"]["completed"] == 0
 
 
 def _up(port: int) -> bool:

@@ -109,6 +109,7 @@ class Planner:
         seen: SolvedAttachment | None,
         lock_engaged: bool | None,
         why_unseen: str | None = None,
+        contact_closed: bool | None = None,
     ) -> ConsoleState:
         """One tick: the joints as measured (and how old they are), the attachment as tracked and
         solved, the lock switch, and what the camera's last image said when it located nothing
@@ -141,6 +142,7 @@ class Planner:
                 np.array(solution.ik.joints_rad) if usable else None,
                 T_hitch_tee if usable else None,
                 lock_engaged,
+                contact_closed,
             )
         )
         if self.machine.stage in FROM_RANGE_ALIGNMENT:

@@ -92,6 +92,8 @@ class StageInputs:
     target_joints_rad: np.ndarray | None  # IK of the plan
     T_hitch_tee: np.ndarray | None  # {T} in {W}; None when the attachment is lost
     lock_engaged: bool | None
+    # the quick-hitch's contact switch: the attachment sits in the hitch (None: not known)
+    contact_closed: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -128,6 +130,8 @@ class Guidance:
     # what is still to go in the operator's words, the main move first (directions.py); () when
     # not live
     moves: tuple[Move, ...] = ()
+    # the lock switch as the sensor link says it now, live or not (None: stale or at fault)
+    lock_engaged: bool | None = None
 
     @property
     def live(self) -> bool:
@@ -227,6 +231,11 @@ class StageMachine:
                 if earlier is Stage.RANGE_ALIGNMENT:
                     # lifting parts {W} and {T} by the distance error (SPEC 2.5): no step back
                     continue
+                if s.contact_closed is True:
+                    # the attachment sits in the hitch: the operator is docking, and a base or
+                    # a sphere worked out from the lifted attachment says nothing about the
+                    # parking or the preparation (the plan is the one made for it at rest)
+                    continue
                 if not goal_met(earlier, m, self.tolerances, self.tolerances.hysteresis):
                     self._enter(earlier, s.time_s)
                     break
@@ -254,7 +263,8 @@ class StageMachine:
         moves = (
             () if m is None else stage_moves(self.stage, m, self.robot.controls, self.tolerances)
         )
-        return Guidance(self.stage, INSTRUCTIONS[self.stage], m, why, times, moves)
+        lock = s.lock_engaged if s.joints_rad is not None else None
+        return Guidance(self.stage, INSTRUCTIONS[self.stage], m, why, times, moves, lock)
 
     def _enter(self, stage: Stage, now_s: float) -> None:
         if self.stage is not Stage.DONE:

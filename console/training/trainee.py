@@ -224,6 +224,9 @@ class ScriptedTrainee:
         self._base_history: list[dict[str, ReadMove]] = []
         self._prepared: tuple[tuple[ReadMove, ...], float] | None = None  # last preparation read
         self._turn_readings: list[tuple[float, float]] = []  # angle alignment's (signed, at s)
+        self._lost_since: float | None = None  # when the numbers went, in preparation or range
+        self._backed = 0  # seconds of backing off (and looking) since
+        self.back_off_after_s, self.back_offs = 2.0, 3
 
     def _feather(self, signed: float) -> float:
         return self.feather * (0.5 if abs(signed) <= self.slow_rad else 1.0)
@@ -244,8 +247,7 @@ class ScriptedTrainee:
         if stage == "preparation" and moves:
             self._prepared = (tuple(moves), now_s)
         if stage == "range alignment":
-            levers = self._range_levers(moves, by_axis, now_s)
-            return levers
+            return self._back_off(moves, self._range_levers(moves, by_axis, now_s), now_s)
         if stage == "done":
             # the console says aligned; the pin refused (the turn went on a little past): open
             # it, turn back a little, close again, as in the blind part of angle alignment
@@ -270,6 +272,8 @@ class ScriptedTrainee:
             levers = trainee_levers(moves, self.style, most=self.style.arm_most)
             if stage == "preparation" and not moves:
                 levers.update(self._carry_on(now_s))
+                return self._back_off(moves, levers, now_s)
+            self._lost_since = None
             return levers
         if "theta4" in by_axis and self._blind is None:
             turn = by_axis["theta4"]
@@ -326,6 +330,30 @@ class ScriptedTrainee:
             lever = max(-self.style.arm_most, min(self.style.arm_most, lever))
             if lever and now_s < at_s + abs(move.signed) / abs(lever * self.speeds[function]):
                 levers[function] = lever
+        return levers
+
+    def _back_off(self, moves, levers: dict[Function, float], now_s: float):
+        """The numbers gone for ``back_off_after_s`` with nothing left to carry on (the reference
+        tag hidden, the hitch at the attachment): pull the fore arm in a little, a second at a
+        time, until the camera sees the tags again, as a person backs the hitch off what hides
+        it; at most ``back_offs`` times, then it waits."""
+        if moves:
+            self._lost_since, self._backed = None, 0
+            return levers
+        if self._lost_since is None:
+            self._lost_since = now_s
+        if any(levers.values()):
+            self._lost_since = now_s  # still finishing a move
+            return levers
+        lost_s = now_s - self._lost_since
+        if lost_s < self.back_off_after_s or self._backed >= 2 * self.back_offs:
+            return levers
+        # a second of fore arm in, then a second still to look, and again
+        cycle = int((lost_s - self.back_off_after_s) // 1.0)
+        self._backed = max(self._backed, cycle + 1)
+        if cycle % 2 == 0:
+            levers = dict(levers)
+            levers[Function.FORE_ARM] = -self.feather
         return levers
 
     def _range_levers(self, moves, by_axis, now_s: float) -> dict[Function, float]:

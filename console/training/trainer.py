@@ -32,7 +32,7 @@ log = logging.getLogger(__name__)
 
 # how long an attempt runs on after the console says done, for the trainee to close the lock (the
 # pin's cylinder strokes in 1 s, assets/training.toml; a person takes a moment to reach the lever)
-LOCK_GRACE_S = 5.0
+LOCK_GRACE_S = 10.0
 
 
 @dataclass(frozen=True)

@@ -205,6 +205,7 @@ class ConsoleView:
         self._trace_stage: Stage | None = None
         self._trace_sent_s = -math.inf
         self._last_moves: tuple[Move, ...] = ()  # the last live moves: shown greyed when not live
+        self._lock_seen: bool | None = None  # the lock switch as last said (the tag may be hidden)
         self._moves_stage: Stage | None = None  # the stage they and the trace are of
         with gui.add_folder("Legend", order=ORDER["legend"], expand_by_default=False):
             gui.add_html(
@@ -489,11 +490,24 @@ class ConsoleView:
             self._trace_sent_s = -math.inf  # the plot of the stage left goes at once
         if g.live:
             self._last_moves = g.moves
+        if g.lock_engaged is not None:
+            self._lock_seen = g.lock_engaged  # the last the switch said (stale: as it was)
         if g.stage is Stage.DONE:
-            guidance = (
-                '<div style="padding:0 12px;font-size:1.9em;font-weight:700;color:rgb(60,205,110)">'
-                "✔ docked and locked</div>"
-            )
+            # done comes with the axes aligned as measured, or the lock switch: "locked" only
+            # where the switch says so (a pin refused leaves it open)
+            if self._lock_seen is True:
+                guidance = (
+                    '<div style="padding:0 12px;font-size:1.9em;font-weight:700;'
+                    'color:rgb(60,205,110)">✔ docked and locked</div>'
+                )
+            else:
+                guidance = (
+                    '<div style="padding:0 12px;font-size:1.6em;font-weight:700;'
+                    'color:rgb(235,170,40)">✔ aligned: close the lock</div>'
+                    '<div style="padding:0 12px">the lock switch is '
+                    f"{'open' if self._lock_seen is False else 'not known'}"
+                    "</div>"
+                )
         else:
             guidance = moves_html(
                 g.moves if g.live else self._last_moves, self._bar_words, g.live, g.why_not_live
