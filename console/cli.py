@@ -1333,13 +1333,12 @@ def _run_train(args: argparse.Namespace) -> int:
     import tempfile
 
     from console.app import Publishers
-    from console.camera.intrinsics import load_intrinsics
     from console.reports import default_report_dir
     from console.sensors.reader import SerialReader
     from console.training.attempt import RecordingTap
     from console.training.gamepad import load_gamepad_config, open_gamepad
     from console.training.levers import LeverBoard
-    from console.training.live import SimulatedRobot
+    from console.training.live import SimulatedRobot, training_intrinsics
     from console.training.scenarios import drawn_scenario, load_scenarios
     from console.training.trainer import AttemptSettings, Trainer
     from console.view.lever_controls import TrainingHooks, remote_for
@@ -1347,8 +1346,8 @@ def _run_train(args: argparse.Namespace) -> int:
     configs = _console_configs()
     try:
         scenarios = load_scenarios(attachments=tuple(configs.attachments))
-        intrinsics = load_intrinsics()
         gamepad_config = load_gamepad_config() if args.gamepad == "auto" else None
+        intrinsics = training_intrinsics()  # the rendered camera's resolution (training.toml)
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     if args.scenario == "drawn":

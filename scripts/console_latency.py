@@ -218,9 +218,8 @@ def _training_sources(folder: Path, configs):
     clock)."""
     import threading
 
-    from console.camera.intrinsics import load_intrinsics
     from console.training.levers import LeverBoard
-    from console.training.live import SimulatedRobot
+    from console.training.live import SimulatedRobot, training_intrinsics
     from console.training.machine import Function
     from console.training.scenarios import load_scenarios
 
@@ -242,7 +241,7 @@ def _training_sources(folder: Path, configs):
 
     threading.Thread(target=swing, daemon=True).start()
     try:
-        yield reader, robot.camera, load_intrinsics(), None
+        yield reader, robot.camera, training_intrinsics(), None
     finally:
         done.set()
         reader.stop()
@@ -301,7 +300,6 @@ def run(
                 observer=ticks,
                 publisher=bridge,
             )
-            images_before = camera.health().frames
             windows_file = Path(folder) / "windows.json"
             client = _start_client(
                 server.get_port(), WARMUP_S + MEASURE_S + 1.0, windows_file, viewers
@@ -313,6 +311,7 @@ def run(
             steal_before = _steal_ticks(core)
             begin = time.monotonic()
             frames_before = reader.health().counters.frames
+            images_before = camera.health().frames
             time.sleep(MEASURE_S)
             end = time.monotonic()
             steal_after = _steal_ticks(core)

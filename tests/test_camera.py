@@ -639,3 +639,28 @@ def test_a_camera_knocked_by_2_deg_on_the_robot_moves_tee_by_under_2_mm(robot, h
     print(f"\n2 deg knock about the camera's {'XYZ'[axis]}: {{T}} in {{W}} moved {moved_mm:.2f} mm")
     assert moved_mm < 2.0
     assert np.linalg.norm(as_mounted[:3, 3] - truth_in_hitch[:3, 3]) < 0.01
+
+
+def test_a_scaled_camera_sees_the_same_picture_on_fewer_pixels():
+    """train's rendered camera is camera.toml's lens at a lower resolution
+    (console.camera.intrinsics.scaled_intrinsics): every point lands where the full camera puts
+    it, scaled about the pixel grid's corner, distortion and all."""
+    import cv2
+
+    from console.camera.intrinsics import CameraIntrinsics, scaled_intrinsics
+
+    full = CameraIntrinsics(1280, 720, 1010.0, 990.0, 641.3, 357.8, (-0.2, 0.05, 0.001, 0.0, 0.0))
+    small = scaled_intrinsics(full, 0.75)
+    assert (small.width_px, small.height_px) == (960, 540)
+    rng = np.random.default_rng(1)
+    points = np.column_stack([rng.uniform(-1, 1, 50), rng.uniform(-0.6, 0.6, 50), np.full(50, 3)])
+    zero = np.zeros(3)
+
+    def project(camera):
+        pixels, _ = cv2.projectPoints(points, zero, zero, camera.matrix, camera.distortion)
+        return pixels.reshape(-1, 2)
+
+    np.testing.assert_allclose((project(full) + 0.5) * 0.75 - 0.5, project(small), atol=1e-9)
+    for scale in (0.0, 1.5):
+        with pytest.raises(ValueError):
+            scaled_intrinsics(full, scale)

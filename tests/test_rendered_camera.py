@@ -227,15 +227,35 @@ def sightlines(urdfs):
 def test_simulated_change_tags_found_within_the_readme_bounds(
     renderer, poses, robot, hammer, sightlines
 ):
+    _tags_within_the_readme_bounds(renderer, CAMERA, poses, robot, hammer, sightlines)
+
+
+def test_the_training_camera_is_the_one_these_bounds_hold_for():
+    """train renders its camera at assets/training.toml [camera] scale of camera.toml's resolution
+    (the console's core cannot detect 1280 x 720 at 10 frames/s and keep its 100 Hz tick), and
+    the console is given the same intrinsics: camera.toml's lens at 960 x 540, the camera the
+    bounds above are checked with (simulate's), to within the half pixel of the grid's scaling."""
+    from console.training.live import training_intrinsics
+
+    camera = training_intrinsics()
+    assert (camera.width_px, camera.height_px) == (CAMERA.width_px, CAMERA.height_px)
+    assert camera.fx_px == pytest.approx(CAMERA.fx_px) and camera.fy_px == pytest.approx(
+        CAMERA.fy_px
+    )
+    assert abs(camera.cx_px - CAMERA.cx_px) <= 0.5 and abs(camera.cy_px - CAMERA.cy_px) <= 0.5
+
+
+def _tags_within_the_readme_bounds(renderer, camera, poses, robot, hammer, sightlines):
     registry = tag_registry(robot, [hammer, load_attachment("grabber")])
     checked = 0
     for at_s, pose in zip(MOMENTS_S, poses):
         image = renderer.render_pose(pose)
+        assert image.shape[:2] == (camera.height_px, camera.width_px)
         _, seen = _truth(robot, hammer, pose, sightlines)
         assert seen, f"no tag in sight at {at_s} s"
         found = {
             o.tag_id: o
-            for o in detect_tags(image, CAMERA, registry.sizes_m, TagDetector(full_every=0))
+            for o in detect_tags(image, camera, registry.sizes_m, TagDetector(full_every=0))
         }
         in_scene = {p.tag_id for p in (*robot.reference_tags, *hammer.tags)}
         assert set(found) <= in_scene, f"an id that is not in the scene at {at_s} s"

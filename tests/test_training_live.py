@@ -161,8 +161,8 @@ def test_the_operators_page_drives_the_simulated_robot_and_an_observer_cannot(tm
     from viser_browser import SCREENSHOT_DIR
 
     from console.assembly import build_console
-    from console.camera.intrinsics import load_intrinsics
     from console.station import Role, Station
+    from console.training.live import training_intrinsics
     from console.view.lever_controls import remote_for
 
     configs = load_console_configs()
@@ -176,7 +176,7 @@ def test_the_operators_page_drives_the_simulated_robot_and_an_observer_cannot(tm
         configs,
         reader,
         robot.camera,
-        load_intrinsics(),
+        training_intrinsics(),
         station=Station("1357"),
         remote=remote_for(configs.robot.controls, board),
     ).start()
@@ -214,10 +214,10 @@ def test_an_attempt_is_recorded_with_its_levers_and_plays_in_demo(tmp_path):
     """The attempt's file (console/training/attempt.py): the console reader's bytes and joint
     states, the camera's frames, the levers at each change and who drove, in the console's
     format: `demo` opens it as any recording."""
-    from console.camera.intrinsics import load_intrinsics
     from console.cli import _open_recording
     from console.recording.index import messages, open_index
     from console.training.attempt import LEVERS, AttemptRecording, attempt_path
+    from console.training.live import training_intrinsics
 
     configs = load_console_configs()
     scenario = load_scenarios()["easy"]
@@ -230,7 +230,7 @@ def test_an_attempt_is_recorded_with_its_levers_and_plays_in_demo(tmp_path):
         robot=configs.robot.name,
         attachment=scenario.attachment,
         urdf=None,
-        intrinsics=load_intrinsics(),
+        intrinsics=training_intrinsics(),
         camera=robot.camera,
         board=board,
         metadata={"trainee": "Ada L.", "scenario": scenario.name, "guidance": "on"},

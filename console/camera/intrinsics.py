@@ -52,6 +52,25 @@ def load_intrinsics(path: Path | None = None) -> CameraIntrinsics:
     return intrinsics
 
 
+def scaled_intrinsics(camera: CameraIntrinsics, scale: float) -> CameraIntrinsics:
+    """The same camera imaging ``scale`` times as many pixels each way (a lower resolution of
+    the same lens): focal lengths and the principal point scaled about the pixel grid's corner
+    (OpenCV's pixel centres sit at whole coordinates: x -> (x + 0.5) s - 0.5); the distortion,
+    in normalised coordinates, is the lens's and stays."""
+    if not 0.0 < scale <= 1.0:
+        raise ValueError(f"a camera scale must be in (0, 1], got {scale}")
+    return CameraIntrinsics(
+        max(1, round(camera.width_px * scale)),
+        max(1, round(camera.height_px * scale)),
+        camera.fx_px * scale,
+        camera.fy_px * scale,
+        (camera.cx_px + 0.5) * scale - 0.5,
+        (camera.cy_px + 0.5) * scale - 0.5,
+        camera.distortion_coefficients,
+        camera.rms_reprojection_px * scale,
+    )
+
+
 def intrinsics_toml(camera: CameraIntrinsics, source: str) -> str:
     """The text of ``camera.toml`` for a calibration result."""
     distortion = ", ".join(f"{v:.8g}" for v in camera.distortion_coefficients)

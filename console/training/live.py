@@ -236,15 +236,14 @@ def robot_process(
 def _renderer(robot, attachment):
     """render(joints, T_world_base, T_world_tee, T_world_camera, index) -> BGR image: the robot,
     the attachment and the floor as the camera sees them (console.camera.rendered: OpenGL,
-    headless), through the console's own intrinsics (assets/camera.toml), so the console's
-    calibration is the camera's."""
-    from console.camera.intrinsics import load_intrinsics
+    headless), through the intrinsics the console is given (:func:`training_intrinsics`), so the
+    console's calibration is the camera's."""
     from console.camera.rendered import SceneRenderer
     from console.description.build import ROBOT_URDF, attachment_urdf_path, repo_root
 
     root = repo_root()
     renderer = SceneRenderer(
-        load_intrinsics(),
+        training_intrinsics(),
         root / ROBOT_URDF,
         {attachment.name: root / attachment_urdf_path(attachment.name)},
         robot=robot,
@@ -255,6 +254,15 @@ def _renderer(robot, attachment):
         return renderer.render(joints, T_world_base, {attachment.name: T_world_tee}, T_world_camera)
 
     return draw
+
+
+def training_intrinsics():
+    """The rendered camera's intrinsics: assets/camera.toml's lens at assets/training.toml
+    [camera] scale (the console is given the same)."""
+    from console.camera.intrinsics import load_intrinsics, scaled_intrinsics
+    from console.training.machine import load_camera_scale
+
+    return scaled_intrinsics(load_intrinsics(), load_camera_scale())
 
 
 class SimulatedCamera(ThreadedSource):

@@ -175,14 +175,26 @@ def load_machine_config(robot: RobotModel, path: Path | None = None) -> MachineC
     return MachineConfig(tuple(drives), track_speed, track_accel, gauge, lock_s)
 
 
+def load_camera_scale(path: Path | None = None) -> float:
+    """assets/training.toml [camera] scale: the rendered camera's resolution as a share of
+    assets/camera.toml's, each way."""
+    table = training_root(path).table("camera")
+    scale = table.number("scale", positive=True)
+    if scale > 1.0:
+        raise table.fail("scale", f"must be at most 1 (of camera.toml's resolution), got {scale}")
+    table.done()
+    return scale
+
+
 def training_root(path: Path | None) -> TomlTable:
     """assets/training.toml (or ``path``), with no table but [machine], [docking], [gamepad]."""
     root = read_config_file(path or assets_dir() / TRAINING_FILE)
     for key in root.keys():
-        if key not in ("machine", "docking", "gamepad"):
+        if key not in ("machine", "docking", "gamepad", "camera"):
             raise root.fail(
                 key,
-                "unknown table (misspelt?): training.toml has [machine], [docking], [gamepad]",
+                "unknown table (misspelt?): training.toml has [machine], [docking], [gamepad], "
+                "[camera]",
             )
     return root
 
