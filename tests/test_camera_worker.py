@@ -221,3 +221,51 @@ def test_a_frame_in_flight_when_the_console_stops_fails_as_stopping(robot, demo)
     worker._connection = StopsWhileWaiting(worker._connection)
     with pytest.raises(RuntimeError, match="stopping"):
         worker.process(job)
+
+
+def test_stop_never_writes_into_a_frame_being_sent(robot, demo):
+    """stop() on the console's thread while the camera's thread is still writing a frame to the
+    worker: its end-of-work message waits for the frame's last byte (it once landed inside the
+    frame, and the worker died on a garbled message with a traceback when train was stopped).
+    The frame's send is made to pause half-way, and stop() called meanwhile."""
+    import pickle
+    import threading
+
+    worker = CameraWorker(CAMERA_PIPELINE).start().setup(*_side_args(robot, demo))
+    job = next(iter(_jobs(demo, 45.0, 1)))
+    worker.process(job)  # ready, one frame done
+    halfway, written = threading.Event(), []
+
+    class PausesMidSend:
+        """The worker's connection, but a frame's bytes go in two halves with a pause between."""
+
+        def __init__(self, real):
+            self.real = real
+
+        def send(self, message):
+            if message is None:
+                written.append("end of work")
+                return self.real.send(None)
+            data = pickle.dumps(message)
+            self.real._send(len(data).to_bytes(4, "big", signed=True))
+            self.real._send(data[: len(data) // 2])
+            halfway.set()
+            time.sleep(0.3)  # stop() runs now, on the other thread
+            self.real._send(data[len(data) // 2 :])
+            written.append("frame")
+
+        def __getattr__(self, name):
+            return getattr(self.real, name)
+
+    worker._connection = PausesMidSend(worker._connection)
+    process = worker._process
+    stopper = threading.Thread(target=lambda: (halfway.wait(5.0), worker.stop()))
+    stopper.start()
+    try:
+        worker.process(job)  # the frame's result, or "stopping": either is the quiet case
+    except RuntimeError as exc:
+        assert "stopping" in str(exc)
+    stopper.join(5.0)
+    assert written == ["frame", "end of work"]
+    # the worker read the whole frame, then the end: it ended cleanly, not on a garbled message
+    assert process.exitcode == 0, process.exitcode

@@ -230,19 +230,19 @@ def test_simulated_change_tags_found_within_the_readme_bounds(
     _tags_within_the_readme_bounds(renderer, CAMERA, poses, robot, hammer, sightlines)
 
 
-def test_the_training_camera_is_the_one_these_bounds_hold_for():
-    """train renders its camera at assets/training.toml [camera] scale of camera.toml's resolution
-    (the console's core cannot detect 1280 x 720 at 10 frames/s and keep its 100 Hz tick), and
-    the console is given the same intrinsics: camera.toml's lens at 960 x 540, the camera the
-    bounds above are checked with (simulate's), to within the half pixel of the grid's scaling."""
+def test_the_training_camera_sees_at_least_as_finely_as_these_bounds_are_checked():
+    """train renders its camera at assets/training.toml [camera] scale of camera.toml's resolution,
+    and the console is given the same intrinsics: camera.toml's lens, with at least the pixels
+    per radian of the camera the bounds above are checked with (simulate's 960 x 540, f 750 px),
+    so its tags' poses are at least as good."""
+    from console.camera.intrinsics import load_intrinsics, scaled_intrinsics
     from console.training.live import training_intrinsics
+    from console.training.machine import load_camera_scale
 
     camera = training_intrinsics()
-    assert (camera.width_px, camera.height_px) == (CAMERA.width_px, CAMERA.height_px)
-    assert camera.fx_px == pytest.approx(CAMERA.fx_px) and camera.fy_px == pytest.approx(
-        CAMERA.fy_px
-    )
-    assert abs(camera.cx_px - CAMERA.cx_px) <= 0.5 and abs(camera.cy_px - CAMERA.cy_px) <= 0.5
+    assert camera == scaled_intrinsics(load_intrinsics(), load_camera_scale())
+    assert camera.fx_px >= CAMERA.fx_px and camera.fy_px >= CAMERA.fy_px
+    assert camera.width_px / camera.fx_px == pytest.approx(CAMERA.width_px / CAMERA.fx_px)
 
 
 def _tags_within_the_readme_bounds(renderer, camera, poses, robot, hammer, sightlines):

@@ -9,7 +9,7 @@ them.
 Asserted of the guided attempts: the trainee reads the moves, works the levers and reaches range
 alignment; where one completes, every stage was gone through and timed, the lock pin is in
 (the machine's truth), no collision, no drop. Not asserted, because it does not hold on every run
-here: that one completes. Through the page the trainee docked on the first attempt in 12 of 16
+here: that one completes. Through the page the trainee docked on the first attempt in 8 of 10
 runs (26-44 s); the others lose the quick-hitch's reference tag for good at the end of
 preparation (the tool tilt's last degrees turn it from the turret camera, and backing the fore
 arm off does not bring it back), or run on a host too loaded to read the page more than once a
@@ -45,18 +45,18 @@ SCENARIO = "docking"
 # the guided attempt's time limit: a run that docks does so in 25-40 s here
 GUIDED_LIMIT_S = 45.0
 # how many guided attempts the trainee has to complete the change (the trainer starts the second
-# from the page): through the page it docked on the first in 12 of 16 runs here
+# from the page): through the page it docked on the first in 8 of 10 runs here
 GUIDED_TRIES = 2
 UNGUIDED_LIMIT_S = 12  # the unguided one's, set on the page
 STAGE = re.compile(r"▶ (initialization|preparation|range alignment|angle alignment)")
 DONE_TEXT = ("attachment change complete", "docked and locked")
 SLIDER_ORDER = list(KEYS)  # the Remote folder's sliders, top to bottom
-# The trainee's page draws its 3D view at 2 frames/s: in software WebGL at full rate it takes the
+# The trainee's page draws its 3D view at 4 frames/s: in software WebGL at full rate it takes the
 # cores the simulated robot and the console need, and the trainee then reads the page seconds late
 # (a person's station has a GPU). Its panel updates as they come.
 SLOW_FRAMES = """
 (() => {
-  const later = (callback) => setTimeout(() => callback(performance.now()), 500);
+  const later = (callback) => setTimeout(() => callback(performance.now()), 250);
   window.requestAnimationFrame = later;
 })();
 """

@@ -25,7 +25,9 @@ import importlib
 import logging
 import multiprocessing
 import os
+import pickle
 import signal
+import threading
 import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
@@ -81,7 +83,8 @@ def _serve(connection: Connection, target: str) -> None:
     while True:
         try:
             job = connection.recv()
-        except (EOFError, OSError):
+        except (EOFError, OSError, pickle.UnpicklingError):
+            # the console gone, or a message it could not finish (it was stopped mid-send)
             return
         if job is None:
             return
@@ -142,6 +145,9 @@ class CameraWorker:
         self._idle = False  # the process runs at idle priority now
         self._idle_allowed = True  # until idle priority starved it once
         self._stopping = False
+        # one message at a time on the pipe: stop() on another thread must not write its None
+        # into the middle of a frame the camera thread is sending (the worker read garbage)
+        self._send_lock = threading.Lock()
         self._backoff_s = RESTART_BACKOFF_S[0]
         self._next_start_s = 0.0
 
@@ -158,7 +164,8 @@ class CameraWorker:
         theirs.close()
         self._connection, self._ready, self._idle = ours, False, False
         if self._args is not None:
-            self._connection.send(self._args)
+            with self._send_lock:
+                self._connection.send(self._args)
         return self
 
     def setup(self, *args: Any) -> CameraWorker:
@@ -166,7 +173,8 @@ class CameraWorker:
         self._args = args
         if self._connection is None:
             return self.start()
-        self._connection.send(self._args)
+        with self._send_lock:
+            self._connection.send(self._args)
         return self
 
     def _await_ready(self, connection: Connection | None = None) -> None:
@@ -220,7 +228,8 @@ class CameraWorker:
             if not self._ready:
                 self._await_ready(connection)
             sent_s = time.monotonic()
-            connection.send(job)
+            with self._send_lock:
+                connection.send(job)
             if not connection.poll(RESULT_TIMEOUT_S):
                 raise TimeoutError(f"no result within {RESULT_TIMEOUT_S:.0f} s")
             result = connection.recv()
@@ -264,10 +273,14 @@ class CameraWorker:
         """End the worker: asked to, then killed if it does not go (never blocks on a full pipe)."""
         self._stopping = True
         if self._connection is not None and self._process is not None and self._process.is_alive():
-            try:
-                self._connection.send(None)
-            except (OSError, ValueError):
-                pass
+            # a frame being sent finishes first (never waiting long on a full pipe)
+            if self._send_lock.acquire(timeout=0.5):
+                try:
+                    self._connection.send(None)
+                except (OSError, ValueError, AttributeError):
+                    pass
+                finally:
+                    self._send_lock.release()
         if self._process is not None:
             self._process.join(2.0)
         self._kill()
