@@ -1093,6 +1093,7 @@ def _open_server(
         ViserVersionError,
         check_viser_version,
         guard_connections,
+        refusing_handshakes,
     )
 
     try:
@@ -1108,7 +1109,9 @@ def _open_server(
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     try:
-        server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+        # a page without the token is refused at its websocket's handshake (HTTP 403)
+        with refusing_handshakes(None if access is None else access.allows):
+            server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     except OSError as exc:
         raise UsageError(
             f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}"

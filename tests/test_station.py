@@ -52,3 +52,40 @@ def test_codes_and_addresses():
     assert all(len(c) == 6 and c.isdigit() for c in codes) and len(codes) > 40
     assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("127.8.9.1")
     assert not is_loopback("10.0.0.1") and not is_loopback(None) and not is_loopback("host")
+
+
+def test_a_websocket_without_the_token_is_refused_at_its_handshake():
+    """A page without the access token gets HTTP 403 at its websocket's handshake: it never
+    opens, so its client never shows "Connected" (it used to open and be closed at once, and the
+    client, reconnecting every second, showed "Connected" in between); with the token it opens.
+    The page's own HTTP (viser's files) is served as before."""
+    import urllib.request
+
+    import viser
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    from console.station import Access
+    from console.view.viser_private import refusing_handshakes
+
+    access = Access("k3Jx-test")
+    with refusing_handshakes(access.allows):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        port = server.get_port()
+        with pytest.raises(InvalidStatus) as refused:
+            connect(f"ws://127.0.0.1:{port}/", subprotocols=["viser-v1"], open_timeout=5)
+        assert refused.value.response.status_code == 403
+        with pytest.raises(InvalidStatus):
+            connect(f"ws://127.0.0.1:{port}/access/wrong", open_timeout=5)
+        url = f"ws://127.0.0.1:{port}{access.websocket_path}"
+        with connect(url, subprotocols=[f"viser-v{viser.__version__}"], open_timeout=5) as ws:
+            assert ws.protocol.state.name == "OPEN"
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5) as page:
+            assert page.status == 200
+    finally:
+        server.stop()
+    # made outside the context, a server refuses nothing at the handshake
+    import websockets.asyncio.server as websocket_server
+
+    assert websocket_server.serve.__module__ == "websockets.asyncio.server"

@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 from replaying import free_port
-from viser_browser import CHROMIUM, CHROMIUM_FLAGS, SCREENSHOT_DIR
+from viser_browser import CHROMIUM, CHROMIUM_FLAGS, SCREENSHOT_DIR, _close_software_webgl_notice
 from waiting import wait_for
 
 from console.config import load_robot
@@ -216,6 +216,7 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
             page.goto(f"http://127.0.0.1:{port}/", timeout=60_000)
             page.wait_for_selector("canvas[data-engine^='three.js']", timeout=60_000)
             assert wait_for(lambda: "Attempt 1" in page.inner_text("body"), 60.0)
+            _close_software_webgl_notice(page)  # it covers the camera's image in every shot
             remote = PageRemote(page)
 
             # guidance on: the page shows the moves; the trainee reads them and works the levers,

@@ -23,6 +23,7 @@ and the versions tested are pinned in pyproject.toml.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from importlib.metadata import version
 from typing import TYPE_CHECKING
@@ -100,6 +101,43 @@ def on_gui_update(server: viser.ViserServer, callback: Callable[[int, str], None
         _messages.GuiUpdateMessage,
         lambda client_id, message: callback(int(client_id), str(message.uuid)),
     )
+
+
+@contextlib.contextmanager
+def refusing_handshakes(allow: Callable[[str, str | None], bool] | None):
+    """While a ViserServer is made: its websocket server answers an upgrade that ``allow(path,
+    address)`` refuses with HTTP 403, before any handshake (viser builds its server inside its
+    constructor, with no hook of its own). Without this a refused page's websocket opened and was
+    closed at once (guard_connections), and its client, reconnecting every second, showed
+    "Connected" in between. ``None``: nothing refused."""
+    if allow is None:
+        yield
+        return
+    import http
+    import inspect
+
+    import websockets.asyncio.server as websocket_server
+
+    original = websocket_server.serve
+
+    def serve(*args, process_request=None, **kwargs):
+        async def guarded(connection, request):
+            if request.headers.get("Upgrade", "").lower() == "websocket":
+                peer = connection.remote_address
+                if not allow(request.path, None if not peer else str(peer[0])):
+                    return connection.respond(http.HTTPStatus.FORBIDDEN, "access token required\n")
+            if process_request is None:
+                return None
+            answer = process_request(connection, request)
+            return await answer if inspect.isawaitable(answer) else answer
+
+        return original(*args, process_request=guarded, **kwargs)
+
+    websocket_server.serve = serve
+    try:
+        yield
+    finally:
+        websocket_server.serve = original
 
 
 def guard_connections(server: viser.ViserServer, allow: Callable[[str, str | None], bool]) -> None:
