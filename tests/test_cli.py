@@ -299,8 +299,9 @@ def _demo_until_served(*options: str) -> tuple[subprocess.Popen, str]:
 
 @pytest.mark.parametrize("options", [["--token", "s3cr3t-t0ken"], ["--host", "0.0.0.0"]])
 def test_pages_need_the_access_token_when_asked_or_reachable_from_the_network(options):
-    """With --token, or bound to more than this machine, a websocket without the token gets
-    nothing and is closed; with it, the page gets the scene."""
+    """With --token, or bound to more than this machine, a websocket without the token is refused
+    at its handshake (HTTP 403: it never opens, so it gets nothing); with it, the page gets the
+    scene."""
     import socket
     import time
     from urllib.parse import parse_qs, urlparse
@@ -316,10 +317,14 @@ def test_pages_need_the_access_token_when_asked_or_reachable_from_the_network(op
         assert websocket.path.startswith("/access/") and len(websocket.path) > len("/access/8")
         if "--token" in options:
             assert websocket.path == "/access/s3cr3t-t0ken"
+        from websockets.exceptions import InvalidStatus
+
         for path in ("/", "/access/wrong", websocket.path + "x"):
-            refused = RawPage(port, path)
-            assert refused.closed.wait(5.0), path
-            assert refused.received == [] and "access token required" in refused.close_reason
+            with pytest.raises(InvalidStatus) as refused:
+                RawPage(port, path)
+            response = refused.value.response
+            assert response.status_code == 403, path
+            assert b"access token required" in response.body, path
         allowed = RawPage(port, websocket.path)
         deadline = time.monotonic() + 20.0
         while not allowed.messages("SceneNodeUpdateMessage") and time.monotonic() < deadline:
