@@ -9,11 +9,11 @@ them.
 Asserted of the guided attempts: the trainee reads the moves, works the levers and reaches range
 alignment; where one completes, every stage was gone through and timed, the lock pin is in
 (the machine's truth), no collision, no drop. Not asserted, because it does not hold on every run
-here: that one completes. Through the page the trainee docked on the first attempt in 8 of 10
-runs (26-44 s); the others lose the quick-hitch's reference tag for good at the end of
-preparation (the tool tilt's last degrees turn it from the turret camera, and backing the fore
-arm off does not bring it back), or run on a host too loaded to read the page more than once a
-second (the closing note of issue 19 has the runs).
+here: that one completes. Through the page the trainee docked on the first attempt in 13 of 21
+runs (26-44 s; 8 of 10 in one series, fewer on a busier host); the others lose the quick-hitch's
+reference tag for good at the end of preparation (the tool tilt's last degrees turn it from the
+turret camera, and backing the fore arm off does not bring it back), or run on a host too loaded
+to read the page more than once a second (the closing note of issue 19 has the runs).
 
 Screenshots: each stage of the guided attempt, its end when it completed, and the unguided page."""
 
@@ -45,7 +45,7 @@ SCENARIO = "docking"
 # the guided attempt's time limit: a run that docks does so in 25-40 s here
 GUIDED_LIMIT_S = 45.0
 # how many guided attempts the trainee has to complete the change (the trainer starts the second
-# from the page): through the page it docked on the first in 8 of 10 runs here
+# from the page): through the page it docked on the first in 13 of 21 runs here
 GUIDED_TRIES = 2
 UNGUIDED_LIMIT_S = 12  # the unguided one's, set on the page
 STAGE = re.compile(r"▶ (initialization|preparation|range alignment|angle alignment)")
