@@ -11,7 +11,7 @@ from conftest import RZ_T0
 from console.core.docking import ArmPlanePose, solve_docking_point
 from console.core.kinematics import forward_kinematics, inverse_kinematics
 from console.core.placement import base_target
-from console.core.stages import STAGES, Stage, StageInputs, StageMachine, Tolerances
+from console.core.stages import STAGES, Stage, StageInputs, StageMachine, Tolerances, measure
 from console.core.transforms import inverse_transform
 
 
@@ -223,3 +223,19 @@ def test_planner_ticks_from_measurements_to_guidance(robot, hammer):
     assert planner.tick(5.0, STOWED, 2.0, None, False, why).guidance.why_not_live == (
         "sensor data is stale"
     )
+
+
+def test_the_path_fix_is_worked_out_in_range_alignment_only(robot, scene):
+    """How {W}'s path about joint 4 misses {T} (and the turns that close it) is range
+    alignment's number: worked out in that stage, left at its defaults in the others."""
+    machine = StageMachine(robot)
+    parked = _tee(scene.mid + 0.01, -0.01, math.radians(0.5))
+    g = machine.update(scene.snapshot(0.0, parked, STOWED))
+    assert g.stage is Stage.PREPARATION and g.measures.path_fix_m_per_rad == (math.inf,) * 3
+    off = scene.target.copy()
+    off[1] += math.radians(0.4)  # the boom 0.4 deg off the plan: within preparation's spheres
+    g = machine.update(scene.snapshot(1.0, parked, off))
+    assert g.stage is Stage.RANGE_ALIGNMENT  # entered on this tick: its numbers on this tick
+    assert g.measures.joint4_path_miss_m > 0.005
+    assert all(math.isfinite(v) for v in g.measures.path_fix_m_per_rad)
+    assert g.measures == measure(robot, scene.snapshot(1.0, parked, off))

@@ -146,7 +146,8 @@ def test_an_unplugged_controller_stops_the_levers_it_held_and_is_looked_for_agai
 
 
 def test_without_a_controller_training_says_so_and_the_page_drives():
-    reader = open_gamepad(LeverBoard(), load_gamepad_config())  # this machine has no /dev/input
+    # no device plugged in, whatever this machine's /dev/input holds
+    reader = open_gamepad(LeverBoard(), load_gamepad_config(), find=lambda: [])
     try:
         assert reader is not None
         assert wait_for(lambda: reader.state == "game controller: none plugged in", 5.0)

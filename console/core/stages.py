@@ -13,7 +13,7 @@ stage and says so; no number is then shown as live. Time is passed in.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
 import numpy as np
@@ -139,9 +139,14 @@ class Guidance:
 
 
 def measure(
-    robot: RobotModel, s: StageInputs, tolerances: Tolerances = Tolerances()
+    robot: RobotModel,
+    s: StageInputs,
+    tolerances: Tolerances = Tolerances(),
+    path_fix: bool = True,
 ) -> Measures | None:
-    """The numbers still to go, or None when any input they need is missing."""
+    """The numbers still to go, or None when any input they need is missing. ``path_fix``:
+    with how {W}'s path about joint 4 misses {T} and the turns that fix it (range alignment's
+    only; :func:`with_path_fix`), else those fields at their defaults."""
     if (
         s.joints_rad is None
         or s.base_target is None
@@ -158,11 +163,10 @@ def measure(
     )
     T_hitch_tee = s.T_hitch_tee
     base = s.base_target
-    fix_rad, fix_m_per_rad = joint4_path_fix_rad(robot, s.joints_rad, T_hitch_tee)
     hitch_radius_m = float(
         np.linalg.norm(frames[FRAME_NAMES.index("W"), :3, 3] - frames[four, :3, 3])
     )
-    return Measures(
+    m = Measures(
         base_offsets=(base.forward_m, base.sideways_m, base.yaw_rad),
         joint_deltas_rad=tuple(
             float(wrap_angle(a - b)) for a, b in zip(s.target_joints_rad, s.joints_rad)
@@ -178,13 +182,20 @@ def measure(
         ),
         joint4_to_tee_rad=joint4_turn_to_tee_rad(robot, s.joints_rad, T_hitch_tee),
         joint4_dock_rad=tolerances.dock_m / max(hitch_radius_m, 1e-3),
-        joint4_path_miss_m=float(
-            np.linalg.norm(
-                joint4_path_miss_m(
-                    robot, s.joints_rad, frames[FRAME_NAMES.index("W")] @ T_hitch_tee
-                )
-            )
-        ),
+    )
+    return with_path_fix(robot, s, m) if path_fix else m
+
+
+def with_path_fix(robot: RobotModel, s: StageInputs, m: Measures) -> Measures:
+    """``m`` with how far {W}'s path about joint 4 passes {T} and the turns of the other joints
+    that close it (core.directions): range alignment's numbers, which take a Jacobian of
+    forward kinematics (half the tick's planning time), so worked out in that stage only."""
+    frames = forward_kinematics(robot.arm, s.joints_rad)
+    fix_rad, fix_m_per_rad = joint4_path_fix_rad(robot, s.joints_rad, s.T_hitch_tee)
+    miss = joint4_path_miss_m(robot, s.joints_rad, frames[FRAME_NAMES.index("W")] @ s.T_hitch_tee)
+    return replace(
+        m,
+        joint4_path_miss_m=float(np.linalg.norm(miss)),
         path_fix_rad=tuple(float(v) for v in fix_rad),
         path_fix_m_per_rad=tuple(float(v) for v in fix_m_per_rad),
     )
@@ -223,7 +234,7 @@ class StageMachine:
     def update(self, s: StageInputs) -> Guidance:
         if self._entered_s is None:
             self._entered_s = s.time_s
-        m = measure(self.robot, s, self.tolerances)
+        m = measure(self.robot, s, self.tolerances, path_fix=False)
         if m is not None:
             index = STAGES.index(self.stage)
             # backwards: the first earlier goal lost by more than the hysteresis; done stays done
@@ -260,6 +271,8 @@ class StageMachine:
                 why = "the attachment is not in view"
             else:
                 why = "no base position reaches the attachment"
+        if m is not None and self.stage is Stage.RANGE_ALIGNMENT:
+            m = with_path_fix(self.robot, s, m)
         moves = (
             () if m is None else stage_moves(self.stage, m, self.robot.controls, self.tolerances)
         )

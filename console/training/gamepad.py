@@ -274,16 +274,21 @@ class GamepadReader:
                 self.state = f"game controller: {device.name} gone, looking again"
 
 
-def open_gamepad(board: LeverBoard, config: GamepadConfig) -> GamepadReader | None:
+def open_gamepad(
+    board: LeverBoard, config: GamepadConfig, find: Callable[[], list] | None = None
+) -> GamepadReader | None:
     """The reader of the station's controller, started; None (said in the log) where evdev is
-    not installed."""
+    not installed. ``find`` lists the input devices to choose from (default: evdev's, every
+    /dev/input/event* this user may read)."""
     try:
         import evdev
     except ImportError:
         log.info("game controller: python-evdev is not installed: the page's remote only")
         return None
 
-    def find():
-        return [evdev.InputDevice(path) for path in evdev.list_devices()]
+    if find is None:
+
+        def find():
+            return [evdev.InputDevice(path) for path in evdev.list_devices()]
 
     return GamepadReader(board, config, find, evdev.ecodes.ecodes).start()
