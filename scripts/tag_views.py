@@ -6,8 +6,9 @@ For each attachment, its change is simulated; for the reference tags on the quic
 each of the attachment's tags it gives the view angle (0 face on, 90 grazing) as min / median /
 max per stage, its pixels per cell, the share of the stage's frames in which the tag is usable
 (its plate in the image, within [tracking] max_view_angle_deg, at least MIN_CELL_PX pixels per
-cell in the simulated camera, and no mesh between its plate and the camera,
-console.camera.sightlines) and the share in which a mesh hides it, from the camera that
+cell in the simulated camera, no mesh between its plate and the camera,
+console.camera.sightlines, and no corner under the floor) and the share in which a mesh or
+the floor hides it, from the camera that
 assets/robot.toml [camera_mount] puts on the robot. Try a pose by editing the config, running
 ``python -m console.description`` (the meshes the sight lines go through) and this again. One
 JSON line, or a table with --table.
@@ -118,6 +119,9 @@ def attachment_views(robot, name: str, sightlines: Sightlines, step_s: float) ->
         hidden = sightlines.hidden(
             motion.joints_rad[i], {name: T_base_tee}, T_base_camera[:3, 3], np.vstack(points)
         ).reshape(len(subjects), -1)
+        # the floor ({B}'s z = 0: the base stands on it) hides what is under it: a plate on a
+        # quick-hitch lowered to the attachment can dip below it
+        hidden |= (np.vstack(points)[:, 2] < 0.0).reshape(len(subjects), -1)
         for k, (_, plate) in enumerate(subjects):
             T_camera_tag = T_camera_base @ T_base_tags[k]
             angle = view_angle(T_camera_tag)

@@ -374,6 +374,35 @@ def test_tracker_ages_and_loses_the_attachment(setup):
     assert np.linalg.norm(state.T_base_tee[:3, 3] - later[:3, 3]) < 1e-9
 
 
+def test_a_track_started_on_a_mirror_pose_moves_to_the_best_solutions(setup):
+    """Every first sighting gave the mirror pose as its best: the track starts there. When the
+    images' best solutions then agree on the other pose for confirm_frames in a row (the mirror
+    still among the candidates, near the track), the track moves to it; one such image alone
+    does not move it."""
+    tracking = setup[1]
+    tracker = _tracker(tracking)
+    true = _shift(0.3, -0.2)
+    mirror = true.copy()
+    mirror[:3, :3] = rpy_matrix(0.0, math.radians(50.0), 0.0)
+    mirror[:3, 3] += (0.2, 0.1, 0.0)
+    for i in range(tracking.confirm_frames):
+        state = tracker.update(0.05 * i, _seen(mirror, true))
+    assert np.linalg.norm(state.T_base_tee[:3, 3] - mirror[:3, 3]) < 1e-9
+    t0 = 0.05 * tracking.confirm_frames
+    state = tracker.update(t0, _seen(true, mirror))
+    assert np.linalg.norm(state.T_base_tee[:3, 3] - mirror[:3, 3]) < 1e-9  # one image: held
+    state = tracker.update(t0 + 0.05, _seen(mirror, true))  # the best flips back: nothing moves
+    for i in range(tracking.confirm_frames):
+        state = tracker.update(t0 + 0.1 + 0.05 * i, _seen(true, mirror))
+        if i < tracking.confirm_frames - 1:
+            assert np.linalg.norm(state.T_base_tee[:3, 3] - mirror[:3, 3]) < 1e-9
+    assert state.state is TrackState.TRACKING
+    assert np.linalg.norm(state.T_base_tee[:3, 3] - true[:3, 3]) < 1e-9
+    # and it stays there, the mirror among the candidates again
+    state = tracker.update(t0 + 0.5, _seen(mirror, true))
+    assert np.linalg.norm(state.T_base_tee[:3, 3] - true[:3, 3]) < 1e-9
+
+
 def test_tracker_never_shows_a_pose_one_frame_vouches_for(setup):
     tracking = setup[1]
     tracker = _tracker(tracking)
@@ -382,12 +411,16 @@ def test_tracker_never_shows_a_pose_one_frame_vouches_for(setup):
     mirror[:3, :3] = rpy_matrix(0.0, math.radians(50.0), 0.0)
     mirror[:3, 3] += (0.2, 0.1, 0.0)
     # a far tag: IPPE's best solution flips from frame to frame, the true pose always among the
-    # candidates
-    for i in range(tracking.confirm_frames - 1):
-        best, other = (mirror, true) if i % 2 else (true, mirror)
+    # candidates and the best in most of them, though not in the first (as the demo's hammer tag
+    # coming into view at 3 m gave its mirror pose first)
+    n = tracking.confirm_frames
+    true_best = [i % 2 == 1 or i == n - 1 for i in range(n)]
+    assert not true_best[0] and sum(true_best) > n / 2
+    for i in range(n - 1):
+        best, other = (true, mirror) if true_best[i] else (mirror, true)
         state = tracker.update(0.05 * i, _seen(best, other))
         assert state.state is TrackState.WAITING  # not yet: no single frame is believed
-    state = tracker.update(1.0, _seen(mirror, true))
+    state = tracker.update(1.0, _seen(true, mirror))
     assert (
         state.state is TrackState.TRACKING
         and np.linalg.norm(state.T_base_tee[:3, 3] - true[:3, 3]) < 1e-9

@@ -210,9 +210,9 @@
   </joint>
   <link name="quick_hitch">
     <inertial>
-      <origin xyz="0.0180674217705 -0.131020266045 -0.00137445896334" rpy="0 0 0" />
+      <origin xyz="0.0179581264501 -0.130309846463 -0.00137445896334" rpy="0 0 0" />
       <mass value="58.2348811948" />
-      <inertia ixx="1.29821263215" ixy="-0.025088181335" ixz="-0.0129787872684" iyy="2.24971217008" iyz="-0.00979672880764" izz="1.7604179725" />
+      <inertia ixx="1.2936813073" ixy="-0.0181029049663" ixz="-0.0145708682007" iyy="2.25196873618" iyz="0.000551797252552" izz="1.75814321375" />
     </inertial>
     <visual name="quick_hitch_arm">
       <origin xyz="0 0 0" rpy="0 0 0" />
@@ -257,9 +257,9 @@
       <material name="tag_white" />
     </visual>
     <collision name="quick_hitch_box">
-      <origin xyz="0.014375 -0.163699500548 -0.05775" rpy="0 0 0" />
+      <origin xyz="0.004375 -0.13 -0.05775" rpy="0 0 0" />
       <geometry>
-        <box size="0.59125 0.447399001096 0.4955" />
+        <box size="0.61125 0.38 0.4955" />
       </geometry>
     </collision>
   </link>
@@ -272,7 +272,7 @@
   <joint name="reference_tag_mount" type="fixed">
     <parent link="quick_hitch" />
     <child link="reference_tag" />
-    <origin xyz="-0.272 -0.15 0" rpy="0 -1.57079632679 0" />
+    <origin xyz="-0.272 -0.05 0" rpy="0 -1.57079632679 0" />
   </joint>
   <link name="reference_tag">
     <visual name="reference_tag_tag_black">

@@ -77,6 +77,7 @@ from pathlib import Path
 import cv2
 import moderngl
 import numpy as np
+import trimesh
 import yourdfpy
 
 from console.camera.intrinsics import CameraIntrinsics
@@ -114,6 +115,16 @@ class Light:
 
     def dimmed(self, factor: float) -> Light:
         return Light(self.ambient, self.directional, self.direction, self.dim * factor)
+
+
+@dataclass(frozen=True)
+class Occluder:
+    """A box in the scene that is neither the robot nor an attachment (a loose hose swinging in
+    front of the lens, a beam): drawn solid, it hides what is behind it as any mesh does."""
+
+    T_world_box: np.ndarray  # the box's centre and axes
+    size_m: tuple[float, float, float]  # its edges along those axes
+    colour: tuple[float, float, float] = (0.12, 0.12, 0.13)  # RGB: a black rubber hose
 
 
 @dataclass(frozen=True)
@@ -381,6 +392,11 @@ class SceneRenderer:
                     out.append(_Visual(visual.name, vao, tuple(float(c) for c in rgba[:3])))
             return out
 
+        cube = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+        self._box = ctx.vertex_array(
+            self._solid,
+            [(ctx.buffer(_flat(cube.vertices, cube.faces)), "3f 3f", "in_position", "in_normal")],
+        )
         self._robot_visuals = visuals(self._robot)
         self._attachment_visuals = {n: visuals(u) for n, u in self._attachments.items()}
 
@@ -433,11 +449,12 @@ class SceneRenderer:
         T_world_tees: Mapping[str, np.ndarray],
         T_world_camera: np.ndarray,
         light: Light = Light(),
+        occluders: Sequence[Occluder] = (),
     ) -> np.ndarray:
         """The camera's image, BGR uint8 (height x width x 3 of the intrinsics): the robot at
         ``joints_rad`` with its base at ``T_world_base``, each named attachment's {T} at its
-        ``T_world_tees`` entry (those not named are not drawn), seen from {C} at
-        ``T_world_camera`` (OpenCV's optical frame), through the lens."""
+        ``T_world_tees`` entry (those not named are not drawn), and the ``occluders``, seen
+        from {C} at ``T_world_camera`` (OpenCV's optical frame), through the lens."""
         if self._ctx is None:
             raise RuntimeError("the renderer is closed")
         unknown = set(T_world_tees) - set(self._attachments)
@@ -450,6 +467,7 @@ class SceneRenderer:
                 {n: np.asarray(T, dtype=float) for n, T in T_world_tees.items()},
                 np.asarray(T_world_camera, dtype=float),
                 light,
+                occluders,
             )
         if self._supersampling > 1:
             image = cv2.resize(
@@ -464,7 +482,9 @@ class SceneRenderer:
             pose.joints_rad, pose.T_world_base, pose.T_world_tees, pose.T_world_camera, light
         )
 
-    def _draw(self, joints, T_world_base, T_world_tees, T_world_camera, light) -> np.ndarray:
+    def _draw(
+        self, joints, T_world_base, T_world_tees, T_world_camera, light, occluders
+    ) -> np.ndarray:
         ctx = self._ctx
         self._robot.update_cfg(dict(zip(JOINT_NAMES, joints)))
         clip_world = self._projection @ np.linalg.inv(T_world_camera)
@@ -507,6 +527,15 @@ class SceneRenderer:
         solid(self._robot_visuals, self._robot.scene.graph, T_world_base)
         for name, T_world_tee in T_world_tees.items():
             solid(self._attachment_visuals[name], self._attachments[name].scene.graph, T_world_tee)
+        for box in occluders:
+            T = np.asarray(box.T_world_box, dtype=float)
+            p = self._solid
+            p["mvp"].write((clip_world @ T @ np.diag([*box.size_m, 1.0])).T.astype("f4").tobytes())
+            p["model"].write((T @ np.diag([*box.size_m, 1.0])).T.astype("f4").tobytes())
+            # a box's faces keep their axes under its scaling: the rotation turns its normals
+            p["rotation"].write(T[:3, :3].T.astype("f4").tobytes())
+            p["colour"].value = tuple(float(c) for c in box.colour)
+            self._box.render()
         # the prints on their plates' faces (z = 0 of the tag's frame, as the plate's white face)
         ctx.polygon_offset = (-1.0, -2.0)
         for t in self._robot_tags:

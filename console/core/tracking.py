@@ -282,9 +282,13 @@ class TeeTracker:
     so a slow drift cannot creep in); each sighting offers its best pose and
     the ones it would have with either tag's mirror IPPE solution, and
     agreement may come through any of them, which is what resolves a far
-    tag's flip. While tracking, the candidate nearest the track is blended in;
-    a sighting with none near is an outlier, and the track moves only once
-    ``confirm_frames`` such sightings agree (the attachment really moved).
+    tag's flip; of the ways through that agree, the one that most sightings'
+    best solutions took wins. While tracking, the candidate nearest the track
+    is blended in; a sighting with none near is an outlier, and the track
+    moves only once ``confirm_frames`` such sightings agree (the attachment
+    really moved). A track held only through mirror solutions while
+    ``confirm_frames`` best solutions in a row agree elsewhere moves to them
+    (it had started on a mirror pose).
     Seeing a different attachment is treated the same way. A lost track starts
     afresh. Time is passed in, so this stays pure and testable.
     """
@@ -313,7 +317,8 @@ class TeeTracker:
         self._attachment: str | None = None
         self._last_good_s: float | None = None
         self._pending: list[tuple[float, str, list[np.ndarray]]] = []  # sightings waiting to agree
-        self._hypotheses: list[np.ndarray] = []  # for each first candidate, its latest agreeing one
+        # for each first candidate: its latest agreeing one, and how many best solutions it took
+        self._hypotheses: list[tuple[np.ndarray, int]] = []
         self._outliers = 0
 
     @classmethod
@@ -350,36 +355,50 @@ class TeeTracker:
                 )
                 if self._near(nearest, predicted, dt):
                     self._blend(predicted, nearest, dt)
-                    self._pending.clear()
                     self._last_good_s = now_s
+                    if nearest is candidates[0] or self._near(candidates[0], predicted, dt):
+                        self._pending.clear()
+                    else:
+                        # held through a mirror solution while the image's best disagrees: if
+                        # confirm_frames best solutions in a row agree with one another, the
+                        # track was the mirror one, and it moves to theirs
+                        self._confirm_pending(now_s, seen.attachment, candidates[:1])
                     return self.current(now_s)
                 self._outliers += 1
             self._confirm_pending(now_s, seen.attachment, candidates)
         return self.current(now_s)
 
     def _confirm_pending(self, now_s: float, attachment: str, candidates: list[np.ndarray]) -> None:
+        def fresh() -> None:
+            self._pending = [(now_s, attachment, candidates)]
+            # each hypothesis: its latest pose, and how many sightings' best solutions it took
+            self._hypotheses = [(c, int(i == 0)) for i, c in enumerate(candidates)]
+
         if not self._pending or self._pending[0][1] != attachment:
-            self._pending, self._hypotheses = [(now_s, attachment, candidates)], list(candidates)
+            fresh()
             return
         # each hypothesis follows, sighting by sighting, a candidate near its last one (allowing
         # the time between)
         dt = now_s - self._pending[-1][0]
         followed = []
-        for hypothesis in self._hypotheses:
-            near = [c for c in candidates if self._near(hypothesis, c, dt)]
+        for hypothesis, best_taken in self._hypotheses:
+            near = [i for i, c in enumerate(candidates) if self._near(hypothesis, c, dt)]
             if near:
-                followed.append(
-                    min(near, key=lambda c: float(np.linalg.norm(c[:3, 3] - hypothesis[:3, 3])))
+                i = min(
+                    near,
+                    key=lambda k: float(np.linalg.norm(candidates[k][:3, 3] - hypothesis[:3, 3])),
                 )
+                followed.append((candidates[i], best_taken + int(i == 0)))
         if not followed:
-            self._pending, self._hypotheses = [(now_s, attachment, candidates)], list(candidates)
+            fresh()
             return
         self._pending.append((now_s, attachment, candidates))
         self._hypotheses = followed
         if len(self._pending) >= self._confirm:
-            # several ways through agree: the primary's way first (IPPE's best solutions), else
-            # the first left
-            self._pose, self._attachment = followed[0].copy(), attachment
+            # several ways through agree: the one most sightings' best solutions (IPPE's) took,
+            # the first sighting's best on a tie (a far tag's first sighting may be its mirror)
+            pose, _ = max(followed, key=lambda h: h[1])
+            self._pose, self._attachment = pose.copy(), attachment
             self._velocity, self._spin = np.zeros(3), np.zeros(3)
             self._pending, self._hypotheses = [], []
             self._last_good_s = now_s

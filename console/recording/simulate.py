@@ -5,8 +5,10 @@ off), prepares the arm to the planned joint angles (overshoot, correction),
 then turns joint 4 alone through range and angle alignment, lifting the
 hammer about its support point until the contact switch closes. The sensor
 module's stream comes from the sensor simulator (noise, a few corrupt frames,
-a gap), the camera's images from the synthetic camera (the hammer's tag is
-hidden for a moment, as if the arm were in front of it). The decoded joint
+a gap), the camera's images from the rendered camera (console.camera.rendered:
+the robot's and the hammer's meshes with their tags, the floor and the light,
+from the turret camera's pose, with a sensor's noise; a loose hose swings in
+front of the lens for a moment and hides the hammer's tags). The decoded joint
 states and attachment poses are those the console's own pipeline makes of
 them. Deterministic for a seed.
 """
@@ -23,8 +25,10 @@ from scipy.spatial.transform import Rotation
 
 from console.camera.intrinsics import CameraIntrinsics
 from console.camera.locator import AttachmentLocator
+from console.camera.rendered import Light, Occluder, SceneRenderer
 from console.camera.sightlines import Sightlines, plate_outline
-from console.camera.synthetic import Lighting, SceneTag, docking_scene, render
+from console.camera.synthetic import SceneTag
+from console.camera.tag_drawing import QUIET_ZONE
 from console.config import assets_dir, load_attachment, load_calibration, load_robot, load_tracking
 from console.core.compensation import frame_in_link
 from console.core.cylinders import link_frames
@@ -40,7 +44,6 @@ from console.core.placement import base_target, tee_at_rest_in_world
 from console.core.sensing import JointEstimator
 from console.core.transforms import inverse_transform
 from console.description.build import ROBOT_URDF, attachment_urdf_path, repo_root
-from console.description.urdf import CAMERA_OPTICAL_LINK
 from console.recording.session import SessionWriter
 from console.sensors.simulator import Fault, FaultKind, Trajectory, frames_for, stream
 from console.sensors.wire import FrameParser
@@ -57,6 +60,7 @@ CAMERA = CameraIntrinsics(960, 540, 750.0, 750.0, 480.0, 270.0, (0.0,) * 5)
 # the demo ships in the repository (<= 10 MB, tests/test_recording.py): at 960 x 540 quality 80 was
 # 37 kB an image, 60 is 22 kB; the detector measured at quality 60: 0.5 mm (README, camera)
 JPEG_QUALITY = 60
+SENSOR_NOISE = 2.0  # grey levels, sigma: the camera sensor's noise in the images
 
 
 @dataclass(frozen=True)
@@ -224,11 +228,14 @@ def simulate(
     T_link_camera = frame_in_link(robot.camera_mount)
     camera_link = LINK_NAMES.index(robot.camera_mount.link)
     root = repo_root()
-    # what the arm and the hammer hide from the camera is left out of its images
-    sightlines = Sightlines(
+    # the camera's images: the robot's and the hammer's meshes, the floor and the light rendered
+    # from the camera's pose (the training camera's renderer); what the arm hides, it hides
+    renderer = SceneRenderer(
+        CAMERA,
         root / ROBOT_URDF,
         {hammer.name: root / attachment_urdf_path(hammer.name)},
-        CAMERA_OPTICAL_LINK,
+        robot=robot,
+        attachments={hammer.name: hammer},
     )
     locator = AttachmentLocator(
         robot, [hammer, load_attachment("grabber")], CAMERA, load_tracking()
@@ -265,29 +272,18 @@ def simulate(
                 continue
             i = min(int(round(at_s * serial_hz)), t.size - 1)
             frames_now = link_frames(robot.arm, joints[i])
-            T_base_world = inverse_transform(T_world_base[i])
+            T_world_camera = T_world_base[i] @ frames_now[camera_link] @ T_link_camera
+            T_world_hammer = lifted_tee(T_world_tee, geometry, float(lift[i]))
             hidden = timeline.tag_hidden_s[0] <= at_s <= timeline.tag_hidden_s[1]
-            T_base_tee = T_base_world @ lifted_tee(T_world_tee, geometry, float(lift[i]))
-            T_base_camera = frames_now[camera_link] @ T_link_camera
-            tags = in_sight(
-                docking_scene(
-                    robot, joints[i], [] if hidden else [(hammer, T_base_tee)], T_base_camera
-                ),
-                T_base_camera,
-                sightlines,
+            image = renderer.render(
                 joints[i],
-                {hammer.name: T_base_tee},
+                T_world_base[i],
+                {hammer.name: T_world_hammer},
+                T_world_camera,
+                Light().dimmed(float(rng.uniform(0.92, 1.05))),
+                [hose_in_front(hammer, T_world_hammer, T_world_camera)] if hidden else [],
             )
-            image = render(
-                CAMERA,
-                tags,
-                Lighting(
-                    gain=float(rng.uniform(0.92, 1.05)),
-                    blur_px=0.6,
-                    noise=2.0,
-                    seed=seed * 100_000 + image_count,
-                ),
-            )
+            image = sensor_noise(image, SENSOR_NOISE, seed * 100_000 + image_count)
             ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
             writer.add_image(time_ns, jpeg.tobytes())
             image_count += 1
@@ -314,6 +310,40 @@ def simulate(
         "bytes": out.stat().st_size,
         "counters": parser.counters,
     }
+
+
+def sensor_noise(image: np.ndarray, sigma: float, seed: int) -> np.ndarray:
+    """``image`` (BGR uint8) with a camera sensor's noise: Gaussian, ``sigma`` grey levels."""
+    noise = np.random.default_rng(seed).normal(0.0, sigma, image.shape)
+    return np.clip(image + noise, 0, 255).astype(np.uint8)
+
+
+def hose_in_front(
+    attachment, T_world_tee: np.ndarray, T_world_camera: np.ndarray, distance_m: float = 0.45
+) -> Occluder:
+    """A loose hose swinging in front of the lens, ``distance_m`` from it, just wide enough to
+    hide every tag plate of the attachment (at ``T_world_tee``) and no more: the moment the
+    camera sees the reference tag but no attachment tag."""
+    corners = []
+    for plate in attachment.tags:
+        h = plate.size_m * (0.5 + QUIET_ZONE)
+        square = np.array([[-h, -h, 0, 1], [h, -h, 0, 1], [h, h, 0, 1], [-h, h, 0, 1]]).T
+        corners.append(
+            (inverse_transform(T_world_camera) @ T_world_tee @ frame_in_link(plate.frame) @ square)[
+                :3
+            ].T
+        )
+    in_camera = np.vstack(corners)
+    # the plates' outline as seen, brought to the hose's distance along the rays through it
+    at_hose = in_camera[:, :2] / in_camera[:, 2:3] * distance_m
+    low, high = at_hose.min(axis=0), at_hose.max(axis=0)
+    margin_m = 0.1 * float(np.max(high - low))
+    T_camera_hose = np.eye(4)
+    T_camera_hose[:3, 3] = [*(0.5 * (low + high)), distance_m]
+    return Occluder(
+        T_world_camera @ T_camera_hose,
+        (*(high - low + 2 * margin_m), 0.04),
+    )
 
 
 def in_sight(
