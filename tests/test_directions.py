@@ -220,3 +220,31 @@ def test_boom_and_arm_are_judged_by_the_spheres_they_place(robot, scene):
     # the arc the boom turns joint 3 through, against the chord to its sphere: the same to 1e-4
     assert boom.ratio == pytest.approx(m.sphere_errors_m[0] / Tolerances().sphere_m, rel=1e-4)
     assert boom.closeness is Closeness.ON_TARGET and boom.ratio < 0.6
+
+
+def test_a_boom_off_within_its_sphere_has_the_arm_close_joint_4s(robot, scene):
+    """The boom 1.5 deg off the plan places joint 3 within its sphere (on target) but joint 4,
+    hung on it, off its own: the arm's move is then not on target, and its turn puts joint 4
+    back on its sphere. Not every move may read on target while the stage's goal is not met."""
+    parked = _tee(scene.mid, 0.0, 0.0)
+    off = scene.target.copy()
+    off[1] += math.radians(1.5)
+    m = measure(robot, scene.snapshot(0.0, parked, off))
+    tolerance = Tolerances().sphere_m
+    assert m.sphere_errors_m[0] < tolerance < m.sphere_errors_m[1]
+    moves = {mv.axis: mv for mv in stage_moves(Stage.PREPARATION, m, robot.controls, Tolerances())}
+    assert moves["theta2"].closeness is Closeness.ON_TARGET
+    assert moves["theta3"].closeness is not Closeness.ON_TARGET
+    turned = off.copy()
+    turned[2] += m.joint_deltas_rad[2]
+    after = measure(robot, scene.snapshot(0.0, parked, turned))
+    assert max(after.sphere_errors_m) <= tolerance < m.sphere_errors_m[1]
+    # the nearest joint 4 comes to its sphere's centre on its circle about the displaced joint 3
+    for nudge in (-0.2, 0.2):
+        other = turned.copy()
+        other[2] += math.radians(nudge)
+        nearby = measure(robot, scene.snapshot(0.0, parked, other)).sphere_errors_m[1]
+        assert nearby > after.sphere_errors_m[1]
+    # on the plan the arm's turn is the plan's delta
+    m = measure(robot, scene.snapshot(0.0, parked, scene.target + np.radians([0, 0, 7.0, 0, 0])))
+    assert m.joint_deltas_rad[2] == pytest.approx(math.radians(-7.0), abs=1e-9)

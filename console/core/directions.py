@@ -120,6 +120,30 @@ def joint_tolerances_rad(
     return tuple(sphere_m / max(lever, 1e-3) for lever in levers) + (hitch_angle_rad,)
 
 
+def arm_turn_to_joint4_sphere_rad(
+    robot: RobotModel, joints_rad: np.ndarray, joint4_target_m: np.ndarray
+) -> float:
+    """The turn of theta3 (the arm) that carries joint 4 round joint 3's axis onto its sphere's
+    centre ``joint4_target_m`` (in {B}), from where joint 3 is now (preparation). With the boom
+    on target but a little off the plan (within joint 3's sphere), the arm's planned angle
+    leaves joint 4 off its sphere by the boom's error times the boom's reach to joint 4 (1.5
+    deg: 36 mm); this turn is what closes it."""
+    q = np.asarray(joints_rad, float)
+    frames = forward_kinematics(robot.arm, q)
+    three, four = FRAME_NAMES.index("3"), FRAME_NAMES.index("4")
+    p3, p4 = frames[three, :3, 3], frames[four, :3, 3]
+    axis = frames[three, :3, 2]  # the arm-plane normal: every arm joint turns about it
+    now = p4 - p3
+    to = np.asarray(joint4_target_m, float) - p3
+    now, to = now - axis * (axis @ now), to - axis * (axis @ to)
+    angle = math.atan2(float(axis @ np.cross(now, to)), float(now @ to))
+    # which way theta3 turns joint 4 about that axis (a nudge, so no frame convention is assumed)
+    nudged = q.copy()
+    nudged[2] += 1e-6
+    moved = forward_kinematics(robot.arm, nudged)[four, :3, 3] - p4
+    return angle if float(axis @ np.cross(now, moved)) >= 0.0 else -angle
+
+
 def joint4_turn_to_tee_rad(
     robot: RobotModel, joints_rad: np.ndarray, T_hitch_tee: np.ndarray
 ) -> float:

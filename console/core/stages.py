@@ -20,6 +20,7 @@ import numpy as np
 
 from console.core.directions import (
     Move,
+    arm_turn_to_joint4_sphere_rad,
     joint4_path_fix_rad,
     joint4_path_miss_m,
     joint4_turn_to_tee_rad,
@@ -168,8 +169,14 @@ def measure(
     )
     m = Measures(
         base_offsets=(base.forward_m, base.sideways_m, base.yaw_rad),
+        # the arm's delta is the turn that puts joint 4 on its sphere from where joint 3 is
+        # now: the plan's angle alone leaves joint 4 off by the boom's error within its own
+        # tolerance, and every move would read on target while the spheres are not
         joint_deltas_rad=tuple(
-            float(wrap_angle(a - b)) for a, b in zip(s.target_joints_rad, s.joints_rad)
+            arm_turn_to_joint4_sphere_rad(robot, s.joints_rad, target[four, :3, 3])
+            if i == 2
+            else float(wrap_angle(a - b))
+            for i, (a, b) in enumerate(zip(s.target_joints_rad, s.joints_rad))
         ),
         sphere_errors_m=spheres,
         hitch_angle_rad=float(wrap_angle(s.joints_rad[4] - robot.hitch.docking_angle_rad)),
