@@ -511,6 +511,7 @@ def _tolerances(table: TomlTable) -> Tolerances:
         hysteresis=hysteresis,
         stale_after_s=table.number("stale_after_s", positive=True),
         near_factor=near,
+        hook_m=table.number("hook_m", positive=True),
     )
     table.done()
     return tolerances

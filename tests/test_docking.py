@@ -18,9 +18,11 @@ from console.core.docking import (
     edge_arc,
     ellipse_level,
     joint4_candidate,
+    lifted_tee,
     solve_docking_point,
 )
 from console.core.kinematics import forward_kinematics, inverse_kinematics
+from console.core.transforms import rpy_matrix
 
 ORIGIN = ArmPlanePose(0.0, 0.0, RZ_T0)
 # Table 2 as printed: joint-4 position (m) and distance error (m).
@@ -185,3 +187,33 @@ def test_pose_that_is_not_finite_is_refused(robot, hammer):
         solve_docking_point(robot, hammer, ArmPlanePose(math.nan, 0.0, RZ_T0))
     with pytest.raises(ValueError, match="finite"):
         solve_docking_point(robot, hammer, ArmPlanePose(0.0, 0.0, math.inf))
+
+
+@pytest.mark.parametrize("seen_lift_deg, lift_deg", [(0.0, -6.0), (-4.0, -17.0), (-15.0, -3.0)])
+@pytest.mark.parametrize("apart_m, above_m", [(0.0, 0.0), (0.019, 0.0), (-0.012, 0.015)])
+def test_the_hitch_carries_the_attachment_on_its_lift_path(
+    robot, hammer, seen_lift_deg, lift_deg, apart_m, above_m
+):
+    """From the attachment as last seen lifted by one angle and {W} where the hook now holds
+    its upper shaft (``apart_m`` along the floor, the distance error; ``above_m``, where the shaft
+    sits in the hook), the attachment lifted by another angle is found as SPEC 2.5's lift path
+    (lifted_tee) puts it: turned about its support point, {T} at {W}'s height."""
+    from console.core.docking import tee_carried_by_hitch
+    from console.core.placement import tee_at_rest_in_world
+
+    geometry = docking_geometry(robot, hammer, hammer.rest_rz_rad)
+    rest = tee_at_rest_in_world(hammer)
+    seen = lifted_tee(rest, geometry, math.radians(seen_lift_deg))
+    truth = lifted_tee(rest, geometry, math.radians(lift_deg))
+    hitch = truth[:3, 3] + [apart_m, 0.0, -above_m]
+    carried, apart = tee_carried_by_hitch(hammer, seen, hitch, above_m)
+    np.testing.assert_allclose(carried, truth, atol=1e-9)
+    assert apart == pytest.approx(abs(apart_m), abs=1e-9)
+    # the same seen from a base that is turned and offset: the model is the frame's own
+    T_base_world = np.eye(4)
+    T_base_world[:3, :3] = rpy_matrix(0.0, 0.0, 0.7)
+    T_base_world[:3, 3] = (-3.1, 0.4, 0.0)
+    in_base, _ = tee_carried_by_hitch(
+        hammer, T_base_world @ seen, (T_base_world @ [*hitch, 1.0])[:3], above_m
+    )
+    np.testing.assert_allclose(in_base, T_base_world @ truth, atol=1e-9)

@@ -239,3 +239,73 @@ def test_the_path_fix_is_worked_out_in_range_alignment_only(robot, scene):
     assert g.measures.joint4_path_miss_m > 0.005
     assert all(math.isfinite(v) for v in g.measures.path_fix_m_per_rad)
     assert g.measures == measure(robot, scene.snapshot(1.0, parked, off))
+
+
+def test_angle_alignment_goes_on_from_the_joints_when_the_tag_is_hidden(robot, hammer):
+    """The simulated change (console.recording.simulate's motion, the hammer lifted on SPEC
+    2.5's path): the docked quick-hitch hides the hammer's tag two seconds into angle
+    alignment. The numbers go on from the joints, said so on the panel, within a tenth of a
+    degree of the angle truly left, until the axes are aligned; a hitch that let go of the
+    shaft, or stale joints, give none."""
+    from console.core.docking import docking_geometry, lifted_tee
+    from console.core.planner import CARRIED, Planner, SolvedAttachment, solve_for_tee
+    from console.recording.simulate import Timeline, base_pose, change_motion
+
+    timeline = Timeline()
+    motion = change_motion(robot, hammer, timeline, 100.0, np.random.default_rng(1))
+    geometry = docking_geometry(robot, hammer, hammer.rest_rz_rad)
+    T_base_world = inverse_transform(base_pose(*motion.base_xyyaw[-1]))
+    rest = T_base_world @ motion.T_world_tee
+    solution = solve_for_tee(robot, hammer, rest)
+    planner = Planner(robot, {"breaker_hammer": hammer}, Tolerances())
+    angle_starts_s = motion.stage_starts_s[3]
+    hidden_from_s = angle_starts_s + 2.0
+    estimated = []
+    for i in range(int(timeline.drive_s * 100), motion.t.size, 10):
+        t, joints = float(motion.t[i]), motion.joints_rad[i]
+        T_base_tee = T_base_world @ lifted_tee(motion.T_world_tee, geometry, motion.lift_rad[i])
+        hidden = t >= hidden_from_s
+        seen = None if hidden else SolvedAttachment("breaker_hammer", T_base_tee, solution)
+        state = planner.tick(t, joints, 0.01, seen, False)
+        g = state.guidance
+        if g.stage is Stage.DONE:  # aligned, on the numbers from the joints
+            assert hidden and estimated
+            break
+        if not hidden:
+            assert g.estimated is None
+            continue
+        assert g.stage is Stage.ANGLE_ALIGNMENT and g.live and g.estimated == CARRIED, (t, g)
+        T_hitch_tee = inverse_transform(forward_kinematics(robot.arm, joints)[5]) @ T_base_tee
+        truth_rad = math.atan2(T_hitch_tee[1, 0], T_hitch_tee[0, 0])
+        # within 0.2 deg: the simulated motion eases the lift and the turn of joint 4 each on its
+        # own curve, so {T}'s height above {W} drifts by a few millimetres from the one seen last
+        # (0.12 deg at most here); on SPEC 2.5's own path the model is exact
+        # (test_docking.py::test_the_hitch_carries_the_attachment_on_its_lift_path)
+        assert g.measures.angle_left_rad == pytest.approx(truth_rad, abs=math.radians(0.2))
+        estimated.append(t)
+    assert estimated and estimated[0] < angle_starts_s + 2.2 and len(estimated) > 10
+    # the change ends on the numbers worked out from the joints: aligned (the lock still open)
+    state = planner.tick(timeline.total_s, motion.joints_rad[-1], 0.01, None, False)
+    assert state.guidance.stage is Stage.DONE and state.guidance.lock_engaged is False
+
+    def fresh_in_angle_alignment() -> Planner:
+        p = Planner(robot, {"breaker_hammer": hammer}, Tolerances())
+        for i in range(int(timeline.drive_s * 100), int(hidden_from_s * 100), 10):
+            T = T_base_world @ lifted_tee(motion.T_world_tee, geometry, motion.lift_rad[i])
+            p.tick(
+                float(motion.t[i]),
+                motion.joints_rad[i],
+                0.01,
+                SolvedAttachment("breaker_hammer", T, solution),
+                False,
+            )
+        assert p.machine.stage is Stage.ANGLE_ALIGNMENT
+        return p
+
+    k = int(hidden_from_s * 100)
+    let_go = motion.joints_rad[k].copy()
+    let_go[0] += math.radians(5.0)  # slewed off: {W} 0.2 m to the side of the shaft
+    g = fresh_in_angle_alignment().tick(hidden_from_s, let_go, 0.01, None, False).guidance
+    assert not g.live and g.estimated is None
+    g = fresh_in_angle_alignment().tick(hidden_from_s, motion.joints_rad[k], 2.0, None, False)
+    assert not g.guidance.live and g.guidance.why_not_live == "sensor data is stale"

@@ -28,6 +28,7 @@ import numpy as np
 
 from console.core.model import Attachment, RobotModel, hitch_vector
 from console.core.numerics import unit_vector, wrap_angle, zoom_extremum, zoom_first_crossing
+from console.core.transforms import rotation_exp
 
 # Points in the drawn paths; the drawing does not need more.
 PATH_POINTS = 64
@@ -77,6 +78,53 @@ def support_point(attachment: Attachment, rz_t_rad: float) -> np.ndarray:
     """S relative to {T}: (A_X, -A_Z) at rest, turned with the attachment by RZ_T - RZ_T0."""
     at_rest = np.array([attachment.support_run_m, -attachment.support_drop_m])
     return rotation_2d(rz_t_rad - attachment.rest_rz_rad) @ at_rest
+
+
+def support_in_tee(attachment: Attachment) -> np.ndarray:
+    """S in {T}'s own frame (x, y, z = 0 in the arm plane): where the attachment rests on the
+    floor, a point of its body (:func:`support_point` turns with RZ_T as the body does)."""
+    c, s = math.cos(-attachment.rest_rz_rad), math.sin(-attachment.rest_rz_rad)
+    x, z = attachment.support_run_m, -attachment.support_drop_m
+    return np.array([c * x - s * z, s * x + c * z, 0.0])
+
+
+def tee_carried_by_hitch(
+    attachment: Attachment,
+    T_base_tee_seen: np.ndarray,
+    p_base_hitch: np.ndarray,
+    height_above_hitch_m: float = 0.0,
+) -> tuple[np.ndarray, float]:
+    """{T} in {B} once the docked quick-hitch has lifted the attachment on from where it was
+    last seen (``T_base_tee_seen``), its upper shaft held by {W} at ``p_base_hitch``: the
+    attachment turned about its support point S, about {T}'s Z (the arm-plane normal), until
+    {T} is at {W}'s height (plus ``height_above_hitch_m``: where the shaft sits in the hook, as
+    last seen), on the branch nearest {W} (SPEC 2.5: the hook lifts the shaft; what the two
+    then lie apart along the floor is the distance error d). Returns the pose and d (m), the
+    distance from {T} to that point: beyond the hook's play the hitch has let go. {W} higher
+    than {T} can be lifted: {T} at the top of its circle."""
+    T = np.asarray(T_base_tee_seen, dtype=float)
+    hitch = np.asarray(p_base_hitch, dtype=float) + [0.0, 0.0, height_above_hitch_m]
+    axis = T[:3, 2]
+    support = (T @ np.array([*support_in_tee(attachment), 1.0]))[:3]
+    was = T[:3, 3] - support
+    u = was - axis * (axis @ was)  # {T} about S in the lift's plane ...
+    v = np.cross(axis, u)  # ... and a quarter turn on
+    # the height of {T} turned by d: S_z + (axial part)_z + cos(d) u_z + sin(d) v_z = hitch z
+    a, b = float(u[2]), float(v[2])
+    c = float(hitch[2] - support[2] - (was - u)[2])
+    amplitude, phase = math.hypot(a, b), math.atan2(b, a)
+    spread = math.acos(max(-1.0, min(1.0, c / amplitude))) if amplitude > 1e-9 else 0.0
+
+    def carried(turn_rad: float) -> np.ndarray:
+        turn = rotation_exp(axis * turn_rad)
+        pose = np.eye(4)
+        pose[:3, :3] = turn @ T[:3, :3]
+        pose[:3, 3] = support + turn @ was
+        return pose
+
+    poses = [carried(phase + spread), carried(phase - spread)]
+    best = min(poses, key=lambda pose: float(np.linalg.norm(pose[:3, 3] - hitch)))
+    return best, float(np.linalg.norm(best[:3, 3] - hitch))
 
 
 def docking_geometry(robot: RobotModel, attachment: Attachment, rz_t_rad: float) -> DockingGeometry:

@@ -14,18 +14,31 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from console.core.docking import ArmPlanePose, DockingPlan, collision_margin, solve_docking_point
+from console.core.docking import (
+    ArmPlanePose,
+    DockingPlan,
+    collision_margin,
+    solve_docking_point,
+    tee_carried_by_hitch,
+)
 from console.core.kinematics import FRAME_NAMES, IKSolution, forward_kinematics, inverse_kinematics
 from console.core.model import Attachment, RobotModel
 from console.core.placement import BaseTarget, base_target
 from console.core.stages import (
     FROM_RANGE_ALIGNMENT,
     Guidance,
+    Stage,
     StageInputs,
     StageMachine,
     Tolerances,
 )
 from console.core.transforms import inverse_transform
+
+# what the panel says of numbers worked out from the joints alone
+CARRIED = (
+    "numbers from the joints: the docked quick-hitch hides the attachment's tag (its upper "
+    "shaft held in the hitch, the attachment turns about its support point as it is lifted)"
+)
 
 
 @dataclass(frozen=True)
@@ -100,6 +113,10 @@ class Planner:
         # From range alignment on the attachment moves with the quick-hitch (it is lifted): the
         # wireframe, the plan and the joint targets are those it had at rest.
         self._frozen: DockingSolution | None = None
+        # In angle alignment the docked quick-hitch, lifting the attachment, soon hides its tag:
+        # the attachment as last seen there, carried on by the hitch (tee_carried_by_hitch)
+        # (its name, T_base_tee, and {T}'s height above {W} then)
+        self._docked_seen: tuple[str, np.ndarray, float] | None = None
 
     def tick(
         self,
@@ -127,6 +144,9 @@ class Planner:
         if seen is not None:
             T_base_hitch = forward_kinematics(self.robot.arm, joints_rad)[FRAME_NAMES.index("W")]
             T_hitch_tee = inverse_transform(T_base_hitch) @ seen.T_base_tee
+        carried = self._carried(joints_rad, seen)
+        if carried is not None:
+            T_hitch_tee = carried
         solution = None
         if self.machine.stage in FROM_RANGE_ALIGNMENT and self._frozen is not None:
             solution = self._frozen
@@ -150,6 +170,8 @@ class Planner:
                 self._frozen = solution
         else:
             self._frozen = None
+        if carried is not None and guidance.live:
+            guidance = replace(guidance, estimated=CARRIED)
         if not guidance.live and solution is not None and solution.why_not is not None:
             guidance = replace(guidance, why_not_live=solution.why_not)
         elif not guidance.live and seen is None and joints_rad is not None and why_unseen:
@@ -161,7 +183,8 @@ class Planner:
             # the quick-hitch edge (its lower seat), in {W}, then in {T}
             p_hitch_edge = np.array([*self.robot.hitch.lower_seat_m, 0.0, 1.0])
             p_tee_edge = inverse_transform(T_hitch_tee) @ p_hitch_edge
-            margin = collision_margin(self.attachments[seen.name], p_tee_edge[:2])
+            name = seen.name if seen is not None else self._docked_seen[0]
+            margin = collision_margin(self.attachments[name], p_tee_edge[:2])
         return ConsoleState(
             time_s,
             joints_rad,
@@ -171,3 +194,28 @@ class Planner:
             guidance,
             margin,
         )
+
+    def _carried(self, joints_rad: np.ndarray | None, seen: SolvedAttachment | None):
+        """T_hitch_tee worked out from the joints in angle alignment, when the camera locates
+        nothing: the attachment as last seen in this stage, turned about its support point by
+        the hitch that holds its upper shaft; None when it was not seen in this stage, when the
+        joints are stale, or when {W} has left the circle {T} can reach (the hitch let go)."""
+        if self.machine.stage is not Stage.ANGLE_ALIGNMENT or self._frozen is None:
+            self._docked_seen = None
+            return None
+        if joints_rad is None:
+            return None
+        T_base_hitch = forward_kinematics(self.robot.arm, joints_rad)[FRAME_NAMES.index("W")]
+        if seen is not None:
+            above_m = float(seen.T_base_tee[2, 3] - T_base_hitch[2, 3])
+            self._docked_seen = (seen.name, seen.T_base_tee, above_m)
+            return None
+        if self._docked_seen is None:
+            return None
+        name, T_base_tee, above_m = self._docked_seen
+        T_base_carried, off_m = tee_carried_by_hitch(
+            self.attachments[name], T_base_tee, T_base_hitch[:3, 3], above_m
+        )
+        if off_m > self.machine.tolerances.hook_m:
+            return None
+        return inverse_transform(T_base_hitch) @ T_base_carried

@@ -80,6 +80,9 @@ class Tolerances:
     stale_after_s: float = 0.5
     # a move within this many tolerances is near (amber on the page), beyond it far
     near_factor: float = 3.0
+    # in angle alignment, {W} this far from where the attachment it lifts puts {T} still holds
+    # its upper shaft (the hook's play): the numbers go on from the joints when the tag is hidden
+    hook_m: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -133,6 +136,8 @@ class Guidance:
     moves: tuple[Move, ...] = ()
     # the lock switch as the sensor link says it now, live or not (None: stale or at fault)
     lock_engaged: bool | None = None
+    # the numbers are worked out from the joints, not from a camera image: why (None: seen)
+    estimated: str | None = None
 
     @property
     def live(self) -> bool:

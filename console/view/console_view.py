@@ -558,6 +558,8 @@ class ConsoleView:
             status = f"\n\n**Replay paused at {clock_text(state.time_s)}**"
         elif not g.live and g.stage is not Stage.DONE:  # done: nothing is left to guide
             status = f"\n\n⚠ **guidance paused: {g.why_not_live}**"
+        elif g.estimated and g.stage is not Stage.DONE:
+            status = f"\n\n**{g.estimated}**"
         else:
             status = ""
         self.instruction.content = f"### {g.instruction}{status}"
