@@ -268,25 +268,29 @@ def test_angle_alignment_goes_on_from_the_joints_when_the_tag_is_hidden(robot, h
         seen = None if hidden else SolvedAttachment("breaker_hammer", T_base_tee, solution)
         state = planner.tick(t, joints, 0.01, seen, False)
         g = state.guidance
-        if g.stage is Stage.DONE:  # aligned, on the numbers from the joints
-            assert hidden and estimated
-            break
+        assert g.stage is not Stage.DONE  # not on the numbers from the joints alone
         if not hidden:
             assert g.estimated is None
             continue
         assert g.stage is Stage.ANGLE_ALIGNMENT and g.live and g.estimated == CARRIED, (t, g)
         T_hitch_tee = inverse_transform(forward_kinematics(robot.arm, joints)[5]) @ T_base_tee
         truth_rad = math.atan2(T_hitch_tee[1, 0], T_hitch_tee[0, 0])
-        # within 0.2 deg: the simulated motion eases the lift and the turn of joint 4 each on its
-        # own curve, so {T}'s height above {W} drifts by a few millimetres from the one seen last
-        # (0.12 deg at most here); on SPEC 2.5's own path the model is exact
+        # within 0.4 deg: this simulated motion eases the lift and the turn of joint 4 each on
+        # its own curve, so {T}'s height above {W} drifts from the one seen as the stage began
+        # (0.34 deg at most here; the lock takes 2.5); on SPEC 2.5's own path, which the
+        # training machine follows, the model is exact
         # (test_docking.py::test_the_hitch_carries_the_attachment_on_its_lift_path)
-        assert g.measures.angle_left_rad == pytest.approx(truth_rad, abs=math.radians(0.2))
+        assert g.measures.angle_left_rad == pytest.approx(truth_rad, abs=math.radians(0.4))
         estimated.append(t)
-    assert estimated and estimated[0] < angle_starts_s + 2.2 and len(estimated) > 10
-    # the change ends on the numbers worked out from the joints: aligned (the lock still open)
+    assert estimated and estimated[0] < angle_starts_s + 2.2 and len(estimated) > 20
+    # aligned by those numbers, the change waits for the lock pin (a refused pin is aligned again
+    # by them), and ends with the lock switch closing
     state = planner.tick(timeline.total_s, motion.joints_rad[-1], 0.01, None, False)
-    assert state.guidance.stage is Stage.DONE and state.guidance.lock_engaged is False
+    g = state.guidance
+    assert g.stage is Stage.ANGLE_ALIGNMENT and g.live and g.estimated == CARRIED
+    assert abs(g.measures.angle_left_rad) < Tolerances().aligned_rad
+    state = planner.tick(timeline.total_s + 0.1, motion.joints_rad[-1], 0.01, None, True)
+    assert state.guidance.stage is Stage.DONE
 
     def fresh_in_angle_alignment() -> Planner:
         p = Planner(robot, {"breaker_hammer": hammer}, Tolerances())

@@ -9,11 +9,17 @@ them.
 Asserted of the guided attempts: the trainee reads the moves, works the levers and reaches range
 alignment; where one completes, every stage was gone through and timed, the lock pin is in
 (the machine's truth), no collision, no drop. Not asserted, because it does not hold on every run
-here: that one completes. Through the page the trainee docked on the first attempt in 13 of 21
-runs (26-44 s; 8 of 10 in one series, fewer on a busier host); the others lose the quick-hitch's
-reference tag for good at the end of preparation (the tool tilt's last degrees turn it from the
-turret camera, and backing the fore arm off does not bring it back), or run on a host too loaded
-to read the page more than once a second (the closing note of issue 19 has the runs).
+here: that one completes. With this session's fixes, the last three runs completed on the first
+attempt in 26-27 s; the ten runs before the last two of them (the shaft's height in the hook
+taken from a lagging track, and the trainee not following numbers that came back), eight in
+30-40 s; before this session, 13 of 21 (26-44 s). The fixes, each an operator's gain
+too: the quick-hitch's reference tags high enough to stay above the floor where the hitch is
+lowest (the floor hid both), the tracker leaving a track that began on a mirror pose, the arm's
+move in preparation being what puts joint 4 on its sphere (every move read on target while
+joint 4 was 36 mm off), and angle alignment's numbers going on from the joints once the docked
+hitch hides the attachment's tag. What still fails: the quick-hitch's tags turned edge-on to the
+camera by the tool tilt late in preparation, with no numbers to finish the tilt by (the closing
+note of issue 19 has the runs).
 
 Screenshots: each stage of the guided attempt, its end when it completed, and the unguided page."""
 
@@ -42,10 +48,10 @@ from console.view.lever_controls import KEYS, page_positions
 # that go one at a time, can swing the attachment out of the turret camera's view (the trainee
 # then backs up until it is seen again, which costs this test time, not its outcome).
 SCENARIO = "docking"
-# the guided attempt's time limit: a run that docks does so in 25-40 s here
+# the guided attempt's time limit: a run that docks does so in 26-40 s here
 GUIDED_LIMIT_S = 45.0
 # how many guided attempts the trainee has to complete the change (the trainer starts the second
-# from the page): through the page it docked on the first in 13 of 21 runs here
+# from the page): see the module's docstring for how often the first was enough
 GUIDED_TRIES = 2
 UNGUIDED_LIMIT_S = 12  # the unguided one's, set on the page
 STAGE = re.compile(r"▶ (initialization|preparation|range alignment|angle alignment)")

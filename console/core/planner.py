@@ -163,6 +163,7 @@ class Planner:
                 T_hitch_tee if usable else None,
                 lock_engaged,
                 contact_closed,
+                T_hitch_tee_estimated=carried is not None,
             )
         )
         if self.machine.stage in FROM_RANGE_ALIGNMENT:
@@ -207,8 +208,13 @@ class Planner:
             return None
         T_base_hitch = forward_kinematics(self.robot.arm, joints_rad)[FRAME_NAMES.index("W")]
         if seen is not None:
-            above_m = float(seen.T_base_tee[2, 3] - T_base_hitch[2, 3])
-            self._docked_seen = (seen.name, seen.T_base_tee, above_m)
+            # the first sighting of the stage only: the attachment still at rest (or nearly), so
+            # its tracked pose is where it is now; once it is lifted, the track lags the lift by
+            # the image's age and the filter's (0.2-0.3 s), and the shaft's height in the hook
+            # worked out from a lagging pose and the present joints was off by 2 cm (2.5 deg)
+            if self._docked_seen is None:
+                above_m = float(seen.T_base_tee[2, 3] - T_base_hitch[2, 3])
+                self._docked_seen = (seen.name, seen.T_base_tee, above_m)
             return None
         if self._docked_seen is None:
             return None

@@ -98,6 +98,9 @@ class StageInputs:
     lock_engaged: bool | None
     # the quick-hitch's contact switch: the attachment sits in the hitch (None: not known)
     contact_closed: bool | None = None
+    # T_hitch_tee worked out from the joints, not seen (angle alignment, the tag hidden): it
+    # guides, but only the lock switch ends the change on it
+    T_hitch_tee_estimated: bool = False
 
 
 @dataclass(frozen=True)
@@ -266,6 +269,14 @@ class StageMachine:
                 while self.stage is not Stage.DONE and goal_met(
                     self.stage, m, self.tolerances, 1.0
                 ):
+                    if (
+                        self.stage is Stage.ANGLE_ALIGNMENT
+                        and s.T_hitch_tee_estimated
+                        and m.lock_engaged is not True
+                    ):
+                        # aligned by the numbers from the joints: they stay on the page until
+                        # the lock pin goes in (a refused pin is aligned again by them)
+                        break
                     self._enter(STAGES[STAGES.index(self.stage) + 1], s.time_s)
         elif self.stage is Stage.ANGLE_ALIGNMENT and s.joints_rad is not None and s.lock_engaged:
             # The lock switch closing is the machine's own word that the change is made: at the

@@ -275,7 +275,10 @@ class ScriptedTrainee:
                 return self._back_off(moves, levers, now_s)
             self._lost_since = None
             return levers
-        if "theta4" in by_axis and self._blind is None:
+        if "theta4" in by_axis:
+            # the numbers are back (the console works them out from the joints once the docked
+            # hitch hides the tag): follow them, not the blind turn begun without them
+            self._blind = None
             turn = by_axis["theta4"]
             self._last_turn = (turn.signed, now_s)
             self._turn_readings.append((turn.signed, now_s))
