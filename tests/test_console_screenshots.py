@@ -48,7 +48,7 @@ MOMENTS = {
     "initialization": 28.0,
     "preparation": 45.0,
     "link_stale": 48.0,
-    "tag_lost": 53.5,
+    "tag_lost": 32.5,
     "range_alignment": 70.0,
     "angle_alignment": 81.0,
     "done": 87.0,
@@ -364,8 +364,9 @@ def test_tag_loss_shows_na_and_the_last_guidance_greyed(shots):
     # ... so the wireframe is the last one, where it was, in grey: not white, not gone
     assert _fraction_on(grey, shot, shot.lines["wireframe"]) > 0.4
     assert _fraction_on(white, shot, shot.lines["wireframe"]) < 0.15
-    # the spheres greyed, still labelled
-    assert _purple(view).sum() < 20 and all(shot.sphere_labels_shown)
+    # lost while the base drives (initialization): no spheres yet, none labelled (in preparation
+    # a loss holds the plan made when the attachment was last seen: test_stages.py)
+    assert _purple(view).sum() < 20 and not any(shot.sphere_labels_shown)
 
 
 def test_a_silent_link_greys_the_robot_at_its_last_pose(shots):

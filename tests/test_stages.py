@@ -57,6 +57,7 @@ def scene(robot, hammer):
 
 
 STOWED = np.radians([0.0, 130.0, -105.0, -95.0, 50.0])
+NO_TAG = "no attachment tag in view"  # what a streaming camera's image says when it locates none
 
 
 def test_a_whole_change_goes_through_the_four_stages(robot, scene):
@@ -266,7 +267,7 @@ def test_angle_alignment_goes_on_from_the_joints_when_the_tag_is_hidden(robot, h
         T_base_tee = T_base_world @ lifted_tee(motion.T_world_tee, geometry, motion.lift_rad[i])
         hidden = t >= hidden_from_s
         seen = None if hidden else SolvedAttachment("breaker_hammer", T_base_tee, solution)
-        state = planner.tick(t, joints, 0.01, seen, False)
+        state = planner.tick(t, joints, 0.01, seen, False, None if seen else NO_TAG)
         g = state.guidance
         assert g.stage is not Stage.DONE  # not on the numbers from the joints alone
         if not hidden:
@@ -285,11 +286,11 @@ def test_angle_alignment_goes_on_from_the_joints_when_the_tag_is_hidden(robot, h
     assert estimated and estimated[0] < angle_starts_s + 2.2 and len(estimated) > 20
     # aligned by those numbers, the change waits for the lock pin (a refused pin is aligned again
     # by them), and ends with the lock switch closing
-    state = planner.tick(timeline.total_s, motion.joints_rad[-1], 0.01, None, False)
+    state = planner.tick(timeline.total_s, motion.joints_rad[-1], 0.01, None, False, NO_TAG)
     g = state.guidance
     assert g.stage is Stage.ANGLE_ALIGNMENT and g.live and g.estimated == CARRIED
     assert abs(g.measures.angle_left_rad) < Tolerances().aligned_rad
-    state = planner.tick(timeline.total_s + 0.1, motion.joints_rad[-1], 0.01, None, True)
+    state = planner.tick(timeline.total_s + 0.1, motion.joints_rad[-1], 0.01, None, True, NO_TAG)
     assert state.guidance.stage is Stage.DONE
 
     def fresh_in_angle_alignment() -> Planner:
@@ -309,7 +310,52 @@ def test_angle_alignment_goes_on_from_the_joints_when_the_tag_is_hidden(robot, h
     k = int(hidden_from_s * 100)
     let_go = motion.joints_rad[k].copy()
     let_go[0] += math.radians(5.0)  # slewed off: {W} 0.2 m to the side of the shaft
-    g = fresh_in_angle_alignment().tick(hidden_from_s, let_go, 0.01, None, False).guidance
+    g = fresh_in_angle_alignment().tick(hidden_from_s, let_go, 0.01, None, False, NO_TAG).guidance
     assert not g.live and g.estimated is None
-    g = fresh_in_angle_alignment().tick(hidden_from_s, motion.joints_rad[k], 2.0, None, False)
+    # a camera that stalled says nothing of why: no numbers from the joints then
+    g = fresh_in_angle_alignment().tick(hidden_from_s, motion.joints_rad[k], 0.01, None, False)
+    assert not g.guidance.live
+    g = fresh_in_angle_alignment().tick(
+        hidden_from_s, motion.joints_rad[k], 2.0, None, False, NO_TAG
+    )
     assert not g.guidance.live and g.guidance.why_not_live == "sensor data is stale"
+
+
+def test_preparation_holds_its_plan_while_the_tags_are_turned_away(robot, hammer):
+    """In preparation the attachment lies still and the base is parked: when the camera locates
+    nothing (the tool tilt turns the quick-hitch's tags edge-on), the joints' numbers go on for
+    the plan made when it was last seen, and the panel says how long ago. Not in
+    initialization (the base is moving) nor in range alignment (the docking needs {T} seen)."""
+    from console.core.planner import Planner, SolvedAttachment, solve_for_tee
+
+    scene = Scene(robot, hammer)
+    parked = _tee(scene.mid + 0.01, -0.01, math.radians(0.5))
+    seen = SolvedAttachment("breaker_hammer", parked, solve_for_tee(robot, hammer, parked))
+    planner = Planner(robot, {"breaker_hammer": hammer}, Tolerances())
+    assert not planner.tick(0.0, STOWED, 0.01, None, False, NO_TAG).guidance.live  # none seen yet
+    state = planner.tick(1.0, STOWED, 0.01, seen, False)
+    assert state.guidance.stage is Stage.PREPARATION and state.guidance.estimated is None
+    halfway = STOWED + 0.5 * (scene.target - STOWED)
+    # a stalled camera says nothing of why it locates nothing: no hold
+    assert not planner.tick(4.9, halfway, 0.01, None, False).guidance.live
+    g = planner.tick(5.0, halfway, 0.01, None, False, NO_TAG).guidance
+    assert g.stage is Stage.PREPARATION and g.live
+    assert g.estimated == (
+        "numbers from the joints, for the plan made when the attachment was last seen 4 s ago "
+        "(the base must stay parked)"
+    )
+    np.testing.assert_allclose(
+        g.measures.joint_deltas_rad[1], scene.target[1] - halfway[1], atol=1e-9
+    )
+    # stale joints: nothing
+    assert not planner.tick(5.5, halfway, 2.0, None, False, NO_TAG).guidance.live
+    # on target by the joints: range alignment, where {T} must be seen again
+    g = planner.tick(6.0, scene.target, 0.01, None, False, NO_TAG).guidance
+    assert g.stage is Stage.RANGE_ALIGNMENT
+    assert not planner.tick(6.1, scene.target, 0.01, None, False, NO_TAG).guidance.live
+    # in initialization nothing is held
+    fresh = Planner(robot, {"breaker_hammer": hammer}, Tolerances())
+    far = _tee(scene.mid + 0.6, 0.4, math.radians(10))
+    far_seen = SolvedAttachment("breaker_hammer", far, solve_for_tee(robot, hammer, far))
+    assert fresh.tick(0.0, STOWED, 0.01, far_seen, False).guidance.stage is Stage.INITIALIZATION
+    assert not fresh.tick(0.5, STOWED, 0.01, None, False, NO_TAG).guidance.live

@@ -34,6 +34,11 @@ from console.core.stages import (
 )
 from console.core.transforms import inverse_transform
 
+# what the panel says of preparation's numbers when the camera locates nothing
+HELD = (
+    "numbers from the joints, for the plan made when the attachment was last seen {age_s:.0f} s "
+    "ago (the base must stay parked)"
+)
 # what the panel says of numbers worked out from the joints alone
 CARRIED = (
     "numbers from the joints: the docked quick-hitch hides the attachment's tag (its upper "
@@ -117,6 +122,9 @@ class Planner:
         # the attachment as last seen there, carried on by the hitch (tee_carried_by_hitch)
         # (its name, T_base_tee, and {T}'s height above {W} then)
         self._docked_seen: tuple[str, np.ndarray, float] | None = None
+        # In preparation the attachment lies still and the base is parked: the attachment as last
+        # seen there, and when, holds its plan while the arm's moves turn the tags from the camera
+        self._prepared_seen: tuple[SolvedAttachment, float] | None = None
 
     def tick(
         self,
@@ -140,11 +148,15 @@ class Planner:
             joints_rad = None
         if seen is not None and (joints_rad is None or seen.name not in self.attachments):
             seen = None
+        # numbers go on without a sighting only while the camera streams and its images say why
+        # they locate nothing (a tag turned away or covered): not while it is stalled or gone
+        images_say = why_unseen is not None
+        seen, held_s = self._held(time_s, joints_rad, seen, images_say)
         T_hitch_tee = None
         if seen is not None:
             T_base_hitch = forward_kinematics(self.robot.arm, joints_rad)[FRAME_NAMES.index("W")]
             T_hitch_tee = inverse_transform(T_base_hitch) @ seen.T_base_tee
-        carried = self._carried(joints_rad, seen)
+        carried = self._carried(joints_rad, seen, images_say)
         if carried is not None:
             T_hitch_tee = carried
         solution = None
@@ -173,6 +185,8 @@ class Planner:
             self._frozen = None
         if carried is not None and guidance.live:
             guidance = replace(guidance, estimated=CARRIED)
+        elif held_s is not None and guidance.live:
+            guidance = replace(guidance, estimated=HELD.format(age_s=held_s))
         if not guidance.live and solution is not None and solution.why_not is not None:
             guidance = replace(guidance, why_not_live=solution.why_not)
         elif not guidance.live and seen is None and joints_rad is not None and why_unseen:
@@ -196,7 +210,35 @@ class Planner:
             margin,
         )
 
-    def _carried(self, joints_rad: np.ndarray | None, seen: SolvedAttachment | None):
+    def _held(
+        self,
+        time_s: float,
+        joints_rad: np.ndarray | None,
+        seen: SolvedAttachment | None,
+        images_say: bool,
+    ) -> tuple[SolvedAttachment | None, float | None]:
+        """The attachment the tick plans for, and how long it has been held (None: seen now).
+        In preparation only, with live joints: the attachment as last seen in the stage, when
+        the camera locates nothing now. The goal there is the joints' (the spheres, the tool
+        tilt), which need only the sensors once the plan is made, as in the paper; the base
+        offsets are those last seen (the base must stay parked)."""
+        if seen is not None:
+            # in any stage: the sighting that ends initialization is the one preparation holds
+            self._prepared_seen = (seen, time_s)
+            return seen, None
+        if (
+            self.machine.stage is not Stage.PREPARATION
+            or joints_rad is None
+            or self._prepared_seen is None
+            or not images_say
+        ):
+            return None, None
+        held, at_s = self._prepared_seen
+        return held, time_s - at_s
+
+    def _carried(
+        self, joints_rad: np.ndarray | None, seen: SolvedAttachment | None, images_say: bool
+    ):
         """T_hitch_tee worked out from the joints in angle alignment, when the camera locates
         nothing: the attachment as last seen in this stage, turned about its support point by
         the hitch that holds its upper shaft; None when it was not seen in this stage, when the
@@ -216,7 +258,7 @@ class Planner:
                 above_m = float(seen.T_base_tee[2, 3] - T_base_hitch[2, 3])
                 self._docked_seen = (seen.name, seen.T_base_tee, above_m)
             return None
-        if self._docked_seen is None:
+        if self._docked_seen is None or not images_say:
             return None
         name, T_base_tee, above_m = self._docked_seen
         T_base_carried, off_m = tee_carried_by_hitch(

@@ -73,7 +73,9 @@ class Timeline:
     range_s: float = 5.0
     angle_s: float = 5.0
     settle_s: float = 3.0
-    tag_hidden_s: tuple[float, float] = (52.0, 54.0)
+    # the hose in front of the lens: while the base drives (in preparation the console holds
+    # the plan made when the attachment was last seen, and the loss would not show)
+    tag_hidden_s: tuple[float, float] = (31.0, 33.0)
 
     @property
     def total_s(self) -> float:
