@@ -6,20 +6,17 @@ starts an attempt with guidance off and a shorter time limit, in which the train
 to read, does not move; each attempt has its report and recording, and training-summary compares
 them.
 
-Asserted of the guided attempts: the trainee reads the moves, works the levers and reaches range
-alignment; where one completes, every stage was gone through and timed, the lock pin is in
-(the machine's truth), no collision, no drop. Not asserted, because it does not hold on every run
-here: that one completes. With this session's fixes, the last three runs completed on the first
-attempt in 26-27 s; the ten runs before the last two of them (the shaft's height in the hook
-taken from a lagging track, and the trainee not following numbers that came back), eight in
-30-40 s; before this session, 13 of 21 (26-44 s). The fixes, each an operator's gain
-too: the quick-hitch's reference tags high enough to stay above the floor where the hitch is
-lowest (the floor hid both), the tracker leaving a track that began on a mirror pose, the arm's
-move in preparation being what puts joint 4 on its sphere (every move read on target while
-joint 4 was 36 mm off), and angle alignment's numbers going on from the joints once the docked
-hitch hides the attachment's tag. What still fails: the quick-hitch's tags turned edge-on to the
-camera by the tool tilt late in preparation, with no numbers to finish the tilt by (the closing
-note of issue 19 has the runs).
+Asserted of the guided attempts: the trainee reads the moves, works the levers and completes the
+change within GUIDED_TRIES attempts: every stage gone through and timed, the lock pin in (the
+machine's truth), no collision, no drop. Through the page it completed on the first attempt in
+the last 12 of 12 runs here (23-32 s); before this session's console fixes, 13 of 21 (26-44 s),
+and completion was not asserted. The fixes, each an operator's gain too: the quick-hitch's
+reference tags high enough to stay above the floor where the hitch is lowest (the floor hid
+both); the tracker leaving a track that began on a mirror pose; the arm's move in preparation
+being what puts joint 4 on its sphere (every move read on target while joint 4 was 36 mm off);
+preparation holding its plan while the tool tilt turns the hitch's tags edge-on; angle
+alignment's numbers going on from the joints once the docked hitch hides the attachment's tag
+(the closing note of issue 19 has the runs).
 
 Screenshots: each stage of the guided attempt, its end when it completed, and the unguided page."""
 
@@ -48,7 +45,7 @@ from console.view.lever_controls import KEYS, page_positions
 # that go one at a time, can swing the attachment out of the turret camera's view (the trainee
 # then backs up until it is seen again, which costs this test time, not its outcome).
 SCENARIO = "docking"
-# the guided attempt's time limit: a run that docks does so in 26-40 s here
+# the guided attempt's time limit: a run that docks does so in 23-32 s here
 GUIDED_LIMIT_S = 45.0
 # how many guided attempts the trainee has to complete the change (the trainer starts the second
 # from the page): see the module's docstring for how often the first was enough
@@ -259,15 +256,16 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
             print("guided attempts:", outcomes)
             # the guidance took the trainee as far as the docking itself
             assert any(r["stage_times_s"]["range alignment"] > 0.0 for r in guided), outcomes
+            # the change completed, guided, through the page: every stage gone through and
+            # timed, the lock pin in, no collision, no drop
             completed = guided[-1]
-            if completed["outcome"] == "completed":
-                # every stage gone through and timed, the lock pin in, no collision, no drop
-                stages = ("initialization", "preparation", "range alignment", "angle alignment")
-                assert completed["reached"] == "done" and completed["locked"], outcomes
-                assert all(completed["stage_times_s"][stage] > 0.0 for stage in stages), completed
-                assert completed["collisions"] == 0 and completed["drops"] == 0, completed
-                assert set(stages) <= seen, seen
-                shots["done"] = page.screenshot()
+            stages = ("initialization", "preparation", "range alignment", "angle alignment")
+            assert completed["outcome"] == "completed", outcomes
+            assert completed["reached"] == "done" and completed["locked"], outcomes
+            assert all(completed["stage_times_s"][stage] > 0.0 for stage in stages), completed
+            assert completed["collisions"] == 0 and completed["drops"] == 0, completed
+            assert set(stages) <= seen, seen
+            shots["done"] = page.screenshot()
             assert sum(1 for axes in readings if axes) >= 5  # the moves were there to read
             moved = {f for f, v in remote.history if v}
             assert moved, "the trainee worked the levers through the page"
