@@ -48,8 +48,10 @@ def test_a_page_plays_the_cues_after_a_click_and_not_when_switched_off():
                     if at_s >= until_s:
                         return
 
-            step_to(60.0)  # preparation: initialization completed, the tag was lost a while
-            assert wait_for(lambda: _played(page) == ["stage", "warning"], 20.0), _played(page)
+            # preparation: the tag was lost a while as the base drove (the demo's hose, 31-33 s),
+            # then initialization completed
+            step_to(60.0)
+            assert wait_for(lambda: _played(page) == ["warning", "stage"], 20.0), _played(page)
             base = _played(page)
             # A station's browser keeps a page silent until it has had a click: its audio stays
             # suspended. Headless Chromium here lets it run at once (also with
