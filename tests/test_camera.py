@@ -374,6 +374,15 @@ def test_tracker_ages_and_loses_the_attachment(setup):
     assert np.linalg.norm(state.T_base_tee[:3, 3] - later[:3, 3]) < 1e-9
 
 
+def _true_and_mirror() -> tuple[np.ndarray, np.ndarray]:
+    """A pose of {T} in {B}, and a mirror IPPE solution of a far tag: turned 50 deg, 0.22 m off."""
+    true = _shift(0.3, -0.2)
+    mirror = true.copy()
+    mirror[:3, :3] = rpy_matrix(0.0, math.radians(50.0), 0.0)
+    mirror[:3, 3] += (0.2, 0.1, 0.0)
+    return true, mirror
+
+
 def test_a_track_started_on_a_mirror_pose_moves_to_the_best_solutions(setup):
     """Every first sighting gave the mirror pose as its best: the track starts there. When the
     images' best solutions then agree on the other pose for confirm_frames in a row (the mirror
@@ -381,10 +390,7 @@ def test_a_track_started_on_a_mirror_pose_moves_to_the_best_solutions(setup):
     does not move it."""
     tracking = setup[1]
     tracker = _tracker(tracking)
-    true = _shift(0.3, -0.2)
-    mirror = true.copy()
-    mirror[:3, :3] = rpy_matrix(0.0, math.radians(50.0), 0.0)
-    mirror[:3, 3] += (0.2, 0.1, 0.0)
+    true, mirror = _true_and_mirror()
     for i in range(tracking.confirm_frames):
         state = tracker.update(0.05 * i, _seen(mirror, true))
     assert np.linalg.norm(state.T_base_tee[:3, 3] - mirror[:3, 3]) < 1e-9
@@ -406,10 +412,7 @@ def test_a_track_started_on_a_mirror_pose_moves_to_the_best_solutions(setup):
 def test_tracker_never_shows_a_pose_one_frame_vouches_for(setup):
     tracking = setup[1]
     tracker = _tracker(tracking)
-    true = _shift(0.3, -0.2)
-    mirror = true.copy()
-    mirror[:3, :3] = rpy_matrix(0.0, math.radians(50.0), 0.0)
-    mirror[:3, 3] += (0.2, 0.1, 0.0)
+    true, mirror = _true_and_mirror()
     # a far tag: IPPE's best solution flips from frame to frame, the true pose always among the
     # candidates and the best in most of them, though not in the first (as the demo's hammer tag
     # coming into view at 3 m gave its mirror pose first)
