@@ -152,11 +152,12 @@ class Planner:
         # they locate nothing (a tag turned away or covered): not while it is stalled or gone
         images_say = why_unseen is not None
         seen, held_s = self._held(time_s, joints_rad, seen, images_say)
-        T_hitch_tee = None
-        if seen is not None:
+        T_hitch_tee = T_base_hitch = None
+        if joints_rad is not None:
             T_base_hitch = forward_kinematics(self.robot.arm, joints_rad)[FRAME_NAMES.index("W")]
+        if seen is not None:
             T_hitch_tee = inverse_transform(T_base_hitch) @ seen.T_base_tee
-        carried = self._carried(joints_rad, seen, images_say)
+        carried = self._carried(T_base_hitch, seen, images_say)
         if carried is not None:
             T_hitch_tee = carried
         solution = None
@@ -218,7 +219,8 @@ class Planner:
         images_say: bool,
     ) -> tuple[SolvedAttachment | None, float | None]:
         """The attachment the tick plans for, and how long it has been held (None: seen now).
-        In preparation only, with live joints: the attachment as last seen in the stage, when
+        In preparation only, with live joints: the attachment as last seen (in any stage: the
+        sighting that ended initialization may be the last), when
         the camera locates nothing now. The goal there is the joints' (the spheres, the tool
         tilt), which need only the sensors once the plan is made, as in the paper; the base
         offsets are those last seen (the base must stay parked)."""
@@ -237,7 +239,7 @@ class Planner:
         return held, time_s - at_s
 
     def _carried(
-        self, joints_rad: np.ndarray | None, seen: SolvedAttachment | None, images_say: bool
+        self, T_base_hitch: np.ndarray | None, seen: SolvedAttachment | None, images_say: bool
     ):
         """T_hitch_tee worked out from the joints in angle alignment, when the camera locates
         nothing: the attachment as last seen in this stage, turned about its support point by
@@ -246,9 +248,8 @@ class Planner:
         if self.machine.stage is not Stage.ANGLE_ALIGNMENT or self._frozen is None:
             self._docked_seen = None
             return None
-        if joints_rad is None:
+        if T_base_hitch is None:  # the joints are stale
             return None
-        T_base_hitch = forward_kinematics(self.robot.arm, joints_rad)[FRAME_NAMES.index("W")]
         if seen is not None:
             # the first sighting of the stage only: the attachment still at rest (or nearly), so
             # its tracked pose is where it is now; once it is lifted, the track lags the lift by
