@@ -225,8 +225,9 @@ def _training_sources(folder: Path, configs):
 
     robot = SimulatedRobot(load_scenarios()["docking"], folder / "ttySIM", seed=1).start()
     others = set(range(os.cpu_count() or 1)) - set(os.sched_getaffinity(0))
-    if others and robot.pid is not None:
-        os.sched_setaffinity(robot.pid, others)
+    if others:
+        for pid in robot.pids:
+            _move_to(pid, others)
     board = LeverBoard()
     robot.follow(board)
     reader = SerialReader(str(robot.link), configs.estimator).start()
@@ -422,6 +423,18 @@ def run(
     }
 
 
+def _move_to(pid: int, cores: set[int]) -> None:
+    """Every thread of process ``pid`` onto ``cores`` (a mask is a thread's: those it started
+    before, a software renderer's among them, would stay on the console's core)."""
+    try:
+        threads = [int(tid) for tid in os.listdir(f"/proc/{pid}/task")]
+    except (OSError, ValueError):
+        threads = [pid]
+    for tid in threads:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(tid, cores)
+
+
 def _console_core() -> int:
     return max(os.sched_getaffinity(0)) if len(os.sched_getaffinity(0)) == 1 else -1
 
@@ -440,7 +453,7 @@ def _bridge(configs):
     # schedule on a free core (the console is pinned to one to measure SPEC 7)
     others = set(range(os.cpu_count() or 1)) - set(os.sched_getaffinity(0))
     if others and bridge.pid is not None:
-        os.sched_setaffinity(bridge.pid, others)
+        _move_to(bridge.pid, others)
     return bridge
 
 

@@ -20,7 +20,7 @@ from console.view import liveness
 WIDTH, HEIGHT = 1280, 800
 
 
-def _lost_fraction(png: bytes) -> float:
+def lost_fraction(png: bytes) -> float:
     """Of the whole page, the fraction in the alarm's dark red (the view and the panel both)."""
     rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
@@ -33,7 +33,7 @@ def _covered_within(page, seconds: float, step=None) -> tuple[float, bytes]:
         if step is not None:
             step()
         png = page.page.screenshot()
-        if _lost_fraction(png) > 0.8 or time.monotonic() - started > seconds:
+        if lost_fraction(png) > 0.8 or time.monotonic() - started > seconds:
             return time.monotonic() - started, png
         time.sleep(0.1)
 
@@ -51,18 +51,18 @@ def test_a_lost_console_covers_the_page_and_a_live_one_does_not():
             deadline = time.monotonic() + 3 * liveness.LOST_AFTER_S
             while time.monotonic() < deadline:  # beating: never covered
                 step()
-                assert _lost_fraction(page.page.screenshot()) < 0.05
+                assert lost_fraction(page.page.screenshot()) < 0.05
                 time.sleep(0.2)
             # the console freezes (no draw, no beat): the page covers itself within 2 s
             took_s, frozen = _covered_within(page, 4.0)
-            assert _lost_fraction(frozen) > 0.8 and took_s < 2.0, took_s
+            assert lost_fraction(frozen) > 0.8 and took_s < 2.0, took_s
             # fresh data again: the layer goes with the next beat
             time.sleep(liveness.BEAT_S)
             step()
             time.sleep(0.3)
-            assert _lost_fraction(page.page.screenshot()) < 0.05
+            assert lost_fraction(page.page.screenshot()) < 0.05
             # the server goes: covered again, within 2 s, while viser only says "Connecting..."
             app.view.server.stop()
             took_s, lost = _covered_within(page, 4.0)
             (SCREENSHOT_DIR / "console_lost.png").write_bytes(lost)
-            assert _lost_fraction(lost) > 0.8 and took_s < 2.0, took_s
+            assert lost_fraction(lost) > 0.8 and took_s < 2.0, took_s

@@ -53,7 +53,7 @@ def test_scenarios_load_and_a_drawn_one_is_the_seeds():
     assert 3.8 <= tee_x - base_x <= 5.5
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="class")
 def simulated(tmp_path_factory):
     """The easy scenario's robot and a reader on its pty, as `train` wires them."""
     configs = load_console_configs()
@@ -68,20 +68,6 @@ def simulated(tmp_path_factory):
     finally:
         reader.stop()
         robot.stop()
-
-
-def test_the_simulated_robot_streams_at_the_links_rate_through_the_wire_format(simulated):
-    robot, reader, _, scenario = simulated
-    assert wait_for(lambda: reader.latest() is not None, 20.0), "a first sensor frame"
-    first = reader.health().counters.frames
-    time.sleep(2.0)
-    frames = reader.health().counters.frames - first
-    assert 170 <= frames <= 215  # 100 Hz
-    counters = reader.health().counters
-    assert counters.corrupt == 0 and counters.dropped == 0
-    joints = np.array(reader.latest().joints.joints_rad)
-    # at rest, with the cylinders' noise (0.2 mm through lever arms of ~0.1 m: ~2 mrad a frame)
-    np.testing.assert_allclose(joints, scenario.joints_rad, atol=0.012)
 
 
 def _mean_joints(reader, seconds: float = 0.3) -> np.ndarray:
@@ -99,31 +85,63 @@ def _mean_joints(reader, seconds: float = 0.3) -> np.ndarray:
     return np.mean(np.array(frames), axis=0)
 
 
-def test_a_lever_moves_its_joint_at_the_machines_speed_not_at_once(simulated):
-    robot, reader, board, _ = simulated
-    assert wait_for(lambda: reader.latest() is not None, 20.0), "a first sensor frame"
-    before = _mean_joints(reader)
-    board.set(Function.BOOM, 1.0)
-    time.sleep(0.05)
-    early = np.array(reader.latest().joints.joints_rad)
-    time.sleep(1.0)
-    board.stop_all()
-    time.sleep(0.5)
-    after = _mean_joints(reader)
-    moved = after - before
-    assert moved[1] > math.radians(3.0)  # the boom went up (theta2 grows)
-    assert abs(early[1] - before[1]) < math.radians(1.0)  # no jump: the flow takes time
-    assert np.all(np.abs(np.delete(moved, 1)) < math.radians(0.3))  # the others stayed
+class TestOneSimulatedRobot:
+    """One robot for these, stopped before the tests that start their own (with pages in a
+    browser, two robots rendering at once would share the two cores with it)."""
 
+    def test_the_simulated_robot_streams_at_the_links_rate_through_the_wire_format(self, simulated):
+        robot, reader, _, scenario = simulated
+        assert wait_for(lambda: reader.latest() is not None, 20.0), "a first sensor frame"
+        first = reader.health().counters.frames
+        time.sleep(2.0)
+        frames = reader.health().counters.frames - first
+        assert 170 <= frames <= 215  # 100 Hz
+        counters = reader.health().counters
+        assert counters.corrupt == 0 and counters.dropped == 0
+        joints = np.array(reader.latest().joints.joints_rad)
+        # at rest, with the cylinders' noise (0.2 mm through lever arms of ~0.1 m: ~2 mrad a frame)
+        np.testing.assert_allclose(joints, scenario.joints_rad, atol=0.012)
 
-def test_the_simulated_camera_delivers_frames_the_console_can_read(simulated):
-    robot = simulated[0]
-    assert wait_for(lambda: robot.camera.latest() is not None, 30.0), "a first camera frame"
-    first = robot.camera.latest().index
-    time.sleep(2.0)
-    frame = robot.camera.latest()
-    assert frame.index - first >= 8  # its 10 Hz, give or take a busy machine
-    assert frame.image.shape[2] == 3
+    def test_the_links_frames_keep_their_pace_while_the_camera_renders(self, simulated):
+        """A real link's frames come every 10 ms. When the renderer shared the machine's process,
+        OpenGL's frame held its interpreter for ~60 ms ten times a second and the frames went out in
+        bursts (median gap 6.7 ms, 40 % of the gaps under 2 ms): a tick then took several frames at
+        once, and the console's 100 Hz figures fell to half."""
+        robot, reader, _, _ = simulated
+        assert wait_for(lambda: robot.camera.latest() is not None, 30.0), "the camera renders"
+        gaps: list[float] = []
+        for _ in range(4):  # the reader keeps the last 64 arrivals: 0.64 s of them each time
+            time.sleep(0.6)
+            gaps.extend(np.diff(reader.arrivals_after(0)))
+        gaps_ms = np.array(gaps) * 1e3
+        assert len(gaps_ms) > 150
+        assert 8.0 <= float(np.median(gaps_ms)) <= 12.0
+        assert float(np.mean(gaps_ms < 3.0)) < 0.1, np.percentile(gaps_ms, [1, 10, 50, 90, 99])
+
+    def test_a_lever_moves_its_joint_at_the_machines_speed_not_at_once(self, simulated):
+        robot, reader, board, _ = simulated
+        assert wait_for(lambda: reader.latest() is not None, 20.0), "a first sensor frame"
+        before = _mean_joints(reader)
+        board.set(Function.BOOM, 1.0)
+        time.sleep(0.05)
+        early = np.array(reader.latest().joints.joints_rad)
+        time.sleep(1.0)
+        board.stop_all()
+        time.sleep(0.5)
+        after = _mean_joints(reader)
+        moved = after - before
+        assert moved[1] > math.radians(3.0)  # the boom went up (theta2 grows)
+        assert abs(early[1] - before[1]) < math.radians(1.0)  # no jump: the flow takes time
+        assert np.all(np.abs(np.delete(moved, 1)) < math.radians(0.3))  # the others stayed
+
+    def test_the_simulated_camera_delivers_frames_the_console_can_read(self, simulated):
+        robot = simulated[0]
+        assert wait_for(lambda: robot.camera.latest() is not None, 30.0), "a first camera frame"
+        first = robot.camera.latest().index
+        time.sleep(2.0)
+        frame = robot.camera.latest()
+        assert frame.index - first >= 8  # its 10 Hz, give or take a busy machine
+        assert frame.image.shape[2] == 3
 
 
 def test_train_refuses_an_unknown_scenario():
@@ -157,6 +175,7 @@ def test_the_operators_page_drives_the_simulated_robot_and_an_observer_cannot(tm
     operator's hotkeys and its Stop all move the simulated robot's levers, through the whole
     pipeline back to the console's sensor reading; the observer's page has no remote."""
     import viser
+    from test_console_liveness import lost_fraction
     from test_console_pages import two_pages
     from viser_browser import SCREENSHOT_DIR
 
@@ -194,7 +213,9 @@ def test_the_operators_page_drives_the_simulated_robot_and_an_observer_cannot(tm
             time.sleep(1.5)
             raised = np.array(reader.latest().joints.joints_rad)
             assert raised[1] - before[1] > math.radians(2.0)  # the boom went up, as measured
-            (SCREENSHOT_DIR / "training_operator.png").write_bytes(first.screenshot())
+            shot = first.screenshot()
+            (SCREENSHOT_DIR / "training_operator.png").write_bytes(shot)
+            assert lost_fraction(shot) < 0.05  # the console beat throughout: the page is live
             first.keyboard.press("Space")
             assert wait_for(lambda: not any(board.positions().values()), 10.0)
             time.sleep(0.6)  # the flow stops within its deceleration

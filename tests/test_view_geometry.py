@@ -264,3 +264,79 @@ def test_views_are_framed_for_the_pages_shape():
         expected = -(panel_share(aspect) - DESIGN_SHARE)
         assert subject_ndc_x(fitted, aspect) == pytest.approx(expected, abs=0.02), aspect
         assert visible_width_m(fitted, aspect) >= 0.99 * visible_width_m(view, DESIGN_ASPECT)
+
+
+def test_the_tee_marker_moves_as_a_frame_and_sends_its_ring_once():
+    """The ring and the post where tee_marker puts them in the world (as recordings draw them),
+    through the marker's frame; {T} moving by the camera's noise moves the frame, and no line's
+    points go out again (the ring's 48 segments were most of a tick's bytes)."""
+    from console.view.guidance_drawing import TeeMarker
+    from console.view.guidance_geometry import tee_marker
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        marker = TeeMarker(server.scene, "/world/guidance/tee_marker")
+        sent: list[str] = []
+        for handle in (marker.ring._live, marker.ring._grey, marker.post._live):
+            original = type(handle)._queue_update
+
+            def spy(self, name, value, original=original):
+                sent.append(name)
+                return original(self, name, value)
+
+            handle._queue_update = spy.__get__(handle)
+        first, moved = np.array([2.1, -0.4, 0.12]), np.array([2.1004, -0.3997, 0.1201])
+        for tee in (first, moved):
+            marker.draw(tee, live=True)
+            ring, post = tee_marker(tee)
+            offset = np.asarray(marker.frame.position)
+            np.testing.assert_allclose(marker.ring._live.points + offset, ring, atol=1e-6)
+            np.testing.assert_allclose(marker.post._live.points + offset, post, atol=1e-3)
+            if tee is first:
+                assert "points" in sent
+                sent.clear()
+        assert "points" not in sent, sent  # moved: the frame only
+        marker.draw(None, live=True)
+        assert not marker.ring._live.visible and not marker.post._live.visible
+    finally:
+        server.stop()
+
+
+def test_the_fast_pose_setters_store_and_send_what_vipers_setters_do():
+    """viser_private.set_orientation / set_position: the node's stored pose and the message
+    queued are the public setters' own (and a removed node is refused as the setter refuses)."""
+    from console.view import viser_private
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        api = server.scene
+        fast, public = api.add_frame("/fast"), api.add_frame("/public")
+        queued: list = []
+        original = api._queue_scene_message
+        api._queue_scene_message = lambda message: (queued.append(message), original(message))[1]
+        wxyz = quaternion_wxyz(vtf.SO3.from_rpy_radians(0.3, -0.2, 1.1).as_matrix())
+        position = (1.25, -0.5, 0.75)
+        viser_private.set_orientation(fast, wxyz)
+        viser_private.set_position(fast, position)
+        fast_messages = queued[:]
+        queued.clear()
+        public.wxyz, public.position = wxyz, position
+        assert len(fast_messages) == len(queued) == 2  # the fast path did queue them itself
+        for a, b in zip(fast_messages, queued, strict=True):
+            assert type(a) is type(b)
+            assert a.name == "/fast" and b.name == "/public"
+
+            # everything but the node's name (and the buffer's key made from it)
+            def fields(m):
+                return {
+                    k: v for k, v in vars(m).items() if k not in ("name", "_cached_redundancy_key")
+                }
+
+            assert fields(a) == fields(b)
+        np.testing.assert_array_equal(fast.wxyz, public.wxyz)
+        np.testing.assert_array_equal(fast.position, public.position)
+        fast.remove()
+        with pytest.raises(RuntimeError):
+            viser_private.set_position(fast, position)
+    finally:
+        server.stop()

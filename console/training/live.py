@@ -1,19 +1,23 @@
-"""The simulated robot of the training mode, live: a process of its own that steps the machine
-and docking models at the link's 100 Hz from the remote's levers, writes each sensor frame in
-the robot's wire format to a pseudo-terminal (the console's SerialReader opens it as the
-robot's port, as live), and renders the robot's camera at its rate (JPEG, sent back to the
-console's camera source).
+"""The simulated robot of the training mode, live: a process that steps the machine and docking
+models at the link's 100 Hz from the remote's levers and writes each sensor frame in the robot's
+wire format to a pseudo-terminal (the console's SerialReader opens it as the robot's port, as
+live), and a process that renders the robot's camera at its rate from the machine's newest state
+(JPEG, sent to the console's camera source).
 
 The console and the simulated robot share nothing but those paths: the levers go in through a
-pipe (the newest positions win), the sensor frames through the pty, the images through a pipe
-into ``SimulatedCamera`` (a camera source like a capture device's). What the console shows is
-therefore what its live pipeline makes of them: the parser, the estimator, the tag detection.
+pipe (the newest positions win), the sensor frames through the pty, the images and the robot's
+status through pipes into ``SimulatedCamera`` (a camera source like a capture device's); the
+machine hands the camera its state through shared memory (the newest wins). What the console
+shows is therefore what its live pipeline makes of them: the parser, the estimator, the tag
+detection.
 """
 
 from __future__ import annotations
 
 import logging
 import multiprocessing
+import multiprocessing.connection
+import os
 import threading
 import time
 from collections.abc import Mapping
@@ -30,6 +34,8 @@ log = logging.getLogger(__name__)
 LINK_HZ = 100.0  # the real link's rate (SPEC 3)
 CAMERA_FPS = 10.0  # the rendered camera's (issue 19: at least 10 frames/s)
 JPEG_QUALITY = 85
+RENDER_THREADS = 1  # software OpenGL's threads for the camera
+CAMERA_NICE = 5  # the camera's process below the machine's (its frames are at the link's rate)
 NOISE_M = 2e-4  # the cylinder sensors' noise, sigma (as `simulate`'s)
 NOISE_RAD = 2e-4  # the slew encoder's
 
@@ -83,19 +89,62 @@ def scenario_tee(attachment, x_m: float, y_m: float, yaw_rad: float, rz_rad: flo
     return turn @ T
 
 
+# the newest scene the physics wrote for the camera (shared memory, doubles): a counter of writes,
+# the moment of the state (time.monotonic), the joints' count, the joints, T_world_base and
+# T_world_tee row by row
+MAX_JOINTS = 8
+SCENE_LENGTH = 3 + MAX_JOINTS + 16 + 16
+
+
+def write_scene(scene, taken_s: float, joints_rad, T_world_base, T_world_tee) -> None:
+    """The physics' newest state into ``scene`` (a multiprocessing Array of SCENE_LENGTH
+    doubles), whole, under its lock."""
+    joints = np.asarray(joints_rad, dtype=float)
+    values = np.zeros(SCENE_LENGTH)
+    values[1], values[2] = taken_s, len(joints)
+    values[3 : 3 + len(joints)] = joints
+    values[3 + MAX_JOINTS : 19 + MAX_JOINTS] = np.asarray(T_world_base).ravel()
+    values[19 + MAX_JOINTS :] = np.asarray(T_world_tee).ravel()
+    with scene.get_lock():
+        values[0] = scene[0] + 1.0
+        scene[:] = values.tolist()
+
+
+def read_scene(scene):
+    """(writes so far, taken_s, joints_rad, T_world_base, T_world_tee) as last written; None
+    before the first write."""
+    with scene.get_lock():
+        values = np.array(scene[:])
+    if values[0] == 0.0:
+        return None
+    count = int(values[2])
+    return (
+        int(values[0]),
+        float(values[1]),
+        values[3 : 3 + count].copy(),
+        values[3 + MAX_JOINTS : 19 + MAX_JOINTS].reshape(4, 4),
+        values[19 + MAX_JOINTS :].reshape(4, 4),
+    )
+
+
 def robot_process(
     link: str,
     scenario: Scenario,
     seed: int,
     commands,  # multiprocessing Connection: the console's levers and orders
-    images,  # multiprocessing Connection: the camera's JPEGs, and the status
+    statuses,  # multiprocessing Connection: the robot's status, to the console
+    scene,  # multiprocessing Array: the newest state, for the camera's process
     ready,  # multiprocessing Event: the pty is there
 ) -> None:
-    """The simulated robot's process (``spawn``ed): runs until the console says stop or goes."""
+    """The simulated machine's process (``spawn``ed): steps the machine and the docking at the
+    link's rate and writes each sensor frame, until the console says stop or goes.
+
+    The camera renders in a process of its own (:func:`camera_process`): OpenGL's frame holds
+    this interpreter's lock for tens of milliseconds under a software renderer, and here it
+    held the link's frames back, which then went out in bursts of five (gaps of 60 ms, then
+    five frames within 2 ms). A real link's frames come every 10 ms.
+    """
     from console.config import load_attachment, load_calibration, load_robot
-    from console.core.compensation import frame_in_link
-    from console.core.cylinders import link_frames
-    from console.core.model import LINK_NAMES
     from console.core.sensing import JointEstimator
     from console.sensors.pty import PtySink
     from console.sensors.simulator import Trajectory, frames_for
@@ -111,58 +160,13 @@ def robot_process(
     state = initial_state(machine_config, scenario.base_xy_yaw, scenario.joints_rad)
     sink = PtySink(Path(link))
     ready.set()
-    render = _renderer(robot, attachment)
-    T_link_camera = frame_in_link(robot.camera_mount)
-    camera_index = LINK_NAMES.index(robot.camera_mount.link)
     levers: Mapping = {}
     dt = 1.0 / LINK_HZ
     next_s = time.monotonic()
     sequence = 0
     resets = 0  # "reset" commands done: each status says it
-    shared = {"scene": None}
-    lock = threading.Lock()
-    sending = threading.Lock()  # one pipe, two threads: a message is written whole
-
-    def send(message) -> None:
-        with sending:
-            images.send(message)
-
-    stop = threading.Event()
-
-    def camera_loop() -> None:
-        index = 0
-        period = 1.0 / CAMERA_FPS
-        due = time.monotonic()
-        while not stop.is_set():
-            due += period
-            with lock:
-                scene = shared["scene"]
-            # the moment of the state it shows: its sensor frame goes out then too (one clock,
-            # time.monotonic, in both processes)
-            taken_s = time.monotonic()
-            if scene is not None:
-                joints, T_world_base, T_world_tee = scene
-                T_world_camera = T_world_base @ link_frames(robot.arm, joints)[camera_index]
-                T_world_camera = T_world_camera @ T_link_camera
-                image = render(joints, T_world_base, T_world_tee, T_world_camera, index)
-                ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-                if ok:
-                    try:
-                        send(("image", taken_s, jpeg.tobytes()))
-                    except (BrokenPipeError, OSError):
-                        stop.set()
-                        return
-                index += 1
-            rest = due - time.monotonic()
-            if rest > 0:
-                stop.wait(rest)
-            else:
-                due = time.monotonic()  # behind: the next frame now, never a burst
-
-    camera = threading.Thread(target=camera_loop, name="simulated camera", daemon=True)
-    camera.start()
     try:
-        while not stop.is_set():
+        while True:
             while commands.poll():
                 kind, value = commands.recv()
                 if kind == "levers":
@@ -200,9 +204,12 @@ def robot_process(
                 first_sequence=sequence,
             )
             sink.write(encode_frame(frame))
+            # the moment of the state: its sensor frame goes out now too (one clock,
+            # time.monotonic, in every process)
+            write_scene(
+                scene, time.monotonic(), state.joints_rad, state.T_world_base, dock.T_world_tee
+            )
             sequence += 1
-            with lock:
-                shared["scene"] = (state.joints_rad, state.T_world_base, dock.T_world_tee)
             if sequence % 10 == 0:
                 status = RobotStatus(
                     state.time_s,
@@ -215,22 +222,74 @@ def robot_process(
                     dropped=dock.drops,
                     resets=resets,
                 )
-                try:
-                    send(("status", time.monotonic(), status))
-                except (BrokenPipeError, OSError):
-                    return
+                statuses.send(("status", time.monotonic(), status))
             next_s += dt
             rest = next_s - time.monotonic()
             if rest > 0:
                 time.sleep(rest)
             elif rest < -0.5:  # far behind (the machine was suspended): no burst of frames
                 next_s = time.monotonic()
-    except (EOFError, BrokenPipeError, KeyboardInterrupt):
+    except (EOFError, BrokenPipeError, OSError, KeyboardInterrupt):
         return
     finally:
-        stop.set()
-        camera.join(2.0)  # not mid-frame at exit: the renderer's threads end with it
         sink.close()
+
+
+def _paced(rate_hz: float, stop):
+    """Yields at ``rate_hz`` until ``stop`` (an Event) is set; one that comes late is followed by
+    the next a whole period later, never by a burst."""
+    period = 1.0 / rate_hz
+    due = time.monotonic()
+    while not stop.is_set():
+        yield
+        due += period
+        rest = due - time.monotonic()
+        if rest > 0:
+            stop.wait(rest)
+        else:
+            due = time.monotonic()
+
+
+def camera_process(
+    scenario: Scenario,
+    scene,  # multiprocessing Array: the newest state, written by the machine's process
+    images,  # multiprocessing Connection: the camera's JPEGs, to the console
+    stop,  # multiprocessing Event: the console is done with the robot
+) -> None:
+    """The simulated camera's process (``spawn``ed): renders the newest scene at the camera's
+    rate and sends each frame as a JPEG stamped with the moment of the state it shows, until
+    told to stop or the console goes."""
+    from console.config import load_attachment, load_robot
+    from console.core.compensation import frame_in_link
+    from console.core.cylinders import link_frames
+    from console.core.model import LINK_NAMES
+
+    try:  # the link's frames come first: a late camera frame is a lower rate, a late link's is
+        os.nice(CAMERA_NICE)  # a gap that a real link does not have
+    except OSError:
+        pass
+    # llvmpipe draws on a thread per core; one is enough for 10 frames/s and leaves the other
+    # core to the console and the browser (read when the renderer's context is made, below)
+    os.environ.setdefault("LP_NUM_THREADS", str(RENDER_THREADS))
+    robot, attachment = load_robot(), load_attachment(scenario.attachment)
+    render = _renderer(robot, attachment)
+    T_link_camera = frame_in_link(robot.camera_mount)
+    camera_index = LINK_NAMES.index(robot.camera_mount.link)
+    index, last_write = 0, 0
+    try:
+        for _ in _paced(CAMERA_FPS, stop):
+            state = read_scene(scene)
+            if state is None or state[0] == last_write:  # nothing new to show (not yet)
+                continue
+            last_write, taken_s, joints, T_world_base, T_world_tee = state
+            T_world_camera = T_world_base @ link_frames(robot.arm, joints)[camera_index]
+            image = render(joints, T_world_base, T_world_tee, T_world_camera @ T_link_camera, index)
+            ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+            if ok:
+                images.send(("image", taken_s, jpeg.tobytes()))
+            index += 1
+    except (EOFError, BrokenPipeError, OSError, KeyboardInterrupt):
+        return
 
 
 def _renderer(robot, attachment):
@@ -266,48 +325,63 @@ def training_intrinsics():
 
 
 class SimulatedCamera(ThreadedSource):
-    """The simulated robot's camera as a camera source: its JPEGs published as they come."""
+    """The simulated robot's camera as a camera source: its JPEGs published as they come (and the
+    robot's status, which comes on a pipe of its own, handed to ``on_status``)."""
 
-    def __init__(self, images, on_status) -> None:
+    def __init__(self, images, statuses, on_status) -> None:
         super().__init__("simulated camera", time.monotonic)
-        self._images, self._on_status = images, on_status
+        self._images, self._statuses, self._on_status = images, statuses, on_status
+        self.closing = threading.Event()  # the robot is being stopped: its pipes' end is no fault
 
     def _run(self, stop: threading.Event) -> None:
+        pipes = [self._images, self._statuses]
         while not stop.is_set():
             try:
-                if not self._images.poll(0.2):
-                    continue
-                kind, at_s, payload = self._images.recv()
+                ready = multiprocessing.connection.wait(pipes, 0.2)
+                messages = [pipe.recv() for pipe in ready]
             except (EOFError, OSError):
-                self._set_state(SourceState.FAILED, "the simulated robot stopped")
+                if not self.closing.is_set():
+                    self._set_state(SourceState.FAILED, "the simulated robot stopped")
                 return
-            if kind == "image":
-                if self._frames == 0:
-                    self._set_state(SourceState.STREAMING)  # said once, in the log
-                self._publish(None, payload, captured_s=at_s)  # the state it shows
-            elif kind == "status":
-                self._on_status(payload)
+            for kind, at_s, payload in messages:
+                if kind == "image":
+                    if self._frames == 0:
+                        self._set_state(SourceState.STREAMING)  # said once, in the log
+                    self._publish(None, payload, captured_s=at_s)  # the state it shows
+                elif kind == "status":
+                    self._on_status(payload)
 
 
 class SimulatedRobot:
-    """The console's side of the simulated robot: its process, the pty's path the reader opens,
-    the camera source, the levers sent on each change."""
+    """The console's side of the simulated robot: its two processes (the machine at the link's
+    rate, the camera at its own), the pty's path the reader opens, the camera source, the levers
+    sent on each change."""
 
     def __init__(self, scenario: Scenario, link: Path, seed: int = 0) -> None:
         self.scenario, self.link, self.seed = scenario, link, seed
         context = multiprocessing.get_context("spawn")
         self._commands, theirs = context.Pipe()
-        ours, self._their_images = context.Pipe(duplex=False)
+        statuses, their_statuses = context.Pipe(duplex=False)
+        images, their_images = context.Pipe(duplex=False)
+        # kept here: the children rebuild its lock from its name, gone once the last owner is
+        self._scene = scene = context.Array("d", SCENE_LENGTH)
         self._ready = context.Event()
+        self._camera_stop = context.Event()
         self._process = context.Process(
             target=robot_process,
-            args=(str(link), scenario, seed, theirs, self._their_images, self._ready),
+            args=(str(link), scenario, seed, theirs, their_statuses, scene, self._ready),
             name="simulated robot",
+            daemon=True,
+        )
+        self._camera_process = context.Process(
+            target=camera_process,
+            args=(scenario, scene, their_images, self._camera_stop),
+            name="simulated camera",
             daemon=True,
         )
         self.status = RobotStatus()
         self._resets = 0  # resets asked for
-        self.camera = SimulatedCamera(ours, self._status)
+        self.camera = SimulatedCamera(images, statuses, self._status)
         self._sent_generation = -1
         self._following = threading.Event()  # set: stop sending the levers
 
@@ -318,12 +392,14 @@ class SimulatedRobot:
             self.status = status
 
     @property
-    def pid(self) -> int | None:
-        """The simulated robot's process (the benchmark puts it on a core of its own)."""
-        return self._process.pid
+    def pids(self) -> tuple[int, ...]:
+        """The simulated robot's processes, the machine's and the camera's (the benchmark puts
+        them on a core of their own)."""
+        return tuple(p.pid for p in (self._process, self._camera_process) if p.pid is not None)
 
     def start(self, timeout_s: float = 30.0) -> SimulatedRobot:
         self._process.start()
+        self._camera_process.start()
         if not self._ready.wait(timeout_s):
             self.stop()
             raise RuntimeError("the simulated robot did not start")
@@ -363,11 +439,18 @@ class SimulatedRobot:
 
     def stop(self) -> None:
         self._following.set()
+        self.camera.closing.set()
+        self._camera_stop.set()
         try:
             self._commands.send(("stop", None))
         except (BrokenPipeError, OSError):
             pass
+        # the processes first, while the camera source still reads: a JPEG half sent into a pipe
+        # nobody reads would hold the camera's process in its send
+        for process in (self._process, self._camera_process):
+            if process.pid is None:  # never started
+                continue
+            process.join(3.0)  # the camera not mid-frame at exit: the renderer's threads end
+            if process.is_alive():
+                process.kill()
         self.camera.stop()
-        self._process.join(3.0)
-        if self._process.is_alive():
-            self._process.kill()

@@ -107,16 +107,36 @@ class FloorBand:
 
 
 class TeeMarker:
-    """{T} dropped onto the floor: a ring and a post, to read against the band."""
+    """{T} dropped onto the floor: a ring and a post, to read against the band.
+
+    Both are drawn once about a frame that a tick moves under {T}: the ring never changes, and
+    the post's points go again only when its height changes by a millimetre. Drawn in the world
+    on every tick, the ring's 48 segments were most of a tick's bytes whenever {T} moved by the
+    camera's noise, and every page rebuilt the line from them 100 times a second.
+    """
 
     def __init__(self, scene: viser.SceneApi, name: str) -> None:
+        self.frame = scene.add_frame(name, show_axes=False)
         self.ring = Polyline(scene, f"{name}/ring", TEE_MARKER_RGB, thickness=0.02)
         self.post = Polyline(scene, f"{name}/post", TEE_MARKER_RGB, thickness=0.01)
+        self._ring, _ = tee_marker(np.zeros(3))  # about the frame's origin, on the floor
+        self._post_top_mm: int | None = None
+        self._post: np.ndarray | None = None
 
     def draw(self, tee_world_m: np.ndarray | None, live: bool) -> None:
-        ring, post = (None, None) if tee_world_m is None else tee_marker(tee_world_m)
-        self.ring.draw(ring, live)
-        self.post.draw(post, live)
+        if tee_world_m is None:
+            self.ring.draw(None, live)
+            self.post.draw(None, live)
+            return
+        under = np.array([tee_world_m[0], tee_world_m[1], 0.0])
+        if not np.array_equal(under, self.frame.position):
+            self.frame.position = under
+        top_mm = round(1000.0 * float(tee_world_m[2]))
+        if top_mm != self._post_top_mm:  # the post from the floor to above {T}
+            self._post_top_mm = top_mm
+            _, self._post = tee_marker(np.array([0.0, 0.0, top_mm / 1000.0]))
+        self.ring.draw(self._ring, live)
+        self.post.draw(self._post, live)
 
 
 class GhostRobot:

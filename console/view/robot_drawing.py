@@ -60,13 +60,13 @@ def quaternion_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def set_pose(handle: viser.SceneNodeHandle, T_parent_node: np.ndarray) -> None:
-    """Pose a node, setting only what changed (viser's own check, np.allclose, costs ~15 us)."""
+    """Pose a node, setting only what changed (viser's own check, np.allclose, costs ~30 us)."""
     wxyz = quaternion_wxyz(T_parent_node)
     if wxyz != tuple(handle.wxyz):
-        handle.wxyz = wxyz
-    position = T_parent_node[:3, 3]
-    if not np.array_equal(position, handle.position):
-        handle.position = position
+        viser_private.set_orientation(handle, wxyz)
+    position = tuple(map(float, T_parent_node[:3, 3]))
+    if position != tuple(handle.position):
+        viser_private.set_position(handle, position)
 
 
 class JointPoser:
@@ -119,7 +119,7 @@ class JointPoser:
                 w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
             )
             if wxyz != tuple(frame.wxyz):
-                frame.wxyz = wxyz
+                viser_private.set_orientation(frame, wxyz)
 
 
 STALE_RGBA = (

@@ -15,7 +15,10 @@ Three things the console needs that viser's public API does not give:
 - the ids of GUI elements and every GUI update a page sends, to log a page
   that sends updates for another page's controls;
 - a page's canvas shape before its first camera message (the public handle
-  asserts then), to frame its views for its shape.
+  asserts then), to frame its views for its shape;
+- posing a scene node without the setter's casts and np.allclose (~30 us a
+  call on this machine, a dozen nodes on every 100 Hz tick): the caller has
+  already found that the pose changed.
 
 Each has a fallback or an equivalence test (tests/test_view_geometry.py),
 and the versions tested are pinned in pyproject.toml.
@@ -179,3 +182,30 @@ def resend_value(handle: object) -> None:
     impl.gui_api._websock_interface.queue_message(
         GuiUpdateMessage(impl.uuid, {"value": impl.value})
     )
+
+
+def set_orientation(handle: viser.SceneNodeHandle, wxyz: tuple[float, float, float, float]) -> None:
+    """``handle.wxyz = wxyz`` for a unit quaternion of four floats that differs from the node's:
+    the value stored and the message queued are the setter's own, without its casts and
+    np.allclose (the setter where this viser keeps them otherwise)."""
+    _set_pose(handle, "wxyz", wxyz, "SetOrientationMessage")
+
+
+def set_position(handle: viser.SceneNodeHandle, position: tuple[float, float, float]) -> None:
+    """``handle.position = position`` for three floats that differ from the node's (see
+    :func:`set_orientation`)."""
+    _set_pose(handle, "position", position, "SetPositionMessage")
+
+
+def _set_pose(handle, name: str, value: tuple[float, ...], message: str) -> None:
+    from viser import _messages
+
+    impl = getattr(handle, "_impl", None)
+    make = getattr(_messages, message, None)
+    queue = getattr(getattr(impl, "api", None), "_queue_scene_message", None)
+    stored = getattr(impl, name, None)
+    if make is None or queue is None or getattr(impl, "removed", True) or stored is None:
+        setattr(handle, name, value)  # the public setter (and its error for a removed node)
+        return
+    stored[:] = value
+    queue(make(impl.name, value))
