@@ -34,7 +34,6 @@ log = logging.getLogger(__name__)
 LINK_HZ = 100.0  # the real link's rate (SPEC 3)
 CAMERA_FPS = 10.0  # the rendered camera's (issue 19: at least 10 frames/s)
 JPEG_QUALITY = 85
-RENDER_THREADS = 1  # software OpenGL's threads for the camera
 CAMERA_NICE = 5  # the camera's process below the machine's (its frames are at the link's rate)
 NOISE_M = 2e-4  # the cylinder sensors' noise, sigma (as `simulate`'s)
 NOISE_RAD = 2e-4  # the slew encoder's
@@ -268,9 +267,6 @@ def camera_process(
         os.nice(CAMERA_NICE)  # a gap that a real link does not have
     except OSError:
         pass
-    # llvmpipe draws on a thread per core; one is enough for 10 frames/s and leaves the other
-    # core to the console and the browser (read when the renderer's context is made, below)
-    os.environ.setdefault("LP_NUM_THREADS", str(RENDER_THREADS))
     robot, attachment = load_robot(), load_attachment(scenario.attachment)
     render = _renderer(robot, attachment)
     T_link_camera = frame_in_link(robot.camera_mount)
