@@ -251,6 +251,7 @@ def console_figures() -> dict:
             "sensor_to_client_p99_ms": trained["received_ms"][1],
             "ticks_per_s": trained["ticks_per_s"],
             "sensor_frames_per_s": trained["sensor_frames_per_s"],
+            "sensor_gap_p50_p99_ms": trained["sensor_gap_ms"],
             "camera_frames_per_s": trained["camera_frames_per_s"],
             "steal_ms": trained["steal_ms"],
         },

@@ -340,6 +340,10 @@ def run(
         t for t in ticks.entries if begin <= t[0] and t[2] <= end
     ]  # every frame, skipped ones too
     ticks_drawn = len({d for _, d, _ in frame_log})
+    # the link's pace as the reader saw it: a real link's frames come every 10 ms; a source that
+    # sends them in bursts (train's simulated robot did) makes a tick take several at once
+    arrived = sorted(t[0] for t in frame_log)
+    gaps = list(np.diff(arrived)) if len(arrived) > 1 else []
     # frame in -> the end of the send, on every page's connection, of the first window that left
     # after the update showing it was complete (the last page's counts); a frame whose update
     # never completed (a failed or timed-out draw) counts until its tick gave up
@@ -401,6 +405,8 @@ def run(
         "pages_connected": len(connections),
         "ticks_per_s": round(ticks_drawn / (end - begin), 1),
         "sensor_frames_per_s": round(frames / (end - begin), 1),
+        # between two frames' arrivals at the reader, p50 and p99 (ms)
+        "sensor_gap_ms": _percentiles_ms(gaps),
         "camera_frames_per_s": round(images / (end - begin), 1),
         # frame in -> the update's window sent on every page's websocket
         "sent_ms": _percentiles_ms(to_sent),

@@ -173,6 +173,8 @@ def test_benchmark_prints_one_json_line():
     trained = figures["training"]
     assert trained["sensor_frames_per_s"] > 80 and trained["camera_frames_per_s"] > 5, trained
     assert 0 < trained["sensor_to_update_sent_p99_ms"] < 1000, trained
+    gap_p50, gap_p99 = trained["sensor_gap_p50_p99_ms"]
+    assert 0 < gap_p50 <= gap_p99, trained  # the link's pace, as the reader saw it
     assert isinstance(meets["sensor_to_update_sent_p99_in_training_ms"], bool)
     # the JSON and protobuf images hold the same JPEG: within a few bytes of each other stored
     sizes = recording["encoding_per_image"]

@@ -69,6 +69,16 @@ def test_forward_kinematics_equals_the_papers_matrices(robot):
         np.testing.assert_allclose(fi[FRAME_NAMES.index("W")], bw, atol=1e-12)
 
 
+def test_one_configuration_is_the_batched_forms_own(robot):
+    """forward_kinematics of one configuration (written out from floats) equals the batched
+    form's for the same angles, everywhere in the joints' reach and beyond."""
+    rng = np.random.default_rng(19)
+    q = rng.uniform(-math.pi, math.pi, (500, 5))
+    batched = forward_kinematics(robot.arm, q)
+    for i in range(len(q)):
+        np.testing.assert_allclose(forward_kinematics(robot.arm, q[i]), batched[i], atol=1e-12)
+
+
 def test_forward_kinematics_keeps_any_batch_shape(robot):
     q = np.zeros((3, 4, 5))
     assert forward_kinematics(robot.arm, q).shape == (3, 4, 6, 4, 4)
