@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -400,3 +401,39 @@ def test_a_lever_change_lost_on_the_way_is_put_back_on_the_page():
     finally:
         done.set()
         server.stop()
+
+
+def test_the_simulated_robot_goes_when_its_console_is_killed(tmp_path):
+    """A console killed outright (no stop) leaves no simulated robot behind: the machine's
+    process, blocked on a pty nobody reads, and the camera's both end."""
+    script = tmp_path / "a_console.py"  # not console.py: that would shadow the package
+    script.write_text(
+        "import sys, time\n"
+        "from pathlib import Path\n"
+        "from console.training.live import SimulatedRobot\n"
+        "from console.training.scenarios import load_scenarios\n"
+        "if __name__ == '__main__':\n"
+        "    robot = SimulatedRobot(load_scenarios()['easy'], Path(sys.argv[1]), seed=1).start()\n"
+        "    print(*robot.pids, flush=True)\n"
+        "    time.sleep(120)\n"
+    )
+    console = subprocess.Popen(
+        [sys.executable, str(script), str(tmp_path / "ttySIM")], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        pids = [int(pid) for pid in console.stdout.readline().split()]
+        assert len(pids) == 2
+        time.sleep(15.0)  # the pty's buffer fills (~12 s of frames here): nobody reads it
+        console.kill()
+        console.wait(10)
+
+        def gone(pid: int) -> bool:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return True
+            return False
+
+        assert wait_for(lambda: all(gone(pid) for pid in pids), 10.0), pids
+    finally:
+        console.kill()

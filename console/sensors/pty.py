@@ -4,8 +4,12 @@ feeds bytes through the live path (pyserial opens its slave end as a device)."""
 from __future__ import annotations
 
 import os
+import select
 import tty
+from collections.abc import Callable
 from pathlib import Path
+
+GONE_CHECK_S = 0.5  # a writer waiting on a full pty asks this often whether to go on
 
 
 class PtySink:
@@ -27,9 +31,22 @@ class PtySink:
         tmp.symlink_to(os.ttyname(self._slave))
         tmp.replace(self.link)
 
-    def write(self, data: bytes) -> None:
-        if self._master is not None:
-            os.write(self._master, data)
+    def write(self, data: bytes, gone: Callable[[], bool] | None = None) -> bool:
+        """Write ``data`` whole, waiting while nobody reads (the pty's buffer is full); with
+        ``gone``, asked every GONE_CHECK_S of such a wait, give up when it says the writer's
+        reason to write is gone (the console that read it was killed): False then."""
+        if self._master is None:
+            return True
+        view = memoryview(data)
+        while view:
+            if gone is not None:
+                _, writable, _ = select.select([], [self._master], [], GONE_CHECK_S)
+                if not writable:
+                    if gone():
+                        return False
+                    continue
+            view = view[os.write(self._master, view) :]
+        return True
 
     def drop(self) -> None:
         """The port vanishes: the device node goes away under the reader."""

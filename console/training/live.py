@@ -158,6 +158,7 @@ def robot_process(
     docking = DockingSim(robot, attachment, T_world_tee_rest, load_docking_tolerances())
     state = initial_state(machine_config, scenario.base_xy_yaw, scenario.joints_rad)
     sink = PtySink(Path(link))
+    parent = os.getppid()
     ready.set()
     levers: Mapping = {}
     dt = 1.0 / LINK_HZ
@@ -202,7 +203,9 @@ def robot_process(
                 seed=seed * 1_000_003 + sequence,
                 first_sequence=sequence,
             )
-            sink.write(encode_frame(frame))
+            # nobody reading (the console was killed): the pty fills; this process then goes too
+            if not sink.write(encode_frame(frame), gone=lambda: os.getppid() != parent):
+                return
             # the moment of the state: its sensor frame goes out now too (one clock,
             # time.monotonic, in every process)
             write_scene(
@@ -272,8 +275,11 @@ def camera_process(
     T_link_camera = frame_in_link(robot.camera_mount)
     camera_index = LINK_NAMES.index(robot.camera_mount.link)
     index, last_write = 0, 0
+    parent = os.getppid()
     try:
         for _ in _paced(CAMERA_FPS, stop):
+            if os.getppid() != parent:  # the console went without a word (killed): so does this
+                return
             state = read_scene(scene)
             if state is None or state[0] == last_write:  # nothing new to show (not yet)
                 continue
