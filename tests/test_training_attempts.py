@@ -104,6 +104,66 @@ def test_the_base_turns_to_the_parking_place_then_drives_then_turns_to_its_headi
     }
 
 
+def test_near_the_parking_place_the_trainee_steps_stops_and_looks():
+    """Within step_within_m it holds the tracks for a share of what is left (the camera's
+    numbers come late: a lever held until they say "there" drives past), lets go when due,
+    and steps again only once two looks after the stop agree."""
+    speeds = dict.fromkeys(Function, math.radians(20.0))
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, track_speed_m_s=0.7, track_gauge_m=0.95)
+    style = trainee.style
+
+    def base(forward_m: float, yaw_rad: float = 0.0):
+        return [
+            ReadMove("forward", forward_m, False),
+            ReadMove("sideways", 0.0, False),
+            ReadMove("yaw", yaw_rad, False),
+        ]
+
+    def tracks(levers) -> tuple[float, float]:
+        return levers[Function.TRACK_LEFT], levers[Function.TRACK_RIGHT]
+
+    # still, it looks first: nothing moves until two looks settle_after_s after the stop agree
+    assert tracks(trainee.levers("initialization", base(0.2), 0.0)) == (0.0, 0.0)
+    assert tracks(trainee.levers("initialization", base(0.2), 0.7)) == (0.0, 0.0)
+    step = trainee.levers("initialization", base(0.2), 1.4)
+    left, right = tracks(step)
+    assert left == right > 0.0  # forward, straight
+    # held for step_share of the 0.2 m at that lever's track speed
+    hold_s = style.step_share * 0.2 / (left * 0.7)
+    assert trainee.due_s == pytest.approx(1.4 + hold_s)
+    # the numbers it reads meanwhile (late) do not change the step
+    assert trainee.levers("initialization", base(0.19), 1.6) == step
+    assert tracks(trainee.levers("initialization", base(0.15), 1.4 + hold_s)) == (0.0, 0.0)
+    # looks: one too soon after the stop (the camera's lag), then ones that differ (the image
+    # catching up; it reads the base as the median of its last three readings), then two alike
+    at = 1.4 + hold_s
+    for dt_s, forward_m in ((0.2, 0.12), (0.7, 0.07), (1.4, 0.06), (2.1, 0.06)):
+        assert tracks(trainee.levers("initialization", base(forward_m), at + dt_s)) == (0, 0)
+    small = trainee.levers("initialization", base(0.06), at + 2.8)
+    assert tracks(small)[0] == tracks(small)[1] == pytest.approx(style.least)
+    assert trainee.due_s == pytest.approx(
+        at + 2.8 + max(style.step_least_s, style.step_share * 0.06 / (style.least * 0.7))
+    )
+
+    # parked but turned: a turn in place, for step_share of the heading at the spin's rate
+    turner = ScriptedTrainee(speeds, lock_travel_s=1.0, track_speed_m_s=0.7, track_gauge_m=0.95)
+    yaw = math.radians(3.0)
+    for t in (0.0, 0.7, 1.4):
+        turn = turner.levers("initialization", base(0.01, yaw), t)
+    left, right = tracks(turn)
+    assert left == -right and right > 0.0  # turning left, toward the heading
+    spin_rad_s = (right - left) * 0.7 / 0.95
+    assert turner.due_s == pytest.approx(
+        1.4 + max(style.step_least_s, style.step_share * yaw / spin_rad_s)
+    )
+
+    # far off it drives on as trainee_levers says, without steps
+    far = ScriptedTrainee(speeds, lock_travel_s=1.0)
+    driving = far.levers("initialization", base(2.0), 0.0)
+    assert driving == trainee_levers(base(2.0), style, most=style.arm_most)
+    assert tracks(driving)[0] > 0.0 and far.due_s is None
+
+
 def test_without_numbers_in_angle_alignment_the_trainee_finishes_the_turn_then_locks():
     speeds = dict.fromkeys(Function, math.radians(25.0))
     trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, feather=0.2)
@@ -259,7 +319,7 @@ def test_an_attempt_ends_completed_timed_out_or_abandoned_each_with_its_report(t
         report_dir=tmp_path,
         paper_times_s=load_console_configs().paper_times_s,
         stop_levers=lambda: stopped.append(1),
-        new_change=lambda: changes.__setitem__(0, changes[0] + 1),
+        new_change=lambda: None,  # asked for; the console's tick begins it later (below)
         changes=lambda: changes[0],
         show_guidance=shown.append,
         clock=lambda: now[0],
@@ -269,7 +329,6 @@ def test_an_attempt_ends_completed_timed_out_or_abandoned_each_with_its_report(t
         trainer.publish(_Snapshot(_State(_Guidance(stage, times))), None)
 
     # the console's last change said done before the reset: not this attempt's
-    changes[0] -= 1
     trainer.start_attempt()
     tick(Stage.DONE, {Stage.INITIALIZATION: 99.0})
     assert trainer.status().ended is None
@@ -323,6 +382,32 @@ def test_an_attempt_ends_completed_timed_out_or_abandoned_each_with_its_report(t
     outcomes = [json.loads(p.read_text())["outcome"] for p in trainer.reports]
     assert outcomes == ["completed", "timed out", "completed", "abandoned", "abandoned"]
     assert robot.resets == 5
+
+
+def test_an_attempt_whose_change_begins_at_once_still_times_out(tmp_path):
+    """The console's tick thread may begin the new change before start_attempt reads the count
+    again (a loaded host): the attempt's ticks are still its own, and it ends at its limit."""
+    now = [0.0]
+    changes = [0]
+    trainer = Trainer(
+        _Robot(),
+        scenario="easy",
+        seed=3,
+        settings=AttemptSettings("Ada", True, 45.0),
+        report_dir=tmp_path,
+        paper_times_s=load_console_configs().paper_times_s,
+        stop_levers=lambda: None,
+        # the reset comes through within the call, as the tick thread can do it
+        new_change=lambda: changes.__setitem__(0, changes[0] + 1),
+        changes=lambda: changes[0],
+        show_guidance=lambda on: None,
+        clock=lambda: now[0],
+    )
+    trainer.start_attempt()
+    now[0] = 46.0
+    trainer.publish(_Snapshot(_State(_Guidance(Stage.PREPARATION, {}))), None)
+    status = trainer.status()
+    assert status.ended is Outcome.TIMED_OUT and status.report is not None
 
 
 def test_numbers_lost_in_preparation_the_trainee_finishes_the_move_then_backs_off():

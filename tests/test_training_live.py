@@ -437,3 +437,51 @@ def test_the_simulated_robot_goes_when_its_console_is_killed(tmp_path):
         assert wait_for(lambda: all(gone(pid) for pid in pids), 10.0), pids
     finally:
         console.kill()
+
+
+def test_a_lever_change_that_crosses_the_consoles_echo_is_sent_back_once(monkeypatch):
+    """The echo (or a stop's) on its way to a page that moves the same slider meanwhile leaves
+    the page showing the echo's value while the machine has the page's change: a change that
+    arrives within CROSSING_S of a value sent to its slider is sent back to the page, once."""
+    import viser
+
+    from console.config import load_robot
+    from console.view import lever_controls, viser_private
+    from console.view.lever_controls import CROSSING_S, LeverControls, Steering, remote_for
+
+    now = [100.0]
+    monkeypatch.setattr(lever_controls.time, "monotonic", lambda: now[0])
+    sent_back: list[object] = []
+    monkeypatch.setattr(viser_private, "resend_value", sent_back.append)
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        board = LeverBoard()
+        remote = remote_for(load_robot().controls, board)
+        controls = LeverControls(
+            server.gui, board, remote.labels, remote.words, lambda c, w: True, order=1.0
+        )
+        drive = controls.sliders[Steering.DRIVE]
+
+        def from_page(percent: int) -> None:  # as viser hands the page's change to its callback
+            drive._impl.value = percent
+            for callback in drive._impl.update_cb:
+                callback(viser.GuiEvent(None, 7, drive))
+
+        sent_back.clear()
+        now[0] += 5.0
+        controls.echo()  # every slider sent the machine's value: drive's 0
+        assert drive in sent_back  # resent as the server's copy agrees
+        sent_back.clear()
+        now[0] += 0.3  # the page's 20 % left before the echo came
+        from_page(20)
+        assert board.positions()[Function.TRACK_LEFT] == pytest.approx(0.2)  # the machine has it
+        assert sent_back == [drive]  # ... and the page is sent it back, to show what it has
+        now[0] += 0.1
+        from_page(25)  # the hand goes on moving it: not fought
+        assert sent_back == [drive]
+        # long after an echo, a change is the page's own and is not sent back
+        now[0] += CROSSING_S + 5.0
+        from_page(30)
+        assert sent_back == [drive]
+    finally:
+        server.stop()

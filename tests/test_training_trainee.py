@@ -23,6 +23,7 @@ Screenshots: each stage of the guided attempt, its end when it completed, and th
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import subprocess
@@ -31,7 +32,13 @@ import time
 from pathlib import Path
 
 from replaying import free_port
-from viser_browser import CHROMIUM, CHROMIUM_FLAGS, SCREENSHOT_DIR, _close_software_webgl_notice
+from viser_browser import (
+    CHROMIUM,
+    CHROMIUM_FLAGS,
+    SCREENSHOT_DIR,
+    _close_software_webgl_notice,
+    calm_software_gpu_while,
+)
 from waiting import wait_for
 
 from console.config import load_robot
@@ -54,12 +61,14 @@ UNGUIDED_LIMIT_S = 12  # the unguided one's, set on the page
 STAGE = re.compile(r"▶ (initialization|preparation|range alignment|angle alignment)")
 DONE_TEXT = ("attachment change complete", "docked and locked")
 SLIDER_ORDER = list(KEYS)  # the Remote folder's sliders, top to bottom
-# The trainee's page draws its 3D view at 4 frames/s: in software WebGL at full rate it takes the
-# cores the simulated robot and the console need, and the trainee then reads the page seconds late
-# (a person's station has a GPU). Its panel updates as they come.
+# The trainee's page draws its 3D view once a second: in software WebGL each frame a second costs
+# the browser's GPU process ~10 % of a core here (47 % at 4 frames/s, 16 % at 1, measured on a
+# train page), which the simulated robot and the console need, and the trainee then reads the
+# page seconds late (a person's station has a GPU). Its panel updates as they come; the trainee
+# reads the panel, and a screenshot waits for a frame.
 SLOW_FRAMES = """
 (() => {
-  const later = (callback) => setTimeout(() => callback(performance.now()), 250);
+  const later = (callback) => setTimeout(() => callback(performance.now()), 1000);
   window.requestAnimationFrame = later;
 })();
 """
@@ -75,8 +84,10 @@ def _stage(text: str) -> str:
 # viser's page sends its panel's changes through one sender throttled to 50 ms that keeps only the
 # latest message: a second control changed within 50 ms of another loses the first's change
 # (viser/client/src/WebsocketUtils.ts, makeThrottledMessageSender). A person works one lever at a
-# time; the trainee waits this long between two.
-BETWEEN_CONTROLS_S = 0.07
+# time; the trainee lets this long pass between two on the page's own clock (a timer of the page
+# set after the change, so it fires after the sender's: on a loaded host the page's timers run
+# late, and a wait on the test's clock let two changes into one window, the first lost).
+BETWEEN_CONTROLS_MS = 70
 
 
 class PageRemote:
@@ -86,11 +97,12 @@ class PageRemote:
         self.page = page
         self.values = dict.fromkeys(SLIDER_ORDER, 0)
         self.history: list = []  # (lever, percent) as set
+        self.put_back = 0  # sliders the page showed elsewhere than the trainee had set them
 
     def set_all(self, levers) -> None:
         """Every lever to the trainee's value (5 % steps); its two tracks' as the page's drive
         and steer (console.training.levers.Steering). The page's changes go one at a time
-        (BETWEEN_CONTROLS_S apart), so, as a person does, it stops a lever first, then moves the
+        (BETWEEN_CONTROLS_MS apart), so, as a person does, it stops a lever first, then moves the
         one furthest from where it should be, and lets a change under 10 points be."""
         page = page_positions(levers)
         wanted = {lever: int(round(page.get(lever, 0.0) * 20)) * 5 for lever in SLIDER_ORDER}
@@ -101,7 +113,12 @@ class PageRemote:
             ".map((thumb) => Number(thumb.getAttribute('aria-valuenow')))"
         )
         if len(shown) >= len(SLIDER_ORDER):
-            self.values = dict(zip(SLIDER_ORDER, (int(v) for v in shown)))
+            shown_values = dict(zip(SLIDER_ORDER, (int(v) for v in shown)))
+            # the console put a slider back to the machine's lever: a change that did not arrive
+            self.put_back += sum(
+                shown_values[lever] != self.values[lever] for lever in SLIDER_ORDER
+            )
+            self.values = shown_values
         changes = [
             lever
             for lever, percent in wanted.items()
@@ -124,7 +141,7 @@ class PageRemote:
         if self.values[lever] == percent:
             return
         self.page.evaluate(
-            """([index, value]) => {
+            """async ([index, value, betweenMs]) => {
                 const thumb = document.querySelectorAll('[role=slider]')[index];
                 const box = thumb.closest('.mantine-Flex-root')
                     .querySelector('input.mantine-NumberInput-input');
@@ -132,12 +149,14 @@ class PageRemote:
                     HTMLInputElement.prototype, 'value').set;
                 set.call(box, String(value));
                 box.dispatchEvent(new Event('input', {bubbles: true}));
+                // a task later (React's work for the change done), then the sender's window
+                await new Promise((done) => setTimeout(done, 0));
+                await new Promise((done) => setTimeout(done, betweenMs));
             }""",
-            [SLIDER_ORDER.index(lever), percent],
+            [SLIDER_ORDER.index(lever), percent, BETWEEN_CONTROLS_MS],
         )
         self.values[lever] = percent
         self.history.append((lever, percent))
-        time.sleep(BETWEEN_CONTROLS_S)
 
 
 def _drive(page, remote: PageRemote, trainee: ScriptedTrainee, controls, until, shots=None):
@@ -163,8 +182,13 @@ def _drive(page, remote: PageRemote, trainee: ScriptedTrainee, controls, until, 
             time.sleep(0.5)  # the stop goes out before the screenshot holds the page up
             shots[stage] = page.screenshot()
         moves = read_moves(text, controls)
-        levers = trainee.levers(stage, moves, time.monotonic(), "lock pin refused" in text)
-        remote.set_all(levers)
+        refused = "lock pin refused" in text
+        remote.set_all(trainee.levers(stage, moves, time.monotonic(), refused))
+        # a step of the tracks: let go when it is due, as a person lets go of the lever without
+        # looking up first, then read the page again
+        while trainee.due_s is not None and trainee.due_s - time.monotonic() < 1.0:
+            time.sleep(max(0.0, trainee.due_s - time.monotonic()))
+            remote.set_all(trainee.levers(stage, moves, time.monotonic(), refused))
         time.sleep(0.05)
     for function in SLIDER_ORDER:
         remote.set(function, 0)
@@ -208,7 +232,8 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
     speeds = {drive.function: drive.max_speed_rad_s for drive in machine.joints}
     shots: dict[str, bytes] = {}
     try:
-        with sync_playwright() as playwright:
+        # the software GPU process at an ordinary priority, as it is light on a station's GPU
+        with sync_playwright() as playwright, calm_software_gpu_while(os.getpid()) as calmed:
             browser = playwright.chromium.launch(
                 executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS
             )
@@ -232,7 +257,10 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
                     page.get_by_role("button", name="Start attempt").click()
                     assert wait_for(lambda n=attempt: f"Attempt {n}" in page.inner_text("body"), 20)
                 trainee = ScriptedTrainee(
-                    speeds, machine.lock_travel_s, machine.track_max_speed_m_s
+                    speeds,
+                    machine.lock_travel_s,
+                    machine.track_max_speed_m_s,
+                    track_gauge_m=machine.track_gauge_m,
                 )
 
                 def note_reading(n=attempt) -> bool:
@@ -245,6 +273,11 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
                 )
                 report = _reports(reports)[-1]
                 guided.append(report)
+                print(
+                    f"attempt {attempt}: {len(remote.history)} lever changes set, "
+                    f"{remote.put_back} seen put back by the console",
+                    flush=True,
+                )
                 assert report["guidance"] is True and report["trainee"] == "Scripted", report
                 assert report["outcome"] in ("completed", "timed out"), report
                 # done, the attempt runs on LOCK_GRACE_S at most for the lock pin
@@ -278,7 +311,7 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
             )
             limit_box.fill(str(UNGUIDED_LIMIT_S))
             limit_box.press("Enter")
-            time.sleep(0.2)  # the page's changes go one at a time (BETWEEN_CONTROLS_S)
+            time.sleep(0.2)  # the page's changes go one at a time (BETWEEN_CONTROLS_MS)
             page.get_by_role("button", name="Start attempt").click()
             unguided_n = len(guided) + 1
             assert wait_for(lambda: f"Attempt {unguided_n}" in page.inner_text("body"), 20.0)
@@ -298,6 +331,8 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
                 until=lambda: len(_reports(reports)) >= unguided_n,
             )
             browser.close()
+            print("software GPU threads put back to nice 5, per second:", calmed[:20], flush=True)
+            assert sum(calmed) > 0, "the browser's GPU process was found"
     finally:
         process.send_signal(signal.SIGINT)
         out, err = process.communicate(timeout=60)

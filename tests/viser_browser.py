@@ -237,3 +237,74 @@ def stop_demo(process) -> None:
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait(10)
+
+
+# Chromium raises its GPU process to nice -8 (its display-critical threads), as it may as root.
+# With a GPU that process costs little; here it is SwiftShader drawing WebGL on the CPU, and at
+# -8 it takes the cores from the console, the simulated robot and the camera's worker (nice 10)
+# whenever it has a frame to draw: the page then shows the camera's numbers seconds late. A
+# station's browser draws on its GPU; the tests that time a page against the console put the
+# software GPU process back among the ordinary processes.
+SOFTWARE_GPU_NICE = 5
+
+
+def _descendants(root_pid: int) -> set[int]:
+    """Every process under ``root_pid`` (read from /proc)."""
+    parents: dict[int, int] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        parents[int(entry.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    found, frontier = set(), {root_pid}
+    while frontier:
+        frontier = {pid for pid, parent in parents.items() if parent in frontier} - found
+        found |= frontier
+    return found
+
+
+def calm_software_gpu(root_pid: int, nice: int = SOFTWARE_GPU_NICE) -> int:
+    """Every thread of the Chromium GPU processes under ``root_pid`` to ``nice``; how many were
+    changed. Chromium may raise a thread again (a new one, a changed role): call it again."""
+    import os
+
+    changed = 0
+    for pid in _descendants(root_pid):
+        try:
+            if b"--type=gpu-process" not in Path(f"/proc/{pid}/cmdline").read_bytes():
+                continue
+            tids = [int(t.name) for t in Path(f"/proc/{pid}/task").iterdir()]
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                if os.getpriority(os.PRIO_PROCESS, tid) != nice:
+                    os.setpriority(os.PRIO_PROCESS, tid, nice)
+                    changed += 1
+            except OSError:  # gone, or not ours to change
+                continue
+    return changed
+
+
+@contextmanager
+def calm_software_gpu_while(root_pid: int, every_s: float = 1.0) -> Iterator[list[int]]:
+    """:func:`calm_software_gpu` now and every ``every_s`` until the block ends; yields a list
+    that counts the threads changed at each call."""
+    done, counts = threading.Event(), []
+
+    def keep() -> None:
+        while True:
+            counts.append(calm_software_gpu(root_pid))
+            if done.wait(every_s):
+                return
+
+    thread = threading.Thread(target=keep, daemon=True)
+    thread.start()
+    try:
+        yield counts
+    finally:
+        done.set()
+        thread.join(timeout=5)

@@ -69,6 +69,16 @@ class TraineeStyle:
     arm_most: float = 0.35  # its fastest arm lever
     turn_within_m: float = 0.8  # farther than this, a bearing under steer_within is driven through
     steer_within_rad: float = math.radians(20.0)
+    # Near the parking place it steps: a lever held for a share of what is left, let go, and a
+    # look until the numbers stand still. The camera's numbers come late (a few tenths of a
+    # second; on a busy station, seen here, over a second), and a lever held until they say
+    # "there" drives past by the speed times that lag, out of the stage and back.
+    step_within_m: float = 0.5
+    step_share: float = 0.7  # each step goes this share of what is left
+    step_least_s: float = 0.15  # no shorter step: the valve's ramp and the page's own lag
+    settle_m: float = 0.004  # two looks this close (and settle_rad) and the numbers stand still
+    settle_rad: float = math.radians(0.3)
+    settle_after_s: float = 0.6  # a look counts from this long after the stop (the camera's lag)
 
 
 def read_moves(text: str, controls: Mapping[str, ControlWords]) -> tuple[ReadMove, ...]:
@@ -98,6 +108,15 @@ def read_moves(text: str, controls: Mapping[str, ControlWords]) -> tuple[ReadMov
         value = float(number) * (1e-3 if unit == "mm" else math.pi / 180.0)
         seen.setdefault(axis, ReadMove(axis, sign * value, ON_TARGET_MARK in tail))
     return tuple(seen.values())
+
+
+def _agree(a: tuple[float, ...], b: tuple[float, ...], style: TraineeStyle) -> bool:
+    """Two looks (at s, forward m, sideways m, yaw rad) alike: the numbers stand still."""
+    return (
+        abs(a[1] - b[1]) <= style.settle_m
+        and abs(a[2] - b[2]) <= style.settle_m
+        and abs(a[3] - b[3]) <= style.settle_rad
+    )
 
 
 def _proportional(signed: float, full_at: float, least: float) -> float:
@@ -207,6 +226,7 @@ class ScriptedTrainee:
         lock_travel_s: float,
         track_speed_m_s: float = 0.7,
         style: TraineeStyle = TraineeStyle(),
+        track_gauge_m: float = 0.95,
         feather: float = 0.15,
         slow_rad: float = math.radians(8.0),
         step_back_rad: float = math.radians(1.5),
@@ -216,6 +236,14 @@ class ScriptedTrainee:
         self.speeds = dict(joint_speeds_rad_s)
         self.fore_arm_speed_rad_s = self.speeds[Function.FORE_ARM]
         self.lock_travel_s, self.track_speed_m_s = lock_travel_s, track_speed_m_s
+        self.track_gauge_m = track_gauge_m
+        # stepping near the parking place: the step under way (levers, until s), the looks since
+        # the last one stopped ((at s, forward, sideways, yaw)), None while not looking
+        self._step: tuple[dict[Function, float], float] | None = None
+        self._looks: list[tuple[float, float, float, float]] | None = None
+        self._stopped_s = 0.0
+        self.due_s: float | None = None  # when it lets go of the step's levers: call it then
+        self._last_levers: dict[Function, float] = {}
         self.step_back_rad, self.tries = step_back_rad, tries
         # the blind part of angle alignment: (phase, until s, sign of the turn, tries left)
         self._blind: tuple[str, float, float, int] | None = None
@@ -242,7 +270,14 @@ class ScriptedTrainee:
         ``stage`` its stage's name, ``moves`` what it reads (:func:`read_moves`),
         ``lock_refused`` whether the page says the lock pin was refused. Once the base is parked
         it is left there: what its parking leaves off {T}, range alignment's slew, boom or arm
-        correction takes (console.core.directions)."""
+        correction takes (console.core.directions). Where ``due_s`` is set afterwards, it
+        wants to be asked again then (a step of the tracks ends) with what it reads then, or
+        with the same page."""
+        levers = self._levers(stage, moves, now_s, lock_refused)
+        self._last_levers = levers
+        return levers
+
+    def _levers(self, stage, moves, now_s, lock_refused) -> dict[Function, float]:
         by_axis = {move.axis: move for move in moves}
         if stage == "preparation" and moves:
             self._prepared = (tuple(moves), now_s)
@@ -257,13 +292,19 @@ class ScriptedTrainee:
                 sign = math.copysign(1.0, self._last_turn[0])
                 self._blind = ("close", now_s, sign, self.tries)
             return self._blind_levers(now_s)
+        self.due_s = None
         if stage == "initialization":
             moves = self._steady_base(moves)
+            stepped = self._stepped_base(moves, now_s)
+            if stepped is not None:
+                return stepped
             if moves:
                 forward = next((m.signed for m in moves if m.axis == "forward"), 0.0)
                 self._driving = (forward, now_s)
             elif self._driving[0] > self.style.park_m:
                 return self._drive_blind(now_s)
+        else:
+            self._step = self._looks = None
         if stage != "angle alignment":
             self._last_turn = self._blind = None
             self._turn_readings.clear()
@@ -288,6 +329,64 @@ class ScriptedTrainee:
         if self._last_turn is None:  # nothing read yet in this stage: wait for the numbers
             return trainee_levers((), self.style)
         return self._blind_levers(now_s)
+
+    def _stepped_base(self, moves: Sequence[ReadMove], now_s: float):
+        """Near the parking place, the tracks' levers in steps: one held for ``step_share`` of
+        what is left at the machine's speed for that lever, let go (``due_s`` says when), then
+        still until two looks ``settle_after_s`` after the stop agree; None where it drives on
+        as :func:`base_levers` says (far off, nothing read and not stepping)."""
+        style, stop = self.style, dict.fromkeys(Function, 0.0)
+        if self._step is not None:
+            levers, until_s = self._step
+            if now_s < until_s:
+                self.due_s = until_s
+                return levers
+            self._step, self._looks, self._stopped_s = None, [], now_s
+            return stop
+        by_axis = {move.axis: move.signed for move in moves}
+        if not by_axis:
+            if self._looks is None:
+                return None
+            self._looks = []  # nothing to look at: still, until the numbers come back
+            return stop
+        forward, sideways, yaw = (by_axis.get(a, 0.0) for a in ("forward", "sideways", "yaw"))
+        if self._looks is None:
+            if math.hypot(forward, sideways) > style.step_within_m:
+                return None
+            self._looks, self._stopped_s = [], now_s  # close: stop and look first
+            if self._last_levers.get(Function.TRACK_LEFT) or self._last_levers.get(
+                Function.TRACK_RIGHT
+            ):
+                return stop
+        if now_s - self._stopped_s >= style.settle_after_s:
+            self._looks.append((now_s, forward, sideways, yaw))
+        if len(self._looks) < 2 or not _agree(self._looks[-2], self._looks[-1], style):
+            return stop
+        levers = base_levers(forward, sideways, yaw, style)
+        if not any(levers.values()):
+            return levers  # there
+        self._step = (levers, now_s + self._step_time(levers, forward, sideways, yaw))
+        self.due_s = self._step[1]
+        return levers
+
+    def _step_time(self, levers, forward: float, sideways: float, yaw: float) -> float:
+        """How long to hold these track levers to go ``step_share`` of the way: forward at the
+        tracks' mean speed, or turning at their difference over the gauge toward the bearing
+        (or, parked, the heading) that :func:`base_levers` turns to."""
+        style = self.style
+        left, right = levers[Function.TRACK_LEFT], levers[Function.TRACK_RIGHT]
+        distance = math.hypot(forward, sideways)
+        if abs(left + right) > 1e-9:
+            speed_m_s = abs(0.5 * (left + right)) * self.track_speed_m_s
+            rest = distance
+        else:
+            speed_m_s = abs(right - left) * self.track_speed_m_s / self.track_gauge_m
+            backwards = forward < 0.0
+            aim = (
+                math.atan2(sideways, forward) if not backwards else math.atan2(-sideways, -forward)
+            )
+            rest = abs(yaw) if distance <= style.park_m else abs(aim)
+        return max(style.step_least_s, style.step_share * rest / speed_m_s)
 
     def _drive_blind(self, now_s: float) -> dict[Function, float]:
         """The attachment went from view while driving to it (the quick-hitch of the stowed arm

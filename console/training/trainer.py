@@ -144,6 +144,9 @@ class Trainer:
             self.next_settings = settings
             self._stop_levers()
             self.robot.reset()
+            # counted before it is asked for: the tick thread may begin the change before the
+            # count is read again (seen on a loaded host: the attempt then never timed out)
+            self._first_change = self._changes() + 1
             self._new_change()
             self._show_guidance(settings.guidance)
             self.number += 1
@@ -151,7 +154,6 @@ class Trainer:
             self._started_s, self._started_wall = self._clock(), time.time()
             self._stage, self._times, self._ended, self._report = None, {}, None, None
             self._done_s = None
-            self._first_change = self._changes() + 1
             self._collisions_at_start = self.robot.status.collisions
             self._drops_at_start = self.robot.status.dropped
             self._recording = self._recorder(settings, self.number)

@@ -32,6 +32,12 @@ STOP_ALL_KEY = "space"
 # sent the machine's position again (not one being moved: that would fight the hand on it).
 ECHO_EVERY_S = 1.0
 QUIET_S = 1.0
+# A lever the page moves while the console's echo (or a stop's) is on its way to it: the page
+# shows the echo's value after its own change has left, and the machine has the page's change.
+# A change that arrives within CROSSING_S of a value sent to its slider is sent back once, so the
+# page ends showing the machine's lever (seen on a loaded host: the trainee read a slider at 0
+# with the machine's drive at 20 %, sent no stop, and the base drove on for two seconds).
+CROSSING_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -185,6 +191,7 @@ class LeverControls:
         """``words[lever]``: what -1 and +1 do, in the operator's words (("down", "up"))."""
         self.board, self._allowed = board, allowed
         self._touched_s: dict[PageLever, float] = {}  # when the page last moved each slider
+        self._sent_s: dict[PageLever, float] = {}  # when the console last sent each its value
         self._echoed_s = time.monotonic()
         self.folder = gui.add_folder("Remote", order=order)
         self.sliders: dict[PageLever, viser.GuiSliderHandle] = {}
@@ -239,8 +246,11 @@ class LeverControls:
             if event.client_id is None or not self._allowed(event.client_id, "the remote"):
                 self.show(self.board.positions())  # put back: the page is not the operator's
                 return
-            self._touched_s[lever] = time.monotonic()
+            now_s = time.monotonic()
+            self._touched_s[lever] = now_s
             self._set(lever, float(slider.value) / 100.0)
+            if now_s - self._sent_s.pop(lever, -math.inf) < CROSSING_S:
+                viser_private.resend_value(slider)  # the page may show what crossed this
 
     def _set(self, lever: PageLever, value: float) -> None:
         """One page lever to ``value``; drive and steer set both tracks together."""
@@ -296,6 +306,7 @@ class LeverControls:
                 slider.value = percent
             else:
                 viser_private.resend_value(slider)
+            self._sent_s[lever] = now_s
 
     def show(self, positions: Mapping[Function, float]) -> None:
         """The sliders where the machine's levers are (after a hotkey or a stop)."""
@@ -303,3 +314,4 @@ class LeverControls:
             slider = self.sliders.get(lever)
             if slider is not None and round(slider.value) != round(value * 100):
                 slider.value = round(value * 100)
+                self._sent_s[lever] = time.monotonic()
