@@ -359,3 +359,49 @@ def test_preparation_holds_its_plan_while_the_tags_are_turned_away(robot, hammer
     far_seen = SolvedAttachment("breaker_hammer", far, solve_for_tee(robot, hammer, far))
     assert fresh.tick(0.0, STOWED, 0.01, far_seen, False).guidance.stage is Stage.INITIALIZATION
     assert not fresh.tick(0.5, STOWED, 0.01, None, False, NO_TAG).guidance.live
+
+
+def test_range_alignments_path_correction_does_not_lead_back_to_preparation(robot, scene):
+    """Range alignment's boom (or slew, arm) correction closes the miss of {W}'s path by moving
+    joint 4 about as far, off preparation's sphere: the miss it began with is allowed the
+    spheres on top of the hysteresis, and no more."""
+    tol = Tolerances()
+    parked = _tee(scene.mid + 0.01, -0.01, math.radians(0.5))
+    off = scene.target.copy()
+    off[1] += math.radians(0.4)  # the boom 0.4 deg off the plan: within preparation's spheres
+
+    def in_range_alignment() -> tuple[StageMachine, float]:
+        machine = StageMachine(robot, tol)
+        machine.update(scene.snapshot(0.0, parked, STOWED))
+        g = machine.update(scene.snapshot(1.0, parked, off))
+        assert g.stage is Stage.RANGE_ALIGNMENT
+        return machine, g.measures.joint4_path_miss_m
+
+    def boom_turned(turn_rad: float) -> np.ndarray:
+        joints = off.copy()
+        joints[1] += turn_rad
+        return joints
+
+    def spheres_m(joints) -> float:
+        return max(measure(robot, scene.snapshot(0.0, parked, joints)).sphere_errors_m)
+
+    _, miss_m = in_range_alignment()
+    assert miss_m > 0.005
+    hold_m = tol.sphere_m * tol.hysteresis
+    turns = np.radians(np.arange(0.0, 6.0, 0.01))
+    # the first turn that takes the spheres past the hysteresis, and past it and the miss
+    past_hold = next(t for t in turns if spheres_m(boom_turned(t)) > hold_m + 0.1 * miss_m)
+    past_both = next(t for t in turns if spheres_m(boom_turned(t)) > hold_m + miss_m + 0.002)
+    machine, _ = in_range_alignment()
+    assert machine.update(scene.snapshot(2.0, parked, boom_turned(past_hold))).stage is (
+        Stage.RANGE_ALIGNMENT
+    )
+    machine, _ = in_range_alignment()
+    assert machine.update(scene.snapshot(2.0, parked, boom_turned(past_both))).stage is (
+        Stage.PREPARATION
+    )
+    # until range alignment has measured the miss it begins with, nothing more is allowed
+    machine = StageMachine(robot, tol, stage=Stage.RANGE_ALIGNMENT)
+    assert machine.update(scene.snapshot(0.0, parked, boom_turned(past_hold))).stage is (
+        Stage.PREPARATION
+    )

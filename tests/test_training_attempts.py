@@ -168,18 +168,24 @@ def test_without_numbers_in_angle_alignment_the_trainee_finishes_the_turn_then_l
     speeds = dict.fromkeys(Function, math.radians(25.0))
     trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, feather=0.2)
     turn = ReadMove("theta4", math.radians(2.0), False)  # slow zone: half the feather, 2.5 deg/s
-    assert trainee.levers("angle alignment", [turn], 0.0)[Function.FORE_ARM] == pytest.approx(0.1)
-    blind = trainee.levers("angle alignment", [], 0.1)  # the tag left the camera
+    # the last degrees in steps: two looks, then the fore arm for step_share of the 2 degrees
+    for t in (0.0, 0.7):
+        assert trainee.levers("angle alignment", [turn], t)[Function.FORE_ARM] == 0.0
+    step = trainee.levers("angle alignment", [turn], 1.4)
+    assert step[Function.FORE_ARM] == pytest.approx(0.1)
+    assert trainee.due_s == pytest.approx(1.4 + trainee.style.step_share * 2.0 / 2.5)
+    blind = trainee.levers("angle alignment", [], 1.5)  # the tag left the camera: the step goes on
     assert blind[Function.FORE_ARM] == pytest.approx(0.1) and blind[Function.LOCK] == 0.0
-    # 2 deg at 2.5 deg/s: 0.8 s after the reading the turn is done and the lock closes
-    closing = trainee.levers("angle alignment", [], 1.0)
+    # then the rest of the turn blind: 2 deg at 2.5 deg/s from the reading at 1.4 s, done at 2.2 s
+    assert trainee.levers("angle alignment", [], 2.1)[Function.FORE_ARM] == pytest.approx(0.1)
+    closing = trainee.levers("angle alignment", [], 2.3)
     assert closing[Function.FORE_ARM] == 0.0 and closing[Function.LOCK] == 1.0
     # the pin refused (still angle alignment after its travel): open, step back, close again
-    opening = trainee.levers("angle alignment", [], 2.6)
+    opening = trainee.levers("angle alignment", [], 3.9)
     assert opening[Function.LOCK] == -1.0
-    back = trainee.levers("angle alignment", [], 4.0)
+    back = trainee.levers("angle alignment", [], 5.3)
     assert back[Function.FORE_ARM] < 0.0
-    assert trainee.levers("done", [], 9.0)[Function.LOCK] == 1.0
+    assert trainee.levers("done", [], 10.0)[Function.LOCK] == 1.0
 
 
 def _report(guidance: bool, outcome: Outcome, times: tuple[float, ...], n: int) -> AttemptReport:
@@ -410,19 +416,53 @@ def test_an_attempt_whose_change_begins_at_once_still_times_out(tmp_path):
     assert status.ended is Outcome.TIMED_OUT and status.report is not None
 
 
+def test_in_preparations_last_degrees_the_trainee_steps_the_arm_and_looks():
+    """Every joint within step_within_rad: each joint held for step_share of its move at its
+    speed, let go when due, and the next step only once two looks after the stop agree."""
+    speeds = dict.fromkeys(Function, math.radians(20.0))
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0)
+    style = trainee.style
+
+    def read(boom_deg: float, arm_deg: float) -> list[ReadMove]:
+        return [
+            ReadMove("theta2", math.radians(boom_deg), False),
+            ReadMove("theta3", math.radians(arm_deg), False),
+        ]
+
+    for t in (0.0, 0.7):  # looks: the first too soon after it stood still
+        assert not any(trainee.levers("preparation", read(-2.0, 1.0), t).values())
+    step = trainee.levers("preparation", read(-2.0, 1.0), 1.4)
+    boom, arm = step[Function.BOOM], step[Function.ARM]
+    assert boom < 0.0 < arm
+    boom_until = 1.4 + style.step_share * math.radians(2.0) / (abs(boom) * speeds[Function.BOOM])
+    # the arm's 1 degree at the least lever it uses: a shorter step than the boom's
+    arm_until = 1.4 + style.step_share * math.radians(1.0) / (arm * speeds[Function.ARM])
+    assert arm == pytest.approx(style.least) and arm_until < boom_until
+    assert trainee.due_s == pytest.approx(arm_until)
+    # the arm's step ends first, the boom's goes on, then both still
+    later = trainee.levers("preparation", read(-1.0, 0.5), arm_until + 1e-6)
+    assert later[Function.ARM] == 0.0 and later[Function.BOOM] == boom
+    assert trainee.due_s == pytest.approx(boom_until)
+    assert not any(trainee.levers("preparation", read(-0.7, 0.3), boom_until).values())
+    # moves beyond step_within_rad (the camera's measure jumped, say) are moved at once
+    far = ScriptedTrainee(speeds, lock_travel_s=1.0)
+    assert far.levers("preparation", read(-30.0, 4.0), 0.0)[Function.BOOM] < 0.0
+
+
 def test_numbers_lost_in_preparation_the_trainee_finishes_the_move_then_backs_off():
     """The arm coming down can hide the reference tag: the trainee finishes the corrections it
     last read, then, the numbers still gone, pulls the fore arm in a second at a time (a second
     to look between) until they come back, at most three times."""
-    speeds = dict.fromkeys(Function, math.radians(20.0))
+    speeds = dict.fromkeys(Function, math.radians(60.0))
     trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, feather=0.2)
-    boom = ReadMove("theta2", math.radians(-2.0), False)
+    # beyond step_within_rad: a move held, not a step
+    boom = ReadMove("theta2", math.radians(-11.0), False)
     moving = trainee.levers("preparation", [boom], 0.0)
     assert moving[Function.BOOM] < 0.0
-    # the lever's 2 degrees at its speed, carried on blind
+    # the lever's 11 degrees at its speed, carried on blind
     carried = trainee.levers("preparation", [], 0.1)
     assert carried[Function.BOOM] == moving[Function.BOOM] and carried[Function.FORE_ARM] == 0.0
-    done_s = 2.0 / 20.0 / abs(moving[Function.BOOM])
+    done_s = 11.0 / 60.0 / abs(moving[Function.BOOM])
     waiting = trainee.levers("preparation", [], done_s + 0.5)
     assert not any(waiting.values())
     assert done_s + 0.5 < 0.1 + 2.0

@@ -180,6 +180,9 @@ def _drive(page, remote: PageRemote, trainee: ScriptedTrainee, controls, until, 
             seen.add(stage)
             remote.set_all({})
             time.sleep(0.5)  # the stop goes out before the screenshot holds the page up
+            # and a look at the remote before looking away: a slider the console's echo showed
+            # at 0 while the page's own change was on its way shows the machine's lever by now
+            remote.set_all({})
             shots[stage] = page.screenshot()
         moves = read_moves(text, controls)
         refused = "lock pin refused" in text

@@ -216,9 +216,12 @@ def with_path_fix(robot: RobotModel, s: StageInputs, m: Measures) -> Measures:
     )
 
 
-def goal_met(stage: Stage, m: Measures, tolerances: Tolerances, slack: float) -> bool:
+def goal_met(
+    stage: Stage, m: Measures, tolerances: Tolerances, slack: float, sphere_allowance_m: float = 0.0
+) -> bool:
     """Is the goal of ``stage`` met, with tolerances scaled by ``slack`` (1 to enter, the
-    hysteresis to keep)?"""
+    hysteresis to keep)? ``sphere_allowance_m``: how much further the spheres may be while range
+    alignment's path correction moves them (see StageMachine)."""
     tol = tolerances
     if stage is Stage.INITIALIZATION:
         forward, sideways, yaw = m.base_offsets
@@ -228,7 +231,7 @@ def goal_met(stage: Stage, m: Measures, tolerances: Tolerances, slack: float) ->
         )
     if stage is Stage.PREPARATION:
         return (
-            max(m.sphere_errors_m) <= tol.sphere_m * slack
+            max(m.sphere_errors_m) <= tol.sphere_m * slack + sphere_allowance_m
             and abs(m.hitch_angle_rad) <= tol.hitch_angle_rad * slack
         )
     if stage is Stage.RANGE_ALIGNMENT:
@@ -245,6 +248,13 @@ class StageMachine:
     stage: Stage = Stage.INITIALIZATION
     _entered_s: float | None = None
     _spent: dict[Stage, float] = field(default_factory=lambda: dict.fromkeys(TIMED_STAGES, 0.0))
+    # Range alignment's slew, boom or arm correction closes the miss of {W}'s path by moving
+    # joint 4 by about that miss, away from preparation's sphere: the miss it began with is
+    # allowed the spheres on top of the hysteresis (else the correction it asks for leads back
+    # to preparation, which asks for it to be undone: seen, a 74 mm miss, 2 degrees of boom,
+    # and the stages went back and forth for the rest of the attempt). The miss at the start,
+    # not the largest since: a turn the wrong way grows the miss and must not widen the rule.
+    _path_fix_m: float | None = None
 
     def update(self, s: StageInputs) -> Guidance:
         if self._entered_s is None:
@@ -262,7 +272,10 @@ class StageMachine:
                     # a sphere worked out from the lifted attachment says nothing about the
                     # parking or the preparation (the plan is the one made for it at rest)
                     continue
-                if not goal_met(earlier, m, self.tolerances, self.tolerances.hysteresis):
+                allowance = (
+                    (self._path_fix_m or 0.0) if self.stage is Stage.RANGE_ALIGNMENT else 0.0
+                )
+                if not goal_met(earlier, m, self.tolerances, self.tolerances.hysteresis, allowance):
                     self._enter(earlier, s.time_s)
                     break
             else:
@@ -296,6 +309,8 @@ class StageMachine:
                 why = "no base position reaches the attachment"
         if m is not None and self.stage is Stage.RANGE_ALIGNMENT:
             m = with_path_fix(self.robot, s, m)
+            if self._path_fix_m is None:
+                self._path_fix_m = m.joint4_path_miss_m
         moves = (
             () if m is None else stage_moves(self.stage, m, self.robot.controls, self.tolerances)
         )
@@ -306,3 +321,4 @@ class StageMachine:
         if self.stage is not Stage.DONE:
             self._spent[self.stage] += now_s - self._entered_s
         self.stage, self._entered_s = stage, now_s
+        self._path_fix_m = None

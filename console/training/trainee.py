@@ -79,6 +79,11 @@ class TraineeStyle:
     settle_m: float = 0.004  # two looks this close (and settle_rad) and the numbers stand still
     settle_rad: float = math.radians(0.3)
     settle_after_s: float = 0.6  # a look counts from this long after the stop (the camera's lag)
+    # the arm in preparation steps too once every joint is within this of its target; two
+    # looks at the joints' moves this close stand still (their targets move with the camera's
+    # measure of the attachment, a few tenths of a degree)
+    step_within_rad: float = math.radians(10.0)
+    settle_joint_rad: float = math.radians(0.5)
 
 
 def read_moves(text: str, controls: Mapping[str, ControlWords]) -> tuple[ReadMove, ...]:
@@ -117,6 +122,11 @@ def _agree(a: tuple[float, ...], b: tuple[float, ...], style: TraineeStyle) -> b
         and abs(a[2] - b[2]) <= style.settle_m
         and abs(a[3] - b[3]) <= style.settle_rad
     )
+
+
+def _joints_agree(a: Mapping[str, float], b: Mapping[str, float], style: TraineeStyle) -> bool:
+    """Two looks at the joints' moves alike (the same axes, each within settle_joint_rad)."""
+    return a.keys() == b.keys() and all(abs(a[k] - b[k]) <= style.settle_joint_rad for k in a)
 
 
 def _proportional(signed: float, full_at: float, least: float) -> float:
@@ -244,6 +254,15 @@ class ScriptedTrainee:
         self._stopped_s = 0.0
         self.due_s: float | None = None  # when it lets go of the step's levers: call it then
         self._last_levers: dict[Function, float] = {}
+        # the arm's steps in preparation: each joint's (lever, until s) under way, and the looks
+        # since they stopped ((at s, {axis: signed rad}))
+        self._joint_steps: dict[Function, tuple[float, float]] | None = None
+        self._joint_looks: list[tuple[float, dict[str, float]]] | None = None
+        self._joints_stopped_s = 0.0
+        # angle alignment's last degrees in steps too: the fore arm's (lever, until s), the looks
+        self._turn_step: tuple[float, float] | None = None
+        self._turn_looks: list[float] | None = None
+        self._turn_stopped_s = 0.0
         self.step_back_rad, self.tries = step_back_rad, tries
         # the blind part of angle alignment: (phase, until s, sign of the turn, tries left)
         self._blind: tuple[str, float, float, int] | None = None
@@ -310,6 +329,13 @@ class ScriptedTrainee:
             self._turn_readings.clear()
             # the arm at most at arm_most: the camera's image is some tenths of a second older
             # than the joints it is worked out with, so a fast arm moves the measured attachment
+            if stage == "preparation":
+                stepped = self._stepped_joints(moves, now_s)
+                if stepped is not None:
+                    self._lost_since = None
+                    return stepped
+            else:
+                self._joint_steps = self._joint_looks = None
             levers = trainee_levers(moves, self.style, most=self.style.arm_most)
             if stage == "preparation" and not moves:
                 levers.update(self._carry_on(now_s))
@@ -323,9 +349,17 @@ class ScriptedTrainee:
             turn = by_axis["theta4"]
             self._last_turn = (turn.signed, now_s)
             self._turn_readings.append((turn.signed, now_s))
+            stepped = None if turn.on_target else self._stepped_turn(turn, now_s)
+            if stepped is not None:
+                return stepped
+            self._turn_step = self._turn_looks = None
             return trainee_levers(
                 moves, self.style, lock=turn.on_target, most=self._feather(turn.signed)
             )
+        if self._turn_step is not None and now_s < self._turn_step[1]:
+            self.due_s = self._turn_step[1]  # the numbers went during a step: it ends as begun
+            return dict.fromkeys(Function, 0.0) | {Function.FORE_ARM: self._turn_step[0]}
+        self._turn_step = self._turn_looks = None
         if self._last_turn is None:  # nothing read yet in this stage: wait for the numbers
             return trainee_levers((), self.style)
         return self._blind_levers(now_s)
@@ -368,6 +402,80 @@ class ScriptedTrainee:
         self._step = (levers, now_s + self._step_time(levers, forward, sideways, yaw))
         self.due_s = self._step[1]
         return levers
+
+    def _stepped_joints(self, moves: Sequence[ReadMove], now_s: float):
+        """Preparation's last degrees in steps, as the base's last centimetres: once every joint
+        is within ``step_within_rad``, each joint not on target held at its lever for
+        ``step_share`` of its move at its speed (``due_s``: the next to end), then all still
+        until two looks ``settle_after_s`` after agree. None where it moves as
+        :func:`trainee_levers` says: far off, or the numbers gone between steps (it then
+        finishes what it last read, :meth:`_carry_on`)."""
+        style, stop = self.style, dict.fromkeys(Function, 0.0)
+        if self._joint_steps is not None:
+            going = {f: (v, until) for f, (v, until) in self._joint_steps.items() if now_s < until}
+            if going:
+                self.due_s = min(until for _, until in going.values())
+                return stop | {f: v for f, (v, _) in going.items()}
+            self._joint_steps, self._joint_looks, self._joints_stopped_s = None, [], now_s
+            return stop
+        joints = {m.axis: m for m in moves if m.axis in JOINT_LEVERS}
+        if not joints:
+            self._joint_looks = None
+            return None
+        if self._joint_looks is None:
+            if max(abs(m.signed) for m in joints.values()) > style.step_within_rad:
+                return None
+            self._joint_looks, self._joints_stopped_s = [], now_s  # close: stop and look
+            if any(self._last_levers.get(f) for f in JOINT_LEVERS.values()):
+                return stop
+        if now_s - self._joints_stopped_s >= style.settle_after_s:
+            self._joint_looks.append((now_s, {a: m.signed for a, m in joints.items()}))
+        looks = self._joint_looks
+        if len(looks) < 2 or not _joints_agree(looks[-2][1], looks[-1][1], style):
+            return stop
+        steps = {}
+        for axis, move in joints.items():
+            function = JOINT_LEVERS[axis]
+            lever = max(-style.arm_most, min(style.arm_most, _joint_lever(move, style)))
+            if lever:
+                hold_s = style.step_share * abs(move.signed) / (abs(lever) * self.speeds[function])
+                steps[function] = (lever, now_s + max(style.step_least_s, hold_s))
+        if not steps:
+            return stop  # every joint on target: the stage moves on
+        self._joint_steps = steps
+        self.due_s = min(until for _, until in steps.values())
+        return stop | {f: v for f, (v, _) in steps.items()}
+
+    def _stepped_turn(self, turn: ReadMove, now_s: float):
+        """Angle alignment's last ``step_within_rad`` in steps: the fore arm at its feathered
+        lever for ``step_share`` of the angle left at the rate it was seen closing (the lifted
+        attachment turns too), then still until two looks agree; None beyond (it turns on as
+        before). The lock is not its business: on target, the caller closes it."""
+        style, stop = self.style, dict.fromkeys(Function, 0.0)
+        if self._turn_step is not None:
+            lever, until_s = self._turn_step
+            if now_s < until_s:
+                self.due_s = until_s
+                return stop | {Function.FORE_ARM: lever}
+            self._turn_step, self._turn_looks, self._turn_stopped_s = None, [], now_s
+            return stop
+        if self._turn_looks is None:
+            if abs(turn.signed) > style.step_within_rad:
+                return None
+            self._turn_looks, self._turn_stopped_s = [], now_s
+            if self._last_levers.get(Function.FORE_ARM):
+                return stop
+        if now_s - self._turn_stopped_s >= style.settle_after_s:
+            self._turn_looks.append(turn.signed)
+        looks = self._turn_looks
+        if len(looks) < 2 or abs(looks[-1] - looks[-2]) > style.settle_joint_rad:
+            return stop
+        lever = math.copysign(self._feather(turn.signed), turn.signed)
+        rate_rad_s = self._seen_rate(abs(lever) * self.fore_arm_speed_rad_s)
+        hold_s = max(style.step_least_s, style.step_share * abs(turn.signed) / rate_rad_s)
+        self._turn_step = (lever, now_s + hold_s)
+        self.due_s = self._turn_step[1]
+        return stop | {Function.FORE_ARM: lever}
 
     def _step_time(self, levers, forward: float, sideways: float, yaw: float) -> float:
         """How long to hold these track levers to go ``step_share`` of the way: forward at the
