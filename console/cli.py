@@ -169,6 +169,17 @@ def _seconds(text: str) -> float:
     return value
 
 
+def _time_limit(text: str) -> float:
+    from console.training.trainer import TIME_LIMIT_RANGE_S
+
+    value, (low_s, high_s) = _finite(text), TIME_LIMIT_RANGE_S
+    if not low_s <= value <= high_s:
+        raise argparse.ArgumentTypeError(
+            f"an attempt's time limit is {low_s:.0f} to {high_s:.0f} s (as on the page), got {text}"
+        )
+    return value
+
+
 def _operator_code(text: str) -> str:
     if not (text.isdigit() and len(text) >= 4):
         raise argparse.ArgumentTypeError("an operator code is 4 or more digits")
@@ -480,7 +491,7 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     train.add_argument(
         "--time-limit",
-        type=_seconds,
+        type=_time_limit,
         default=600.0,
         metavar="S",
         help="an attempt not done after S seconds is over, timed out; the page's Training "

@@ -121,6 +121,9 @@ def test_infinite_distance_error_is_null_in_json():
         ["serve", "--serial", "loop://", "--camera", "0", "--baud", "12"],
         ["record", "--serial", "loop://", "--camera", "0", "--out", "x.mcap", "--baud", "-9600"],
         ["demo", "--seconds", "0"],
+        # an attempt's limit the page's Training folder cannot show (its box is 10-3600 s)
+        ["train", "--time-limit", "8"],
+        ["train", "--time-limit", "5000"],
     ],
 )
 def test_bad_arguments_get_one_line_and_exit_2(capsys, argv):

@@ -157,6 +157,10 @@ def test_near_the_parking_place_the_trainee_steps_stops_and_looks():
         1.4 + max(style.step_least_s, style.step_share * yaw / spin_rad_s)
     )
 
+    # a step's end is the stage's own: in another stage nothing is due
+    turner.levers("range alignment", [ReadMove("theta4", 0.3, False)], 1.5)
+    assert turner.due_s is None
+
     # far off it drives on as trainee_levers says, without steps
     far = ScriptedTrainee(speeds, lock_travel_s=1.0)
     driving = far.levers("initialization", base(2.0), 0.0)

@@ -190,8 +190,10 @@ def _drive(page, remote: PageRemote, trainee: ScriptedTrainee, controls, until, 
         # a step of the tracks: let go when it is due, as a person lets go of the lever without
         # looking up first, then read the page again
         while trainee.due_s is not None and trainee.due_s - time.monotonic() < 1.0:
-            time.sleep(max(0.0, trainee.due_s - time.monotonic()))
+            due_s = trainee.due_s
+            time.sleep(max(0.0, due_s - time.monotonic()))
             remote.set_all(trainee.levers(stage, moves, time.monotonic(), refused))
+            assert trainee.due_s is None or trainee.due_s > due_s, "a step that never ends"
         time.sleep(0.05)
     for function in SLIDER_ORDER:
         remote.set(function, 0)
@@ -339,6 +341,7 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
     finally:
         process.send_signal(signal.SIGINT)
         out, err = process.communicate(timeout=60)
+        print("the console's log, its end:\n" + "\n".join(err.splitlines()[-40:]), flush=True)
     for stage, png in shots.items():
         (SCREENSHOT_DIR / f"training_{stage.replace(' ', '_')}.png").write_bytes(png)
     assert "Traceback" not in err, err[-3000:]

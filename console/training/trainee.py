@@ -292,6 +292,7 @@ class ScriptedTrainee:
         correction takes (console.core.directions). Where ``due_s`` is set afterwards, it
         wants to be asked again then (a step of the tracks ends) with what it reads then, or
         with the same page."""
+        self.due_s = None  # set again by a step under way
         levers = self._levers(stage, moves, now_s, lock_refused)
         self._last_levers = levers
         return levers
@@ -311,7 +312,6 @@ class ScriptedTrainee:
                 sign = math.copysign(1.0, self._last_turn[0])
                 self._blind = ("close", now_s, sign, self.tries)
             return self._blind_levers(now_s)
-        self.due_s = None
         if stage == "initialization":
             moves = self._steady_base(moves)
             stepped = self._stepped_base(moves, now_s)

@@ -33,6 +33,8 @@ log = logging.getLogger(__name__)
 # how long an attempt runs on after the console says done, for the trainee to close the lock (the
 # pin's cylinder strokes in 1 s, assets/training.toml; a person takes a moment to reach the lever)
 LOCK_GRACE_S = 10.0
+# an attempt's time limit, on the command line and on the page's Training folder alike
+TIME_LIMIT_RANGE_S = (10.0, 3600.0)
 
 
 @dataclass(frozen=True)

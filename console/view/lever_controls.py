@@ -20,6 +20,7 @@ import viser
 
 from console.training.levers import NOTCH, LeverBoard, Steering, drive_and_steer, tracks_for
 from console.training.machine import Function
+from console.training.trainer import TIME_LIMIT_RANGE_S
 from console.view import viser_private
 
 log = logging.getLogger(__name__)
@@ -138,8 +139,13 @@ class TrainingControls:
                 initial_value=guidance,
                 hint="Targets and numbers (off: as without the planning)",
             )
+            low_s, high_s = TIME_LIMIT_RANGE_S
             self.time_limit = gui.add_number(
-                "Time limit (s)", initial_value=round(limit_s), min=10, max=3600, step=1
+                "Time limit (s)",
+                initial_value=round(min(max(limit_s, low_s), high_s)),
+                min=round(low_s),
+                max=round(high_s),
+                step=1,
             )
             self.start = gui.add_button(
                 "Start attempt",
