@@ -192,6 +192,28 @@ def test_without_numbers_in_angle_alignment_the_trainee_finishes_the_turn_then_l
     assert trainee.levers("done", [], 10.0)[Function.LOCK] == 1.0
 
 
+def test_a_refused_pin_is_opened_and_tried_again():
+    """The numbers say aligned and the pin is refused: open, turn back a little, close again;
+    a pin the page says is refused before docking (closed on nothing) is opened."""
+    speeds = dict.fromkeys(Function, math.radians(25.0))
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, feather=0.2)
+    aligned = ReadMove("theta4", math.radians(0.5), True)
+    assert trainee.levers("angle alignment", [aligned], 0.0)[Function.LOCK] == 1.0
+    # refused: the cycle begins (it closed), then opens
+    trainee.levers("angle alignment", [aligned], 0.1, lock_refused=True)
+    assert trainee.levers("angle alignment", [aligned], 0.2)[Function.LOCK] == -1.0
+    # open (its travel), then a little back, then closed again, the page's pin no longer refused
+    back = trainee.levers("angle alignment", [aligned], 1.6)
+    assert back[Function.FORE_ARM] < 0.0 and back[Function.LOCK] == 0.0
+    closing = trainee.levers("angle alignment", [aligned], 5.0)
+    assert closing[Function.LOCK] == 1.0 and closing[Function.FORE_ARM] == 0.0
+    # before docking, a refused pin is opened whatever else it does
+    fresh = ScriptedTrainee(speeds, lock_travel_s=1.0)
+    far = [ReadMove("forward", 2.0, False)]
+    assert fresh.levers("initialization", far, 0.0, lock_refused=True)[Function.LOCK] == -1.0
+    assert fresh.levers("initialization", far, 0.1)[Function.LOCK] == 0.0
+
+
 def _report(guidance: bool, outcome: Outcome, times: tuple[float, ...], n: int) -> AttemptReport:
     stages = ("initialization", "preparation", "range alignment", "angle alignment")
     return AttemptReport(

@@ -52,8 +52,11 @@ from console.view.lever_controls import KEYS, page_positions
 # that go one at a time, can swing the attachment out of the turret camera's view (the trainee
 # then backs up until it is seen again, which costs this test time, not its outcome).
 SCENARIO = "docking"
-# the guided attempt's time limit: a run that docks does so in 23-32 s here
-GUIDED_LIMIT_S = 45.0
+# the guided attempt's time limit: a run that docked did so in 23-32 s on the host this test was
+# first tuned on, and in 32-40 s on this slower one (software rendering ~2.4x slower), where
+# angle alignment was under way at 45 s in most runs that did not complete; the paper's guided
+# change takes a person 135 s
+GUIDED_LIMIT_S = 60.0
 # how many guided attempts the trainee has to complete the change (the trainer starts the second
 # from the page): see the module's docstring for how often the first was enough
 GUIDED_TRIES = 2
@@ -61,17 +64,35 @@ UNGUIDED_LIMIT_S = 12  # the unguided one's, set on the page
 STAGE = re.compile(r"▶ (initialization|preparation|range alignment|angle alignment)")
 DONE_TEXT = ("attachment change complete", "docked and locked")
 SLIDER_ORDER = list(KEYS)  # the Remote folder's sliders, top to bottom
-# The trainee's page draws its 3D view once a second: in software WebGL each frame a second costs
-# the browser's GPU process ~10 % of a core here (47 % at 4 frames/s, 16 % at 1, measured on a
-# train page), which the simulated robot and the console need, and the trainee then reads the
-# page seconds late (a person's station has a GPU). Its panel updates as they come; the trainee
-# reads the panel, and a screenshot waits for a frame.
+# The trainee's page draws its 3D view 2.5 times a second: in software WebGL each frame a second
+# costs the browser's GPU process ~10 % of a core here (47 % at 4 frames/s, 16 % at 1, measured on
+# a train page), which the simulated robot and the console need. Not slower: viser's page takes
+# in the console's messages once per frame (client/src/MessageHandler.tsx, a useFrame), the
+# console's liveness beat among them, and at 1 frame/s with a software frame's own time on top
+# the beats came further apart than liveness.LOST_AFTER_S: the console-lost layer stood over the
+# page (and took its clicks) while the console was there.
 SLOW_FRAMES = """
 (() => {
-  const later = (callback) => setTimeout(() => callback(performance.now()), 1000);
+  const later = (callback) => setTimeout(() => callback(performance.now()), 400);
   window.requestAnimationFrame = later;
 })();
 """
+
+
+# The console's liveness alarm (console/view/liveness.py): a layer over the whole page once its
+# beats stop coming (a page slower than the alarm's delay to take them in shows it too). A person
+# waits for it to go before touching the page, and lets go of the levers while it is up; so does
+# the trainee.
+LIVE_PAGE_S = 60.0
+
+
+def _live(page) -> bool:
+    """The page is not covered by the console-lost layer."""
+    return page.evaluate("() => getComputedStyle(document.body, '::after').opacity") == "0"
+
+
+def _when_live(page) -> None:
+    assert wait_for(lambda: _live(page), LIVE_PAGE_S), "the page never came back live"
 
 
 def _stage(text: str) -> str:
@@ -164,6 +185,10 @@ def _drive(page, remote: PageRemote, trainee: ScriptedTrainee, controls, until, 
     seen = set()
     started, last_note, loops = time.monotonic(), -1.0, 0
     while not until():
+        if not _live(page):  # the console-lost layer: nothing on the page to go by
+            remote.set_all({})
+            time.sleep(0.2)
+            continue
         text = page.inner_text("body")
         stage = _stage(text)
         at_s, loops = time.monotonic() - started, loops + 1
@@ -259,8 +284,14 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
             guided: list[dict] = []
             for attempt in range(1, GUIDED_TRIES + 1):
                 if attempt > 1:
+                    _when_live(page)
                     page.get_by_role("button", name="Start attempt").click()
                     assert wait_for(lambda n=attempt: f"Attempt {n}" in page.inner_text("body"), 20)
+                    # the new change's first stage on the page, not the last one's end (a trainee
+                    # reading that closed the lock pin on nothing at the scenario's start)
+                    assert wait_for(
+                        lambda: _stage(page.inner_text("body")) == "initialization", 20.0
+                    )
                 trainee = ScriptedTrainee(
                     speeds,
                     machine.lock_travel_s,
@@ -309,14 +340,17 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
             assert moved, "the trainee worked the levers through the page"
 
             # the trainer: guidance off and a shorter limit for the next attempt, on the page
+            _when_live(page)
             page.get_by_text("Guidance", exact=True).click()  # unticks the checkbox
             limit_box = page.get_by_text("Time limit (s)", exact=True).locator(
                 "xpath=ancestor::div[contains(@class,'mantine-Flex-root')][1]"
                 "//input[contains(@class,'mantine-NumberInput-input')]"
             )
+            _when_live(page)
             limit_box.fill(str(UNGUIDED_LIMIT_S))
             limit_box.press("Enter")
             time.sleep(0.2)  # the page's changes go one at a time (BETWEEN_CONTROLS_MS)
+            _when_live(page)
             page.get_by_role("button", name="Start attempt").click()
             unguided_n = len(guided) + 1
             assert wait_for(lambda: f"Attempt {unguided_n}" in page.inner_text("body"), 20.0)

@@ -294,6 +294,10 @@ class ScriptedTrainee:
         with the same page."""
         self.due_s = None  # set again by a step under way
         levers = self._levers(stage, moves, now_s, lock_refused)
+        if lock_refused and stage in ("initialization", "preparation", "range alignment"):
+            # a pin closed with no shaft in it (left so from an attempt before, say): the page
+            # says open it, and the hook cannot go in while it is out
+            levers = levers | {Function.LOCK: -1.0}
         self._last_levers = levers
         return levers
 
@@ -343,10 +347,17 @@ class ScriptedTrainee:
             self._lost_since = None
             return levers
         if "theta4" in by_axis:
+            turn = by_axis["theta4"]
+            if turn.on_target and (lock_refused or self._blind is not None):
+                # the numbers say aligned, the pin says not (the page: open it, align, close
+                # again): open, turn back a little, close again, as after a blind turn
+                if self._blind is None:
+                    sign = math.copysign(1.0, turn.signed) if turn.signed else 1.0
+                    self._blind = ("close", now_s, sign, self.tries)
+                return self._blind_levers(now_s)
             # the numbers are back (the console works them out from the joints once the docked
             # hitch hides the tag): follow them, not the blind turn begun without them
             self._blind = None
-            turn = by_axis["theta4"]
             self._last_turn = (turn.signed, now_s)
             self._turn_readings.append((turn.signed, now_s))
             stepped = None if turn.on_target else self._stepped_turn(turn, now_s)
