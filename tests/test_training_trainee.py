@@ -8,15 +8,22 @@ them.
 
 Asserted of the guided attempts: the trainee reads the moves, works the levers and completes the
 change within GUIDED_TRIES attempts: every stage gone through and timed, the lock pin in (the
-machine's truth), no collision, no drop. Through the page it completed on the first attempt in
-the last 12 of 12 runs here (23-32 s); before this session's console fixes, 13 of 21 (26-44 s),
-and completion was not asserted. The fixes, each an operator's gain too: the quick-hitch's
-reference tags high enough to stay above the floor where the hitch is lowest (the floor hid
-both); the tracker leaving a track that began on a mirror pose; the arm's move in preparation
-being what puts joint 4 on its sphere (every move read on target while joint 4 was 36 mm off);
-preparation holding its plan while the tool tilt turns the hitch's tags edge-on; angle
-alignment's numbers going on from the joints once the docked hitch hides the attachment's tag
-(the closing note of issue 19 has the runs).
+machine's truth), no collision, no drop. On the host it was first tuned on it completed on the
+first attempt in 12 of 12 runs (23-32 s). On a host ~2.4x slower (2026-12-22) it did not complete
+at all until this session's fixes (the camera's numbers 0.35 s late at the median, the page's a
+second or more: the base driven past its place, the arm swinging about its targets); since, 3 of
+3 runs passed on the first attempt (45-61 s), and 2 of 3 with all but the pin and stage-wait
+fixes below (one on its second attempt). The fixes: the trainee steps,
+stops and looks near its targets (the base, the arm in preparation, the fore arm in angle
+alignment) as a person does with a late picture; it opens a refused pin; range alignment's path
+correction no longer leads back to preparation; an attempt whose change begins at once still
+times out; a lever change crossing the console's echo is sent back; and this test waits between
+two controls on the page's clock, keeps the software GPU process at nice 5 and draws the 3D view
+at 2.5 frames/s. Earlier fixes: the quick-hitch's reference tags high enough to stay above the
+floor where the hitch is lowest; the tracker leaving a track that began on a mirror pose; the
+arm's move in preparation being what puts joint 4 on its sphere; preparation holding its plan
+while the tool tilt turns the hitch's tags edge-on; angle alignment's numbers going on from the
+joints once the docked hitch hides the attachment's tag.
 
 Screenshots: each stage of the guided attempt, its end when it completed, and the unguided page."""
 
