@@ -102,6 +102,15 @@ def _when_live(page) -> None:
     assert wait_for(lambda: _live(page), LIVE_PAGE_S), "the page never came back live"
 
 
+def _shot(page) -> bytes:
+    """A screenshot, viser's software-WebGL notice closed first where it came back (it covered the
+    camera's image in a shot); no wait where it is not there."""
+    notice = page.locator(".mantine-Notification-root", has_text="Software WebGL rendering")
+    if notice.count():
+        _close_software_webgl_notice(page)
+    return page.screenshot()
+
+
 def _stage(text: str) -> str:
     if any(done in text for done in DONE_TEXT):
         return "done"
@@ -215,7 +224,7 @@ def _drive(page, remote: PageRemote, trainee: ScriptedTrainee, controls, until, 
             # and a look at the remote before looking away: a slider the console's echo showed
             # at 0 while the page's own change was on its way shows the machine's lever by now
             remote.set_all({})
-            shots[stage] = page.screenshot()
+            shots[stage] = _shot(page)
         moves = read_moves(text, controls)
         refused = "lock pin refused" in text
         remote.set_all(trainee.levers(stage, moves, time.monotonic(), refused))
@@ -341,7 +350,7 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
             assert all(completed["stage_times_s"][stage] > 0.0 for stage in stages), completed
             assert completed["collisions"] == 0 and completed["drops"] == 0, completed
             assert set(stages) <= seen, seen
-            shots["done"] = page.screenshot()
+            shots["done"] = _shot(page)
             assert sum(1 for axes in readings if axes) >= 5  # the moves were there to read
             moved = {f for f, v in remote.history if v}
             assert moved, "the trainee worked the levers through the page"
@@ -368,7 +377,7 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
             # no stage list, no moves, no numbers: the camera and the robot only
             assert "Base forward" not in text and read_moves(text, robot.controls) == ()
             assert STAGE.search(text) is None
-            shots["guidance off"] = page.screenshot()
+            shots["guidance off"] = _shot(page)
             _drive(
                 page,
                 remote,
