@@ -53,6 +53,13 @@ from foxglove_client import listen  # noqa: E402
 
 START_AT_S = 38.0  # into the demo: preparation, with every guidance number live
 WARMUP_S = 3.0  # the first scene (meshes) arrives and settles
+# A Foxglove viewer joining: its start (Python, seconds here) and its subscription to every topic
+# (the scene's models, MBs) take a while, and until it has joined the console's ticks wait (seen:
+# the first 0.8-1.2 s of frames after a 3 s warm-up waited up to 1.3 s; with a 6 s warm-up p99
+# 10 ms). The bridge run's warm-up starts once the viewer has the models; the join's own time is
+# reported (foxglove_viewer_joined_s), and the stall of a join is an open question of its own.
+MODELS_TOPIC = "/scene/models"
+JOIN_TIMEOUT_S = 10.0  # the pages' client listens this much longer in the bridge run
 MEASURE_S = 10.0
 
 
@@ -128,7 +135,9 @@ def foxglove_client_main(port: int, seconds: float, out: str) -> None:
     others = set(range(os.cpu_count() or 1)) - {int(os.environ.get("CONSOLE_CORE", "-1"))}
     if others:
         os.sched_setaffinity(0, others)
-    _, received = listen(f"ws://127.0.0.1:{port}/", seconds)
+    # the scene's models in: the viewer has joined (run() starts its warm-up then)
+    joined = (MODELS_TOPIC, lambda: Path(out + ".joined").write_text(str(time.monotonic())))
+    _, received = listen(f"ws://127.0.0.1:{port}/", seconds, joined, JOIN_TIMEOUT_S)
     counts = {topic: len(messages) for topic, messages in received.items()}
     # each message's frame as it came: the payload and its 13 bytes of opcode, subscription, time
     sizes = {
@@ -139,10 +148,26 @@ def foxglove_client_main(port: int, seconds: float, out: str) -> None:
 
 def _start_client(port: int, seconds: float, out: Path, viewers: int) -> subprocess.Popen:
     core = max(os.sched_getaffinity(0)) if len(os.sched_getaffinity(0)) == 1 else -1
-    return subprocess.Popen(
-        [sys.executable, __file__, "--client", str(port), str(seconds), str(out), str(viewers)],
-        env={**os.environ, "CONSOLE_CORE": str(core)},
+    return _off_console_core(
+        subprocess.Popen(
+            [sys.executable, __file__, "--client", str(port), str(seconds), str(out), str(viewers)],
+            env={**os.environ, "CONSOLE_CORE": str(core)},
+        )
     )
+
+
+def _off_console_core(process: subprocess.Popen) -> subprocess.Popen:
+    """A helper process (a viewer) moved off the console's core as soon as it is started: it
+    inherits the pinned console's core, and its start-up (Python, numpy, viser: seconds of CPU on
+    this host) ran there until it moved itself, into the measured window (seen with the Foxglove
+    viewer: the first 0.8 s of frames waited up to 0.9 s, the run's p99 1.7 s)."""
+    others = set(range(os.cpu_count() or 1)) - set(os.sched_getaffinity(0))
+    if others:
+        try:
+            os.sched_setaffinity(process.pid, others)
+        except OSError:  # gone already, or not ours to move: it moves itself once started
+            pass
+    return process
 
 
 def _steal_ticks(core: int | None) -> int | None:
@@ -279,16 +304,18 @@ def run(
         try:
             if foxglove:
                 bridge = _bridge(configs)
-                fox_client = subprocess.Popen(
-                    [
-                        sys.executable,
-                        __file__,
-                        "--foxglove-client",
-                        str(bridge.port),
-                        str(WARMUP_S + MEASURE_S + 1.0),
-                        str(Path(folder) / "foxglove.json"),
-                    ],
-                    env={**os.environ, "CONSOLE_CORE": str(_console_core())},
+                fox_client = _off_console_core(
+                    subprocess.Popen(
+                        [
+                            sys.executable,
+                            __file__,
+                            "--foxglove-client",
+                            str(bridge.port),
+                            str(WARMUP_S + MEASURE_S + 1.0),
+                            str(Path(folder) / "foxglove.json"),
+                        ],
+                        env={**os.environ, "CONSOLE_CORE": str(_console_core())},
+                    )
                 )
             app = build_console(
                 server,
@@ -303,10 +330,20 @@ def run(
             )
             windows_file = Path(folder) / "windows.json"
             client = _start_client(
-                server.get_port(), WARMUP_S + MEASURE_S + 1.0, windows_file, viewers
+                server.get_port(),
+                WARMUP_S + MEASURE_S + 1.0 + (JOIN_TIMEOUT_S if foxglove else 0.0),
+                windows_file,
+                viewers,
             )
             tune_process_for_ticks()  # as the demo and serve commands do
             app.start()
+            started = time.monotonic()
+            joined_s = None
+            if fox_client is not None:
+                joined = Path(folder) / "foxglove.json.joined"
+                while not joined.exists() and time.monotonic() - started < JOIN_TIMEOUT_S:
+                    time.sleep(0.05)
+                joined_s = round(time.monotonic() - started, 2) if joined.exists() else None
             time.sleep(WARMUP_S)
             core = max(os.sched_getaffinity(0)) if len(os.sched_getaffinity(0)) == 1 else None
             steal_before = _steal_ticks(core)
@@ -391,6 +428,9 @@ def run(
             "send_per_tick_ms": _percentiles_ms(measured),
             "send_max_ms": round(max(measured, default=0.0) * 1e3, 2),
             "ticks_not_sent": bridge_dropped,
+            # from the console's start to the viewer having the scene's models (the warm-up and
+            # the measured window come after it)
+            "viewer_joined_s": joined_s,
             "viewer_messages_per_s": {
                 topic: round(n / (WARMUP_S + MEASURE_S), 1)
                 for topic, n in heard["messages"].items()

@@ -8,6 +8,7 @@ import json
 import struct
 import time
 from collections import defaultdict
+from collections.abc import Callable
 
 from websockets.sync.client import connect
 
@@ -15,15 +16,22 @@ PROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01  # the protocol's binary opcode for a subscribed channel's message
 
 
-def listen(url: str, seconds: float) -> tuple[dict[str, dict], dict[str, list[tuple[int, bytes]]]]:
+def listen(
+    url: str,
+    seconds: float,
+    on_first: tuple[str, Callable[[], None]] | None = None,
+    first_within_s: float = 60.0,
+) -> tuple[dict[str, dict], dict[str, list[tuple[int, bytes]]]]:
     """Subscribe to every channel advertised and collect for ``seconds``: (the channels by topic,
-    each topic's (log time ns, payload) messages)."""
+    each topic's (log time ns, payload) messages). ``on_first``: (topic, callback): the callback
+    is called when that topic's first message has come, and the ``seconds`` count from then
+    (waiting ``first_within_s`` at most for it)."""
     channels: dict[int, dict] = {}
     received: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
     subscription_topic: dict[int, str] = {}
     with connect(url, subprotocols=[PROTOCOL], max_size=None, open_timeout=10) as ws:
         assert ws.subprotocol == PROTOCOL
-        end = time.monotonic() + seconds
+        end = time.monotonic() + (seconds if on_first is None else first_within_s)
         while time.monotonic() < end:
             try:
                 message = ws.recv(timeout=max(0.05, end - time.monotonic()))
@@ -42,5 +50,9 @@ def listen(url: str, seconds: float) -> tuple[dict[str, dict], dict[str, list[tu
                 continue
             opcode, sub, log_time = struct.unpack_from("<BIQ", message)
             if opcode == MESSAGE_DATA:
-                received[subscription_topic[sub]].append((log_time, message[13:]))
+                topic = subscription_topic[sub]
+                received[topic].append((log_time, message[13:]))
+                if on_first is not None and topic == on_first[0] and len(received[topic]) == 1:
+                    on_first[1]()
+                    end = time.monotonic() + seconds
     return {c["topic"]: c for c in channels.values()}, received
