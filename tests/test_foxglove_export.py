@@ -251,3 +251,49 @@ def test_export_refuses_what_it_cannot_do(tmp_path, capsys):
     assert main(["export", str(demo_path()), "--foxglove", str(demo_path())]) == 2
     assert "overwrite" in capsys.readouterr().err
     assert main(["export", str(demo_path()), "--foxglove", str(tmp_path / "no" / "o.mcap")]) == 2
+
+
+def test_an_image_is_worked_out_with_the_joints_of_the_moment_it_was_taken(
+    tmp_path, robot, estimator, monkeypatch
+):
+    """A camera whose images come late (the training mode's renders) stamps each with when it
+    was taken; offline, as live, the image goes with the joints of then, not of its arrival. An
+    image stamped at its arrival (older recordings), or on another clock, goes with those of its
+    arrival."""
+    from console.camera.intrinsics import load_intrinsics
+    from console.pipeline import CameraPipeline
+    from console.recording.derive import console_ticks
+    from console.recording.session import SessionWriter
+    from console.sensors.simulator import Trajectory, frames_for
+    from console.sensors.wire import encode_frame
+
+    times = np.arange(0.0, 3.0, 0.01)
+    # the boom rising 10 degrees a second: 0.4 s of lag is 4 degrees
+    joints = np.tile(np.radians([0.0, 100.0, -60.0, -40.0, 100.0]), (len(times), 1))
+    joints[:, 1] += np.radians(10.0) * times
+    frames = frames_for(estimator, Trajectory(times, joints))
+    path = tmp_path / "late_camera.mcap"
+    start = 1_767_225_600_000_000_000
+    jpeg = b"\xff\xd8"  # never decoded: the pipeline's process is replaced below
+    images = {1.5: 1.1, 2.0: 2.0, 2.5: -100.0}  # log s: stamp s (late, on time, another clock)
+    with SessionWriter(path, robot=robot.name, attachment="breaker_hammer") as writer:
+        writer.add_calibration(start, load_intrinsics())
+        for at_s, frame in zip(times, frames):
+            writer.add_serial(start + int(at_s * 1e9), encode_frame(frame))
+            for log_s, taken_s in images.items():
+                if abs(at_s - log_s) < 1e-9:
+                    writer.add_image(
+                        start + int(log_s * 1e9) + 1, jpeg, taken_ns=start + int(taken_s * 1e9)
+                    )
+    seen = []
+
+    def process(self, job):
+        seen.append((job.at_s, job.joints_rad))
+        raise RuntimeError("not an image: only its joints are looked at")
+
+    monkeypatch.setattr(CameraPipeline, "process", process)
+    list(console_ticks(open_index(path), load_console_configs()))
+    assert [round(at_s, 2) for at_s, _ in seen] == [1.5, 2.0, 2.5]
+    boom_deg = [np.degrees(j[1]) - 100.0 for _, j in seen]
+    # the frames nearest 1.1 s, 2.0 s and 2.5 s (the last stamp is not a lag: its arrival's)
+    assert boom_deg == pytest.approx([11.0, 20.0, 25.0], abs=0.15)

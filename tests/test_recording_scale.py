@@ -326,3 +326,27 @@ def test_recordings_with_json_images_still_play(tmp_path, estimator):
         assert wait_for(lambda: replay.camera.health().state is SourceState.ENDED, 10.0)
         assert replay.camera.latest().jpeg == session.images[-1][1]
         assert wait_for(lambda: reader.health().counters.frames > 900, 5.0)
+
+
+def test_a_late_cameras_images_replay_with_the_moment_they_were_taken(tmp_path, robot):
+    """An image stamped before it was logged (the training camera's renders come some tenths
+    of a second after the state they show) replays as taken that long before it is shown, so
+    the console matches it with the joints of then, as it did live; at 2x, half as long."""
+    import cv2
+
+    from console.recording.session import SessionWriter
+
+    ok, jpeg = cv2.imencode(".jpg", np.zeros((48, 64, 3), np.uint8))
+    path = tmp_path / "late_camera.mcap"
+    start = 1_767_225_600_000_000_000
+    with SessionWriter(path, robot=robot.name, attachment="breaker_hammer") as writer:
+        writer.add_image(start, jpeg.tobytes(), taken_ns=start - 400_000_000)  # 0.4 s late
+        writer.add_image(start + 500_000_000, jpeg.tobytes())  # on time (older files)
+    for speed, lag_s in ((1.0, 0.4), (2.0, 0.2)):
+        with Replay(path, tmp_path / f"tty{speed}", speed=speed) as replay:
+            assert wait_for(lambda: replay.camera.latest() is not None, 10.0)
+            first = replay.camera.latest()
+            assert first.received_s - first.taken_s == pytest.approx(lag_s, abs=1e-3)
+            assert wait_for(lambda n=first.index: replay.camera.latest().index > n, 10.0)
+            second = replay.camera.latest()
+            assert second.taken_s == second.received_s

@@ -7,7 +7,7 @@ import json
 import math
 import subprocess
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import pytest
@@ -172,12 +172,13 @@ def test_without_numbers_in_angle_alignment_the_trainee_finishes_the_turn_then_l
     speeds = dict.fromkeys(Function, math.radians(25.0))
     trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, feather=0.2)
     turn = ReadMove("theta4", math.radians(2.0), False)  # slow zone: half the feather, 2.5 deg/s
-    # the last degrees in steps: two looks, then the fore arm for step_share of the 2 degrees
+    # in steps: two looks, then the fore arm for first_turn_share of the 2 degrees (how fast a
+    # step closes the angle is not known yet)
     for t in (0.0, 0.7):
         assert trainee.levers("angle alignment", [turn], t)[Function.FORE_ARM] == 0.0
     step = trainee.levers("angle alignment", [turn], 1.4)
     assert step[Function.FORE_ARM] == pytest.approx(0.1)
-    assert trainee.due_s == pytest.approx(1.4 + trainee.style.step_share * 2.0 / 2.5)
+    assert trainee.due_s == pytest.approx(1.4 + trainee.style.first_turn_share * 2.0 / 2.5)
     blind = trainee.levers("angle alignment", [], 1.5)  # the tag left the camera: the step goes on
     assert blind[Function.FORE_ARM] == pytest.approx(0.1) and blind[Function.LOCK] == 0.0
     # then the rest of the turn blind: 2 deg at 2.5 deg/s from the reading at 1.4 s, done at 2.2 s
@@ -190,6 +191,33 @@ def test_without_numbers_in_angle_alignment_the_trainee_finishes_the_turn_then_l
     back = trainee.levers("angle alignment", [], 5.3)
     assert back[Function.FORE_ARM] < 0.0
     assert trainee.levers("done", [], 10.0)[Function.LOCK] == 1.0
+
+
+def test_in_angle_alignment_the_trainee_learns_how_fast_a_step_closes_the_angle():
+    """The lifted attachment turns the other way as the fore arm turns: the angle closes faster
+    than the fore arm's speed says. The first step is a careful share of the angle; the next
+    holds the lever for step_share of what is left at the rate the first closed it."""
+    speeds = dict.fromkeys(Function, math.radians(25.0))
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, feather=0.2)
+    style = trainee.style
+
+    def read(deg: float) -> list[ReadMove]:
+        return [ReadMove("theta4", math.radians(deg), False)]
+
+    for t in (0.0, 0.7):
+        trainee.levers("angle alignment", read(20.0), t)
+    first = trainee.levers("angle alignment", read(20.0), 1.4)  # beyond slow_rad: lever 0.2
+    assert first[Function.FORE_ARM] == pytest.approx(0.2)
+    first_s = style.first_turn_share * 20.0 / 5.0  # at the fore arm's 5 deg/s at that lever
+    assert trainee.due_s == pytest.approx(1.4 + first_s)
+    # the step closed 15 degrees (2.5 times the fore arm's turn): 5 left, read after it stopped
+    stopped_s = 1.4 + first_s
+    assert not any(trainee.levers("angle alignment", read(5.0), stopped_s).values())
+    for t in (stopped_s + 0.7, stopped_s + 1.4):
+        second = trainee.levers("angle alignment", read(5.0), t)
+    rate_deg_s = 0.1 * 15.0 / (first_s * 0.2)  # the slow zone's lever 0.1 at the learned rate
+    assert second[Function.FORE_ARM] == pytest.approx(0.1)
+    assert trainee.due_s == pytest.approx(stopped_s + 1.4 + style.step_share * 5.0 / rate_deg_s)
 
 
 def test_a_refused_pin_is_opened_and_tried_again():
@@ -442,37 +470,50 @@ def test_an_attempt_whose_change_begins_at_once_still_times_out(tmp_path):
     assert status.ended is Outcome.TIMED_OUT and status.report is not None
 
 
-def test_in_preparations_last_degrees_the_trainee_steps_the_arm_and_looks():
-    """Every joint within step_within_rad: each joint held for step_share of its move at its
-    speed, let go when due, and the next step only once two looks after the stop agree."""
+def test_in_preparation_the_trainee_steps_the_arm_and_looks():
+    """Every joint within step_within_rad: one step for all, held the time the longest takes at
+    arm_most, each lever the share of its own move (in 5 % notches, rounded down), let go
+    together, and the next step only once two looks after the stop agree; the arm's move waits
+    for the boom's (joint 4 hangs on joint 3)."""
     speeds = dict.fromkeys(Function, math.radians(20.0))
     trainee = ScriptedTrainee(speeds, lock_travel_s=1.0)
     style = trainee.style
 
-    def read(boom_deg: float, arm_deg: float) -> list[ReadMove]:
+    def read(boom_deg: float, tool_deg: float, arm_deg: float = 3.0) -> list[ReadMove]:
         return [
-            ReadMove("theta2", math.radians(boom_deg), False),
+            ReadMove("theta2", math.radians(boom_deg), abs(boom_deg) < 0.5),
             ReadMove("theta3", math.radians(arm_deg), False),
+            ReadMove("theta5", math.radians(tool_deg), False),
         ]
 
     for t in (0.0, 0.7):  # looks: the first too soon after it stood still
         assert not any(trainee.levers("preparation", read(-2.0, 1.0), t).values())
     step = trainee.levers("preparation", read(-2.0, 1.0), 1.4)
-    boom, arm = step[Function.BOOM], step[Function.ARM]
-    assert boom < 0.0 < arm
-    boom_until = 1.4 + style.step_share * math.radians(2.0) / (abs(boom) * speeds[Function.BOOM])
-    # the arm's 1 degree at the least lever it uses: a shorter step than the boom's
-    arm_until = 1.4 + style.step_share * math.radians(1.0) / (arm * speeds[Function.ARM])
-    assert arm == pytest.approx(style.least) and arm_until < boom_until
-    assert trainee.due_s == pytest.approx(arm_until)
-    # the arm's step ends first, the boom's goes on, then both still
-    later = trainee.levers("preparation", read(-1.0, 0.5), arm_until + 1e-6)
-    assert later[Function.ARM] == 0.0 and later[Function.BOOM] == boom
-    assert trainee.due_s == pytest.approx(boom_until)
-    assert not any(trainee.levers("preparation", read(-0.7, 0.3), boom_until).values())
+    boom, tool = step[Function.BOOM], step[Function.TOOL]
+    # the boom's 2 degrees at arm_most set the time; the tool's 1 degree at half that lever
+    hold_s = style.step_share * math.radians(2.0) / (style.arm_most * speeds[Function.BOOM])
+    assert boom == pytest.approx(-style.arm_most)
+    assert tool == pytest.approx(math.floor(style.arm_most / 2 / 0.05) * 0.05)
+    assert step[Function.ARM] == 0.0  # the boom first
+    assert trainee.due_s == pytest.approx(1.4 + max(style.step_least_s, hold_s))
+    # both let go together, then still until two looks agree again
+    later = trainee.levers("preparation", read(-0.7, 0.3), trainee.due_s)
+    assert not any(later.values()) and trainee.due_s is None
+    assert not any(trainee.levers("preparation", read(-0.7, 0.3), 2.0).values())
+    # the boom on target: the arm's turn now
+    assert not any(trainee.levers("preparation", read(0.2, 0.0), 3.0).values())
+    arm_step = trainee.levers("preparation", read(0.2, 0.0), 3.7)
+    assert arm_step[Function.ARM] == pytest.approx(style.arm_most)
+    assert arm_step[Function.BOOM] == 0.0 and arm_step[Function.TOOL] == 0.0
     # moves beyond step_within_rad (the camera's measure jumped, say) are moved at once
     far = ScriptedTrainee(speeds, lock_travel_s=1.0)
-    assert far.levers("preparation", read(-30.0, 4.0), 0.0)[Function.BOOM] < 0.0
+    beyond = math.degrees(style.step_within_rad) + 5.0
+    assert far.levers("preparation", read(-beyond, 4.0), 0.0)[Function.BOOM] < 0.0
+    # a step is held for at most step_most_s, then it looks
+    slow = ScriptedTrainee(dict.fromkeys(Function, math.radians(2.0)), lock_travel_s=1.0)
+    for t in (0.0, 0.7, 1.4):
+        slow.levers("preparation", read(-40.0, 0.0), t)
+    assert slow.due_s == pytest.approx(1.4 + style.step_most_s)
 
 
 def test_numbers_lost_in_preparation_the_trainee_finishes_the_move_then_backs_off():
@@ -480,7 +521,8 @@ def test_numbers_lost_in_preparation_the_trainee_finishes_the_move_then_backs_of
     last read, then, the numbers still gone, pulls the fore arm in a second at a time (a second
     to look between) until they come back, at most three times."""
     speeds = dict.fromkeys(Function, math.radians(60.0))
-    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, feather=0.2)
+    style = replace(TraineeStyle(), step_within_rad=math.radians(10.0))
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, feather=0.2, style=style)
     # beyond step_within_rad: a move held, not a step
     boom = ReadMove("theta2", math.radians(-11.0), False)
     moving = trainee.levers("preparation", [boom], 0.0)
@@ -501,3 +543,34 @@ def test_numbers_lost_in_preparation_the_trainee_finishes_the_move_then_backs_of
     # the numbers back: it works by them again
     again = trainee.levers("preparation", [boom], 20.0)
     assert again[Function.BOOM] < 0.0 and again[Function.FORE_ARM] == 0.0
+
+
+def test_in_range_alignment_the_trainee_steps_the_path_fix_and_turns_the_fore_arm_on():
+    """Range alignment's boom correction (a degree, say) is a step and a look, whatever its
+    size, while the fore arm turns on at its feathered lever: held until the page says on
+    target, the boom would go past by its speed times the page's lag, off preparation's
+    spheres and back into that stage."""
+    speeds = dict.fromkeys(Function, math.radians(20.0))
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0)
+    style = trainee.style
+
+    def read(boom_deg: float) -> list[ReadMove]:
+        return [
+            ReadMove("theta4", math.radians(20.0), False),
+            ReadMove("theta2", math.radians(boom_deg), False),
+        ]
+
+    for t in (0.0, 0.7):  # looking: the boom still, the fore arm turning
+        levers = trainee.levers("range alignment", read(-1.0), t)
+        assert levers[Function.BOOM] == 0.0 and levers[Function.FORE_ARM] == trainee.feather
+    step = trainee.levers("range alignment", read(-1.0), 1.4)
+    assert step[Function.BOOM] < 0.0 and step[Function.FORE_ARM] == trainee.feather
+    held_s = (
+        style.step_share * math.radians(1.0) / (abs(step[Function.BOOM]) * speeds[Function.BOOM])
+    )
+    until = 1.4 + max(style.step_least_s, held_s)
+    assert trainee.due_s == pytest.approx(until, abs=0.05)  # a notch's rounding down at most
+    # let go when due; the next step only after two looks agree again
+    after = trainee.levers("range alignment", read(-0.5), until)
+    assert after[Function.BOOM] == 0.0 and after[Function.FORE_ARM] == trainee.feather
+    assert trainee.levers("range alignment", read(-0.5), until + 0.1)[Function.BOOM] == 0.0

@@ -125,6 +125,8 @@ def _stage(text: str) -> str:
 # set after the change, so it fires after the sender's: on a loaded host the page's timers run
 # late, and a wait on the test's clock let two changes into one window, the first lost).
 BETWEEN_CONTROLS_MS = 70
+# the longest step the trainee makes (TraineeStyle.step_most_s, 4 s): one longer is a bug
+LONGEST_STEP_S = 5.0
 
 
 class PageRemote:
@@ -136,18 +138,24 @@ class PageRemote:
         self.history: list = []  # (lever, percent) as set
         self.put_back = 0  # sliders the page showed elsewhere than the trainee had set them
 
-    def set_all(self, levers) -> None:
+    def set_all(self, levers, look: bool = True) -> None:
         """Every lever to the trainee's value (5 % steps); its two tracks' as the page's drive
         and steer (console.training.levers.Steering). The page's changes go one at a time
         (BETWEEN_CONTROLS_MS apart), so, as a person does, it stops a lever first, then moves the
-        one furthest from where it should be, and lets a change under 10 points be."""
+        one furthest from where it should be, and lets a change under 10 points be. ``look``:
+        first read where the sliders are; not at a step's end, where the let-go is due now (a
+        call to this host's page takes up to a second: a look first made the stop that late)."""
         page = page_positions(levers)
         wanted = {lever: int(round(page.get(lever, 0.0) * 20)) * 5 for lever in SLIDER_ORDER}
         # where the sliders are on the page now, as a person sees them: a change lost on the way
         # shows there once the console puts the machine's lever back (LeverControls.echo)
-        shown = self.page.evaluate(
-            "() => [...document.querySelectorAll('[role=slider]')]"
-            ".map((thumb) => Number(thumb.getAttribute('aria-valuenow')))"
+        shown = (
+            ()
+            if not look
+            else self.page.evaluate(
+                "() => [...document.querySelectorAll('[role=slider]')]"
+                ".map((thumb) => Number(thumb.getAttribute('aria-valuenow')))"
+            )
         )
         if len(shown) >= len(SLIDER_ORDER):
             shown_values = dict(zip(SLIDER_ORDER, (int(v) for v in shown)))
@@ -169,31 +177,44 @@ class PageRemote:
         changes.sort(
             key=lambda lever: (wanted[lever] != 0, -abs(wanted[lever] - self.values[lever]))
         )
-        for lever in changes:
-            self.set(lever, wanted[lever])
+        self.set_many([(lever, wanted[lever]) for lever in changes])
 
     def set(self, lever, percent: int) -> None:
-        """One slider's box typed in (the native setter and an input event, as React sees typing:
-        what Playwright's fill does, without its round trips)."""
-        if self.values[lever] == percent:
+        self.set_many([(lever, percent)])
+
+    def set_many(self, changes) -> None:
+        """Sliders' boxes typed in, in this order (the native setter and an input event, as
+        React sees typing: what Playwright's fill does, without its round trips), in one call
+        to the page: a call's round trip takes this host's page, drawing in software, up to a
+        second, and one call per slider let a step's stop of the fourth lever come seconds
+        after it was due (seen: the arm's steps in preparation twice and five times as long as
+        meant)."""
+        changes = [(lever, percent) for lever, percent in changes if self.values[lever] != percent]
+        if not changes:
             return
         self.page.evaluate(
-            """async ([index, value, betweenMs]) => {
-                const thumb = document.querySelectorAll('[role=slider]')[index];
-                const box = thumb.closest('.mantine-Flex-root')
-                    .querySelector('input.mantine-NumberInput-input');
+            """async ([changes, betweenMs]) => {
                 const set = Object.getOwnPropertyDescriptor(
                     HTMLInputElement.prototype, 'value').set;
-                set.call(box, String(value));
-                box.dispatchEvent(new Event('input', {bubbles: true}));
-                // a task later (React's work for the change done), then the sender's window
-                await new Promise((done) => setTimeout(done, 0));
-                await new Promise((done) => setTimeout(done, betweenMs));
+                for (const [index, value] of changes) {
+                    const thumb = document.querySelectorAll('[role=slider]')[index];
+                    const box = thumb.closest('.mantine-Flex-root')
+                        .querySelector('input.mantine-NumberInput-input');
+                    set.call(box, String(value));
+                    box.dispatchEvent(new Event('input', {bubbles: true}));
+                    // a task later (React's work for the change done), then the sender's window
+                    await new Promise((done) => setTimeout(done, 0));
+                    await new Promise((done) => setTimeout(done, betweenMs));
+                }
             }""",
-            [SLIDER_ORDER.index(lever), percent, BETWEEN_CONTROLS_MS],
+            [
+                [[SLIDER_ORDER.index(lever), percent] for lever, percent in changes],
+                BETWEEN_CONTROLS_MS,
+            ],
         )
-        self.values[lever] = percent
-        self.history.append((lever, percent))
+        for lever, percent in changes:
+            self.values[lever] = percent
+            self.history.append((lever, percent))
 
 
 def _drive(page, remote: PageRemote, trainee: ScriptedTrainee, controls, until, shots=None):
@@ -228,16 +249,18 @@ def _drive(page, remote: PageRemote, trainee: ScriptedTrainee, controls, until, 
         moves = read_moves(text, controls)
         refused = "lock pin refused" in text
         remote.set_all(trainee.levers(stage, moves, time.monotonic(), refused))
-        # a step of the tracks: let go when it is due, as a person lets go of the lever without
-        # looking up first, then read the page again
-        while trainee.due_s is not None and trainee.due_s - time.monotonic() < 1.0:
+        # a step of the levers: let go when it is due, as a person counting a step lets go
+        # without looking up first, then read the page again. Not a read of the page in between:
+        # one takes this host up to seconds, and a step's stop after it came that late (seen in
+        # CI: a 1.5 s step of the tracks stopped after 3.4 s, the base 150 mm past its place)
+        while trainee.due_s is not None:
             due_s = trainee.due_s
+            assert due_s - time.monotonic() <= LONGEST_STEP_S, "a step longer than it makes"
             time.sleep(max(0.0, due_s - time.monotonic()))
-            remote.set_all(trainee.levers(stage, moves, time.monotonic(), refused))
+            remote.set_all(trainee.levers(stage, moves, time.monotonic(), refused), look=False)
             assert trainee.due_s is None or trainee.due_s > due_s, "a step that never ends"
         time.sleep(0.05)
-    for function in SLIDER_ORDER:
-        remote.set(function, 0)
+    remote.set_many([(function, 0) for function in SLIDER_ORDER])
     return seen
 
 

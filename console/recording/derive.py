@@ -13,6 +13,7 @@ console never reads them.
 from __future__ import annotations
 
 import logging
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -54,6 +55,9 @@ log = logging.getLogger(__name__)
 # the console ticks at least this often without sensor frames (console.app.TICK_S), so that data
 # turns stale on the page
 TICK_NS = 50_000_000
+# how far back an image's stamp may be from its log time and still be a camera's lag (the sensor
+# frames are kept this long for it); more is a stamp on another clock
+HISTORY_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -76,16 +80,31 @@ class DerivedTick:
 
 
 class _ReadingClock:
-    """The latest decoded sensor frame, aged at each tick (the sensor source's job live)."""
+    """The latest decoded sensor frame, aged at each tick, and those of the last HISTORY_S for
+    an image taken a moment before it came (the sensor source's job live)."""
 
     def __init__(self) -> None:
         self.joints: JointState | None = None
         self.received_s = 0.0
+        self._history: deque[tuple[float, JointState]] = deque()
+
+    def received(self, joints: JointState, at_s: float) -> None:
+        self.joints, self.received_s = joints, at_s
+        self._history.append((at_s, joints))
+        while self._history and self._history[0][0] < at_s - HISTORY_S:
+            self._history.popleft()
 
     def reading(self, now_s: float) -> SensorReading | None:
         if self.joints is None:
             return None
         return SensorReading(self.joints, self.received_s, now_s - self.received_s)
+
+    def reading_at(self, time_s: float) -> SensorReading | None:
+        """The frame received nearest ``time_s`` (as the live reader's reading_at)."""
+        if not self._history:
+            return None
+        at_s, joints = min(self._history, key=lambda entry: abs(entry[0] - time_s))
+        return SensorReading(joints, at_s, time_s - at_s)
 
 
 class WorldAnchor:
@@ -140,8 +159,17 @@ class OfflineConsole:
         now_s = (item.log_time_ns - self.start_ns) / 1e9
         configs = self.configs
         if item.topic == schemas.IMAGE:
-            reading = self._latest.reading(now_s)
-            fresh = reading is not None and reading.age_s <= configs.tolerances.stale_after_s
+            # the joints of the moment it was taken (its stamp), as live: a training camera's
+            # renders come some tenths of a second after the state they show
+            try:
+                taken_ns = encoding.image_taken_ns(item.encoding, item.data)
+            except ValueError:
+                taken_ns = None  # unreadable: skipped below, with its log line
+            taken_s = now_s if taken_ns is None else (taken_ns - self.start_ns) / 1e9
+            if not 0.0 <= now_s - taken_s <= HISTORY_S:
+                taken_s = now_s  # a stamp on another clock (a bag's sim time, say): not a lag
+            reading = self._latest.reading_at(taken_s)
+            fresh = reading is not None and abs(reading.age_s) <= configs.tolerances.stale_after_s
             try:
                 job = CameraJob(
                     self._images,
@@ -170,7 +198,7 @@ class OfflineConsole:
             except Exception as exc:  # one odd frame must not end the export (the reader's rule)
                 log.warning("sensor frame at %.3f s skipped: %s", now_s, exc)
                 continue
-            self._latest.joints, self._latest.received_s = joints, now_s
+            self._latest.received(joints, now_s)
             ticks.append(self._tick(item.log_time_ns, fresh=True))
         return ticks
 

@@ -53,6 +53,24 @@ def encode_image(time_ns: int, jpeg: bytes, frame_id: str) -> bytes:
     return image.SerializeToString()
 
 
+def image_taken_ns(encoding: str, data: bytes) -> int | None:
+    """When a camera message's image was taken (its ``timestamp``, ns since the epoch), or None
+    where it says none. The log time is when the console received it: a camera whose frames
+    come late (the training mode's renders, some tenths of a second) says so here. ValueError
+    where the message is not one."""
+    if encoding == PROTOBUF:
+        try:
+            image = CompressedImage.FromString(data)
+        except Exception as exc:  # protobuf's DecodeError
+            raise ValueError(f"not a foxglove.CompressedImage: {exc}") from None
+        return image.timestamp.ToNanoseconds() if image.HasField("timestamp") else None
+    try:
+        stamp = json.loads(data)["timestamp"]
+        return int(stamp["sec"]) * 1_000_000_000 + int(stamp["nsec"])
+    except (ValueError, KeyError, TypeError):
+        return None
+
+
 def image_jpeg(encoding: str, data: bytes) -> bytes:
     """The compressed image of a camera message, in either encoding. ValueError where the
     message is not one."""

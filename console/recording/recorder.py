@@ -29,6 +29,7 @@ from console.camera.sources import CameraFrame, CameraSource, new_frames
 from console.core.model import Attachment, RobotModel
 from console.core.sensing import JointEstimator
 from console.core.tracking import TrackingSettings
+from console.description.urdf import CAMERA_OPTICAL_LINK
 from console.recording.session import SessionWriter, SplitSessionWriter
 from console.sensors.reader import SerialReader
 from console.sensors.source import SensorReading
@@ -120,7 +121,10 @@ class Recorder:
                     ".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY]
                 )
                 jpeg = encoded.tobytes()
-            if not self._write(self._writer.add_image, self._time_ns(frame.received_s), jpeg):
+            received_ns, taken_ns = self._time_ns(frame.received_s), self._time_ns(frame.taken_s)
+            if not self._write(
+                self._writer.add_image, received_ns, jpeg, CAMERA_OPTICAL_LINK, taken_ns
+            ):
                 return
             self.images += 1
             with self._newest_ready:

@@ -31,6 +31,8 @@ READ_AHEAD_BYTES = 32 * 1024 * 1024
 # there are played at once (the robot and the camera as they were, also when paused).
 SEEK_LOOKBACK_S = 1.0
 PLAYED = (schemas.SERIAL, schemas.IMAGE)
+# an image's stamp up to this far before its log time is its camera's lag (derive.HISTORY_S)
+MAX_TAKEN_LAG_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -50,6 +52,8 @@ class _Entry:
     at_s: float  # session time: since the recording's first message
     is_image: bool
     payload: bytes  # serial bytes, or a JPEG
+    # an image's lag: taken this long (session s) before it was logged (its stamp), 0 unknown
+    taken_lag_s: float = 0.0
 
 
 class _ReadAhead:
@@ -122,7 +126,17 @@ class _ReadAhead:
                 exc,
             )
             return None
-        return _Entry((item.log_time_ns - start_ns) / 1e9, is_image, payload)
+        lag_s = 0.0
+        if is_image:
+            try:
+                taken_ns = encoding.image_taken_ns(item.encoding, item.data)
+            except ValueError:
+                taken_ns = None
+            if taken_ns is not None:
+                lag_s = (item.log_time_ns - taken_ns) / 1e9
+                # a stamp on another clock (a bag's sim time, say) is not a camera's lag
+                lag_s = lag_s if 0.0 <= lag_s <= MAX_TAKEN_LAG_S else 0.0
+        return _Entry((item.log_time_ns - start_ns) / 1e9, is_image, payload, lag_s)
 
     def _put_all(self, held: dict[bool, _Entry]) -> bool:
         return all(self._put(e) for e in sorted(held.values(), key=lambda e: e.at_s))
@@ -177,10 +191,13 @@ class ReplayCamera(ThreadedSource):
     def _run(self, stop: threading.Event) -> None:
         stop.wait()  # frames come from the replay's thread
 
-    def show(self, jpeg: bytes) -> None:
+    def show(self, jpeg: bytes, taken_lag_s: float = 0.0) -> None:
+        """An image, taken ``taken_lag_s`` (s of the console's clock) before now: the console
+        works it out with the joints of then, as it did live."""
         # decoded by whoever needs the pixels (CameraFrame.image): the console's camera side decodes
         # in its own process, so the replay's thread does not take that time from the sensor tick
-        self._publish(None, jpeg)
+        captured_s = self._clock() - taken_lag_s if taken_lag_s > 0.0 else None
+        self._publish(None, jpeg, captured_s=captured_s)
 
     def ended(self) -> None:
         self._set_state(SourceState.ENDED)
@@ -365,7 +382,7 @@ class Replay:
                 while (entry := feed.peek()) is not None and entry.at_s <= now:
                     feed.pop()
                     if entry.is_image:
-                        shown = entry.payload
+                        shown = entry
                     else:
                         due.append(entry.payload)
                 upcoming = entry.at_s if entry is not None else None
@@ -374,7 +391,7 @@ class Replay:
             if due:
                 self._sink.write(b"".join(due))
             if shown is not None:
-                self.camera.show(shown)
+                self.camera.show(shown.payload, shown.taken_lag_s / speed)
             played = played or bool(due) or shown is not None
             if at_end:
                 if self._loop and played:

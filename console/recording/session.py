@@ -123,8 +123,17 @@ class SessionWriter:
     def add_serial(self, time_ns: int, data: bytes) -> None:
         self._add(schemas.SERIAL, time_ns, {"data": base64.b64encode(data).decode()})
 
-    def add_image(self, time_ns: int, jpeg: bytes, frame_id: str = CAMERA_OPTICAL_LINK) -> None:
-        self._add_bytes(schemas.IMAGE, time_ns, encoding.encode_image(time_ns, jpeg, frame_id))
+    def add_image(
+        self,
+        time_ns: int,
+        jpeg: bytes,
+        frame_id: str = CAMERA_OPTICAL_LINK,
+        taken_ns: int | None = None,
+    ) -> None:
+        """An image logged at ``time_ns`` (when it came), stamped ``taken_ns`` (when it was
+        taken; the log time where not known): a replay matches it with the joints of then."""
+        stamp_ns = time_ns if taken_ns is None else taken_ns
+        self._add_bytes(schemas.IMAGE, time_ns, encoding.encode_image(stamp_ns, jpeg, frame_id))
 
     def add_calibration(
         self, time_ns: int, camera: CameraIntrinsics, frame_id: str = CAMERA_OPTICAL_LINK
@@ -270,8 +279,14 @@ class SplitSessionWriter:
     def add_serial(self, time_ns: int, data: bytes) -> None:
         self._at(time_ns).add_serial(time_ns, data)
 
-    def add_image(self, time_ns: int, jpeg: bytes, frame_id: str = CAMERA_OPTICAL_LINK) -> None:
-        self._at(time_ns).add_image(time_ns, jpeg, frame_id)
+    def add_image(
+        self,
+        time_ns: int,
+        jpeg: bytes,
+        frame_id: str = CAMERA_OPTICAL_LINK,
+        taken_ns: int | None = None,
+    ) -> None:
+        self._at(time_ns).add_image(time_ns, jpeg, frame_id, taken_ns)
 
     def add_calibration(
         self, time_ns: int, camera: CameraIntrinsics, frame_id: str = CAMERA_OPTICAL_LINK

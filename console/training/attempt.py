@@ -17,6 +17,7 @@ from pathlib import Path
 
 from console.camera.intrinsics import CameraIntrinsics
 from console.camera.sources import CameraSource, new_frames
+from console.description.urdf import CAMERA_OPTICAL_LINK
 from console.recording import schemas
 from console.recording.session import SessionWriter
 from console.sensors.source import SensorReading
@@ -135,8 +136,15 @@ class AttemptRecording:
         for frame in new_frames(self._camera, self._stop, 0.005):
             if frame.jpeg is None:
                 continue
+            # logged when it came, stamped when it was taken: the simulated camera's renders
+            # come some tenths of a second after the state they show, and a replay that matched
+            # them with the joints of their arrival put the attachment where it was not
             self._write(
-                self._writer.add_image, int(frame.received_s * 1e9) + self._offset_ns, frame.jpeg
+                self._writer.add_image,
+                int(frame.received_s * 1e9) + self._offset_ns,
+                frame.jpeg,
+                CAMERA_OPTICAL_LINK,
+                int(frame.taken_s * 1e9) + self._offset_ns,
             )
             self.images += 1
 

@@ -27,6 +27,11 @@ from console.training.machine import Function
 
 ON_TARGET_MARK = "on target"
 STALE_MARK = "stale"  # a move held from before the data went: not what is to go now
+# the lifted attachment's turn adds to the fore arm's: the angle left closes at most this many
+# times faster than the fore arm turns (a learned rate beyond is a misreading)
+MAX_TURN_RATIO = 4.0
+# range alignment's correction of {W}'s path about joint 4 (console.core.directions)
+PATH_FIX_AXES = ("theta1", "theta2", "theta3")
 JOINT_LEVERS = {
     "theta1": Function.SLEW,
     "theta2": Function.BOOM,
@@ -79,11 +84,21 @@ class TraineeStyle:
     settle_m: float = 0.004  # two looks this close (and settle_rad) and the numbers stand still
     settle_rad: float = math.radians(0.3)
     settle_after_s: float = 0.6  # a look counts from this long after the stop (the camera's lag)
-    # the arm in preparation steps too once every joint is within this of its target; two
-    # looks at the joints' moves this close stand still (their targets move with the camera's
-    # measure of the attachment, a few tenths of a degree)
-    step_within_rad: float = math.radians(10.0)
+    # the arm in preparation steps too while every joint is within this of its target (a
+    # move beyond is the camera's measure jumping: moved at once, proportionally), and so do
+    # range alignment's slew, boom or arm corrections; two looks at the joints' moves this
+    # close stand still (their targets move with the camera's measure of the attachment, a few
+    # tenths of a degree). Not only the last degrees: a lever held until the page says "there"
+    # turns past by its speed times the page's lag, and on a loaded station (seen: this
+    # host's CI, the page read a second or more late) a proportional arm swung about its
+    # targets, out of range alignment and back into preparation, for the rest of the attempt.
+    step_within_rad: float = math.radians(60.0)
     settle_joint_rad: float = math.radians(0.5)
+    step_most_s: float = 4.0  # no longer step: a person counts a few seconds, then looks
+    first_turn_share: float = 0.3  # angle alignment's first step, its closing rate unknown
+    lever_notch: float = (
+        0.05  # the remote's sliders go in 5 % notches (console/view/lever_controls)
+    )
 
 
 def read_moves(text: str, controls: Mapping[str, ControlWords]) -> tuple[ReadMove, ...]:
@@ -259,10 +274,15 @@ class ScriptedTrainee:
         self._joint_steps: dict[Function, tuple[float, float]] | None = None
         self._joint_looks: list[tuple[float, dict[str, float]]] | None = None
         self._joints_stopped_s = 0.0
+        self._stage = ""  # the stage of the last call
         # angle alignment's last degrees in steps too: the fore arm's (lever, until s), the looks
         self._turn_step: tuple[float, float] | None = None
         self._turn_looks: list[float] | None = None
         self._turn_stopped_s = 0.0
+        # the angle left's closing rate per unit of fore-arm lever (rad/s) as the last step
+        # showed it, and (angle left, lever, held s) of the step under way or just ended
+        self._turn_rate_per_lever: float | None = None
+        self._turn_from: tuple[float, float, float] | None = None
         self.step_back_rad, self.tries = step_back_rad, tries
         # the blind part of angle alignment: (phase, until s, sign of the turn, tries left)
         self._blind: tuple[str, float, float, int] | None = None
@@ -303,6 +323,11 @@ class ScriptedTrainee:
 
     def _levers(self, stage, moves, now_s, lock_refused) -> dict[Function, float]:
         by_axis = {move.axis: move for move in moves}
+        if stage != self._stage:
+            # a new stage: the arm's step and looks of the last one are not this one's (its
+            # moves are other axes, or the same axes toward another goal)
+            self._joint_steps = self._joint_looks = None
+            self._stage = stage
         if stage == "preparation" and moves:
             self._prepared = (tuple(moves), now_s)
         if stage == "range alignment":
@@ -363,14 +388,14 @@ class ScriptedTrainee:
             stepped = None if turn.on_target else self._stepped_turn(turn, now_s)
             if stepped is not None:
                 return stepped
-            self._turn_step = self._turn_looks = None
+            self._turn_step = self._turn_looks = self._turn_from = None
             return trainee_levers(
                 moves, self.style, lock=turn.on_target, most=self._feather(turn.signed)
             )
         if self._turn_step is not None and now_s < self._turn_step[1]:
             self.due_s = self._turn_step[1]  # the numbers went during a step: it ends as begun
             return dict.fromkeys(Function, 0.0) | {Function.FORE_ARM: self._turn_step[0]}
-        self._turn_step = self._turn_looks = None
+        self._turn_step = self._turn_looks = self._turn_from = None
         if self._last_turn is None:  # nothing read yet in this stage: wait for the numbers
             return trainee_levers((), self.style)
         return self._blind_levers(now_s)
@@ -414,14 +439,26 @@ class ScriptedTrainee:
         self.due_s = self._step[1]
         return levers
 
-    def _stepped_joints(self, moves: Sequence[ReadMove], now_s: float):
-        """Preparation's last degrees in steps, as the base's last centimetres: once every joint
-        is within ``step_within_rad``, each joint not on target held at its lever for
-        ``step_share`` of its move at its speed (``due_s``: the next to end), then all still
-        until two looks ``settle_after_s`` after agree. None where it moves as
-        :func:`trainee_levers` says: far off, or the numbers gone between steps (it then
-        finishes what it last read, :meth:`_carry_on`)."""
+    def _stepped_joints(
+        self,
+        moves: Sequence[ReadMove],
+        now_s: float,
+        axes: Sequence[str] = tuple(JOINT_LEVERS),
+        within_rad: float | None = None,
+        boom_first: bool = True,
+    ):
+        """The arm's moves in steps, as the base's last centimetres: while every joint of
+        ``axes`` is within ``within_rad`` (default ``step_within_rad``), each joint not on
+        target moved ``step_share`` of its way in one step, all its levers held the same time
+        (``due_s``: the longest's at ``arm_most``), then all still until two looks
+        ``settle_after_s`` after agree. None where
+        it moves as :func:`trainee_levers` says: far off, or the numbers gone between steps (it
+        then finishes what it last read, :meth:`_carry_on`). Only the levers of ``axes`` are
+        set (others stopped: the caller adds its own). ``boom_first``: the arm waits for the
+        boom to be on target (preparation's moves: joint 4 hangs on joint 3); range alignment's
+        path fix is one move of them all."""
         style, stop = self.style, dict.fromkeys(Function, 0.0)
+        within_rad = style.step_within_rad if within_rad is None else within_rad
         if self._joint_steps is not None:
             going = {f: (v, until) for f, (v, until) in self._joint_steps.items() if now_s < until}
             if going:
@@ -429,39 +466,66 @@ class ScriptedTrainee:
                 return stop | {f: v for f, (v, _) in going.items()}
             self._joint_steps, self._joint_looks, self._joints_stopped_s = None, [], now_s
             return stop
-        joints = {m.axis: m for m in moves if m.axis in JOINT_LEVERS}
+        joints = {m.axis: m for m in moves if m.axis in axes}
         if not joints:
             self._joint_looks = None
             return None
         if self._joint_looks is None:
-            if max(abs(m.signed) for m in joints.values()) > style.step_within_rad:
+            if max(abs(m.signed) for m in joints.values()) > within_rad:
                 return None
             self._joint_looks, self._joints_stopped_s = [], now_s  # close: stop and look
-            if any(self._last_levers.get(f) for f in JOINT_LEVERS.values()):
+            if any(self._last_levers.get(JOINT_LEVERS[axis]) for axis in axes):
                 return stop
         if now_s - self._joints_stopped_s >= style.settle_after_s:
             self._joint_looks.append((now_s, {a: m.signed for a, m in joints.items()}))
         looks = self._joint_looks
         if len(looks) < 2 or not _joints_agree(looks[-2][1], looks[-1][1], style):
             return stop
-        steps = {}
-        for axis, move in joints.items():
-            function = JOINT_LEVERS[axis]
-            lever = max(-style.arm_most, min(style.arm_most, _joint_lever(move, style)))
-            if lever:
-                hold_s = style.step_share * abs(move.signed) / (abs(lever) * self.speeds[function])
-                steps[function] = (lever, now_s + max(style.step_least_s, hold_s))
-        if not steps:
+        # One step for every joint still to go, all held the same time, each lever the share of
+        # its move over that time at its speed (in the remote's notches, rounded down: never
+        # past): the levers then go back to stop together. Each its own time, the stops went
+        # to the page one after another, and on a loaded page (a second a call) the last came
+        # seconds late (seen: a joint held 5 s for a 2.5 s step, the arm swinging wider).
+        going = {
+            JOINT_LEVERS[axis]: move.signed
+            for axis, move in joints.items()
+            if _joint_lever(move, style)
+        }
+        if not going:
             return stop  # every joint on target: the stage moves on
+        if boom_first and Function.BOOM in going:
+            # the arm's move is the turn that puts joint 4 on its sphere from where joint 3 is
+            # now (console.core.stages.measure), so the boom's move changes it: a step of both
+            # turned the arm by a share of a move the boom's step then undid (seen: the arm's
+            # numbers swinging wider each step). The page says it too: the boom first.
+            going.pop(Function.ARM, None)
+        need_s = {
+            f: style.step_share * abs(d) / (style.arm_most * self.speeds[f])
+            for f, d in going.items()
+        }
+        hold_s = min(style.step_most_s, max(style.step_least_s, max(need_s.values())))
+        longest = max(need_s, key=need_s.get)
+        steps = {}
+        for function, signed in going.items():
+            lever = min(style.arm_most, need_s[function] * style.arm_most / hold_s)
+            lever = math.floor(lever / style.lever_notch + 1e-9) * style.lever_notch
+            if function is longest:
+                lever = max(lever, style.lever_notch)  # its last fraction of a degree
+            if lever:
+                steps[function] = (math.copysign(lever, signed), now_s + hold_s)
         self._joint_steps = steps
-        self.due_s = min(until for _, until in steps.values())
+        self.due_s = now_s + hold_s
         return stop | {f: v for f, (v, _) in steps.items()}
 
     def _stepped_turn(self, turn: ReadMove, now_s: float):
-        """Angle alignment's last ``step_within_rad`` in steps: the fore arm at its feathered
-        lever for ``step_share`` of the angle left at the rate it was seen closing (the lifted
-        attachment turns too), then still until two looks agree; None beyond (it turns on as
-        before). The lock is not its business: on target, the caller closes it."""
+        """Angle alignment within ``step_within_rad`` in steps: the fore arm at its feathered
+        lever for ``step_share`` of the angle left at the rate the last step closed it, then
+        still until two looks agree; None beyond (it turns on as before). The lifted
+        attachment turns too, the other way, so the angle closes faster than the fore arm
+        turns, by a ratio of the geometry: until a step has shown it, the step is
+        ``first_turn_share`` of the angle at the fore arm's own speed (a person's first,
+        careful nudge; seen here, a full step at that speed turned 10 degrees past). The lock
+        is not its business: on target, the caller closes it."""
         style, stop = self.style, dict.fromkeys(Function, 0.0)
         if self._turn_step is not None:
             lever, until_s = self._turn_step
@@ -481,9 +545,22 @@ class ScriptedTrainee:
         looks = self._turn_looks
         if len(looks) < 2 or abs(looks[-1] - looks[-2]) > style.settle_joint_rad:
             return stop
+        if self._turn_from is not None:  # what the last step did: the angle's closing rate
+            before, lever_before, held_s = self._turn_from
+            closed = (before - turn.signed) * math.copysign(1.0, before)
+            if closed > 0.0:
+                rate = closed / (held_s * abs(lever_before))
+                speed = self.fore_arm_speed_rad_s
+                self._turn_rate_per_lever = max(speed, min(MAX_TURN_RATIO * speed, rate))
+            self._turn_from = None
         lever = math.copysign(self._feather(turn.signed), turn.signed)
-        rate_rad_s = self._seen_rate(abs(lever) * self.fore_arm_speed_rad_s)
-        hold_s = max(style.step_least_s, style.step_share * abs(turn.signed) / rate_rad_s)
+        if self._turn_rate_per_lever is None:
+            share, rate_rad_s = style.first_turn_share, abs(lever) * self.fore_arm_speed_rad_s
+        else:
+            share, rate_rad_s = style.step_share, abs(lever) * self._turn_rate_per_lever
+        hold_s = share * abs(turn.signed) / rate_rad_s
+        hold_s = min(style.step_most_s, max(style.step_least_s, hold_s))
+        self._turn_from = (turn.signed, lever, hold_s)
         self._turn_step = (lever, now_s + hold_s)
         self.due_s = self._turn_step[1]
         return stop | {Function.FORE_ARM: lever}
@@ -505,7 +582,8 @@ class ScriptedTrainee:
                 math.atan2(sideways, forward) if not backwards else math.atan2(-sideways, -forward)
             )
             rest = abs(yaw) if distance <= style.park_m else abs(aim)
-        return max(style.step_least_s, style.step_share * rest / speed_m_s)
+        hold_s = style.step_share * rest / speed_m_s
+        return min(style.step_most_s, max(style.step_least_s, hold_s))
 
     def _drive_blind(self, now_s: float) -> dict[Function, float]:
         """The attachment went from view while driving to it (the quick-hitch of the stowed arm
@@ -578,16 +656,22 @@ class ScriptedTrainee:
         return levers
 
     def _range_levers(self, moves, by_axis, now_s: float) -> dict[Function, float]:
+        """The fore arm turned on at its feathered lever; the slew, boom or arm correction that
+        brings {W}'s path onto {T} in steps (:meth:`_stepped_joints`, whatever its size)."""
+        fixes = [m for m in moves if m.axis in PATH_FIX_AXES]
+        levers = self._stepped_joints(fixes, now_s, PATH_FIX_AXES, math.inf, boom_first=False)
+        levers = dict.fromkeys(Function, 0.0) if levers is None else levers
         if "theta4" in by_axis:
-            self._last_turn = (by_axis["theta4"].signed, now_s)
-            levers = trainee_levers(moves, self.style, most=self._feather(by_axis["theta4"].signed))
-        else:  # the numbers went a moment (the hitch's tag turned from the camera): carry on
-            levers = dict.fromkeys(Function, 0.0)
-            if self._last_turn is not None:
-                signed, at_s = self._last_turn
-                speed = self._feather(signed) * self.fore_arm_speed_rad_s
-                if speed * (now_s - at_s) < abs(signed) - self.style.fine_rad:
-                    levers[Function.FORE_ARM] = math.copysign(self._feather(signed), signed)
+            turn = by_axis["theta4"]
+            self._last_turn = (turn.signed, now_s)
+            most = self._feather(turn.signed)
+            levers[Function.FORE_ARM] = max(-most, min(most, _joint_lever(turn, self.style)))
+        elif self._last_turn is not None:
+            # the numbers went a moment (the hitch's tag turned from the camera): carry on
+            signed, at_s = self._last_turn
+            speed = self._feather(signed) * self.fore_arm_speed_rad_s
+            if speed * (now_s - at_s) < abs(signed) - self.style.fine_rad:
+                levers[Function.FORE_ARM] = math.copysign(self._feather(signed), signed)
         return levers
 
     def _seen_rate(self, least_rad_s: float) -> float:
