@@ -248,3 +248,36 @@ def test_a_boom_off_within_its_sphere_has_the_arm_close_joint_4s(robot, scene):
     # on the plan the arm's turn is the plan's delta
     m = measure(robot, scene.snapshot(0.0, parked, scene.target + np.radians([0, 0, 7.0, 0, 0])))
     assert m.joint_deltas_rad[2] == pytest.approx(math.radians(-7.0), abs=1e-9)
+
+
+def test_every_move_on_target_means_the_spheres_are(robot, scene):
+    """The boom and the arm each within their tolerance can still leave joint 4 off its sphere by
+    their sum (seen in training: every move marked on target, the stage still in preparation,
+    for 14 s). The one of the slew, boom and arm furthest into its tolerance then reads not on
+    target, first; turning it as it says brings the spheres within theirs."""
+    parked = _tee(scene.mid, 0.0, 0.0)
+    tolerance = Tolerances().sphere_m
+
+    def preparation(joints):
+        m = measure(robot, scene.snapshot(0.0, parked, joints))
+        return m, stage_moves(Stage.PREPARATION, m, robot.controls, Tolerances())
+
+    off = scene.target.copy()
+    off[1] += math.radians(1.9)  # joint 3 ~27 mm off: within its sphere
+    m, _ = preparation(off)
+    off[2] += m.joint_deltas_rad[2]  # the arm onto joint 4's sphere from there ...
+    m, moves = preparation(off)
+    arm_tolerance = m.joint_tolerances_rad[2]
+    off[2] -= math.copysign(0.85 * arm_tolerance, m.joint_deltas_rad[2] or 1.0)  # ... then off
+    m, moves = preparation(off)
+    by_axis = {mv.axis: mv for mv in moves}
+    assert all(by_axis[a].ratio <= 1.0 for a in ("theta1", "theta2", "theta3")), moves
+    assert max(m.sphere_errors_m) > tolerance  # the goal not met ...
+    assert any(mv.closeness is not Closeness.ON_TARGET for mv in moves)  # ... and it says so
+    main = moves[0]
+    assert main.axis == max(("theta1", "theta2", "theta3"), key=lambda a: by_axis[a].ratio)
+    assert main.closeness is Closeness.NEAR
+    turned = off.copy()
+    turned[("theta1", "theta2", "theta3").index(main.axis)] += main.signed
+    after, _ = preparation(turned)
+    assert max(after.sphere_errors_m) < max(m.sphere_errors_m)

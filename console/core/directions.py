@@ -19,7 +19,7 @@ alignment, the turn that makes {W}'s X axis parallel to {T}'s.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 from typing import TYPE_CHECKING
 
@@ -218,14 +218,30 @@ def stage_moves(
                 JOINT_NAMES, m.joint_deltas_rad, m.joint_tolerances_rad
             )
         ]
+        # Each of the slew, boom and arm within its own tolerance can still leave a sphere off
+        # by their sum (the boom's 30 mm at joint 3 carried to joint 4, and the arm's own): the
+        # page showed every move on target while the stage did not move on (seen for 14 s in
+        # training). The one of them furthest into its tolerance is then not on target: it is
+        # the move that closes the rest.
+        placing = [joint[0], joint[1], joint[2]]
+        culprit = None
+        if max(m.sphere_errors_m) > tol.sphere_m and all(
+            mv.closeness is Closeness.ON_TARGET for mv in placing
+        ):
+            worst = max(placing, key=lambda mv: mv.ratio)
+            culprit = replace(worst, closeness=Closeness.NEAR)
+            joint[JOINT_NAMES.index(worst.axis)] = culprit
         # The goal's joints in the order they place things: the boom places joint 3, the arm
         # then joint 4, the tool tilt the quick-hitch. The first not on target is the one to
         # move now (the arm's error waits for the boom's: joint 4 hangs on joint 3).
         chain = [joint[1], joint[2], joint[4]]
         pending = [mv for mv in chain if mv.closeness is not Closeness.ON_TARGET]
         done = [mv for mv in chain if mv.closeness is Closeness.ON_TARGET]
-        rest = sorted([joint[0], joint[3]], key=lambda mv: mv.ratio, reverse=True)
-        return tuple(pending + done + rest)
+        slew = [joint[0]] if culprit is joint[0] else []  # the slew, when it is the one
+        rest = sorted(
+            ([] if slew else [joint[0]]) + [joint[3]], key=lambda mv: mv.ratio, reverse=True
+        )
+        return tuple(slew + pending + done + rest)
     elif stage == "range alignment":
         goal = [move("theta4", m.joint4_to_tee_rad, Unit.RADIAN, m.joint4_dock_rad, words, near)]
         # joint 4 alone cannot bring {W} onto {T} when its path misses {T} (preparation's
