@@ -405,3 +405,37 @@ def test_range_alignments_path_correction_does_not_lead_back_to_preparation(robo
     assert machine.update(scene.snapshot(0.0, parked, boom_turned(past_hold))).stage is (
         Stage.PREPARATION
     )
+
+
+def test_angle_alignment_keeps_range_alignments_allowance(robot, scene):
+    """{W} reaching {T} with the spheres where range alignment's path correction put them
+    (past the hysteresis, within it and the miss): angle alignment goes on, not back to
+    preparation (seen in training: entered and left in the same tick)."""
+    tol = Tolerances()
+    parked = _tee(scene.mid + 0.01, -0.01, math.radians(0.5))
+    off = scene.target.copy()
+    off[1] += math.radians(0.4)
+    machine = StageMachine(robot, tol)
+    machine.update(scene.snapshot(0.0, parked, STOWED))
+    g = machine.update(scene.snapshot(1.0, parked, off))
+    assert g.stage is Stage.RANGE_ALIGNMENT
+    miss_m = g.measures.joint4_path_miss_m
+    hold_m = tol.sphere_m * tol.hysteresis
+
+    def spheres_m(joints) -> float:
+        return max(measure(robot, scene.snapshot(0.0, parked, joints)).sphere_errors_m)
+
+    # the boom turned on until the spheres are past the hysteresis (not past it and the miss)
+    corrected = off.copy()
+    while spheres_m(corrected) <= hold_m + 0.3 * miss_m:
+        corrected[1] += math.radians(0.01)
+    assert spheres_m(corrected) < hold_m + miss_m
+    assert machine.update(scene.snapshot(2.0, parked, corrected)).stage is Stage.RANGE_ALIGNMENT
+    # joint 4 turned by the reserve, and {T} where {W} then is: range alignment's goal met
+    docked = corrected.copy()
+    docked[3] += robot.hitch.reserve_angle_rad
+    at_hitch = parked.copy()
+    at_hitch[:3, 3] = forward_kinematics(robot.arm, docked)[5][:3, 3]
+    g = machine.update(scene.snapshot(3.0, at_hitch, docked))
+    assert g.stage is Stage.ANGLE_ALIGNMENT, g
+    assert machine.update(scene.snapshot(3.1, at_hitch, docked)).stage is Stage.ANGLE_ALIGNMENT

@@ -9,21 +9,27 @@ them.
 Asserted of the guided attempts: the trainee reads the moves, works the levers and completes the
 change within GUIDED_TRIES attempts: every stage gone through and timed, the lock pin in (the
 machine's truth), no collision, no drop. On the host it was first tuned on it completed on the
-first attempt in 12 of 12 runs (23-32 s). On a host ~2.4x slower (2026-12-22) it did not complete
-at all until this session's fixes (the camera's numbers 0.35 s late at the median, the page's a
-second or more: the base driven past its place, the arm swinging about its targets); since, 3 of
-3 runs passed on the first attempt (45-61 s), and 2 of 3 with all but the pin and stage-wait
-fixes below (one on its second attempt). The fixes: the trainee steps,
-stops and looks near its targets (the base, the arm in preparation, the fore arm in angle
-alignment) as a person does with a late picture; it opens a refused pin; range alignment's path
-correction no longer leads back to preparation; an attempt whose change begins at once still
-times out; a lever change crossing the console's echo is sent back; and this test waits between
-two controls on the page's clock, keeps the software GPU process at nice 5 and draws the 3D view
-at 2.5 frames/s. Earlier fixes: the quick-hitch's reference tags high enough to stay above the
-floor where the hitch is lowest; the tracker leaving a track that began on a mirror pose; the
-arm's move in preparation being what puts joint 4 on its sphere; preparation holding its plan
-while the tool tilt turns the hitch's tags edge-on; angle alignment's numbers going on from the
-joints once the docked hitch hides the attachment's tag.
+first attempt in 12 of 12 runs (23-32 s). On a host ~2.4x slower (2026-12-22: the camera's
+numbers 0.35 s late at the median, a call to the page up to a second) it first did not
+complete at all; the first session's fixes made it pass 3 of 3 runs here but time out in CI,
+where the trainee's page read in the middle of a step took seconds (a 1.5 s step of the tracks
+stopped after 3.4 s: the base 150 mm past its place). Since the second session's fixes it
+completed on the first attempt in every run here (see the README's Training section for the
+count and the times). The fixes, in the trainee: it steps, stops and looks as a person does
+with a late picture (the base near its place; all of preparation, every joint in one step
+held the same time, the boom before the arm; range alignment's path correction; angle
+alignment, a careful first step until a step has shown how fast the angle closes); it opens a
+refused pin. In this test: it sleeps through a step instead of reading the page, the levers
+that change together go to the page in one call, the page waits between two controls on its
+own clock, the software GPU process runs at nice 5 and the 3D view draws at 2.5 frames/s. In
+the console: range alignment's path correction no longer leads back to preparation, nor does
+angle alignment's start; preparation's moves never all read on target while a sphere is off;
+an attempt whose change begins at once still times out; a lever change crossing the console's
+echo is sent back. Earlier fixes: the quick-hitch's reference tags high enough to stay above
+the floor where the hitch is lowest; the tracker leaving a track that began on a mirror pose;
+the arm's move in preparation being what puts joint 4 on its sphere; preparation holding its
+plan while the tool tilt turns the hitch's tags edge-on; angle alignment's numbers going on
+from the joints once the docked hitch hides the attachment's tag.
 
 Screenshots: each stage of the guided attempt, its end when it completed, and the unguided page."""
 

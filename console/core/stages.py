@@ -241,6 +241,10 @@ def goal_met(
     return True
 
 
+# the stages in which the spheres are allowed range alignment's path correction (StageMachine)
+PATH_FIXED = (Stage.RANGE_ALIGNMENT, Stage.ANGLE_ALIGNMENT)
+
+
 @dataclass
 class StageMachine:
     robot: RobotModel
@@ -254,6 +258,8 @@ class StageMachine:
     # to preparation, which asks for it to be undone: seen, a 74 mm miss, 2 degrees of boom,
     # and the stages went back and forth for the rest of the attempt). The miss at the start,
     # not the largest since: a turn the wrong way grows the miss and must not widen the rule.
+    # Angle alignment keeps it (else, seen in training: angle alignment entered and left for
+    # preparation in the same tick, the spheres where range alignment's correction put them).
     _path_fix_m: float | None = None
 
     def update(self, s: StageInputs) -> Guidance:
@@ -272,9 +278,7 @@ class StageMachine:
                     # a sphere worked out from the lifted attachment says nothing about the
                     # parking or the preparation (the plan is the one made for it at rest)
                     continue
-                allowance = (
-                    (self._path_fix_m or 0.0) if self.stage is Stage.RANGE_ALIGNMENT else 0.0
-                )
+                allowance = (self._path_fix_m or 0.0) if self.stage in PATH_FIXED else 0.0
                 if not goal_met(earlier, m, self.tolerances, self.tolerances.hysteresis, allowance):
                     self._enter(earlier, s.time_s)
                     break
@@ -321,4 +325,7 @@ class StageMachine:
         if self.stage is not Stage.DONE:
             self._spent[self.stage] += now_s - self._entered_s
         self.stage, self._entered_s = stage, now_s
-        self._path_fix_m = None
+        if stage is not Stage.ANGLE_ALIGNMENT:
+            # angle alignment goes on from where range alignment's path correction left the
+            # spheres (a fresh miss there is {W} on {T}: none)
+            self._path_fix_m = None
