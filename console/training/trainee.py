@@ -23,6 +23,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from console.core.model import ControlWords
+from console.training.levers import drive_and_steer, tracks_for
 from console.training.machine import Function
 
 ON_TARGET_MARK = "on target"
@@ -84,6 +85,7 @@ class TraineeStyle:
     settle_m: float = 0.004  # two looks this close (and settle_rad) and the numbers stand still
     settle_rad: float = math.radians(0.3)
     settle_after_s: float = 0.6  # a look counts from this long after the stop (the camera's lag)
+    look_apart_s: float = 1.0  # and this long after the last look (the page's redraw, loaded)
     # the arm in preparation steps too while every joint is within this of its target (a
     # move beyond is the camera's measure jumping: moved at once, proportionally), and so do
     # range alignment's slew, boom or arm corrections; two looks at the joints' moves this
@@ -153,6 +155,20 @@ def _joint_lever(move: ReadMove, style: TraineeStyle) -> float:
     if move.on_target or abs(move.signed) <= style.fine_rad:
         return 0.0
     return _proportional(move.signed, style.full_at_rad, style.least)
+
+
+def _notched_tracks(levers: dict[Function, float], notch: float) -> dict[Function, float]:
+    """``levers`` with the tracks' as the page's drive and steer in its notches (the nearest,
+    at least one where the lever is not stop): what the remote can be set to."""
+    drive, steer = drive_and_steer(levers[Function.TRACK_LEFT], levers[Function.TRACK_RIGHT])
+
+    def notched(value: float) -> float:
+        if not value:
+            return 0.0
+        return math.copysign(max(1, round(abs(value) / notch)) * notch, value)
+
+    left, right = tracks_for(notched(drive), notched(steer))
+    return levers | {Function.TRACK_LEFT: left, Function.TRACK_RIGHT: right}
 
 
 def _track_levers(forward: float, turn: float) -> dict[Function, float]:
@@ -277,7 +293,7 @@ class ScriptedTrainee:
         self._stage = ""  # the stage of the last call
         # angle alignment's last degrees in steps too: the fore arm's (lever, until s), the looks
         self._turn_step: tuple[float, float] | None = None
-        self._turn_looks: list[float] | None = None
+        self._turn_looks: list[tuple[float, float]] | None = None  # (at s, signed rad)
         self._turn_stopped_s = 0.0
         # the angle left's closing rate per unit of fore-arm lever (rad/s) as the last step
         # showed it, and (angle left, lever, held s) of the step under way or just ended
@@ -400,6 +416,17 @@ class ScriptedTrainee:
             return trainee_levers((), self.style)
         return self._blind_levers(now_s)
 
+    def _may_look(self, looks: list, stopped_s: float, now_s: float) -> bool:
+        """Does a look at ``now_s`` count: ``settle_after_s`` after the stop at ``stopped_s``, and
+        ``look_apart_s`` after the last look in ``looks`` (each (at s, ...))? Two reads of a
+        page that has not drawn in between agree whatever the machine does (seen: a page
+        drawing a frame in 0.4 s or more, two reads alike while the base drove on at 0.1 m/s,
+        and the next step taken from where it had been: 250 mm past the parking place)."""
+        style = self.style
+        if now_s - stopped_s < style.settle_after_s:
+            return False
+        return not looks or now_s - looks[-1][0] >= style.look_apart_s
+
     def _stepped_base(self, moves: Sequence[ReadMove], now_s: float):
         """Near the parking place, the tracks' levers in steps: one held for ``step_share`` of
         what is left at the machine's speed for that lever, let go (``due_s`` says when), then
@@ -428,13 +455,16 @@ class ScriptedTrainee:
                 Function.TRACK_RIGHT
             ):
                 return stop
-        if now_s - self._stopped_s >= style.settle_after_s:
+        if self._may_look(self._looks, self._stopped_s, now_s):
             self._looks.append((now_s, forward, sideways, yaw))
         if len(self._looks) < 2 or not _agree(self._looks[-2], self._looks[-1], style):
             return stop
         levers = base_levers(forward, sideways, yaw, style)
         if not any(levers.values()):
             return levers  # there
+        # in the remote's notches, its step held for that lever (the page's drive at 15 % for
+        # a 13.8 % the trainee had timed drove 9 % further)
+        levers = _notched_tracks(levers, style.lever_notch)
         self._step = (levers, now_s + self._step_time(levers, forward, sideways, yaw))
         self.due_s = self._step[1]
         return levers
@@ -476,7 +506,7 @@ class ScriptedTrainee:
             self._joint_looks, self._joints_stopped_s = [], now_s  # close: stop and look
             if any(self._last_levers.get(JOINT_LEVERS[axis]) for axis in axes):
                 return stop
-        if now_s - self._joints_stopped_s >= style.settle_after_s:
+        if self._may_look(self._joint_looks, self._joints_stopped_s, now_s):
             self._joint_looks.append((now_s, {a: m.signed for a, m in joints.items()}))
         looks = self._joint_looks
         if len(looks) < 2 or not _joints_agree(looks[-2][1], looks[-1][1], style):
@@ -540,10 +570,10 @@ class ScriptedTrainee:
             self._turn_looks, self._turn_stopped_s = [], now_s
             if self._last_levers.get(Function.FORE_ARM):
                 return stop
-        if now_s - self._turn_stopped_s >= style.settle_after_s:
-            self._turn_looks.append(turn.signed)
+        if self._may_look(self._turn_looks, self._turn_stopped_s, now_s):
+            self._turn_looks.append((now_s, turn.signed))
         looks = self._turn_looks
-        if len(looks) < 2 or abs(looks[-1] - looks[-2]) > style.settle_joint_rad:
+        if len(looks) < 2 or abs(looks[-1][1] - looks[-2][1]) > style.settle_joint_rad:
             return stop
         if self._turn_from is not None:  # what the last step did: the angle's closing rate
             before, lever_before, held_s = self._turn_from
