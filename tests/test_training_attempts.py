@@ -34,10 +34,6 @@ from console.training.trainee import (
 )
 from console.training.trainer import LOCK_GRACE_S, AttemptSettings, Trainer
 
-# the stepping tests look 0.7 s apart: the style's look_apart_s (1 s, a loaded page's redraw) is
-# tested on its own (test_two_looks_too_close_together_do_not_make_a_step)
-QUICK_LOOKS = replace(TraineeStyle(), look_apart_s=0.6)
-
 PAGE_TEXT = """Drive the robot into the white wireframe
 boom up 4.1° ● near
 ◀ down
@@ -113,9 +109,7 @@ def test_near_the_parking_place_the_trainee_steps_stops_and_looks():
     numbers come late: a lever held until they say "there" drives past), lets go when due,
     and steps again only once two looks after the stop agree."""
     speeds = dict.fromkeys(Function, math.radians(20.0))
-    trainee = ScriptedTrainee(
-        speeds, lock_travel_s=1.0, style=QUICK_LOOKS, track_speed_m_s=0.7, track_gauge_m=0.95
-    )
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, track_speed_m_s=0.7, track_gauge_m=0.95)
     style = trainee.style
 
     def base(forward_m: float, yaw_rad: float = 0.0):
@@ -152,9 +146,7 @@ def test_near_the_parking_place_the_trainee_steps_stops_and_looks():
     )
 
     # parked but turned: a turn in place, for step_share of the heading at the spin's rate
-    turner = ScriptedTrainee(
-        speeds, lock_travel_s=1.0, style=QUICK_LOOKS, track_speed_m_s=0.7, track_gauge_m=0.95
-    )
+    turner = ScriptedTrainee(speeds, lock_travel_s=1.0, track_speed_m_s=0.7, track_gauge_m=0.95)
     yaw = math.radians(3.0)
     for t in (0.0, 0.7, 1.4):
         turn = turner.levers("initialization", base(0.01, yaw), t)
@@ -170,7 +162,7 @@ def test_near_the_parking_place_the_trainee_steps_stops_and_looks():
     assert turner.due_s is None
 
     # far off it drives on as trainee_levers says, without steps
-    far = ScriptedTrainee(speeds, lock_travel_s=1.0, style=QUICK_LOOKS)
+    far = ScriptedTrainee(speeds, lock_travel_s=1.0)
     driving = far.levers("initialization", base(2.0), 0.0)
     assert driving == trainee_levers(base(2.0), style, most=style.arm_most)
     assert tracks(driving)[0] > 0.0 and far.due_s is None
@@ -178,7 +170,7 @@ def test_near_the_parking_place_the_trainee_steps_stops_and_looks():
 
 def test_without_numbers_in_angle_alignment_the_trainee_finishes_the_turn_then_locks():
     speeds = dict.fromkeys(Function, math.radians(25.0))
-    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, style=QUICK_LOOKS, feather=0.2)
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, feather=0.2)
     turn = ReadMove("theta4", math.radians(2.0), False)  # slow zone: half the feather, 2.5 deg/s
     # in steps: two looks, then the fore arm for first_turn_share of the 2 degrees (how fast a
     # step closes the angle is not known yet)
@@ -206,7 +198,7 @@ def test_in_angle_alignment_the_trainee_learns_how_fast_a_step_closes_the_angle(
     than the fore arm's speed says. The first step is a careful share of the angle; the next
     holds the lever for step_share of what is left at the rate the first closed it."""
     speeds = dict.fromkeys(Function, math.radians(25.0))
-    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, style=QUICK_LOOKS, feather=0.2)
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, feather=0.2)
     style = trainee.style
 
     def read(deg: float) -> list[ReadMove]:
@@ -484,7 +476,7 @@ def test_in_preparation_the_trainee_steps_the_arm_and_looks():
     together, and the next step only once two looks after the stop agree; the arm's move waits
     for the boom's (joint 4 hangs on joint 3)."""
     speeds = dict.fromkeys(Function, math.radians(20.0))
-    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, style=QUICK_LOOKS)
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0)
     style = trainee.style
 
     def read(boom_deg: float, tool_deg: float, arm_deg: float = 3.0) -> list[ReadMove]:
@@ -514,13 +506,11 @@ def test_in_preparation_the_trainee_steps_the_arm_and_looks():
     assert arm_step[Function.ARM] == pytest.approx(style.arm_most)
     assert arm_step[Function.BOOM] == 0.0 and arm_step[Function.TOOL] == 0.0
     # moves beyond step_within_rad (the camera's measure jumped, say) are moved at once
-    far = ScriptedTrainee(speeds, lock_travel_s=1.0, style=QUICK_LOOKS)
+    far = ScriptedTrainee(speeds, lock_travel_s=1.0)
     beyond = math.degrees(style.step_within_rad) + 5.0
     assert far.levers("preparation", read(-beyond, 4.0), 0.0)[Function.BOOM] < 0.0
     # a step is held for at most step_most_s, then it looks
-    slow = ScriptedTrainee(
-        dict.fromkeys(Function, math.radians(2.0)), lock_travel_s=1.0, style=QUICK_LOOKS
-    )
+    slow = ScriptedTrainee(dict.fromkeys(Function, math.radians(2.0)), lock_travel_s=1.0)
     for t in (0.0, 0.7, 1.4):
         slow.levers("preparation", read(-40.0, 0.0), t)
     assert slow.due_s == pytest.approx(1.4 + style.step_most_s)
@@ -561,7 +551,7 @@ def test_in_range_alignment_the_trainee_steps_the_path_fix_and_turns_the_fore_ar
     target, the boom would go past by its speed times the page's lag, off preparation's
     spheres and back into that stage."""
     speeds = dict.fromkeys(Function, math.radians(20.0))
-    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0, style=QUICK_LOOKS)
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0)
     style = trainee.style
 
     def read(boom_deg: float) -> list[ReadMove]:
@@ -598,3 +588,18 @@ def test_two_looks_too_close_together_do_not_make_a_step():
     for t in (0.0, first, close):
         assert not any(trainee.levers("preparation", boom, t).values())
     assert trainee.levers("preparation", boom, first + style.look_apart_s)[Function.BOOM] < 0.0
+
+
+def test_the_tracks_step_in_the_remotes_notches_without_a_stray_steer():
+    """Near its place the base's step is timed for the lever the remote can be set to: a drive
+    of 13 % goes at 15 %, and the drive's slight steer toward a place 2 mm aside rounds to
+    none (one notch of steer, 5 %, turned the base 8 degrees)."""
+    speeds = dict.fromkeys(Function, math.radians(20.0))
+    trainee = ScriptedTrainee(speeds, lock_travel_s=1.0)
+    ahead = [ReadMove("forward", 0.2, False), ReadMove("sideways", -0.002, False)]
+    for t in (0.0, 0.7):
+        trainee.levers("initialization", ahead, t)
+    step = trainee.levers("initialization", ahead, 1.4)
+    assert step[Function.TRACK_LEFT] == step[Function.TRACK_RIGHT] == pytest.approx(0.15)
+    hold_s = trainee.style.step_share * math.hypot(0.2, 0.002) / (0.15 * 0.7)
+    assert trainee.due_s == pytest.approx(1.4 + hold_s)

@@ -85,7 +85,7 @@ class TraineeStyle:
     settle_m: float = 0.004  # two looks this close (and settle_rad) and the numbers stand still
     settle_rad: float = math.radians(0.3)
     settle_after_s: float = 0.6  # a look counts from this long after the stop (the camera's lag)
-    look_apart_s: float = 1.0  # and this long after the last look (the page's redraw, loaded)
+    look_apart_s: float = 0.5  # and this long after the last look (the page redraws, loaded)
     # the arm in preparation steps too while every joint is within this of its target (a
     # move beyond is the camera's measure jumping: moved at once, proportionally), and so do
     # range alignment's slew, boom or arm corrections; two looks at the joints' moves this
@@ -158,16 +158,14 @@ def _joint_lever(move: ReadMove, style: TraineeStyle) -> float:
 
 
 def _notched_tracks(levers: dict[Function, float], notch: float) -> dict[Function, float]:
-    """``levers`` with the tracks' as the page's drive and steer in its notches (the nearest,
-    at least one where the lever is not stop): what the remote can be set to."""
+    """``levers`` with the tracks' as the page's drive and steer in its notches (the nearest;
+    where both round to stop, the larger one notch): what the remote can be set to."""
     drive, steer = drive_and_steer(levers[Function.TRACK_LEFT], levers[Function.TRACK_RIGHT])
-
-    def notched(value: float) -> float:
-        if not value:
-            return 0.0
-        return math.copysign(max(1, round(abs(value) / notch)) * notch, value)
-
-    left, right = tracks_for(notched(drive), notched(steer))
+    notched = [round(v / notch) * notch for v in (drive, steer)]
+    if not any(notched) and (drive or steer):
+        larger = 0 if abs(drive) >= abs(steer) else 1
+        notched[larger] = math.copysign(notch, (drive, steer)[larger])
+    left, right = tracks_for(*notched)
     return levers | {Function.TRACK_LEFT: left, Function.TRACK_RIGHT: right}
 
 
