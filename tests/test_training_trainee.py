@@ -379,6 +379,9 @@ def test_a_scripted_trainee_docks_with_guidance_and_not_without(tmp_path):
             assert all(completed["stage_times_s"][stage] > 0.0 for stage in stages), completed
             assert completed["collisions"] == 0 and completed["drops"] == 0, completed
             assert set(stages) <= seen, seen
+            # the page says so too, once it has caught up with the lock switch (the report is
+            # written as the pin goes in; this host's page shows it a moment later)
+            assert wait_for(lambda: "docked and locked" in page.inner_text("body"), 10.0)
             shots["done"] = _shot(page)
             assert sum(1 for axes in readings if axes) >= 5  # the moves were there to read
             moved = {f for f, v in remote.history if v}
