@@ -431,6 +431,86 @@ def test_a_bundle_of_tags_is_one_pose(camera, hammer):
     assert alone and all(bundle_mm <= own_mm for bundle_mm, own_mm in alone)
 
 
+def test_a_corner_left_at_the_detectors_pixel_is_marked_unrefined():
+    """corners_of says whether every corner came from fitted edges: a square whose bottom edge
+    has no contrast (a dark ground under it) keeps the detector's pixels at two corners."""
+    from console.camera.detect import corners_of
+
+    light, true_corners = dark_square((160.3, 120.6), math.radians(3.0), 0.8)
+    found = np.round(true_corners + 0.4)
+    image = sensor(light, 0.5, 1)
+    corners, _, refined = corners_of(image, 0, found, TagDetector())
+    assert refined and np.abs(corners - true_corners).max() < 0.1
+    below = light.copy()
+    below[int(true_corners[:, 1].max()) - 2 :, :] = 40.0  # the ground as dark as the square
+    corners, _, refined = corners_of(sensor(below, 0.5, 1), 0, found, TagDetector())
+    assert not refined
+
+
+def _seen_tag(camera, plate, T_camera_plate, corners_px, refined=True):
+    """A TagObservation of ``plate`` with these corners, posed as detect_tags poses it."""
+    from console.camera.detect import TagObservation, tag_pose
+
+    pose, error, ambiguity, mirror = tag_pose(corners_px, plate.size_m, camera)
+    to_tag = pose[:3, 3] / np.linalg.norm(pose[:3, 3])
+    view = float(np.arccos(np.clip(-(pose[:3, 2] @ to_tag), -1.0, 1.0)))
+    apart = float("nan") if mirror is None else rotation_between_rad(pose, mirror)
+    return TagObservation(
+        plate.tag_id, corners_px, pose, error, ambiguity, view, mirror, apart, refined=refined
+    )
+
+
+def test_two_tags_that_disagree_leave_the_more_trustworthy_alone(camera, hammer):
+    """Two tags of one part whose corners disagree share the misfit by their weights, not by
+    which is wrong. Seen in training: the quick-hitch's better-resolved wedge tag had two corners
+    its edges could not refine (the detector's whole pixels), said {R} 10 cm deeper than the
+    other tag, and the fit, following it, left the right one out. The tag with every corner
+    refined stands alone; with both refined, the less ambiguous."""
+    from console.camera.bundles import part_pose
+    from console.core.compensation import frame_in_link
+
+    bundle = _bundle_hammer(hammer)
+    main = bundle.tag
+    # the other tag twice the size: twice the pixels, four times the weight in the joint fit
+    big = dataclasses.replace(bundle.extra_tags[0], size_m=0.30)
+    plates = {main.tag_id: main, big.tag_id: big}
+    settings = load_tracking()
+    T_camera_main = facing(2.5, 20.0, 35.0)
+    T_camera_part = T_camera_main @ np.linalg.inv(frame_in_link(main.frame))
+
+    def corners(plate):
+        T = T_camera_part @ frame_in_link(plate.frame)
+        projected, _ = cv2.projectPoints(
+            tag_corners_m(plate.size_m), cv2.Rodrigues(T[:3, :3])[0], T[:3, 3],
+            camera.matrix, camera.distortion,
+        )
+        return T, projected.reshape(4, 2)
+
+    T_camera_big, big_px = corners(big)
+    _, main_px = corners(main)
+    # the detector's whole pixels, a few pixels wide of the print (4 %): a tag that agrees with
+    # itself (a small misfit of its own) and says the part nearer than it is
+    centre = big_px.mean(axis=0)
+    coarse = np.round(centre + 1.04 * (big_px - centre))
+    good = _seen_tag(camera, main, T_camera_main, main_px)
+    bad = _seen_tag(camera, big, T_camera_big, coarse, refined=False)
+    bad_as_main_mm = 1e3 * np.linalg.norm(
+        (bad.T_camera_tag @ np.linalg.inv(frame_in_link(big.frame)) @ frame_in_link(main.frame))[
+            :3, 3
+        ]
+        - T_camera_main[:3, 3]
+    )
+    assert bad_as_main_mm > 20.0  # the coarse tag alone is off: the test has something to catch
+    for order in ([good, bad], [bad, good]):
+        pose, used = part_pose(order, plates, main, camera, settings.max_view_angle_rad)
+        assert used == (main.tag_id,), used
+        assert np.linalg.norm(pose.T_camera_tag[:3, 3] - T_camera_main[:3, 3]) < 1e-3
+    # both refined: the less ambiguous one stands alone when they disagree
+    bad_refined = dataclasses.replace(bad, refined=True, ambiguity=max(good.ambiguity, 0.5) + 0.1)
+    pose, used = part_pose([bad_refined, good], plates, main, camera, settings.max_view_angle_rad)
+    assert used == (main.tag_id,), used
+
+
 def test_the_quick_hitch_bundle_stands_in_for_a_hidden_reference_tag(camera, robot, hammer):
     """A second tag on the quick-hitch (robot.toml [[reference_extra_tags]]): with {R}'s own tag
     hidden, the other gives {R}, and {T} in {W} (eq. 3) is as good as with {R}'s. The test's own

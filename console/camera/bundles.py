@@ -117,7 +117,8 @@ def part_pose(
     ]
     if not usable:
         return None
-    usable.sort(key=lambda o: (o.ambiguity, o.view_angle_rad))
+    # the most trustworthy first: every corner refined, then the least ambiguous, then face-on
+    usable.sort(key=lambda o: (not o.refined, o.ambiguity, o.view_angle_rad))
     in_main = {o.tag_id: _in_main(main, plates[o.tag_id]) for o in usable}
     single = (_as_main(usable[0], in_main[usable[0].tag_id], main), (usable[0].tag_id,))
     if len(usable) == 1:
@@ -130,8 +131,14 @@ def part_pose(
         worst = int(np.argmax(per_tag_rms))
         if per_tag_rms[worst] <= MAX_TAG_RMS_PX:
             break
-        # a tag whose corners disagree with the others' (seen edge-on, or not where the config
-        # says) is left out, and the rest fitted again
+        if len(usable) == 2:
+            # two tags that disagree share the misfit by their weights, not by which is wrong
+            # (seen in training: the better-resolved tag, with two corners the edges could not
+            # refine, 10 cm deeper than the other; the fit followed it and the other, the
+            # right one, had the larger misfit): the more trustworthy one stands alone
+            return single
+        # of three or more, the tag whose corners disagree with the others' (seen edge-on, or
+        # not where the config says) is left out, and the rest fitted again
         usable = usable[:worst] + usable[worst + 1 :]
     if len(usable) == 1:
         return _as_main(usable[0], in_main[usable[0].tag_id], main), (usable[0].tag_id,)

@@ -47,6 +47,10 @@ class TagObservation:
     # ratio of their errors says
     mirror_apart_rad: float = float("nan")
     blur_px: float = float("nan")  # the blur the print's fit found (nan: not fitted)
+    # every corner from fitted edges or the print's fit; False: an edge did not fit (its
+    # corners are the detector's whole pixels, a pixel off, which at a grazing 60 degrees is
+    # centimetres of depth), so the tag speaks last in a bundle (bundles.part_pose)
+    refined: bool = True
 
 
 # Edge refinement (see refine_corners): samples per edge; the profile across an
@@ -410,16 +414,18 @@ def corners_of(
     detector: TagDetector,
     lens: CameraIntrinsics | None = None,
 ):
-    """(corners, the blur px the print's fit found or nan): the edges' lines, and for a small
-    tag the fit of its whole print from them."""
+    """(corners, the blur px the print's fit found or nan, whether every corner was refined):
+    the edges' lines, and for a small tag the fit of its whole print from them."""
     corners = refine_corners(gray, found_px, lens)
     cell_px = float(np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1).min()) / 8.0
     straight = not _distorts(lens) or _bend_px(corners, lens) <= _FIT_MAX_BEND_PX
     if cell_px < FIT_BELOW_CELL_PX and straight:
         fit = fit_pattern(gray, corners, detector.model(tag_id))
         if fit is not None:
-            return fit.corners_px, fit.blur_px
-    return corners, float("nan")
+            return fit.corners_px, fit.blur_px, True
+    # refine_corners leaves a corner at the detector's value where one of its edges did not fit
+    kept = bool(np.any(np.all(corners == np.asarray(found_px, dtype=np.float64), axis=1)))
+    return corners, float("nan"), not kept
 
 
 def detect_tags(
@@ -440,11 +446,14 @@ def detect_tags(
                 TagObservation(tag_id, points, None, float("nan"), float("nan"), float("nan"))
             )
             continue
-        points, blur = corners_of(gray, tag_id, found_px, detector, camera)
+        points, blur, refined = corners_of(gray, tag_id, found_px, detector, camera)
         solved = tag_pose(points, size, camera)
         if solved is None:
             observations.append(
-                TagObservation(tag_id, points, None, float("nan"), 1.0, float("nan"), blur_px=blur)
+                TagObservation(
+                    tag_id, points, None, float("nan"), 1.0, float("nan"), None, float("nan"),
+                    blur, refined,
+                )
             )
             continue
         pose, error, ambiguity, mirror = solved
@@ -452,6 +461,8 @@ def detect_tags(
         view = float(np.arccos(np.clip(-(pose[:3, 2] @ to_tag), -1.0, 1.0)))
         apart = float("nan") if mirror is None else rotation_between_rad(pose, mirror)
         observations.append(
-            TagObservation(tag_id, points, pose, error, ambiguity, view, mirror, apart, blur)
+            TagObservation(
+                tag_id, points, pose, error, ambiguity, view, mirror, apart, blur, refined
+            )
         )
     return observations
