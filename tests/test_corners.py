@@ -481,8 +481,11 @@ def test_two_tags_that_disagree_leave_the_more_trustworthy_alone(camera, hammer)
     def corners(plate):
         T = T_camera_part @ frame_in_link(plate.frame)
         projected, _ = cv2.projectPoints(
-            tag_corners_m(plate.size_m), cv2.Rodrigues(T[:3, :3])[0], T[:3, 3],
-            camera.matrix, camera.distortion,
+            tag_corners_m(plate.size_m),
+            cv2.Rodrigues(T[:3, :3])[0],
+            T[:3, 3],
+            camera.matrix,
+            camera.distortion,
         )
         return T, projected.reshape(4, 2)
 

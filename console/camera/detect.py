@@ -451,8 +451,16 @@ def detect_tags(
         if solved is None:
             observations.append(
                 TagObservation(
-                    tag_id, points, None, float("nan"), 1.0, float("nan"), None, float("nan"),
-                    blur, refined,
+                    tag_id,
+                    points,
+                    None,
+                    float("nan"),
+                    1.0,
+                    float("nan"),
+                    None,
+                    float("nan"),
+                    blur,
+                    refined,
                 )
             )
             continue
