@@ -832,8 +832,8 @@ def _run_decode(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     parser = FrameParser()
 
-    def emit(data: bytes) -> int:
-        frames = parser.feed(data)
+    def emit(data: bytes, arrival_s: float | None = None) -> int:
+        frames = parser.feed(data, arrival_s)
         for frame in frames:
             state = estimator.estimate(frame)
             print(
@@ -870,7 +870,7 @@ def _run_decode(args: argparse.Namespace) -> int:
                     except OSError as exc:
                         print(f"demolition-console: link lost: {exc}", file=sys.stderr)
                         break
-                    decoded += emit(data)
+                    decoded += emit(data, time.monotonic())
     except KeyboardInterrupt:
         pass
     print(

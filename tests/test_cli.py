@@ -120,6 +120,13 @@ def test_infinite_distance_error_is_null_in_json():
         ["decode", "loop://", "--baud", "0"],
         ["serve", "--serial", "loop://", "--camera", "0", "--baud", "12"],
         ["record", "--serial", "loop://", "--camera", "0", "--out", "x.mcap", "--baud", "-9600"],
+        # a path that is there but cannot be a serial port: refused at once, not retried for
+        # ever (a device not there yet is retried: test_reader)
+        ["serve", "--serial", "/etc/passwd", "--camera", "none"],
+        ["serve", "--serial", "/dev/null", "--camera", "none"],
+        ["serve", "--serial", "/tmp", "--camera", "none"],
+        ["record", "--serial", "/dev/null", "--camera", "none", "--out", "x.mcap"],
+        ["decode", "/dev/null"],
         ["demo", "--seconds", "0"],
         # an attempt's limit the page's Training folder cannot show (its box is 10-3600 s)
         ["train", "--time-limit", "8"],

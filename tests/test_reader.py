@@ -460,3 +460,75 @@ def test_a_url_whose_protocol_sends_bytes_is_refused(estimator, url, said):
         SerialReader(url, estimator)
     done = _cli("decode", url)
     assert done.returncode == 2 and said in done.stderr and done.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize("kind", ["pty", "socket"])
+def test_each_read_ends_at_a_frame_where_the_stream_gives_one(estimator, kind):
+    """One read is one recorded message: a pty gave the first byte of each frame alone (reads
+    of 1, 47, 1, 47 ... bytes) and a serial server's 8-byte segments gave six messages a frame.
+    A read that ends inside a frame waits for the rest; one that ends with a frame's delimiter
+    is given at once (nothing waits on the next frame, 10 ms later)."""
+    import os
+    import socket
+
+    from console.sensors.reader import DELIMITER, open_port, read_chunk
+    from console.sensors.wire import encode_frame
+
+    frames = [encode_frame(f) for f in frames_for(estimator, _trajectory(0.3))]
+    if kind == "pty":
+        master, slave = os.openpty()
+        url = os.ttyname(slave)
+
+        def send(data: bytes) -> None:
+            os.write(master, data)
+
+        def close() -> None:
+            os.close(master)
+            os.close(slave)
+
+        pieces = 1  # the simulator writes each frame whole: the reader woke on its first byte
+    else:
+        server = socket.create_server(("127.0.0.1", 0))
+        url = f"socket://127.0.0.1:{server.getsockname()[1]}"
+        accepted = []
+        threading.Thread(target=lambda: accepted.append(server.accept()[0]), daemon=True).start()
+
+        def send(data: bytes) -> None:
+            accepted[0].sendall(data)
+
+        def close() -> None:
+            accepted[0].close()
+            server.close()
+
+        pieces = 6  # a serial server's 8-byte segments
+    port = open_port(url, 115200)
+    try:
+        if kind == "socket":
+            assert wait_for(lambda: accepted, 5.0)
+            time.sleep(0.2)  # pyserial's socket open discards what already waits
+
+        def play() -> None:
+            for frame in frames:
+                size = -(-len(frame) // pieces)
+                for k in range(0, len(frame), size):
+                    send(frame[k : k + size])
+                    time.sleep(0.0005)
+                time.sleep(0.01)
+
+        player = threading.Thread(target=play, daemon=True)
+        player.start()
+        reads, sent = [], sum(len(f) for f in frames)
+        deadline = time.monotonic() + 10.0
+        while sum(len(r) for r in reads) < sent and time.monotonic() < deadline:
+            data = read_chunk(port)
+            if data:
+                reads.append(data)
+        player.join(5)
+    finally:
+        port.close()
+        close()
+    assert b"".join(reads) == b"".join(frames)  # every byte, in order
+    sizes = [len(r) for r in reads]
+    # every read ends with a frame's delimiter: as many messages as frames at most
+    assert all(r.endswith(DELIMITER) for r in reads), sizes
+    assert len(reads) <= len(frames), sizes

@@ -326,3 +326,39 @@ def test_a_stream_started_afresh_takes_the_old_ones_tail_as_its_start():
     back = FrameParser(rebase_within=50)  # a loop: the new play starts earlier in time
     back.feed(b"".join(encode_frame(f) for f in new[-3:] + old_tail + new[:10]))
     assert back.counters.restarts == 0 and back.counters.dropped > 0  # 30.02 s -> 70.0 s counted
+
+
+def _arriving(frames, period_s=0.01):
+    """Frames fed one at a time as they arrive, ``period_s`` apart on the station's clock."""
+    parser = FrameParser()
+    out = []
+    for i, f in enumerate(frames):
+        out += parser.feed(encode_frame(f), arrival_s=100.0 + i * period_s)
+    return out, parser.counters
+
+
+@pytest.mark.parametrize("jump_s", [1e6, (2**64 - 1) / 1e6 - 1.0])
+def test_a_board_clock_jump_that_persists_is_a_restart_not_frames_dropped(jump_s):
+    """The board's clock jumps by a million seconds (or to the counter's top) and goes on from
+    there, the frames still arriving every 10 ms: no outage explains it (an outage passes on the
+    station's clock too), so it is a restart of the board's counts, not 10^8 frames dropped."""
+    steady = run(20)
+    jumped = [frame(seq=20 + i, t=jump_s + i / 100) for i in range(30)]
+    out, counters = _arriving(steady + jumped)
+    assert counters.dropped == 0 and counters.restarts == 1, counters
+    assert len(out) == 50
+
+
+def test_a_real_outage_longer_than_the_counters_turn_is_still_frames_dropped():
+    """The link down for 700 s (more than the 16-bit counter's 655 s at 100 Hz): the board's
+    time and the station's clock agree, and the frames in between were dropped."""
+    steady = run(20)
+    after = [frame(seq=(20 + 70_000 + i) & 0xFFFF, t=0.2 + 700.0 + i / 100) for i in range(10)]
+    parser = FrameParser()
+    out = []
+    for i, f in enumerate(steady):
+        out += parser.feed(encode_frame(f), arrival_s=100.0 + i / 100)
+    for i, f in enumerate(after):
+        out += parser.feed(encode_frame(f), arrival_s=100.2 + 700.0 + i / 100)
+    assert parser.counters.restarts == 0 and parser.counters.dropped == 70_000
+    assert len(out) == 30

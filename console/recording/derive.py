@@ -188,7 +188,7 @@ class OfflineConsole:
         if item.topic != schemas.SERIAL:
             return ticks
         try:
-            frames = self._parser.feed(encoding.serial_bytes(item.encoding, item.data))
+            frames = self._parser.feed(encoding.serial_bytes(item.encoding, item.data), now_s)
         except ValueError as exc:
             log.warning("serial message at %.3f s skipped: %s", now_s, exc)
             return ticks

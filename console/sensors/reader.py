@@ -16,17 +16,20 @@ from __future__ import annotations
 import bisect
 import collections
 import logging
+import os
 import select
+import stat
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from pathlib import Path
 
 import serial
 
 from console.core.sensing import JointEstimator, JointState
 from console.sensors.source import LinkHealth, LinkState, SensorReading
-from console.sensors.wire import FrameParser, LinkCounters
+from console.sensors.wire import DELIMITER, FrameParser, LinkCounters
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +39,9 @@ READ_TIMEOUT_S = 0.05
 # after restart_counts, the first break in the stream within this many frames is its new start
 REBASE_FRAMES = 50
 READ_BLOCK_BYTES = 65536  # at most per read: far more than a 100 Hz link delivers in a tick
+# how long a read that ends inside a frame waits for the rest of it (read_chunk): five frames'
+# transmission time at 115200 baud, well under the 0.5 s after which data is stale
+FRAME_GATHER_S = 0.02
 # arrivals kept for arrivals_after: well over the readings of one slow tick at 100 Hz
 PUBLISHED_KEPT = 64
 # the readings kept for reading_at: the camera's latency at most (a frame is worked out with the
@@ -51,6 +57,25 @@ class PortError(ValueError):
 READ_ONLY_SCHEMES = ("socket", "hwgrep", "loop")
 
 
+def _check_device_path(path: str) -> None:
+    """A path that is there but cannot be a serial port is a wrong argument, refused at once (a
+    device not there yet may be retried: the robot may be switched on later): a regular file or
+    a folder, or a character device that Linux files under another class than tty (/dev/null is
+    'mem'). A device Linux does not list (a pseudo-terminal) is let through."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return  # not there (yet): the reader retries and says so
+    if not stat.S_ISCHR(st.st_mode):
+        kind = "folder" if stat.S_ISDIR(st.st_mode) else "file, not a device"
+        raise PortError(f"not a serial port: {path!r} is a {kind}")
+    subsystem = Path(f"/sys/dev/char/{os.major(st.st_rdev)}:{os.minor(st.st_rdev)}/subsystem")
+    if subsystem.exists():
+        name = subsystem.resolve().name
+        if name != "tty":
+            raise PortError(f"not a serial port: {path!r} is a {name} device, not a tty")
+
+
 def check_url(url: str) -> None:
     """Raise :class:`PortError` with a clear message for a URL that can never work, or one
     whose protocol would send bytes towards the robot."""
@@ -61,6 +86,8 @@ def check_url(url: str) -> None:
             "server, sending bytes towards the robot, and this console sends nothing there; "
             "use the server's raw TCP port: socket://host:port"
         )
+    if scheme is None:
+        _check_device_path(url)
     if scheme is not None and scheme not in READ_ONLY_SCHEMES:
         opens = ", ".join(s + "://" for s in READ_ONLY_SCHEMES)
         raise PortError(
@@ -87,14 +114,47 @@ def open_port(url: str, baudrate: int) -> serial.SerialBase:
 
 
 def read_chunk(port: serial.SerialBase) -> bytes:
-    """What the port holds now, in one read (b"" after READ_TIMEOUT_S with nothing): a device
-    says how much waits; a socket (opened non-blocking) is waited for, then read up to
-    READ_BLOCK_BYTES. One byte per call would be one recorded message per byte."""
+    """What the port holds now, gathered to the end of the frame it is in where the stream
+    gives it within FRAME_GATHER_S (b"" after READ_TIMEOUT_S with nothing): a device says how
+    much waits; a socket (opened non-blocking) is waited for, then read up to READ_BLOCK_BYTES.
+
+    One read is one recorded message: a device's first byte of a frame arrives alone (a pty
+    gave reads of 1, 47, 1, 47 ... bytes) and a serial server may send a frame in pieces (8-byte
+    segments gave six messages a frame), so a read that ends inside a frame waits for the rest
+    of it, which a live link delivers within a frame's transmission time (4 ms at 115200 baud)
+    and which the frame's parsing waits for anyway. A read that ends with a frame's delimiter
+    is given at once: nothing waits on the next frame. A port that fails after part of a frame
+    still gives that part; the next read says the port is gone.
+    """
     if port.timeout == 0:
         ready, _, _ = select.select([port], [], [], READ_TIMEOUT_S)
+        if not ready:
+            return b""
         # select said readable: a read with nothing is the far end gone (pyserial raises)
-        return port.read(READ_BLOCK_BYTES) if ready else b""
-    return port.read(max(1, port.in_waiting))
+        data = port.read(READ_BLOCK_BYTES)
+        deadline = time.monotonic() + FRAME_GATHER_S
+        while not data.endswith(DELIMITER):
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([port], [], [], left)[0]:
+                break
+            try:
+                data += port.read(READ_BLOCK_BYTES)
+            except (serial.SerialException, OSError):
+                break
+        return data
+    data = port.read(max(1, port.in_waiting))
+    deadline = time.monotonic() + FRAME_GATHER_S
+    try:
+        while data and not data.endswith(DELIMITER) and time.monotonic() < deadline:
+            # pyserial's read waits for the next byte (at most the port's READ_TIMEOUT_S), then
+            # whatever has come behind it
+            more = port.read(max(1, port.in_waiting))
+            if not more:
+                break
+            data += more
+    except (serial.SerialException, OSError):
+        pass
+    return data
 
 
 class SerialReader:
@@ -312,7 +372,7 @@ class SerialReader:
                 # no sequence to continue, no counts, no buffer; the old stream's last bytes
                 # may still come before the new one: that one break is no drop or restart
                 self._parser = FrameParser(rebase_within=REBASE_FRAMES)
-            frames = self._parser.feed(data)
+            frames = self._parser.feed(data, now)
             latest = None
             states = []
             for frame in frames:

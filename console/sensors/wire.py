@@ -34,6 +34,10 @@ REPLAY_WINDOW_S = 2.0
 # A frame after which the next one continues within this (board time) vouches for
 # its own time: one that jumped and the next did not was a fault.
 FOLLOW_S = 1.0
+# A jump of the board's clock that the frames' arrival contradicts: the board time went on by
+# more than twice the time between the frames' arrivals plus this, which no outage explains (an
+# outage passes on the station's clock too): the board restarted, or its clock stepped.
+CLOCK_SLACK_S = 1.0
 
 # The integer fields count micro-units (um, urad, us).
 PER_UNIT = 1_000_000
@@ -141,6 +145,11 @@ class FrameParser:
     _period_s: float | None = None  # the board's frame period, learnt from consecutive frames
     # a frame whose board time jumped past what its sequence number says, until the next one
     _suspect: SensorFrame | None = None
+    _suspect_arrival_s: float | None = None
+    # when the chunk being parsed arrived and when the last frame taken in did (the station's
+    # clock, s; None where the caller does not say: a file of bytes)
+    _arrival_s: float | None = None
+    _last_arrival_s: float | None = None
     # the frames taken in over the last REPLAY_WINDOW_S of board time, by sequence number
     _recent: dict[int, SensorFrame] = field(default_factory=dict)
     _recent_order: deque[SensorFrame] = field(default_factory=deque)
@@ -148,7 +157,10 @@ class FrameParser:
     # uncounted: a stream that starts again (a replay's seek) may still deliver the old one's tail
     rebase_within: int = 0
 
-    def feed(self, data: bytes) -> list[SensorFrame]:
+    def feed(self, data: bytes, arrival_s: float | None = None) -> list[SensorFrame]:
+        """The frames completed by ``data``; ``arrival_s``: when it arrived (the station's
+        monotonic clock), which tells a jump of the board's clock from a long outage."""
+        self._arrival_s = arrival_s
         counters = self.counters
         counters.bytes += len(data)
         if self._skipping:  # inside an overlong run: throw bytes away up to its end, unbuffered
@@ -198,7 +210,15 @@ class FrameParser:
         suspect, self._suspect = self._suspect, None
         if suspect is None:
             return self._classify(frame)
-        if self._continues(frame, suspect):  # the jump was real: a long outage
+        if self._continues(frame, suspect):
+            if self._clock_jumped(suspect, self._suspect_arrival_s):
+                # the board's clock went on by far more than the station's while the frames
+                # came: a restart or a clock fault, not frames dropped (a million seconds of
+                # board time in 20 ms of arrivals counted 10^8 dropped)
+                self.counters.restarts += 1
+                self._rebase()
+                return [self._accept(suspect, 0), *self._take(frame)]
+            # the jump was real: a long outage
             return [self._accept(suspect, self._outage_gap(suspect)), *self._take(frame)]
         # one frame whose board time no outage explains, the next back on the old count: a fault
         # (CRC-valid, its time impossible), and its sequence number was seen, not dropped
@@ -241,7 +261,7 @@ class FrameParser:
             if missing - gap > tolerance:
                 # more time than numbers: an outage longer than the counter's turn, or one frame
                 # with a wrong time; the next frame says which
-                self._suspect = frame
+                self._suspect, self._suspect_arrival_s = frame, self._arrival_s
                 return []
         elif gap == 0:
             self._period_s = elapsed
@@ -258,6 +278,13 @@ class FrameParser:
         missing = (frame.board_time_s - self._last_time_s) / self._period_s - 1.0
         return gap + 0x10000 * max(0, round((missing - gap) / 0x10000))
 
+    def _clock_jumped(self, frame: SensorFrame, arrival_s: float | None) -> bool:
+        """``frame``'s board time is further from the last frame's than their arrivals allow."""
+        if arrival_s is None or self._last_arrival_s is None:
+            return False  # no station clock to compare with: the board's time is believed
+        board_s = frame.board_time_s - self._last_time_s
+        return board_s > 2.0 * max(0.0, arrival_s - self._last_arrival_s) + CLOCK_SLACK_S
+
     def _rebase(self) -> None:
         """A new run of the board's counts: no frame before it can come again as a replay."""
         self._recent.clear()
@@ -266,6 +293,7 @@ class FrameParser:
     def _accept(self, frame: SensorFrame, dropped: int) -> SensorFrame:
         counters = self.counters
         counters.dropped += dropped
+        self._last_arrival_s = self._arrival_s
         if self._last_sequence is not None and self._period_s is not None and dropped == 0:
             elapsed = frame.board_time_s - self._last_time_s
             if 0.0 < elapsed < 2.0 * self._period_s:  # consecutive: the period, tracked
