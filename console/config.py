@@ -50,6 +50,10 @@ ASSETS_ENV = "DEMOLITION_CONSOLE_ASSETS"
 # No quantity in the configs (metres, degrees, seconds, pixels, hertz) comes near a million
 # units: anything larger is a slip, and would overflow the maths that squares it.
 MAX_MAGNITUDE = 1e6
+# No length of a demolition robot, its attachments, camera or station comes near 100 m (keys in
+# metres end in _m): a longer one is a slip, and it sizes the placement map's search (l3_m =
+# 999999 passed the magnitude check and `region` ran for minutes).
+MAX_LENGTH_M = 100.0
 
 
 class ConfigError(ValueError):
@@ -171,6 +175,8 @@ class TomlTable:
             raise self.fail(key, f"must be finite, got {value!r}")
         if abs(value) > MAX_MAGNITUDE:  # its squares and products would overflow the maths
             raise self.fail(key, f"must be within ±{MAX_MAGNITUDE:g}, got {value!r}")
+        if key.endswith("_m") and abs(value) > MAX_LENGTH_M:
+            raise self.fail(key, f"a length within ±{MAX_LENGTH_M:g} m, got {value!r}")
         if positive and value <= 0:
             raise self.fail(key, f"must be > 0, got {value!r}")
         return float(value)

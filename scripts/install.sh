@@ -1,23 +1,28 @@
 #!/usr/bin/env bash
 # Installs the console into a project virtual environment (.venv, or $VENV): what running it
-# needs, nothing else. With --test (the README's test command), also what the tests need:
-# Debian's chromium (screenshot tests) and liburdfdom-tools (check_urdf) where missing, with
-# sudo where not root, and the test extras. Always: Mesa's EGL and OpenGL (the training
-# camera). Safe to run again: pip runs only when pyproject.toml changed since the last install
-# of that kind.
+# needs, nothing else. With --train (scripts/run.sh train), also Mesa's EGL and OpenGL from
+# Debian where missing, for the training's rendered camera (the demo's images are recorded: it
+# needs no apt package). With --test (the README's test command), also what the tests need:
+# Mesa, Debian's chromium (screenshot tests) and liburdfdom-tools (check_urdf) where missing,
+# and the test extras. apt runs with sudo where not root. Safe to run again: pip runs only when
+# pyproject.toml changed since the last install of that kind.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 test_tools=false
-[ "${1:-}" = "--test" ] && test_tools=true
+renderer=false
+[ "${1:-}" = "--test" ] && test_tools=true && renderer=true
+[ "${1:-}" = "--train" ] && renderer=true
 
 missing=()
-# `train`'s rendered camera (console/camera/rendered.py): OpenGL through EGL, Mesa's software
-# renderer where there is no GPU; the libraries moderngl opens at run time
-for package in libgl1 libegl1 libegl-mesa0 libgl1-mesa-dri; do
-  dpkg-query -W -f='${Status}' "$package" 2>/dev/null | grep -q "install ok installed" ||
-    missing+=("$package")
-done
+if $renderer; then
+  # `train`'s rendered camera (console/camera/rendered.py): OpenGL through EGL, Mesa's software
+  # renderer where there is no GPU; the libraries moderngl opens at run time
+  for package in libgl1 libegl1 libegl-mesa0 libgl1-mesa-dri; do
+    dpkg-query -W -f='${Status}' "$package" 2>/dev/null | grep -q "install ok installed" ||
+      missing+=("$package")
+  done
+fi
 if $test_tools; then
   command -v chromium >/dev/null 2>&1 || missing+=(chromium)
   command -v check_urdf >/dev/null 2>&1 || missing+=(liburdfdom-tools)

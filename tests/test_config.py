@@ -79,6 +79,8 @@ def _edit(path: Path, old: str, new: str) -> None:
         # so large that the maths overflows (an OverflowError traceback once)
         ("l3_m = 0.820", "l3_m = 1e300", "links.l3_m: must be within ±1e+06, got 1e+300"),
         ("grid_points = 201", "grid_points = 100000", "placement.grid_points: must be <= 2001"),
+        # within the magnitude, but no robot's length: it sized region's search (minutes)
+        ("l3_m = 0.820", "l3_m = 999999", "links.l3_m: a length within ±100 m, got 999999"),
     ],
 )
 def test_bad_robot_value_is_named(assets_copy, old, new, named):
@@ -103,6 +105,29 @@ def test_a_config_that_is_not_utf8_is_named_through_the_cli(assets_copy, name, m
     short = Path(name).name
     assert done.returncode == 2, done.stderr
     assert done.stderr == f"demolition-console: error: {short}: not UTF-8 text (byte 0xff at 0)\n"
+
+
+@pytest.mark.parametrize(
+    ("new", "named"),
+    [
+        ("l3_m = 1e300", "links.l3_m: must be within ±1e+06, got 1e+300"),
+        ("l3_m = 999999", "links.l3_m: a length within ±100 m, got 999999"),
+    ],
+)
+def test_a_config_number_out_of_range_is_one_line_through_the_cli(
+    assets_copy, monkeypatch, new, named
+):
+    """A number so large the maths overflows, or a length no robot has (it sized the placement
+    map's search: `region` ran for minutes): one line naming the file and the key, exit 2,
+    from the commands that read it."""
+    _edit(assets_copy / "robot.toml", "l3_m = 0.820", new)
+    monkeypatch.setenv("DEMOLITION_CONSOLE_ASSETS", str(assets_copy))
+    for argv in (["plan", "2.8", "0.485", "73.5"], ["region", "--z", "0.5"]):
+        done = subprocess.run(
+            [sys.executable, "-m", "console", *argv], capture_output=True, text=True, timeout=60
+        )
+        assert done.returncode == 2, done.stderr
+        assert done.stderr.count("\n") == 1 and named in done.stderr, done.stderr
 
 
 def test_serve_with_a_binary_intrinsics_file_is_one_line(tmp_path):
