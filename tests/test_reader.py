@@ -532,3 +532,23 @@ def test_each_read_ends_at_a_frame_where_the_stream_gives_one(estimator, kind):
     # every read ends with a frame's delimiter: as many messages as frames at most
     assert all(r.endswith(DELIMITER) for r in reads), sizes
     assert len(reads) <= len(frames), sizes
+
+
+@pytest.mark.parametrize("absurd_s", [1e6, (2**64 - 10**6) / 1e6])
+def test_decode_counts_one_absurd_board_time_as_a_fault_not_drops(estimator, tmp_path, absurd_s):
+    """Through the CLI, where the user meets the link's counters: a stream with one CRC-valid
+    frame whose board time is a million seconds (or the counter's top) says one impossible
+    frame and nothing dropped, not 10^8 to 10^18."""
+    from dataclasses import replace as with_fields
+
+    from console.sensors.wire import encode_frame
+
+    frames = frames_for(estimator, _trajectory(0.5))
+    frames[20] = with_fields(frames[20], board_time_s=absurd_s)
+    path = tmp_path / "stream.bin"
+    path.write_bytes(b"".join(encode_frame(f) for f in frames))
+    done = _cli("decode", str(path), "--json")
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout.splitlines()[-1])
+    assert summary["dropped"] == 0 and summary["corrupt"] == 1, summary
+    assert summary["frames"] == len(frames) - 1
