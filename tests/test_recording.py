@@ -384,3 +384,73 @@ def test_a_full_disk_stops_the_recording_with_the_reason_and_leaves_it_readable(
     assert len(session.images) >= 1
     recorded = b"".join(d for _, d in session.serial)
     assert recorded and FrameParser().feed(recorded)  # whole frames, decodable
+
+
+def test_record_splits_a_live_stream_into_files_that_each_play(estimator, tmp_path):
+    """`record --split-minutes` end to end on a live link (a pty fed at the board's pace) and a
+    camera: files named in time order, each finished and indexed, with the camera's images and
+    the calibration, the serial stream whole across them, every frame decodable."""
+    from console.recording.index import open_index
+
+    video = tmp_path / "camera.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (320, 240))
+    for k in range(60):
+        writer.write(np.full((240, 320, 3), 4 * k, np.uint8))
+    writer.release()
+    sink = PtySink(tmp_path / "ttyROBOT")
+    t = np.arange(0.0, 20.0, 0.01)
+    frames = frames_for(
+        estimator, Trajectory(t, np.tile(np.radians([0, 87.3, -99.6, -58.6, 103.5]), (t.size, 1)))
+    )
+    stop = threading.Event()
+    board = threading.Thread(target=play, args=(sink, stream(frames), stop), daemon=True)
+    out = tmp_path / "shift.mcap"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "console", "record", "--serial", str(sink.link)]
+        + ["--camera", str(video), "--out", str(out), "--seconds", "4"]
+        + ["--split-minutes", "0.025"],  # a file every 1.5 s
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert process.stdout.readline().startswith("recording to")
+        board.start()
+        stdout, stderr = process.communicate(timeout=40)
+    finally:
+        stop.set()
+        if board.is_alive():
+            board.join(5)
+        sink.close()
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 0, stderr
+    paths = sorted(tmp_path.glob("shift_*.mcap"))
+    assert len(paths) >= 2 and not out.exists(), (paths, stdout)
+    serial = b""
+    for path in paths:
+        assert open_index(path).complete, path
+        session = read_session(path)
+        assert session.intrinsics is not None and session.images, path  # each plays alone
+        serial += b"".join(d for _, d in session.serial)
+    decoded = FrameParser().feed(serial)
+    assert len(decoded) > 200  # ~4 s at 100 Hz, minus the start
+    sequences = [f.sequence for f in decoded]
+    assert sequences == list(range(sequences[0], sequences[0] + len(sequences)))  # none lost
+
+
+@pytest.mark.parametrize("where", ["missing_folder/x.mcap", "a_folder", "a_file/x.mcap"])
+def test_record_to_a_place_it_cannot_write_is_one_line(tmp_path, where):
+    """An --out in a folder that is not there, one that is a folder, or one under a file: one
+    line, exit 2, before anything is opened."""
+    (tmp_path / "a_folder").mkdir()
+    (tmp_path / "a_file").write_text("not a folder")
+    done = subprocess.run(
+        [sys.executable, "-m", "console", "record", "--serial", "loop://", "--camera", "0"]
+        + ["--out", str(tmp_path / where), "--seconds", "1"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1 and "cannot write" in done.stderr, done.stderr
