@@ -6,12 +6,13 @@ in ROS's standard messages:
 
 - ``/joint_states`` (sensor_msgs/JointState) at the sensor's rate, by the URDF's joint names;
 - ``/tf`` (tf2_msgs/TFMessage) at the sensor's rate: ``world`` -> ``base_link`` (the base
-  driving up) and the arm's links from the joints; ``/tf_static`` (latched) the fixed frames:
-  ``hitch_docking_spot`` {W}, ``reference_tag`` {R}, ``camera`` {C} and the attachment's {T}
-  at rest in the world;
+  driving up), the arm's links from the joints, the camera as measured and the attachment's
+  {T} once it is seen (derive.moving_frames); ``/tf_static`` (latched) the frames fixed on the
+  robot: ``hitch_docking_spot`` {W}, ``reference_tag`` {R}, ``camera`` (the body, as mounted)
+  and ``camera_optical`` {C} (REP-103; derive.fixed_frames);
 - ``/robot_description`` (std_msgs/String, latched): the robot's URDF;
 - ``/camera/image/compressed`` (sensor_msgs/CompressedImage) and ``/camera/camera_info``
-  (sensor_msgs/CameraInfo), frame ``camera``;
+  (sensor_msgs/CameraInfo), frame ``camera_optical``;
 - ``/attachment/pose`` (geometry_msgs/PoseStamped): {T} in {W} as the camera gave it;
 - ``/guidance/markers`` (visualization_msgs/MarkerArray) at the panel's 10 Hz: the guidance's
   shapes in the console's colours (console/view/guidance_geometry.py);
