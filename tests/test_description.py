@@ -263,6 +263,14 @@ def test_the_description_is_a_ros_package_with_physics(urdf):
         assert collision.geometry.box is not None and min(collision.geometry.box.size) > 0
         total += inertial.mass
     assert 200 < total < 5000  # kg: a demolition robot's arm and turret, not grams or tons
+    for name in attachment_names():  # each attachment one rigid body on its root {T}
+        part = load_urdf(ROOT / attachment_urdf_path(name))
+        root = part.link_map[part.base_link]
+        assert root.inertial is not None and 300 < root.inertial.mass < 700, name  # kg
+        values = np.linalg.eigvalsh(np.asarray(root.inertial.inertia))
+        assert (values > 0).all() and values[2] <= values[0] + values[1] + 1e-9, name
+        (collision,) = root.collisions
+        assert min(collision.geometry.box.size) > 0.1, name  # m: the body, not a tag plate
 
 
 def test_the_camera_has_rep103s_body_and_optical_frames(robot, urdf):

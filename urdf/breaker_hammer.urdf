@@ -17,6 +17,11 @@
     <color rgba="1 1 1 1" />
   </material>
   <link name="breaker_hammer_tee">
+    <inertial>
+      <origin xyz="-0.185096084585 -0.453669090728 8.23993651089e-18" rpy="0 0 0" />
+      <mass value="490.298380299" />
+      <inertia ixx="42.7727262333" ixy="6.70063141657" ixz="-4.45878143435e-16" iyy="11.0180591914" iyz="-3.02560168759e-16" izz="45.7672669888" />
+    </inertial>
     <visual name="tee_hammer">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
@@ -31,6 +36,12 @@
       </geometry>
       <material name="steel" />
     </visual>
+    <collision name="breaker_hammer_tee_box">
+      <origin xyz="-0.188209271321 -0.513016797847 0" rpy="0 0 0" />
+      <geometry>
+        <box size="0.564145984844 1.1862771531 0.35" />
+      </geometry>
+    </collision>
   </link>
   <joint name="breaker_hammer_upper_shaft_mount" type="fixed">
     <parent link="breaker_hammer_tee" />

@@ -17,6 +17,11 @@
     <color rgba="1 1 1 1" />
   </material>
   <link name="grabber_tee">
+    <inertial>
+      <origin xyz="-0.221235843368 -0.409516099729 1.30104260698e-17" rpy="0 0 0" />
+      <mass value="405.135830673" />
+      <inertia ixx="28.6406928339" ixy="-0.512963790621" ixz="-3.36399135002e-16" iyy="8.16540794115" iyz="-1.27393755267e-16" izz="29.1834284263" />
+    </inertial>
     <visual name="tee_grabber">
       <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
@@ -31,6 +36,12 @@
       </geometry>
       <material name="steel" />
     </visual>
+    <collision name="grabber_tee_box">
+      <origin xyz="-0.200084813562 -0.438916981665 0" rpy="0 0 0" />
+      <geometry>
+        <box size="0.5 1.03835312404 0.36" />
+      </geometry>
+    </collision>
   </link>
   <joint name="grabber_upper_shaft_mount" type="fixed">
     <parent link="grabber_tee" />

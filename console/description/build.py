@@ -18,7 +18,12 @@ from console.config import attachment_names, load_attachment, load_robot
 from console.core.compensation import frame_in_link
 from console.core.model import LINK_NAMES, Attachment, RobotModel
 from console.description import meshes
-from console.description.shapes import RobotShape, load_attachment_shape, load_robot_shape
+from console.description.shapes import (
+    RobotShape,
+    load_attachment_density_kg_m3,
+    load_attachment_shape,
+    load_robot_shape,
+)
 from console.description.urdf import (
     CAMERA_OPTICAL_LINK,
     REFERENCE_TAG_LINK,
@@ -182,8 +187,10 @@ def _attachment_files(attachment: Attachment, shape: RobotShape) -> dict[Path, b
         for material, mesh in zip(("tag_white", "tag_black"), meshes.tag_plate(plate)):
             drawing.add("tee", material, mesh.apply_transform(frame_in_link(plate.frame)))
     files, visuals = drawing.files_and_visuals()
+    # the whole attachment is one rigid body, its root {T}: mass, inertia and a collision box
+    whole = body(drawing.link_mesh("tee"), load_attachment_density_kg_m3(attachment.name))
     files[attachment_urdf_path(attachment.name)] = attachment_urdf(
-        attachment, visuals, shape.materials
+        attachment, visuals, shape.materials, whole
     ).encode()
     return files
 

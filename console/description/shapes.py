@@ -159,16 +159,34 @@ def load_robot_shape(path: Path | None = None) -> RobotShape:
     )
 
 
+def _attachment_shape_file(name: str, assets: Path | None):
+    path = (assets or assets_dir()) / "shapes" / f"{name}.toml"
+    if not path.is_file():
+        raise ConfigError(f"{path}: no shape file for attachment {name!r}")
+    return read_config_file(path)
+
+
+def _attachment_density(root) -> float:
+    mass = root.table("mass")
+    density = mass.number("density_kg_m3", positive=True)
+    mass.done()
+    return density
+
+
 def load_attachment_shape(
     name: str, materials: dict[str, tuple[float, ...]], assets: Path | None = None
 ) -> tuple[Part, ...]:
     """The parts of an attachment, in its rest frame (see assets/shapes/<name>.toml)."""
-    path = (assets or assets_dir()) / "shapes" / f"{name}.toml"
-    if not path.is_file():
-        raise ConfigError(f"{path}: no shape file for attachment {name!r}")
-    root = read_config_file(path)
+    root = _attachment_shape_file(name, assets)
     parts = tuple(_part(p, materials) for p in root.table_list("parts"))
     if any(p.kind == "beam" for p in parts):
         raise root.fail("parts", "an attachment has no link to span: use box, cylinder or annulus")
+    _attachment_density(root)
     root.done()
     return parts
+
+
+def load_attachment_density_kg_m3(name: str, assets: Path | None = None) -> float:
+    """The density at which an attachment's meshes weigh what it does (its shape file's
+    [mass]), for the URDF's <inertial>."""
+    return _attachment_density(_attachment_shape_file(name, assets))

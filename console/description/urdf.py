@@ -194,13 +194,17 @@ def attachment_frames(name: str) -> dict[str, str]:
 
 
 def attachment_urdf(
-    attachment, visuals: dict[str, list[Visual]], materials: dict[str, tuple[float, ...]]
+    attachment,
+    visuals: dict[str, list[Visual]],
+    materials: dict[str, tuple[float, ...]],
+    whole: Body | None = None,
 ) -> str:
-    """An attachment: root link at {T}, fixed frames for the shafts, the coupling, S and the tag."""
+    """An attachment: root link at {T}, fixed frames for the shafts, the coupling, S and the tag;
+    ``whole``: the attachment's mass, inertia and collision box, on {T}'s link."""
     links = attachment_frames(attachment.name)
     robot_el = ET.Element("robot", name=attachment.name)
     _materials(robot_el, materials, {v.material for vs in visuals.values() for v in vs})
-    _link(robot_el, links["tee"], visuals.get("tee", []))
+    _link(robot_el, links["tee"], visuals.get("tee", []), whole)
     places = {
         "upper_shaft": ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
         "lower_shaft": ((*attachment.lower_shaft_m, 0.0), (0.0, 0.0, 0.0)),
