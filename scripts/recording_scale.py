@@ -14,8 +14,8 @@ SessionWriter; nothing of it is kept. On that file:
   the image at the new position;
 - the recorder's CPU per second of recording, live 100 Hz serial through a
   pty and a 30 Hz 1280x720 camera that delivers pixels (as OpenCV's capture
-  does: each frame JPEG-encoded by the recorder), in a process of its own,
-  with the frames it missed;
+  does: each frame JPEG-encoded by the recorder), in a process of its own
+  pinned to one core, with the frames it missed;
 - per image, JSON+base64 (how images were written before) against protobuf
   (foxglove.CompressedImage, written now): bytes in the file, CPU to write
   and to read back.
@@ -246,6 +246,10 @@ def probe_recorder(seconds: float) -> dict:
     from console.recording.simulate import CAMERA
     from console.sensors.pty import PtySink
 
+    # on one core, as issue 15 asks: the process and every thread it starts (the recorder's, and
+    # the simulated board's and camera's, which cost it a little more than a real station)
+    core = max(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {core})
     pixels = [cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR) for j in camera_images(8)]
 
     class Camera(ThreadedSource):
@@ -299,6 +303,7 @@ def probe_recorder(seconds: float) -> dict:
         sink.close()
         index = open_index(out)
         return {
+            "pinned_to_core": core,
             "cpu_fraction_of_one_core": round(cpu / wall, 3),
             "images_per_s": round(images / wall, 1),
             "images_missed": recorder.images_missed,
