@@ -235,20 +235,27 @@ def test_replay_loops_and_seeks(short_session, tmp_path):
         assert 2.0 <= replay.position_s() < 2.5
 
 
-def test_record_command_ends_cleanly_on_ctrl_c(estimator, tmp_path):
-    """A subprocess records a simulated board and a video camera; SIGINT leaves an indexed file."""
+def _video_and_board(tmp_path, estimator, seconds: float):
+    """A video file for the camera (60 grey frames, 320x240 MJPG) and a simulated board's pty
+    with its player thread (not started) and the event that stops it."""
     video = tmp_path / "camera.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (320, 240))
     for i in range(60):
         writer.write(np.full((240, 320, 3), 4 * i, np.uint8))
     writer.release()
     sink = PtySink(tmp_path / "ttyROBOT")
-    t = np.arange(0.0, 8.0, 0.01)
+    t = np.arange(0.0, seconds, 0.01)
     frames = frames_for(
         estimator, Trajectory(t, np.tile(np.radians([0, 87.3, -99.6, -58.6, 103.5]), (t.size, 1)))
     )
     stop = threading.Event()
     board = threading.Thread(target=play, args=(sink, stream(frames), stop), daemon=True)
+    return video, sink, board, stop
+
+
+def test_record_command_ends_cleanly_on_ctrl_c(estimator, tmp_path):
+    """A subprocess records a simulated board and a video camera; SIGINT leaves an indexed file."""
+    video, sink, board, stop = _video_and_board(tmp_path, estimator, 8.0)
     board.start()
     out = tmp_path / "live.mcap"
     process = subprocess.Popen(
@@ -392,18 +399,7 @@ def test_record_splits_a_live_stream_into_files_that_each_play(estimator, tmp_pa
     the calibration, the serial stream whole across them, every frame decodable."""
     from console.recording.index import open_index
 
-    video = tmp_path / "camera.avi"
-    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (320, 240))
-    for k in range(60):
-        writer.write(np.full((240, 320, 3), 4 * k, np.uint8))
-    writer.release()
-    sink = PtySink(tmp_path / "ttyROBOT")
-    t = np.arange(0.0, 20.0, 0.01)
-    frames = frames_for(
-        estimator, Trajectory(t, np.tile(np.radians([0, 87.3, -99.6, -58.6, 103.5]), (t.size, 1)))
-    )
-    stop = threading.Event()
-    board = threading.Thread(target=play, args=(sink, stream(frames), stop), daemon=True)
+    video, sink, board, stop = _video_and_board(tmp_path, estimator, 20.0)
     out = tmp_path / "shift.mcap"
     process = subprocess.Popen(
         [sys.executable, "-m", "console", "record", "--serial", str(sink.link)]
