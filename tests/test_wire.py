@@ -349,16 +349,18 @@ def test_a_board_clock_jump_that_persists_is_a_restart_not_frames_dropped(jump_s
     assert len(out) == 50
 
 
-def test_a_real_outage_longer_than_the_counters_turn_is_still_frames_dropped():
+@pytest.mark.parametrize("speed", [1.0, 8.0])
+def test_a_real_outage_longer_than_the_counters_turn_is_still_frames_dropped(speed):
     """The link down for 700 s (more than the 16-bit counter's 655 s at 100 Hz): the board's
-    time and the station's clock agree, and the frames in between were dropped."""
+    time and the station's clock agree, and the frames in between were dropped; also where a
+    replay plays the recording through the reader at its top speed, 8 times real time."""
     steady = run(20)
     after = [frame(seq=(20 + 70_000 + i) & 0xFFFF, t=0.2 + 700.0 + i / 100) for i in range(10)]
     parser = FrameParser()
     out = []
     for i, f in enumerate(steady):
-        out += parser.feed(encode_frame(f), arrival_s=100.0 + i / 100)
+        out += parser.feed(encode_frame(f), arrival_s=100.0 + i / 100 / speed)
     for i, f in enumerate(after):
-        out += parser.feed(encode_frame(f), arrival_s=100.2 + 700.0 + i / 100)
+        out += parser.feed(encode_frame(f), arrival_s=100.0 + (700.2 + i / 100) / speed)
     assert parser.counters.restarts == 0 and parser.counters.dropped == 70_000
     assert len(out) == 30

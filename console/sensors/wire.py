@@ -35,8 +35,11 @@ REPLAY_WINDOW_S = 2.0
 # its own time: one that jumped and the next did not was a fault.
 FOLLOW_S = 1.0
 # A jump of the board's clock that the frames' arrival contradicts: the board time went on by
-# more than twice the time between the frames' arrivals plus this, which no outage explains (an
-# outage passes on the station's clock too): the board restarted, or its clock stepped.
+# more than CLOCK_RATIO times the time between the frames' arrivals plus CLOCK_SLACK_S, which
+# no outage explains (an outage passes on the station's clock too): the board restarted, or its
+# clock stepped. The ratio leaves room for a replay, which plays a recording through the same
+# reader at up to 8 times real time (console.recording.replay.SPEEDS).
+CLOCK_RATIO = 10.0
 CLOCK_SLACK_S = 1.0
 
 # The integer fields count micro-units (um, urad, us).
@@ -283,7 +286,7 @@ class FrameParser:
         if arrival_s is None or self._last_arrival_s is None:
             return False  # no station clock to compare with: the board's time is believed
         board_s = frame.board_time_s - self._last_time_s
-        return board_s > 2.0 * max(0.0, arrival_s - self._last_arrival_s) + CLOCK_SLACK_S
+        return board_s > CLOCK_RATIO * max(0.0, arrival_s - self._last_arrival_s) + CLOCK_SLACK_S
 
     def _rebase(self) -> None:
         """A new run of the board's counts: no frame before it can come again as a replay."""
