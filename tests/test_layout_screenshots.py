@@ -1,8 +1,8 @@
-"""The console at a station's screen sizes, in headless Chromium (issue 16): per stage at 1920x1080,
-1280x720 and 768x1024, and with the link stale. The stage, the instruction and the main move show
-without scrolling; the 3D view keeps the parking place and the attachment in the part of the
-page the panel leaves (a portrait tablet too). The images are kept in tests/screenshots/ to be
-looked at."""
+"""The console at a station's screen sizes, in headless Chromium (issue 16): per stage and at the
+end at 1920x1080, 1280x720 and 768x1024, and with the link stale. The stage, the instruction
+and the main move show without scrolling; the 3D view keeps the parking place and the
+attachment in the part of the page the panel leaves (a portrait tablet too). The images are
+kept in tests/screenshots/ to be looked at."""
 
 import numpy as np
 import pytest
@@ -18,7 +18,15 @@ from viser_browser import browser_on, canvas_rect
 from console.core.stages import Stage
 
 SIZES = ((1920, 1080), (1280, 720), (768, 1024))
-MOMENTS = {"initialization": 28.0, "link_stale": 48.0, "range_alignment": 70.0}
+# every stage of the demo's change, its end, and the link stale (test_console_screenshots's times)
+MOMENTS = {
+    "initialization": 28.0,
+    "preparation": 45.0,
+    "link_stale": 48.0,
+    "range_alignment": 70.0,
+    "angle_alignment": 81.0,
+    "done": 87.0,
+}
 PANEL_PX = 340  # the GUI panel over the canvas's right, with its margin
 
 
@@ -44,7 +52,9 @@ def layouts():
                         app.step(at_s)
                     state = app.state
                     guidance = state.guidance
-                    texts = [f"▶ {guidance.stage}", guidance.instruction.split(",")[0][:20]]
+                    texts = [guidance.instruction.split(",")[0][:20]]
+                    # the stage's row in the table; at the end, the banner of how it ended
+                    texts.append("✔" if guidance.stage is Stage.DONE else f"▶ {guidance.stage}")
                     if guidance.moves:
                         texts.append(guidance.moves[0].text())
                     png = page.settled_screenshot()
