@@ -219,10 +219,16 @@ def test_the_operators_page_drives_the_simulated_robot_and_an_observer_cannot(tm
             assert lost_fraction(shot) < 0.05  # the console beat throughout: the page is live
             first.keyboard.press("Space")
             assert wait_for(lambda: not any(board.positions().values()), 10.0)
-            time.sleep(0.6)  # the flow stops within its deceleration
-            held = np.array(reader.latest().joints.joints_rad)
-            time.sleep(0.5)
-            still = np.array(reader.latest().joints.joints_rad)
+            stopped_s = time.monotonic()  # the reader's clock too
+
+            def reading_from(at_s: float) -> np.ndarray:
+                """The joints of a frame that arrived at ``at_s`` or later (a loaded host may
+                deliver the link's frames late: the latest one then is from before)."""
+                assert wait_for(lambda: reader.latest().received_s >= at_s, 10.0)
+                return np.array(reader.latest().joints.joints_rad)
+
+            held = reading_from(stopped_s + 0.6)  # the flow stops within its deceleration
+            still = reading_from(stopped_s + 1.1)
             assert abs(still[1] - held[1]) < math.radians(0.3)
             (SCREENSHOT_DIR / "training_observer.png").write_bytes(second.screenshot())
     finally:
