@@ -33,6 +33,7 @@ import numpy as np
 from console.camera.annotate import annotated_image, panel_jpeg
 from console.camera.estimator import CameraEstimate, CameraEstimator, CameraJob
 from console.camera.intrinsics import CameraIntrinsics
+from console.camera.labels import Label
 from console.camera.overlay import draw_guidance
 from console.camera.sources import CameraFrame, CameraSource, new_frames
 from console.core.model import Attachment, RobotModel
@@ -84,9 +85,9 @@ class CameraPipeline:
             attachment = self.attachments[tracked.attachment]
             solution = solve_for_tee(self.robot, attachment, tracked.T_base_tee)
 
-        def guidance(out: np.ndarray, line: int) -> None:
+        def guidance(out: np.ndarray, line: int) -> list[Label]:
             if job.annotate and job.stage is not None and estimate.T_base_camera is not None:
-                draw_guidance(
+                return draw_guidance(
                     out,
                     self.intrinsics,
                     estimate.T_base_camera,
@@ -96,6 +97,7 @@ class CameraPipeline:
                     tracked.T_base_tee,
                     line,
                 )
+            return []
 
         panel = annotated_image(
             image,

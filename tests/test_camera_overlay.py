@@ -85,3 +85,62 @@ def test_each_stage_draws_its_guidance(robot, hammer):
     # nothing of another stage's: no wireframe in range alignment
     assert (drawn[Stage.RANGE_ALIGNMENT] > 240).all(axis=-1).sum() < white.sum() / 10
     assert math.isfinite(float(solution.base_target.forward_m))
+
+
+def _any_overlap(placed) -> bool:
+    from itertools import combinations
+
+    from console.camera.labels import _overlaps
+
+    return any(_overlaps(a.box, b.box) for a, b in combinations(placed, 2))
+
+
+def test_labels_round_one_point_are_laid_out_apart_and_the_lesser_left_out():
+    """Issue 16 item 5: the docking spot's label, a joint target's and two tags' named at nearly
+    the same pixel (seen: "T: docking spot" over "1 breaker_hammer") are placed round it with no
+    box on another, the most important where it reads first (up and right of its point); with
+    more labels than room, the lesser go."""
+    from console.camera.labels import PLACES, Label, place_labels
+
+    labels = [
+        Label("3 reference", (402.0, 303.0), (0, 255, 0), 3),
+        Label("T: docking spot", (400.0, 300.0), (255, 0, 255), 0),
+        Label("1 breaker_hammer", (405.0, 298.0), (0, 255, 0), 2),
+        Label("joint 4 target", (398.0, 301.0), (255, 0, 255), 1),
+    ]
+    placed = place_labels(labels, (1280, 720), 1.4, 4, 8, ((0, 0, 1280, 56),))
+    assert [p.label.rank for p in placed] == [0, 1, 2, 3]
+    assert not _any_overlap(placed)
+    first = placed[0]
+    assert first.box[0] >= 400 and first.box[3] <= 300  # up and right of its point
+    assert all(p.box[1] >= 56 for p in placed)  # none on the status line
+    # crowded: a dozen at one point, six places round it: the first ones kept, none overlapping
+    crowd = [Label(f"tag {i}", (640.0, 360.0), (0, 255, 0), i) for i in range(12)]
+    kept = place_labels(crowd, (1280, 720), 1.4, 4, 8)
+    assert 1 <= len(kept) <= len(PLACES) and not _any_overlap(kept)
+    assert [p.label.rank for p in kept] == sorted(p.label.rank for p in kept)
+    assert kept[0].label.rank == 0
+    # at the image's right edge the label goes to the left of its point, inside
+    (edge,) = place_labels([Label("T: docking spot", (1270.0, 400.0), (0, 0, 0), 0)],
+                           (1280, 720), 1.4, 4, 8)  # fmt: skip
+    assert edge.box[2] <= 1270 and edge.box[0] >= 0
+    # a point the camera does not see has no label
+    assert place_labels([Label("x", (float("nan"), 3.0), (0, 0, 0), 0)], (1280, 720), 1, 1, 1) == []
+
+
+def test_the_guidance_names_what_it_draws_for_the_layout(robot, hammer):
+    """draw_guidance gives its labels (the docking spot at {T}'s pixel; the two joint targets in
+    preparation) instead of drawing them, so they are laid out with the tags'."""
+    camera = load_intrinsics()
+    T_base_tee = tee_pose(hammer, x=3.4, y=0.3)
+    T_base_camera = camera_at(3.0, -10.0)
+    solution = solve_for_tee(robot, hammer, T_base_tee)
+    out = np.zeros((camera.height_px, camera.width_px, 3), np.uint8)
+    labels = draw_guidance(
+        out, camera, T_base_camera, robot, Stage.PREPARATION, solution, T_base_tee, 2
+    )
+    texts = sorted(label.text for label in labels)
+    assert texts == ["T: docking spot", "joint 3 target", "joint 4 target"]
+    (tee,) = [label for label in labels if label.text.startswith("T")]
+    (expected,) = project(T_base_tee[:3, 3][None, :], T_base_camera, camera)
+    assert np.allclose(tee.at, expected, atol=1.0)

@@ -10,7 +10,14 @@ import numpy as np
 import pytest
 from test_stages import STOWED, Scene, _tee
 
-from console.core.directions import AXES, Closeness, Unit, closeness, stage_moves
+from console.core.directions import (
+    AXES,
+    Closeness,
+    Unit,
+    closeness,
+    stage_error,
+    stage_moves,
+)
 from console.core.stages import Stage, StageMachine, Tolerances, measure
 from console.core.transforms import inverse_transform
 
@@ -281,3 +288,71 @@ def test_every_move_on_target_means_the_spheres_are(robot, scene):
     turned[("theta1", "theta2", "theta3").index(main.axis)] += main.signed
     after, _ = preparation(turned)
     assert max(after.sphere_errors_m) < max(m.sphere_errors_m)
+
+
+def _error(robot, scene, stage, T_base_tee, joints):
+    g = StageMachine(robot, stage=stage).update(scene.snapshot(0.0, T_base_tee, joints))
+    assert g.live and g.stage is stage
+    return g.error, g.measures
+
+
+def test_the_stage_error_is_the_named_quantity_and_closes_the_shown_way(robot, scene):
+    """Issue 16 item 3: the light bar's quantity per stage (base offset, the sphere being brought
+    in, {W}-{T}, the angle left) is the measure the stage's goal judges, judged by its tolerance,
+    and moving its control the way it shows (its sign) makes it smaller, the other way larger."""
+    tol = Tolerances()
+    # initialization: 0.3 m forward and 0.1 m right of the parking place
+    far = _tee(scene.mid + 0.3, -0.1, 0.0)
+    error, m = _error(robot, scene, Stage.INITIALIZATION, far, STOWED)
+    assert error.name == "base offset" and error.unit is Unit.METRE
+    assert error.amount == pytest.approx(math.hypot(*m.base_offsets[:2]))
+    assert error.plane_m == pytest.approx(m.base_offsets[:2])
+    assert error.axis == "forward" and error.closeness is Closeness.FAR
+    assert error.ratio == pytest.approx(error.amount / tol.base_m)
+    for way, grows in ((error.sign, False), (-error.sign, True)):
+        moved = inverse_transform(_base_step(error.axis, way * STEP_M)) @ far
+        after, _ = _error(robot, scene, Stage.INITIALIZATION, moved, STOWED)
+        assert (after.amount > error.amount) is grows
+
+    parked = _tee(scene.mid, 0.0, 0.0)
+    cases = [
+        # preparation, stowed: joint 3's sphere first, the boom's way
+        (Stage.PREPARATION, STOWED, "joint 3 sphere", "theta2"),
+        # the boom on the plan, the arm 10 deg off: joint 4's sphere, the arm's way
+        (Stage.PREPARATION, scene.target + np.radians([0, 0, 10.0, 0, 0]), "joint 4 sphere",
+         "theta3"),
+        # both spheres in, the tool tilted 8 deg: the quick-hitch angle, the tool tilt's way
+        (Stage.PREPARATION, scene.target + np.radians([0, 0, 0, 0, 8.0]), "quick-hitch angle",
+         "theta5"),
+        (Stage.RANGE_ALIGNMENT, scene.target, "{W}-{T} distance", "theta4"),
+        (Stage.ANGLE_ALIGNMENT, scene.target + np.radians([0, 0, 0, 15.0, 0]), "angle left",
+         "theta4"),
+    ]  # fmt: skip
+    for stage, joints, name, axis in cases:
+        error, m = _error(robot, scene, stage, parked, joints)
+        assert (error.name, error.axis) == (name, axis), (stage, error)
+        expected = {
+            "joint 3 sphere": m.sphere_errors_m[0],
+            "joint 4 sphere": m.sphere_errors_m[1],
+            "quick-hitch angle": abs(m.hitch_angle_rad),
+            "{W}-{T} distance": m.hitch_tee_distance_m,
+            "angle left": abs(m.angle_left_rad),
+        }[name]
+        assert error.amount == pytest.approx(expected)
+        assert error.closeness is closeness(error.amount, error.tolerance, tol.near_factor)
+        assert error.closeness is not Closeness.ON_TARGET, (stage, error.text())
+        for way, grows in ((error.sign, False), (-error.sign, True)):
+            turned = np.array(joints, float)
+            turned[AXES.index(axis) - 3] += way * STEP_RAD
+            after, _ = _error(robot, scene, stage, parked, turned)
+            assert after.name == name
+            assert (after.amount > error.amount) is grows, (stage, way, error.text())
+    # on the plan, preparation's error is on target (both spheres and the angle are)
+    m = measure(robot, scene.snapshot(0.0, parked, scene.target))
+    error = stage_error(Stage.PREPARATION, m, tol)
+    assert error.closeness is Closeness.ON_TARGET and error.text().endswith(" mm")
+
+
+def test_no_stage_error_while_the_guidance_is_not_live(robot, scene):
+    g = StageMachine(robot).update(scene.snapshot(0.0, _tee(3.0, 0.0, 0.0), STOWED, stale=True))
+    assert not g.live and g.error is None

@@ -15,6 +15,7 @@ from test_console_screenshots import SCREENSHOT_DIR, _browser_camera, stepped_co
 from viser_browser import browser_on
 
 from console.core.directions import Closeness
+from console.view.pages import CAMERA_MAIN, CAMERA_MARGIN_PX, CAMERA_WINDOW, PANEL_PX
 
 PREPARED_AT_S = 62.0  # the demo's preparation, both spheres ~33 mm from their targets
 SIZES = ((1920, 1080), (1280, 720), (768, 1024))
@@ -46,6 +47,25 @@ def _bottom_px(page, text: str) -> float | None:
     )
 
 
+def _camera_rects(page) -> tuple[list[float], list[float]] | None:
+    """The camera window's and its image's (left, top, width, height) on the page, px."""
+    return page.evaluate(
+        """() => {
+            const tab = [...document.querySelectorAll('[data-dock-tab]')].find(
+                (e) => e.textContent.startsWith('Camera'));
+            if (!tab) return null;
+            const id = tab.getAttribute('data-dock-tab');
+            const win = document.querySelector(
+                `[data-floating-window]:has([data-dock-tab="${id}"])`);
+            const img = win && win.querySelector('img');
+            if (!win || !img) return null;
+            const r = (e) => { const b = e.getBoundingClientRect();
+                               return [b.left, b.top, b.width, b.height]; };
+            return [r(win), r(img)];
+        }"""
+    )
+
+
 def _hold(link, joints_rad):
     """From now on the link reads ``joints_rad`` (the rest of its latest frame as it was): the
     recording's later frames are dropped."""
@@ -62,6 +82,7 @@ def joint3_on_target():
     the arm 2.5 degrees off (joint 4 not on its own): one screenshot per page size."""
     shots = {}
     large_type = [None, None]  # the guidance's font size (px) before and after
+    camera_main = {}  # per size: the camera's rects as a window, as the main view, and after
     with stepped_console() as (app, link, camera):
         for index, (at_s, _) in enumerate(camera.frames):
             if at_s > PREPARED_AT_S:
@@ -86,6 +107,28 @@ def joint3_on_target():
                     _browser_camera(page),
                     {text: _bottom_px(page.page, text) for text in ON_SCREEN},
                 )
+                # the camera made this page's main view, then back to its window
+                (mine,) = app.view.pages.all()
+                window = _camera_rects(page.page)
+                mine.camera_size.value = CAMERA_MAIN
+                page.page.wait_for_timeout(1000)
+                app.step(link.now)
+                png = page.settled_screenshot()
+                (SCREENSHOT_DIR / f"guidance_camera_main_{width}x{height}.png").write_bytes(png)
+                main = _camera_rects(page.page)
+                panel_top = page.page.evaluate(
+                    "[...document.querySelectorAll('[data-floating-window]')].find("
+                    "(e) => e.textContent.startsWith('Connected')).getBoundingClientRect().top"
+                )
+                mine.camera_size.value = CAMERA_WINDOW
+                page.page.wait_for_timeout(1000)
+                camera_main[(width, height)] = (
+                    window,
+                    main,
+                    _camera_rects(page.page),
+                    png,
+                    panel_top,
+                )
                 if (width, height) == (1280, 720):  # this page switches to large type
                     large_type[0] = _guidance_font_px(page.page)
                     (mine,) = app.view.pages.all()
@@ -97,7 +140,7 @@ def joint3_on_target():
         spheres = [s.position.copy() for s in app.view.spheres]
         # the base stands in its wireframe: drawn green, the white one hidden
         parked = (app.view.wireframe_on._live.visible, app.view.wireframe._live.visible)
-    return state, shots, spheres, parked, large_type
+    return state, shots, spheres, parked, large_type, camera_main
 
 
 def _rgb(png: bytes) -> np.ndarray:
@@ -105,7 +148,7 @@ def _rgb(png: bytes) -> np.ndarray:
 
 
 def test_a_joint_on_its_target_shows_a_green_ring_the_other_amber(joint3_on_target):
-    state, shots, spheres, parked, _ = joint3_on_target
+    state, shots, spheres, parked, *_ = joint3_on_target
     assert parked == (True, False)
     moves = {m.axis: m for m in state.guidance.moves}
     assert moves["theta2"].closeness is Closeness.ON_TARGET  # the boom placed joint 3
@@ -129,7 +172,7 @@ def test_a_joint_on_its_target_shows_a_green_ring_the_other_amber(joint3_on_targ
 
 @pytest.mark.parametrize("size", SIZES)
 def test_the_stage_and_the_main_move_need_no_scrolling(joint3_on_target, size):
-    _, shots, _, _, _ = joint3_on_target
+    _, shots, *_ = joint3_on_target
     _, _, _, bottoms = shots[size]
     width, height = size
     for text, bottom in bottoms.items():
@@ -137,5 +180,37 @@ def test_the_stage_and_the_main_move_need_no_scrolling(joint3_on_target, size):
 
 
 def test_large_type_enlarges_the_guidance_on_that_page(joint3_on_target):
-    *_, (before, after) = joint3_on_target
+    *_, (before, after), _ = joint3_on_target
     assert after == pytest.approx(1.5 * before, rel=0.02), (before, after)
+
+
+@pytest.mark.parametrize("size", SIZES)
+def test_the_camera_becomes_the_main_view_with_the_guidance_on_it(joint3_on_target, size):
+    """Issue 16 item 6: one setting of the page makes the camera its main view (the width beside
+    the panel, or the page's on an upright tablet with the panel below it, within the page's
+    height), its image grown to fill it with the guidance drawn on it; setting it back gives the
+    window again."""
+    *_, camera_main = joint3_on_target
+    window, main, back, png, panel_top = camera_main[size]
+    width, height = size
+    assert window is not None and main is not None and back is not None
+    narrow = width <= 900  # an upright tablet: the page's width, the panel below the image
+    beside = width - 2 * CAMERA_MARGIN_PX if narrow else width - PANEL_PX - 3 * CAMERA_MARGIN_PX
+    by_height = (height - 2 * CAMERA_MARGIN_PX - 45) * 16 / 9
+    (left, top, w, h), (img_left, img_top, img_w, img_h) = main
+    assert w == pytest.approx(min(beside, by_height), abs=2.0), (size, main)
+    assert left == pytest.approx(CAMERA_MARGIN_PX, abs=1) and top == pytest.approx(
+        CAMERA_MARGIN_PX, abs=1
+    )
+    assert top + h <= height + 1 and left + w <= width + 1
+    assert w > 1.5 * window[0][2] and img_w > 1.5 * window[1][2]
+    assert img_w >= w - 40  # the image fills the window
+    assert back[0][2] == pytest.approx(window[0][2], abs=1)  # its window again
+    if narrow:  # the panel starts below the camera's image
+        assert panel_top >= top + h - 1, (panel_top, main)
+    # the guidance on the camera image: the docking spot's pink (255, 90, 170) cross and label
+    # (the joint targets are above the camera's view here)
+    image = _rgb(png)[int(img_top) : int(img_top + img_h), int(img_left) : int(img_left + img_w)]
+    r, g, b = image[..., 0], image[..., 1], image[..., 2]
+    pink = (r > 200) & (g < 140) & (b > 120) & (r > b + 40)
+    assert pink.sum() > 300 * (img_w / 640) ** 2, pink.sum()

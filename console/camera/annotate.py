@@ -14,11 +14,14 @@ import numpy as np
 
 from console.camera.detect import TagObservation
 from console.camera.intrinsics import CameraIntrinsics
+from console.camera.labels import Label, draw_labels, place_labels
 from console.core.tracking import WAITING, Sighting, TagRegistry, TrackedPose, TrackState
 
 PANEL_WIDTH_PX = 640  # wide enough to read the tag ids, small enough to send at the camera's rate
 USED_BGR, UNUSED_BGR, UNKNOWN_BGR = (60, 220, 60), (0, 160, 255), (60, 60, 255)
 JPEG_QUALITY = 80
+LABEL_SCALE = 0.7  # Hershey's, per stroke unit: ~10 px tall on the panel image
+USED_RANK, UNUSED_RANK = 2, 3  # after the guidance's (console.camera.overlay)
 
 
 def _draw_axes(
@@ -63,7 +66,7 @@ def annotated_image(
     camera: CameraIntrinsics,
     tracked: TrackedPose = WAITING,
     joints_fresh: bool = True,
-    guidance: Callable[[np.ndarray, int], None] | None = None,
+    guidance: Callable[[np.ndarray, int], list[Label]] | None = None,
     detections: bool = True,
 ) -> np.ndarray:
     """A copy of the image with the detections drawn, at most PANEL_WIDTH_PX wide, as RGB; its
@@ -72,8 +75,9 @@ def annotated_image(
     ``detections`` False: nothing drawn, the image only (scaled as the panel shows it)."""
     out = image_bgr.copy() if image_bgr.ndim == 3 else cv2.cvtColor(image_bgr, cv2.COLOR_GRAY2BGR)
     line = max(1, round(out.shape[1] / PANEL_WIDTH_PX))  # about 2 px wide once scaled down
+    labels: list[Label] = []
     if guidance is not None:  # under the detections: the tags stay readable
-        guidance(out, line)
+        labels += guidance(out, line)
     for o in observations if detections else ():
         known = o.tag_id in registry.plates
         colour = USED_BGR if o.tag_id in sighting.used_ids else UNUSED_BGR if known else UNKNOWN_BGR
@@ -83,18 +87,15 @@ def annotated_image(
             size = registry.plates[o.tag_id][1].size_m
             _draw_axes(out, o.T_camera_tag, 0.75 * size, camera, 2 * line)
         name = registry.plates[o.tag_id][0] if known else "unknown"
-        anchor = tuple(int(v) for v in o.corners_px.min(axis=0) - (0, 6 * line))
-        cv2.putText(
-            out,
-            f"{o.tag_id} {name}",
-            anchor,
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.6 * line,
-            colour,
-            line,
-            cv2.LINE_AA,
-        )
+        top_left = o.corners_px.min(axis=0)  # the text starts at the tag's top left
+        rank = USED_RANK if o.tag_id in sighting.used_ids else UNUSED_RANK
+        labels.append(Label(f"{o.tag_id} {name}", tuple(top_left), colour, rank))
     status, ok = banner(sighting, tracked, joints_fresh)
+    status_box = (0, 0, out.shape[1], 28 * line) if status and detections else (0, 0, 0, 0)
+    placed = place_labels(
+        labels, (out.shape[1], out.shape[0]), LABEL_SCALE * line, 2 * line, 4 * line, (status_box,)
+    )
+    draw_labels(out, placed, LABEL_SCALE * line, 2 * line)
     if status and detections:
         cv2.rectangle(out, (0, 0), (out.shape[1], 28 * line), (20, 20, 20), -1)
         cv2.putText(

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from console.camera.intrinsics import CameraIntrinsics
+from console.camera.labels import Label
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import RobotModel
 from console.core.planner import DockingSolution
@@ -33,7 +34,8 @@ TARGET_BGR = (220, 60, 160)
 PATH_BGR = (255, 200, 60)
 TEE_BGR = (170, 90, 255)
 TARGET_RADIUS_M = 0.09  # the 3D scene's spheres
-LABEL_SCALE = 0.8  # Hershey's scale, per stroke unit
+# the labels' ranks (console.camera.labels): the docking spot's before the targets'
+TEE_RANK, TARGET_RANK = 0, 1
 
 
 def project(
@@ -65,16 +67,6 @@ def _px(p: np.ndarray) -> tuple[int, int]:
     return int(round(float(p[0]))), int(round(float(p[1])))
 
 
-def _label(out: np.ndarray, text: str, at: np.ndarray, colour, line: int) -> None:
-    # large enough to read in the camera window (the panel image is 640 px wide, shown at ~420)
-    origin = (_px(at)[0] + 8 * line, _px(at)[1] - 8 * line)
-    scale = LABEL_SCALE * line
-    cv2.putText(
-        out, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 2 * line + 2, cv2.LINE_AA
-    )
-    cv2.putText(out, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, 2 * line, cv2.LINE_AA)
-
-
 def arm_plane_points(T_base_target: np.ndarray, points_xz: np.ndarray) -> np.ndarray:
     """(x, z) of the target base's arm plane as points (N, 3) of {B}."""
     local = np.c_[points_xz[:, 0], np.zeros(len(points_xz)), points_xz[:, 1]]
@@ -90,9 +82,11 @@ def draw_guidance(
     solution: DockingSolution | None,
     T_base_tee: np.ndarray | None,
     line: int = 1,
-) -> None:
-    """The stage's guidance on the BGR image ``out``, in place (``line``: the stroke's unit, px).
-    Nothing where the camera's pose or the plan is not known."""
+) -> list[Label]:
+    """The stage's guidance on the BGR image ``out``, in place (``line``: the stroke's unit, px),
+    and the labels of what it drew, for the caller to lay out with the image's others
+    (console.camera.labels). Nothing where the camera's pose or the plan is not known."""
+    labels: list[Label] = []
     target = None if solution is None else solution.base_target
     reachable = target is not None and target.reachable
     if stage is Stage.INITIALIZATION and reachable and target.footprint_m is not None:
@@ -114,7 +108,8 @@ def draw_guidance(
             depth = float((inverse_transform(T_base_camera) @ np.r_[centre, 1.0])[2])
             radius = max(4, int(round(camera.fx_px * TARGET_RADIUS_M / depth)))
             cv2.circle(out, _px(pixel), radius, TARGET_BGR, 2 * line, cv2.LINE_AA)
-            _label(out, f"joint {name} target", pixel + radius, TARGET_BGR, line)
+            at = pixel + radius * np.sqrt(0.5)  # the circle's lower right
+            labels.append(Label(f"joint {name} target", tuple(at), TARGET_BGR, TARGET_RANK))
     if stage in ALIGNING and reachable and solution.plan is not None:
         path = arm_plane_points(target.T_base_target, solution.plan.hitch_path_m)
         _polyline(out, project(path, T_base_camera, camera), PATH_BGR, 2 * line, closed=False)
@@ -126,4 +121,6 @@ def draw_guidance(
             cv2.line(out, (x - size, y), (x + size, y), TEE_BGR, 2 * line, cv2.LINE_AA)
             cv2.line(out, (x, y - size), (x, y + size), TEE_BGR, 2 * line, cv2.LINE_AA)
             cv2.circle(out, (x, y), size // 2, TEE_BGR, line, cv2.LINE_AA)
-            _label(out, "T: docking spot", tee, TEE_BGR, line)  # Hershey has no braces
+            # Hershey has no braces
+            labels.append(Label("T: docking spot", (float(x), float(y)), TEE_BGR, TEE_RANK))
+    return labels

@@ -264,3 +264,95 @@ def stage_moves(
     goal.sort(key=lambda mv: mv.ratio, reverse=True)
     rest.sort(key=lambda mv: mv.ratio, reverse=True)
     return tuple(goal + rest)
+
+
+@dataclass(frozen=True)
+class StageError:
+    """The one quantity whose going to zero is the stage's goal (issue 16 item 3), for the light
+    bar and the convergence plot: the base's offset from {B*} in initialization, the sphere now
+    being brought in (or the quick-hitch's angle) in preparation, the {W}-{T} distance in range
+    alignment, the angle left in angle alignment.
+
+    ``amount`` is how far (SI, >= 0); ``sign`` which way the operator moves to close it, +1 for
+    ``axis``'s increasing word and -1 for its decreasing one (the words at the bar's ends);
+    ``plane_m`` is the base's offset (forward, left) in initialization, where the way is two
+    dimensional and a bullseye shows it."""
+
+    name: str  # "base offset", "joint 3 sphere", "{W}-{T} distance", "angle left"
+    amount: float
+    unit: Unit
+    tolerance: float  # the stage's, in ``unit``
+    axis: str  # whose control closes it: its words name the bar's ends
+    sign: float  # +1 or -1
+    closeness: Closeness
+    plane_m: tuple[float, float] | None = None  # initialization: {B*} from {B}, forward, left
+
+    @property
+    def ratio(self) -> float:
+        """Tolerances still to go (<= 1: within the stage's tolerance)."""
+        return self.amount / self.tolerance
+
+    def text(self) -> str:
+        """ "joint 3 sphere 36 mm", "angle left 1.4°"."""
+        if self.unit is Unit.METRE:
+            return f"{self.name} {self.amount * 1000:.0f} mm"
+        return f"{self.name} {math.degrees(self.amount):.1f}°"
+
+
+def _error(
+    name: str, amount: float, unit: Unit, tolerance: float, axis: str, signed: float, near: float
+) -> StageError:
+    return StageError(
+        name=name,
+        amount=abs(amount),
+        unit=unit,
+        tolerance=tolerance,
+        axis=axis,
+        sign=1.0 if signed >= 0 else -1.0,
+        closeness=closeness(abs(amount), tolerance, near),
+    )
+
+
+def stage_error(stage: Stage, m: Measures, tolerances: Tolerances) -> StageError | None:
+    """The stage's main error (see :class:`StageError`); None once done.
+
+    Preparation's is joint 3's sphere until it is within its tolerance, then joint 4's (joint 4
+    hangs on joint 3: its sphere means nothing while joint 3 is off), then the quick-hitch's
+    angle; the way is that of the joint that places it (the boom, the arm, the tool tilt).
+    Range alignment's way is joint 4's turn that carries {W} round to {T}."""
+    tol, near = tolerances, tolerances.near_factor
+    if stage == "initialization":
+        forward, sideways, _ = m.base_offsets
+        # the way: the base axis with the most still to go, as the main move says it
+        axis, signed = max((("forward", forward), ("sideways", sideways)), key=lambda a: abs(a[1]))
+        error = _error(
+            "base offset", math.hypot(forward, sideways), Unit.METRE, tol.base_m, axis, signed, near
+        )
+        return replace(error, plane_m=(forward, sideways))
+    if stage == "preparation":
+        sphere3, sphere4 = m.sphere_errors_m
+        if sphere3 > tol.sphere_m:
+            return _error(
+                "joint 3 sphere", sphere3, Unit.METRE, tol.sphere_m, "theta2",
+                m.joint_deltas_rad[1], near,
+            )  # fmt: skip
+        if sphere4 > tol.sphere_m or abs(m.hitch_angle_rad) <= tol.hitch_angle_rad:
+            return _error(
+                "joint 4 sphere", sphere4, Unit.METRE, tol.sphere_m, "theta3",
+                m.joint_deltas_rad[2], near,
+            )  # fmt: skip
+        return _error(
+            "quick-hitch angle", m.hitch_angle_rad, Unit.RADIAN, tol.hitch_angle_rad, "theta5",
+            m.joint_deltas_rad[4], near,
+        )  # fmt: skip
+    if stage == "range alignment":
+        return _error(
+            "{W}-{T} distance", m.hitch_tee_distance_m, Unit.METRE, tol.dock_m, "theta4",
+            m.joint4_to_tee_rad, near,
+        )  # fmt: skip
+    if stage == "angle alignment":
+        return _error(
+            "angle left", m.angle_left_rad, Unit.RADIAN, tol.aligned_rad, "theta4",
+            m.angle_left_rad, near,
+        )  # fmt: skip
+    return None

@@ -20,11 +20,13 @@ import numpy as np
 
 from console.core.directions import (
     Move,
+    StageError,
     arm_turn_to_joint4_sphere_rad,
     joint4_path_fix_rad,
     joint4_path_miss_m,
     joint4_turn_to_tee_rad,
     joint_tolerances_rad,
+    stage_error,
     stage_moves,
 )
 from console.core.docking import DockingPlan
@@ -141,6 +143,9 @@ class Guidance:
     lock_engaged: bool | None = None
     # the numbers are worked out from the joints, not from a camera image: why (None: seen)
     estimated: str | None = None
+    # the stage's main error, for the light bar and the convergence plot (directions.py); None
+    # when not live
+    error: StageError | None = None
 
     @property
     def live(self) -> bool:
@@ -319,7 +324,10 @@ class StageMachine:
             () if m is None else stage_moves(self.stage, m, self.robot.controls, self.tolerances)
         )
         lock = s.lock_engaged if s.joints_rad is not None else None
-        return Guidance(self.stage, INSTRUCTIONS[self.stage], m, why, times, moves, lock)
+        error = None if m is None else stage_error(self.stage, m, self.tolerances)
+        return Guidance(
+            self.stage, INSTRUCTIONS[self.stage], m, why, times, moves, lock, error=error
+        )
 
     def _enter(self, stage: Stage, now_s: float) -> None:
         if self.stage is not Stage.DONE:

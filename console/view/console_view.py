@@ -17,7 +17,7 @@ import numpy as np
 import viser
 
 from console.core.compensation import reference_in_hitch
-from console.core.directions import Closeness, Move
+from console.core.directions import Closeness, Move, StageError, Unit
 from console.core.kinematics import FRAME_NAMES, forward_kinematics
 from console.core.model import Attachment, RobotModel
 from console.core.placement import tee_at_rest_in_world
@@ -62,21 +62,25 @@ from console.view.guidance_panel import (
     STYLE_SHEET,
     legend_html,
     moves_html,
+    numbers_html,
     timeline_html,
 )
 from console.view.lever_controls import Remote
-from console.view.pages import ORDER, Page, Pages
+from console.view.pages import CAMERA_MARGIN_PX, ORDER, Page, Pages
 from console.view.replay_controls import Playback
 from console.view.robot_drawing import AttachmentDrawing, RobotDrawing
 from console.view.scene import configure_scene
 from console.view.session_time import clock_text
 
-CAMERA_PX, CAMERA_MARGIN_PX = 420, 12  # the camera window to start with (16:9 under its title)
+CAMERA_PX = 420  # the camera window to start with (16:9 under its title)
 CUE_PRIORITY = (Cue.WARNING, Cue.LOCKED, Cue.STAGE_DONE)  # the one played when several come
 CONVERGENCE_S = 30.0  # the convergence plot's span
 CONVERGENCE_EVERY_S = 0.5  # how often it is sent (its points come at the panel's 10 Hz)
 # the parking place moving this far re-frames a following view (not every tracker wobble)
 REFRAME_M = 0.3
+# the turn label at least this far from {W}'s and {T}'s origins as the views see them (m), or
+# it would lie on their labels
+TURN_LABEL_CLEAR_M = 0.15
 NA = "N/A"
 # The panel's numbers refresh 10 times a second: digits changing at the sensor's 100 Hz cannot be
 # read, and each text set costs the sensor tick. Whatever changes what the operator must do or trust
@@ -187,24 +191,24 @@ class ConsoleView:
         gui.add_html(STYLE_SHEET, order=ORDER["guidance"] - 0.01)
         self.guidance = gui.add_html("", order=ORDER["guidance"])
         self.convergence = gui.add_uplot(
-            (np.zeros(2), np.zeros(2)),
-            (
-                viser.uplot.Series(label="s"),
-                viser.uplot.Series(label="main move, tolerances to go", stroke="#1f9d55", width=2),
-            ),
-            title="Main move, last 30 s (1 = on target)",
-            scales={"x": {"time": False}, "y": {"distr": 3}},  # log: closing from far to 1
+            (np.zeros(2), np.zeros(2), np.zeros(2)),
+            _convergence_series(None, True),
+            title="",
+            scales={"x": {"time": False}, "y": {"distr": 3}},  # log: closing from far to the tol.
             height=130,
             aspect=2.0,
             order=ORDER["convergence"],
             visible=False,
         )
-        self._trace: list[
-            tuple[float, float]
-        ] = []  # (session s, tolerances to go) of the main move
-        self._trace_stage: Stage | None = None
+        # (session s, the stage error's amount in the page's unit) over the last CONVERGENCE_S,
+        # of the error named _trace_of; and what the plot was last sent as (title, live)
+        self._trace: list[tuple[float, float]] = []
+        self._trace_of: tuple[Stage, str] | None = None
+        self._trace_look: tuple[str, bool] | None = None
         self._trace_sent_s = -math.inf
         self._last_moves: tuple[Move, ...] = ()  # the last live moves: shown greyed when not live
+        self._last_error: StageError | None = None  # and the last live stage error
+        self._last_yaw_rad = 0.0
         self._lock_seen: bool | None = None  # the lock switch as last said (the tag may be hidden)
         self._moves_stage: Stage | None = None  # the stage they and the trace are of
         with gui.add_folder("Legend", order=ORDER["legend"], expand_by_default=False):
@@ -224,7 +228,7 @@ class ConsoleView:
                     ]
                 )
             )
-        self.numbers = gui.add_markdown("", order=ORDER["numbers"])
+        self.numbers = gui.add_html("", order=ORDER["numbers"])
         self.link = gui.add_markdown("", order=ORDER["link"])
         # the page's "console lost" alarm, held off by a beat from here (console/view/liveness.py)
         self._beat = 0
@@ -237,7 +241,8 @@ class ConsoleView:
         # per camera frame (a window per page cost ten sends a frame with ten pages). The frames
         # arrive as JPEG and are sent as they are (viser_private.set_jpeg).
         self.camera_panel = gui.add_panel(order=ORDER["camera"])
-        with self.camera_panel.add_tab("Camera, with the guidance"):
+        camera_tab = self.camera_panel.add_tab("Camera, with the guidance")
+        with camera_tab:
             self.camera_image = gui.add_image(np.zeros((90, 160, 3), np.uint8), format="jpeg")
         self.camera_panel.float(x=CAMERA_MARGIN_PX, y=CAMERA_MARGIN_PX, width=float(CAMERA_PX))
         self._image_index = -1
@@ -251,7 +256,15 @@ class ConsoleView:
         self._panel_drawn: tuple[tuple, float, float] | None = None
         # (stage, {B*}'s origin) the camera a new page starts with was last framed for
         self._initial_framed_on: tuple[Stage, np.ndarray | None] | None = None
-        self.pages = Pages(server, station, carried, playback, self.apply_viewpoint, remote)
+        self.pages = Pages(
+            server,
+            station,
+            carried,
+            playback,
+            self.apply_viewpoint,
+            remote,
+            camera_tab_id=viser_private.pane_id(camera_tab),
+        )
         self._cue_state: CueState | None = None  # as the last tick left it
         self._cues_sent = 0  # each cue's image is new: its handler runs again
 
@@ -475,21 +488,34 @@ class ConsoleView:
             self.paths[name].draw(line_segments, live)
         turning = g.turn is not None
         self.turn.draw(g.turn, live)
+        # The turn's label just outside the middle of its arc: at its end it lay on {T}'s. Where
+        # even there it would lie on {W}'s or {T}'s label, it is left out (the panel's bar and
+        # numbers say the angle).
+        labelled = False
         if turning:
-            self.turn_label.position = g.turn[-1, 1]
-            self.turn_label.text = f"turn joint 4: {math.degrees(g.angle_left_rad):.1f}°"
-        self.turn_label.visible = turning
+            at = _turn_label_position(g.turn)
+            across = None if g.T_world_target is None else g.T_world_target[:3, 1]
+            others = [T_world_hitch[:3, 3]] + (
+                [] if self._p_world_tee is None else [self._p_world_tee]
+            )
+            labelled = all(
+                _apart_on_page_m(at, other, across) >= TURN_LABEL_CLEAR_M for other in others
+            )
+            if labelled:
+                self.turn_label.position = at
+                self.turn_label.text = f"turn joint 4: {math.degrees(g.angle_left_rad):.1f}°"
+        self.turn_label.visible = labelled
 
     def _draw_guidance(self, snapshot: ConsoleSnapshot) -> None:
-        """The moves in the machine's words (the last live ones greyed while the data is lost, in
-        the same stage), the stage timeline, and the main move's convergence."""
+        """The moves in the machine's words and the stage's main error (the last live ones
+        greyed while the data is lost, in the same stage), the stage timeline, and the main
+        error's convergence."""
         g = snapshot.state.guidance
         if g.stage is not self._moves_stage:
-            self._moves_stage, self._last_moves = g.stage, ()
-            self._trace.clear()
-            self._trace_sent_s = -math.inf  # the plot of the stage left goes at once
+            self._moves_stage, self._last_moves, self._last_error = g.stage, (), None
         if g.live:
-            self._last_moves = g.moves
+            self._last_moves, self._last_error = g.moves, g.error
+            self._last_yaw_rad = g.measures.base_offsets[2]
         if g.lock_engaged is not None:
             self._lock_seen = g.lock_engaged  # the last the switch said (stale: as it was)
         if g.stage is Stage.DONE:
@@ -510,26 +536,70 @@ class ConsoleView:
                 )
         else:
             guidance = moves_html(
-                g.moves if g.live else self._last_moves, self._bar_words, g.live, g.why_not_live
+                g.moves if g.live else self._last_moves,
+                g.error if g.live else self._last_error,
+                self._bar_words,
+                g.live,
+                g.why_not_live,
+                yaw_rad=self._last_yaw_rad,
+                near_factor=self.tolerances.near_factor,
             )
         # sent only when they change: each is a message to every page (the timeline's seconds
         # change once a second, the moves' digits as the robot moves)
         _set_content(self.guidance, guidance)
         _set_content(self.timeline, timeline_html(g.stage_times_s, g.stage))
-        now_s = snapshot.state.time_s
-        if g.live and g.moves:
-            self._trace.append((now_s, max(g.moves[0].ratio, 1e-3)))
+        self._draw_convergence(snapshot)
+
+    def _draw_convergence(self, snapshot: ConsoleSnapshot) -> None:
+        """The stage's main error over the last CONVERGENCE_S, in millimetres or degrees, with
+        its tolerance: is it still closing? A new stage, or a new error within it (preparation's
+        joint 3 sphere in, its joint 4 sphere next), starts it afresh; while the data is not live
+        it stops, greyed, and says so."""
+        g, now_s = snapshot.state.guidance, snapshot.state.time_s
+        error = self._last_error
+        named = None if error is None else (g.stage, error.name)
+        if named != self._trace_of:
+            self._trace_of = named
+            self._trace.clear()
+            self._trace_sent_s = -math.inf  # the plot of the error left goes at once
+        if g.live and g.error is not None:
+            point = (now_s, _in_page_unit(g.error.amount, g.error.unit))
+            if self._trace and self._trace[-1][0] >= now_s:  # the same moment again: its latest
+                self._trace[-1] = point
+            else:
+                self._trace.append(point)
         while self._trace and self._trace[0][0] < now_s - CONVERGENCE_S:
             self._trace.pop(0)
         wall_s = time.monotonic()
-        if wall_s - self._trace_sent_s >= CONVERGENCE_EVERY_S:
-            self._trace_sent_s = wall_s
-            shown = len(self._trace) >= 2
-            if shown:
-                trace = np.array(self._trace)
-                self.convergence.data = (trace[:, 0] - now_s, trace[:, 1])
-            if self.convergence.visible != shown:
-                self.convergence.visible = shown
+        live = g.live or snapshot.paused
+        shown = len(self._trace) >= 2 and error is not None and g.stage is not Stage.DONE
+        # sent every CONVERGENCE_EVERY_S, but at once when it appears, goes or is held
+        if (
+            wall_s - self._trace_sent_s < CONVERGENCE_EVERY_S
+            and shown == self.convergence.visible
+            and (self._trace_look is None or self._trace_look[1] == live)
+        ):
+            return
+        self._trace_sent_s = wall_s
+        if shown:
+            unit = "mm" if error.unit is Unit.METRE else "°"
+            title = f"{error.name}, {unit}, last {CONVERGENCE_S:.0f} s"
+            if not live:
+                title += f": held, {g.why_not_live or 'not live'}"
+            if (title, live) != self._trace_look:
+                self._trace_look = (title, live)
+                self.convergence.title = title
+                self.convergence.series = _convergence_series(error.name, live)
+            trace = np.array(self._trace)
+            # a log axis: an error of zero drawn at a hundredth of the tolerance
+            tolerance = _in_page_unit(error.tolerance, error.unit)
+            self.convergence.data = (
+                trace[:, 0] - now_s,
+                np.maximum(trace[:, 1], 0.01 * tolerance),
+                np.full(len(trace), tolerance),
+            )
+        if self.convergence.visible != shown:
+            self.convergence.visible = shown
 
     def _draw_panel(self, snapshot: ConsoleSnapshot) -> None:
         state = snapshot.state
@@ -564,31 +634,16 @@ class ConsoleView:
             status = ""
         self.instruction.content = f"### {g.instruction}{status}"
         self._draw_guidance(snapshot)
-        m = g.measures
-        forward, sideways, yaw = m.base_offsets if m else (None, None, None)
-        deltas = m.joint_deltas_rad if m else (None,) * 5
-        spheres = m.sphere_errors_m if m else (None, None)
-        deg = 180 / math.pi
-        base_line = (
-            f"**Base** forward {_fmt(forward, 'mm', 1000, 0)}, "
-            f"sideways {_fmt(sideways, 'mm', 1000, 0)}, yaw {_fmt(yaw, '°', deg)}"
-        )
-        joint_lines = [
-            "**Joints to go** "
-            + ", ".join(f"θ{i + 1} {_fmt(d, '°', deg)}" for i, d in enumerate(deltas)),
-            f"**Spheres** joint 3 {_fmt(spheres[0], 'mm', 1000, 0)}, "
-            f"joint 4 {_fmt(spheres[1], 'mm', 1000, 0)}",
-        ]
-        hitch_line = (
-            f"**{{W}}–{{T}}** {_fmt(m and m.hitch_tee_distance_m, 'mm', 1000, 0)}, "
-            f"angle left {_fmt(m and m.angle_left_rad, '°', deg)}, "
-            f"collision margin {_fmt(state.collision_margin_m, 'mm', 1000, 0)}"
-        )
         # From range alignment on, joint 4 turns away from the preparation target by design: its
         # "to go" would grow as the operator does right, so the joints' and spheres' lines go.
-        joints_done = g.stage in FROM_RANGE_ALIGNMENT
-        self.numbers.content = "\n\n".join(
-            [base_line, *([] if joints_done else joint_lines), hitch_line]
+        _set_content(
+            self.numbers,
+            numbers_html(
+                g.measures,
+                self.tolerances,
+                g.stage not in FROM_RANGE_ALIGNMENT,
+                state.collision_margin_m,
+            ),
         )
         self._draw_link(snapshot)
 
@@ -619,6 +674,50 @@ class ConsoleView:
             camera_text = f"**Camera** {camera}"
         tag_text = f"tag age {_fmt(snapshot.tag_age_s, 's', 1.0, 2)}"
         self.link.content = f"{link_text}\n\n{camera_text}, {tag_text}"
+
+
+def _turn_label_position(turn: np.ndarray) -> np.ndarray:
+    """Where the turn's label goes: a fifth beyond the middle of its arc (segments (N, 2, 3)),
+    seen from the arc's centre."""
+    start, middle, end = turn[0, 0], turn[len(turn) // 2, 0], turn[-1, 1]
+    # the circle through the three points (circumcentre of the triangle)
+    a, b = start - end, middle - end
+    normal = np.cross(a, b)
+    if float(normal @ normal) < 1e-12:  # too short to tell a centre: at its middle
+        return middle
+    centre = end + np.cross(float(a @ a) * b - float(b @ b) * a, normal) / (
+        2.0 * float(normal @ normal)
+    )
+    return centre + 1.2 * (middle - centre)
+
+
+def _apart_on_page_m(a: np.ndarray, b: np.ndarray, across: np.ndarray | None) -> float:
+    """How far apart two points look in the stage views, which look at the arm's plane from the
+    side (console/view/camera_presets.py): their distance without its part ``across`` that plane
+    (its unit normal; None: the whole distance)."""
+    d = np.asarray(a, float) - np.asarray(b, float)
+    if across is not None:
+        d = d - across * float(across @ d)
+    return float(np.linalg.norm(d))
+
+
+def _in_page_unit(value: float, unit: Unit) -> float:
+    """Metres as millimetres, radians as degrees: the plot's units."""
+    return value * 1000.0 if unit is Unit.METRE else math.degrees(value)
+
+
+def _convergence_series(name: str | None, live: bool) -> tuple[viser.uplot.Series, ...]:
+    """The convergence plot's lines: the error, green-blue while live and grey when held, and
+    its tolerance, dashed green."""
+    return (
+        viser.uplot.Series(label="s"),
+        viser.uplot.Series(
+            label=name or "stage error", stroke="#3aa0ff" if live else "#8c8c96", width=2
+        ),
+        viser.uplot.Series(
+            label="tolerance", stroke="#3ccd6e", width=1, dash=(6, 4), points={"show": False}
+        ),
+    )
 
 
 def _set_content(handle: viser.GuiHtmlHandle, content: str) -> None:

@@ -35,6 +35,15 @@ FRAMES = ("B", "W", "T", "R", "C")
 # Large type (a screen read from 2 m): the guidance's text half as large again, the panel wider
 LARGE_TYPE_CSS = "<style>.demolition-guidance{font-size:150%}</style>"
 PANEL_PX, LARGE_PANEL_PX = 320, 480  # viser's own width for the panel, and the large one
+# The camera window's size on one page (issue 16 item 6): each page's own style sheet sizes the
+# one camera window all pages share, as a share of that page's width, which no server command
+# can (viser's placement is in pixels, and a page's pixels are not known here).
+CAMERA_WINDOW, CAMERA_LARGE, CAMERA_MAIN = "window", "large", "main view"
+CAMERA_SIZES = (CAMERA_WINDOW, CAMERA_LARGE, CAMERA_MAIN)
+CAMERA_MARGIN_PX = 12
+CAMERA_ASPECT = 16 / 9  # the camera's image, under the window's title (about 45 px)
+CAMERA_TITLE_PX = 45
+NARROW_PAGE_PX = 900  # a page narrower than this (a tablet upright) has the panel below the view
 LABEL_ANCHOR = {"W": "bottom-left", "R": "top-right", "T": "top-left", "C": "bottom-right"}
 ORDER = {
     "role": 1.0,
@@ -64,6 +73,36 @@ ROLE_TEXT = {
 }
 
 
+def camera_window_css(tab_id: str | None, size: str, panel_px: int) -> str:
+    """The style sheet that sizes the camera window (the floating window holding the tab
+    ``tab_id``) on one page: nothing for "window" (viser's own size, which the operator drags);
+    "large", three fifths of the page's width; "main view", the page's width beside the panel,
+    at the top left. Its height follows the image's 16:9 and never leaves the page; the image
+    fills the window. On a narrow page (a tablet upright) the main view takes the page's whole
+    width and the panel moves below it. A window the operator docked is not floating and keeps
+    its dock's size."""
+    if tab_id is None or size == CAMERA_WINDOW:
+        return ""
+    camera = f'[data-floating-window]:has([data-dock-tab="{tab_id}"])'
+    panel = f'[data-floating-window]:not(:has([data-dock-tab="{tab_id}"]))'
+    margin, title = CAMERA_MARGIN_PX, CAMERA_TITLE_PX
+    tall = f"calc((100vh - {2 * margin + title}px) * {CAMERA_ASPECT:.4f})"
+    full = f"calc(100vw - {2 * margin}px)"
+    wide = "60vw" if size == CAMERA_LARGE else f"calc(100vw - {panel_px + 3 * margin}px)"
+    place = f"left:{margin}px !important;top:{margin}px !important;"
+    image = (
+        f"{camera} img{{width:100% !important;height:auto !important;max-width:none !important}}"
+    )
+    narrow = f"{camera}{{width:min({full}, {tall}) !important}}"
+    if size == CAMERA_MAIN:  # the panel below the camera's image
+        below = f"calc({2 * margin + title}px + (100vw - {2 * margin}px) / {CAMERA_ASPECT:.4f})"
+        narrow += f"{panel}{{top:{below} !important}}"
+    return (
+        f"<style>{camera}{{{place}width:min({wide}, {tall}) !important}}{image}"
+        f"@media (max-width:{NARROW_PAGE_PX}px){{{narrow}}}</style>"
+    )
+
+
 @dataclass
 class Page:
     """One browser's own handles and what was last drawn on it."""
@@ -78,6 +117,8 @@ class Page:
     sound: viser.GuiHtmlHandle  # the player and its status line; a cue is a new content
     large_type: viser.GuiCheckboxHandle  # the guidance in large type, the panel wider
     style: viser.GuiHtmlHandle  # this page's own style sheet (large type)
+    camera_size: viser.GuiDropdownHandle  # the camera window on this page: window, large, main
+    camera_style: viser.GuiHtmlHandle  # its style sheet
     # the frames' visibility as last set (None: to be set by the next tick)
     frames_shown: dict[str, bool | None] = field(default_factory=lambda: dict.fromkeys(FRAMES))
     controls: list = field(default_factory=list)  # the role's controls, removed when it changes
@@ -104,8 +145,12 @@ class Pages:
         playback: Playback | None,
         on_view_change: Callable[[Page], None],
         remote: Remote | None = None,
+        camera_tab_id: str | None = None,
     ) -> None:
-        """``remote``: the levers of a simulated robot (training), on the operator's page."""
+        """``remote``: the levers of a simulated robot (training), on the operator's page;
+        ``camera_tab_id``: the camera window's tab (viser_private.pane_id), which each page's
+        camera size setting styles."""
+        self.camera_tab_id = camera_tab_id
         self.server, self.station, self.playback = server, station, playback
         self.remote = remote
         self._carried, self._on_view_change = carried, on_view_change
@@ -188,13 +233,33 @@ class Pages:
                 order=ORDER["sound"] + 0.2,
             ),
             style=gui.add_html("", order=ORDER["sound"] + 0.3),
+            camera_size=gui.add_dropdown(
+                "Camera",
+                CAMERA_SIZES,
+                initial_value=CAMERA_WINDOW,
+                hint="The camera window on this page: a window you move and resize, large, or "
+                "the main view (over the 3D scene, beside the panel)",
+                order=ORDER["view"] + 0.5,
+            ),
+            camera_style=gui.add_html("", order=ORDER["sound"] + 0.4),
         )
+
+        def restyle_camera() -> None:
+            panel_px = LARGE_PANEL_PX if page.large_type.value else PANEL_PX
+            page.camera_style.content = camera_window_css(
+                self.camera_tab_id, str(page.camera_size.value), panel_px
+            )
+
+        @page.camera_size.on_update
+        def _(_event) -> None:
+            restyle_camera()
 
         @page.large_type.on_update
         def _(_event) -> None:
             large = bool(page.large_type.value)
             page.style.content = LARGE_TYPE_CSS if large else ""
             client.gui.main_panel.set_width(LARGE_PANEL_PX if large else PANEL_PX)
+            restyle_camera()  # the main view fills what the panel leaves
 
         @page.sound_on.on_update
         def _(_event) -> None:

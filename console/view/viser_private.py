@@ -16,6 +16,8 @@ Three things the console needs that viser's public API does not give:
   that sends updates for another page's controls;
 - a page's canvas shape before its first camera message (the public handle
   asserts then), to frame its views for its shape;
+- the page id of a panel's tab, for a page's style sheet to size the camera window as a share
+  of that page (viser places panels in pixels, and a page's CSS pixels are not known here);
 - posing a scene node without the setter's casts and np.allclose (~30 us a
   call on this machine, a dozen nodes on every 100 Hz tick): the caller has
   already found that the pose changed.
@@ -88,6 +90,13 @@ def client_address(server: viser.ViserServer, client_id: int) -> str | None:
     connection = None if connections is None else connections.get(client_id)
     address = getattr(connection, "remote_address", None)
     return None if not address else str(address[0])
+
+
+def pane_id(tab: object) -> str | None:
+    """The id a panel's tab has in the page (its ``data-dock-tab`` attribute): the tab's
+    container id; None where this viser keeps it otherwise."""
+    value = getattr(tab, "_id", None)
+    return value if isinstance(value, str) else None
 
 
 def gui_uuid(handle: object) -> str:
