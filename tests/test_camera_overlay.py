@@ -100,7 +100,7 @@ def test_labels_round_one_point_are_laid_out_apart_and_the_lesser_left_out():
     the same pixel (seen: "T: docking spot" over "1 breaker_hammer") are placed round it with no
     box on another, the most important where it reads first (up and right of its point); with
     more labels than room, the lesser go."""
-    from console.camera.labels import PLACES, Label, place_labels
+    from console.camera.labels import PLACES, REACH, Label, place_labels
 
     labels = [
         Label("3 reference", (402.0, 303.0), (0, 255, 0), 3),
@@ -117,7 +117,7 @@ def test_labels_round_one_point_are_laid_out_apart_and_the_lesser_left_out():
     # crowded: a dozen at one point, six places round it: the first ones kept, none overlapping
     crowd = [Label(f"tag {i}", (640.0, 360.0), (0, 255, 0), i) for i in range(12)]
     kept = place_labels(crowd, (1280, 720), 1.4, 4, 8)
-    assert 1 <= len(kept) <= len(PLACES) and not _any_overlap(kept)
+    assert 1 <= len(kept) <= len(PLACES) * len(REACH) and not _any_overlap(kept)
     assert [p.label.rank for p in kept] == sorted(p.label.rank for p in kept)
     assert kept[0].label.rank == 0
     # at the image's right edge the label goes to the left of its point, inside

@@ -340,3 +340,27 @@ def test_the_fast_pose_setters_store_and_send_what_vipers_setters_do():
             viser_private.set_position(fast, position)
     finally:
         server.stop()
+
+
+def test_the_turn_label_sits_beyond_the_middle_of_its_arc_clear_of_the_frames():
+    """Issue 16 item 5: the joint-4 turn's label went at the arc's end, which in range alignment
+    lies at {T}, on {T}'s label. Now: a fifth beyond the arc's middle, seen from its centre; and
+    the distance that decides whether it would lie on a frame's label is the one the side views
+    see (across the arm plane it does not count)."""
+    from console.view.console_view import _apart_on_page_m, _turn_label_position
+
+    centre = np.array([1.0, 2.0, 0.5])
+    for span_deg in (60.0, -20.0, 150.0):
+        angles = np.linspace(0.0, math.radians(span_deg), 33)
+        points = centre + 0.35 * np.c_[np.cos(angles), np.sin(angles), np.zeros_like(angles)]
+        segments = np.stack([points[:-1], points[1:]], axis=1)
+        at = _turn_label_position(segments)
+        assert np.linalg.norm(at - centre) == pytest.approx(1.2 * 0.35, abs=1e-9)
+        bearing = math.degrees(math.atan2(at[1] - centre[1], at[0] - centre[0]))
+        assert bearing == pytest.approx(span_deg / 2, abs=0.01)
+        if abs(span_deg) >= 60:  # clear of the arc's end ({T}'s place in range alignment)
+            assert np.linalg.norm(at - points[-1]) > 0.2
+    across = np.array([0.0, 1.0, 0.0])
+    assert _apart_on_page_m([0, 0.3, 0], [0, 0, 0], across) == pytest.approx(0.0)
+    assert _apart_on_page_m([0.1, 0.3, 0], [0, 0, 0], across) == pytest.approx(0.1)
+    assert _apart_on_page_m([0.1, 0.3, 0], [0, 0, 0], None) == pytest.approx(math.hypot(0.1, 0.3))

@@ -92,8 +92,21 @@ def annotated_image(
         labels.append(Label(f"{o.tag_id} {name}", tuple(top_left), colour, rank))
     status, ok = banner(sighting, tracked, joints_fresh)
     status_box = (0, 0, out.shape[1], 28 * line) if status and detections else (0, 0, 0, 0)
+    # no label on the status line or on a tag's outline (what it names must stay in sight)
+    tag_boxes = tuple(
+        (
+            *np.floor(o.corners_px.min(axis=0)).astype(int),
+            *np.ceil(o.corners_px.max(axis=0)).astype(int),
+        )
+        for o in (observations if detections else ())
+    )
     placed = place_labels(
-        labels, (out.shape[1], out.shape[0]), LABEL_SCALE * line, 2 * line, 4 * line, (status_box,)
+        labels,
+        (out.shape[1], out.shape[0]),
+        LABEL_SCALE * line,
+        2 * line,
+        4 * line,
+        (status_box, *tag_boxes),
     )
     draw_labels(out, placed, LABEL_SCALE * line, 2 * line)
     if status and detections:

@@ -488,19 +488,22 @@ class ConsoleView:
             self.paths[name].draw(line_segments, live)
         turning = g.turn is not None
         self.turn.draw(g.turn, live)
-        # The turn's label just outside the middle of its arc: at its end it lay on {T}'s. Where
-        # even there it would lie on {W}'s or {T}'s label, it is left out (the panel's bar and
-        # numbers say the angle).
+        # The turn's label just outside the middle of its arc (at its end it lay on {T}'s), or
+        # the first other place round the arc clear of {W}'s and {T}'s labels; with none, it is
+        # left out (the panel's bar and numbers say the angle).
         labelled = False
         if turning:
-            at = _turn_label_position(g.turn)
             across = None if g.T_world_target is None else g.T_world_target[:3, 1]
             others = [T_world_hitch[:3, 3]] + (
                 [] if self._p_world_tee is None else [self._p_world_tee]
             )
-            labelled = all(
-                _apart_on_page_m(at, other, across) >= TURN_LABEL_CLEAR_M for other in others
-            )
+            for along, out in TURN_LABEL_PLACES:  # the first place clear of the frames' labels
+                at = _turn_label_position(g.turn, along, out)
+                labelled = all(
+                    _apart_on_page_m(at, other, across) >= TURN_LABEL_CLEAR_M for other in others
+                )
+                if labelled:
+                    break
             if labelled:
                 self.turn_label.position = at
                 self.turn_label.text = f"turn joint 4: {math.degrees(g.angle_left_rad):.1f}°"
@@ -676,19 +679,25 @@ class ConsoleView:
         self.link.content = f"{link_text}\n\n{camera_text}, {tag_text}"
 
 
-def _turn_label_position(turn: np.ndarray) -> np.ndarray:
-    """Where the turn's label goes: a fifth beyond the middle of its arc (segments (N, 2, 3)),
-    seen from the arc's centre."""
+def _turn_label_position(turn: np.ndarray, along: float = 0.5, out: float = 1.2) -> np.ndarray:
+    """A place for the turn's label: ``out`` times the radius from the arc's centre, ``along``
+    its way (0 its start, 1 its end), the arc given as segments (N, 2, 3)."""
     start, middle, end = turn[0, 0], turn[len(turn) // 2, 0], turn[-1, 1]
     # the circle through the three points (circumcentre of the triangle)
     a, b = start - end, middle - end
     normal = np.cross(a, b)
-    if float(normal @ normal) < 1e-12:  # too short to tell a centre: at its middle
-        return middle
+    if float(normal @ normal) < 1e-12:  # too short to tell a centre: on the arc
+        return turn[min(len(turn) - 1, int(along * len(turn))), 0]
     centre = end + np.cross(float(a @ a) * b - float(b @ b) * a, normal) / (
         2.0 * float(normal @ normal)
     )
-    return centre + 1.2 * (middle - centre)
+    points = np.r_[turn[:, 0], turn[-1:, 1]]
+    on_arc = points[min(len(points) - 1, int(round(along * (len(points) - 1))))]
+    return centre + out * (on_arc - centre)
+
+
+# where the turn's label may go, in order: (along its arc, times its radius)
+TURN_LABEL_PLACES = ((0.5, 1.2), (0.3, 1.2), (0.7, 1.2), (0.5, 1.6), (0.2, 1.6))
 
 
 def _apart_on_page_m(a: np.ndarray, b: np.ndarray, across: np.ndarray | None) -> float:
