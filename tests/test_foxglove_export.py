@@ -5,6 +5,7 @@ guidance is there, where the console put it; the raw topics are copied and still
 from __future__ import annotations
 
 import json
+import math
 from collections import Counter, defaultdict
 
 import numpy as np
@@ -297,3 +298,81 @@ def test_an_image_is_worked_out_with_the_joints_of_the_moment_it_was_taken(
     boom_deg = [np.degrees(j[1]) - 100.0 for _, j in seen]
     # the frames nearest 1.1 s, 2.0 s and 2.5 s (the last stamp is not a lag: its arrival's)
     assert boom_deg == pytest.approx([11.0, 20.0, 25.0], abs=0.15)
+
+
+def _move_parts(text: str) -> tuple[str, float]:
+    """ "boom down 35.7°" -> ("boom down °", 35.7)."""
+    import re
+
+    words, value, unit = re.fullmatch(r"(.*) ([\d.]+) ?(mm|°)", text).groups()
+    return f"{words} {unit}", float(value)
+
+
+def test_the_exported_guidance_is_what_the_console_showed_at_the_same_times(exported):
+    """Issue 18: the guidance topics match the console's own snapshot at the same moments. The
+    demo is stepped through the console as the screenshot tests step it (the camera's work in
+    process, each camera frame in turn); at every second of it the exported numbers of that
+    moment (the last at or before it) say the same stage, live or not, the same main move in the
+    same words and the same stage error."""
+    from test_console_screenshots import LINK_SILENT_S, stepped_console, stepped_frames
+
+    _, _, topics = exported
+    start_ns = read_session(demo_path()).start_ns
+    numbers = [(t, n) for t, _, n in topics[foxglove_view.GUIDANCE_NUMBERS]]
+    times = np.array([t for t, _ in numbers])
+
+    def exported_at(at_s: float):
+        """The exported numbers of that moment: the last at or before it, and the next."""
+        i = int(np.searchsorted(times, start_ns + at_s * 1e9, side="right")) - 1
+        return numbers[i], numbers[min(i + 1, len(numbers) - 1)]
+
+    def between(value: float, a: float, b: float, slack: float) -> bool:
+        """``value`` within the two exported values about it (the robot moved between them)."""
+        return min(a, b) - slack <= value <= max(a, b) + slack
+
+    compared, agreed, moves_agreed, errors_checked = 0, 0, 0, 0
+    offs = []  # each stage error's distance from the exported pair about it, in slacks
+    disagreements = []
+    with stepped_console() as (app, link, camera):
+        next_s = 1.0
+        for at_s, state in stepped_frames(app, link, camera):
+            if at_s < next_s:
+                continue
+            next_s = math.floor(at_s) + 1.0
+            if LINK_SILENT_S[0] - 1.0 <= at_s <= LINK_SILENT_S[1] + 1.0:
+                continue  # the stepped link falls silent there; the recording does not
+            g = state.guidance
+            (_, n), (_, after) = exported_at(at_s)
+            compared += 1
+            same = n["stage"] == g.stage.value and n["live"] == g.live
+            if not same:
+                disagreements.append((at_s, g.stage.value, g.live, n["stage"], n["live"]))
+                continue
+            agreed += 1
+            if g.live and g.moves and after["moves"] and after["stage"] == n["stage"]:
+                main = _move_parts(g.moves[0].text())
+                theirs, next_theirs = _move_parts(n["moves"][0]), _move_parts(after["moves"][0])
+                # the same control and way; the amount between the two exported about it
+                if main[0] == theirs[0] and between(main[1], theirs[1], next_theirs[1], 1.0):
+                    moves_agreed += 1
+                else:
+                    disagreements.append((at_s, g.moves[0].text(), n["moves"][0]))
+                assert n["error"]["name"] == g.error.name == after["error"]["name"]
+                lo = min(n["error"]["amount"], after["error"]["amount"])
+                hi = max(n["error"]["amount"], after["error"]["amount"])
+                off = max(0.0, lo - g.error.amount, g.error.amount - hi)
+                # the stepped console and the export pair an image with sensor frames up to a
+                # tick apart (the one steps per camera frame, the other per sensor frame): 10 ms
+                # of joint 4 turning moves the hitch's reference tag, so {C} and {T}, by a few
+                # mm (measured: at most 5.4 mm, median 0.1 mm; 0.74 degrees)
+                slack = 0.006 if g.error.unit.value == "m" else math.radians(1.0)
+                assert off <= slack, (at_s, g.error.text(), n["error"], after["error"])
+                offs.append(off / slack)
+                errors_checked += 1
+    live_compared = sum(1 for d in disagreements if len(d) == 3) + moves_agreed
+    assert compared >= 80, compared
+    # a stage change falls between two ticks of the one or the other: a second or two apart
+    assert agreed >= compared - 4, disagreements
+    assert moves_agreed >= 0.9 * live_compared, disagreements
+    assert errors_checked >= 50, errors_checked
+    assert float(np.median(offs)) < 0.1, offs  # mostly the same numbers

@@ -116,6 +116,19 @@ NUMBERS_SCHEMA = {
         "hitch_tee_distance_m": {"type": ["number", "null"]},
         "angle_left_rad": {"type": ["number", "null"]},
         "collision_margin_m": {"type": ["number", "null"]},
+        "error": {
+            "type": ["object", "null"],
+            "description": "the stage's main error, the light bar's: amount and tolerance in "
+            "unit (m or rad), way +1/-1 (the control's increasing or decreasing word)",
+            "properties": {
+                "name": {"type": "string"},
+                "amount": {"type": "number"},
+                "unit": {"type": "string"},
+                "tolerance": {"type": "number"},
+                "way": {"type": "number"},
+                "closeness": {"type": "string"},
+            },
+        },
     },
 }
 
@@ -320,6 +333,17 @@ def guidance_numbers(tick: DerivedTick) -> dict:
         "why_not_live": guidance.why_not_live,
         "instruction": guidance.instruction,
         "moves": [move.text() for move in guidance.moves],
+        # the stage's main error, the panel's light bar (console.core.directions.StageError)
+        "error": None
+        if guidance.error is None
+        else {
+            "name": guidance.error.name,
+            "amount": guidance.error.amount,
+            "unit": guidance.error.unit.value,
+            "tolerance": guidance.error.tolerance,
+            "way": guidance.error.sign,
+            "closeness": guidance.error.closeness.value,
+        },
         "base_offsets_m_m_rad": None if m is None else [float(v) for v in m.base_offsets],
         "sphere_errors_m": None if m is None else [float(v) for v in m.sphere_errors_m],
         "hitch_tee_distance_m": None if m is None else float(m.hitch_tee_distance_m),
