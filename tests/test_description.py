@@ -236,8 +236,9 @@ def test_bad_shape_values_are_named(tmp_path):
 
 def test_the_description_is_a_ros_package_with_physics(urdf):
     """ROS conventions: package:// mesh URIs of the package that package.xml names (ROS tools
-    resolve them with the package installed), and every moving link with an <inertial> (mass
-    and inertia from its meshes at the configured density) and a <collision> box."""
+    resolve them with the package installed), every moving link with an <inertial> (mass and
+    inertia from its meshes at the configured density) and a <collision> box, and the base with
+    its collision box."""
     import xml.etree.ElementTree as ET
 
     package = ET.parse(repo_root() / "package.xml").getroot()
@@ -263,6 +264,12 @@ def test_the_description_is_a_ros_package_with_physics(urdf):
         assert collision.geometry.box is not None and min(collision.geometry.box.size) > 0
         total += inertial.mass
     assert 200 < total < 5000  # kg: a demolition robot's arm and turret, not grams or tons
+    # the base: its chassis and tracks as a collision box; no inertial (KDL refuses a root's)
+    base = urdf.robot.links[[link.name for link in urdf.robot.links].index(LINK_NAMES[0])]
+    (collision,) = base.collisions
+    length, width, height = collision.geometry.box.size
+    assert base.inertial is None and length > 1.0 and width > 0.8 and height > 0.2
+    assert collision.origin[2, 3] == pytest.approx(height / 2, abs=0.05)  # standing on the floor
     for name in attachment_names():  # each attachment one rigid body on its root {T}
         part = load_urdf(ROOT / attachment_urdf_path(name))
         root = part.link_map[part.base_link]

@@ -57,6 +57,12 @@
       </geometry>
       <material name="track" />
     </visual>
+    <collision name="base_link_box">
+      <origin xyz="0 0 0.245" rpy="0 0 0" />
+      <geometry>
+        <box size="2.02 1.64 0.49" />
+      </geometry>
+    </collision>
   </link>
   <joint name="theta1" type="revolute">
     <parent link="base_link" />

@@ -148,7 +148,7 @@ def _robot_files(robot: RobotModel, shape: RobotShape) -> dict[Path, bytes]:
 
     files, visuals = drawing.files_and_visuals()
     bodies = {}
-    for link in LINK_NAMES[1:]:  # the moving links: turret .. quick_hitch
+    for link in LINK_NAMES:  # base_link (its collision box only) and the moving links
         mesh = drawing.link_mesh(link)
         if mesh is not None:
             bodies[link] = body(mesh, shape.density_kg_m3)

@@ -80,9 +80,17 @@ def _materials(
         ET.SubElement(material, "color", rgba=_vector(materials[name]))
 
 
-def _link(robot_el: ET.Element, name: str, visuals: list[Visual], body: Body | None = None) -> None:
+def _link(
+    robot_el: ET.Element,
+    name: str,
+    visuals: list[Visual],
+    body: Body | None = None,
+    inertial: bool = True,
+) -> None:
+    """A link with its visuals and, with a ``body``, its collision box and (``inertial``) its
+    mass and inertia."""
     link = ET.SubElement(robot_el, "link", name=name)
-    if body is not None:
+    if body is not None and inertial:
         inertial = ET.SubElement(link, "inertial")
         _origin(inertial, body.centre_of_mass_m)
         ET.SubElement(inertial, "mass", value=number(body.mass_kg))
@@ -135,8 +143,9 @@ def robot_urdf(
     materials: dict[str, tuple[float, ...]],
     bodies: dict[str, Body] | None = None,
 ) -> str:
-    """The robot: links {B} (base_link), {1}..{5}, and fixed {W}, {R}, {C}; the moving links
-    with their ``bodies`` (mass, inertia, a collision box)."""
+    """The robot: links {B} (base_link), {1}..{5}, and fixed {W}, {R}, {C}; the links with their
+    ``bodies`` (the moving ones their mass, inertia and a collision box; base_link its collision
+    box)."""
     bodies = bodies or {}
     arm = robot.arm
     robot_el = ET.Element("robot", name="demolition_robot")
@@ -148,7 +157,11 @@ def robot_urdf(
         ((arm.l4_m, 0.0, 0.0), (0.0, 0.0, 0.0)),
         ((arm.l5_m, 0.0, 0.0), (0.0, 0.0, 0.0)),
     )
-    _link(robot_el, LINK_NAMES[0], visuals.get(LINK_NAMES[0], []))
+    # the root: a collision box, no inertial (ROS's KDL refuses a root link's inertia; the base
+    # stands on the floor)
+    _link(
+        robot_el, LINK_NAMES[0], visuals.get(LINK_NAMES[0], []), bodies.get(LINK_NAMES[0]), False
+    )
     for i, (name, joint_range, (xyz, rpy)) in enumerate(
         zip(JOINT_NAMES, robot.joint_ranges, origins)
     ):
