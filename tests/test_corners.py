@@ -328,12 +328,17 @@ def test_accuracy_under_a_real_cameras_faults(camera, condition):
 
 
 def test_a_tag_partly_hidden_by_the_arm_gives_no_wrong_pose(camera):
-    """The arm across a corner of the tag: the tag is not found, or found where it is; never a
-    pose off by more than a centimetre."""
+    """The arm (a dark bar) across a corner of the tag. Over the white margin up to the black
+    square's corner, the tag is found and its pose within a millimetre (measured: 0.15-0.36 mm):
+    a dark arm beside an edge does not pull the corner. Across the black square, the square is
+    no longer whole: the tag is not found, or found where it is; never a pose off by more than a
+    centimetre (a bundle's other tags then give the part's pose,
+    test_a_bundle_of_tags_is_one_pose)."""
     T_camera_tag = facing(2.0, 10.0, 25.0)
     corners = _corners_px(camera, T_camera_tag)
-    outcomes = []
-    for reach in (0.1, 0.25, 0.4):  # how far across the tag the arm reaches
+    outcomes = {}
+    # how far along the diagonal the arm's edge reaches into the tag (negative: short of it)
+    for reach in (-0.12, -0.04, 0.0, 0.1, 0.25, 0.4):
         tip = corners[1] + reach * (corners[3] - corners[1])
         side = np.array([-(corners[3] - corners[1])[1], (corners[3] - corners[1])[0]])
         side = 400 * side / np.linalg.norm(side)
@@ -347,13 +352,17 @@ def test_a_tag_partly_hidden_by_the_arm_gives_no_wrong_pose(camera):
         )
         image = render(camera, [Tag(1, 0.15, T_camera_tag)], occluder=arm)
         seen = [o for o in detect_tags(image, camera, {1: 0.15}) if o.T_camera_tag is not None]
-        if seen:
-            error_mm = np.linalg.norm(seen[0].T_camera_tag[:3, 3] - T_camera_tag[:3, 3]) * 1e3
-            assert error_mm < 10.0, (reach, error_mm)
-            outcomes.append(f"{reach}: {error_mm:.1f} mm")
+        outcomes[reach] = (
+            None
+            if not seen
+            else float(np.linalg.norm(seen[0].T_camera_tag[:3, 3] - T_camera_tag[:3, 3]) * 1e3)
+        )
+    print("\narm across the tag (reach: error mm):", outcomes)
+    for reach, error_mm in outcomes.items():
+        if reach <= 0.0:  # the black square whole: found, and where it is
+            assert error_mm is not None and error_mm < 1.0, (reach, error_mm)
         else:
-            outcomes.append(f"{reach}: not found")
-    print("\narm across the tag:", outcomes)
+            assert error_mm is None or error_mm < 10.0, (reach, error_mm)
 
 
 # A tag flat on the hammer's left side (the place of its tag before the shipped one moved onto a
