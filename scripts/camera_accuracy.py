@@ -2,7 +2,9 @@
 
 Frames are ray-cast (tests/exact_scenes.py, not the console's own renderer):
 one 0.15 m tag at 1 to 4 m, face on and turned by 30 and 55 degrees, under
-four conditions (clean; a blur of 1.5 px; dim light with noise; JPEG at 80).
+four conditions (clean; a blur of 1.5 px; dim light with noise; JPEG at 80);
+the figures per condition and distance (median and worst of the views) and
+per view angle.
 Each frame is posed by the console (console.camera.detect) and by
 pupil-apriltags (the AprilTag 3 library's bindings, a test extra), each on
 one thread, the image already decoded; the JPEG decode of the frame is timed
@@ -83,9 +85,12 @@ def run(distances_m=(1.0, 2.0, 3.0, 4.0), angles_deg=(0.0, 30.0, 55.0)) -> dict:
     peer = _peer()
     fx, fy, cx, cy = camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px
     table: dict = {}
+    # per condition, per view angle, per distance: (position mm, rotation deg), ours and peer's
+    by_view: dict = {}
     ours_ms, peer_ms, decode_ms = [], [], []
     for name, faults in CONDITIONS.items():
         rows = {"ours": {}, "peer": {}}
+        views = by_view.setdefault(name, {f"{a:g}deg": {} for a in angles_deg})
         for distance in distances_m:
             errors = {"ours": [], "peer": []}
             for k, angle in enumerate(angles_deg):
@@ -118,6 +123,13 @@ def run(distances_m=(1.0, 2.0, 3.0, 4.0), angles_deg=(0.0, 30.0, 55.0)) -> dict:
                         pose[:3, :3] = theirs.pose_R @ APRILTAG_TO_MARKER
                         pose[:3, 3] = np.ravel(theirs.pose_t)
                     errors["peer"].append(_errors(pose, T_true))
+            for k, angle in enumerate(angles_deg):
+                views[f"{angle:g}deg"][f"{distance:g}m"] = {
+                    who: [
+                        None if not math.isfinite(v) else round(v, 3) for v in errors[who][k]
+                    ]
+                    for who in (("ours", "peer") if peer is not None else ("ours",))
+                }
             for who in ("ours", "peer") if peer is not None else ("ours",):
                 position = [e[0] for e in errors[who]]
                 rotation = [e[1] for e in errors[who]]
@@ -136,6 +148,8 @@ def run(distances_m=(1.0, 2.0, 3.0, 4.0), angles_deg=(0.0, 30.0, 55.0)) -> dict:
         "jpeg_decode_median_ms": round(float(np.median(decode_ms)), 2),
         "peer": "pupil-apriltags (AprilTag 3), one thread" if peer else "not installed",
         "accuracy": table,
+        # [position mm, rotation deg] per view: face on, turned 30 and 55 degrees (None: missed)
+        "accuracy_by_view": by_view,
     }
 
 
