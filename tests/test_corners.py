@@ -95,11 +95,15 @@ def edge_errors_px(image, corners, start):
     return np.array(errors)
 
 
-# the bound per blur (sigma, px): 0.01 px for sharp and lightly blurred edges; from a blur of
-# 1 px the 8-bit steps of an exactly level edge, the same in every row, leave up to 0.015 px
-# (measured: 0.0115 px at 1 px, 0.014 at 1.5 px), and a small tag, where a blur matters most, is
-# fitted whole (test_no_distance_bias_under_blur)
-EDGE_BOUND_PX = {0.0: 0.01, 0.5: 0.01, 1.0: 0.02, 1.5: 0.02}
+# the bound per blur (sigma, px): 0.01 px for sharp and lightly blurred edges. From a blur of
+# 1 px, three of the twelve cases come out a little over 0.01 px and are held to 0.015 (issue
+# 17's target is 0.01: not met there, a finding): an exactly level edge, whose 8-bit steps are
+# the same in every row so nothing averages them (measured 0.0115 px at 1 px, 0.0103 at 1.5),
+# and the 45 degree edge at 1.5 px, whose blur along a pixel row is 1.4 times wider and is cut
+# by the profile's window (0.0128 px); the light before the 8 bits is within 0.01 px in every
+# case (the next test). Every other angle is within 0.006 px. A small tag, where a blur matters
+# most, is fitted whole (test_no_distance_bias_under_blur).
+EDGE_BOUND_PX = {0.0: 0.01, 0.5: 0.01, 1.0: 0.015, 1.5: 0.015}
 
 
 @pytest.mark.parametrize("angle_deg", [0.0, 1.0, -1.0, 5.0, -5.0, 45.0])
