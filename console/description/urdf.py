@@ -159,9 +159,7 @@ def robot_urdf(
     )
     # the root: a collision box, no inertial (ROS's KDL refuses a root link's inertia; the base
     # stands on the floor)
-    _link(
-        robot_el, LINK_NAMES[0], visuals.get(LINK_NAMES[0], []), bodies.get(LINK_NAMES[0]), False
-    )
+    _link(robot_el, LINK_NAMES[0], visuals.get(LINK_NAMES[0], []), bodies.get(LINK_NAMES[0]), False)
     for i, (name, joint_range, (xyz, rpy)) in enumerate(
         zip(JOINT_NAMES, robot.joint_ranges, origins)
     ):

@@ -190,16 +190,7 @@ class ConsoleView:
         # sheet sent once
         gui.add_html(STYLE_SHEET, order=ORDER["guidance"] - 0.01)
         self.guidance = gui.add_html("", order=ORDER["guidance"])
-        self.convergence = gui.add_uplot(
-            (np.zeros(2), np.zeros(2), np.zeros(2)),
-            _convergence_series(None, True),
-            title="",
-            scales={"x": {"time": False}, "y": {"distr": 3}},  # log: closing from far to the tol.
-            height=130,
-            aspect=2.0,
-            order=ORDER["convergence"],
-            visible=False,
-        )
+        self.convergence = self._convergence_plot("", _convergence_series(None, True), None)
         # (session s, the stage error's amount in the page's unit) over the last CONVERGENCE_S,
         # of the error named _trace_of; and what the plot was last sent as (title, live)
         self._trace: list[tuple[float, float]] = []
@@ -267,6 +258,24 @@ class ConsoleView:
         )
         self._cue_state: CueState | None = None  # as the last tick left it
         self._cues_sent = 0  # each cue's image is new: its handler runs again
+
+    def _convergence_plot(
+        self,
+        title: str,
+        series: tuple[viser.uplot.Series, ...],
+        data: tuple[np.ndarray, ...] | None,
+    ) -> viser.GuiUplotHandle:
+        """The convergence plot in its place on the panel, hidden until it has data."""
+        return self.server.gui.add_uplot(
+            data if data is not None else (np.zeros(2), np.zeros(2), np.zeros(2)),
+            series,
+            title=title,
+            scales={"x": {"time": False}, "y": {"distr": 3}},  # log: closing from far to the tol.
+            height=130,
+            aspect=2.0,
+            order=ORDER["convergence"],
+            visible=data is not None,
+        )
 
     def show_guidance(self, shown: bool) -> None:
         """Show the guidance, or hide it (training without the planning, as the paper's operators
@@ -589,18 +598,25 @@ class ConsoleView:
             title = f"{error.name}, {unit}, last {CONVERGENCE_S:.0f} s"
             if not live:
                 title += f": held, {g.why_not_live or 'not live'}"
-            if (title, live) != self._trace_look:
-                self._trace_look = (title, live)
-                self.convergence.title = title
-                self.convergence.series = _convergence_series(error.name, live)
             trace = np.array(self._trace)
             # a log axis: an error of zero drawn at a hundredth of the tolerance
             tolerance = _in_page_unit(error.tolerance, error.unit)
-            self.convergence.data = (
+            data = (
                 trace[:, 0] - now_s,
                 np.maximum(trace[:, 1], 0.01 * tolerance),
                 np.full(len(trace), tolerance),
             )
+            if (title, live) != self._trace_look:
+                # A new plot for a new look: viser's page rebuilds a plot whose title or lines
+                # change and keeps the old one's x range as a share of the new data's, which
+                # left the line off the plot (seen: an empty plot once the data was held).
+                self._trace_look = (title, live)
+                self.convergence.remove()
+                self.convergence = self._convergence_plot(
+                    title, _convergence_series(error.name, live), data
+                )
+            else:
+                self.convergence.data = data
         if self.convergence.visible != shown:
             self.convergence.visible = shown
 
