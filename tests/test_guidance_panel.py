@@ -242,3 +242,28 @@ def test_the_convergence_plot_follows_each_stages_main_error_and_greys_when_held
     assert names[Stage.PREPARATION] in ("joint 3 sphere", "joint 4 sphere", "quick-hitch angle")
     assert names[Stage.RANGE_ALIGNMENT] == "{W}-{T} distance"
     assert names[Stage.ANGLE_ALIGNMENT] == "angle left"
+
+
+def test_the_timeline_is_the_change_so_far_each_stage_its_share():
+    """Issue 16 item 8: one bar, each stage's time a segment as wide as its share of the change
+    so far, in the stage's colour, the present stage outlined, the seconds written under it; a
+    stage not yet begun has no segment; before anything, no bar."""
+    from console.view.guidance_panel import STAGE_RGB, timeline_html
+
+    times = {
+        Stage.INITIALIZATION: 30.0,
+        Stage.PREPARATION: 10.0,
+        Stage.RANGE_ALIGNMENT: 0.0,
+        Stage.ANGLE_ALIGNMENT: 0.0,
+    }
+    text = timeline_html(times, Stage.PREPARATION)
+    segments = [e for e in _Elements(text).found if e[1].get("title")]
+    assert [e[1]["title"] for e in segments] == ["initialization", "preparation"]
+    widths = [float(re.search(r"width:([\d.]+)%", e[1]["style"]).group(1)) for e in segments]
+    assert widths == pytest.approx([75.0, 25.0])
+    for element, stage in zip(segments, (Stage.INITIALIZATION, Stage.PREPARATION)):
+        r, g, b = STAGE_RGB[stage]
+        assert f"background:rgb({r},{g},{b})" in element[1]["style"]
+    assert "outline" in segments[1][1]["style"] and "outline" not in segments[0][1]["style"]
+    assert "initialization 30 s · preparation 10 s" in text
+    assert timeline_html(dict.fromkeys(times, 0.0), Stage.INITIALIZATION) == ""
