@@ -125,9 +125,7 @@ def run(distances_m=(1.0, 2.0, 3.0, 4.0), angles_deg=(0.0, 30.0, 55.0)) -> dict:
                     errors["peer"].append(_errors(pose, T_true))
             for k, angle in enumerate(angles_deg):
                 views[f"{angle:g}deg"][f"{distance:g}m"] = {
-                    who: [
-                        None if not math.isfinite(v) else round(v, 3) for v in errors[who][k]
-                    ]
+                    who: [None if not math.isfinite(v) else round(v, 3) for v in errors[who][k]]
                     for who in (("ours", "peer") if peer is not None else ("ours",))
                 }
             for who in ("ours", "peer") if peer is not None else ("ours",):
