@@ -10,6 +10,7 @@ live again once the data returns. Nothing may ever come back from the
 console on the link.
 """
 
+import html
 import math
 import os
 import re
@@ -168,9 +169,14 @@ def live(robot, tmp_path):
         server.stop()
 
 
+def _numbers(app) -> str:
+    """The numbers block as it reads on the page: its HTML's text."""
+    return html.unescape(re.sub(r"<[^>]+>", "", app.view.numbers.content))
+
+
 def _panel(app) -> str:
     view = app.view
-    return "\n".join([view.instruction.content, view.numbers.content, view.link.content])
+    return "\n".join([view.instruction.content, _numbers(app), view.link.content])
 
 
 def _ticks_on(app, seconds: float) -> bool:
@@ -185,9 +191,7 @@ def test_serial_link_drops_and_returns(live):
         _panel(app)
     )
     # the tick's state is set before its drawing, which runs on viser's loop a moment after
-    assert wait_for(lambda: re.search(r"θ2 -?\d+\.\d °", app.view.numbers.content), 2.0), _panel(
-        app
-    )
+    assert wait_for(lambda: re.search(r"θ2 [+−]\d+\.\d °", _numbers(app)), 2.0), _panel(app)
     assert "Sensor link** connected" in app.view.link.content
 
     relay.down()
@@ -222,7 +226,7 @@ def test_camera_stalls_and_returns(live):
     )
     assert wait_for(lambda: not app.state.guidance.live, timeout_s=5.0)
     assert "not in view" in app.state.guidance.why_not_live
-    assert wait_for(lambda: "{W}–{T}** N/A" in app.view.numbers.content, 2.0), _panel(app)
+    assert wait_for(lambda: "{W}–{T} N/A" in _numbers(app), 2.0), _panel(app)
     assert _ticks_on(app, 0.5)
     camera.open = True
     assert wait_for(lambda: app.state.guidance.live, timeout_s=10.0), _panel(app)
@@ -408,7 +412,8 @@ def test_panel_numbers_refresh_at_a_readable_rate_and_changes_of_state_at_once(r
         wall.now += step_s  # past the refresh time: the numbers are this tick's
         state = app.step(link.now).state
         theta2 = math.degrees(state.guidance.measures.joint_deltas_rad[1])
-        assert f"θ2 {theta2:.1f} °" in app.view.numbers.content != shown
+        signed = f"{theta2:+.1f}".replace("-", "−")  # the page's minus sign
+        assert f"θ2 {signed} °" in _numbers(app) and app.view.numbers.content != shown
         app.request_new_change()  # a new stage shows on its tick, inside the refresh time
         link.now += 0.01
         wall.now += 0.01
