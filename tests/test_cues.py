@@ -53,6 +53,12 @@ def test_a_page_plays_the_cues_after_a_click_and_not_when_switched_off():
             step_to(60.0)
             assert wait_for(lambda: _played(page) == ["warning", "stage"], 20.0), _played(page)
             base = _played(page)
+            # the page draws the last cue's element again (a reconnect, or the panel rebuilt
+            # around it, as seen in a full suite run: "stage" twice): it is not played again
+            (mine,) = app.view.pages.all()
+            mine.sound.content = mine.sound.content.replace("cue:", "cue: ")
+            page.page.wait_for_timeout(1500)
+            assert _played(page) == base, _played(page)
             # A station's browser keeps a page silent until it has had a click: its audio stays
             # suspended. Headless Chromium here lets it run at once (also with
             # --autoplay-policy=user-gesture-required), so the test suspends it as such a

@@ -10,6 +10,7 @@ robot drives up.
 from __future__ import annotations
 
 import math
+import secrets
 import time
 from collections.abc import Callable
 
@@ -258,6 +259,7 @@ class ConsoleView:
         )
         self._cue_state: CueState | None = None  # as the last tick left it
         self._cues_sent = 0  # each cue's image is new: its handler runs again
+        self._cue_run = secrets.token_hex(4)  # this run's cues, told from a restarted console's
 
     def _convergence_plot(
         self,
@@ -376,7 +378,7 @@ class ConsoleView:
         self._cues_sent += 1
         for page in self.pages.all():
             if page.sound_on.value:
-                page.sound.content = cue_html(cue, self._cues_sent)
+                page.sound.content = cue_html(cue, self._cues_sent, self._cue_run)
 
     def beat(self) -> None:
         """Tell the pages the console is here (they alarm when this stops): each tick's draw

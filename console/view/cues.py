@@ -65,6 +65,11 @@ PLAYER_JS = (
     "warning:[[220,0,.35],[165,.38,.45]]},"
     "unlock:function(){var c=this;if(!c.ctx){try{c.ctx=new(window.AudioContext||"
     "window.webkitAudioContext)()}catch(e){return}}if(c.ctx.state!=='running'){c.ctx.resume()}},"
+    # a cue plays once: its element is drawn again when the page rebuilds its panel (a reconnect,
+    # an element added beside it), and its handler runs again; a new console run starts afresh
+    "heard:{run:null,serial:0},"
+    "cue:function(kind,run,serial){var h=this.heard;if(h.run===run&&serial<=h.serial){return}"
+    "h.run=run;h.serial=serial;this.play(kind)},"
     "play:function(kind){this.played.push(kind);this.unlock();var c=this.ctx;"
     "if(!c||c.state!=='running'){return}var t0=c.currentTime;"
     "(this.tones[kind]||[]).forEach(function(n){var o=c.createOscillator(),g=c.createGain();"
@@ -92,10 +97,11 @@ def player_html(enabled: bool) -> str:
     )
 
 
-def cue_html(cue: Cue, serial: int) -> str:
-    """The sound element playing ``cue``: a new image each time (``serial``), so its handler
-    runs again, then the status line as at rest."""
-    call = f"window.demolitionCues&&window.demolitionCues.play('{cue.value}')"
+def cue_html(cue: Cue, serial: int, run: str = "") -> str:
+    """The sound element playing ``cue``: a new image each time (``serial``, counting up within
+    the console's ``run``), so its handler runs again, then the status line as at rest. The
+    player plays each (run, serial) once, however often the page draws the element again."""
+    call = f"window.demolitionCues&&window.demolitionCues.cue('{cue.value}','{run}',{serial})"
     return (
         f'<img src="data:,{serial}" alt="" style="display:none" onerror="{PLAYER_JS};{call}">'
         '<div class="demolition-sound-status" style="padding:0 12px;font-size:12px;color:#aaa">'
