@@ -28,6 +28,8 @@ STALE_RGB = (140, 140, 150)
 PAD = "padding:0 12px"  # where the panel's markdown sits
 CSS_CLASS = "demolition-guidance"  # what a page's large type enlarges (console/view/pages.py)
 MARK = {Closeness.ON_TARGET: "✔ on target", Closeness.NEAR: "● near", Closeness.FAR: ""}
+# the numbers block's marks: the same signs, without the words (a dozen numbers on a line)
+NUMBER_MARK = {Closeness.ON_TARGET: " ✔", Closeness.NEAR: " ●", Closeness.FAR: ""}
 # the light bar's scale: a move of r tolerances fills r / (r + BAR_KNEE) of its half: the
 # tolerance is a fifth of it, and far moves still differ
 BAR_KNEE = 4.0
@@ -73,6 +75,11 @@ STYLE_SHEET = (
 )
 
 
+def _kind(closeness_now: Closeness, live: bool) -> str:
+    """The style class of a thing this close: its closeness's while live, grey when held."""
+    return _CLASS[closeness_now] if live else "dg-stale"
+
+
 def bar_fill(ratio: float, sign: float) -> float:
     """How much of the bar's half an error of ``ratio`` tolerances fills, 0 to 1, signed (+:
     towards its increasing word's end)."""
@@ -84,7 +91,7 @@ def light_bar_html(error: StageError, words: tuple[str, str], live: bool = True)
     filled from the middle towards the way to move, chevrons in the fill, the error named and
     measured over it; its ends say which way is which (``words``: the decreasing and the
     increasing word of the control that closes it)."""
-    kind = _CLASS[error.closeness] if live else "dg-stale"
+    kind = _kind(error.closeness, live)
     fill = bar_fill(error.ratio, error.sign)
     tolerance = 1.0 / (1.0 + BAR_KNEE)  # of the half-bar
     width_pct = abs(fill) * 50.0
@@ -104,7 +111,7 @@ def light_bar_html(error: StageError, words: tuple[str, str], live: bool = True)
 
 
 def _error_caption(error: StageError, live: bool) -> str:
-    kind = _CLASS[error.closeness] if live else "dg-stale"
+    kind = _kind(error.closeness, live)
     mark = MARK[error.closeness] if live else "held"
     note = f' <span class="dg-mark">{mark}</span>' if mark else ""
     return f'<div class="dg-error {kind}">{html.escape(error.text())}{note}</div>'
@@ -133,7 +140,7 @@ def bullseye_html(
     tolerance a green circle and the near one amber, the base a dot with a tick the way it faces,
     forward up and left to the left. Drive the dot into the green circle."""
     assert error.plane_m is not None
-    kind = _CLASS[error.closeness] if live else "dg-stale"
+    kind = _kind(error.closeness, live)
     rgb = CLOSENESS_RGB[error.closeness] if live else STALE_RGB
     forward, left = error.plane_m
     right, down = _plane_point(forward, left, error.tolerance)
@@ -174,7 +181,7 @@ def bullseye_html(
 
 
 def _move_line(move: Move, live: bool, main: bool) -> str:
-    kind = _CLASS[move.closeness] if live else "dg-stale"
+    kind = _kind(move.closeness, live)
     mark = MARK[move.closeness] if live else "stale"
     note = f' <span class="dg-mark">{mark}</span>' if mark else ""
     size = "dg-main" if main else "dg-move"
@@ -258,7 +265,7 @@ def _number(value: float | None, tolerance: float | None, unit: str, scale: floa
     if tolerance is None or not math.isfinite(tolerance):
         return f"<span>{text}</span>"
     kind = closeness(abs(value), tolerance, near)
-    mark = {Closeness.ON_TARGET: " ✔", Closeness.NEAR: " ●", Closeness.FAR: ""}[kind]
+    mark = NUMBER_MARK[kind]
     return f'<span class="{_CLASS[kind]}">{text}{mark}</span>'
 
 
