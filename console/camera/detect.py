@@ -69,7 +69,7 @@ _MIN_EDGE_CONTRAST = 20.0
 
 
 def edge_points(
-    gray: np.ndarray, starts: np.ndarray, ends: np.ndarray, half_px: float
+    gray: np.ndarray, starts: np.ndarray, ends: np.ndarray, half_px: float | np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Where each edge from ``starts[i]`` to ``ends[i]`` (N, 2) crosses _EDGE_SAMPLES pixel rows
     (an edge nearer upright) or columns (nearer level): the points (N, K, 2) and whether each
@@ -82,11 +82,13 @@ def edge_points(
     of eighths of a pixel, so that the joins at the pixels' centres are
     sampled exactly, and never resampled across rows (bilinear profiles across
     the edge, and a halfway crossing on them, are off by up to 0.08 px on a
-    sharp edge). The window reaches ``half_px`` each side, across the edge,
-    and is centred afresh on each crossing found: centred, a symmetric blur
-    cuts it evenly.
+    sharp edge). The window reaches ``half_px`` each side, across the edge (one
+    for all edges, or one per edge), and is centred afresh on each crossing
+    found: centred, a symmetric blur cuts it evenly. The edges of several tags
+    go through in one call: the work is per sample, the overhead per call.
     """
     h, w = gray.shape
+    flat = gray.ravel()
     along = ends - starts
     upright = np.abs(along[:, 1]) >= np.abs(along[:, 0])  # (N,): crossings along rows
     s = np.linspace(0.15, 0.85, _EDGE_SAMPLES)
@@ -101,45 +103,48 @@ def edge_points(
     crossing = s_run + (fixed - s_fixed) * a_run / a_fixed  # (N, K): the line's, to start
     # along the row, the window is longer than across the edge by 1 / cos of the edge's slant
     stretch = np.linalg.norm(along, axis=1, keepdims=True) / np.abs(a_fixed)  # (N, 1)
-    reach = half_px * stretch  # (N, 1)
-    steps = int(np.ceil(float(reach.max()) / _PROFILE_STEP_PX))
-    grid = np.arange(-steps, steps + 1) * _PROFILE_STEP_PX  # (M,)
+    half = np.broadcast_to(np.asarray(half_px, dtype=np.float64), (len(starts),))[:, None]
+    reach = half * stretch  # (N, 1)
     limit_run = np.where(upright, w, h)[:, None, None]
     limit_fixed = np.where(upright, h, w)[:, None]
     found = (fixed >= 1) & (fixed < limit_fixed - 1)
-    fixed_i = np.clip(fixed, 0, limit_fixed - 1).astype(int)
+    fixed_i = np.clip(fixed, 0, limit_fixed - 1).astype(np.intp)
+    # the image's flat index of a row's pixel: the row's start plus the run times its stride
+    stride = np.where(upright, 1, w)[:, None, None]
+    row_start = np.where(upright[:, None], fixed_i * w, fixed_i)[..., None]  # (N, K, 1)
     start_crossing = crossing.copy()
     for n in range(_CENTRING_PASSES):
+        steps = int(np.ceil(float(reach.max()) / _PROFILE_STEP_PX))
+        grid = np.arange(-steps, steps + 1) * _PROFILE_STEP_PX  # (M,)
         # the eighth-pixel grid's point nearest the crossing, and the samples either side
         at = np.round(crossing / _PROFILE_STEP_PX)[..., None] * _PROFILE_STEP_PX + grid
-        within = np.abs(at - crossing[..., None]) <= reach[..., None]  # (N, K, M)
-        left = np.floor(at).astype(int)
+        offset = at - crossing[..., None]  # (N, K, M): from the crossing, exact and small
+        within = np.abs(offset) <= reach[..., None]
+        left = np.floor(at)
         fraction = at - left
+        left = left.astype(np.intp)
         inside = (left >= 0) & (left + 1 < limit_run)
-        left = np.clip(left, 0, limit_run - 2)
-        rows = np.where(upright[:, None, None], fixed_i[..., None], left)
-        columns = np.where(upright[:, None, None], left, fixed_i[..., None])
-        rows_next = np.where(upright[:, None, None], rows, rows + 1)
-        columns_next = np.where(upright[:, None, None], columns + 1, columns)
-        values = (1 - fraction) * gray[rows, columns] + fraction * gray[rows_next, columns_next]
-        gradient = np.diff(values, axis=2) * (within[..., 1:] & within[..., :-1])
-        middles = 0.5 * (at[..., 1:] + at[..., :-1])
+        np.clip(left, 0, limit_run - 2, out=left)
+        index = row_start + left * stride
+        before = flat[index].astype(np.float64)
+        values = before + fraction * (flat[index + stride] - before)
+        gradient = np.diff(values, axis=2)
+        gradient *= within[..., 1:] & within[..., :-1]
+        middles = offset[..., :-1] + 0.5 * _PROFILE_STEP_PX  # from the crossing
         step = gradient.sum(axis=2)  # the contrast across the edge, signed
         ok = (inside | ~within).all(axis=2) & (np.abs(step) > _MIN_EDGE_CONTRAST)
-        new = (gradient * middles).sum(axis=2) / np.where(ok, step, 1.0)
-        ok &= np.abs(new - crossing) < reach  # a centroid outside its window is no edge
+        moved = (gradient * middles).sum(axis=2) / np.where(ok, step, 1.0)
+        ok &= np.abs(moved) < reach  # a centroid outside its window is no edge
         if n == 0:
             # the window narrowed to what the edge's blur needs (4 sigma each side): the
             # samples far out carry only the image's noise, weighted by their distance
-            spread = (gradient * (middles - new[..., None]) ** 2).sum(axis=2) / np.where(
+            spread = (gradient * (middles - moved[..., None]) ** 2).sum(axis=2) / np.where(
                 ok, step, 1.0
             )
             sigma = np.sqrt(np.clip(spread, 0.0, None)) / stretch  # across the edge, px
-            typical = np.array(
-                [np.median(sigma[i][ok[i]]) if ok[i].any() else half_px for i in range(len(ok))]
-            )
-            reach = np.clip(4.0 * typical, _MIN_PROFILE_HALF_PX, half_px)[:, None] * stretch
-        crossing = np.where(ok, new, crossing)
+            typical = np.where(ok.any(axis=1), _masked_median(sigma, ok), half[:, 0])
+            reach = np.clip(4.0 * typical[:, None], _MIN_PROFILE_HALF_PX, half) * stretch
+        crossing = np.where(ok, crossing + moved, crossing)
         found &= ok
     found &= np.abs(crossing - start_crossing) <= _MAX_CORNER_MOVE_PX
     points = np.empty(base.shape)
@@ -148,13 +153,28 @@ def edge_points(
     return points, found
 
 
-def _fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """(a point, the unit direction) of the total-least-squares line, or None if the points
-    stray from it."""
-    centre = points.mean(axis=0)
-    _, sv, vt = np.linalg.svd(points - centre)
-    residual = sv[1] / np.sqrt(len(points))  # RMS distance from the line
-    return (centre, vt[0]) if residual <= _MAX_EDGE_RESIDUAL_PX else None
+def _masked_median(values: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """np.median of each row's kept values (N, K) -> (N,); a row with none gives inf."""
+    ordered = np.sort(np.where(keep, values, np.inf), axis=1)
+    count = keep.sum(axis=1)
+    rows = np.arange(len(values))
+    upper = ordered[rows, np.clip(count // 2, 0, values.shape[1] - 1)]
+    lower = ordered[rows, np.clip((count - 1) // 2, 0, values.shape[1] - 1)]
+    return np.where(count > 0, 0.5 * (upper + lower), np.inf)
+
+
+def _fit_lines(points: np.ndarray, found: np.ndarray) -> list[tuple[np.ndarray, np.ndarray] | None]:
+    """Each edge's total-least-squares line through its found points (N, K, 2): (a point, the
+    unit direction), or None where too few were found or they stray from the line."""
+    count = found.sum(axis=1)  # (N,)
+    weight = found[..., None].astype(np.float64)
+    centre = (points * weight).sum(axis=1) / np.maximum(count, 1)[:, None]
+    spread = (points - centre[:, None, :]) * weight
+    scatter = np.einsum("nki,nkj->nij", spread, spread)  # (N, 2, 2)
+    values, vectors = np.linalg.eigh(scatter)  # ascending: the line's direction is the last
+    residual = np.sqrt(np.clip(values[:, 0], 0.0, None) / np.maximum(count, 1))  # RMS off it
+    good = (count >= _EDGE_SAMPLES // 2) & (residual <= _MAX_EDGE_RESIDUAL_PX)
+    return [(centre[i], vectors[i, :, 1]) if good[i] else None for i in range(len(points))]
 
 
 def _undistorted(points_px: np.ndarray, lens: CameraIntrinsics) -> np.ndarray:
@@ -185,28 +205,70 @@ def _distorts(lens: CameraIntrinsics | None) -> bool:
     return lens is not None and bool(np.any(lens.distortion != 0.0))
 
 
-def edge_lines(
-    gray: np.ndarray, corners_px: np.ndarray, lens: CameraIntrinsics | None = None
-) -> list[tuple[np.ndarray, np.ndarray] | None]:
-    """The tag's four edges (edge i from corner i to corner i + 1) as fitted lines, (a point,
-    the unit direction) each, or None where an edge was not found cleanly.
+def edge_lines_of_tags(
+    gray: np.ndarray, tags_corners_px: list[np.ndarray], lens: CameraIntrinsics | None = None
+) -> list[list[tuple[np.ndarray, np.ndarray] | None]]:
+    """Each tag's four edges (edge i from corner i to corner i + 1) as fitted lines, (a point,
+    the unit direction) each, or None where an edge was not found cleanly; every tag's edges
+    measured together.
 
     Through a lens with distortion a straight edge is curved in the image: its
     points are then undistorted before the line is fitted, and the lines are in
     undistorted pixels (as the lens's pinhole would see them)."""
-    c = corners_px.astype(np.float64)
-    starts, ends = c, np.roll(c, -1, axis=0)
-    length = np.linalg.norm(ends - starts, axis=1)
-    if not np.isfinite(length).all() or length.min() < 8.0:
-        return [None] * 4
-    half = min(_PROFILE_HALF_PX, 0.4 * float(length.min()) / 8.0)  # 8 cells across the black square
-    points, found = edge_points(gray, starts, ends, half)
+    corners = [np.asarray(c, dtype=np.float64) for c in tags_corners_px]
+    lines: list[list[tuple[np.ndarray, np.ndarray] | None]] = [[None] * 4 for _ in corners]
+    measured, halves = [], []
+    for k, c in enumerate(corners):
+        length = np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1)
+        if np.isfinite(length).all() and length.min() >= 8.0:
+            measured.append(k)
+            # 8 cells across the black square: the profile stays within 40 % of one
+            halves.append(min(_PROFILE_HALF_PX, 0.4 * float(length.min()) / 8.0))
+    if not measured:
+        return lines
+    starts = np.concatenate([corners[k] for k in measured])
+    ends = np.concatenate([np.roll(corners[k], -1, axis=0) for k in measured])
+    points, found = edge_points(gray, starts, ends, np.repeat(halves, 4))
     if _distorts(lens):
         points = _undistorted(points.reshape(-1, 2), lens).reshape(points.shape)
-    return [
-        _fit_line(points[i][found[i]]) if found[i].sum() >= _EDGE_SAMPLES // 2 else None
-        for i in range(4)
-    ]
+    fitted = _fit_lines(points, found)
+    for j, k in enumerate(measured):
+        lines[k] = fitted[4 * j : 4 * j + 4]
+    return lines
+
+
+def edge_lines(
+    gray: np.ndarray, corners_px: np.ndarray, lens: CameraIntrinsics | None = None
+) -> list[tuple[np.ndarray, np.ndarray] | None]:
+    """One tag's edge_lines_of_tags."""
+    return edge_lines_of_tags(gray, [corners_px], lens)[0]
+
+
+def _corners_from_lines(
+    corners_px: np.ndarray,
+    lines: list[tuple[np.ndarray, np.ndarray] | None],
+    lens: CameraIntrinsics | None,
+) -> np.ndarray:
+    """The four edges' lines intersected: corner i joins edge i - 1 and edge i; a corner keeps
+    ``corners_px``'s value unless both of its edges fit their lines closely."""
+    c = np.asarray(corners_px, dtype=np.float64)
+    refined = c.copy()
+    for i in range(4):  # corner i joins edge i - 1 (into it) and edge i (out of it)
+        if lines[i - 1] is None or lines[i] is None:
+            continue
+        (p, d), (q, e) = lines[i - 1], lines[i]
+        # p + t d = q + s e, by Cramer's rule (d and e are unit vectors: the determinant is the
+        # sine of the angle between the edges)
+        sine = e[0] * d[1] - d[0] * e[1]
+        if abs(sine) < 1e-6:
+            continue
+        r = q - p
+        corner = p + ((e[0] * r[1] - r[0] * e[1]) / sine) * d
+        if _distorts(lens):
+            corner = _distorted(corner[None], lens)[0]
+        if np.isfinite(corner).all() and np.linalg.norm(corner - c[i]) <= _MAX_CORNER_MOVE_PX:
+            refined[i] = corner
+    return refined
 
 
 def refine_corners(
@@ -221,22 +283,15 @@ def refine_corners(
     costs ~0.15 s a frame. This fits them from a few hundred pixels. A corner
     keeps the detector's value unless both of its edges fit their lines closely.
     """
-    c = corners_px.astype(np.float64)
-    fits = edge_lines(gray, c, lens)
-    refined = c.copy()
-    for i in range(4):  # corner i joins edge i - 1 (into it) and edge i (out of it)
-        if fits[i - 1] is None or fits[i] is None:
-            continue
-        (p, d), (q, e) = fits[i - 1], fits[i]
-        matrix = np.array([d, -e]).T
-        if abs(np.linalg.det(matrix)) < 1e-6:
-            continue
-        corner = p + np.linalg.solve(matrix, q - p)[0] * d
-        if _distorts(lens):
-            corner = _distorted(corner[None], lens)[0]
-        if np.isfinite(corner).all() and np.linalg.norm(corner - c[i]) <= _MAX_CORNER_MOVE_PX:
-            refined[i] = corner
-    return refined
+    return refine_corners_of_tags(gray, [corners_px], lens)[0]
+
+
+def refine_corners_of_tags(
+    gray: np.ndarray, tags_corners_px: list[np.ndarray], lens: CameraIntrinsics | None = None
+) -> list[np.ndarray]:
+    """refine_corners for several tags, their edges measured together (edge_lines_of_tags)."""
+    lines = edge_lines_of_tags(gray, tags_corners_px, lens)
+    return [_corners_from_lines(c, fits, lens) for c, fits in zip(tags_corners_px, lines)]
 
 
 # Through a lens with distortion the print's fit (a homography in the image) is used only where
@@ -413,10 +468,12 @@ def corners_of(
     found_px: np.ndarray,
     detector: TagDetector,
     lens: CameraIntrinsics | None = None,
+    edges_px: np.ndarray | None = None,
 ):
     """(corners, the blur px the print's fit found or nan, whether every corner was refined):
-    the edges' lines, and for a small tag the fit of its whole print from them."""
-    corners = refine_corners(gray, found_px, lens)
+    the edges' lines (``edges_px`` where refine_corners has already given them), and for a small
+    tag the fit of its whole print from them."""
+    corners = refine_corners(gray, found_px, lens) if edges_px is None else edges_px
     cell_px = float(np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1).min()) / 8.0
     straight = not _distorts(lens) or _bend_px(corners, lens) <= _FIT_MAX_BEND_PX
     if cell_px < FIT_BELOW_CELL_PX and straight:
@@ -438,15 +495,16 @@ def detect_tags(
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     detector = detector or TagDetector()
     observations = []
-    for tag_id, found_px in sorted(detector.find(gray).items()):
+    found = sorted(detector.find(gray).items())
+    edges = refine_corners_of_tags(gray, [corners for _, corners in found], camera)
+    for (tag_id, found_px), edges_px in zip(found, edges):
         size = sizes_m.get(tag_id)
         if size is None:
-            points = refine_corners(gray, found_px, camera)
             observations.append(
-                TagObservation(tag_id, points, None, float("nan"), float("nan"), float("nan"))
+                TagObservation(tag_id, edges_px, None, float("nan"), float("nan"), float("nan"))
             )
             continue
-        points, blur, refined = corners_of(gray, tag_id, found_px, detector, camera)
+        points, blur, refined = corners_of(gray, tag_id, found_px, detector, camera, edges_px)
         solved = tag_pose(points, size, camera)
         if solved is None:
             observations.append(

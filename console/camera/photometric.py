@@ -107,30 +107,18 @@ class PatternModel:
         return cv2.resize(fine, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA).astype(np.float64)
 
 
-def _corner_shifts(
-    corners: np.ndarray, cells: np.ndarray, pixels: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """(x, y), each (N, 8): how each point (cell coordinates ``cells``, at ``pixels`` in the
-    image) moves per pixel that one of the corners' 8 coordinates moves, through the
-    homography's own derivative (the 8x8 linear system of the four correspondences,
-    differentiated)."""
-    A = _system(corners)
-    h = np.linalg.solve(A, corners.astype(np.float64).ravel())
+def _homography_derivative(corners_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(h, dh/dc): the homography's first 8 entries for these corners, and how they move per
+    pixel that one of the corners' 8 coordinates moves (8 x 8), from the 8x8 linear system of
+    the four correspondences, differentiated."""
+    A = _system(corners_px)
+    h = np.linalg.solve(A, corners_px.astype(np.float64).ravel())
     # A(c) h = c: d/dc_k gives A dh + (dA/dc_k) h = e_k, dA/dc_k nonzero in row k only
     rhs = np.eye(8)
     for k in range(8):
         x, y = _SQUARE[k // 2]
         rhs[k, k] += h[6] * x + h[7] * y  # the row's -u x, -u y entries, differentiated
-    dh = np.linalg.solve(A, rhs)  # (8 params, 8 corner coordinates)
-    x, y = cells[:, 0], cells[:, 1]
-    w = h[6] * x + h[7] * y + 1.0
-    # d(u, v)/dh for u = (h0 x + h1 y + h2) / w, v = (h3 x + h4 y + h5) / w, times dh: the
-    # zero entries of d(u, v)/dh left out of the products
-    at = np.c_[x, y, np.ones_like(x)]
-    perspective = -(at[:, :2] @ dh[6:8])  # (N, 8): the common -x dh6 - y dh7
-    du = (at @ dh[0:3] + pixels[:, :1] * perspective) / w[:, None]
-    dv = (at @ dh[3:6] + pixels[:, 1:] * perspective) / w[:, None]
-    return du, dv
+    return h, np.linalg.solve(A, rhs)
 
 
 _CENTRAL_DIFFERENCE = np.array([[-0.5, 0.0, 0.5]])  # d/dx, as cv2.filter2D correlates
@@ -163,14 +151,17 @@ def _blurred(picture: np.ndarray, covariance: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class _Window:
     """The pixels a fit compares: those the model reaches (the black square and MODEL_QUIET_CELLS
-    of white around it), in a box grown by the blur's reach for the rendering."""
+    of white around it), in a box grown by the blur's reach for the rendering; and what the
+    model's derivative needs of each, from the starting corners."""
 
     box: tuple[int, int, int, int]  # x0, y0, x1, y1: the rendered pixels
     pad_px: int  # the box's margin beyond the fitted pixels
-    inside: np.ndarray  # (box pixels,) bool: the fitted ones
+    inside: np.ndarray  # (N,): the fitted pixels' flat indices in the box
     target: np.ndarray  # (N,) their grey levels
-    shift_x: np.ndarray  # (N, 8): their image x per pixel that a corner coordinate moves
-    shift_y: np.ndarray
+    cells: np.ndarray  # (2, N): their cell coordinates (column, row)
+    pixels: np.ndarray  # (2, N): their x, y in the box (from its corner: small numbers)
+    inverse_depth: np.ndarray  # (N,): 1 / the homography's third coordinate there
+    h_from_corners: np.ndarray  # (8, 8): the box's homography entries per corner coordinate
 
 
 def _pad_px(covariance: np.ndarray) -> int:
@@ -205,24 +196,33 @@ def _window(gray: np.ndarray, corners: np.ndarray, pad_px: int) -> _Window | Non
     for i in range(4):
         (ax, ay), (dx, dy) = quad[i], quad[(i + 1) % 4] - quad[i]
         inside_box &= (dx * (ys - ay) - dy * (xs - ax)) * turn > 0.0
-    inside = inside_box.ravel()
+    inside = np.flatnonzero(inside_box)  # indexing by these is quicker than by the mask
     rows, columns = np.nonzero(inside_box)
-    pixels = np.c_[columns + x0, rows + y0].astype(np.float64)
-    # how the print moves in the image per unit move of each corner coordinate: from these
+    pixels = np.array([columns, rows], dtype=np.float64)  # in the box, from its corner
+    # the homography in the box's own pixels, and its derivative by the corners: from these
     # corners once (the fit moves them by tenths of a pixel, which changes these by less than a
     # thousandth)
-    shift_x, shift_y = _corner_shifts(corners, _apply(np.linalg.inv(H), pixels), pixels)
+    h, h_from_corners = _homography_derivative(corners - (x0, y0))
+    H_box = np.append(h, 1.0).reshape(3, 3)
+    cells = _apply(np.linalg.inv(H_box), pixels.T).T
+    inverse_depth = 1.0 / (h[6] * cells[0] + h[7] * cells[1] + 1.0)
     target = gray[y0:y1, x0:x1].ravel()[inside].astype(np.float64)
     box = (int(x0), int(y0), int(x1), int(y1))
-    # the print moves with the corners, so a pixel sees what was that far the other way
-    return _Window(
-        box,
-        pad_px,
-        inside,
-        target,
-        np.negative(shift_x, out=shift_x),
-        np.negative(shift_y, out=shift_y),
-    )
+    return _Window(box, pad_px, inside, target, cells, pixels, inverse_depth, h_from_corners)
+
+
+def _corner_columns(window: _Window, gx: np.ndarray, gy: np.ndarray, out: np.ndarray) -> None:
+    """d(model)/d(h) into ``out`` (N, 8), for the gradient (gx, gy) of the model at the fitted
+    pixels: the print moves with the homography, so a pixel sees what was that far the other
+    way. With u = (h0 x + h1 y + h2) / w and v = (h3 x + h4 y + h5) / w, each column is
+    -(gx du/dh_k + gy dv/dh_k); times h_from_corners it is per corner coordinate."""
+    x, y = window.cells
+    u, v = window.pixels
+    a = -gx * window.inverse_depth
+    b = -gy * window.inverse_depth
+    c = -(a * u + b * v)
+    for k, column in enumerate((a * x, a * y, a, b * x, b * y, b, c * x, c * y)):
+        out[:, k] = column
 
 
 def fit_pattern(
@@ -267,9 +267,7 @@ def fit_pattern(
         gx = cv2.filter2D(modelled, -1, _CENTRAL_DIFFERENCE).ravel()[inside]
         gy = cv2.filter2D(modelled, -1, _CENTRAL_DIFFERENCE.T).ravel()[inside]
         J = np.empty((len(target), 13))
-        corner_columns = J[:, :8]  # d(model)/d(corner)
-        np.multiply(gx[:, None], window.shift_x, out=corner_columns)
-        corner_columns += gy[:, None] * window.shift_y
+        _corner_columns(window, gx, gy, J[:, :8])  # d(model)/d(h), turned to corners below
         # the heat equation: d(blurred)/d(covariance_ij) = d2(blurred)/dx_i dx_j / 2 (the
         # off-diagonal entry counted twice)
         for k, (weight, kernel) in enumerate(zip((0.5, 0.5, 1.0), _SECOND_DIFFERENCES)):
@@ -277,10 +275,14 @@ def fit_pattern(
             J[:, 8 + k] = weight * contrast * second.ravel()[inside]
         J[:, 11] = blurred.ravel()[inside]
         J[:, 12] = 1.0
-        normal = J.T @ J
+        # the normal equations per corner coordinate: the Jacobian's first 8 columns times
+        # h_from_corners, applied to the 13 x 13 products rather than to every pixel's row
+        turn = np.eye(13)
+        turn[:8, :8] = window.h_from_corners
+        normal = turn.T @ (J.T @ J) @ turn
         normal.flat[:: len(normal) + 1] *= 1.0 + 1e-6
         try:
-            step = np.linalg.solve(normal, J.T @ residual)
+            step = np.linalg.solve(normal, turn.T @ (J.T @ residual))
         except np.linalg.LinAlgError:
             return None
         corners = corners + step[:8].reshape(4, 2)
