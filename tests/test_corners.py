@@ -444,6 +444,33 @@ def test_a_bundle_of_tags_is_one_pose(camera, hammer):
     assert alone and all(bundle_mm <= own_mm for bundle_mm, own_mm in alone)
 
 
+def test_every_tags_edges_measured_together_are_each_tags_own(camera, hammer):
+    """The edges of all the tags in a frame go through one pass (edge_lines_of_tags, for the
+    time per frame), each with its own window: each tag's corners come out as refine_corners
+    gives them for that tag alone, at different sizes and view angles, and a tag too small to
+    measure keeps its corners without disturbing the others."""
+    from console.camera.detect import refine_corners_of_tags
+    from console.core.compensation import frame_in_link
+
+    bundle = _bundle_hammer(hammer)
+    T_camera_main = facing(2.5, 20.0, -30.0)
+    T_camera_tee = T_camera_main @ np.linalg.inv(frame_in_link(bundle.tag.frame))
+    image = render(camera, _bundle_scene(camera, bundle, T_camera_tee, ()), Faults(noise=2.0))
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+    found = TagDetector().find(gray)
+    assert len(found) >= 2
+    starts = [found[k] for k in sorted(found)]
+    sides = [np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1).min() for c in starts]
+    assert max(sides) / min(sides) > 1.1, "the tags should differ in size"
+    tiny = starts[0].mean(axis=0) + 0.05 * (starts[0] - starts[0].mean(axis=0))
+    assert np.linalg.norm(tiny - np.roll(tiny, -1, axis=0), axis=1).min() < 8.0  # not measured
+    together = refine_corners_of_tags(gray, [*starts, tiny], camera)
+    for corners, start in zip(together, starts):
+        np.testing.assert_allclose(corners, refine_corners(gray, start, camera), atol=1e-9)
+        assert np.abs(corners - start).max() > 0.01  # refined, not the detector's
+    np.testing.assert_array_equal(together[-1], tiny)
+
+
 def test_a_corner_left_at_the_detectors_pixel_is_marked_unrefined():
     """corners_of says whether every corner came from fitted edges: a square whose bottom edge
     has no contrast (a dark ground under it) keeps the detector's pixels at two corners."""
