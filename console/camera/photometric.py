@@ -53,9 +53,22 @@ def _system(corners_px: np.ndarray) -> np.ndarray:
 
 def _homography(corners_px: np.ndarray) -> np.ndarray:
     """Cell coordinates (column, row; the black square from 0 to 8, row 0 at the top as printed)
-    to pixels, in double precision (cv2's is single)."""
-    h = np.linalg.solve(_system(corners_px), corners_px.astype(np.float64).ravel())
-    return np.append(h, 1.0).reshape(3, 3)
+    to pixels, in double precision (cv2's is single): the square-to-quadrilateral mapping in
+    closed form (Heckbert, "Fundamentals of Texture Mapping", 1989), no linear solve."""
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = np.asarray(corners_px, dtype=np.float64)
+    sx, sy = x0 - x1 + x2 - x3, y0 - y1 + y2 - y3
+    dx1, dx2, dy1, dy2 = x1 - x2, x3 - x2, y1 - y2, y3 - y2
+    det = dx1 * dy2 - dx2 * dy1
+    g = (sx * dy2 - dx2 * sy) / det
+    h = (dx1 * sy - sx * dy1) / det
+    unit = np.array(
+        [
+            [x1 - x0 + g * x1, x3 - x0 + h * x3, x0],
+            [y1 - y0 + g * y1, y3 - y0 + h * y3, y0],
+            [g, h, 1.0],
+        ]
+    )
+    return unit * [1.0 / 8.0, 1.0 / 8.0, 1.0]  # the unit square's columns scaled to 8 cells
 
 
 def _apply(H: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -129,16 +142,23 @@ _SECOND_DIFFERENCES = (
 )
 
 
+def _largest_variance(covariance: np.ndarray) -> float:
+    """The larger eigenvalue of a symmetric 2x2 matrix (px^2: the blur's long axis), in closed
+    form."""
+    a, b, c = float(covariance[0, 0]), float(covariance[0, 1]), float(covariance[1, 1])
+    return 0.5 * (a + c) + float(np.hypot(0.5 * (a - c), b))
+
+
 def _blurred(picture: np.ndarray, covariance: np.ndarray) -> np.ndarray:
     """The picture through a Gaussian of ``covariance`` (2x2, px^2): round for focus, long
     along the travel for motion."""
-    eigenvalues = np.linalg.eigvalsh(covariance)
-    if eigenvalues.max() <= 1e-4:
+    largest = _largest_variance(covariance)
+    if largest <= 1e-4:
         return picture
     if abs(covariance[0, 1]) < 1e-6 and abs(covariance[0, 0] - covariance[1, 1]) < 1e-6:
         sigma = float(np.sqrt(covariance[0, 0]))
         return cv2.GaussianBlur(picture, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
-    radius = int(np.ceil(3.0 * np.sqrt(eigenvalues.max())))
+    radius = int(np.ceil(3.0 * np.sqrt(largest)))
     y, x = np.mgrid[-radius : radius + 1, -radius : radius + 1].astype(np.float64)
     # a floor under the narrow axis: a sharp direction is a delta on the pixel grid
     inverse = np.linalg.inv(covariance + np.eye(2) * 0.02)
@@ -167,7 +187,7 @@ class _Window:
 def _pad_px(covariance: np.ndarray) -> int:
     """The rendering's margin that a blur of ``covariance`` needs: 3 sigma of its long axis,
     and a pixel for the gradient's neighbours."""
-    return int(np.ceil(3.0 * np.sqrt(max(float(np.linalg.eigvalsh(covariance).max()), 0.0)))) + 1
+    return int(np.ceil(3.0 * np.sqrt(max(_largest_variance(covariance), 0.0)))) + 1
 
 
 def _window(gray: np.ndarray, corners: np.ndarray, pad_px: int) -> _Window | None:
@@ -262,28 +282,9 @@ def fit_pattern(
         modelled = brightness + contrast * blurred
         residual = target - modelled.ravel()[inside]
         rms = float(np.sqrt(np.mean(residual**2)))
-        # central differences (np.gradient's; the box's border rows, where they differ, are
-        # never fitted: the pad is at least a pixel)
-        gx = cv2.filter2D(modelled, -1, _CENTRAL_DIFFERENCE).ravel()[inside]
-        gy = cv2.filter2D(modelled, -1, _CENTRAL_DIFFERENCE.T).ravel()[inside]
-        J = np.empty((len(target), 13))
-        _corner_columns(window, gx, gy, J[:, :8])  # d(model)/d(h), turned to corners below
-        # the heat equation: d(blurred)/d(covariance_ij) = d2(blurred)/dx_i dx_j / 2 (the
-        # off-diagonal entry counted twice)
-        for k, (weight, kernel) in enumerate(zip((0.5, 0.5, 1.0), _SECOND_DIFFERENCES)):
-            second = cv2.filter2D(blurred, -1, kernel, borderType=cv2.BORDER_REFLECT)
-            J[:, 8 + k] = weight * contrast * second.ravel()[inside]
-        J[:, 11] = blurred.ravel()[inside]
-        J[:, 12] = 1.0
-        # the normal equations per corner coordinate: the Jacobian's first 8 columns times
-        # h_from_corners, applied to the 13 x 13 products rather than to every pixel's row
-        turn = np.eye(13)
-        turn[:8, :8] = window.h_from_corners
-        normal = turn.T @ (J.T @ J) @ turn
-        normal.flat[:: len(normal) + 1] *= 1.0 + 1e-6
-        try:
-            step = np.linalg.solve(normal, turn.T @ (J.T @ residual))
-        except np.linalg.LinAlgError:
+        J = _jacobian(window, modelled, blurred, contrast)
+        step = _solved(_normal(window, J), window, J.T @ residual)
+        if step is None:
             return None
         corners = corners + step[:8].reshape(4, 2)
         covariance = _covariance(covariance + np.array([[step[8], step[10]], [step[10], step[9]]]))
@@ -292,8 +293,56 @@ def fit_pattern(
             return None
         if np.abs(step[:8]).max() < _CONVERGED_PX:
             break
-    blur = float(np.sqrt(np.linalg.eigvalsh(covariance).mean()))
+    blur = float(np.sqrt(0.5 * np.trace(covariance)))  # the axes' mean variance
     return PatternFit(corners, blur, rms, len(window.target))
+
+
+def _jacobian(
+    window: _Window, modelled: np.ndarray, blurred: np.ndarray, contrast: float
+) -> np.ndarray:
+    """d(model)/d(the 8 homography entries, the blur's 3, contrast, brightness) at the fitted
+    pixels (N, 13)."""
+    inside = window.inside
+    # central differences (np.gradient's; the box's border rows, where they differ, are
+    # never fitted: the pad is at least a pixel)
+    gx = cv2.filter2D(modelled, -1, _CENTRAL_DIFFERENCE).ravel()[inside]
+    gy = cv2.filter2D(modelled, -1, _CENTRAL_DIFFERENCE.T).ravel()[inside]
+    J = np.empty((len(inside), 13))
+    _corner_columns(window, gx, gy, J[:, :8])  # d(model)/d(h), turned to corners in _normal
+    # the heat equation: d(blurred)/d(covariance_ij) = d2(blurred)/dx_i dx_j / 2 (the
+    # off-diagonal entry counted twice)
+    for k, (weight, kernel) in enumerate(zip((0.5, 0.5, 1.0), _SECOND_DIFFERENCES)):
+        second = cv2.filter2D(blurred, -1, kernel, borderType=cv2.BORDER_REFLECT)
+        J[:, 8 + k] = weight * contrast * second.ravel()[inside]
+    J[:, 11] = blurred.ravel()[inside]
+    J[:, 12] = 1.0
+    return J
+
+
+def _turn(window: _Window) -> np.ndarray:
+    """The Jacobian's columns per homography entry to per corner coordinate (13 x 13)."""
+    turn = np.eye(13)
+    turn[:8, :8] = window.h_from_corners
+    return turn
+
+
+def _normal(window: _Window, J: np.ndarray) -> np.ndarray:
+    """The Gauss-Newton normal matrix per corner coordinate: the Jacobian's first 8 columns
+    times h_from_corners, applied to the 13 x 13 products rather than to every pixel's row;
+    a hair of damping on its diagonal."""
+    turn = _turn(window)
+    normal = turn.T @ (J.T @ J) @ turn
+    normal.flat[:: len(normal) + 1] *= 1.0 + 1e-6
+    return normal
+
+
+def _solved(normal: np.ndarray, window: _Window, gradient: np.ndarray) -> np.ndarray | None:
+    """The step (8 corner coordinates, the blur's 3, contrast, brightness) for J^T r =
+    ``gradient`` per homography entry; None if the system is singular."""
+    try:
+        return np.linalg.solve(normal, _turn(window).T @ gradient)
+    except np.linalg.LinAlgError:
+        return None
 
 
 def _covariance(matrix: np.ndarray) -> np.ndarray:
