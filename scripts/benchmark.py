@@ -156,11 +156,20 @@ def parse_rates() -> tuple[float, float]:
     )
 
 
-def detection_times() -> tuple[float, float, float]:
-    """(ms for tag detection + PnP of one 1280 x 720 frame from the robot's own camera with every
-    tag (the quick-hitch's two and the hammer's), the whole frame searched; the same around the
-    last frame's tags (a stream's usual frame); ms with cv2's APRILTAG refinement), on one
-    thread, the image decoded."""
+# The detection figures' frames: the robot's camera at preparation, joint 4 swinging by this much
+# a frame (3 degrees a second at 10 frames a second, the operator's slow turn), so that the
+# quick-hitch's tags move while the hammer's lie still, as through a change
+DETECTION_FRAMES = 10
+DETECTION_SWING_DEG = 0.3
+
+
+def detection_times() -> tuple[float, float, float, float]:
+    """(ms for tag detection + PnP of a 1280 x 720 frame from the robot's own camera with every
+    tag it sees at preparation (the quick-hitch's two and the hammer's), the whole frame searched,
+    in a stream of frames with the arm moving; the same around the last frame's tags (a stream's
+    usual frame); the same on a stream's first frame, nothing remembered; ms with cv2's APRILTAG
+    refinement), on one thread, the images decoded. Medians over the frames of two passes back
+    and forth through the stream."""
     import cv2
 
     from console.camera.detect import DICTIONARY, TagDetector, detect_tags
@@ -168,37 +177,50 @@ def detection_times() -> tuple[float, float, float]:
     from console.camera.synthetic import Lighting, docking_scene, render
     from console.core.compensation import frame_in_link
     from console.core.cylinders import link_frames
+    from console.recording.simulate import sensor_noise
 
     robot, hammer = load_robot(), load_attachment("breaker_hammer")
     camera = load_intrinsics()
     T_base_tee = tee_at_rest_in_world(hammer)
     T_base_tee[:3, 3] = (2.8, 0.0, 0.485)
-    q = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
-    # where assets/robot.toml [camera_mount] puts the camera on the turret
-    view = link_frames(robot.arm, q)[1] @ frame_in_link(robot.camera_mount)
-    image = render(
-        camera,
-        docking_scene(robot, q, [(hammer, T_base_tee)], view),
-        Lighting(noise=2.0, blur_px=0.6),
-    )
+    images = []
+    for k in range(DETECTION_FRAMES):
+        q = np.radians([0.0, 87.3, -99.6, -58.6 + DETECTION_SWING_DEG * k, 103.5])
+        # where assets/robot.toml [camera_mount] puts the camera on the turret
+        view = link_frames(robot.arm, q)[1] @ frame_in_link(robot.camera_mount)
+        scene = docking_scene(robot, q, [(hammer, T_base_tee)], view)
+        # the same floor in every frame, the sensor's noise afresh in each
+        images.append(sensor_noise(render(camera, scene, Lighting(blur_px=0.6)), 2.0, seed=k))
     sizes = {plate.tag_id: plate.size_m for plate in (*robot.reference_tags, *hammer.tags)}
-    found = {d.tag_id for d in detect_tags(image, camera, sizes)}
-    assert found == set(sizes), f"the benchmark frame shows tags {found}, not {set(sizes)}"
+    for image in images:
+        found = {d.tag_id for d in detect_tags(image, camera, sizes)}
+        assert found == set(sizes), f"the benchmark frames show tags {found}, not {set(sizes)}"
+    there_and_back = [*images, *images[::-1]] * 2
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
-    whole = TagDetector(full_every=0)
-    ours = median_seconds(lambda: detect_tags(image, camera, sizes, whole), repeats=40)
-    stream = TagDetector(full_every=10**9)
-    detect_tags(image, camera, sizes, stream)
-    around = median_seconds(lambda: detect_tags(image, camera, sizes, stream), repeats=40)
+
+    def per_frame_ms(detector: TagDetector, first_frame: bool = False) -> float:
+        detect_tags(images[0], camera, sizes, detector)  # warm up caches and the tags' models
+        samples = []
+        for image in there_and_back:
+            if first_frame:
+                detector.forget()
+            start = time.perf_counter()
+            detect_tags(image, camera, sizes, detector)
+            samples.append(time.perf_counter() - start)
+        return statistics.median(samples) * 1e3
+
+    whole = per_frame_ms(TagDetector(full_every=0))
+    around = per_frame_ms(TagDetector(full_every=10**9))
+    first = per_frame_ms(TagDetector(full_every=0), first_frame=True)
     parameters = cv2.aruco.DetectorParameters()
     parameters.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG
     apriltag = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(DICTIONARY), parameters)
     baseline = median_seconds(
-        lambda: apriltag.detectMarkers(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)), repeats=5
+        lambda: apriltag.detectMarkers(cv2.cvtColor(images[0], cv2.COLOR_BGR2GRAY)), repeats=5
     )
     cv2.setNumThreads(threads)
-    return ours * 1e3, around * 1e3, baseline * 1e3
+    return whole, around, first, baseline * 1e3
 
 
 def console_figures() -> dict:
@@ -336,7 +358,7 @@ def measure() -> dict:
     baseline_gap_m = g.hitch_radius_m * abs(alpha - exact.approach_angle_rad)
 
     parse_fps, split_fps = parse_rates()
-    detect_ms, detect_roi_ms, apriltag_ms = detection_times()
+    detect_ms, detect_roi_ms, detect_first_ms, apriltag_ms = detection_times()
     import camera_accuracy
     import render_benchmark
 
@@ -353,6 +375,7 @@ def measure() -> dict:
         "serial_parse_fps": round(parse_fps),
         "tag_detect_pnp_1280x720_ms": round(detect_ms, 2),
         "tag_detect_pnp_around_last_tags_ms": round(detect_roi_ms, 2),
+        "tag_detect_pnp_first_frame_ms": round(detect_first_ms, 2),
     }
     console = console_figures()
     figures["sensor_to_update_sent_p99_ms"] = console["sensor_to_update_sent_p99_ms"]

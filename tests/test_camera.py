@@ -188,7 +188,10 @@ def test_what_the_camera_sees_decides_what_it_says(robot, hammer, setup):
     T_base_tee = tee_pose(hammer)
     T_base_camera = camera_at(2.0, -20)
     scene = docking_scene(robot, PREPARATION, [(hammer, T_base_tee)], T_base_camera)
-    *references, hammer_tag = scene  # the quick-hitch's bundle, then the hammer's tag
+    on_hammer = {plate.tag_id for plate in hammer.tags}
+    references = [tag for tag in scene if tag.tag_id not in on_hammer]  # the quick-hitch's
+    hammer_tags = [tag for tag in scene if tag.tag_id in on_hammer]
+    hammer_tag = next(tag for tag in hammer_tags if tag.tag_id == hammer.tag.tag_id)
 
     def look(tags):
         return locator.look(render(camera, tags)).sighting
@@ -199,11 +202,11 @@ def test_what_the_camera_sees_decides_what_it_says(robot, hammer, setup):
     assert (
         only_reference.T_hitch_tee is None and only_reference.problem == "no attachment tag in view"
     )
-    only_hammer = look([hammer_tag])
+    only_hammer = look(hammer_tags)
     assert only_hammer.attachment == "breaker_hammer" and only_hammer.T_hitch_tee is None
     assert only_hammer.problem == "the reference tag on the quick-hitch is not in view"
     stranger = SceneTag(17, 0.15, hammer_tag.T_camera_tag @ _shift(0.0, 0.35))
-    with_stranger = look([*references, hammer_tag, stranger])
+    with_stranger = look([*references, *hammer_tags, stranger])
     assert with_stranger.unknown_ids == (17,) and with_stranger.attachment == "breaker_hammer"
     assert with_stranger.T_hitch_tee is not None
     # two attachments: the one nearer the quick-hitch is the one to dock
@@ -230,8 +233,8 @@ def _turn_z(angle_rad):
 
 
 def test_grazing_tags_are_not_used(robot, hammer, setup):
-    """Both tags found, but seen too obliquely for a pose: refused, each with its reason; from a
-    less oblique side the same scene gives {T}."""
+    """The reference tag and the hammer's found, but seen too obliquely for a pose: refused,
+    each with its reason; from a less oblique side the same scene gives {T}."""
     camera, tracking, locator, _ = setup
     T_base_tee = tee_pose(hammer)
 
@@ -243,7 +246,8 @@ def test_grazing_tags_are_not_used(robot, hammer, setup):
 
     grazing = look(55.0)
     angles = {o.tag_id: o.view_angle_rad for o in grazing.observations}
-    assert set(angles) == {robot.reference_tag.tag_id, hammer.tag.tag_id}  # both found ...
+    # the reference tag and every tag of the hammer's found ...
+    assert set(angles) == {robot.reference_tag.tag_id, *(p.tag_id for p in hammer.tags)}
     assert min(angles.values()) > tracking.max_view_angle_rad  # ... beyond the limit
     assert grazing.sighting.T_hitch_tee is None
     assert grazing.sighting.problem == "the attachment tag is not usable"
@@ -542,7 +546,7 @@ def test_locate_command(robot, hammer, setup, tmp_path, capsys):
     assert main(["locate", str(path), "--json"]) == 0
     record = json.loads(capsys.readouterr().out)
     parts = {t["id"]: t["part"] for t in record["tags"]}
-    assert parts == {0: "reference", 5: "reference", 1: "breaker_hammer"}
+    assert parts == {0: "reference", 5: "reference", 1: "breaker_hammer", 3: "breaker_hammer"}
     tee = record["tee_in_hitch"]
     assert tee["attachment"] == "breaker_hammer"
     np.testing.assert_allclose(tee["xyz_m"], truth(robot, tee_pose(hammer))[:3, 3], atol=0.01)

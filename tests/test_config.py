@@ -217,11 +217,12 @@ def test_an_attachment_may_carry_a_bundle_of_tags(assets_copy):
     """[[extra_tags]]: more tags on the same part, each with its pose in {T}; ids must differ."""
     path = assets_copy / "attachments" / "breaker_hammer.toml"
     original = path.read_text()
+    shipped = [p.tag_id for p in load_attachment("breaker_hammer", assets_copy).tags]
     path.write_text(original + EXTRA_TAGS.format(second=8))
     hammer = load_attachment("breaker_hammer", assets_copy)
-    assert [p.tag_id for p in hammer.tags] == [1, 7, 8]
+    assert [p.tag_id for p in hammer.tags] == [*shipped, 7, 8]  # in the file's order
     assert hammer.tag.tag_id == 1  # the first names the attachment
-    assert hammer.extra_tags[0].size_m == 0.120
+    assert hammer.extra_tags[-2].size_m == 0.120
     assert all(p.frame.link == "breaker_hammer" for p in hammer.tags)
     path.write_text(original + EXTRA_TAGS.format(second=1))
     with pytest.raises(ConfigError, match="extra_tags: tag ids must differ"):

@@ -471,6 +471,47 @@ def test_every_tags_edges_measured_together_are_each_tags_own(camera, hammer):
     np.testing.assert_array_equal(together[-1], tiny)
 
 
+def test_a_tag_seen_again_is_fitted_from_its_last_fit(camera, monkeypatch):
+    """A stream's detector starts each tag's print fit where the last frame's ended: a tag lying
+    still is fitted with fewer renderings of its print than from its edges, and a moving one
+    (half a pixel a frame) and one that jumps (5 px) from the last fit moved with its edges or
+    from the edges; every frame's corners agree with a fit from scratch within 0.01 px and with
+    the truth within 0.05 px, under a sensor's noise."""
+    from console.camera import photometric
+
+    renders = []
+    original = photometric.PatternModel.render
+
+    def counted(model, H, box):
+        renders.append(box)
+        return original(model, H, box)
+
+    monkeypatch.setattr(photometric.PatternModel, "render", counted)
+    T_start = facing(3.0, 20.0, -25.0)  # 5.5 px a cell: the print is fitted
+    stream = TagDetector()
+    moves_px = [0.0, 0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 5.0, 0.0]
+    shift_m, per_frame = 0.0, []
+    for k, move in enumerate(moves_px):
+        shift_m += move * 3.0 / camera.fx_px  # a sideways move of ``move`` px at 3 m
+        T_camera_tag = T_start.copy()
+        T_camera_tag[0, 3] += shift_m
+        image = render(camera, [Tag(1, 0.15, T_camera_tag)], Faults(noise=2.0, seed=k))
+        renders.clear()
+        (warm,) = detect_tags(image, camera, {1: 0.15}, stream)
+        warm_renders = len(renders)
+        renders.clear()
+        (cold,) = detect_tags(image, camera, {1: 0.15}, TagDetector())
+        per_frame.append((warm_renders, len(renders)))
+        assert np.isfinite(warm.blur_px), "the print should be fitted"
+        assert np.abs(warm.corners_px - cold.corners_px).max() < 0.01
+        assert np.abs(warm.corners_px - _corners_px(camera, T_camera_tag)).max() < 0.05
+    print(f"\nrenderings per frame (from the last fit, from scratch): {per_frame}")
+    assert per_frame[0][0] == per_frame[0][1]  # nothing to start from yet
+    still = per_frame[1:4]
+    assert all(warm <= cold for warm, cold in still)
+    assert sum(warm for warm, _ in still) < sum(cold for _, cold in still)
+
+
 def test_a_corner_left_at_the_detectors_pixel_is_marked_unrefined():
     """corners_of says whether every corner came from fitted edges: a square whose bottom edge
     has no contrast (a dark ground under it) keeps the detector's pixels at two corners."""
@@ -575,7 +616,9 @@ def test_the_quick_hitch_bundle_stands_in_for_a_hidden_reference_tag(camera, rob
         reference_extra_tags=(second,),
     )
     flat = MountedFrame(hammer.tag.frame.link, FLAT_SIDE_M, FLAT_SIDE_RPY)
-    hammer = dataclasses.replace(hammer, tag=dataclasses.replace(hammer.tag, frame=flat))
+    hammer = dataclasses.replace(
+        hammer, tag=dataclasses.replace(hammer.tag, frame=flat), extra_tags=()
+    )
     joints = np.radians([0.0, 87.3, -99.6, -58.6, 103.5])
     T_base_tee = tee_at_rest_in_world(hammer)
     T_base_tee[:3, 3] = (2.8, 0.0, hammer.support_drop_m)

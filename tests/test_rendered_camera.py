@@ -154,8 +154,13 @@ def test_known_pixels_match_the_pinhole_geometry(urdfs, hammer):
         assert 0.6 * FLOOR_ALBEDO * 255 < level < 1.2 * FLOOR_ALBEDO * 255
 
     # exactly the pinhole model: the detector's subpixel corners on the projected ones
-    found = detect_tags(image, camera, {hammer.tag.tag_id: size})
-    assert [o.tag_id for o in found] == [hammer.tag.tag_id]
+    # the tag faced (the hammer's second tag, beside it on the same plate, may be seen too)
+    found = [
+        o
+        for o in detect_tags(image, camera, {hammer.tag.tag_id: size})
+        if o.tag_id == hammer.tag.tag_id
+    ]
+    assert len(found) == 1
     corners = np.c_[tag_corners_m(size), np.ones(4)]
     expected = _project(camera, T_camera_world, (T_world_tag @ corners.T).T[:, :3])
     off_px = np.abs(found[0].corners_px - expected).max()
@@ -175,8 +180,12 @@ def test_lens_distortion_bends_the_pinhole_picture(urdfs, hammer):
             T_world_tag = scene.pop("T_world_tag")
             image = r.render(**scene)
             assert image.shape == (540, 960, 3)
-            found = detect_tags(image, camera, {hammer.tag.tag_id: size})
-            assert [o.tag_id for o in found] == [hammer.tag.tag_id]
+            found = [
+                o
+                for o in detect_tags(image, camera, {hammer.tag.tag_id: size})
+                if o.tag_id == hammer.tag.tag_id
+            ]
+            assert len(found) == 1
             corners = np.c_[tag_corners_m(size), np.ones(4)]
             expected = _project(
                 camera,

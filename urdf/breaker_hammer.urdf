@@ -18,9 +18,9 @@
   </material>
   <link name="breaker_hammer_tee">
     <inertial>
-      <origin xyz="-0.185096084585 -0.453669090728 8.23993651089e-18" rpy="0 0 0" />
-      <mass value="490.298380299" />
-      <inertia ixx="42.7727262333" ixy="6.70063141657" ixz="-4.45878143435e-16" iyy="11.0180591914" iyz="-3.02560168759e-16" izz="45.7672669888" />
+      <origin xyz="-0.184465196059 -0.454016881835 -0.000476025811361" rpy="0 0 0" />
+      <mass value="491.233210299" />
+      <inertia ixx="42.8657149305" ixy="6.7564999718" ixz="0.0777735315533" iyy="11.1844705681" iyz="-0.0440010854398" izz="45.9050351398" />
     </inertial>
     <visual name="tee_hammer">
       <origin xyz="0 0 0" rpy="0 0 0" />
@@ -36,10 +36,24 @@
       </geometry>
       <material name="steel" />
     </visual>
-    <collision name="breaker_hammer_tee_box">
-      <origin xyz="-0.188209271321 -0.513016797847 0" rpy="0 0 0" />
+    <visual name="tee_tag_black">
+      <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <box size="0.564145984844 1.1862771531 0.35" />
+        <mesh filename="package://demolition_robot_description/meshes/breaker_hammer/tee_tag_black.stl" />
+      </geometry>
+      <material name="tag_black" />
+    </visual>
+    <visual name="tee_tag_white">
+      <origin xyz="0 0 0" rpy="0 0 0" />
+      <geometry>
+        <mesh filename="package://demolition_robot_description/meshes/breaker_hammer/tee_tag_white.stl" />
+      </geometry>
+      <material name="tag_white" />
+    </visual>
+    <collision name="breaker_hammer_tee_box">
+      <origin xyz="-0.103855763985 -0.513016797847 -0.0834663336987" rpy="0 0 0" />
+      <geometry>
+        <box size="0.732852999515 1.1862771531 0.516932667397" />
       </geometry>
     </collision>
   </link>

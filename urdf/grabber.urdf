@@ -18,9 +18,9 @@
   </material>
   <link name="grabber_tee">
     <inertial>
-      <origin xyz="-0.221235843368 -0.409516099729 1.30104260698e-17" rpy="0 0 0" />
-      <mass value="405.135830673" />
-      <inertia ixx="28.6406928339" ixy="-0.512963790621" ixz="-3.36399135002e-16" iyy="8.16540794115" iyz="-1.27393755267e-16" izz="29.1834284263" />
+      <origin xyz="-0.220521152771 -0.409476226022 -0.000581947269224" rpy="0 0 0" />
+      <mass value="406.070660673" />
+      <inertia ixx="28.7038670972" ixy="-0.518256160792" ixz="0.0734749095701" iyy="8.31971516762" iyz="0.00248648147062" izz="29.2784656358" />
     </inertial>
     <visual name="tee_grabber">
       <origin xyz="0 0 0" rpy="0 0 0" />
@@ -36,10 +36,24 @@
       </geometry>
       <material name="steel" />
     </visual>
-    <collision name="grabber_tee_box">
-      <origin xyz="-0.200084813562 -0.438916981665 0" rpy="0 0 0" />
+    <visual name="tee_tag_black">
+      <origin xyz="0 0 0" rpy="0 0 0" />
       <geometry>
-        <box size="0.5 1.03835312404 0.36" />
+        <mesh filename="package://demolition_robot_description/meshes/grabber/tee_tag_black.stl" />
+      </geometry>
+      <material name="tag_black" />
+    </visual>
+    <visual name="tee_tag_white">
+      <origin xyz="0 0 0" rpy="0 0 0" />
+      <geometry>
+        <mesh filename="package://demolition_robot_description/meshes/grabber/tee_tag_white.stl" />
+      </geometry>
+      <material name="tag_white" />
+    </visual>
+    <collision name="grabber_tee_box">
+      <origin xyz="-0.122148064431 -0.438916981665 -0.0741231060123" rpy="0 0 0" />
+      <geometry>
+        <box size="0.655873498261 1.03835312404 0.508246212025" />
       </geometry>
     </collision>
   </link>

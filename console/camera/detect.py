@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from console.camera.intrinsics import CameraIntrinsics
-from console.camera.photometric import PatternModel, fit_pattern
+from console.camera.photometric import PatternFit, PatternModel, fit_pattern
 
 DICTIONARY = cv2.aruco.DICT_APRILTAG_36h11
 
@@ -69,7 +69,11 @@ _MIN_EDGE_CONTRAST = 20.0
 
 
 def edge_points(
-    gray: np.ndarray, starts: np.ndarray, ends: np.ndarray, half_px: float | np.ndarray
+    gray: np.ndarray,
+    starts: np.ndarray,
+    ends: np.ndarray,
+    half_px: float | np.ndarray,
+    passes: int = _CENTRING_PASSES,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Where each edge from ``starts[i]`` to ``ends[i]`` (N, 2) crosses _EDGE_SAMPLES pixel rows
     (an edge nearer upright) or columns (nearer level): the points (N, K, 2) and whether each
@@ -113,7 +117,7 @@ def edge_points(
     stride = np.where(upright, 1, w)[:, None, None]
     row_start = np.where(upright[:, None], fixed_i * w, fixed_i)[..., None]  # (N, K, 1)
     start_crossing = crossing.copy()
-    for n in range(_CENTRING_PASSES):
+    for n in range(passes):
         steps = int(np.ceil(float(reach.max()) / _PROFILE_STEP_PX))
         grid = np.arange(-steps, steps + 1) * _PROFILE_STEP_PX  # (M,)
         # the eighth-pixel grid's point nearest the crossing, and the samples either side
@@ -206,7 +210,10 @@ def _distorts(lens: CameraIntrinsics | None) -> bool:
 
 
 def edge_lines_of_tags(
-    gray: np.ndarray, tags_corners_px: list[np.ndarray], lens: CameraIntrinsics | None = None
+    gray: np.ndarray,
+    tags_corners_px: list[np.ndarray],
+    lens: CameraIntrinsics | None = None,
+    passes: int = _CENTRING_PASSES,
 ) -> list[list[tuple[np.ndarray, np.ndarray] | None]]:
     """Each tag's four edges (edge i from corner i to corner i + 1) as fitted lines, (a point,
     the unit direction) each, or None where an edge was not found cleanly; every tag's edges
@@ -228,7 +235,7 @@ def edge_lines_of_tags(
         return lines
     starts = np.concatenate([corners[k] for k in measured])
     ends = np.concatenate([np.roll(corners[k], -1, axis=0) for k in measured])
-    points, found = edge_points(gray, starts, ends, np.repeat(halves, 4))
+    points, found = edge_points(gray, starts, ends, np.repeat(halves, 4), passes)
     if _distorts(lens):
         points = _undistorted(points.reshape(-1, 2), lens).reshape(points.shape)
     fitted = _fit_lines(points, found)
@@ -287,11 +294,21 @@ def refine_corners(
 
 
 def refine_corners_of_tags(
-    gray: np.ndarray, tags_corners_px: list[np.ndarray], lens: CameraIntrinsics | None = None
+    gray: np.ndarray,
+    tags_corners_px: list[np.ndarray],
+    lens: CameraIntrinsics | None = None,
+    passes: list[int] | None = None,
 ) -> list[np.ndarray]:
-    """refine_corners for several tags, their edges measured together (edge_lines_of_tags)."""
-    lines = edge_lines_of_tags(gray, tags_corners_px, lens)
-    return [_corners_from_lines(c, fits, lens) for c, fits in zip(tags_corners_px, lines)]
+    """refine_corners for several tags, their edges measured together (edge_lines_of_tags), each
+    with its number of centring passes (``passes``; all of them by default)."""
+    passes = passes or [_CENTRING_PASSES] * len(tags_corners_px)
+    refined: list[np.ndarray | None] = [None] * len(tags_corners_px)
+    for count in sorted(set(passes)):
+        group = [k for k, n in enumerate(passes) if n == count]
+        lines = edge_lines_of_tags(gray, [tags_corners_px[k] for k in group], lens, count)
+        for k, fits in zip(group, lines):
+            refined[k] = _corners_from_lines(tags_corners_px[k], fits, lens)
+    return refined
 
 
 # Through a lens with distortion the print's fit (a homography in the image) is used only where
@@ -308,6 +325,19 @@ def _bend_px(corners_px: np.ndarray, lens: CameraIntrinsics) -> float:
     middles = _distorted(middles_ideal, lens)
     chords = 0.5 * (corners_px + np.roll(corners_px, -1, axis=0))
     return float(np.linalg.norm(middles - chords, axis=1).max())
+
+
+# A tag whose print will be fitted needs its edges only as the fit's start and as the measure
+# of how far it moved since the last frame (TagDetector.fit_start): two centring passes, not
+# four; the fit takes out what is left, and a tag that is not fitted after all is measured again
+# with all four.
+_START_PASSES = 2
+
+
+def _cell_px(corners_px: np.ndarray) -> float:
+    """Pixels per tag cell along the black square's shortest edge."""
+    c = np.asarray(corners_px, dtype=np.float64)
+    return float(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1).min()) / 8.0
 
 
 # Below this many pixels per tag cell the edge profiles (at most 40 % of a cell each side) are
@@ -327,6 +357,17 @@ def make_detector() -> cv2.aruco.ArucoDetector:
     return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(DICTIONARY), parameters)
 
 
+# The print's fit of a tag seen in the last frame starts where that fit ended (console.camera.
+# photometric stops at the first step under 0.01 px: one rendering instead of two for a tag
+# that has not moved): as it was, where the tag's edges moved by less than _STILL_PX since (about
+# three times the scatter of a small tag's edge corners under a sensor's noise of 2 grey levels:
+# within it the move is the noise's, and the fit's first step takes out what is real); moved by
+# the edges' move, where they moved by less than _FOLLOW_PX (the edges' blur bias is the same a
+# frame later); from the edges, as for a tag not seen before, farther.
+_STILL_PX = 0.15
+_FOLLOW_PX = 3.0
+
+
 class TagDetector:
     """cv2's 36h11 search, over the whole frame or around the tags it found last.
 
@@ -334,7 +375,9 @@ class TagDetector:
     searched around them (each tag's box grown by ``margin`` of its size and
     ``motion_px``) while every tag of the last frame is found again there;
     the whole frame is searched when one is missing, and every
-    ``full_every`` frames, so that a tag coming into view is found.
+    ``full_every`` frames, so that a tag coming into view is found. It
+    remembers each tag's last print fit too, where the next one starts
+    (fit_start).
     """
 
     def __init__(self, full_every: int = 10, margin: float = 0.5, motion_px: float = 40.0) -> None:
@@ -343,7 +386,40 @@ class TagDetector:
         self._last: dict[int, np.ndarray] = {}
         self._since_full = 0
         self._models: dict[int, PatternModel] = {}
+        self._fits: dict[int, tuple[np.ndarray, PatternFit]] = {}  # id -> (its edges, its fit)
         self.full_searches = 0  # counted, for the benchmark
+
+    def forget(self) -> None:
+        """As a new stream: no last tags and no last fits (the print models are kept)."""
+        self._last, self._fits, self._since_full = {}, {}, 0
+
+    def fit_start(self, tag_id: int, edges_px: np.ndarray) -> dict:
+        """fit_pattern's start for this tag: its corners_px, and the last fit's covariance_px2
+        and window where they apply, from its edges now and its last fit (_STILL_PX,
+        _FOLLOW_PX)."""
+        last = self._fits.get(tag_id)
+        if last is None:
+            return {"corners_px": edges_px}
+        edges_then, fit = last
+        moved = float(np.abs(edges_px - edges_then).max())
+        if moved <= _STILL_PX:  # the same pixels compared again
+            return {
+                "corners_px": fit.corners_px,
+                "covariance_px2": fit.covariance_px2,
+                "window": fit.window,
+            }
+        if moved <= _FOLLOW_PX:
+            return {
+                "corners_px": fit.corners_px + (edges_px - edges_then),
+                "covariance_px2": fit.covariance_px2,
+            }
+        return {"corners_px": edges_px}
+
+    def remember_fit(self, tag_id: int, edges_px: np.ndarray, fit: PatternFit | None) -> None:
+        if fit is None:
+            self._fits.pop(tag_id, None)
+        else:
+            self._fits[tag_id] = (np.array(edges_px, dtype=np.float64), fit)
 
     def model(self, tag_id: int) -> PatternModel:
         if tag_id not in self._models:
@@ -405,11 +481,17 @@ class TagDetector:
             if set(self._last) <= set(found):
                 self._since_full += 1
                 self._last = found
-                return found
+                return self._found(found)
         self.full_searches += 1
         self._since_full = 0
         found = self._search(gray)
         self._last = found
+        return self._found(found)
+
+    def _found(self, found: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+        """The last fits of tags not found in this frame are forgotten: one that comes back
+        starts afresh."""
+        self._fits = {k: v for k, v in self._fits.items() if k in found}
         return found
 
 
@@ -469,17 +551,23 @@ def corners_of(
     detector: TagDetector,
     lens: CameraIntrinsics | None = None,
     edges_px: np.ndarray | None = None,
+    coarse: bool = False,
 ):
     """(corners, the blur px the print's fit found or nan, whether every corner was refined):
-    the edges' lines (``edges_px`` where refine_corners has already given them), and for a small
-    tag the fit of its whole print from them."""
+    the edges' lines (``edges_px`` where refine_corners has already given them; ``coarse``: with
+    _START_PASSES only), and for a small tag the fit of its whole print from them."""
     corners = refine_corners(gray, found_px, lens) if edges_px is None else edges_px
-    cell_px = float(np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1).min()) / 8.0
     straight = not _distorts(lens) or _bend_px(corners, lens) <= _FIT_MAX_BEND_PX
-    if cell_px < FIT_BELOW_CELL_PX and straight:
-        fit = fit_pattern(gray, corners, detector.model(tag_id))
+    if _cell_px(corners) < FIT_BELOW_CELL_PX and straight:
+        start = detector.fit_start(tag_id, corners)
+        fit = fit_pattern(gray, model=detector.model(tag_id), **start)
+        if fit is None and len(start) > 1:  # the last fit led astray: from the edges
+            fit = fit_pattern(gray, corners, detector.model(tag_id))
+        detector.remember_fit(tag_id, corners, fit)
         if fit is not None:
             return fit.corners_px, fit.blur_px, True
+    if coarse:  # the edges are the answer after all: measured in full
+        corners = refine_corners(gray, found_px, lens)
     # refine_corners leaves a corner at the detector's value where one of its edges did not fit
     kept = bool(np.any(np.all(corners == np.asarray(found_px, dtype=np.float64), axis=1)))
     return corners, float("nan"), not kept
@@ -496,15 +584,23 @@ def detect_tags(
     detector = detector or TagDetector()
     observations = []
     found = sorted(detector.find(gray).items())
-    edges = refine_corners_of_tags(gray, [corners for _, corners in found], camera)
-    for (tag_id, found_px), edges_px in zip(found, edges):
+    # the tags whose print will likely be fitted (as the detector's corners say) need only the
+    # edges' start (_START_PASSES)
+    coarse = [
+        tag_id in sizes_m and _cell_px(corners) < FIT_BELOW_CELL_PX for tag_id, corners in found
+    ]
+    passes = [_START_PASSES if c else _CENTRING_PASSES for c in coarse]
+    edges = refine_corners_of_tags(gray, [corners for _, corners in found], camera, passes)
+    for (tag_id, found_px), edges_px, rough in zip(found, edges, coarse):
         size = sizes_m.get(tag_id)
         if size is None:
             observations.append(
                 TagObservation(tag_id, edges_px, None, float("nan"), float("nan"), float("nan"))
             )
             continue
-        points, blur, refined = corners_of(gray, tag_id, found_px, detector, camera, edges_px)
+        points, blur, refined = corners_of(
+            gray, tag_id, found_px, detector, camera, edges_px, rough
+        )
         solved = tag_pose(points, size, camera)
         if solved is None:
             observations.append(

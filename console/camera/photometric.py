@@ -14,7 +14,7 @@ not a bias of the answer.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -36,6 +36,10 @@ class PatternFit:
     blur_px: float  # the Gaussian's sigma (the mean of its axes') beyond the pixels' own area
     rms: float  # grey levels, of the fitted pixels
     pixels: int
+    covariance_px2: np.ndarray  # (2, 2): the blur's, whose mean axis blur_px is
+    # the pixels it compared, from its starting corners: the next frame's fit of a tag that has
+    # not moved compares the same ones (fit_pattern's ``window``)
+    window: _Window | None = field(default=None, repr=False, compare=False)
 
 
 _SQUARE = np.array([[0.0, 0.0], [8.0, 0.0], [8.0, 8.0], [0.0, 8.0]])
@@ -246,17 +250,35 @@ def _corner_columns(window: _Window, gx: np.ndarray, gy: np.ndarray, out: np.nda
 
 
 def fit_pattern(
-    gray: np.ndarray, corners_px: np.ndarray, model: PatternModel, blur_px: float = 0.7
+    gray: np.ndarray,
+    corners_px: np.ndarray,
+    model: PatternModel,
+    blur_px: float = 0.7,
+    covariance_px2: np.ndarray | None = None,
+    window: _Window | None = None,
 ) -> PatternFit | None:
     """The corners (and the blur) at which the rendered print best matches the image, from
-    starting corners within a pixel or two; None where it cannot be fitted."""
+    starting corners within a pixel or two and a starting blur (round, ``blur_px``, or a
+    covariance, px^2: the last frame's); None where it cannot be fitted. It stops at the
+    first step that moves no corner by _CONVERGED_PX: from the last frame's answer, for a
+    tag that has not moved, that is the first. ``window``: the last frame's fit's pixels (its
+    PatternFit.window), for a tag that has not moved since (its starting corners within
+    hundredths of a pixel of that fit's: the pixels' cell coordinates differ by less than a
+    thousandth, as within one fit), compared again in this image."""
     start = corners_px.astype(np.float64)
     corners = start.copy()
     sides = np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)
     if not np.isfinite(sides).all() or sides.min() / 8.0 < _MIN_CELL_PX:
         return None
-    covariance = np.eye(2) * blur_px**2  # the blur's, px^2
-    window = _window(gray, corners, _pad_px(covariance))
+    covariance = (  # the blur's, px^2
+        np.eye(2) * blur_px**2 if covariance_px2 is None else _covariance(covariance_px2)
+    )
+    if window is not None and window.pad_px >= _pad_px(covariance):
+        x0, y0, x1, y1 = window.box
+        target = gray[y0:y1, x0:x1].ravel()[window.inside].astype(np.float64)
+        window = replace(window, target=target)
+    else:
+        window = _window(gray, corners, _pad_px(covariance))
     contrast = brightness = None
     rms = np.inf
     iterations = 0
@@ -294,7 +316,7 @@ def fit_pattern(
         if np.abs(step[:8]).max() < _CONVERGED_PX:
             break
     blur = float(np.sqrt(0.5 * np.trace(covariance)))  # the axes' mean variance
-    return PatternFit(corners, blur, rms, len(window.target))
+    return PatternFit(corners, blur, rms, len(window.target), covariance, window)
 
 
 def _jacobian(
@@ -347,6 +369,11 @@ def _solved(normal: np.ndarray, window: _Window, gradient: np.ndarray) -> np.nda
 
 def _covariance(matrix: np.ndarray) -> np.ndarray:
     """A blur's covariance kept a covariance: symmetric, its axes between 0 and _MAX_BLUR_PX."""
-    values, vectors = np.linalg.eigh(0.5 * (matrix + matrix.T))
+    symmetric = 0.5 * (matrix + matrix.T)
+    largest = _largest_variance(symmetric)
+    smallest = float(np.trace(symmetric)) - largest
+    if 0.0 <= smallest and largest <= _MAX_BLUR_PX**2:
+        return symmetric  # within bounds already (the usual case): nothing to clip
+    values, vectors = np.linalg.eigh(symmetric)
     values = np.clip(values, 0.0, _MAX_BLUR_PX**2)
     return vectors @ np.diag(values) @ vectors.T
