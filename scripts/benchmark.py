@@ -167,9 +167,10 @@ def detection_times() -> tuple[float, float, float, float]:
     """(ms for tag detection + PnP of a 1280 x 720 frame from the robot's own camera with every
     tag it sees at preparation (the quick-hitch's two and the hammer's), the whole frame searched,
     in a stream of frames with the arm moving; the same around the last frame's tags (a stream's
-    usual frame); the same on a stream's first frame, nothing remembered; ms with cv2's APRILTAG
-    refinement), on one thread, the images decoded. Medians over the frames of two passes back
-    and forth through the stream."""
+    usual frame); the same on a stream's first frame, nothing remembered of the frames before
+    (the tags' print models, made once per stream, kept); ms with cv2's APRILTAG refinement), on
+    one thread, the images decoded. Medians over the frames of two passes back and forth through
+    the stream, after one untimed."""
     import cv2
 
     from console.camera.detect import DICTIONARY, TagDetector, detect_tags
@@ -177,7 +178,6 @@ def detection_times() -> tuple[float, float, float, float]:
     from console.camera.synthetic import Lighting, docking_scene, render
     from console.core.compensation import frame_in_link
     from console.core.cylinders import link_frames
-    from console.recording.simulate import sensor_noise
 
     robot, hammer = load_robot(), load_attachment("breaker_hammer")
     camera = load_intrinsics()
@@ -189,20 +189,25 @@ def detection_times() -> tuple[float, float, float, float]:
         # where assets/robot.toml [camera_mount] puts the camera on the turret
         view = link_frames(robot.arm, q)[1] @ frame_in_link(robot.camera_mount)
         scene = docking_scene(robot, q, [(hammer, T_base_tee)], view)
-        # the same floor in every frame, the sensor's noise afresh in each
-        images.append(sensor_noise(render(camera, scene, Lighting(blur_px=0.6)), 2.0, seed=k))
+        # the same floor in every frame, the sensor's noise (2 grey levels) afresh in each
+        gray = cv2.cvtColor(render(camera, scene, Lighting(blur_px=0.6)), cv2.COLOR_BGR2GRAY)
+        noise = np.random.default_rng(k).normal(0.0, 2.0, gray.shape)
+        noisy = np.clip(np.round(gray + noise), 0, 255).astype(np.uint8)
+        images.append(cv2.cvtColor(noisy, cv2.COLOR_GRAY2BGR))
     sizes = {plate.tag_id: plate.size_m for plate in (*robot.reference_tags, *hammer.tags)}
     for image in images:
         found = {d.tag_id for d in detect_tags(image, camera, sizes)}
         assert found == set(sizes), f"the benchmark frames show tags {found}, not {set(sizes)}"
-    there_and_back = [*images, *images[::-1]] * 2
+    # back and forth, no frame twice in a row: each frame moved a step from the one before
+    back_and_forth = [*images, *images[-2:0:-1]]
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
 
     def per_frame_ms(detector: TagDetector, first_frame: bool = False) -> float:
-        detect_tags(images[0], camera, sizes, detector)  # warm up caches and the tags' models
+        for image in back_and_forth:  # once untimed: caches, and the tags' print models
+            detect_tags(image, camera, sizes, detector)
         samples = []
-        for image in there_and_back:
+        for image in back_and_forth * 2:
             if first_frame:
                 detector.forget()
             start = time.perf_counter()

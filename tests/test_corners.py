@@ -469,14 +469,21 @@ def test_every_tags_edges_measured_together_are_each_tags_own(camera, hammer):
         np.testing.assert_allclose(corners, refine_corners(gray, start, camera), atol=1e-9)
         assert np.abs(corners - start).max() > 0.01  # refined, not the detector's
     np.testing.assert_array_equal(together[-1], tiny)
+    # with some tags' edges centred twice (a fitted tag's start) and the others four times
+    passes = [2 if k % 2 == 0 else 4 for k in range(len(starts))]
+    mixed = refine_corners_of_tags(gray, starts, camera, passes)
+    for corners, start, count in zip(mixed, starts, passes):
+        alone = refine_corners_of_tags(gray, [start], camera, [count])[0]
+        np.testing.assert_allclose(corners, alone, atol=1e-9)
+    assert any(np.abs(m - t).max() > 1e-6 for m, t in zip(mixed, together))  # the count tells
 
 
 def test_a_tag_seen_again_is_fitted_from_its_last_fit(camera, monkeypatch):
     """A stream's detector starts each tag's print fit where the last frame's ended: a tag lying
-    still is fitted with fewer renderings of its print than from its edges, and a moving one
-    (half a pixel a frame) and one that jumps (5 px) from the last fit moved with its edges or
-    from the edges; every frame's corners agree with a fit from scratch within 0.01 px and with
-    the truth within 0.05 px, under a sensor's noise."""
+    still is fitted on the same pixels with fewer renderings of its print than from its edges, a
+    moving one (half a pixel a frame) from the last fit moved with its edges, one that jumps
+    (5 px) or comes back into view from its edges; every frame's corners agree with a fit from
+    scratch within 0.01 px and with the truth within 0.05 px, under a sensor's noise."""
     from console.camera import photometric
 
     renders = []
@@ -489,9 +496,17 @@ def test_a_tag_seen_again_is_fitted_from_its_last_fit(camera, monkeypatch):
     monkeypatch.setattr(photometric.PatternModel, "render", counted)
     T_start = facing(3.0, 20.0, -25.0)  # 5.5 px a cell: the print is fitted
     stream = TagDetector()
-    moves_px = [0.0, 0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 5.0, 0.0]
+    starts = []  # what each frame's fit started from: the keys of fit_start's answer
+    fit_start = stream.fit_start
+    monkeypatch.setattr(
+        stream, "fit_start", lambda *a: starts.append(set(fit_start(*a))) or fit_start(*a)
+    )
+    moves_px = [0.0, 0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 5.0, 0.0, None, 0.0]  # None: out of view
     shift_m, per_frame = 0.0, []
     for k, move in enumerate(moves_px):
+        if move is None:
+            detect_tags(render(camera, [], Faults(noise=2.0, seed=k)), camera, {1: 0.15}, stream)
+            continue
         shift_m += move * 3.0 / camera.fx_px  # a sideways move of ``move`` px at 3 m
         T_camera_tag = T_start.copy()
         T_camera_tag[0, 3] += shift_m
@@ -510,6 +525,47 @@ def test_a_tag_seen_again_is_fitted_from_its_last_fit(camera, monkeypatch):
     still = per_frame[1:4]
     assert all(warm <= cold for warm, cold in still)
     assert sum(warm for warm, _ in still) < sum(cold for _, cold in still)
+    edges, moved = {"corners_px"}, {"corners_px", "covariance_px2"}
+    same = {"corners_px", "covariance_px2", "window"}
+    # still, still, still; moved, moved, moved; jumped: from the edges; still; back in view
+    assert starts == [edges, same, same, same, moved, moved, moved, edges, same, edges]
+
+
+def test_a_tag_creeping_under_the_still_limit_gets_new_pixels_as_it_goes():
+    """A tag moving 0.12 px a frame, under the 0.15 px within which a stream's fit starts from
+    the last one on the same pixels, on a quiet sensor: 6 px later its corners still agree with
+    a fit from scratch within 0.01 px (the pixels compared are made afresh once the tag is
+    0.15 px from where they were made: within 0.002 px; kept from the first frame, they were
+    0.013 px off at 4.8 px and 0.039 px at 6 px)."""
+    camera = load_intrinsics()
+    T_start = facing(3.0, 20.0, -25.0)
+    stream = TagDetector()
+    for k in range(51):
+        T_camera_tag = T_start.copy()
+        T_camera_tag[0, 3] += k * 0.12 * 3.0 / camera.fx_px
+        image = render(camera, [Tag(1, 0.15, T_camera_tag)], Faults(noise=0.3, seed=k))
+        (warm,) = detect_tags(image, camera, {1: 0.15}, stream)
+    (cold,) = detect_tags(image, camera, {1: 0.15}, TagDetector())
+    assert np.abs(warm.corners_px - cold.corners_px).max() < 0.01
+    assert np.abs(warm.corners_px - _corners_px(camera, T_camera_tag)).max() < 0.05
+
+
+def test_a_tag_at_the_fits_smallest_cell_is_fitted_as_measured_in_full():
+    """Tags to be fitted get their edges with two centring passes (the fit's start); such coarse
+    edges of a small blurred tag can put it under the fit's smallest cell (2.5 px) where the
+    edges in full do not: the fit is then tried from the full edges, and the tag is fitted and
+    within a tenth of a pixel (not the edges' corners, most of a pixel off, as refined)."""
+    camera = load_intrinsics()
+    T_camera_tag = facing(3.5, 0.0, 45.0)
+    T_camera_tag[:2, 3] += (0.4, -0.2)
+    others = [Tag(1, 0.15, facing(2.2, 50.0, -10.0)), Tag(4, 0.15, facing(5.0, 10.0, 0.0))]
+    others[0].T_camera_tag[:2, 3] += (-0.3, 0.1)
+    others[1].T_camera_tag[:2, 3] += (0.0, 0.3)
+    scene = [others[0], Tag(5, 0.12, T_camera_tag), others[1]]
+    image = render(camera, scene, Faults(noise=3.0, blur_px=1.3, seed=2))
+    (seen,) = [o for o in detect_tags(image, camera, {1: 0.15, 4: 0.15, 5: 0.12}) if o.tag_id == 5]
+    assert np.isfinite(seen.blur_px), "the print should be fitted"
+    assert np.abs(seen.corners_px - _corners_px(camera, T_camera_tag, 0.12)).max() < 0.1
 
 
 def test_a_corner_left_at_the_detectors_pixel_is_marked_unrefined():

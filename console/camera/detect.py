@@ -544,6 +544,27 @@ def rotation_between_rad(T_a: np.ndarray, T_b: np.ndarray) -> float:
     return float(np.arccos(np.clip(cosine, -1.0, 1.0)))
 
 
+def _fitted(
+    gray: np.ndarray,
+    tag_id: int,
+    edges_px: np.ndarray,
+    detector: TagDetector,
+    lens: CameraIntrinsics | None,
+) -> PatternFit | None:
+    """The print's fit of a small tag seen through a lens straight enough for it, from where the
+    detector says it starts (TagDetector.fit_start); None where it is not fitted or the fit
+    fails. The detector remembers the fit, or that there is none."""
+    straight = not _distorts(lens) or _bend_px(edges_px, lens) <= _FIT_MAX_BEND_PX
+    fit = None
+    if _cell_px(edges_px) < FIT_BELOW_CELL_PX and straight:
+        start = detector.fit_start(tag_id, edges_px)
+        fit = fit_pattern(gray, model=detector.model(tag_id), **start)
+        if fit is None and len(start) > 1:  # the last fit led astray: from the edges
+            fit = fit_pattern(gray, edges_px, detector.model(tag_id))
+    detector.remember_fit(tag_id, edges_px, fit)
+    return fit
+
+
 def corners_of(
     gray: np.ndarray,
     tag_id: int,
@@ -557,17 +578,14 @@ def corners_of(
     the edges' lines (``edges_px`` where refine_corners has already given them; ``coarse``: with
     _START_PASSES only), and for a small tag the fit of its whole print from them."""
     corners = refine_corners(gray, found_px, lens) if edges_px is None else edges_px
-    straight = not _distorts(lens) or _bend_px(corners, lens) <= _FIT_MAX_BEND_PX
-    if _cell_px(corners) < FIT_BELOW_CELL_PX and straight:
-        start = detector.fit_start(tag_id, corners)
-        fit = fit_pattern(gray, model=detector.model(tag_id), **start)
-        if fit is None and len(start) > 1:  # the last fit led astray: from the edges
-            fit = fit_pattern(gray, corners, detector.model(tag_id))
-        detector.remember_fit(tag_id, corners, fit)
-        if fit is not None:
-            return fit.corners_px, fit.blur_px, True
-    if coarse:  # the edges are the answer after all: measured in full
+    fit = _fitted(gray, tag_id, corners, detector, lens)
+    if fit is None and coarse:
+        # the edges of _START_PASSES only: measured in full, they may put the tag on the other
+        # side of a fit's limits (FIT_BELOW_CELL_PX, _MIN_CELL_PX), so the fit is tried again
         corners = refine_corners(gray, found_px, lens)
+        fit = _fitted(gray, tag_id, corners, detector, lens)
+    if fit is not None:
+        return fit.corners_px, fit.blur_px, True
     # refine_corners leaves a corner at the detector's value where one of its edges did not fit
     kept = bool(np.any(np.all(corners == np.asarray(found_px, dtype=np.float64), axis=1)))
     return corners, float("nan"), not kept

@@ -44,9 +44,12 @@ class AttachmentLocator:
     ) -> None:
         self.robot, self.camera, self.tracking = robot, camera, tracking
         self.registry = tag_registry(robot, attachments)
+        self.stream = stream
         self.detector = TagDetector(full_every=10 if stream else 0)
 
     def look(self, image: np.ndarray) -> ImageReport:
+        if not self.stream:  # a photograph owes nothing to the one before
+            self.detector.forget()
         observations = detect_tags(image, self.camera, self.registry.sizes_m, self.detector)
         return ImageReport(tuple(observations), self.sighting(observations))
 

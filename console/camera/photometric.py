@@ -28,6 +28,9 @@ _CONVERGED_PX = 0.01  # a step that moves no corner farther than this ends the f
 _MAX_MOVE_PX = 3.0  # from the starting corners: farther, the fit has found something else
 _MAX_BLUR_PX = 4.0  # sigma; a tag blurred more than this keeps its starting corners
 _MIN_CELL_PX = 2.5  # a tag this small has too few pixels per cell to fit
+# A window (the pixels compared) is used again for starting corners this close to those it was
+# made from (px): a tag creeping a little each frame gets a new one every few frames
+_WINDOW_REUSE_PX = 0.15
 
 
 @dataclass(frozen=True)
@@ -180,6 +183,8 @@ class _Window:
 
     box: tuple[int, int, int, int]  # x0, y0, x1, y1: the rendered pixels
     pad_px: int  # the box's margin beyond the fitted pixels
+    image_shape: tuple[int, int]  # of the image it was made for
+    corners_px: np.ndarray  # (4, 2): the corners it was made from
     inside: np.ndarray  # (N,): the fitted pixels' flat indices in the box
     target: np.ndarray  # (N,) their grey levels
     cells: np.ndarray  # (2, N): their cell coordinates (column, row)
@@ -232,7 +237,18 @@ def _window(gray: np.ndarray, corners: np.ndarray, pad_px: int) -> _Window | Non
     inverse_depth = 1.0 / (h[6] * cells[0] + h[7] * cells[1] + 1.0)
     target = gray[y0:y1, x0:x1].ravel()[inside].astype(np.float64)
     box = (int(x0), int(y0), int(x1), int(y1))
-    return _Window(box, pad_px, inside, target, cells, pixels, inverse_depth, h_from_corners)
+    return _Window(
+        box,
+        pad_px,
+        gray.shape,
+        np.array(corners, dtype=np.float64),
+        inside,
+        target,
+        cells,
+        pixels,
+        inverse_depth,
+        h_from_corners,
+    )
 
 
 def _corner_columns(window: _Window, gx: np.ndarray, gy: np.ndarray, out: np.ndarray) -> None:
@@ -262,9 +278,9 @@ def fit_pattern(
     covariance, px^2: the last frame's); None where it cannot be fitted. It stops at the
     first step that moves no corner by _CONVERGED_PX: from the last frame's answer, for a
     tag that has not moved, that is the first. ``window``: the last frame's fit's pixels (its
-    PatternFit.window), for a tag that has not moved since (its starting corners within
-    hundredths of a pixel of that fit's: the pixels' cell coordinates differ by less than a
-    thousandth, as within one fit), compared again in this image."""
+    PatternFit.window), compared again in this image where they were made for an image of its
+    size and from corners within _WINDOW_REUSE_PX of the starting ones (the pixels' cell
+    coordinates then differ by a few thousandths, as within one fit); else made afresh."""
     start = corners_px.astype(np.float64)
     corners = start.copy()
     sides = np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)
@@ -273,7 +289,12 @@ def fit_pattern(
     covariance = (  # the blur's, px^2
         np.eye(2) * blur_px**2 if covariance_px2 is None else _covariance(covariance_px2)
     )
-    if window is not None and window.pad_px >= _pad_px(covariance):
+    if (
+        window is not None
+        and window.pad_px >= _pad_px(covariance)
+        and window.image_shape == gray.shape
+        and np.abs(window.corners_px - corners).max() <= _WINDOW_REUSE_PX
+    ):
         x0, y0, x1, y1 = window.box
         target = gray[y0:y1, x0:x1].ravel()[window.inside].astype(np.float64)
         window = replace(window, target=target)
