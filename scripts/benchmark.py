@@ -165,12 +165,12 @@ DETECTION_SWING_DEG = 0.3
 
 def detection_times() -> tuple[float, float, float, float]:
     """(ms for tag detection + PnP of a 1280 x 720 frame from the robot's own camera with every
-    tag it sees at preparation (the quick-hitch's two and the hammer's), the whole frame searched,
-    in a stream of frames with the arm moving; the same around the last frame's tags (a stream's
-    usual frame); the same on a stream's first frame, nothing remembered of the frames before
-    (the tags' print models, made once per stream, kept); ms with cv2's APRILTAG refinement), on
-    one thread, the images decoded. Medians over the frames of two passes back and forth through
-    the stream, after one untimed."""
+    tag it sees at preparation (the quick-hitch's two and the hammer's two), the whole frame
+    searched, in a stream of frames with the arm moving; the same around the last frame's tags
+    (a stream's usual frame); the same on a stream's first frame, nothing remembered of the
+    frames before (the tags' print models, made once per stream, kept); ms with cv2's APRILTAG
+    refinement), on one thread, the images decoded. Medians over the frames of two passes back
+    and forth through the stream, after one untimed."""
     import cv2
 
     from console.camera.detect import DICTIONARY, TagDetector, detect_tags

@@ -359,11 +359,12 @@ def make_detector() -> cv2.aruco.ArucoDetector:
 
 # The print's fit of a tag seen in the last frame starts where that fit ended (console.camera.
 # photometric stops at the first step under 0.01 px: one rendering instead of two for a tag
-# that has not moved): as it was, where the tag's edges moved by less than _STILL_PX since (about
-# three times the scatter of a small tag's edge corners under a sensor's noise of 2 grey levels:
-# within it the move is the noise's, and the fit's first step takes out what is real); moved by
-# the edges' move, where they moved by less than _FOLLOW_PX (the edges' blur bias is the same a
-# frame later); from the edges, as for a tag not seen before, farther.
+# that has not moved): as it was, where the tag's edges moved by less than _STILL_PX since (a
+# still tag's two-pass edge corners move 0.03-0.06 px from frame to frame under a sensor's noise
+# of 2 grey levels at 2.5-3.5 m, measured: within 0.15 px the move is the noise's, and the fit's
+# first step takes out what is real); moved by the edges' move, where they moved by less than
+# _FOLLOW_PX (the edges' blur bias is the same a frame later); from the edges, as for a tag not
+# seen before, farther.
 _STILL_PX = 0.15
 _FOLLOW_PX = 3.0
 
